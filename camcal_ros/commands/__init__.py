@@ -1,0 +1,1 @@
+"""Subcommands of the ``camcal`` CLI; each module exposes ``register(subparsers)``."""
