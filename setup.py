@@ -15,7 +15,7 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
-    package_data={PACKAGE: ["bag/msg_definitions/*.msg", "bag/msg_definitions/*/*.msg", "bag/msg_definitions/*/*/*.msg"]},
+    package_data={PACKAGE: ["bag/msg_definitions/*/msg/*.msg"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
