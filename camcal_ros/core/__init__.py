@@ -38,6 +38,7 @@ _EXPORTS: dict[str, str] = {
     "project_weak_perspective": "projection",
     "project_orthographic": "projection",
     "project_affine": "projection",
+    "ProjectionJacobians": "projection",
     # rigid transforms
     "rodrigues_to_matrix": "transforms",
     "matrix_to_rodrigues": "transforms",
@@ -47,6 +48,10 @@ _EXPORTS: dict[str, str] = {
     "invert_transform": "transforms",
     "compose": "transforms",
     "transform_points": "transforms",
+    "rodrigues_to_matrix_with_jacobian": "transforms",
+    "rotate_points_with_jacobian": "transforms",
+    "slerp": "transforms",
+    "interpolate_transform": "transforms",
     # the seed's solvers
     "solve_linear_least_squares": "linalg",
     "solve_homogeneous_least_squares": "linalg",
