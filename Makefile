@@ -39,7 +39,7 @@ test-main: venv
 
 # Core tests on the old stack, with rclpy absent (proves the core never needs it).
 test-jazzy: jazzy-venv
-	PYTHONPATH=$(CURDIR) $(JAZZY)/bin/python -m pytest test/core -p no:cacheprovider
+	PYTHONPATH=$(CURDIR) $(JAZZY)/bin/python -m pytest test --ignore=test/ros --ignore=test/packaging -p no:cacheprovider
 
 bench: venv
 	$(PY) -m bench.run_all
