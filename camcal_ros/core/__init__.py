@@ -83,6 +83,10 @@ _EXPORTS: dict[str, str] = {
     "write_camera_yaml": "camera_yaml",
     "CameraCalibration": "camera_yaml",
     "atomic_write": "fileio",
+    "CalibrationSession": "session",
+    "SessionConfig": "config",
+    "load_config": "config",
+    "image_from_buffer": "image_encoding",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,0 +1,391 @@
+"""Camera calibration files in the ``camera_calibration_parsers`` YAML format.
+
+This is the file ``camera_info_manager`` loads (``file:///path/camera.yaml``) and
+ROS' ``camera_calibration`` writes::
+
+    image_width: 640
+    image_height: 480
+    camera_name: narrow_stereo
+    camera_matrix: {rows: 3, cols: 3, data: [fx, 0, cx, 0, fy, cy, 0, 0, 1]}
+    distortion_model: plumb_bob
+    distortion_coefficients: {rows: 1, cols: 5, data: [k1, k2, p1, p2, k3]}
+    rectification_matrix: {rows: 3, cols: 3, data: [1, 0, 0, 0, 1, 0, 0, 0, 1]}
+    projection_matrix: {rows: 3, cols: 4, data: [fx', 0, cx', 0, 0, fy', cy', 0, 0, 0, 1, 0]}
+
+Numbers are written with ``repr`` precision (17 significant digits where
+needed), so writing and reading a calibration gives back identical floats.
+
+For a monocular camera ``R`` is the identity and ``P = [K' | 0]``, where ``K'``
+is the camera matrix of the *undistorted* (rectified) image, as
+``image_proc``/``image_geometry`` expect:
+
+* ``plumb_bob`` / ``rational_polynomial``: ``cv2.getOptimalNewCameraMatrix``
+  with ``alpha`` (0 = only valid pixels, no black border; ROS' default);
+* ``equidistant``: ``cv2.fisheye.estimateNewCameraMatrixForUndistortRectify``
+  with ``balance = alpha``;
+* ``none``: ``K' = K`` exactly (nothing to undistort).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+
+from .errors import CalibrationError, FileFormatError, InvalidInputError
+from .fileio import atomic_write
+from .intrinsics import DISTORTION_COEFFICIENTS, Distortion, Intrinsics
+
+_NAME_CHARACTER = re.compile(r"[^A-Za-z0-9_]")
+
+
+def sanitize_camera_name(name: str) -> str:
+    """Make ``name`` acceptable to ``camera_info_manager``.
+
+    ``camera_info_manager`` accepts only ASCII letters, digits and ``_`` and
+    refuses an empty name. Every other character becomes ``_`` (so
+    ``"/stereo/left"`` becomes ``"_stereo_left"``); an empty name becomes
+    ``"camera"``.
+    """
+    cleaned = _NAME_CHARACTER.sub("_", str(name))
+    return cleaned or "camera"
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=np.float64, copy=True)
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class CameraCalibration:
+    """What a ``sensor_msgs/CameraInfo`` carries for a calibrated camera.
+
+    Attributes
+    ----------
+    image_size : tuple of int
+        ``(width, height)`` in pixels.
+    camera_name : str
+        Stored sanitised (see :func:`sanitize_camera_name`).
+    K : ndarray, shape (3, 3)
+        Camera matrix of the raw (distorted) image, pixels.
+    distortion : Distortion
+        Lens distortion of the raw image.
+    R : ndarray, shape (3, 3)
+        Rectification rotation (identity for a monocular camera).
+    P : ndarray, shape (3, 4)
+        Projection matrix of the rectified image, ``[K' | 0]`` for a monocular camera.
+    """
+
+    image_size: tuple[int, int]
+    camera_name: str
+    K: np.ndarray
+    distortion: Distortion
+    R: np.ndarray
+    P: np.ndarray
+
+    def __post_init__(self) -> None:
+        try:
+            width, height = (int(v) for v in self.image_size)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"image_size must be (width, height), got {self.image_size!r}") from None
+        if width <= 0 or height <= 0:
+            raise InvalidInputError(f"image_size must be positive, got {(width, height)}")
+        if not isinstance(self.distortion, Distortion):
+            raise InvalidInputError(f"distortion must be a Distortion, got {type(self.distortion).__name__}")
+        object.__setattr__(self, "image_size", (width, height))
+        object.__setattr__(self, "camera_name", sanitize_camera_name(self.camera_name))
+        for name, shape in (("K", (3, 3)), ("R", (3, 3)), ("P", (3, 4))):
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.shape != shape:
+                raise InvalidInputError(f"{name} must have shape {shape}, got {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise InvalidInputError(f"{name} must be finite, got {value.tolist()}")
+            object.__setattr__(self, name, _read_only(value))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, CameraCalibration):
+            return NotImplemented
+        return (
+            self.image_size == other.image_size
+            and self.camera_name == other.camera_name
+            and self.distortion == other.distortion
+            and all(np.array_equal(getattr(self, n), getattr(other, n)) for n in ("K", "R", "P"))
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """:class:`Intrinsics` of the raw image (from ``K``)."""
+        return Intrinsics.from_K(self.K)
+
+    @classmethod
+    def from_intrinsics(
+        cls,
+        intrinsics: Intrinsics,
+        distortion: Distortion,
+        image_size: tuple[int, int],
+        camera_name: str = "camera",
+        alpha: float = 0.0,
+    ) -> "CameraCalibration":
+        """A monocular calibration: ``R = I`` and ``P = [K' | 0]``.
+
+        Parameters
+        ----------
+        intrinsics, distortion
+            The raw image's camera model.
+        image_size : tuple of int
+            ``(width, height)`` in pixels.
+        camera_name : str
+            Sanitised with :func:`sanitize_camera_name`.
+        alpha : float
+            0 keeps only valid pixels in the rectified image (ROS' default),
+            1 keeps every source pixel (black borders). For ``equidistant``
+            it is the fisheye ``balance``.
+        """
+        K_new = new_camera_matrix(intrinsics, distortion, image_size, alpha=alpha)
+        P = np.hstack([K_new, np.zeros((3, 1))])
+        return cls(image_size, camera_name, intrinsics.K, distortion, np.eye(3), P)
+
+    @classmethod
+    def from_result(cls, result: Any, camera_name: str = "camera", alpha: float = 0.0) -> "CameraCalibration":
+        """From a :class:`~camcal_ros.core.result.CalibrationResult` (monocular)."""
+        return cls.from_intrinsics(
+            result.intrinsics, result.distortion, tuple(result.image_size), camera_name, alpha
+        )
+
+
+def new_camera_matrix(
+    intrinsics: Intrinsics, distortion: Distortion, image_size: tuple[int, int], alpha: float = 0.0
+) -> np.ndarray:
+    """Camera matrix ``K'`` (3, 3) of the undistorted image, as ROS' camera_calibration computes it.
+
+    ``alpha`` (0..1): 0 crops to valid pixels only, 1 keeps all source pixels.
+    See the module docstring for the per-model choice.
+    """
+    import cv2  # local: YAML reading must not pay for cv2
+
+    if not 0.0 <= float(alpha) <= 1.0:
+        raise InvalidInputError(f"alpha must be in [0, 1], got {alpha}")
+    K = intrinsics.K
+    size = (int(image_size[0]), int(image_size[1]))
+    if distortion.model == "none" or not np.any(distortion.as_array()):
+        return K.copy()
+    D = distortion.as_array()
+    if distortion.model == "equidistant":
+        K_new = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
+            K, D.reshape(4, 1), size, np.eye(3), balance=float(alpha)
+        )
+    else:
+        K_new, _roi = cv2.getOptimalNewCameraMatrix(K, D, size, float(alpha), size)
+    K_new = np.asarray(K_new, dtype=np.float64)
+    if not np.all(np.isfinite(K_new)) or K_new[0, 0] <= 0 or K_new[1, 1] <= 0:
+        raise CalibrationError(
+            "could not compute the rectified camera matrix: the distortion is too strong for the image "
+            f"({distortion.model} {distortion.coefficients}); check the calibration"
+        )
+    return K_new
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _format_float(value: float) -> str:
+    """Shortest text that reads back as exactly ``value``, in a form YAML 1.1 resolves as a float.
+
+    PyYAML's float pattern needs a ``.`` in the mantissa, so ``repr``'s
+    ``1e-05`` is written ``1.0e-05`` (a plain ``1e-05`` would load as a string).
+    """
+    text = repr(float(value))
+    if "e" in text:
+        mantissa, exponent = text.split("e")
+        if "." not in mantissa:
+            mantissa += ".0"
+        if exponent[0] not in "+-":
+            exponent = "+" + exponent
+        text = f"{mantissa}e{exponent}"
+    return text
+
+
+def _format_matrix(name: str, matrix: np.ndarray) -> str:
+    rows, cols = matrix.shape
+    data = ", ".join(_format_float(v) for v in matrix.ravel())
+    return f"{name}:\n  rows: {rows}\n  cols: {cols}\n  data: [{data}]\n"
+
+
+def _format_name(name: str) -> str:
+    import yaml
+
+    # A sanitised name can still look like a number or boolean to YAML ("123", "yes").
+    return name if yaml.safe_load(name) == name else f"'{name}'"
+
+
+def format_camera_yaml(calib: CameraCalibration) -> str:
+    """The YAML text of ``calib``, laid out as ``camera_calibration_parsers`` writes it."""
+    width, height = calib.image_size
+    coefficients = np.asarray(calib.distortion.coefficients, dtype=np.float64).reshape(1, -1)
+    return (
+        f"image_width: {width}\n"
+        f"image_height: {height}\n"
+        f"camera_name: {_format_name(calib.camera_name)}\n"
+        + _format_matrix("camera_matrix", calib.K)
+        + f"distortion_model: {calib.distortion.model}\n"
+        + _format_matrix("distortion_coefficients", coefficients)
+        + _format_matrix("rectification_matrix", calib.R)
+        + _format_matrix("projection_matrix", calib.P)
+    )
+
+
+def write_camera_yaml(path: Union[str, Path], calib: CameraCalibration) -> Path:
+    """Write ``calib`` to ``path`` atomically (see :func:`~camcal_ros.core.fileio.atomic_write`)."""
+    if not isinstance(calib, CameraCalibration):
+        raise InvalidInputError(f"write_camera_yaml needs a CameraCalibration, got {type(calib).__name__}")
+    return atomic_write(path, format_camera_yaml(calib))
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def _is_number(value: Any) -> bool:
+    # YAML booleans load as bool, a subclass of int: "data: [true, ...]" is not a matrix
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _positive_int(doc: dict, key: str, source: str) -> int:
+    if key not in doc:
+        raise FileFormatError(f"{source}: missing key '{key}'")
+    value = doc[key]
+    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+        raise FileFormatError(f"{source}: '{key}' must be a positive integer, got {value!r}")
+    return value
+
+
+def _matrix(doc: dict, key: str, rows: int, cols: Union[int, None], source: str) -> np.ndarray:
+    """Read ``{rows, cols, data}`` under ``key``; ``cols=None`` accepts any column count."""
+    if key not in doc:
+        raise FileFormatError(f"{source}: missing key '{key}'")
+    node = doc[key]
+    if not isinstance(node, dict):
+        raise FileFormatError(f"{source}: '{key}' must be a mapping with rows, cols, data; got {node!r}")
+    for sub in ("rows", "cols", "data"):
+        if sub not in node:
+            raise FileFormatError(f"{source}: '{key}' is missing '{sub}'")
+    n_rows, n_cols, data = node["rows"], node["cols"], node["data"]
+    for sub, value in (("rows", n_rows), ("cols", n_cols)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise FileFormatError(f"{source}: '{key}.{sub}' must be a non-negative integer, got {value!r}")
+    if n_rows != rows or (cols is not None and n_cols != cols):
+        want = f"{rows}x{cols}" if cols is not None else f"{rows}xN"
+        raise FileFormatError(f"{source}: '{key}' must be {want}, got rows {n_rows}, cols {n_cols}")
+    if not isinstance(data, list):
+        raise FileFormatError(f"{source}: '{key}.data' must be a list of numbers, got {data!r}")
+    if len(data) != n_rows * n_cols:
+        raise FileFormatError(
+            f"{source}: '{key}.data' has {len(data)} values but rows x cols = {n_rows * n_cols}"
+        )
+    for i, value in enumerate(data):
+        if not _is_number(value):
+            raise FileFormatError(f"{source}: '{key}.data[{i}]' is not a number: {value!r}")
+        if not math.isfinite(float(value)):
+            raise FileFormatError(f"{source}: '{key}.data[{i}]' is not finite: {value!r}")
+    return np.array(data, dtype=np.float64).reshape(n_rows, n_cols)
+
+
+def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibration:
+    """Parse and validate camera YAML text.
+
+    Parameters
+    ----------
+    text : str
+        File content.
+    source : str
+        Name used in error messages (usually the path).
+
+    Raises
+    ------
+    FileFormatError
+        Naming the key and what is wrong with it. Unknown extra keys are ignored,
+        as ``camera_calibration_parsers`` ignores them.
+    """
+    import yaml  # PyYAML; safe_load only: a calibration file must never run code
+
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise FileFormatError(f"{source}: not valid YAML: {exc}") from None
+    if not isinstance(doc, dict):
+        raise FileFormatError(
+            f"{source}: expected a mapping with image_width, image_height, camera_matrix, ...; "
+            f"got {type(doc).__name__}"
+        )
+
+    width = _positive_int(doc, "image_width", source)
+    height = _positive_int(doc, "image_height", source)
+
+    name = doc.get("camera_name", "camera")
+    if isinstance(name, bool) or not isinstance(name, (str, int)):
+        raise FileFormatError(f"{source}: 'camera_name' must be a string, got {name!r}")
+
+    K = _matrix(doc, "camera_matrix", 3, 3, source)
+    if K[2, 2] != 1.0 or K[1, 0] != 0.0 or K[2, 0] != 0.0 or K[2, 1] != 0.0:
+        raise FileFormatError(
+            f"{source}: 'camera_matrix' must be upper triangular with K[2,2] = 1, got {K.tolist()}"
+        )
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise FileFormatError(
+            f"{source}: 'camera_matrix' has non-positive focal lengths fx={K[0, 0]}, fy={K[1, 1]}: "
+            "the camera is not calibrated"
+        )
+
+    if "distortion_model" not in doc:
+        raise FileFormatError(
+            f"{source}: missing key 'distortion_model' (files from old tools lack it; "
+            "add 'distortion_model: plumb_bob' if its 5 coefficients are k1 k2 p1 p2 k3)"
+        )
+    model = doc["distortion_model"]
+    if model not in DISTORTION_COEFFICIENTS:
+        raise FileFormatError(
+            f"{source}: 'distortion_model' {model!r} is not one of {sorted(DISTORTION_COEFFICIENTS)}"
+        )
+    D = _matrix(doc, "distortion_coefficients", 1, None, source).ravel()
+    # camera_calibration_parsers writes rows 1, cols 0, data [] for no distortion; accept it.
+    try:
+        distortion = Distortion(model, tuple(D))
+    except (InvalidInputError, ValueError) as exc:
+        raise FileFormatError(f"{source}: 'distortion_coefficients' do not fit {model}: {exc}") from None
+
+    R = _matrix(doc, "rectification_matrix", 3, 3, source)
+    # 1e-4: files written with 6 decimals (ROS 1's camera_calibration) are orthonormal to ~1e-6 only
+    if np.max(np.abs(R @ R.T - np.eye(3))) > 1e-4 or np.linalg.det(R) <= 0:
+        raise FileFormatError(f"{source}: 'rectification_matrix' is not a rotation: {R.tolist()}")
+
+    P = _matrix(doc, "projection_matrix", 3, 4, source)
+    if P[2, 0] != 0.0 or P[2, 1] != 0.0 or P[2, 2] != 1.0 or P[2, 3] != 0.0:
+        raise FileFormatError(f"{source}: 'projection_matrix' last row must be [0, 0, 1, 0], got {P[2].tolist()}")
+    if P[0, 0] <= 0 or P[1, 1] <= 0:
+        raise FileFormatError(
+            f"{source}: 'projection_matrix' has non-positive focal lengths {P[0, 0]}, {P[1, 1]}"
+        )
+
+    return CameraCalibration((width, height), str(name), K, distortion, R, P)
+
+
+def read_camera_yaml(path: Union[str, Path]) -> CameraCalibration:
+    """Read a ``camera_calibration_parsers`` YAML file.
+
+    Raises
+    ------
+    FileFormatError
+        If the file is malformed (message names the key); ``OSError`` if it cannot be read.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"{path}: not UTF-8 text ({exc})") from None
+    return parse_camera_yaml(text, source=str(path))

@@ -1,0 +1,787 @@
+"""A calibration session: a stream of images (and poses) in, a calibration out.
+
+Both the live node (``camcal_ros.ros``) and ``camcal calibrate BAG.mcap`` drive
+one :class:`CalibrationSession`; neither re-implements any of this::
+
+    session = CalibrationSession(config)
+    session.add_pose(T_world_tracked, stamp_ns, frame_id)   # known_pose mode
+    decision = session.add_image(image, stamp_ns)           # detect + select + sync
+    for late in session.poll():                             # frames that waited for a pose
+        ...
+    session.status()                                        # JSON-able progress
+    result = session.calibrate()                            # CalibrationResult
+    failed = session.check_gates(result)                    # [] if good enough
+
+Frame life cycle
+----------------
+Every image gets exactly one final :class:`FrameDecision`, delivered once:
+returned by :meth:`add_image` / :meth:`add_detection` if it is final at once, or
+later by :meth:`poll` / :meth:`flush` if it had to wait (``status="pending"``).
+In known-pose mode an image waits when no pose newer than it has arrived yet
+(motion capture is often delivered later than the image); it is decided when a
+pose brackets it, or rejected after ``pending_timeout_s`` of stream time
+(image stamps, or ``poll(now_ns)``).
+
+Image sizes
+-----------
+Views are kept per image size. :meth:`calibrate` uses the *current* size (that
+of the latest image) unless told otherwise, and ``status()["warnings"]`` says
+when views at another size were left out: after a resolution change, the camera
+as it is now is what the user is calibrating.
+
+Threading
+---------
+One lock guards all state. Detection runs outside it and :meth:`calibrate`
+solves on a snapshot, so poses and images keep flowing while either runs.
+Feed images in stamp order; a stamp more than
+:data:`IMAGE_REORDER_TOLERANCE_S` older than the previous one (a bag replayed in
+a loop, a simulator reset) clears the pose buffer and pending frames, with a
+warning in ``status()``; so does a pose stamp older than the previous pose.
+
+Errors
+------
+Bad inputs (NaN poses, unusable images, malformed detections) are *rejected*
+with a reason and counted, never raised. :meth:`calibrate` raises only the
+:class:`~camcal_ros.core.errors.CalibrationError` family.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+from collections import Counter, deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Optional, Union
+
+import cv2
+import numpy as np
+
+from . import sync
+from .config import SessionConfig
+from .coverage import Coverage, CoverageGoals, ViewGeometry, compute_coverage, render_coverage_image, view_geometry
+from .errors import CalibrationError, ConfigurationError, InsufficientDataError, InvalidInputError
+from .fileio import resolve_inside
+from .observations import ObservationSet, View
+from .selection import ViewSelector
+from .sync import PoseBuffer, PoseDecision
+
+_log = logging.getLogger(__name__)
+
+#: Image stamps may run back by this much (frames detected concurrently and
+#: delivered slightly out of order) before it counts as time going backwards.
+IMAGE_REORDER_TOLERANCE_S = 1.0
+#: Most frames waiting for a pose; beyond this the oldest is decided at once.
+MAX_PENDING_FRAMES = 256
+#: Most warnings kept for status().
+MAX_WARNINGS = 20
+#: File name of the saved observations inside ``output_dir``.
+OBSERVATIONS_FILE = "observations.npz"
+
+ACCEPTED = "accepted"
+REJECTED = "rejected"
+PENDING = "pending"
+
+# Session-level rejection reasons (selection and sync add their own).
+BAD_IMAGE = "bad image"
+BAD_DETECTION = "bad detection"
+NOT_DETECTED = "target not detected"
+TIME_BACKWARDS = "time went backwards"
+NO_POSE_IN_VIEW = "no pose for view"
+
+ImageSize = tuple[int, int]
+Detector = Callable[[np.ndarray, Any], Any]
+
+
+@dataclass(frozen=True)
+class FrameDecision:
+    """What happened to one image.
+
+    Attributes
+    ----------
+    stamp_ns : int
+        The image stamp.
+    status : str
+        ``"accepted"``, ``"rejected"`` or ``"pending"`` (waiting for a pose; its
+        final decision comes from :meth:`CalibrationSession.poll`).
+    reason : str
+        Stable key of a rejection or wait ("" when accepted), for counting.
+    detail : str
+        Sentence with the numbers, for a log line.
+    view : View or None
+        The accepted view (or the candidate while pending).
+    n_views : int
+        Views accepted at this image size after this decision.
+    """
+
+    stamp_ns: int
+    status: str
+    reason: str = ""
+    detail: str = ""
+    view: Optional[View] = None
+    n_views: int = 0
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == ACCEPTED
+
+    @property
+    def pending(self) -> bool:
+        return self.status == PENDING
+
+
+@dataclass(frozen=True)
+class _Pending:
+    view: View
+    geometry: ViewGeometry
+
+
+def _size_text(size: ImageSize) -> str:
+    return f"{size[0]}x{size[1]}"
+
+
+class CalibrationSession:
+    """Collects views from images (and poses) and calibrates from them.
+
+    Parameters
+    ----------
+    config : SessionConfig
+        Validated here (:meth:`SessionConfig.validate`).
+    detector : callable, optional
+        ``detector(image, target) -> Detection | None``; default
+        :func:`camcal_ros.core.detection.detect`.
+    observations : ObservationSet, optional
+        Views to start from (otherwise, with ``config.resume``, those saved in
+        ``output_dir/observations.npz`` if present).
+
+    Raises
+    ------
+    ConfigurationError
+        Invalid configuration, or saved observations of a different target.
+    """
+
+    def __init__(
+        self,
+        config: SessionConfig,
+        *,
+        detector: Optional[Detector] = None,
+        observations: Optional[ObservationSet] = None,
+    ) -> None:
+        from .targets import target_from_config
+
+        if not isinstance(config, SessionConfig):
+            raise ConfigurationError(f"CalibrationSession needs a SessionConfig, got {type(config).__name__}")
+        self.config = config.validate()
+        self.target = target_from_config(config.target.to_dict())
+        if detector is None:
+            from .detection import detect as detector
+        self._detect = detector
+        self.known_pose = config.mode == "known_pose"
+        self._goals = CoverageGoals(min_grid_fraction=config.gates.min_coverage)
+        self._lock = threading.Lock()
+        self._metadata = {
+            "target": config.target.to_dict(),
+            "mode": config.mode,
+            "camera_name": config.camera_name,
+        }
+        self._init_state()
+        if observations is None and config.resume:
+            path = config.output_path / OBSERVATIONS_FILE
+            if path.exists():
+                observations = ObservationSet.load(path)
+        if observations is not None:
+            self._restore(observations)
+
+    # ------------------------------------------------------------------ state
+
+    def _init_state(self) -> None:
+        cfg = self.config
+        self._poses = PoseBuffer(world_frame=cfg.world_frame)
+        self._selector = ViewSelector(cfg.selection, use_poses=self.known_pose)
+        self._observations = ObservationSet(metadata=self._metadata)
+        self._geometries: list[ViewGeometry] = []
+        self._pending: deque[_Pending] = deque()
+        self._outbox: list[FrameDecision] = []
+        self._rejections: Counter = Counter()
+        self._warnings: deque[str] = deque(maxlen=MAX_WARNINGS)
+        self._frames_seen = 0
+        self._frames_detected = 0
+        self._frames_dropped = 0
+        self._poses_received = 0
+        self._poses_rejected = 0
+        self._last_pose_rejection = ""
+        self._current_size: Optional[ImageSize] = None
+        self._last_image_ns: Optional[int] = None
+        self._first_image_ns: Optional[int] = None
+        self._last_pose_ns: Optional[int] = None
+        self._latest_ns: Optional[int] = None
+
+    def _restore(self, observations: ObservationSet) -> None:
+        saved_target = observations.metadata.get("target")
+        if saved_target is not None and saved_target != self._metadata["target"]:
+            raise ConfigurationError(
+                f"saved observations were taken with target {saved_target}, but this session uses "
+                f"{self._metadata['target']}; delete {OBSERVATIONS_FILE} or set resume: false"
+            )
+        for view in observations:
+            try:
+                geometry = view_geometry(view.image_points, view.object_points, view.image_size)
+            except CalibrationError:
+                continue  # cannot be a usable view; it was accepted by an older, laxer selection
+            self._accept(view, geometry)
+        if len(self._observations):
+            self._current_size = self._observations[-1].image_size
+        frames = {v.world_frame for v in self._observations.views if v.world_frame}
+        if frames and not self._poses.world_frame:
+            # poses of a resumed session must be in the frame of the saved ones
+            self._poses.world_frame = sorted(frames)[0]
+
+    def reset(self) -> None:
+        """Forget every view, pose, pending frame, counter and warning (the config stays)."""
+        with self._lock:
+            self._init_state()
+
+    def _warn(self, text: str) -> None:
+        self._warnings.append(text)
+        _log.warning(text)
+
+    def _advance_time(self, stamp_ns: int) -> None:
+        if self._latest_ns is None or stamp_ns > self._latest_ns:
+            self._latest_ns = stamp_ns
+
+    def _n_views(self, size: Optional[ImageSize]) -> int:
+        if size is None:
+            return 0
+        return sum(1 for v in self._observations.views if v.image_size == size)
+
+    # ------------------------------------------------------------------ inputs
+
+    def note_dropped(self, count: int = 1) -> None:
+        """Count frames the caller dropped before they reached the session (busy, queue full)."""
+        with self._lock:
+            self._frames_dropped += int(count)
+
+    def add_pose(self, T_world_tracked: np.ndarray, stamp_ns: int, frame_id: str = "") -> PoseDecision:
+        """Add one tracked pose; pending images it brackets are decided (see :meth:`poll`).
+
+        Parameters
+        ----------
+        T_world_tracked : ndarray, shape (4, 4)
+            Maps points of the tracked target body into the world frame.
+        stamp_ns : int
+            Pose stamp, nanoseconds (same clock as the images).
+        frame_id : str
+            The pose's header frame (the world frame).
+
+        Returns
+        -------
+        PoseDecision
+            Never raises: a bad pose is rejected with the reason.
+        """
+        with self._lock:
+            self._poses_received += 1
+            if not self.known_pose:
+                return PoseDecision(False, "planar mode: poses are not used")
+            decision = self._poses.add(T_world_tracked, stamp_ns, frame_id)
+            if not decision.accepted:
+                self._poses_rejected += 1
+                self._last_pose_rejection = decision.reason
+                return decision
+            stamp_ns = int(stamp_ns)
+            if decision.warning:
+                self._warn(decision.warning)
+                self._drop_pending("pose time went backwards; waiting images dropped")
+                self._selector.reset_motion()
+            self._last_pose_ns = stamp_ns
+            self._advance_time(stamp_ns)
+            self._resolve_pending()
+            return decision
+
+    def add_image(self, image: np.ndarray, stamp_ns: int) -> FrameDecision:
+        """Detect the target in ``image`` and decide whether it becomes a view.
+
+        Parameters
+        ----------
+        image : ndarray
+            ``(H, W)`` grey or ``(H, W, 3)`` BGR (what the detector takes).
+        stamp_ns : int
+            Image stamp, nanoseconds.
+
+        Returns
+        -------
+        FrameDecision
+            Never raises for bad input: an unusable image is rejected with the reason.
+        """
+        stamp = _as_stamp(stamp_ns)
+        if stamp is None:
+            return self._reject_now(0, BAD_IMAGE, f"image stamp must be integer nanoseconds >= 0, got {stamp_ns!r}")
+        if not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or image.size == 0:
+            shape = getattr(image, "shape", None)
+            return self._reject_now(stamp, BAD_IMAGE, f"image must be an (H, W) or (H, W, C) array, got shape {shape}")
+        size = (int(image.shape[1]), int(image.shape[0]))
+        try:
+            detection = self._detect(image, self.target)  # outside the lock: it may take a while
+        except (CalibrationError, ValueError, TypeError, cv2.error) as exc:
+            # an image the detector cannot use must not stop the stream
+            return self._reject_now(stamp, BAD_IMAGE, f"{type(exc).__name__}: {exc}", size=size)
+        if detection is None:
+            return self._reject_now(stamp, NOT_DETECTED, "the target was not found in the image", size=size)
+        return self.add_detection(detection, stamp)
+
+    def add_detection(self, detection: Any, stamp_ns: int) -> FrameDecision:
+        """Decide on an existing detection (e.g. computed once and shared with a preview).
+
+        Parameters
+        ----------
+        detection
+            Object with ``image_points`` (N, 2), ``object_points`` (N, 3),
+            ``ids`` (N,), ``image_size`` (w, h) and optionally ``sharpness``
+            (:class:`~camcal_ros.core.detection.Detection`).
+        stamp_ns : int
+            Image stamp, nanoseconds.
+        """
+        stamp = _as_stamp(stamp_ns)
+        if stamp is None:
+            return self._reject_now(0, BAD_DETECTION, f"stamp must be integer nanoseconds >= 0, got {stamp_ns!r}")
+        try:
+            view = View(
+                object_points=detection.object_points,
+                image_points=detection.image_points,
+                ids=detection.ids,
+                image_size=tuple(detection.image_size),
+                stamp_ns=stamp,
+                sharpness=float(getattr(detection, "sharpness", math.nan)),
+            )
+        except (InvalidInputError, AttributeError, TypeError, ValueError) as exc:
+            return self._reject_now(stamp, BAD_DETECTION, f"unusable detection: {exc}")
+
+        with self._lock:
+            self._note_frame(stamp, view.image_size)
+            self._frames_detected += 1
+            self._expire_pending()
+            quality = self._selector.check_frame(view)
+            if not quality.accepted:
+                return self._rejected(stamp, quality.reason, quality.detail, view.image_size)
+            if not self.known_pose:
+                return self._try_accept(view, quality.geometry)
+            lookup = self._poses.lookup(stamp, self.config.pose_sync_tolerance_s)
+            if lookup.T_world_tracked is not None:
+                return self._try_accept(self._with_pose(view, lookup.T_world_tracked), quality.geometry)
+            if self._poses.may_bracket_later(stamp):
+                self._pending.append(_Pending(view, quality.geometry))
+                if len(self._pending) > MAX_PENDING_FRAMES:
+                    self._finalise_pending(self._pending.popleft(), timed_out=True)
+                return FrameDecision(stamp, PENDING, lookup.reason, lookup.detail, view, self._n_views(view.image_size))
+            return self._rejected(stamp, lookup.reason, lookup.detail, view.image_size)
+
+    def poll(self, now_ns: Optional[int] = None) -> list[FrameDecision]:
+        """Final decisions of frames that were pending, since the last call.
+
+        Parameters
+        ----------
+        now_ns : int, optional
+            Current time on the images' clock (the node's ROS clock); frames
+            waiting longer than ``pending_timeout_s`` are rejected. Without it,
+            time is the newest stamp seen.
+
+        Raises
+        ------
+        InvalidInputError
+            If ``now_ns`` is not a non-negative integer.
+        """
+        if now_ns is not None and _as_stamp(now_ns) is None:
+            raise InvalidInputError(f"now_ns must be integer nanoseconds >= 0, got {now_ns!r}")
+        with self._lock:
+            if now_ns is not None:
+                self._advance_time(int(now_ns))
+            self._expire_pending()
+            out, self._outbox = self._outbox, []
+            return out
+
+    def flush(self) -> list[FrameDecision]:
+        """Decide every pending frame now (end of a recording) and return all undelivered decisions."""
+        with self._lock:
+            while self._pending:
+                self._finalise_pending(self._pending.popleft(), timed_out=True)
+            out, self._outbox = self._outbox, []
+            return out
+
+    # ------------------------------------------------------------------ internals (lock held)
+
+    def _reject_now(self, stamp: int, reason: str, detail: str, size: Optional[ImageSize] = None) -> FrameDecision:
+        with self._lock:
+            if size is not None:
+                self._note_frame(stamp, size)
+            else:
+                self._frames_seen += 1
+            return self._rejected(stamp, reason, detail, size)
+
+    def _rejected(self, stamp: int, reason: str, detail: str, size: Optional[ImageSize]) -> FrameDecision:
+        self._rejections[reason] += 1
+        return FrameDecision(stamp, REJECTED, reason, detail, None, self._n_views(size or self._current_size))
+
+    def _note_frame(self, stamp: int, size: ImageSize) -> None:
+        self._frames_seen += 1
+        if self._first_image_ns is None:
+            self._first_image_ns = stamp
+        last = self._last_image_ns
+        if last is None or stamp > last:
+            self._last_image_ns = stamp
+        elif stamp < last - IMAGE_REORDER_TOLERANCE_S * 1e9:
+            self._warn(
+                f"image time went backwards by {(last - stamp) * 1e-9:.3f} s (bag replayed in a loop or "
+                "simulated clock reset?): pose buffer and waiting images cleared"
+            )
+            self._poses.clear()
+            self._drop_pending("image time went backwards; waiting images dropped")
+            self._selector.reset_motion()
+            self._latest_ns = None
+            self._first_image_ns = stamp
+            self._last_pose_ns = None
+            self._last_image_ns = stamp
+        self._advance_time(stamp)
+        if self._current_size is not None and size != self._current_size:
+            kept = self._n_views(self._current_size)
+            self._warn(
+                f"image size changed from {_size_text(self._current_size)} to {_size_text(size)}: "
+                f"the {kept} views at {_size_text(self._current_size)} are kept apart; "
+                f"calibrate() now uses {_size_text(size)}"
+            )
+            self._selector.reset_motion()
+        self._current_size = size
+
+    @staticmethod
+    def _with_pose(view: View, T_world_tracked: np.ndarray) -> View:
+        return dataclasses.replace(view, T_world_tracked=T_world_tracked)
+
+    def _try_accept(self, view: View, geometry: ViewGeometry) -> FrameDecision:
+        novelty = self._selector.check_novelty(view, geometry)
+        if not novelty.accepted:
+            return self._rejected(view.stamp_ns, novelty.reason, novelty.detail, view.image_size)
+        if self.known_pose and view.T_world_tracked is not None:
+            view = dataclasses.replace(view, world_frame=self._poses.world_frame)
+        self._accept(view, geometry)
+        return FrameDecision(view.stamp_ns, ACCEPTED, "", "", view, self._n_views(view.image_size))
+
+    def _accept(self, view: View, geometry: ViewGeometry) -> None:
+        self._selector.accept(view, geometry)
+        self._observations.append(view)
+        self._geometries.append(geometry)
+
+    def _resolve_pending(self) -> None:
+        """Decide the pending frames that the newest pose now brackets."""
+        newest = self._poses.newest_stamp_ns
+        still: deque[_Pending] = deque()
+        for entry in self._pending:
+            if newest is not None and entry.view.stamp_ns <= newest:
+                self._finalise_pending(entry, timed_out=False)
+            else:
+                still.append(entry)
+        self._pending = still
+
+    def _finalise_pending(self, entry: _Pending, timed_out: bool) -> None:
+        view = entry.view
+        lookup = self._poses.lookup(view.stamp_ns, self.config.pose_sync_tolerance_s)
+        if lookup.T_world_tracked is not None:
+            decision = self._try_accept(self._with_pose(view, lookup.T_world_tracked), entry.geometry)
+        else:
+            reason, detail = lookup.reason, lookup.detail
+            if timed_out and reason == sync.WAITING_FOR_POSE:
+                reason = sync.POSE_STALE
+                detail = f"pose stale: no pose after the image within pending_timeout_s {self.config.pending_timeout_s:g} s"
+            decision = self._rejected(view.stamp_ns, reason, detail, view.image_size)
+        self._outbox.append(decision)
+
+    def _expire_pending(self) -> None:
+        if not self._pending or self._latest_ns is None:
+            return
+        limit = self._latest_ns - self.config.pending_timeout_s * 1e9
+        while self._pending and self._pending[0].view.stamp_ns < limit:
+            self._finalise_pending(self._pending.popleft(), timed_out=True)
+
+    def _drop_pending(self, detail: str) -> None:
+        while self._pending:
+            entry = self._pending.popleft()
+            self._outbox.append(self._rejected(entry.view.stamp_ns, TIME_BACKWARDS, detail, entry.view.image_size))
+
+    # ------------------------------------------------------------------ outputs
+
+    @property
+    def current_image_size(self) -> Optional[ImageSize]:
+        """``(width, height)`` of the latest image (None before the first)."""
+        with self._lock:
+            return self._current_size
+
+    def observations(self) -> ObservationSet:
+        """A snapshot of every accepted view (all image sizes)."""
+        with self._lock:
+            return self._observations.snapshot()
+
+    def _coverage_locked(self, size: Optional[ImageSize]) -> Coverage:
+        if size is None:
+            return compute_coverage((1, 1), [], [], [] if self.known_pose else None, self._goals)
+        pairs = [(v, g) for v, g in zip(self._observations.views, self._geometries) if v.image_size == size]
+        views = [v for v, _ in pairs]
+        poses = [v.T_world_tracked for v in views if v.T_world_tracked is not None] if self.known_pose else None
+        return compute_coverage(size, [v.image_points for v in views], [g for _, g in pairs], poses, self._goals)
+
+    def coverage(self, image_size: Optional[ImageSize] = None) -> Coverage:
+        """Coverage of the views at ``image_size`` (default: the current size)."""
+        with self._lock:
+            return self._coverage_locked(image_size or self._current_size)
+
+    def coverage_image(self, downscale: int = 4) -> Optional[np.ndarray]:
+        """RGB ``(H, W, 3)`` uint8 coverage picture of the current size (None before the first image)."""
+        with self._lock:
+            size = self._current_size
+            if size is None:
+                return None
+            pairs = [(v, g) for v, g in zip(self._observations.views, self._geometries) if v.image_size == size]
+        return render_coverage_image(size, [v for v, _ in pairs], downscale, self._goals.grid, [g for _, g in pairs])
+
+    def _no_pose_message(self) -> Optional[str]:
+        if not self.known_pose or self._latest_ns is None:
+            return None
+        since = self._last_pose_ns if self._last_pose_ns is not None else self._first_image_ns
+        if since is None or self._last_image_ns is None:
+            return None
+        silent_s = (self._latest_ns - since) * 1e-9
+        if silent_s < self.config.no_pose_warning_s:
+            return None
+        return (
+            f"no poses on {self.config.pose_topic} for {silent_s:.0f} s: "
+            "publish the target pose or set mode: planar"
+        )
+
+    def status(self) -> dict[str, Any]:
+        """JSON-able progress report.
+
+        Keys: ``mode``, ``image_size``, ``views_accepted`` (current size),
+        ``views_by_size``, ``frames_seen``, ``frames_detected``,
+        ``frames_dropped``, ``frames_pending``, ``rejected`` (reason -> count),
+        ``poses_received``, ``poses_rejected``, ``last_pose_rejection``,
+        ``world_frame``, ``coverage`` (axis -> progress in [0, 1]),
+        ``grid_fraction``, ``enough_data``, ``advice`` (list of str),
+        ``warnings`` (list of str), ``message`` (one line for a person).
+        """
+        with self._lock:
+            size = self._current_size
+            coverage = self._coverage_locked(size)
+            n_views = self._n_views(size)
+            min_views = self.config.gates.min_views
+            enough = n_views >= min_views and coverage.complete
+            advice = list(coverage.advice)
+            no_pose = self._no_pose_message()
+            if no_pose:
+                advice.insert(0, no_pose)
+            if n_views < min_views:
+                advice.append(f"collect {min_views - n_views} more views (have {n_views}, gates.min_views {min_views})")
+            if no_pose:
+                message = no_pose
+            elif size is None:
+                message = f"waiting for images on {self.config.image_topic}"
+            elif enough:
+                message = f"enough data: {n_views} views; calibrate now"
+            else:
+                message = f"collecting: {n_views} views" + (f"; {advice[0]}" if advice else "")
+            return {
+                "mode": self.config.mode,
+                "image_size": list(size) if size else None,
+                "views_accepted": n_views,
+                "views_by_size": {_size_text(s): n for s, n in self._observations.image_sizes().items()},
+                "frames_seen": self._frames_seen,
+                "frames_detected": self._frames_detected,
+                "frames_dropped": self._frames_dropped,
+                "frames_pending": len(self._pending),
+                "rejected": dict(sorted(self._rejections.items())),
+                "poses_received": self._poses_received,
+                "poses_rejected": self._poses_rejected,
+                "last_pose_rejection": self._last_pose_rejection,
+                "world_frame": self._poses.world_frame,
+                "coverage": {k: float(v) for k, v in coverage.progress.items()},
+                "grid_fraction": coverage.grid_fraction,
+                "enough_data": bool(enough),
+                "advice": advice,
+                "warnings": list(self._warnings),
+                "message": message,
+            }
+
+    # ------------------------------------------------------------------ calibration
+
+    def _select_size(self, image_size: Optional[ImageSize]) -> tuple[ImageSize, tuple[View, ...], dict]:
+        sizes = self._observations.image_sizes()
+        if image_size is not None:
+            size = (int(image_size[0]), int(image_size[1]))
+        elif self._current_size is not None:
+            size = self._current_size
+        elif len(sizes) == 1:
+            size = next(iter(sizes))
+        else:
+            raise InsufficientDataError("no views yet: show the target to the camera")
+        views = self._observations.views_for_size(size)
+        if not views:
+            others = ", ".join(f"{n} at {_size_text(s)}" for s, n in sizes.items()) or "none"
+            raise InsufficientDataError(
+                f"no views at image size {_size_text(size)} (views: {others}); collect views at this size "
+                "or pass image_size to calibrate another"
+            )
+        return size, views, sizes
+
+    def calibrate(self, image_size: Optional[ImageSize] = None, **solver_options: Any):
+        """Calibrate from the views of one image size.
+
+        Parameters
+        ----------
+        image_size : tuple of int, optional
+            ``(width, height)`` to calibrate; default the current image size.
+        **solver_options
+            Passed to the solver (e.g. ``robust_loss``), over the config's.
+
+        Returns
+        -------
+        CalibrationResult
+            From :func:`~camcal_ros.core.calibrate.calibrate_known_poses`
+            (known_pose mode) or :func:`~camcal_ros.core.calibrate.calibrate_planar`.
+
+        Raises
+        ------
+        CalibrationError
+            Too few views, degenerate geometry, no convergence, ...; the message
+            says what to do.
+        """
+        with self._lock:
+            size, views, sizes = self._select_size(image_size)
+            left_out = {s: n for s, n in sizes.items() if s != size}
+            if left_out:
+                self._warn(
+                    f"calibrating {_size_text(size)} ({len(views)} views); not used: "
+                    + ", ".join(f"{n} views at {_size_text(s)}" for s, n in left_out.items())
+                )
+        # solve outside the lock on the immutable views
+        try:
+            return self._solve(views, size, solver_options)
+        except CalibrationError:
+            raise
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise CalibrationError(f"calibration failed: {type(exc).__name__}: {exc}") from exc
+
+    def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict):
+        from . import calibrate as solvers
+
+        cfg = self.config
+        if self.known_pose:
+            with_pose = [v for v in views if v.T_world_tracked is not None]
+            if not with_pose:
+                raise InsufficientDataError(
+                    f"no views with a tracked pose at {_size_text(size)}: publish {cfg.pose_topic} "
+                    "or set mode: planar"
+                )
+            return solvers.calibrate_known_poses(
+                [v.object_points for v in with_pose],
+                [v.image_points for v in with_pose],
+                [v.T_world_tracked for v in with_pose],
+                size,
+                model=cfg.model,
+                fix=cfg.fix,
+                estimate_target_offset=cfg.estimate_target_offset,
+                trust_poses=cfg.trust_poses,
+                **options,
+            )
+        return solvers.calibrate_planar(
+            [v.object_points for v in views],
+            [v.image_points for v in views],
+            size,
+            model=cfg.model,
+            fix=cfg.fix,
+            **options,
+        )
+
+    def check_gates(self, result: Any) -> list[str]:
+        """Every gate ``result`` fails, as sentences (empty: the calibration is good enough)."""
+        gates = self.config.gates
+        failed: list[str] = []
+        if not getattr(result, "success", True):
+            failed.append(f"the solver did not converge: {getattr(result, 'message', '')}")
+        rms = float(result.rms_px)
+        if not math.isfinite(rms) or rms > gates.max_rms_px:
+            failed.append(
+                f"RMS reprojection error {rms:.3f} px exceeds gates.max_rms_px {gates.max_rms_px:g} px: "
+                "check the target dimensions and remove blurred views"
+            )
+        std = getattr(result, "std", {}) or {}
+        for name in ("fx", "fy"):
+            value = float(getattr(result.intrinsics, name))
+            sigma = std.get(name)
+            if sigma is None:
+                continue  # held fixed
+            relative = float(sigma) / abs(value) if value else math.inf
+            if not math.isfinite(relative) or relative > gates.max_rel_std_f:
+                failed.append(
+                    f"{name} uncertainty {100 * relative:.2f} % exceeds gates.max_rel_std_f "
+                    f"{100 * gates.max_rel_std_f:g} %: add tilted views at several distances"
+                )
+        n_used = len(getattr(result, "views_used", ()) or ()) or len(getattr(result, "per_view_rms_px", ()))
+        if n_used < gates.min_views:
+            failed.append(f"{n_used} views used, gates.min_views needs {gates.min_views}: collect more views")
+        coverage = self.coverage(tuple(result.image_size))
+        if coverage.grid_fraction < gates.min_coverage:
+            hint = f": {coverage.advice[0]}" if coverage.advice else ""
+            failed.append(
+                f"corners cover {100 * coverage.grid_fraction:.0f} % of the image grid, gates.min_coverage needs "
+                f"{100 * gates.min_coverage:.0f} %{hint}"
+            )
+        return failed
+
+    # ------------------------------------------------------------------ files
+
+    def save_calibration(self, result: Any, path: Union[str, Path, None] = None, alpha: float = 0.0) -> Path:
+        """Write ``result`` as camera YAML (atomically) inside ``output_dir``.
+
+        Parameters
+        ----------
+        result : CalibrationResult
+        path : str or Path, optional
+            Default ``<camera_name>.yaml`` (sanitised), relative to ``output_dir``.
+        alpha : float
+            Free scaling of the rectified image (see
+            :meth:`~camcal_ros.core.camera_yaml.CameraCalibration.from_intrinsics`).
+
+        Returns
+        -------
+        Path
+            The written file.
+
+        Raises
+        ------
+        ConfigurationError
+            If ``path`` lies outside ``output_dir``.
+        """
+        from .camera_yaml import CameraCalibration, sanitize_camera_name, write_camera_yaml
+
+        name = sanitize_camera_name(self.config.camera_name)
+        target = resolve_inside(self.config.output_path, path if path is not None else f"{name}.yaml")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        return write_camera_yaml(target, CameraCalibration.from_result(result, camera_name=name, alpha=alpha))
+
+    def save_observations(self, path: Union[str, Path, None] = None) -> Path:
+        """Save every view (atomically) inside ``output_dir`` (default ``observations.npz``).
+
+        Raises
+        ------
+        ConfigurationError
+            If ``path`` lies outside ``output_dir``.
+        """
+        target = resolve_inside(self.config.output_path, path if path is not None else OBSERVATIONS_FILE)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        return self.observations().save(target)
+
+
+def _as_stamp(stamp_ns: Any) -> Optional[int]:
+    if isinstance(stamp_ns, bool):
+        return None
+    if isinstance(stamp_ns, (int, np.integer)):
+        value = int(stamp_ns)
+        return value if value >= 0 else None
+    return None

@@ -1,0 +1,43 @@
+# Parameters of the camcal node (ros2 run camcal_ros camcal_node --ros-args --params-file camcal.yaml)
+# and of `camcal calibrate BAG.mcap --params camcal.yaml`.
+# These values are the defaults of camcal_ros/core/config.py (a test keeps the two equal);
+# `camcal synth` writes recordings that fit them. Units: metres, seconds, pixels.
+camcal:
+  ros__parameters:
+    image_topic: /camera/image_raw      # sensor_msgs/Image
+    pose_topic: /target_pose            # geometry_msgs/PoseStamped of the tracked target (known_pose mode)
+    mode: known_pose                    # known_pose: poses from motion capture; planar: poses estimated per view
+    target:
+      pattern: chessboard               # chessboard | charuco | circles | acircles
+      cols: 9                           # inner corners per row (ChArUco: squares)
+      rows: 6                           # inner corners per column (ChArUco: squares)
+      square_size: 0.025                # square side / circle spacing, metres
+      marker_size: 0.0                  # ChArUco marker side, metres
+      dictionary: ''                    # ChArUco dictionary, e.g. DICT_5X5_100
+    model: plumb_bob                    # none | plumb_bob | rational_polynomial | equidistant
+    fix: [skew]                         # parameters held fixed (fx fy cx cy skew, or the model's k1 k2 p1 p2 k3 ...)
+    pose_sync_tolerance_s: 0.05         # both poses bracketing an image must be this close to its stamp
+    pending_timeout_s: 1.0              # how long an image waits for a later pose
+    no_pose_warning_s: 5.0              # known_pose mode: say so after this long without poses
+    gates:
+      max_rms_px: 1.0                   # RMS reprojection error, pixels per 2-D point
+      max_rel_std_f: 0.01               # 1-sigma of fx, fy relative to their value
+      min_coverage: 0.6                 # fraction of the image grid cells hit by corners
+      min_views: 10
+    selection:
+      min_sharpness: 0.2                # 1 / edge width in px (in focus: 0.5-1); 0 disables
+      max_motion_px: 2.0                # mean corner motion since the previous detection
+      motion_window_s: 0.5              # detections further apart are not compared for motion
+      min_view_difference: 0.15         # L1 distance in (x, y, size, skew) to every accepted view
+      min_pose_translation_m: 0.02      # known_pose: a pose closer than this ...
+      min_pose_rotation_deg: 2.0        # ... and this to an accepted one is a duplicate
+      min_points: 6                     # fewest detected points per view
+      max_views: 200
+    output_dir: '~/.ros/camcal'         # every file is written inside this directory (~ expanded)
+    camera_name: camera                 # camera_name in the written YAML
+    queue_size: 5                       # subscription depth
+    optical_frame: ''                   # CameraInfo frame_id; empty: the image header's
+    world_frame: ''                     # frame of the poses; empty: the first pose's header
+    estimate_target_offset: false       # known_pose: also estimate T_tracked_target
+    trust_poses: true                   # known_pose: poses are exact (true) or refined by the solver
+    resume: false                       # start from output_dir/observations.npz
