@@ -1,0 +1,852 @@
+"""The on-robot calibration node: ``camcal`` (console script ``camcal_node``).
+
+A thin adapter over :class:`camcal_ros.core.session.CalibrationSession`: it
+declares parameters, converts messages, hands frames to a worker thread, and
+publishes what the session computes. No calibration math lives here.
+
+Interface
+---------
+Subscribes
+    ``image_topic`` (sensor_msgs/Image; ``image_transport: compressed`` takes
+    sensor_msgs/CompressedImage on ``<image_topic>/compressed``),
+    ``pose_topic`` (geometry_msgs/PoseStamped, or TransformStamped with
+    ``pose_type``) in ``known_pose`` mode, ``camera_info_topic`` if set.
+Publishes
+    ``~/camera_info`` (sensor_msgs/CameraInfo, latched), ``~/extrinsic``
+    (geometry_msgs/TransformStamped world -> optical frame, latched),
+    ``/tf_static`` (when tf2_msgs is installed), ``~/status`` (std_msgs/String,
+    JSON, about 1 Hz and on change), ``~/coverage`` (sensor_msgs/Image rgb8,
+    latched).
+Services (std_srvs/Trigger)
+    ``/camcal/calibrate``, ``/camcal/reset``, ``/camcal/save``, ``/camcal/commit``.
+Calls
+    ``set_camera_info_service`` (sensor_msgs/SetCameraInfo) on commit.
+
+``~/status`` JSON keys: ``session`` (the session's own status: views, coverage,
+advice, warnings, its rejection reasons), ``rejected`` (``"image.<reason>"`` /
+``"pose.<reason>"`` -> count of messages this node refused: ``encoding``,
+``size``, ``data``, ``decode``, ``non_finite``, ``quaternion``,
+``time_backwards``, ...), ``rejected_total``, ``dropped_frames`` (latest-frame
+queue overflow), ``queued_frames``, ``calibrating``, ``calibration`` (what is
+published: source, intrinsics, RMS, standard deviations, transforms) and
+``driver_camera_info`` when ``camera_info_topic`` is set.
+
+Threads: subscription callbacks only validate and enqueue; detection runs in
+one worker thread fed through a :class:`~camcal_ros.ros.frame_queue.LatestFrameQueue`;
+``/camcal/calibrate`` runs in its own callback group, so with a
+MultiThreadedExecutor images and poses keep flowing while it solves.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import rclpy
+from geometry_msgs.msg import PoseStamped, TransformStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from sensor_msgs.srv import SetCameraInfo
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from ..core.camera_yaml import CameraCalibration, read_camera_yaml, write_camera_yaml
+from ..core.config import SessionConfig
+from ..core.errors import CalibrationError, ConfigurationError
+from ..core.fileio import atomic_write, resolve_inside
+from ..core.transforms import invert_transform
+from . import conversions as conv
+from .calibration_url import resolve_calibration_url
+from .frame_queue import LatestFrameQueue
+from .qos import CAMERA_INFO_INPUT_QOS, LATCHED_QOS, STATUS_QOS, image_qos, pose_qos
+from .tf_publisher import StaticTransformPublisher, tf_message_type
+
+NODE_NAME = "camcal"
+
+SERVICE_CALIBRATE = "/camcal/calibrate"
+SERVICE_RESET = "/camcal/reset"
+SERVICE_SAVE = "/camcal/save"
+SERVICE_COMMIT = "/camcal/commit"
+
+#: File names written by ``/camcal/save`` inside ``output_dir``.
+CAMERA_YAML = "camera.yaml"
+REPORT_JSON = "report.json"
+OBSERVATIONS_NPZ = "observations.npz"
+
+DEFAULT_OPTICAL_FRAME = "camera_optical_frame"
+DEFAULT_WORLD_FRAME = "world"
+DEFAULT_TRACKED_FRAME = "tracked"
+
+#: A rejected-message warning of one reason is logged at most this often.
+WARNING_THROTTLE_S = 5.0
+#: ``~/status`` is published on change at most this often (and periodically anyway).
+STATUS_MIN_INTERVAL_S = 0.1
+
+
+# ----------------------------------------------------------------------------- parameters
+
+# Parameters of the node itself (not of the calibration session), with their
+# descriptors. (default, description, read_only, range)
+_NODE_PARAMETERS: dict[str, tuple[Any, str, bool, Optional[tuple]]] = {
+    "image_transport": ("raw", "raw: sensor_msgs/Image on image_topic; compressed: "
+                        "sensor_msgs/CompressedImage on <image_topic>/compressed", True, None),
+    "image_reliability": ("best_effort", "QoS reliability of the image subscription: best_effort "
+                          "(matches every publisher) or reliable", True, None),
+    "pose_type": ("PoseStamped", "message type on pose_topic: PoseStamped or TransformStamped", True, None),
+    "pose_reliability": ("best_effort", "QoS reliability of the pose subscription", True, None),
+    "camera_info_topic": ("", "optional sensor_msgs/CameraInfo of the camera driver (reported in "
+                          "~/status, checked against the image size); empty: not subscribed", True, None),
+    "calibration_url": ("", "calibration loaded and published at start if the file exists "
+                        "(file:///path.yaml, package://pkg/path.yaml; ${NAME}, ${ROS_HOME})", True, None),
+    "set_camera_info_service": ("/camera/set_camera_info", "sensor_msgs/SetCameraInfo service of the "
+                                "camera driver, called by /camcal/commit", True, None),
+    "commit_timeout_s": (5.0, "seconds /camcal/commit waits for the driver's service and its answer",
+                         False, (0.1, 300.0)),
+    "status_period_s": (1.0, "period of ~/status, seconds", True, (0.05, 60.0)),
+    "rectify_alpha": (0.0, "0: the rectified image (P) keeps only valid pixels; 1: every source pixel",
+                      False, (0.0, 1.0)),
+    "tracked_frame": ("", "TF name of the tracked body carrying the target; empty: the pose "
+                      "messages' child_frame_id (TransformStamped) or 'tracked'", True, None),
+    "target_frame": ("calibration_target", "TF name of the target frame (T_tracked_target)", True, None),
+}
+
+_CHOICES = {
+    "image_transport": ("raw", "compressed"),
+    "image_reliability": ("best_effort", "reliable"),
+    "pose_reliability": ("best_effort", "reliable"),
+    "pose_type": ("PoseStamped", "TransformStamped"),
+}
+
+# Ranges of session parameters that rclpy enforces on top of the core's checks
+# (which give the messages); only bounds that are simple facts.
+_SESSION_RANGES: dict[str, tuple] = {
+    "gates.min_coverage": (0.0, 1.0),
+    "queue_size": (1, 1000),
+    "target.cols": (2, 1000),
+    "target.rows": (2, 1000),
+    "gates.min_views": (1, 100000),
+    "selection.max_views": (1, 100000),
+}
+
+_SESSION_DESCRIPTIONS: dict[str, str] = {
+    "image_topic": "sensor_msgs/Image topic",
+    "pose_topic": "pose of the tracked target (known_pose mode)",
+    "mode": "known_pose: target poses from motion capture; planar: poses estimated per view",
+    "target.pattern": "chessboard | charuco | circles | acircles",
+    "target.cols": "inner corners (circles; ChArUco: squares) per row",
+    "target.rows": "inner corners (circles; ChArUco: squares) per column",
+    "target.square_size": "square side / circle spacing, metres",
+    "target.marker_size": "ChArUco marker side, metres",
+    "target.dictionary": "ChArUco dictionary, e.g. DICT_5X5_100",
+    "model": "distortion model: none | plumb_bob | rational_polynomial | equidistant",
+    "fix": "parameters held fixed (fx fy cx cy skew, or the model's coefficients)",
+    "pose_sync_tolerance_s": "both poses bracketing an image must be this close to its stamp, seconds",
+    "pending_timeout_s": "how long an image waits for a later pose, seconds",
+    "no_pose_warning_s": "known_pose: status warns after this long with images but no poses, seconds",
+    "output_dir": "every file /camcal/save writes goes inside this directory",
+    "camera_name": "camera_name of the written YAML",
+    "queue_size": "frames waiting for detection; the oldest is dropped when full",
+    "optical_frame": "CameraInfo.header.frame_id; empty: the image header's (else camera_optical_frame)",
+    "world_frame": "frame of the poses; empty: the first pose's header (else world)",
+    "estimate_target_offset": "known_pose: also estimate T_tracked_target",
+    "trust_poses": "known_pose: poses are exact (true) or refined by the solver",
+    "resume": "start from output_dir/observations.npz",
+}
+
+def _parameter_type(value: Any) -> int:
+    if isinstance(value, bool):
+        return ParameterType.PARAMETER_BOOL
+    if isinstance(value, int):
+        return ParameterType.PARAMETER_INTEGER
+    if isinstance(value, float):
+        return ParameterType.PARAMETER_DOUBLE
+    if isinstance(value, str):
+        return ParameterType.PARAMETER_STRING
+    if isinstance(value, (list, tuple)):
+        return ParameterType.PARAMETER_STRING_ARRAY
+    raise TypeError(f"no ROS parameter type for {value!r}")  # programming error
+
+
+def _descriptor(name: str, default: Any, description: str, read_only: bool,
+                value_range: Optional[tuple]) -> ParameterDescriptor:
+    kind = _parameter_type(default)
+    descriptor = ParameterDescriptor(name=name, type=kind, description=description, read_only=read_only)
+    if value_range is not None:
+        low, high = value_range
+        if kind == ParameterType.PARAMETER_INTEGER:
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    return descriptor
+
+
+_TYPE_NAMES = {
+    ParameterType.PARAMETER_BOOL: "a boolean",
+    ParameterType.PARAMETER_INTEGER: "an integer",
+    ParameterType.PARAMETER_DOUBLE: "a number",
+    ParameterType.PARAMETER_STRING: "a string",
+    ParameterType.PARAMETER_STRING_ARRAY: "a list of strings",
+}
+
+
+@dataclass(frozen=True)
+class NodeOptions:
+    """The node's own parameters (see ``_NODE_PARAMETERS``), validated."""
+
+    image_transport: str
+    image_reliability: str
+    pose_type: str
+    pose_reliability: str
+    camera_info_topic: str
+    calibration_url: str
+    set_camera_info_service: str
+    commit_timeout_s: float
+    status_period_s: float
+    rectify_alpha: float
+    tracked_frame: str
+    target_frame: str
+
+
+@dataclass(frozen=True)
+class PublishedCalibration:
+    """What the node currently publishes (and saves, and commits)."""
+
+    calibration: CameraCalibration
+    camera_info: CameraInfo
+    result: Any = None  # CalibrationResult; None for a calibration loaded from calibration_url
+    source: str = ""
+    transforms: tuple = ()  # TransformStamped published on ~/extrinsic and /tf_static
+
+
+# ----------------------------------------------------------------------------- node
+
+
+class CalibrationNode(Node):
+    """Collects views from live topics and calibrates on request.
+
+    Parameters
+    ----------
+    node_name : str
+        Default ``camcal``.
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
+        ``namespace``, ...).
+
+    Raises
+    ------
+    ConfigurationError
+        At construction, listing every invalid parameter (nothing is subscribed then).
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self._teardown()
+            super().destroy_node()
+            raise
+
+    # -- construction ---------------------------------------------------------
+
+    def _setup(self) -> None:
+        from ..core.session import CalibrationSession  # the node's one heavy dependency
+
+        self._worker: Optional[threading.Thread] = None
+        self._frames: Optional[LatestFrameQueue] = None
+        self.config, self.options = self._declare_parameters()
+        self._session = CalibrationSession(self.config)
+
+        self._lock = threading.Lock()  # guards the fields below
+        self._published: Optional[PublishedCalibration] = None
+        self._rejected: Counter = Counter()
+        self._dropped = 0
+        self._last_image_stamp_ns: Optional[int] = None
+        self._image_frame = ""
+        self._pose_frame = ""
+        self._tracked_child_frame = ""
+        self._driver_camera_info: Optional[CameraInfo] = None
+        self._last_warning: dict[str, float] = {}
+        self._suppressed: Counter = Counter()
+        self._calibrating = False
+        self._last_status_publish = 0.0
+        self._publish_lock = threading.Lock()
+        self._calibrate_lock = threading.Lock()  # held while a calibration runs: "busy"
+
+        self._input_group = MutuallyExclusiveCallbackGroup()
+        self._calibrate_group = ReentrantCallbackGroup()
+        self._service_group = MutuallyExclusiveCallbackGroup()
+        self._client_group = ReentrantCallbackGroup()
+
+        self._camera_info_pub = self.create_publisher(CameraInfo, "~/camera_info", LATCHED_QOS)
+        self._extrinsic_pub = self.create_publisher(TransformStamped, "~/extrinsic", LATCHED_QOS)
+        self._status_pub = self.create_publisher(String, "~/status", STATUS_QOS)
+        self._coverage_pub = self.create_publisher(Image, "~/coverage", LATCHED_QOS)
+        self._tf: Optional[StaticTransformPublisher] = None
+        if tf_message_type() is not None:
+            self._tf = StaticTransformPublisher(self)
+        else:
+            self.get_logger().warning(
+                "tf2_msgs is not installed: the extrinsic is published on ~/extrinsic only, not /tf_static"
+            )
+
+        self._set_camera_info = self.create_client(
+            SetCameraInfo, self.options.set_camera_info_service, callback_group=self._client_group
+        )
+
+        self._frames = LatestFrameQueue(self.config.queue_size)
+        self._worker = threading.Thread(target=self._work, name="camcal-detection", daemon=True)
+        self._worker.start()
+
+        self._load_stored_calibration()
+        self._create_subscriptions()
+        self.create_service(Trigger, SERVICE_CALIBRATE, self._on_calibrate, callback_group=self._calibrate_group)
+        self.create_service(Trigger, SERVICE_RESET, self._on_reset, callback_group=self._service_group)
+        self.create_service(Trigger, SERVICE_SAVE, self._on_save, callback_group=self._service_group)
+        self.create_service(Trigger, SERVICE_COMMIT, self._on_commit, callback_group=self._service_group)
+        self._status_timer = self.create_timer(self.options.status_period_s, self._on_status_timer)
+        self._publish_coverage()
+        self._publish_status(force=True)
+        self.get_logger().info(
+            f"calibrating in {self.config.mode} mode from {self._image_topic}"
+            + (f" and {self.config.pose_topic}" if self.config.mode == "known_pose" else "")
+            + f"; call {SERVICE_CALIBRATE} when ~/status shows enough views"
+        )
+
+    def _declare_parameters(self) -> tuple[SessionConfig, NodeOptions]:
+        """Declare every parameter with a descriptor; validate all of them at once."""
+        problems: list[str] = []
+        # rclpy keeps the --ros-args/params-file values here (no public accessor);
+        # they are needed to name a wrongly typed value and to catch typos.
+        overrides = dict(getattr(self, "_parameter_overrides", {}))
+        session_defaults = SessionConfig().to_flat_params()
+        values: dict[str, Any] = {}
+
+        def declare(name: str, default: Any, descriptor: ParameterDescriptor) -> None:
+            try:
+                values[name] = self.declare_parameter(name, default, descriptor).value
+                return
+            except InvalidParameterTypeException:
+                given = overrides[name].value if name in overrides else None
+                coerced = _coerce_override(descriptor.type, given)
+                if coerced is None:
+                    problems.append(f"{name}: must be {_TYPE_NAMES[descriptor.type]}, got {given!r}")
+                    coerced = default
+            except InvalidParameterValueException:
+                given = overrides[name].value if name in overrides else None
+                low_high = descriptor.integer_range or descriptor.floating_point_range
+                bounds = f" [{low_high[0].from_value}, {low_high[0].to_value}]" if low_high else ""
+                problems.append(f"{name}: {given!r} is out of range{bounds}")
+                coerced = default
+            try:
+                values[name] = self.declare_parameter(name, coerced, descriptor, ignore_override=True).value
+            except (InvalidParameterTypeException, InvalidParameterValueException):
+                values[name] = default  # the override was reported; keep the default to go on checking
+
+        # The session is built once from these: all read-only.
+        for name, default in session_defaults.items():
+            declare(name, default, _descriptor(
+                name, default, _SESSION_DESCRIPTIONS.get(name, "see config/camcal.yaml"),
+                True, _SESSION_RANGES.get(name)))
+        for name, (default, description, read_only, value_range) in _NODE_PARAMETERS.items():
+            declare(name, default, _descriptor(name, default, description, read_only, value_range))
+
+        for name, choices in _CHOICES.items():
+            if values[name] not in choices:
+                problems.append(f"{name}: {values[name]!r} is not one of {', '.join(choices)}")
+
+        # Undeclared overrides are typos rclpy would ignore silently: hand them to
+        # the core's check, which names them and suggests the closest parameter.
+        session_params = {k: v for k, v in values.items() if k in session_defaults}
+        for name, parameter in overrides.items():
+            if name not in values:
+                session_params[name] = parameter.value
+        try:
+            config = SessionConfig.from_params(session_params)
+        except ConfigurationError as exc:
+            problems.extend(_problem_lines(str(exc)))
+            config = None
+        if problems:
+            raise ConfigurationError(
+                f"node '{self.get_name()}': {len(problems)} configuration problem"
+                f"{'s' if len(problems) > 1 else ''}:\n  - " + "\n  - ".join(problems)
+            )
+        options = NodeOptions(**{name: values[name] for name in _NODE_PARAMETERS})
+        return config, options
+
+    def _create_subscriptions(self) -> None:
+        depth = max(1, self.config.queue_size)
+        reliability = self.options.image_reliability
+        if self.options.image_transport == "compressed":
+            self._image_topic = self.config.image_topic.rstrip("/") + "/compressed"
+            self.create_subscription(CompressedImage, self._image_topic, self._on_image,
+                                     image_qos(reliability, depth), callback_group=self._input_group)
+        else:
+            self._image_topic = self.config.image_topic
+            self.create_subscription(Image, self._image_topic, self._on_image,
+                                     image_qos(reliability, depth), callback_group=self._input_group)
+        if self.config.mode == "known_pose":
+            pose_type = TransformStamped if self.options.pose_type == "TransformStamped" else PoseStamped
+            self.create_subscription(pose_type, self.config.pose_topic, self._on_pose,
+                                     pose_qos(self.options.pose_reliability), callback_group=self._input_group)
+        if self.options.camera_info_topic:
+            self.create_subscription(CameraInfo, self.options.camera_info_topic, self._on_camera_info,
+                                     CAMERA_INFO_INPUT_QOS, callback_group=self._input_group)
+
+    def _load_stored_calibration(self) -> None:
+        url = self.options.calibration_url
+        try:
+            path = resolve_calibration_url(url, self.config.camera_name)
+        except ConfigurationError as exc:
+            self.get_logger().error(f"ignoring calibration_url: {exc}")
+            return
+        if path is None:
+            return
+        if not path.is_file():
+            self.get_logger().info(f"no stored calibration at {path} yet ({url})")
+            return
+        try:
+            calibration = read_camera_yaml(path)
+        except (CalibrationError, OSError) as exc:
+            self.get_logger().error(f"ignoring the stored calibration {path}: {exc}")
+            return
+        self._publish_calibration(calibration, result=None, source=str(path))
+        self.get_logger().info(f"published the stored calibration {path}")
+
+    # -- frames ---------------------------------------------------------------
+
+    @property
+    def optical_frame(self) -> str:
+        """``CameraInfo.header.frame_id``: the parameter, else the images' frame, else a default."""
+        with self._lock:
+            return self.config.optical_frame or self._image_frame or DEFAULT_OPTICAL_FRAME
+
+    @property
+    def world_frame(self) -> str:
+        with self._lock:
+            return self.config.world_frame or self._pose_frame or DEFAULT_WORLD_FRAME
+
+    @property
+    def tracked_frame(self) -> str:
+        with self._lock:
+            return self.options.tracked_frame or self._tracked_child_frame or DEFAULT_TRACKED_FRAME
+
+    # -- inputs ---------------------------------------------------------------
+
+    def _on_image(self, msg) -> None:
+        """Subscription callback: check the stamp and hand the frame to the worker (no detection here)."""
+        stamp_ns = conv.stamp_to_ns(msg.header.stamp)
+        with self._lock:
+            previous = self._last_image_stamp_ns
+            # Remember even a backwards stamp: after a bag loop the stream goes on from there.
+            self._last_image_stamp_ns = stamp_ns
+            if msg.header.frame_id and not self._image_frame:
+                self._image_frame = msg.header.frame_id
+        if previous is not None and stamp_ns <= previous:
+            self._reject("image", "time_backwards",
+                         f"image stamp {stamp_ns * 1e-9:.6f} s is not after the previous image's "
+                         f"{previous * 1e-9:.6f} s")
+            return
+        dropped = self._frames.put((msg, stamp_ns))
+        if dropped:
+            with self._lock:
+                self._dropped += dropped
+            for _ in range(dropped):
+                self._session.note_dropped()
+
+    def _on_pose(self, msg) -> None:
+        try:
+            if isinstance(msg, TransformStamped):
+                T_world_tracked = conv.transform_to_matrix(msg)
+            else:
+                T_world_tracked = conv.pose_to_matrix(msg)
+        except conv.RejectedMessage as exc:
+            self._reject("pose", exc.reason, str(exc))
+            return
+        with self._lock:
+            if msg.header.frame_id and not self._pose_frame:
+                self._pose_frame = msg.header.frame_id
+            if isinstance(msg, TransformStamped) and msg.child_frame_id and not self._tracked_child_frame:
+                self._tracked_child_frame = msg.child_frame_id
+        # The session never raises on a bad pose: it rejects it with a reason.
+        decision = self._session.add_pose(T_world_tracked, conv.stamp_to_ns(msg.header.stamp),
+                                          msg.header.frame_id)
+        if decision.warning:  # accepted after clearing the buffer (time went backwards)
+            self._reject("pose", "time_backwards", decision.warning)
+        if not decision.accepted:
+            self._reject("pose", _reason_key(decision.reason), decision.reason)
+        # Images that waited for a pose bracketing them are decided now.
+        for frame in self._session.poll():
+            self._after_frame(frame)
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        with self._lock:
+            self._driver_camera_info = msg
+
+    def _work(self) -> None:
+        """Worker thread: convert, detect (in the session), publish what changed."""
+        while True:
+            item = self._frames.get()
+            if item is None:  # closed
+                return
+            msg, stamp_ns = item
+            try:
+                if isinstance(msg, CompressedImage):
+                    gray = conv.compressed_image_to_gray(msg, eight_bit=False)
+                else:
+                    gray = conv.image_to_gray(msg, eight_bit=False)
+                frame = self._session.add_image(gray, stamp_ns)
+            except conv.RejectedMessage as exc:
+                self._reject("image", exc.reason, str(exc))
+                continue
+            except CalibrationError as exc:
+                self._reject("image", "invalid", str(exc))
+                continue
+            except Exception as exc:  # noqa: BLE001 - one bad frame must never stop the worker
+                self._reject("image", "internal_error", f"{type(exc).__name__}: {exc}")
+                self.get_logger().error(f"unexpected error while processing a frame: {exc!r}",
+                                        throttle_duration_sec=WARNING_THROTTLE_S)
+                continue
+            self._after_frame(frame)
+            for late in self._session.poll():  # frames that timed out waiting for a pose
+                self._after_frame(late)
+
+    def _after_frame(self, frame: Any) -> None:
+        if getattr(frame, "accepted", False):
+            self._publish_coverage()
+            self._publish_status(force=True)
+        else:
+            self._publish_status()
+
+    def _reject(self, source: str, reason: str, text: str, count: bool = True) -> None:
+        """Count a rejected message and log it, at most once per WARNING_THROTTLE_S per reason."""
+        key = f"{source}.{reason}"
+        now = time.monotonic()
+        with self._lock:
+            if count:
+                self._rejected[key] += 1
+            last = self._last_warning.get(key)
+            if last is not None and now - last < WARNING_THROTTLE_S:
+                self._suppressed[key] += 1
+                return
+            self._last_warning[key] = now
+            suppressed = self._suppressed.pop(key, 0)
+        more = f" ({suppressed} similar since the last warning)" if suppressed else ""
+        self.get_logger().warning(f"rejected {source} message ({reason}): {text}{more}")
+
+    # -- publishing -----------------------------------------------------------
+
+    def _publish_calibration(self, calibration: CameraCalibration, result: Any, source: str) -> PublishedCalibration:
+        stamp = self.get_clock().now().to_msg()
+        camera_info = conv.calibration_to_camera_info(calibration, self.optical_frame, stamp)
+        transforms: list[TransformStamped] = []
+        T_camera_world = getattr(result, "T_camera_world", None)
+        if T_camera_world is not None:
+            transforms.append(conv.matrix_to_transform_stamped(
+                invert_transform(T_camera_world), self.world_frame, self.optical_frame, stamp))
+        T_tracked_target = getattr(result, "T_tracked_target", None)
+        if T_tracked_target is not None and self.config.estimate_target_offset:
+            transforms.append(conv.matrix_to_transform_stamped(
+                T_tracked_target, self.tracked_frame, self.options.target_frame, stamp))
+        published = PublishedCalibration(calibration, camera_info, result, source, tuple(transforms))
+        with self._publish_lock:
+            self._camera_info_pub.publish(camera_info)
+            if transforms:
+                self._extrinsic_pub.publish(transforms[0])
+                if self._tf is not None:
+                    self._tf.send(transforms)
+        with self._lock:
+            self._published = published
+        return published
+
+    def _publish_coverage(self) -> None:
+        try:
+            coverage_rgb = self._session.coverage_image()
+        except CalibrationError as exc:
+            self.get_logger().warning(f"could not render ~/coverage: {exc}", throttle_duration_sec=WARNING_THROTTLE_S)
+            return
+        if coverage_rgb is None:
+            return
+        msg = conv.numpy_to_image(coverage_rgb, "rgb8", frame_id=self.optical_frame,
+                                  stamp=self.get_clock().now().to_msg())
+        with self._publish_lock:
+            self._coverage_pub.publish(msg)
+
+    def status(self) -> dict:
+        """The JSON-able dict ``~/status`` carries."""
+        session = self._session.status()
+        with self._lock:
+            published = self._published
+            status = {
+                "node": self.get_fully_qualified_name(),
+                "mode": self.config.mode,
+                "calibrating": self._calibrating,
+                "session": session,
+                "rejected": dict(sorted(self._rejected.items())),
+                "rejected_total": int(sum(self._rejected.values())),
+                "dropped_frames": self._dropped,
+                "queued_frames": len(self._frames) if self._frames is not None else 0,
+                "tf_static": self._tf is not None,
+                "calibration": _calibration_summary(published),
+            }
+            if self._driver_camera_info is not None:
+                info = self._driver_camera_info
+                status["driver_camera_info"] = {
+                    "width": int(info.width), "height": int(info.height),
+                    "distortion_model": info.distortion_model,
+                    "fx": float(info.k[0]), "fy": float(info.k[4]), "cx": float(info.k[2]), "cy": float(info.k[5]),
+                }
+        return status
+
+    def _publish_status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if not force and now - self._last_status_publish < STATUS_MIN_INTERVAL_S:
+                return
+            self._last_status_publish = now
+        msg = String(data=json.dumps(self.status(), default=_json_default))
+        with self._publish_lock:
+            self._status_pub.publish(msg)
+
+    def _on_status_timer(self) -> None:
+        for frame in self._session.poll():
+            self._after_frame(frame)
+        self._publish_status(force=True)
+
+    # -- services -------------------------------------------------------------
+
+    def _on_calibrate(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self._calibrate_lock.acquire(blocking=False):
+            response.success = False
+            response.message = "busy: a calibration is already running; call again when it has finished"
+            return response
+        try:
+            with self._lock:
+                self._calibrating = True
+            self._publish_status(force=True)
+            response.success, response.message = self._calibrate()
+        finally:
+            with self._lock:
+                self._calibrating = False
+            self._calibrate_lock.release()
+        log = self.get_logger().info if response.success else self.get_logger().warning
+        log(response.message)
+        self._publish_status(force=True)
+        return response
+
+    def _calibrate(self) -> tuple[bool, str]:
+        kept = " (the previous calibration stays published)" if self._published is not None else ""
+        try:
+            result = self._session.calibrate()
+        except CalibrationError as exc:
+            return False, f"calibration failed: {exc}{kept}"
+        failed = list(self._session.check_gates(result))
+        if failed:
+            return False, (f"calibration rejected by gate{'s' if len(failed) > 1 else ''} "
+                           f"{'; '.join(str(g) for g in failed)}: {_result_line(result)}{kept}")
+        try:
+            calibration = CameraCalibration.from_result(
+                result, camera_name=self.config.camera_name,
+                alpha=float(self.get_parameter("rectify_alpha").value))
+        except CalibrationError as exc:
+            return False, f"calibration failed: {exc}{kept}"
+        self._publish_calibration(calibration, result, source="calibrate")
+        return True, _result_line(result)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._calibrate_lock.locked():
+            response.success = False
+            response.message = "busy: a calibration is running; reset after it has finished"
+            return response
+        self._session.reset()
+        with self._lock:
+            self._rejected.clear()
+            self._dropped = 0
+            self._last_image_stamp_ns = None
+            kept = self._published is not None
+        self._publish_coverage()
+        self._publish_status(force=True)
+        response.success = True
+        response.message = "observations cleared" + ("; the last calibration stays published" if kept else "")
+        return response
+
+    def _on_save(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        output_dir = self.config.output_path
+        with self._lock:
+            published = self._published
+        written: list[str] = []
+        try:
+            output_dir.mkdir(parents=True, exist_ok=True)
+            self._session.save_observations(OBSERVATIONS_NPZ)
+            written.append(OBSERVATIONS_NPZ)
+            if published is not None:
+                write_camera_yaml(resolve_inside(output_dir, CAMERA_YAML), published.calibration)
+                written.append(CAMERA_YAML)
+                if published.result is not None:
+                    report = json.dumps(published.result.to_dict(), indent=2, default=_json_default)
+                    atomic_write(resolve_inside(output_dir, REPORT_JSON), report + "\n")
+                    written.append(REPORT_JSON)
+        except (OSError, CalibrationError) as exc:
+            response.success = False
+            response.message = f"save failed after writing {', '.join(written) or 'nothing'} in {output_dir}: {exc}"
+            return response
+        if published is None:
+            response.success = False
+            response.message = (f"no calibration to save yet (call {SERVICE_CALIBRATE} first); "
+                                f"wrote {', '.join(written)} ({len(self._session.observations())} views) "
+                                f"to {output_dir}")
+        else:
+            response.success = True
+            response.message = f"wrote {', '.join(written)} to {output_dir}"
+        return response
+
+    def _on_commit(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self._commit()
+        (self.get_logger().info if response.success else self.get_logger().warning)(response.message)
+        return response
+
+    def _commit(self) -> tuple[bool, str]:
+        with self._lock:
+            published = self._published
+        if published is None:
+            return False, f"nothing to commit: no calibration yet (call {SERVICE_CALIBRATE} first)"
+        service = self._set_camera_info.srv_name
+        timeout_s = float(self.get_parameter("commit_timeout_s").value)
+        if not self._set_camera_info.wait_for_service(timeout_sec=timeout_s):
+            return False, (f"commit failed: no sensor_msgs/SetCameraInfo service {service} after {timeout_s:g} s "
+                           "(is the camera driver running? set the set_camera_info_service parameter)")
+        future = self._set_camera_info.call_async(SetCameraInfo.Request(camera_info=published.camera_info))
+        answered = threading.Event()
+        future.add_done_callback(lambda _future: answered.set())
+        if not answered.wait(timeout_s):
+            self._set_camera_info.remove_pending_request(future)
+            return False, f"commit failed: {service} did not answer within {timeout_s:g} s"
+        answer = future.result()
+        if answer is None or not answer.success:
+            detail = answer.status_message if answer is not None else "no response"
+            return False, f"commit failed: the driver refused the calibration: {detail}"
+        return True, f"committed to {service}" + (f": {answer.status_message}" if answer.status_message else "")
+
+    # -- teardown -------------------------------------------------------------
+
+    def _teardown(self) -> None:
+        frames, worker = getattr(self, "_frames", None), getattr(self, "_worker", None)
+        if frames is not None:
+            frames.close()
+        if worker is not None and worker is not threading.current_thread():
+            worker.join(timeout=30.0)
+
+    def destroy_node(self) -> None:
+        """Stop the worker (it finishes the frame in hand), then destroy the node."""
+        self._teardown()
+        super().destroy_node()
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _coerce_override(kind: int, value: Any) -> Any:
+    """An override of the wrong but harmless type, converted (``1`` for a double); else None."""
+    if kind == ParameterType.PARAMETER_DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind == ParameterType.PARAMETER_STRING_ARRAY and value is not None and len(value) == 0:
+        return []  # "fix: []" in YAML arrives as an empty byte/integer array
+    return None
+
+
+def _problem_lines(message: str) -> list[str]:
+    """The bullet lines of a core ConfigurationError (or the message itself)."""
+    lines = [line.strip()[2:] for line in message.splitlines() if line.strip().startswith("- ")]
+    return lines or [message]
+
+
+def _reason_key(reason: str) -> str:
+    """Counter key of a pose the session rejected (its reason is a sentence)."""
+    if "repeats" in reason:
+        return "duplicate_stamp"
+    if "world frame" in reason:
+        return "frame"
+    return "invalid"
+
+
+def _json_default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (set, frozenset, tuple)):
+        return list(value)
+    return str(value)
+
+
+def _with_std(result: Any, name: str, value: float) -> str:
+    std = (getattr(result, "std", None) or {}).get(name)
+    return f"{name} {value:.2f}" + (f" ± {std:.2f}" if std is not None else " (fixed)")
+
+
+def _result_line(result: Any) -> str:
+    """One line: RMS, fx, fy, cx, cy with 1-sigma, and the views used."""
+    i = result.intrinsics
+    views = len(result.views_used) if getattr(result, "views_used", None) else len(result.T_camera_target)
+    return (f"RMS {result.rms_px:.3f} px, "
+            + ", ".join(_with_std(result, n, getattr(i, n)) for n in ("fx", "fy", "cx", "cy"))
+            + f" px, {views} views used")
+
+
+def _calibration_summary(published: Optional[PublishedCalibration]) -> Optional[dict]:
+    if published is None:
+        return None
+    intrinsics = published.calibration.intrinsics
+    summary = {
+        "source": published.source,
+        "stamp_ns": conv.stamp_to_ns(published.camera_info.header.stamp),
+        "image_size": list(published.calibration.image_size),
+        "distortion_model": published.calibration.distortion.model,
+        "fx": intrinsics.fx, "fy": intrinsics.fy, "cx": intrinsics.cx, "cy": intrinsics.cy,
+        "transforms": [f"{t.header.frame_id} -> {t.child_frame_id}" for t in published.transforms],
+    }
+    if published.result is not None:
+        summary["rms_px"] = float(published.result.rms_px)
+        summary["std"] = {k: float(v) for k, v in (published.result.std or {}).items()}
+    return summary
+
+
+def main(args: Optional[list[str]] = None) -> int:
+    """Entry point of ``camcal_node``: spin a :class:`CalibrationNode` until shutdown."""
+    rclpy.init(args=args)
+    try:
+        try:
+            node = CalibrationNode()
+        except CalibrationError as exc:  # bad parameters, unreadable saved observations to resume
+            rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
+            return 2
+        # Threads: the worker is separate; here the calibrate service, the
+        # inputs, the other services and the driver client each need one.
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            executor.shutdown(timeout_sec=5.0)
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

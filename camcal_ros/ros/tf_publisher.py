@@ -1,0 +1,73 @@
+"""Publish static transforms on ``/tf_static`` without tf2_ros.
+
+tf2_ros is not installable from PyPI, so this is the part of its
+``StaticTransformBroadcaster`` the node needs: it *takes* a node, keeps one
+transform per child frame, and republishes the whole set on every change,
+because ``/tf_static`` is latched with depth 1 and a late joiner only ever
+sees the last message a publisher sent.
+
+``tf2_msgs`` itself is optional here (it is built by
+``scripts/build_tf2_msgs.sh`` in a pip-only environment and always present on a
+real ROS install): :func:`tf_message_type` returns ``None`` when it is missing
+and the node then publishes ``~/extrinsic`` only.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Optional
+
+from geometry_msgs.msg import TransformStamped
+from rclpy.node import Node
+
+from .qos import STATIC_TF_QOS
+
+TF_STATIC_TOPIC = "/tf_static"
+
+
+def tf_message_type() -> Optional[type]:
+    """``tf2_msgs.msg.TFMessage`` if it is importable, else ``None``."""
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError:
+        return None
+    return TFMessage
+
+
+class StaticTransformPublisher:
+    """Latched publisher of static transforms, one per child frame.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node that owns the publisher.
+    topic : str
+        Normally ``/tf_static``; tests may use another name.
+
+    Raises
+    ------
+    ImportError
+        If ``tf2_msgs`` is not importable (check :func:`tf_message_type` first).
+    """
+
+    def __init__(self, node: Node, topic: str = TF_STATIC_TOPIC) -> None:
+        message_type = tf_message_type()
+        if message_type is None:
+            raise ImportError("tf2_msgs is not installed; run scripts/build_tf2_msgs.sh VENV_DIR")
+        self._node = node
+        self._message_type = message_type
+        self._publisher = node.create_publisher(message_type, topic, STATIC_TF_QOS)
+        self._by_child: dict[str, TransformStamped] = {}
+
+    def send(self, transforms: Iterable[TransformStamped]) -> None:
+        """Add or replace transforms (keyed by ``child_frame_id``) and publish them all."""
+        for transform in transforms:
+            self._by_child[transform.child_frame_id] = transform
+        self._publisher.publish(self._message_type(transforms=list(self._by_child.values())))
+
+    @property
+    def transforms(self) -> list[TransformStamped]:
+        """The transforms published last, one per child frame."""
+        return list(self._by_child.values())
+
+    def destroy(self) -> None:
+        self._node.destroy_publisher(self._publisher)
