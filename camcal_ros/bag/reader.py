@@ -1,0 +1,782 @@
+"""Stream messages out of MCAP recordings, ours or rosbag2's, damaged or whole.
+
+A recording is one ``.mcap`` file, or a rosbag2 folder (``metadata.yaml`` plus
+``<name>_0.mcap``, ``<name>_1.mcap``, ...; files read in the order of their
+``starting_time``, or of their index when ``metadata.yaml`` is missing because
+the recorder was killed). Files compressed whole by rosbag2 (``.mcap.zstd``) are
+read too.
+
+:meth:`BagReader.messages` yields :class:`RecordedMessage` tuples in log-time
+order, one chunk in memory at a time:
+
+* a file with an intact summary is read through its chunk index (chunks without
+  the wanted topics are skipped; overlapping chunks are merged by log time);
+* a file without one (cut short: the recorder died before writing the footer)
+  is scanned record by record.
+
+Damage (a truncated record, a chunk whose CRC or decompression fails, a
+message that does not decode) ends the stream: every message read before it is
+still yielded, then :class:`RecordingError` says where the damage is and how
+many messages came through, e.g. *recording damaged after 61 % of its bytes:
+123 messages before the damage were read*. Pass ``on_damage`` to receive that
+error instead of it being raised.
+"""
+
+from __future__ import annotations
+
+import heapq
+import io
+import json
+import os
+import re
+import struct
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, Callable, Dict, Iterable, Iterator, List, NamedTuple, Optional, Tuple, Union
+
+from ..core.errors import ConfigurationError, FileFormatError
+
+__all__ = [
+    "GROUND_TRUTH_METADATA",
+    "RecordingError",
+    "RecordedMessage",
+    "TopicInfo",
+    "BagReader",
+    "read_messages",
+    "read_ground_truth",
+]
+
+#: Name of the MCAP metadata record ``camcal synth`` writes; key ``"json"``.
+GROUND_TRUTH_METADATA = "camcal.ground_truth"
+
+_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER_RECORD_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+_RECORD_PREFIX = struct.Struct("<BQ")
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+class RecordingError(FileFormatError):
+    """A recording is damaged; the messages before the damage were delivered.
+
+    Attributes
+    ----------
+    path : str
+        File in which the damage is.
+    reason : str
+        What is wrong (truncated record, CRC mismatch, ...).
+    offset : int or None
+        Byte offset of the damaged record in ``path``.
+    fraction : float or None
+        Position of the damage in the whole recording (all its files), 0..1;
+        close to 1 for a file that was cut short (its full size is unknown).
+    messages_recovered : int
+        Messages (of the requested topics) yielded before the damage.
+    """
+
+    def __init__(self, path: str, reason: str, offset: Optional[int], fraction: Optional[float], messages_recovered: int):
+        self.path = str(path)
+        self.reason = reason
+        self.offset = offset
+        self.fraction = fraction
+        self.messages_recovered = int(messages_recovered)
+        at = f" at byte {offset}" if offset is not None else ""
+        if self.truncated:
+            what = f"ends early: the file was cut short{at} (the recorder did not finish it)"
+        else:
+            where = f"after {fraction:.0%} of its bytes" if fraction is not None else "part-way"
+            what = f"is damaged {where} ({reason}{at})"
+        super().__init__(
+            f"recording {self.path} {what}; {self.messages_recovered} messages before the damage were read, "
+            "the rest is lost. Re-record, or use the messages recovered."
+        )
+
+    @property
+    def truncated(self) -> bool:
+        """True if the file simply ends early (as when the recorder was killed)."""
+        return "truncated" in self.reason
+
+
+class RecordedMessage(NamedTuple):
+    """One message of a recording.
+
+    Attributes
+    ----------
+    topic : str
+    log_time_ns : int
+        Receive time (rosbag2) or, in our recordings, the header stamp.
+    publish_time_ns : int
+    message : Any
+        Decoded message (``mcap_ros2`` object or rclpy message), or the CDR bytes
+        with ``decoder="raw"``.
+    type_name : str
+        ``pkg/msg/Type``.
+    sequence : int
+    """
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    message: Any
+    type_name: str
+    sequence: int
+
+
+class TopicInfo(NamedTuple):
+    """A topic of a recording.
+
+    ``message_count`` is None when the file has no summary; ``offered_qos_profiles``
+    and ``type_hash`` are rosbag2's channel metadata ("" when absent).
+    """
+
+    topic: str
+    type_name: str
+    message_count: Optional[int]
+    offered_qos_profiles: str
+    type_hash: str
+
+
+# ---------------------------------------------------------------------- records
+
+
+def _parse_record(opcode: int, body: bytes):
+    """One MCAP record from its body bytes (None for records we do not use)."""
+    from mcap import records as r
+    from mcap.data_stream import ReadDataStream
+    from mcap.opcode import Opcode
+
+    parsers = {
+        Opcode.SCHEMA: r.Schema.read,
+        Opcode.CHANNEL: r.Channel.read,
+        Opcode.CHUNK: r.Chunk.read,
+        Opcode.CHUNK_INDEX: r.ChunkIndex.read,
+        Opcode.METADATA: r.Metadata.read,
+        Opcode.METADATA_INDEX: r.MetadataIndex.read,
+        Opcode.STATISTICS: r.Statistics.read,
+        Opcode.HEADER: r.Header.read,
+        Opcode.FOOTER: r.Footer.read,
+        Opcode.DATA_END: r.DataEnd.read,
+    }
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.MESSAGE:
+        return r.Message.read(stream, len(body))
+    parser = parsers.get(opcode)
+    return parser(stream) if parser is not None else None
+
+
+def _chunk_records(chunk) -> list:
+    """Records inside a chunk, decompressed and CRC-checked (raises on damage)."""
+    from mcap.stream_reader import breakup_chunk
+
+    if chunk.compression not in ("", "zstd", "lz4"):
+        raise _Damage(f"chunk compressed with unsupported {chunk.compression!r}")
+    return breakup_chunk(chunk, validate_crc=True)
+
+
+class _Damage(Exception):
+    """Internal: damage found at the current position."""
+
+    def __init__(self, reason: str, offset: Optional[int] = None):
+        super().__init__(reason)
+        self.reason = reason
+        self.offset = offset
+
+
+def _describe(exc: BaseException) -> str:
+    """A short human description of why a record could not be read."""
+    text = str(exc).strip()
+    name = type(exc).__name__
+    if name == "CRCValidationError":
+        return "chunk CRC mismatch: the bytes were altered"
+    # zstandard raises ZstdError, lz4 a RuntimeError naming LZ4F
+    if name == "ZstdError" or "LZ4" in text.upper():
+        return f"chunk does not decompress ({text or name})"
+    return f"{name}: {text}" if text else name
+
+
+# ---------------------------------------------------------------------- one file
+
+
+@dataclass
+class _Summary:
+    schemas: dict
+    channels: dict
+    chunk_indexes: list
+    metadata_indexes: list
+    statistics: Any
+
+
+class _McapFile:
+    """Low-level access to one MCAP file (seekable) or stream (not seekable)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.compressed = path.name.endswith(".zstd")
+        self.size = path.stat().st_size
+        self._summary: Optional[_Summary] = None
+        self._summary_error: Optional[str] = None
+        self._summary_read = False
+
+    # -- opening
+    def _open(self) -> Tuple[IO[bytes], IO[bytes]]:
+        """(record stream, raw file) - the same object unless the file is zstd-compressed."""
+        raw = open(self.path, "rb")
+        if not self.compressed:
+            return raw, raw
+        try:
+            import zstandard
+        except ImportError:
+            raw.close()
+            raise ConfigurationError(
+                f"{self.path} is zstd-compressed; install the Python package 'zstandard'"
+            ) from None
+        return zstandard.ZstdDecompressor().stream_reader(raw), raw
+
+    def _check_magic(self, stream: IO[bytes]) -> None:
+        magic = stream.read(8)
+        if len(magic) < 8 and _MAGIC.startswith(magic):
+            raise _Damage("file ends before its MCAP header (truncated)", 0)
+        if magic != _MAGIC:
+            raise FileFormatError(
+                f"{self.path} is not an MCAP file (starts with {magic[:8]!r}); "
+                "record with rosbag2's mcap storage (ros2 bag record -s mcap) or camcal synth"
+            )
+
+    # -- summary
+    def summary(self) -> Optional[_Summary]:
+        """The summary section, or None if the file has none or it is damaged."""
+        if self._summary_read:
+            return self._summary
+        self._summary_read = True
+        if self.compressed:
+            return None
+        try:
+            self._summary = self._read_summary()
+        except Exception as exc:  # any failure: the file is read linearly instead
+            self._summary_error = _describe(exc)
+            self._summary = None
+        return self._summary
+
+    def _read_summary(self) -> Optional[_Summary]:
+        from mcap import records as r
+        from mcap.opcode import Opcode
+
+        with open(self.path, "rb") as f:
+            self._check_magic(f)
+            if self.size < 8 + _FOOTER_RECORD_SIZE + 8:
+                raise _Damage("file too short for a footer")
+            f.seek(self.size - 8)
+            if f.read(8) != _MAGIC:
+                raise _Damage("no closing magic: the file was not finished")
+            f.seek(self.size - 8 - _FOOTER_RECORD_SIZE)
+            opcode, length = _RECORD_PREFIX.unpack(f.read(9))
+            if opcode != Opcode.FOOTER:
+                raise _Damage("no footer record")
+            footer = _parse_record(opcode, f.read(length))
+            if footer.summary_start == 0:
+                return None
+            f.seek(footer.summary_start)
+            summary_bytes = f.read(self.size - 8 - _FOOTER_RECORD_SIZE - footer.summary_start)
+            if footer.summary_crc:
+                crc = zlib.crc32(summary_bytes)
+                crc = zlib.crc32(
+                    struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, footer.summary_start, footer.summary_offset_start), crc
+                )
+                if crc != footer.summary_crc:
+                    raise _Damage("summary CRC mismatch")
+        summary = _Summary({}, {}, [], [], None)
+        position = 0
+        while position < len(summary_bytes):
+            opcode, length = _RECORD_PREFIX.unpack_from(summary_bytes, position)
+            body = summary_bytes[position + 9 : position + 9 + length]
+            if len(body) != length:
+                raise _Damage("summary record cut short")
+            position += 9 + length
+            record = _parse_record(opcode, body)
+            if isinstance(record, r.Schema):
+                summary.schemas[record.id] = record
+            elif isinstance(record, r.Channel):
+                summary.channels[record.id] = record
+            elif isinstance(record, r.ChunkIndex):
+                summary.chunk_indexes.append(record)
+            elif isinstance(record, r.MetadataIndex):
+                summary.metadata_indexes.append(record)
+            elif isinstance(record, r.Statistics):
+                summary.statistics = record
+        return summary
+
+    # -- linear scan
+    def records(self, skip_chunk_contents: bool = False) -> Iterator[Tuple[int, Any]]:
+        """``(offset, record)`` for every data-section record, chunks expanded.
+
+        Raises :class:`_Damage` at the first incomplete or unparsable record.
+        Chunk contents are yielded as ``(chunk_offset, record)`` after a
+        ``(offset, Chunk)`` marker; with ``skip_chunk_contents`` chunks are
+        skipped without being decompressed.
+        """
+        from mcap import records as r
+        from mcap.opcode import Opcode
+
+        stream, raw = self._open()
+
+        def read(n: int, offset: int) -> bytes:
+            try:
+                return stream.read(n)
+            except Exception as exc:  # a damaged compressed file fails inside the decompressor
+                raise _Damage(f"file does not decompress ({_describe(exc)})", offset) from None
+
+        try:
+            self._check_magic(stream)
+            next_offset = 8
+            while True:
+                offset = next_offset
+                prefix = read(9, offset)
+                if len(prefix) == 0:
+                    raise _Damage("file ends without a footer (truncated)", offset)
+                if len(prefix) < 9:
+                    raise _Damage("file ends inside a record header (truncated)", offset)
+                opcode, length = _RECORD_PREFIX.unpack(prefix)
+                if not self.compressed and offset + 9 + length > self.size:
+                    raise _Damage("file ends inside a record (truncated)", offset)
+                next_offset = offset + 9 + length
+                if skip_chunk_contents and opcode in (Opcode.CHUNK, Opcode.MESSAGE_INDEX) and not self.compressed:
+                    stream.seek(length, io.SEEK_CUR)
+                    continue
+                body = read(length, offset)
+                if len(body) < length:
+                    raise _Damage("file ends inside a record (truncated)", offset)
+                if opcode == Opcode.FOOTER:
+                    return
+                if opcode == Opcode.DATA_END:
+                    return  # the summary follows; the data section is complete
+                try:
+                    record = _parse_record(opcode, body)
+                except Exception as exc:
+                    raise _Damage(f"unreadable record ({_describe(exc)})", offset) from None
+                if isinstance(record, r.Chunk):
+                    if skip_chunk_contents:
+                        continue
+                    yield offset, record
+                    try:
+                        contents = _chunk_records(record)
+                    except _Damage as exc:
+                        raise _Damage(exc.reason, offset) from None
+                    except Exception as exc:
+                        raise _Damage(_describe(exc), offset) from None
+                    for inner in contents:
+                        yield offset, inner
+                elif record is not None:
+                    yield offset, record
+        finally:
+            stream.close()
+            if raw is not stream:
+                raw.close()
+
+    def read_chunk(self, f: IO[bytes], chunk_index) -> list:
+        """Records of the chunk at ``chunk_index`` (raises :class:`_Damage`)."""
+        from mcap import records as r
+
+        offset = chunk_index.chunk_start_offset
+        f.seek(offset)
+        prefix = f.read(9)
+        if len(prefix) < 9:
+            raise _Damage("chunk cut short", offset)
+        opcode, length = _RECORD_PREFIX.unpack(prefix)
+        if 9 + length != chunk_index.chunk_length or offset + 9 + length > self.size:
+            raise _Damage("chunk record header does not match the chunk index", offset)
+        body = f.read(length)
+        if len(body) < length:
+            raise _Damage("chunk cut short", offset)
+        try:
+            chunk = _parse_record(opcode, body)
+            if not isinstance(chunk, r.Chunk):
+                raise _Damage("chunk index points at something that is not a chunk", offset)
+            return _chunk_records(chunk)
+        except _Damage as exc:
+            raise _Damage(exc.reason, offset) from None
+        except Exception as exc:
+            raise _Damage(_describe(exc), offset) from None
+
+    def read_record_at(self, offset: int):
+        with open(self.path, "rb") as f:
+            f.seek(offset)
+            opcode, length = _RECORD_PREFIX.unpack(f.read(9))
+            return _parse_record(opcode, f.read(length))
+
+
+# ---------------------------------------------------------------------- decoders
+
+
+class _Decoders:
+    """Message decoding per schema: mcap_ros2 (pure Python), rclpy, or raw bytes."""
+
+    def __init__(self, kind: str):
+        if kind not in ("mcap_ros2", "rclpy", "raw"):
+            raise ConfigurationError(f"decoder must be 'mcap_ros2', 'rclpy' or 'raw', got {kind!r}")
+        self.kind = kind
+        self._cache: Dict[Tuple[str, bytes], Callable[[bytes], Any]] = {}
+
+    def decoder_for(self, schema) -> Callable[[bytes], Any]:
+        if self.kind == "raw":
+            return bytes
+        if schema is None:
+            raise ConfigurationError("a channel has no schema; only decoder='raw' can read it")
+        key = (schema.name, bytes(schema.data))
+        decoder = self._cache.get(key)
+        if decoder is not None:
+            return decoder
+        if self.kind == "rclpy":
+            decoder = self._rclpy_decoder(schema.name)
+        else:
+            if schema.encoding != "ros2msg":
+                raise ConfigurationError(
+                    f"schema of {schema.name} is encoded as {schema.encoding!r}; the pure-Python "
+                    "decoder reads only 'ros2msg' (use decoder='rclpy' with the type installed)"
+                )
+            from mcap_ros2._dynamic import generate_dynamic
+
+            decoder = generate_dynamic(schema.name, schema.data.decode("utf-8"))[schema.name]
+        self._cache[key] = decoder
+        return decoder
+
+    @staticmethod
+    def _rclpy_decoder(type_name: str) -> Callable[[bytes], Any]:
+        import importlib
+
+        from rclpy.serialization import deserialize_message
+
+        from .schemas import _split_type_name
+
+        package, name = _split_type_name(type_name)
+        try:
+            message_class = getattr(importlib.import_module(f"{package}.msg"), name)
+        except (ImportError, AttributeError):
+            raise ConfigurationError(
+                f"message type {type_name} is not installed for rclpy; use decoder='mcap_ros2'"
+            ) from None
+        return lambda data: deserialize_message(data, message_class)
+
+
+# ---------------------------------------------------------------------- the reader
+
+
+def _natural_key(path: Path) -> list:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+class BagReader:
+    """Read a recording: one ``.mcap`` file or a rosbag2 folder.
+
+    Parameters
+    ----------
+    path : str or Path
+    decoder : {"mcap_ros2", "rclpy", "raw"}
+        ``mcap_ros2`` decodes from the schema stored in the file (no ROS needed);
+        ``rclpy`` uses the installed message classes (real rclpy messages);
+        ``raw`` yields the CDR bytes.
+
+    Raises
+    ------
+    FileFormatError
+        If the path is not a recording (missing, not MCAP, empty folder, bad
+        ``metadata.yaml``).
+    """
+
+    def __init__(self, path: PathLike, decoder: str = "mcap_ros2"):
+        self.path = Path(path)
+        self._decoders = _Decoders(decoder)
+        self.bag_metadata: Optional[dict] = None
+        self.files: List[Path] = self._resolve_files()
+        self._files = [_McapFile(p) for p in self.files]
+        self.size = sum(f.size for f in self._files)
+
+    # -- layout
+    def _resolve_files(self) -> List[Path]:
+        if not self.path.exists():
+            raise FileFormatError(f"recording {self.path} does not exist")
+        if self.path.is_file():
+            return [self.path]
+        metadata_path = self.path / "metadata.yaml"
+        if metadata_path.is_file():
+            return self._files_from_metadata(metadata_path)
+        found = sorted(
+            (p for p in self.path.iterdir() if p.name.endswith((".mcap", ".mcap.zstd")) and p.is_file()),
+            key=_natural_key,
+        )
+        if not found:
+            raise FileFormatError(f"{self.path} contains no metadata.yaml and no .mcap files")
+        return found
+
+    def _files_from_metadata(self, metadata_path: Path) -> List[Path]:
+        import yaml
+
+        try:
+            with open(metadata_path, encoding="utf-8") as stream:
+                document = yaml.safe_load(stream)
+            info = document["rosbag2_bagfile_information"]
+        except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+            raise FileFormatError(
+                f"{metadata_path} is not a rosbag2 metadata file ({type(exc).__name__}: {exc})"
+            ) from None
+        self.bag_metadata = info
+        storage = info.get("storage_identifier", "mcap")
+        if storage not in ("mcap", ""):
+            raise FileFormatError(
+                f"{self.path} is stored as {storage!r}; only mcap recordings can be read "
+                "(convert with: ros2 bag convert)"
+            )
+        entries: List[Tuple[int, int, str]] = []
+        files_info = info.get("files") or []
+        if files_info:
+            for index, entry in enumerate(files_info):
+                start = int(((entry.get("starting_time") or {}).get("nanoseconds_since_epoch")) or 0)
+                entries.append((start, index, str(entry["path"])))
+        else:
+            entries = [(0, index, str(p)) for index, p in enumerate(info.get("relative_file_paths") or [])]
+        if not entries:
+            raise FileFormatError(f"{metadata_path} lists no files")
+        paths = []
+        for _, _, relative in sorted(entries):
+            candidates = [self.path / relative, self.path / Path(relative).name]
+            existing = next((c for c in candidates if c.is_file()), None)
+            if existing is None:
+                raise FileFormatError(f"{metadata_path} lists {relative}, which is not in {self.path}")
+            paths.append(existing)
+        return paths
+
+    # -- information
+    def topics(self) -> Dict[str, TopicInfo]:
+        """Topics of all files (types, counts where a summary has them, rosbag2 metadata)."""
+        out: Dict[str, TopicInfo] = {}
+        counts: Dict[str, Optional[int]] = {}
+        for mcap_file in self._files:
+            summary = mcap_file.summary()
+            if summary is not None:
+                stats = summary.statistics
+                for channel_id, channel in summary.channels.items():
+                    schema = summary.schemas.get(channel.schema_id)
+                    count = stats.channel_message_counts.get(channel_id, 0) if stats is not None else None
+                    self._merge_topic(out, counts, channel, schema, count)
+            else:
+                schemas: dict = {}
+                try:
+                    for _, record in mcap_file.records():
+                        kind = type(record).__name__
+                        if kind == "Schema":
+                            schemas[record.id] = record
+                        elif kind == "Channel":
+                            self._merge_topic(out, counts, record, schemas.get(record.schema_id), None)
+                except _Damage:
+                    pass  # topics seen before the damage are all we can know
+        return {topic: info._replace(message_count=counts.get(topic)) for topic, info in out.items()}
+
+    @staticmethod
+    def _merge_topic(out, counts, channel, schema, count) -> None:
+        if channel.topic not in out:
+            out[channel.topic] = TopicInfo(
+                topic=channel.topic,
+                type_name=schema.name if schema is not None else "",
+                message_count=None,
+                offered_qos_profiles=channel.metadata.get("offered_qos_profiles", ""),
+                type_hash=channel.metadata.get("topic_type_hash", ""),
+            )
+            counts[channel.topic] = count
+        elif channel.topic in counts:
+            previous = counts[channel.topic]
+            counts[channel.topic] = None if previous is None or count is None else previous + count
+
+    def metadata(self) -> List[Tuple[str, Dict[str, str]]]:
+        """Every MCAP Metadata record, ``(name, {key: value})``, in file order."""
+        out: List[Tuple[str, Dict[str, str]]] = []
+        for mcap_file in self._files:
+            summary = mcap_file.summary()
+            if summary is not None:
+                for index in summary.metadata_indexes:
+                    record = mcap_file.read_record_at(index.offset)
+                    out.append((record.name, dict(record.metadata)))
+                continue
+            try:
+                for _, record in mcap_file.records(skip_chunk_contents=True):
+                    if type(record).__name__ == "Metadata":
+                        out.append((record.name, dict(record.metadata)))
+            except _Damage:
+                pass
+        return out
+
+    def ground_truth(self) -> Optional[dict]:
+        """The ``camcal.ground_truth`` record of a synthetic recording, parsed; None if absent.
+
+        Raises
+        ------
+        FileFormatError
+            If the record exists but its ``json`` value is not a JSON object.
+        """
+        for name, values in self.metadata():
+            if name != GROUND_TRUTH_METADATA:
+                continue
+            try:
+                value = json.loads(values["json"])
+            except (KeyError, ValueError) as exc:
+                raise FileFormatError(f"{self.path}: {GROUND_TRUTH_METADATA} has no valid 'json' key ({exc})") from None
+            if not isinstance(value, dict):
+                raise FileFormatError(f"{self.path}: {GROUND_TRUTH_METADATA} 'json' is not an object")
+            return value
+        return None
+
+    # -- messages
+    def messages(
+        self,
+        topics: Optional[Iterable[str]] = None,
+        on_damage: Optional[Callable[[RecordingError], None]] = None,
+    ) -> Iterator[RecordedMessage]:
+        """Messages of ``topics`` (all when None), in log-time order.
+
+        Parameters
+        ----------
+        topics : iterable of str, optional
+        on_damage : callable, optional
+            Called with the :class:`RecordingError` when the recording is damaged;
+            iteration then ends normally. Without it the error is raised after the
+            last recoverable message.
+
+        Yields
+        ------
+        RecordedMessage
+        """
+        wanted = None if topics is None else {topics} if isinstance(topics, str) else set(topics)
+        count = 0
+        bytes_before = 0
+        for mcap_file in self._files:
+            generator = (
+                self._indexed_messages(mcap_file, wanted)
+                if mcap_file.summary() is not None and mcap_file.summary().chunk_indexes
+                else self._linear_messages(mcap_file, wanted)
+            )
+            try:
+                for item in generator:
+                    count += 1
+                    yield item
+            except _Damage as damage:
+                offset = damage.offset
+                fraction = None
+                if offset is not None and self.size > 0 and not mcap_file.compressed:
+                    fraction = (bytes_before + offset) / self.size
+                error = RecordingError(str(mcap_file.path), damage.reason, offset, fraction, count)
+                if on_damage is None:
+                    raise error from None
+                on_damage(error)
+                return
+            bytes_before += mcap_file.size
+
+    def _make(self, schema, channel, message, offset: Optional[int] = None) -> RecordedMessage:
+        try:
+            decoded = self._decoders.decoder_for(schema)(message.data)
+        except ConfigurationError:
+            raise
+        except Exception as exc:
+            raise _Damage(f"message on {channel.topic} does not decode ({_describe(exc)})", offset) from None
+        return RecordedMessage(
+            topic=channel.topic,
+            log_time_ns=int(message.log_time),
+            publish_time_ns=int(message.publish_time),
+            message=decoded,
+            type_name=schema.name if schema is not None else "",
+            sequence=int(message.sequence),
+        )
+
+    def _indexed_messages(self, mcap_file: _McapFile, wanted) -> Iterator[RecordedMessage]:
+        from mcap import records as r
+
+        summary = mcap_file.summary()
+        chunk_indexes = []
+        for index in summary.chunk_indexes:
+            if wanted is not None and index.message_index_offsets:
+                topics_in_chunk = {
+                    summary.channels[c].topic for c in index.message_index_offsets if c in summary.channels
+                }
+                if not topics_in_chunk & wanted:
+                    continue
+            chunk_indexes.append(index)
+        chunk_indexes.sort(key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        # heap of (log_time, chunk offset, position in chunk, schema, channel, message)
+        queue: list = []
+        with open(mcap_file.path, "rb") as f:
+            for chunk_index in chunk_indexes:
+                while queue and queue[0][0] <= chunk_index.message_start_time:
+                    _, offset, _, schema, channel, message = heapq.heappop(queue)
+                    yield self._make(schema, channel, message, offset)
+                try:
+                    records = mcap_file.read_chunk(f, chunk_index)
+                except _Damage:
+                    # Everything already read is intact: deliver it, then report.
+                    while queue:
+                        _, offset, _, schema, channel, message = heapq.heappop(queue)
+                        yield self._make(schema, channel, message, offset)
+                    raise
+                for position, record in enumerate(records):
+                    if not isinstance(record, r.Message):
+                        continue
+                    channel = summary.channels.get(record.channel_id)
+                    if channel is None:
+                        raise _Damage(f"message of unknown channel {record.channel_id}", chunk_index.chunk_start_offset)
+                    if wanted is not None and channel.topic not in wanted:
+                        continue
+                    schema = summary.schemas.get(channel.schema_id)
+                    heapq.heappush(
+                        queue,
+                        (record.log_time, chunk_index.chunk_start_offset, position, schema, channel, record),
+                    )
+        while queue:
+            _, offset, _, schema, channel, message = heapq.heappop(queue)
+            yield self._make(schema, channel, message, offset)
+
+    def _linear_messages(self, mcap_file: _McapFile, wanted) -> Iterator[RecordedMessage]:
+        from mcap import records as r
+
+        schemas: dict = {}
+        channels: dict = {}
+        queue: list = []
+        serial = 0
+        try:
+            for offset, record in mcap_file.records():
+                if isinstance(record, r.Chunk):
+                    # Chunks are written in time order: nothing later in the file is
+                    # older than this chunk's first message.
+                    while queue and queue[0][0] <= record.message_start_time:
+                        yield self._make(*heapq.heappop(queue)[2:])
+                elif isinstance(record, r.Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, r.Channel):
+                    channels[record.id] = record
+                elif isinstance(record, r.Message):
+                    channel = channels.get(record.channel_id)
+                    if channel is None:
+                        raise _Damage(f"message of unknown channel {record.channel_id}", offset)
+                    if wanted is not None and channel.topic not in wanted:
+                        continue
+                    serial += 1
+                    heapq.heappush(
+                        queue, (record.log_time, serial, schemas.get(channel.schema_id), channel, record, offset)
+                    )
+        except _Damage:
+            while queue:
+                yield self._make(*heapq.heappop(queue)[2:])
+            raise
+        while queue:
+            yield self._make(*heapq.heappop(queue)[2:])
+
+
+def read_messages(
+    path: PathLike,
+    topics: Optional[Iterable[str]] = None,
+    decoder: str = "mcap_ros2",
+    on_damage: Optional[Callable[[RecordingError], None]] = None,
+) -> Iterator[RecordedMessage]:
+    """Shorthand for ``BagReader(path, decoder).messages(topics, on_damage)``."""
+    return BagReader(path, decoder=decoder).messages(topics, on_damage=on_damage)
+
+
+def read_ground_truth(path: PathLike) -> Optional[dict]:
+    """Shorthand for ``BagReader(path).ground_truth()``."""
+    return BagReader(path, decoder="raw").ground_truth()

@@ -1,0 +1,275 @@
+"""Raw image buffers (``sensor_msgs/Image`` layout) <-> numpy arrays.
+
+The one place that knows how ``encoding``, ``width``, ``height``, ``step``,
+``is_bigendian`` and the data bytes of an image message map to an array. The
+ROS layer (real rclpy messages) and the recording reader (decoded MCAP
+messages) both call it, so the rules live once. No ROS import: the fields are
+passed as plain values.
+
+Arrays follow numpy's ``(row, col[, channel])`` order, i.e. shape
+``(height, width)`` or ``(height, width, channels)``; channel order is the
+encoding's (``rgb8`` stays RGB). :func:`to_gray` and :func:`to_bgr` give the
+forms OpenCV-based detection wants.
+
+Encoding names are those of ROS's ``sensor_msgs/image_encodings.hpp``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InvalidInputError
+
+__all__ = [
+    "EncodingInfo",
+    "ENCODINGS",
+    "encoding_info",
+    "image_from_buffer",
+    "image_to_buffer",
+    "to_gray",
+    "to_bgr",
+]
+
+
+@dataclass(frozen=True)
+class EncodingInfo:
+    """What one ``encoding`` string means.
+
+    Attributes
+    ----------
+    channels : int
+        Values per pixel (1 for mono and Bayer mosaics).
+    bytes_per_channel : int
+        1 or 2 (8- or 16-bit unsigned).
+    layout : str
+        ``"mono"``, ``"rgb"``, ``"bgr"``, ``"rgba"``, ``"bgra"``, ``"bayer"``, or
+        ``"generic"`` for OpenCV-style ``8UC3``-like names whose channel meaning
+        is unknown.
+    bayer_pattern : str
+        ``"rggb"``, ``"bggr"``, ``"gbrg"``, ``"grbg"`` (2x2 top-left block,
+        row-major) for Bayer encodings, else ``""``.
+    """
+
+    channels: int
+    bytes_per_channel: int
+    layout: str
+    bayer_pattern: str = ""
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(np.uint8 if self.bytes_per_channel == 1 else np.uint16)
+
+
+def _build_table() -> dict[str, EncodingInfo]:
+    table = {
+        "mono8": EncodingInfo(1, 1, "mono"),
+        "mono16": EncodingInfo(1, 2, "mono"),
+        "rgb8": EncodingInfo(3, 1, "rgb"),
+        "bgr8": EncodingInfo(3, 1, "bgr"),
+        "rgba8": EncodingInfo(4, 1, "rgba"),
+        "bgra8": EncodingInfo(4, 1, "bgra"),
+        "rgb16": EncodingInfo(3, 2, "rgb"),
+        "bgr16": EncodingInfo(3, 2, "bgr"),
+        "rgba16": EncodingInfo(4, 2, "rgba"),
+        "bgra16": EncodingInfo(4, 2, "bgra"),
+    }
+    for pattern in ("rggb", "bggr", "gbrg", "grbg"):
+        table[f"bayer_{pattern}8"] = EncodingInfo(1, 1, "bayer", pattern)
+        table[f"bayer_{pattern}16"] = EncodingInfo(1, 2, "bayer", pattern)
+    for bits, nbytes in (("8U", 1), ("16U", 2)):
+        for channels in (1, 2, 3, 4):
+            table[f"{bits}C{channels}"] = EncodingInfo(channels, nbytes, "generic")
+    return table
+
+
+#: Supported encodings by name.
+ENCODINGS: dict[str, EncodingInfo] = _build_table()
+
+# OpenCV names a Bayer pattern by the 2x2 block that starts at pixel (1, 1),
+# ROS by the one at (0, 0); this is cv_bridge's mapping.
+_BAYER_TO_BGR = {
+    "rggb": "COLOR_BayerBG2BGR",
+    "bggr": "COLOR_BayerRG2BGR",
+    "gbrg": "COLOR_BayerGR2BGR",
+    "grbg": "COLOR_BayerGB2BGR",
+}
+
+
+def encoding_info(encoding: str) -> EncodingInfo:
+    """Look up an encoding, with an error that lists the supported ones."""
+    try:
+        return ENCODINGS[encoding]
+    except (KeyError, TypeError):
+        raise InvalidInputError(
+            f"unsupported image encoding {encoding!r}; supported: {', '.join(sorted(ENCODINGS))}"
+        ) from None
+
+
+def image_from_buffer(
+    encoding: str,
+    width: int,
+    height: int,
+    step: int,
+    data,
+    is_bigendian: bool = False,
+) -> np.ndarray:
+    """View an image message's bytes as an array.
+
+    Parameters
+    ----------
+    encoding : str
+        ROS image encoding, e.g. ``"mono8"``, ``"bgr8"``, ``"bayer_rggb8"``.
+    width, height : int
+        Image size in pixels.
+    step : int
+        Bytes per row (rows may be padded: ``step >= width * bytes_per_pixel``).
+    data : bytes-like
+        At least ``step * height`` bytes (``bytes``, ``bytearray``, ``memoryview``,
+        ``array.array('B')`` or a uint8 ndarray).
+    is_bigendian : bool
+        Byte order of 16-bit samples.
+
+    Returns
+    -------
+    ndarray
+        ``(height, width)`` or ``(height, width, channels)``, uint8 or uint16 in
+        native byte order. A read-only view of ``data`` when no conversion is
+        needed (8-bit data, or 16-bit data already in native order).
+
+    Raises
+    ------
+    InvalidInputError
+        Unknown encoding, non-positive size, ``step`` too small or too few bytes.
+    """
+    info = encoding_info(encoding)
+    width, height, step = int(width), int(height), int(step)
+    if width <= 0 or height <= 0:
+        raise InvalidInputError(f"image size must be positive, got {width}x{height}")
+    row_bytes = width * info.channels * info.bytes_per_channel
+    if step < row_bytes:
+        raise InvalidInputError(
+            f"step {step} is smaller than one row of {width} {encoding} pixels ({row_bytes} bytes)"
+        )
+    if info.bytes_per_channel > 1 and step % info.bytes_per_channel:
+        raise InvalidInputError(f"step {step} is not a multiple of the {info.bytes_per_channel}-byte sample size")
+    buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1)
+    if buffer.dtype != np.uint8:
+        buffer = buffer.view(np.uint8)
+    if buffer.size < step * height:
+        raise InvalidInputError(
+            f"image data has {buffer.size} bytes, fewer than step * height = {step} * {height}; "
+            "the message is truncated or its header fields are wrong"
+        )
+    rows = buffer[: step * height].reshape(height, step)[:, :row_bytes]
+    if info.bytes_per_channel == 1:
+        pixels = rows
+    else:
+        order = ">" if is_bigendian else "<"
+        # view() needs contiguous rows; a padded step makes a copy first.
+        rows = np.ascontiguousarray(rows)
+        pixels = rows.view(np.dtype(f"{order}u2"))
+        if not pixels.dtype.isnative:
+            pixels = pixels.astype(np.uint16)
+    if info.channels == 1:
+        return pixels.reshape(height, width)
+    return pixels.reshape(height, width, info.channels)
+
+
+def image_to_buffer(image: np.ndarray, encoding: str) -> tuple[int, int, int, bytes]:
+    """Pack an array for an image message (little-endian, unpadded rows).
+
+    Parameters
+    ----------
+    image : ndarray
+        ``(height, width)`` or ``(height, width, channels)`` matching ``encoding``.
+    encoding : str
+
+    Returns
+    -------
+    (width, height, step, data)
+        ``is_bigendian`` is always 0 for the returned data.
+    """
+    info = encoding_info(encoding)
+    image = np.asarray(image)
+    expected_ndim = 2 if info.channels == 1 else 3
+    if image.ndim == 3 and info.channels == 1 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim != expected_ndim or (expected_ndim == 3 and image.shape[2] != info.channels):
+        raise InvalidInputError(
+            f"{encoding} needs an array of shape (height, width"
+            f"{', %d' % info.channels if info.channels > 1 else ''}), got {image.shape}"
+        )
+    if image.dtype != info.dtype:
+        if not np.issubdtype(image.dtype, np.integer) or image.min(initial=0) < 0 or image.max(initial=0) > np.iinfo(info.dtype).max:
+            raise InvalidInputError(f"{encoding} needs {info.dtype} values, got {image.dtype}")
+        image = image.astype(info.dtype)
+    height, width = image.shape[:2]
+    data = np.ascontiguousarray(image, dtype=info.dtype.newbyteorder("<")).tobytes()
+    return width, height, width * info.channels * info.bytes_per_channel, data
+
+
+def _to_8bit(image: np.ndarray) -> np.ndarray:
+    # cv_bridge's 16 -> 8 bit conversion: keep the high byte.
+    return (image >> 8).astype(np.uint8) if image.dtype == np.uint16 else image
+
+
+def to_bgr(image: np.ndarray, encoding: str) -> np.ndarray:
+    """Colour image as OpenCV BGR (uint8 or uint16 kept), debayering Bayer mosaics.
+
+    Mono images are replicated to three channels; ``generic`` encodings must
+    have 1, 3 or 4 channels and are taken as mono/BGR/BGRA.
+    """
+    import cv2
+
+    info = encoding_info(encoding)
+    if info.layout == "bayer":
+        return cv2.cvtColor(np.ascontiguousarray(image), getattr(cv2, _BAYER_TO_BGR[info.bayer_pattern]))
+    if info.layout == "mono" or (info.layout == "generic" and info.channels == 1):
+        return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_GRAY2BGR)
+    if info.layout == "rgb":
+        return np.ascontiguousarray(image[:, :, ::-1])
+    if info.layout == "rgba":
+        return np.ascontiguousarray(image[:, :, 2::-1])
+    if info.layout in ("bgr", "generic") and info.channels == 3:
+        return image
+    if info.layout in ("bgra", "generic") and info.channels == 4:
+        return np.ascontiguousarray(image[:, :, :3])
+    raise InvalidInputError(f"cannot convert {encoding} ({info.channels} channels) to BGR")
+
+
+def to_gray(image: np.ndarray, encoding: str, *, eight_bit: bool = True) -> np.ndarray:
+    """Single-channel image for detection.
+
+    Parameters
+    ----------
+    image : ndarray
+        As returned by :func:`image_from_buffer` for ``encoding``.
+    encoding : str
+    eight_bit : bool
+        Convert 16-bit images to uint8 (high byte, as cv_bridge does).
+
+    Returns
+    -------
+    ndarray
+        ``(height, width)`` uint8 (or uint16 when ``eight_bit`` is False).
+    """
+    import cv2
+
+    info = encoding_info(encoding)
+    if info.channels == 1 and info.layout != "bayer":
+        gray = image
+    elif info.layout == "bayer":
+        gray = cv2.cvtColor(to_bgr(image, encoding), cv2.COLOR_BGR2GRAY)
+    elif info.layout == "rgb":
+        gray = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    elif info.layout == "rgba":
+        gray = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGBA2GRAY)
+    elif info.channels == 4:
+        gray = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGRA2GRAY)
+    elif info.channels == 3:
+        gray = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
+    else:
+        raise InvalidInputError(f"cannot convert {encoding} ({info.channels} channels) to gray")
+    return _to_8bit(gray) if eight_bit else gray
