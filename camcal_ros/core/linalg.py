@@ -162,7 +162,10 @@ def solve_linear_least_squares(U, y, *, method: str = "auto", rcond: float | Non
 def _homogeneous_svd(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit null-vector estimate and all ``n`` singular values (zeros padded if m < n)."""
     m, n = U.shape
-    _, s, Vt = np.linalg.svd(U, full_matrices=True)
+    # Only Vt is needed; full U (m x m) would cost O(m^2) memory and time for the
+    # hundreds of rows a DLT has. Full matrices are needed only when m < n, so that
+    # Vt still has all n rows (the null space).
+    _, s, Vt = np.linalg.svd(U, full_matrices=m < n)
     singular = np.zeros(n)
     singular[: s.size] = s
     x = Vt[-1].copy()

@@ -1,0 +1,1051 @@
+"""Production calibration: planar targets with unknown poses, and tracked targets.
+
+:func:`calibrate_planar`
+    A planar target seen in V views at unknown poses (what OpenCV's
+    ``calibrateCamera`` solves). Zhang's closed form and homography poses start
+    a sparse bundle adjustment over intrinsics, distortion and every view's pose.
+:func:`calibrate_known_poses`
+    The target rides on a tracked frame whose pose ``T_world_tracked_i`` is known
+    per view (motion capture, robot kinematics). Only intrinsics, distortion and
+    one ``T_camera_world`` are unknown (plus, optionally, the target's offset on
+    the tracked frame): far fewer unknowns, hence a much better-determined focal
+    length. ``camera_on_tracked=True`` is the mirror case (eye-in-hand: camera on
+    the tracked frame, target fixed in the world).
+
+Parameters held fixed (``fix``)
+-------------------------------
+Names of the camera vector ``fx, fy, cx, cy, skew`` and of the model's
+distortion coefficients (``k1 k2 p1 p2 k3`` for plumb_bob,
+``k1 k2 p1 p2 k3 k4 k5 k6`` for rational_polynomial, ``k1 k2 k3 k4`` for
+equidistant), and the groups ``"principal_point"`` (cx, cy), ``"focal"``
+(fx, fy), ``"tangential"`` (p1, p2), ``"distortion"`` (every coefficient).
+``"aspect"`` ties ``fy / fx`` to its initial value (1 without
+``initial_intrinsics``; OpenCV's ``CALIB_FIX_ASPECT_RATIO``). A string may list
+several names separated by commas. Fixed values come from
+``initial_intrinsics`` / ``initial_distortion``; without them a fixed principal
+point sits at the image centre ``((w - 1) / 2, (h - 1) / 2)`` and fixed
+coefficients are 0 (fixing a focal length needs ``initial_intrinsics``).
+**Skew is always fixed at 0** unless ``estimate_skew=True``; listing ``"skew"`` in
+``fix`` is allowed and redundant.
+
+How many views (planar)
+-----------------------
+Each view at a new board orientation gives two constraints on the intrinsics
+(Zhang 2000), so ``ceil(n / 2)`` differently oriented views are needed for ``n``
+free intrinsics among focal (2, or 1 with ``"aspect"``), cx, cy and skew: 2 views
+by default, 3 with ``estimate_skew``, 1 with the principal point fixed. Fewer
+raises :class:`InsufficientDataError`; views that are all parallel (the same
+board orientation, whatever the translation) raise
+:class:`DegenerateGeometryError` when the principal point is free, as do views
+that are all fronto-parallel when the focal length is free. Distortion is
+estimated from the same data; more views covering the image corners improve it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import bundle
+from .errors import (
+    ConfigurationError,
+    ConvergenceError,
+    DegenerateGeometryError,
+    InsufficientDataError,
+    InvalidInputError,
+)
+from .hand_eye import robust_average_pose, solve_robot_world_hand_eye
+from .intrinsics import DISTORTION_COEFFICIENTS, INTRINSIC_NAMES, Distortion, Intrinsics
+from .projection import undistort_points
+from .result import CalibrationResult
+from .robust import check_loss
+from .transforms import invert_transform, make_transform
+from .uncertainty import Uncertainty, estimate_uncertainty
+from .zhang import (
+    MIN_FORESHORTENING,
+    estimate_homographies,
+    poses_from_homographies,
+    view_foreshortening,
+    zhang_solve,
+)
+
+__all__ = ["calibrate_planar", "calibrate_known_poses", "FIX_GROUPS"]
+
+#: Group names accepted in ``fix`` besides the parameter names.
+FIX_GROUPS: dict[str, tuple[str, ...]] = {
+    "principal_point": ("cx", "cy"),
+    "focal": ("fx", "fy"),
+    "tangential": ("p1", "p2"),
+}
+
+#: Board normals all within this angle (radians) of their mean count as
+#: parallel: the principal point is then undetermined.
+_PARALLEL_VIEWS_RAD = math.radians(3.0)
+
+#: Rounds of outlier rejection at most.
+_MAX_OUTLIER_ROUNDS = 20
+
+_STATUS_TEXT = {
+    "cost": "converged (cost change below tolerance)",
+    "gradient": "converged (gradient below tolerance)",
+    "step": "converged (no further decrease possible)",
+    "max_iterations": "NOT converged: stopped at max_iterations (raise max_iterations, or check the data)",
+}
+
+
+# --------------------------------------------------------------------------- input checks
+
+
+def _check_image_size(image_size) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in image_size)
+        ok = w > 0 and h > 0 and all(float(v) == int(v) for v in image_size)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise InvalidInputError(f"image_size must be (width, height) in pixels, got {image_size!r}")
+    return w, h
+
+
+def _check_views(object_points, image_points) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Validate the per-view lists; object points (N, 2) are taken as z = 0."""
+    if isinstance(object_points, np.ndarray) and object_points.ndim == 2:
+        raise InvalidInputError("object_points must be a list with one (N, 3) array per view")
+    try:
+        n_obj, n_img = len(object_points), len(image_points)
+    except TypeError:
+        raise InvalidInputError("object_points and image_points must be lists of per-view arrays") from None
+    if n_obj != n_img:
+        raise InvalidInputError(
+            f"object_points has {n_obj} views but image_points has {n_img}; pass one array per view in each"
+        )
+    views = []
+    for i, (obj, img) in enumerate(zip(object_points, image_points)):
+        obj = np.asarray(obj, dtype=float)
+        img = np.asarray(img, dtype=float)
+        # OpenCV's (N, 1, 2) / (N, 1, 3) layouts
+        if obj.ndim == 3 and obj.shape[1] == 1:
+            obj = obj[:, 0]
+        if img.ndim == 3 and img.shape[1] == 1:
+            img = img[:, 0]
+        if obj.ndim != 2 or obj.shape[1] not in (2, 3):
+            raise InvalidInputError(f"object_points[{i}] must have shape (N, 3), got {obj.shape}")
+        if obj.shape[1] == 2:
+            obj = np.column_stack([obj, np.zeros(len(obj))])
+        if img.ndim != 2 or img.shape[1] != 2:
+            raise InvalidInputError(f"image_points[{i}] must have shape (N, 2), got {img.shape}")
+        if len(obj) != len(img):
+            raise InvalidInputError(
+                f"object_points[{i}] has {len(obj)} points but image_points[{i}] has {len(img)}"
+            )
+        if not np.all(np.isfinite(obj)):
+            raise InvalidInputError(f"object_points[{i}] contains NaN or infinite values")
+        if not np.all(np.isfinite(img)):
+            raise InvalidInputError(f"image_points[{i}] contains NaN or infinite values; drop those corners")
+        views.append((obj, img))
+    if not views:
+        raise InsufficientDataError("no views given; collect views of the target first")
+    return views
+
+
+def _check_transforms(transforms, n_views: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """List of (4, 4) rigid transforms -> R (V, 3, 3), t (V, 3)."""
+    try:
+        n = len(transforms)
+    except TypeError:
+        raise InvalidInputError(f"{name} must be a list of (4, 4) transforms, one per view") from None
+    if n != n_views:
+        raise InvalidInputError(f"{name} has {n} poses but there are {n_views} views; pass one per view")
+    Rs, ts = [], []
+    for i, T in enumerate(transforms):
+        T = np.asarray(T, dtype=float)
+        if T.shape != (4, 4):
+            raise InvalidInputError(f"{name}[{i}] must have shape (4, 4), got {T.shape}")
+        if not np.all(np.isfinite(T)):
+            raise InvalidInputError(f"{name}[{i}] contains NaN or infinite values")
+        R = T[:3, :3]
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) <= 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-12:
+            raise InvalidInputError(
+                f"{name}[{i}] is not a rigid transform (orthonormal rotation, bottom row [0, 0, 0, 1])"
+            )
+        Rs.append(R)
+        ts.append(T[:3, 3])
+    return np.array(Rs).reshape(-1, 3, 3), np.array(ts).reshape(-1, 3)
+
+
+def _check_single_transform(T, name: str) -> np.ndarray:
+    R, t = _check_transforms([T], 1, name)
+    return make_transform(R[0], t[0])
+
+
+def _parse_fix(fix, model: str, estimate_skew: bool) -> tuple[frozenset[str], bool]:
+    """``fix`` -> (fixed parameter names, tie aspect ratio); see the module docstring."""
+    if model not in DISTORTION_COEFFICIENTS:
+        raise ConfigurationError(f"unknown model {model!r}; use one of {sorted(DISTORTION_COEFFICIENTS)}")
+    if fix is None:
+        fix = ()
+    if isinstance(fix, str):
+        fix = [fix]
+    items = []
+    for entry in fix:
+        if not isinstance(entry, str):
+            raise ConfigurationError(f"fix entries must be parameter names (str), got {entry!r}")
+        items.extend(s.strip() for s in entry.split(",") if s.strip())
+    coefficient_names = DISTORTION_COEFFICIENTS[model]
+    valid = set(INTRINSIC_NAMES) | set(coefficient_names)
+    fixed: set[str] = set()
+    tie_aspect = False
+    invalid = []
+    for item in items:
+        if item == "aspect":
+            tie_aspect = True
+        elif item == "distortion":
+            fixed.update(coefficient_names)
+        elif item in FIX_GROUPS:
+            members = FIX_GROUPS[item]
+            if not set(members) <= valid:
+                invalid.append(item)
+            fixed.update(members)
+        elif item in valid:
+            fixed.add(item)
+        else:
+            invalid.append(item)
+    if invalid:
+        raise ConfigurationError(
+            f"cannot fix {invalid} for the {model!r} model; valid names are "
+            f"{sorted(valid)} and the groups {sorted(FIX_GROUPS)}, 'distortion', 'aspect'"
+        )
+    if estimate_skew and "skew" in fixed:
+        raise ConfigurationError("'skew' is listed in fix but estimate_skew=True; choose one")
+    if not estimate_skew:
+        fixed.add("skew")
+    return frozenset(fixed), tie_aspect
+
+
+def _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations):
+    check_loss(robust_loss, robust_scale_px)
+    if outlier_threshold_px is not None and not (np.isfinite(outlier_threshold_px) and outlier_threshold_px > 0):
+        raise ConfigurationError(f"outlier_threshold_px must be positive, got {outlier_threshold_px!r}")
+    if outlier_k_sigma is not None and not (np.isfinite(outlier_k_sigma) and outlier_k_sigma > 0):
+        raise ConfigurationError(f"outlier_k_sigma must be positive, got {outlier_k_sigma!r}")
+    if int(max_iterations) != max_iterations or max_iterations < 1:
+        raise ConfigurationError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+
+
+def _check_initial(initial_intrinsics, initial_distortion, model):
+    if initial_intrinsics is not None and not isinstance(initial_intrinsics, Intrinsics):
+        initial_intrinsics = Intrinsics.from_K(initial_intrinsics) if np.shape(initial_intrinsics) == (3, 3) \
+            else Intrinsics.from_array(initial_intrinsics)
+    if initial_distortion is not None:
+        if not isinstance(initial_distortion, Distortion):
+            initial_distortion = Distortion(model, tuple(np.ravel(initial_distortion)))
+        if initial_distortion.model != model:
+            raise ConfigurationError(
+                f"initial_distortion is {initial_distortion.model!r} but model is {model!r}"
+            )
+    return initial_intrinsics, initial_distortion
+
+
+# --------------------------------------------------------------------------- packing
+
+
+def _pack(views: list[tuple[np.ndarray, np.ndarray]]):
+    """Pad per-view arrays to (V, N_max, ...) with a mask; padding repeats point 0."""
+    counts = np.array([len(obj) for obj, _ in views])
+    N = int(counts.max())
+    V = len(views)
+    if np.all(counts == N):
+        obj = np.stack([o for o, _ in views])
+        img = np.stack([i for _, i in views])
+        return obj, img, np.ones((V, N), dtype=bool)
+    obj = np.empty((V, N, 3))
+    img = np.empty((V, N, 2))
+    mask = np.zeros((V, N), dtype=bool)
+    for v, (o, i) in enumerate(views):
+        n = len(o)
+        obj[v, :n], img[v, :n] = o, i
+        if n:
+            obj[v, n:], img[v, n:] = o[0], i[0]
+        else:  # an empty view: any finite filler, it is masked out
+            obj[v], img[v] = 0.0, 0.0
+        mask[v, :n] = True
+    return obj, img, mask
+
+
+def _screen_planar_views(obj: np.ndarray, mask: np.ndarray):
+    """Views a pose can be computed from, on packed arrays; returns (kept rows, rejected).
+
+    A view needs 4 or more points that are not collinear (the 2x2 scatter matrix
+    of its target coordinates must be non-singular; closed-form eigenvalues).
+    """
+    counts = mask.sum(axis=1)
+    w = mask / np.maximum(counts, 1)[:, None]
+    xy = obj[..., :2]
+    centred = xy - np.einsum("vn,vnk->vk", w, xy)[:, None, :]
+    c = np.einsum("vn,vni,vnj->vij", w, centred, centred)  # (V, 2, 2)
+    half_trace = 0.5 * (c[:, 0, 0] + c[:, 1, 1])
+    root = np.sqrt(np.maximum(half_trace**2 - (c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] ** 2), 0.0))
+    collinear = half_trace - root <= 1e-12 * (half_trace + root)
+    kept, rejected = [], []
+    for v in range(len(counts)):
+        if counts[v] < 4:
+            rejected.append((v, f"only {int(counts[v])} points (a pose needs 4 or more)"))
+        elif collinear[v]:
+            rejected.append((v, "its points are collinear (a pose needs points spanning an area)"))
+        else:
+            kept.append(v)
+    return kept, rejected
+
+
+def _check_planar_target(views, mode_name: str):
+    scale = max((np.abs(obj[:, :2]).max() for obj, _ in views if len(obj)), default=0.0) or 1.0
+    for i, (obj, _) in enumerate(views):
+        if len(obj) and np.abs(obj[:, 2]).max() > 1e-6 * scale:
+            raise InvalidInputError(
+                f"object_points[{i}] has z != 0: {mode_name} needs a planar target described in its "
+                "own frame with z = 0 (as targets.Chessboard().object_points)"
+            )
+
+
+# --------------------------------------------------------------------------- camera init
+
+
+def _default_principal_point(image_size):
+    return (image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0
+
+
+def _camera_vector(
+    intrinsics: Intrinsics,
+    fixed: frozenset[str],
+    tie_aspect: bool,
+    initial_intrinsics: Intrinsics | None,
+    initial_distortion: Distortion | None,
+    model: str,
+    image_size,
+):
+    """Full camera vector with fixed entries set, and the parameterisation."""
+    values = dict(zip(INTRINSIC_NAMES, intrinsics.as_array()))
+    if ("fx" in fixed or "fy" in fixed) and initial_intrinsics is None:
+        raise ConfigurationError("fixing fx or fy needs initial_intrinsics to give their values")
+    cx0, cy0 = _default_principal_point(image_size)
+    for name in fixed & set(INTRINSIC_NAMES):
+        if initial_intrinsics is not None:
+            values[name] = getattr(initial_intrinsics, name)
+        else:
+            values[name] = {"cx": cx0, "cy": cy0, "skew": 0.0}[name]
+    aspect = None
+    if tie_aspect:
+        aspect = initial_intrinsics.fy / initial_intrinsics.fx if initial_intrinsics is not None else 1.0
+        if "fx" in fixed or "fy" in fixed:
+            fixed = fixed | {"fx", "fy"}
+            values["fy"] = values["fx"] * aspect
+            aspect = None
+        else:
+            f = 0.5 * (values["fx"] + values["fy"] / aspect)
+            values["fx"], values["fy"] = f, f * aspect
+    coeffs = initial_distortion.as_array() if initial_distortion is not None else np.zeros(
+        len(DISTORTION_COEFFICIENTS[model])
+    )
+    camera = np.concatenate([[values[n] for n in INTRINSIC_NAMES], coeffs])
+    param = bundle.CameraParameterization.build(model, fixed, aspect)
+    return camera, param
+
+
+# --------------------------------------------------------------------------- solving
+
+
+@dataclass(frozen=True)
+class CalibrationProblem:
+    """Inputs and solution of a calibration, kept on the result.
+
+    ``bundle`` (a :class:`bundle.PlanarBundle` or :class:`bundle.ChainBundle`)
+    holds the observations and the final inlier mask; ``solution`` the state,
+    residuals and undamped normal equations at the optimum; ``view_indices`` maps
+    bundle rows to input views; ``robust_loss`` / ``robust_scale_px`` the loss.
+    :meth:`information` rebuilds the marginal information matrix so the
+    uncertainty can be recomputed for any assumed noise.
+    """
+
+    bundle: object
+    solution: bundle.BundleSolution
+    view_indices: tuple[int, ...]
+    robust_loss: str | None
+    robust_scale_px: float
+
+    def information(self) -> np.ndarray:
+        """``J^T W J`` of the shared parameters with poses marginalised (pixels^-2 units)."""
+        S, _ = bundle.marginal_information(self.solution.normal_equations)
+        return S
+
+    def uncertainty(self, observed_pixel_noise_px: float | None = None) -> Uncertainty:
+        """Covariances again, for an assumed noise (default: estimated from the residuals)."""
+        return estimate_uncertainty(self.bundle, self.solution, observed_pixel_noise_px)
+
+
+def _solve_with_outliers(
+    problem,
+    state,
+    view_indices: list[int],
+    *,
+    robust_loss,
+    robust_scale_px,
+    outlier_threshold_px,
+    outlier_k_sigma,
+    max_iterations,
+    ftol,
+    min_points_per_view: int,
+    min_views: int = 1,
+):
+    """Bundle adjustment with iterative outlier rejection.
+
+    Each round rejects the points whose residual exceeds the threshold
+    (``outlier_threshold_px``, or ``outlier_k_sigma`` times a robust noise
+    estimate), but only those above half the worst residual, so points
+    dragged by a gross outlier are not discarded with it. A view left with
+    fewer than ``min_points_per_view`` points or half its points is dropped.
+    """
+    outliers: list[tuple[int, int, float]] = []
+    views_rejected: list[tuple[int, str]] = []
+    original_counts = problem.mask.sum(axis=1)
+    total_iterations = 0
+    for _ in range(_MAX_OUTLIER_ROUNDS):
+        sol = bundle.solve(
+            problem,
+            state,
+            loss=robust_loss,
+            loss_scale=robust_scale_px,
+            max_iterations=max_iterations,
+            ftol=ftol,
+        )
+        total_iterations += sol.iterations
+        if not math.isfinite(sol.cost):
+            raise ConvergenceError(
+                "the initial estimate puts target points behind the camera or the solve diverged; "
+                "check that object_points and image_points correspond (same order) and the target is planar"
+            )
+        state = sol.state
+        if outlier_threshold_px is None and outlier_k_sigma is None:
+            break
+        mask = problem.mask
+        e = np.where(mask, np.linalg.norm(sol.residuals, axis=2), 0.0)
+        if outlier_threshold_px is not None:
+            threshold = outlier_threshold_px
+        else:
+            # Rayleigh: the median 2-D residual norm is sigma * sqrt(2 ln 2)
+            sigma = np.median(e[mask]) / math.sqrt(2.0 * math.log(2.0))
+            threshold = outlier_k_sigma * sigma
+        worst = e.max()
+        bad = mask & (e > threshold) & (e >= 0.5 * worst)
+        if not bad.any():
+            break
+        for v, n in zip(*np.nonzero(bad)):
+            outliers.append((view_indices[v], int(n), float(e[v, n])))
+        new_mask = mask & ~bad
+        remaining = new_mask.sum(axis=1)
+        drop = (remaining < min_points_per_view) | (remaining < 0.5 * original_counts)
+        if drop.any():
+            keep = np.nonzero(~drop)[0]
+            for v in np.nonzero(drop)[0]:
+                views_rejected.append(
+                    (view_indices[v], f"{int(original_counts[v] - remaining[v])} of {int(original_counts[v])} points were outliers")
+                )
+            if len(keep) < min_views:
+                raise InsufficientDataError(
+                    f"outlier rejection left {len(keep)} usable views, fewer than the {min_views} needed; "
+                    "check the detections (mismatched corners?) or relax outlier_threshold_px / outlier_k_sigma"
+                )
+            problem, state = _select_views(problem, state, keep, new_mask)
+            original_counts = original_counts[keep]
+            view_indices = [view_indices[k] for k in keep]
+        else:
+            problem = problem.with_mask(new_mask)
+    else:
+        # rounds exhausted right after a rejection: solve the final inlier set
+        sol = bundle.solve(
+            problem, state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=max_iterations, ftol=ftol
+        )
+        total_iterations += sol.iterations
+    return problem, sol, view_indices, outliers, views_rejected, total_iterations
+
+
+def _select_views(problem, state, keep, mask):
+    """Problem and state restricted to the views ``keep`` (rows of the arrays)."""
+    fields = dict(object_points=problem.object_points[keep], observed=problem.observed[keep], mask=mask[keep])
+    if problem.warp_basis is not None:
+        fields["warp_basis"] = problem.warp_basis[keep]
+    if isinstance(problem, bundle.ChainBundle):
+        fields.update(R_X=problem.R_X[keep], t_X=problem.t_X[keep])
+        return replace(problem, **fields), state
+    state = bundle.PlanarState(state.camera, state.warp, state.R_camera_target[keep], state.t_camera_target[keep])
+    return replace(problem, **fields), state
+
+
+def _residual_tables(problem, sol, view_indices):
+    mask = problem.mask
+    v_idx, n_idx = np.nonzero(mask)
+    residuals = sol.residuals[v_idx, n_idx]
+    counts = mask.sum(axis=1)
+    sq = np.where(mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0)
+    per_view = np.sqrt(sq.sum(axis=1) / np.maximum(counts, 1))
+    rms = math.sqrt(sq.sum() / max(counts.sum(), 1))
+    return residuals, np.asarray(view_indices)[v_idx], n_idx, per_view, rms
+
+
+def _check_solution(camera: np.ndarray):
+    if not np.all(np.isfinite(camera)) or camera[0] <= 0 or camera[1] <= 0:
+        raise ConvergenceError(
+            f"the solve diverged to an invalid camera (fx={camera[0]:.4g}, fy={camera[1]:.4g}); "
+            "check the point correspondences, or pass initial_intrinsics close to the truth"
+        )
+
+
+def _build_result(
+    *,
+    mode,
+    problem,
+    sol,
+    view_indices,
+    views_rejected,
+    outliers,
+    iterations,
+    image_size,
+    robust_loss,
+    robust_scale_px,
+    transforms: dict,
+    T_camera_target,
+    shared_names,
+    extra_message="",
+):
+    state = sol.state
+    _check_solution(state.camera)
+    intrinsics, distortion = problem.camera.split(state.camera)
+    unc = estimate_uncertainty(problem, sol)
+    cov = unc.covariance
+    std = {name: float(math.sqrt(max(cov[i, i], 0.0))) for i, name in enumerate(shared_names)}
+    pose_std: dict = {}
+    if unc.pose_covariance is not None:
+        rot = np.sqrt(np.maximum(np.trace(unc.pose_covariance[:, :3, :3], axis1=1, axis2=2), 0.0))
+        trans = np.sqrt(np.maximum(np.trace(unc.pose_covariance[:, 3:, 3:], axis1=1, axis2=2), 0.0))
+        pose_std = {
+            "rotation_rad": rot.tolist(),
+            "translation_m": trans.tolist(),
+            "rotation_rad_median": float(np.median(rot)),
+            "translation_m_median": float(np.median(trans)),
+        }
+    note = (
+        " Some parameters are not determined by the data (singular information matrix); their std is meaningless."
+        if unc.singular
+        else ""
+    )
+    residuals, res_view, res_point, per_view, rms = _residual_tables(problem, sol, view_indices)
+    converged = sol.status in ("cost", "gradient", "step")
+    message = f"{_STATUS_TEXT.get(sol.status, sol.status)} after {iterations} iterations; RMS {rms:.4f} px"
+    if outliers:
+        message += f"; {len(outliers)} outlier points rejected"
+    if views_rejected:
+        message += f"; {len(views_rejected)} views rejected"
+    message += "." + note + extra_message
+    return CalibrationResult(
+        intrinsics=intrinsics,
+        distortion=distortion,
+        image_size=image_size,
+        mode=mode,
+        rms_px=rms,
+        per_view_rms_px=per_view,
+        residuals=residuals,
+        residual_view=res_view,
+        residual_point=res_point,
+        parameter_names=tuple(shared_names),
+        covariance=cov,
+        std=std,
+        pose_std=pose_std,
+        sigma_px=unc.sigma_px,
+        n_points=unc.n_points,
+        n_parameters=unc.n_parameters,
+        degrees_of_freedom=unc.degrees_of_freedom,
+        T_camera_target=T_camera_target,
+        board_warp=state.warp.copy() if problem.warp_basis is not None else None,
+        iterations=iterations,
+        status=sol.status,
+        success=converged,
+        message=message,
+        views_used=tuple(int(v) for v in view_indices),
+        views_rejected=tuple(views_rejected),
+        outliers=tuple(outliers),
+        robust_loss=robust_loss,
+        robust_scale_px=robust_scale_px if robust_loss is not None else None,
+        problem=CalibrationProblem(problem, sol, tuple(view_indices), robust_loss, robust_scale_px),
+        **transforms,
+    )
+
+
+# --------------------------------------------------------------------------- planar
+
+
+def _initial_planar(obj, img, mask, image_size, param_fixed, tie_aspect, estimate_skew,
+                    initial_intrinsics, initial_distortion, model):
+    """Intrinsics, camera vector, parameterisation and poses to start the bundle adjustment."""
+    V = len(obj)
+    H = estimate_homographies(obj[..., :2], img, mask)
+    if initial_intrinsics is None:
+        focal_free = not {"fx", "fy"} <= param_fixed
+        if focal_free:
+            eps = view_foreshortening(H, obj[..., :2], mask)
+            if eps.max() < MIN_FORESHORTENING:
+                raise DegenerateGeometryError(
+                    "every view shows the board (nearly) fronto-parallel, so the focal length cannot be "
+                    f"determined (largest depth variation across the board {eps.max():.1%}); tilt the board "
+                    "by at least 20 degrees about different axes in several views"
+                )
+        pp_fixed = {"cx", "cy"} <= param_fixed
+        zs = zhang_solve(
+            H, image_size, fix_skew=not estimate_skew, fix_principal_point=pp_fixed or V < 2
+        )
+        intrinsics = zs.intrinsics
+    else:
+        intrinsics = initial_intrinsics
+    camera, param = _camera_vector(
+        intrinsics, param_fixed, tie_aspect, initial_intrinsics, initial_distortion, model, image_size
+    )
+    intr0, dist0 = param.split(camera)
+    if initial_distortion is not None and np.any(dist0.as_array() != 0):
+        # poses from homographies of the undistorted, normalised points
+        flat = undistort_points(img.reshape(-1, 2), intr0, dist0).reshape(img.shape)
+        good = mask & np.all(np.isfinite(flat), axis=2)
+        flat = np.where(good[..., None], flat, 0.0)
+        Hn = estimate_homographies(obj[..., :2], flat, good, refine_iterations=1)
+        R, t = poses_from_homographies(Hn, np.eye(3))
+    else:
+        R, t = poses_from_homographies(H, intr0.K)
+    return camera, param, R, t
+
+
+def _check_orientations(R: np.ndarray, param: bundle.CameraParameterization):
+    """Raise if all board normals are parallel while the principal point is free."""
+    if not ({"cx", "cy"} & set(param.free_names)) or len(R) < 2:
+        return
+    normals = R[:, :, 2]
+    mean = normals.sum(axis=0)
+    mean /= np.linalg.norm(mean)
+    # O(V) stand-in for the largest pairwise angle (which lies between this
+    # largest deviation from the mean and twice it)
+    if np.arccos(np.clip(normals @ mean, -1.0, 1.0)).max() < _PARALLEL_VIEWS_RAD:
+        raise DegenerateGeometryError(
+            "the board has the same orientation in every view (only translated), so the principal "
+            "point cannot be determined; rotate the board by at least 20 degrees about different axes "
+            "between views, or fix='principal_point'"
+        )
+
+
+def calibrate_planar(
+    object_points,
+    image_points,
+    image_size,
+    model: str = "plumb_bob",
+    fix=(),
+    *,
+    estimate_skew: bool = False,
+    robust_loss: str | None = None,
+    robust_scale_px: float = 1.0,
+    outlier_threshold_px: float | None = None,
+    outlier_k_sigma: float | None = None,
+    estimate_board_warp: bool = False,
+    max_iterations: int = 100,
+    ftol: float = 1e-10,
+    initial_intrinsics: Intrinsics | None = None,
+    initial_distortion: Distortion | None = None,
+) -> CalibrationResult:
+    """Calibrate a camera from views of a planar target at unknown poses.
+
+    Zhang's closed form (:mod:`camcal_ros.core.zhang`) and per-view homography
+    poses initialise a sparse Levenberg-Marquardt bundle adjustment
+    (:mod:`camcal_ros.core.bundle`) over the intrinsics, distortion, every view's
+    ``T_camera_target`` and, optionally, the board warp.
+
+    Parameters
+    ----------
+    object_points : list of (N_i, 3) arrays
+        Target points of each view in the target frame (metres, ``z = 0``).
+    image_points : list of (N_i, 2) arrays
+        Their pixels, ``(0, 0)`` the centre of the top-left pixel.
+    image_size : (width, height)
+    model : str
+        ``"plumb_bob"``, ``"rational_polynomial"``, ``"equidistant"`` or ``"none"``.
+    fix : str or sequence of str
+        Parameters held at their initial values (module docstring).
+    estimate_skew : bool
+        Free the skew (fixed at 0 by default).
+    robust_loss : None, "huber" or "cauchy"
+        Per-point robust loss with scale ``robust_scale_px`` (pixels).
+    outlier_threshold_px : float, optional
+        Reject corners whose residual exceeds this, iteratively (reported in
+        ``outliers``).
+    outlier_k_sigma : float, optional
+        Or reject beyond ``k`` times the robustly estimated noise (sigma from the
+        median residual); ``k = 4`` flags 0.03 % of Gaussian inliers.
+    estimate_board_warp : bool
+        Estimate mrcal's 2-parameter board flex (``board_warp``, metres).
+    max_iterations : int
+        Levenberg-Marquardt iterations per solve.
+    ftol : float
+        Stop when an iteration lowers the cost by less than this fraction.
+    initial_intrinsics, initial_distortion : optional
+        Start values (replacing Zhang's) and the values of fixed parameters.
+
+    Returns
+    -------
+    CalibrationResult
+        ``mode == "planar"``.
+
+    Raises
+    ------
+    InvalidInputError
+        Mismatched or non-finite inputs (the view index is named), non-planar target.
+    InsufficientDataError
+        Too few usable views for the free intrinsics, or fewer residuals than unknowns.
+    DegenerateGeometryError
+        All views fronto-parallel (focal free) or parallel (principal point free).
+    ConfigurationError
+        Unknown model, ``fix`` names not of the model, bad options.
+    ConvergenceError
+        The solve diverged (points behind the camera, invalid focal length).
+    """
+    image_size = _check_image_size(image_size)
+    views = _check_views(object_points, image_points)
+    fixed, tie_aspect = _parse_fix(fix, model, estimate_skew)
+    _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations)
+    initial_intrinsics, initial_distortion = _check_initial(initial_intrinsics, initial_distortion, model)
+    _check_planar_target(views, "calibrate_planar")
+    obj, img, mask = _pack(views)
+    kept, views_rejected = _screen_planar_views(obj, mask)
+    # free intrinsic unknowns -> differently oriented views needed (Zhang: 2 constraints each)
+    n_intr = sum(1 for n in ("fx", "fy", "cx", "cy", "skew") if n not in fixed) - (
+        1 if tie_aspect and not {"fx", "fy"} & fixed else 0
+    )
+    required = max(1, math.ceil(n_intr / 2))
+    if len(kept) < required:
+        raise InsufficientDataError(
+            f"calibrate_planar with {n_intr} free intrinsics needs at least {required} usable views "
+            f"of the target in different orientations, got {len(kept)}"
+            + (f" ({len(views_rejected)} rejected: {views_rejected[0][1]})" if views_rejected else "")
+            + "; add views, or fix more parameters (e.g. fix='principal_point')"
+        )
+    if len(kept) < len(views):
+        obj, img, mask = _pack([views[i] for i in kept])
+    camera, param, R, t = _initial_planar(
+        obj, img, mask, image_size, fixed, tie_aspect, estimate_skew,
+        initial_intrinsics, initial_distortion, model,
+    )
+    _check_orientations(R, param)
+    warp_basis = bundle.warp_basis(obj, mask) if estimate_board_warp else None
+    problem = bundle.PlanarBundle(obj, img, mask, param, warp_basis)
+    n_unknown = problem.n_shared + 6 * len(kept)
+    if 2 * int(mask.sum()) <= n_unknown:
+        raise InsufficientDataError(
+            f"{int(mask.sum())} points give {2 * int(mask.sum())} residuals for {n_unknown} unknowns; "
+            "add views or detect more of the target"
+        )
+    state = bundle.PlanarState(camera, np.zeros(2), R, t)
+    problem, sol, view_indices, outliers, rejected_more, iterations = _solve_with_outliers(
+        problem,
+        state,
+        list(kept),
+        robust_loss=robust_loss,
+        robust_scale_px=robust_scale_px,
+        outlier_threshold_px=outlier_threshold_px,
+        outlier_k_sigma=outlier_k_sigma,
+        max_iterations=max_iterations,
+        ftol=ftol,
+        min_points_per_view=4,
+        min_views=required,
+    )
+    T_camera_target = list(make_transform(sol.state.R_camera_target, sol.state.t_camera_target))
+    return _build_result(
+        mode="planar",
+        problem=problem,
+        sol=sol,
+        view_indices=view_indices,
+        views_rejected=views_rejected + rejected_more,
+        outliers=outliers,
+        iterations=iterations,
+        image_size=image_size,
+        robust_loss=robust_loss,
+        robust_scale_px=robust_scale_px,
+        transforms={},
+        T_camera_target=T_camera_target,
+        shared_names=problem.shared_names,
+    )
+
+
+# --------------------------------------------------------------------------- known poses
+
+
+def _dlt_initial(world_points: np.ndarray, image_points: np.ndarray):
+    """K, R_camera_world, t from a DLT on the union of points (seed 1.3.2).
+
+    The projection matrix comes from the Hartley-normalised DLT system (seed eqs.
+    1.99-1.100) solved through its 12x12 normal matrix: the same estimate as
+    :func:`camcal_ros.core.dlt.estimate_projection_matrix`, whose full SVD of the
+    (2n, 12) system costs O(n^2) (50-300 ms for a few hundred points under a
+    multithreaded LAPACK here); thousands of points are normal in this mode. The
+    decomposition is the seed's (1.101-1.115).
+    """
+    from .dlt import decompose_projection_matrix
+
+    centred = world_points - world_points.mean(axis=0)
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred), 0.0))
+    if spread[0] <= 1e-3 * spread[2]:
+        raise DegenerateGeometryError(
+            "the target points, mapped through the known poses, are (nearly) coplanar - e.g. all poses "
+            "identical or moving only within the board plane - so the camera cannot be initialised; "
+            f"move the tracked target to different depths and tilt it between views "
+            f"(thickness/extent {spread[0] / spread[2]:.1e})"
+        )
+
+    def normaliser(points):
+        dim = points.shape[1]
+        c = points.mean(axis=0)
+        scale = math.sqrt(dim) / np.mean(np.linalg.norm(points - c, axis=1))
+        T = np.eye(dim + 1)
+        T[:dim, :dim] *= scale
+        T[:dim, dim] = -scale * c
+        return T
+
+    T_world, T_image = normaliser(world_points), normaliser(image_points)
+    P = np.column_stack([world_points, np.ones(len(world_points))]) @ T_world.T
+    uv = np.column_stack([image_points, np.ones(len(image_points))]) @ T_image.T
+    A = np.zeros((2 * len(P), 12))
+    A[0::2, 0:4], A[0::2, 8:12] = P, -uv[:, 0:1] * P  # (m1 - u m3) . P = 0
+    A[1::2, 4:8], A[1::2, 8:12] = P, -uv[:, 1:2] * P  # (m2 - v m3) . P = 0
+    _, vecs = np.linalg.eigh(A.T @ A)
+    M = np.linalg.solve(T_image, vecs[:, 0].reshape(3, 4)) @ T_world
+    M /= np.linalg.norm(M[2, :3])
+    if np.median(np.column_stack([world_points, np.ones(len(world_points))]) @ M[2]) < 0:
+        M = -M  # the points lie in front of the camera
+    K, R, t = decompose_projection_matrix(M)
+    return K, R, t
+
+
+def calibrate_known_poses(
+    object_points,
+    image_points,
+    T_world_tracked,
+    image_size,
+    model: str = "plumb_bob",
+    fix=(),
+    *,
+    estimate_skew: bool = False,
+    estimate_target_offset: bool = False,
+    T_tracked_target=None,
+    camera_on_tracked: bool = False,
+    T_world_target=None,
+    trust_poses: bool = True,
+    robust_loss: str | None = None,
+    robust_scale_px: float = 1.0,
+    outlier_threshold_px: float | None = None,
+    outlier_k_sigma: float | None = None,
+    estimate_board_warp: bool = False,
+    max_iterations: int = 100,
+    ftol: float = 1e-10,
+    initial_intrinsics: Intrinsics | None = None,
+    initial_distortion: Distortion | None = None,
+) -> CalibrationResult:
+    """Calibrate a camera from views of a target whose poses are tracked.
+
+    Eye-to-hand (default): a static camera sees a target rigidly mounted on a
+    tracked frame; ``p_world = T_world_tracked_i @ T_tracked_target @ p_target``
+    and the unknowns are the intrinsics, distortion and one ``T_camera_world``
+    (plus ``T_tracked_target`` with ``estimate_target_offset``).
+
+    Eye-in-hand (``camera_on_tracked=True``): the camera rides on the tracked
+    frame and the target is fixed in the world;
+    ``p_camera = T_camera_tracked @ inv(T_world_tracked_i) @ T_world_target @ p_target``
+    with unknown ``T_camera_tracked`` (and ``T_world_target`` with
+    ``estimate_target_offset``).
+
+    Parameters
+    ----------
+    object_points, image_points, image_size, model, fix, estimate_skew
+        As :func:`calibrate_planar` (any rigid target; planar if the offset is
+        estimated, the board warp is estimated or ``trust_poses=False``).
+    T_world_tracked : list of (4, 4) arrays
+        The tracked frame's pose per view (maps tracked-frame points to world).
+    estimate_target_offset : bool
+        Estimate the target's fixed transform (``T_tracked_target``, or
+        ``T_world_target`` when ``camera_on_tracked``) jointly; initialised from
+        per-view poses by a linear robot-world hand-eye solve. Needs rotations of
+        the tracked frame about two different axes.
+    T_tracked_target, T_world_target : (4, 4) array, optional
+        Known target offset (identity by default); the start value when estimated.
+    camera_on_tracked : bool
+        Eye-in-hand geometry (see above).
+    trust_poses : bool
+        False: do not fuse the tracked poses into the solve; calibrate with per-view
+        poses (planar bundle adjustment) and report ``T_camera_world`` (or
+        ``T_camera_tracked``) as a robust average of the per-view estimates.
+    robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma,
+    estimate_board_warp, max_iterations, ftol, initial_intrinsics, initial_distortion
+        As :func:`calibrate_planar`.
+
+    Returns
+    -------
+    CalibrationResult
+        ``mode`` is ``"known_poses"`` (``"camera_on_tracked"`` for eye-in-hand) and
+        ``T_camera_world``/``T_tracked_target`` (or
+        ``T_camera_tracked``/``T_world_target``) are set; ``parameter_names`` include
+        their 6 perturbation parameters each (``.rx .ry .rz`` rad, ``.tx .ty .tz`` m).
+
+    Raises
+    ------
+    As :func:`calibrate_planar`; :class:`DegenerateGeometryError` also when the
+    points mapped through the poses are coplanar (e.g. identical poses) or, with
+    ``estimate_target_offset``, the tracked frame never rotates about two axes.
+    """
+    image_size = _check_image_size(image_size)
+    views = _check_views(object_points, image_points)
+    fixed, tie_aspect = _parse_fix(fix, model, estimate_skew)
+    _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations)
+    initial_intrinsics, initial_distortion = _check_initial(initial_intrinsics, initial_distortion, model)
+    R_wt, t_wt = _check_transforms(T_world_tracked, len(views), "T_world_tracked")
+    offset_given = T_world_target if camera_on_tracked else T_tracked_target
+    offset_name = "T_world_target" if camera_on_tracked else "T_tracked_target"
+    if camera_on_tracked and T_tracked_target is not None:
+        raise ConfigurationError("with camera_on_tracked=True the target offset is T_world_target, not T_tracked_target")
+    if not camera_on_tracked and T_world_target is not None:
+        raise ConfigurationError("T_world_target applies to camera_on_tracked=True; use T_tracked_target")
+    B0 = _check_single_transform(offset_given, offset_name) if offset_given is not None else np.eye(4)
+    if camera_on_tracked:
+        # X_i = T_tracked_world_i = inv(T_world_tracked_i)
+        R_X = R_wt.transpose(0, 2, 1)
+        t_X = -np.einsum("vij,vj->vi", R_X, t_wt)
+        names = ("T_camera_tracked", "T_world_target")
+        mode = "camera_on_tracked"
+    else:
+        R_X, t_X = R_wt, t_wt
+        names = ("T_camera_world", "T_tracked_target")
+        mode = "known_poses"
+    needs_planar = estimate_target_offset or not trust_poses or estimate_board_warp
+    if needs_planar:
+        _check_planar_target(views, "this option (offset, warp or untrusted poses)")
+
+    if not trust_poses:
+        return _known_poses_untrusted(
+            views, R_X, t_X, B0, image_size, model, fix, estimate_skew, estimate_target_offset,
+            names, mode, dict(
+                robust_loss=robust_loss, robust_scale_px=robust_scale_px,
+                outlier_threshold_px=outlier_threshold_px, outlier_k_sigma=outlier_k_sigma,
+                estimate_board_warp=estimate_board_warp, max_iterations=max_iterations, ftol=ftol,
+                initial_intrinsics=initial_intrinsics, initial_distortion=initial_distortion,
+            ),
+        )
+
+    kept = [i for i, (obj, _) in enumerate(views) if len(obj) > 0]
+    views_rejected = [(i, "no points") for i in range(len(views)) if i not in kept]
+    obj, img, mask = _pack([views[i] for i in kept])
+    R_X, t_X = R_X[kept], t_X[kept]
+
+    if estimate_target_offset:
+        # per-view poses from a planar calibration, then the linear hand-eye solve
+        planar = calibrate_planar(
+            [views[i][0] for i in kept], [views[i][1] for i in kept], image_size, model, fix,
+            estimate_skew=estimate_skew, robust_loss=robust_loss, robust_scale_px=robust_scale_px,
+            max_iterations=max_iterations, initial_intrinsics=initial_intrinsics,
+            initial_distortion=initial_distortion,
+        )
+        used = list(planar.views_used)
+        C = np.array(planar.T_camera_target)
+        R_A, t_A, R_B, t_B = solve_robot_world_hand_eye(C[:, :3, :3], C[:, :3, 3], R_X[used], t_X[used])
+        camera, param = _camera_vector(
+            planar.intrinsics, fixed, tie_aspect, initial_intrinsics,
+            planar.distortion, model, image_size,
+        )
+    else:
+        R_B, t_B = B0[:3, :3], B0[:3, 3]
+        p_world = np.matmul(obj @ R_B.T + t_B, R_X.transpose(0, 2, 1)) + t_X[:, None, :]
+        K, R_A, t_A = _dlt_initial(p_world[mask], img[mask])
+        intr0 = initial_intrinsics or Intrinsics(
+            K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1] if estimate_skew else 0.0
+        )
+        camera, param = _camera_vector(
+            intr0, fixed, tie_aspect, initial_intrinsics, initial_distortion, model, image_size
+        )
+    warp_basis = bundle.warp_basis(obj, mask) if estimate_board_warp else None
+    problem = bundle.ChainBundle(
+        obj, img, mask, param, R_X, t_X, estimate_target_offset, warp_basis,
+        names_A=tuple(f"{names[0]}.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")),
+        names_B=tuple(f"{names[1]}.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")),
+    )
+    if 2 * int(mask.sum()) <= problem.n_shared:
+        raise InsufficientDataError(
+            f"{int(mask.sum())} points give {2 * int(mask.sum())} residuals for {problem.n_shared} unknowns; "
+            "add views or detect more of the target"
+        )
+    state = bundle.ChainState(camera, np.zeros(2), R_A, t_A, R_B, t_B)
+    problem, sol, view_indices, outliers, rejected_more, iterations = _solve_with_outliers(
+        problem,
+        state,
+        list(kept),
+        robust_loss=robust_loss,
+        robust_scale_px=robust_scale_px,
+        outlier_threshold_px=outlier_threshold_px,
+        outlier_k_sigma=outlier_k_sigma,
+        max_iterations=max_iterations,
+        ftol=ftol,
+        min_points_per_view=1,
+    )
+    st = sol.state
+    A = make_transform(st.R_A, st.t_A)
+    B = make_transform(st.R_B, st.t_B)
+    T_camera_target = list(A @ make_transform(problem.R_X, problem.t_X) @ B)
+    return _build_result(
+        mode=mode,
+        problem=problem,
+        sol=sol,
+        view_indices=view_indices,
+        views_rejected=views_rejected + rejected_more,
+        outliers=outliers,
+        iterations=iterations,
+        image_size=image_size,
+        robust_loss=robust_loss,
+        robust_scale_px=robust_scale_px,
+        transforms={names[0]: A, names[1]: B},
+        T_camera_target=T_camera_target,
+        shared_names=problem.shared_names,
+    )
+
+
+def _known_poses_untrusted(views, R_X, t_X, B0, image_size, model, fix, estimate_skew,
+                           estimate_target_offset, names, mode, options):
+    """``trust_poses=False``: planar bundle adjustment, then A (and B) from the per-view poses."""
+    planar = calibrate_planar(
+        [v[0] for v in views], [v[1] for v in views], image_size, model, fix,
+        estimate_skew=estimate_skew, **options,
+    )
+    used = list(planar.views_used)
+    C = np.array(planar.T_camera_target)
+    if estimate_target_offset:
+        R_A, t_A, R_B, t_B = solve_robot_world_hand_eye(C[:, :3, :3], C[:, :3, 3], R_X[used], t_X[used])
+        B = make_transform(R_B, t_B)
+    else:
+        B = B0
+    # A_i = C_i B^-1 X_i^-1 per view, then a robust average
+    A_i = C @ invert_transform(B) @ invert_transform(make_transform(R_X[used], t_X[used]))
+    R_A, t_A, spread = robust_average_pose(A_i[:, :3, :3], A_i[:, :3, 3])
+    A = make_transform(R_A, t_A)
+    pose_std = dict(planar.pose_std)
+    pose_std.update({f"{names[0]}_spread_{k}": v for k, v in spread.items()})
+    extra = (
+        f" Poses not trusted: per-view target poses were estimated; {names[0]} is their robust average "
+        f"(median deviation {math.degrees(spread['rotation_median_rad']):.3f} deg, "
+        f"{spread['translation_median_m'] * 1000:.2f} mm)."
+    )
+    return replace(
+        planar,
+        mode=mode,
+        pose_std=pose_std,
+        message=planar.message + extra,
+        **{names[0]: A, names[1]: B},
+    )
+

@@ -1,0 +1,260 @@
+"""The outcome of a calibration, as one frozen value.
+
+Conventions
+-----------
+Residuals are ``projected - observed`` pixels, one row per observed 2-D point
+that took part in the final solve. ``rms_px`` is per 2-D point (OpenCV's
+``calibrateCamera`` convention), ``sqrt(mean(du^2 + dv^2))``; mrcal's figure is
+per measured coordinate, ``rms_px_per_coordinate = rms_px / sqrt(2)``.
+
+Uncertainty: ``covariance = sigma^2 (J^T J)^-1`` restricted to the shared
+parameters named in ``parameter_names`` (intrinsics, distortion, board warp,
+hand-eye transforms), with the per-view target poses marginalised out
+(Schur complement), and ``sigma^2 = SSR / (2 N - P)`` estimated from the
+residuals (``P`` counts every free parameter, poses included). Poses of
+transforms are perturbed on the left: ``R <- exp([w]x) R``, ``t <- t + dt``,
+so ``<name>.rx, .ry, .rz`` are radians about the axes of the transform's
+*destination* frame and ``<name>.tx, .ty, .tz`` metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .intrinsics import Distortion, Intrinsics
+
+
+def _frozen(array) -> np.ndarray | None:
+    if array is None:
+        return None
+    out = np.array(array, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+def _jsonable(value):
+    """Recursively convert numpy values to JSON-able Python values."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    raise TypeError(f"cannot serialise {type(value).__name__}")
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    """A solved calibration.
+
+    Attributes
+    ----------
+    intrinsics : Intrinsics
+        Pixels.
+    distortion : Distortion
+    image_size : (int, int)
+        ``(width, height)`` in pixels.
+    mode : str
+        ``"planar"`` (target poses unknown), ``"known_poses"`` (tracked target,
+        static camera: eye-to-hand) or ``"camera_on_tracked"`` (camera on the
+        tracked frame, static target: eye-in-hand).
+    rms_px : float
+        Per 2-D point RMS reprojection error of the inliers, pixels.
+    per_view_rms_px : (V,) array
+        Per-view RMS (per 2-D point) over ``views_used``, in that order.
+    residuals : (N, 2) array
+        ``projected - observed`` pixels of every inlier point.
+    residual_view : (N,) int array
+        Input view index of each residual row.
+    residual_point : (N,) int array
+        Index of the point within its input view.
+    parameter_names : tuple of str
+        Names of the shared free parameters, the order of ``covariance``.
+    covariance : (P, P) array
+        ``sigma^2 (J^T J)^-1`` of those parameters, poses marginalised out.
+    std : dict
+        Standard deviation of each name in ``parameter_names`` (same units).
+    pose_std : dict
+        Summary of the per-view pose uncertainty: ``"rotation_rad"`` and
+        ``"translation_m"`` (V,) lists (root of the trace of each 3x3 block),
+        and their medians; empty when poses are known.
+    sigma_px : float
+        Estimated noise per measured coordinate, ``sqrt(SSR / (2N - P))``.
+    n_points, n_parameters, degrees_of_freedom : int
+        Inlier 2-D points, free parameters (poses included), ``2N - P``.
+    T_camera_world : (4, 4) array or None
+        Known-pose mode: maps world points into the camera frame.
+    T_tracked_target : (4, 4) array or None
+        Known-pose mode: the target in the tracked frame (given or estimated).
+    T_camera_tracked, T_world_target : (4, 4) array or None
+        ``camera_on_tracked`` mode.
+    T_camera_target : list of (4, 4) arrays
+        Per used view (``views_used`` order): estimated in planar mode, implied by
+        the known poses otherwise.
+    board_warp : (2,) array or None
+        mrcal-style board flex (metres), ``z += c_x (1 - x^2) + c_y (1 - y^2)``
+        over the board extent normalised to ``[-1, 1]``; None if not estimated.
+    iterations : int
+        Levenberg-Marquardt iterations of the final solve (summed over outlier rounds).
+    status : str
+        Why the solver stopped: ``"cost"``, ``"step"``, ``"gradient"`` (converged)
+        or ``"max_iterations"``.
+    success : bool
+    message : str
+    views_used : tuple of int
+        Input indices of the views in the solve.
+    views_rejected : tuple of (int, str)
+        Input index and reason of each dropped view.
+    outliers : tuple of (int, int, float)
+        ``(view, point, residual_px)`` of each rejected corner.
+    robust_loss : str or None
+        ``"huber"``, ``"cauchy"`` or None (plain least squares).
+    robust_scale_px : float or None
+    problem : object
+        The solved problem (inputs and solution state), kept so uncertainty can
+        be recomputed; not serialised, not compared.
+    """
+
+    intrinsics: Intrinsics
+    distortion: Distortion
+    image_size: tuple[int, int]
+    mode: str
+    rms_px: float
+    per_view_rms_px: np.ndarray
+    residuals: np.ndarray
+    residual_view: np.ndarray
+    residual_point: np.ndarray
+    parameter_names: tuple[str, ...]
+    covariance: np.ndarray
+    std: dict
+    pose_std: dict
+    sigma_px: float
+    n_points: int
+    n_parameters: int
+    degrees_of_freedom: int
+    T_camera_target: list
+    T_camera_world: np.ndarray | None = None
+    T_tracked_target: np.ndarray | None = None
+    T_camera_tracked: np.ndarray | None = None
+    T_world_target: np.ndarray | None = None
+    board_warp: np.ndarray | None = None
+    iterations: int = 0
+    status: str = ""
+    success: bool = True
+    message: str = ""
+    views_used: tuple[int, ...] = ()
+    views_rejected: tuple[tuple[int, str], ...] = ()
+    outliers: tuple[tuple[int, int, float], ...] = ()
+    robust_loss: str | None = None
+    robust_scale_px: float | None = None
+    problem: Any = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "per_view_rms_px",
+            "residuals",
+            "covariance",
+            "T_camera_world",
+            "T_tracked_target",
+            "T_camera_tracked",
+            "T_world_target",
+            "board_warp",
+        ):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        for name in ("residual_view", "residual_point"):
+            arr = np.array(getattr(self, name), dtype=int)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "T_camera_target", [_frozen(T) for T in self.T_camera_target])
+        object.__setattr__(self, "image_size", (int(self.image_size[0]), int(self.image_size[1])))
+
+    @property
+    def rms_px_per_coordinate(self) -> float:
+        """RMS per measured coordinate (mrcal's convention): ``rms_px / sqrt(2)``."""
+        return self.rms_px / math.sqrt(2.0)
+
+    @property
+    def rejected(self) -> tuple[tuple[int, int, float], ...]:
+        """Alias of :attr:`outliers`."""
+        return self.outliers
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 camera matrix."""
+        return self.intrinsics.K
+
+    def covariance_for_noise(self, observed_pixel_noise_px: float) -> np.ndarray:
+        """Covariance for a stated per-coordinate pixel noise instead of the estimate.
+
+        ``covariance`` uses ``sigma_px`` estimated from the residuals; with a known
+        detector noise (pixels, per coordinate) the covariance scales by
+        ``(noise / sigma_px)^2``.
+        """
+        if self.sigma_px <= 0:
+            raise ValueError("sigma_px is zero (a perfect fit); the covariance cannot be rescaled")
+        return self.covariance * (float(observed_pixel_noise_px) / self.sigma_px) ** 2
+
+    def to_dict(self) -> dict:
+        """JSON-able dict of every value (the CLI's JSON report).
+
+        Arrays become nested lists, non-finite floats become None; the
+        ``problem`` is left out.
+        """
+        out = {
+            "mode": self.mode,
+            "image_size": list(self.image_size),
+            "intrinsics": {
+                "fx": self.intrinsics.fx,
+                "fy": self.intrinsics.fy,
+                "cx": self.intrinsics.cx,
+                "cy": self.intrinsics.cy,
+                "skew": self.intrinsics.skew,
+            },
+            "K": self.intrinsics.K,
+            "distortion": {
+                "model": self.distortion.model,
+                "coefficients": list(self.distortion.coefficients),
+                "names": list(self.distortion.names),
+            },
+            "rms_px": self.rms_px,
+            "rms_px_per_coordinate": self.rms_px_per_coordinate,
+            "per_view_rms_px": self.per_view_rms_px,
+            "residuals": self.residuals,
+            "residual_view": self.residual_view,
+            "residual_point": self.residual_point,
+            "parameter_names": list(self.parameter_names),
+            "covariance": self.covariance,
+            "std": dict(self.std),
+            "pose_std": dict(self.pose_std),
+            "sigma_px": self.sigma_px,
+            "n_points": self.n_points,
+            "n_parameters": self.n_parameters,
+            "degrees_of_freedom": self.degrees_of_freedom,
+            "T_camera_world": self.T_camera_world,
+            "T_tracked_target": self.T_tracked_target,
+            "T_camera_tracked": self.T_camera_tracked,
+            "T_world_target": self.T_world_target,
+            "T_camera_target": list(self.T_camera_target),
+            "board_warp": self.board_warp,
+            "iterations": self.iterations,
+            "status": self.status,
+            "success": self.success,
+            "message": self.message,
+            "views_used": list(self.views_used),
+            "views_rejected": [list(v) for v in self.views_rejected],
+            "outliers": [list(o) for o in self.outliers],
+            "robust_loss": self.robust_loss,
+            "robust_scale_px": self.robust_scale_px,
+        }
+        return _jsonable(out)
