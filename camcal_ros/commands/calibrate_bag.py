@@ -1,0 +1,737 @@
+"""``camcal calibrate BAG.mcap``: calibrate offline from a recording, exactly as the node would live.
+
+The recording's images and tracked poses are fed, in log-time order, into the
+same :class:`~camcal_ros.core.session.CalibrationSession` the node drives, with
+the same parameters (a ROS 2 params file; default the package's
+``config/camcal.yaml``), so a recording calibrated here gives the numbers the
+live node gives for the same frames. No DDS is involved and rclpy is not needed.
+
+``BAG`` is one ``.mcap`` file or a rosbag2 folder (``metadata.yaml``). A
+recording cut short or damaged is calibrated from what survives, with a
+warning saying how much that is. The quality gates of the params apply: a
+calibration that fails one exits with status 1, names the gate, and writes
+nothing (files from an earlier run stay as they were).
+
+Output: ``camera.yaml`` (camera_calibration_parsers format, atomic), optionally
+a JSON report (:meth:`CalibrationResult.to_dict` plus the per-view image points,
+recording information and, for ``camcal synth`` recordings, the comparison with
+the ground truth in the ``camcal.ground_truth`` metadata record), and a summary
+table on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from .calibrate_images import add_model_arguments, parse_fix
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped")
+
+#: Rejection key of an image whose stamp is not after the previous image's (the node's rule).
+IMAGE_TIME_BACKWARDS = "image stamp not after the previous image's"
+#: Rejection key of an image message that cannot be converted to a grey image.
+IMAGE_UNREADABLE = "unreadable image message"
+
+
+# ----------------------------------------------------------------------------- parameters
+
+
+def default_params_path() -> Optional[Path]:
+    """The package's ``config/camcal.yaml``: beside the sources, or in the ament share directory.
+
+    Returns None when neither exists (then the built-in defaults, which that
+    file mirrors, apply).
+    """
+    import os
+
+    source_tree = Path(__file__).resolve().parents[2] / "config" / "camcal.yaml"
+    if source_tree.is_file():
+        return source_tree
+    if os.environ.get("AMENT_PREFIX_PATH"):
+        try:
+            from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+            try:
+                installed = Path(get_package_share_directory("camcal_ros")) / "config" / "camcal.yaml"
+            except PackageNotFoundError:
+                installed = None
+            if installed is not None and installed.is_file():
+                return installed
+        except ImportError:
+            pass
+    installed = Path(sys.prefix) / "share" / "camcal_ros" / "config" / "camcal.yaml"
+    return installed if installed.is_file() else None
+
+
+def load_parameters(
+    params_path: Optional[Path],
+    overrides: Optional[dict] = None,
+    node_name: str = "camcal",
+):
+    """Session config and node parameters from a params file, with command-line overrides.
+
+    Parameters
+    ----------
+    params_path : Path or None
+        ROS 2 params file; None: the built-in defaults.
+    overrides : dict, optional
+        Dotted session parameters that win over the file (``mode``, ``image_topic``, ...).
+    node_name : str
+        Entry of the params file to read.
+
+    Returns
+    -------
+    (SessionConfig, dict)
+        The validated session configuration (``resume`` forced off: offline, the
+        recording is the only input) and the node-only parameters
+        (:data:`camcal_ros.core.config.NODE_PARAMETERS`) the file sets; of those,
+        ``image_transport`` and ``rectify_alpha`` change what this command does.
+
+    Raises
+    ------
+    ConfigurationError, FileFormatError
+        Listing every problem of the file.
+    """
+    from ..core.config import NODE_PARAMETERS, SessionConfig, flatten_params, load_params_file
+
+    params: dict[str, Any] = {}
+    if params_path is not None:
+        params = flatten_params(load_params_file(params_path, node_name))
+    # the node's own parameters stay in: the config checks them (and ignores their values)
+    node_params = {name: params[name] for name in NODE_PARAMETERS if name in params}
+    params.update(overrides or {})
+    params["resume"] = False
+    return SessionConfig.from_params(params), node_params
+
+
+# ----------------------------------------------------------------------------- feeding
+
+
+@dataclass
+class FeedSummary:
+    """What :func:`feed_recording` did.
+
+    Attributes
+    ----------
+    image_topic, pose_topic : str
+        Topics read (``pose_topic`` "" in planar mode).
+    images, poses : int
+        Messages of each fed to the session.
+    decisions : list of FrameDecision
+        Final decision of every image the session saw, in stamp order of delivery.
+    rejected : Counter
+        Reason -> count over every image (the session's reasons and this command's).
+    damage : RecordingError or None
+        The damage that ended the recording early, if any.
+    first_stamp_ns, last_stamp_ns : int or None
+        Stamps of the first and last image.
+    expected_messages : int or None
+        Messages of both topics the recording's summary announces (None if unknown).
+    """
+
+    image_topic: str
+    pose_topic: str
+    images: int = 0
+    poses: int = 0
+    decisions: list = field(default_factory=list)
+    rejected: Counter = field(default_factory=Counter)
+    damage: Any = None
+    first_stamp_ns: Optional[int] = None
+    last_stamp_ns: Optional[int] = None
+    expected_messages: Optional[int] = None
+
+    @property
+    def accepted(self) -> int:
+        return sum(1 for d in self.decisions if d.accepted)
+
+
+def _type_topics(topics: dict, types: tuple[str, ...]) -> list[str]:
+    return sorted(t for t, info in topics.items() if info.type_name in types)
+
+
+def resolve_topics(topics: dict, config, image_transport: str = "raw") -> tuple[str, str]:
+    """The image and pose topics to read, checked against the recording's.
+
+    ``image_transport: compressed`` (or a recording that has only
+    ``<image_topic>/compressed``) reads the CompressedImage topic, as the node does.
+
+    Raises
+    ------
+    InsufficientDataError
+        If a topic is missing or has an unusable type; the message lists the
+        candidates in the recording.
+    """
+    from ..core.errors import InsufficientDataError
+
+    image_topic = config.image_topic
+    compressed = image_topic.rstrip("/") + "/compressed"
+    if image_transport == "compressed" or (image_topic not in topics and compressed in topics):
+        image_topic = compressed
+    candidates = _type_topics(topics, IMAGE_TYPES)
+    if image_topic not in topics:
+        raise InsufficientDataError(
+            f"the recording has no image topic {image_topic}; image topics in it: "
+            f"{', '.join(candidates) or 'none'} (pass --image-topic)"
+        )
+    if topics[image_topic].type_name not in IMAGE_TYPES:
+        raise InsufficientDataError(
+            f"{image_topic} carries {topics[image_topic].type_name}, not an image; image topics: "
+            f"{', '.join(candidates) or 'none'} (pass --image-topic)"
+        )
+    if config.mode != "known_pose":
+        return image_topic, ""
+    pose_topic = config.pose_topic
+    candidates = _type_topics(topics, POSE_TYPES)
+    if pose_topic not in topics:
+        raise InsufficientDataError(
+            f"known_pose mode needs the tracked pose, but the recording has no topic {pose_topic}; pose topics "
+            f"in it: {', '.join(candidates) or 'none'} (pass --pose-topic, or --mode planar)"
+        )
+    if topics[pose_topic].type_name not in POSE_TYPES:
+        raise InsufficientDataError(
+            f"{pose_topic} carries {topics[pose_topic].type_name}, not PoseStamped or TransformStamped "
+            f"(pose topics: {', '.join(candidates) or 'none'})"
+        )
+    return image_topic, pose_topic
+
+
+def _stamp_ns(message: Any) -> int:
+    from ..bag.messages import field as get, stamp_to_ns
+
+    return stamp_to_ns(get(get(message, "header"), "stamp"))
+
+
+def image_for_detection(message: Any, type_name: str):
+    """Grey image of a decoded Image or CompressedImage, converted as the node converts it.
+
+    16-bit images stay 16-bit (the node's ``eight_bit=False``): detection
+    rescales them by percentile.
+
+    Raises
+    ------
+    InvalidInputError
+        If the message cannot be decoded.
+    """
+    import numpy as np
+
+    from ..bag.messages import field as get, image_to_array
+    from ..core import image_encoding
+    from ..core.errors import InvalidInputError
+
+    if type_name == "sensor_msgs/msg/CompressedImage":
+        import cv2
+
+        data = np.frombuffer(bytes(get(message, "data")), dtype=np.uint8)
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        if image is None or image.size == 0:
+            raise InvalidInputError(f"could not decode a {data.size}-byte {get(message, 'format')!r} image")
+        encoding = {1: "mono8", 3: "bgr8", 4: "bgra8"}.get(1 if image.ndim == 2 else image.shape[2])
+        if encoding is None:
+            raise InvalidInputError(f"compressed image decoded to unsupported shape {image.shape}")
+        if image.dtype == np.uint16:
+            encoding = encoding.replace("8", "16")
+        return image_encoding.to_gray(image, encoding, eight_bit=False)
+    return image_encoding.to_gray(image_to_array(message), get(message, "encoding"), eight_bit=False)
+
+
+def feed_recording(
+    session,
+    reader,
+    image_topic: str,
+    pose_topic: str = "",
+    on_message: Optional[Callable[[FeedSummary], None]] = None,
+) -> FeedSummary:
+    """Feed a recording's images and poses to ``session`` in log-time order.
+
+    What the node does per message, minus DDS: an image whose header stamp is
+    not after the previous image's is rejected (the node's rule, so a looped
+    recording behaves the same), images are converted to grey as the node
+    converts them, poses go to :meth:`~CalibrationSession.add_pose` with their
+    header stamp. At the end every frame still waiting for a pose is decided
+    (:meth:`~CalibrationSession.flush`).
+
+    Parameters
+    ----------
+    session : CalibrationSession
+    reader : camcal_ros.bag.reader.BagReader
+    image_topic, pose_topic : str
+        ``pose_topic`` "" reads no poses (planar mode).
+    on_message : callable, optional
+        Called with the running summary after every message (progress).
+
+    Returns
+    -------
+    FeedSummary
+        ``damage`` holds the :class:`~camcal_ros.bag.reader.RecordingError` if the
+        recording ended early; the messages before it were used.
+    """
+    from ..bag.messages import field as get, pose_to_matrix
+    from ..core.errors import CalibrationError
+
+    topics = reader.topics()
+    wanted = [image_topic] + ([pose_topic] if pose_topic else [])
+    counts = [topics[t].message_count for t in wanted if t in topics]
+    summary = FeedSummary(image_topic, pose_topic)
+    if counts and all(c is not None for c in counts):
+        summary.expected_messages = int(sum(counts))
+    image_type = topics[image_topic].type_name if image_topic in topics else IMAGE_TYPES[0]
+
+    def damaged(error) -> None:
+        summary.damage = error
+
+    def reject(stamp_ns: int, reason: str) -> None:
+        from ..core.session import REJECTED, FrameDecision
+
+        summary.rejected[reason] += 1
+        summary.decisions.append(FrameDecision(stamp_ns, REJECTED, reason, reason))
+
+    def decided(decision) -> None:
+        if decision.pending:
+            return
+        summary.decisions.append(decision)
+        if not decision.accepted:
+            summary.rejected[decision.reason] += 1
+
+    previous_image_ns: Optional[int] = None
+    for recorded in reader.messages(wanted, on_damage=damaged):
+        message = recorded.message
+        if recorded.topic == image_topic:
+            summary.images += 1
+            try:
+                stamp_ns = _stamp_ns(message)
+            except (KeyError, AttributeError, TypeError, ValueError):
+                reject(recorded.log_time_ns, IMAGE_UNREADABLE)
+                continue
+            if summary.first_stamp_ns is None:
+                summary.first_stamp_ns = stamp_ns
+            summary.last_stamp_ns = stamp_ns
+            if previous_image_ns is not None and stamp_ns <= previous_image_ns:
+                previous_image_ns = stamp_ns  # the node goes on from there too
+                reject(stamp_ns, IMAGE_TIME_BACKWARDS)
+                continue
+            previous_image_ns = stamp_ns
+            try:
+                gray = image_for_detection(message, image_type)
+            except (CalibrationError, KeyError, AttributeError, TypeError, ValueError):
+                reject(stamp_ns, IMAGE_UNREADABLE)
+                continue
+            decided(session.add_image(gray, stamp_ns))
+        else:
+            summary.poses += 1
+            try:
+                T_world_tracked = pose_to_matrix(message)
+                stamp_ns = _stamp_ns(message)
+                frame_id = str(get(get(message, "header"), "frame_id"))
+            except (CalibrationError, KeyError, AttributeError, TypeError, ValueError):
+                continue  # the node rejects it too; it never becomes part of a view
+            session.add_pose(T_world_tracked, stamp_ns, frame_id)
+        for late in session.poll():
+            decided(late)
+        if on_message is not None:
+            on_message(summary)
+    for late in session.flush():
+        decided(late)
+    return summary
+
+
+# ----------------------------------------------------------------------------- truth
+
+
+def _transform_error(result, name: str, T_est, T_true) -> dict:
+    """Error of a transform estimate under the solver's left perturbation (see core.result).
+
+    ``T_est = [exp([w]x) R_true, t_true + dt]``: ``w`` (rad) is the rotation
+    vector of ``R_est R_true^T`` and ``dt = t_est - t_true`` (metres, in the
+    destination frame); each component is also given in units of its sigma,
+    and the whole 6-vector as a Mahalanobis distance when the covariance has it.
+    """
+    import numpy as np
+
+    from ..core.transforms import invert_transform, matrix_to_rodrigues
+
+    T_est = np.asarray(T_est, dtype=float)
+    T_true = np.asarray(T_true, dtype=float)
+    w = matrix_to_rodrigues(T_est[:3, :3] @ T_true[:3, :3].T)
+    dt = T_est[:3, 3] - T_true[:3, 3]
+    # where the frame's origin is in its parent: what a person measures with a tape
+    position_error = invert_transform(T_est)[:3, 3] - invert_transform(T_true)[:3, 3]
+    components = {}
+    names = [f"{name}.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
+    for key, value in zip(names, list(w) + list(dt)):
+        std = result.std.get(key)
+        components[key] = {
+            "error": float(value),
+            "std": None if std is None else float(std),
+            "error_sigma": None if not std else float(value) / float(std),
+        }
+    mahalanobis = None
+    indices = [result.parameter_names.index(n) for n in names if n in result.parameter_names]
+    if len(indices) == 6:
+        cov = np.asarray(result.covariance)[np.ix_(indices, indices)]
+        delta = np.concatenate([w, dt])
+        try:
+            mahalanobis = float(math.sqrt(max(float(delta @ np.linalg.solve(cov, delta)), 0.0)))
+        except np.linalg.LinAlgError:
+            mahalanobis = None
+    return {
+        "rotation_error_deg": math.degrees(float(np.linalg.norm(w))),
+        "translation_error_mm": 1e3 * float(np.linalg.norm(dt)),
+        "position_error_mm": 1e3 * float(np.linalg.norm(position_error)),
+        "components": components,
+        "mahalanobis": mahalanobis,
+    }
+
+
+def compare_with_truth(result, truth: dict) -> dict:
+    """Error of every estimated value against a ``camcal.ground_truth`` record.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+    truth : dict
+        ``fx fy cx cy skew`` (px), ``distortion_model``, ``D``, ``width``,
+        ``height``, ``T_world_camera`` and ``T_tracked_target`` (4x4 nested lists).
+
+    Returns
+    -------
+    dict
+        ``parameters``: list of ``{name, estimate, truth, error, std,
+        error_sigma}`` (``std`` None for a parameter held fixed);
+        ``extrinsic`` (known-pose mode): ``T_camera_world`` error (see
+        :func:`_transform_error`); ``target_offset`` when ``T_tracked_target``
+        was estimated; ``notes``: what could not be compared and why.
+    """
+    import numpy as np
+
+    from ..core.transforms import invert_transform
+
+    rows = []
+    notes = []
+
+    def row(name: str, estimate: float, true: float) -> None:
+        std = result.std.get(name)
+        error = float(estimate) - float(true)
+        rows.append({
+            "name": name,
+            "estimate": float(estimate),
+            "truth": float(true),
+            "error": error,
+            "std": None if std is None else float(std),
+            "error_sigma": None if not std else error / float(std),
+        })
+
+    for name in ("fx", "fy", "cx", "cy", "skew"):
+        if name in truth:
+            row(name, getattr(result.intrinsics, name), truth[name])
+    true_model = truth.get("distortion_model")
+    if true_model == result.distortion.model:
+        coefficients = list(truth.get("D") or [])
+        coefficients += [0.0] * (len(result.distortion.coefficients) - len(coefficients))
+        for name, estimate, true in zip(result.distortion.names, result.distortion.coefficients, coefficients):
+            row(name, estimate, true)
+    else:
+        notes.append(f"distortion not compared: the truth is {true_model}, the calibration {result.distortion.model}")
+    size = (truth.get("width"), truth.get("height"))
+    if None not in size and tuple(size) != tuple(result.image_size):
+        notes.append(f"image size {result.image_size} differs from the truth's {size}")
+
+    out: dict[str, Any] = {"parameters": rows, "notes": notes}
+    if result.T_camera_world is not None and "T_world_camera" in truth:
+        T_camera_world_true = invert_transform(np.asarray(truth["T_world_camera"], dtype=float))
+        out["extrinsic"] = _transform_error(result, "T_camera_world", result.T_camera_world, T_camera_world_true)
+    elif result.T_camera_world is None:
+        notes.append("extrinsic not compared: planar mode does not estimate where the camera is")
+    if (result.T_tracked_target is not None and "T_tracked_target" in truth
+            and any(n.startswith("T_tracked_target.") for n in result.parameter_names)):
+        out["target_offset"] = _transform_error(
+            result, "T_tracked_target", result.T_tracked_target, np.asarray(truth["T_tracked_target"], dtype=float))
+    return out
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def solver_views(session, result) -> tuple:
+    """The views the solver's input index ``i`` (``views_used``, ``residual_view``) refers to."""
+    return tuple(session.solved_views(result))
+
+
+def build_report(result, views, summary: FeedSummary, reader, config, truth: Optional[dict],
+                 comparison: Optional[dict], status: dict, left_out=()) -> dict:
+    """The JSON report: ``result.to_dict()`` plus what the pictures and a reader need.
+
+    Added keys: ``image_points`` ((N, 2), the observed pixel of every residual
+    row), ``views`` (per solver input view: stamp, image points, target point
+    ids, tracked pose, whether used and its RMS -- enough to solve again; the
+    views the solver left out, with reasons; frame counts), ``recording``,
+    ``config``, and for synthetic recordings ``ground_truth`` and
+    ``truth_comparison``.
+
+    ``views`` are :meth:`CalibrationSession.solved_views` (the indices of
+    ``views_used`` and ``residual_view``); ``left_out`` is
+    :meth:`CalibrationSession.rejected_views`.
+    """
+    import numpy as np
+
+    report = result.to_dict()
+    image_points = np.array([views[v].image_points[p] for v, p in zip(result.residual_view, result.residual_point)])
+    report["image_points"] = image_points.reshape(-1, 2).tolist()
+    rms = dict(zip(result.views_used, np.asarray(result.per_view_rms_px).tolist()))
+    rejected_in_solve = dict(result.views_rejected)
+    report["views"] = {
+        "observations": [
+            {
+                "index": i,
+                "stamp_ns": v.stamp_ns,
+                "image_points": v.image_points.tolist(),
+                "ids": v.ids.tolist(),
+                "T_world_tracked": None if v.T_world_tracked is None else v.T_world_tracked.tolist(),
+                "used": i in rms,
+                "rms_px": rms.get(i),
+                "rejected_reason": rejected_in_solve.get(i, ""),
+            }
+            for i, v in enumerate(views)
+        ],
+        "frames_seen": summary.images,
+        "frames_accepted": summary.accepted,
+        "frames_rejected": dict(sorted(summary.rejected.items())),
+        "left_out_by_solver": [{"stamp_ns": v.stamp_ns, "reason": r} for v, r in left_out],
+    }
+    damage = summary.damage
+    report["recording"] = {
+        "path": str(reader.path),
+        "files": [str(p) for p in reader.files],
+        "size_bytes": int(reader.size),
+        "image_topic": summary.image_topic,
+        "pose_topic": summary.pose_topic,
+        "images": summary.images,
+        "poses": summary.poses,
+        "first_image_stamp_ns": summary.first_stamp_ns,
+        "last_image_stamp_ns": summary.last_stamp_ns,
+        "damaged": damage is not None,
+        "damage": None if damage is None else {
+            "message": str(damage), "reason": damage.reason, "file": damage.path,
+            "offset": damage.offset, "fraction": damage.fraction,
+            "messages_recovered": damage.messages_recovered,
+        },
+        "session_status": status,
+    }
+    report["config"] = config.to_params()
+    if truth is not None:
+        report["ground_truth"] = truth
+        report["truth_comparison"] = comparison
+    return json.loads(json.dumps(report, default=_json_default))
+
+
+def _json_default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot serialise {type(value).__name__}")
+
+
+# ----------------------------------------------------------------------------- text
+
+
+def _fmt(value: Optional[float], digits: int = 6) -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:.{digits}g}"
+
+
+def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, trust_poses: bool = False,
+              left_out=()) -> str:
+    """Parameter table (value ± 1σ, and against the truth when known), RMS, view counts.
+
+    ``trust_poses`` (known-pose mode) adds the caveat that σ treats the tracked
+    poses as exact, so it leaves their noise out; ``left_out`` lists
+    ``(view, reason)`` of the views the solver rejected.
+    """
+    from ._console import format_table
+
+    truth_rows = {r["name"]: r for r in (comparison or {}).get("parameters", [])}
+    values = {**{n: getattr(result.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
+              **dict(zip(result.distortion.names, result.distortion.coefficients))}
+    header = ["parameter", "value", "std (1σ)"]
+    if truth_rows:
+        header += ["truth", "error", "error/σ"]
+    rows = []
+    for name, value in values.items():
+        std = result.std.get(name)
+        line = [name, _fmt(value), "fixed" if std is None else _fmt(std, 3)]
+        if truth_rows:
+            t = truth_rows.get(name)
+            line += ["-", "-", "-"] if t is None else [
+                _fmt(t["truth"]), f"{t['error']:+.3g}",
+                "-" if t["error_sigma"] is None else f"{t['error_sigma']:+.2f}"]
+        rows.append(line)
+    text = format_table(rows, header)
+    text += (f"\nRMS reprojection error {result.rms_px:.4f} px (per 2-D point), "
+             f"{result.n_points} points, {result.iterations} iterations ({result.status})")
+    extrinsic = (comparison or {}).get("extrinsic")
+    if result.T_camera_world is not None:
+        from ..core.transforms import invert_transform
+
+        p = invert_transform(result.T_camera_world)[:3, 3]
+        text += f"\ncamera position in the world frame: ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m"
+        if extrinsic is not None:
+            maha = extrinsic["mahalanobis"]
+            text += (f"\nextrinsic error vs truth: translation {extrinsic['translation_error_mm']:.2f} mm "
+                     f"(camera position {extrinsic['position_error_mm']:.2f} mm), "
+                     f"rotation {extrinsic['rotation_error_deg']:.4f} deg"
+                     + ("" if maha is None else f", {maha:.2f}σ (Mahalanobis, 6 dof)"))
+    offset = (comparison or {}).get("target_offset")
+    if offset is not None:
+        text += (f"\ntarget offset error vs truth: translation {offset['translation_error_mm']:.2f} mm, "
+                 f"rotation {offset['rotation_error_deg']:.4f} deg")
+    if trust_poses and result.T_camera_world is not None:
+        text += "\n  (σ treats the tracked poses as exact (trust_poses: true): pose noise is not in it)"
+    for note in (comparison or {}).get("notes", []):
+        text += f"\n  ({note})"
+    used = len(result.views_used)
+    text += (f"\nviews used {used}, left out by the solver {len(left_out)}; "
+             f"frames read {summary.images}, accepted as views {summary.accepted}")
+    for view, reason in left_out:
+        text += f"\n  view at {view.stamp_ns * 1e-9:.3f} s left out by the solver: {reason}"
+    if summary.rejected:
+        text += "\nframes rejected: " + ", ".join(f"{reason} {n}" for reason, n in summary.rejected.most_common())
+    if result.outliers:
+        text += f"\noutlier corners rejected: {len(result.outliers)}"
+    return text
+
+
+def damage_warning(summary: FeedSummary) -> str:
+    """One sentence: where a damaged recording ends and how much of it was used."""
+    damage = summary.damage
+    where = f" at byte {damage.offset}" if damage.offset is not None else ""
+    readable = f"the first {damage.fraction:.0%} of the file, " if damage.fraction is not None else ""
+    span = ""
+    if summary.first_stamp_ns is not None and summary.last_stamp_ns is not None:
+        span = f" ({1e-9 * (summary.last_stamp_ns - summary.first_stamp_ns):.1f} s)"
+    expected = f" of the {summary.expected_messages} announced" if summary.expected_messages else ""
+    poses = f" and {summary.poses} poses" if summary.pose_topic else ""
+    return (f"warning: recording {damage.path} is damaged ({damage.reason}{where}); calibrating on what "
+            f"survives before it: {readable}{summary.images} images{span}{poses}{expected}, "
+            f"{summary.accepted} accepted as views")
+
+
+# ----------------------------------------------------------------------------- command
+
+
+def register(subparsers) -> None:
+    from ..core.config import MODES
+
+    p = subparsers.add_parser(
+        "calibrate",
+        help="calibrate from an MCAP recording (as the node would, offline)",
+        description=(
+            "Feed the images and poses of BAG (an .mcap file or a rosbag2 folder), in log-time order, into the "
+            "node's calibration session with the node's parameters, and write the calibration. Quality gates "
+            "from the params apply: a failed gate exits with status 1 and writes nothing."
+        ),
+    )
+    p.add_argument("bag", type=Path, metavar="BAG", help=".mcap file or rosbag2 folder")
+    p.add_argument("--params", type=Path, default=None,
+                   help="ROS 2 params file (default: the package's config/camcal.yaml)")
+    p.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
+    p.add_argument("--image-topic", help="sensor_msgs/Image (or CompressedImage) topic (default: from the params)")
+    p.add_argument("--pose-topic", help="PoseStamped/TransformStamped topic of the tracked target")
+    p.add_argument("--mode", choices=list(MODES), help="known_pose or planar (default: from the params)")
+    add_model_arguments(p)
+    p.add_argument("--camera-name", help="camera_name written to the YAML (default: from the params)")
+    p.add_argument("--output", "-o", type=Path, required=True, help="camera YAML to write")
+    p.add_argument("--report", type=Path, help="JSON report to write (input of camcal report)")
+    p.set_defaults(func=run)
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    overrides: dict[str, Any] = {}
+    for key in ("image_topic", "pose_topic", "mode", "model", "camera_name"):
+        value = getattr(args, key, None)
+        if value is not None:
+            overrides[key] = value
+    if getattr(args, "fix", None) is not None:
+        overrides["fix"] = list(parse_fix(args.fix))
+    return overrides
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..bag.reader import BagReader
+    from ..core.camera_yaml import CameraCalibration, write_camera_yaml
+    from ..core.errors import CalibrationError, InsufficientDataError
+    from ..core.fileio import atomic_write
+    from ..core.session import CalibrationSession
+    from ._console import Progress
+
+    params_path = args.params if args.params is not None else default_params_path()
+    config, node_params = load_parameters(params_path, _overrides(args), args.node_name)
+    reader = BagReader(args.bag)
+    topics = reader.topics()
+    image_topic, pose_topic = resolve_topics(topics, config, str(node_params.get("image_transport", "raw")))
+    truth = reader.ground_truth()
+
+    session = CalibrationSession(config)
+    print(f"camcal calibrate: {args.bag} ({config.mode} mode, {config.target.pattern} "
+          f"{config.target.cols}x{config.target.rows}, {config.model}; params "
+          f"{params_path if params_path is not None else 'built-in defaults'})", file=sys.stderr)
+    counts = [topics[t].message_count for t in (image_topic, pose_topic) if t]
+    total = sum(counts) if all(c is not None for c in counts) else None  # unknown when cut short
+    with Progress(total, "camcal calibrate: reading") as bar:
+        summary = feed_recording(
+            session, reader, image_topic, pose_topic,
+            on_message=lambda s: bar.update(status=f"{s.accepted} views"),
+        )
+    if summary.damage is not None:
+        print(damage_warning(summary), file=sys.stderr)
+    if summary.images == 0:
+        raise InsufficientDataError(f"no images on {image_topic} in {args.bag}")
+
+    try:
+        result = session.calibrate()
+    except CalibrationError as exc:
+        rejected = ", ".join(f"{r} {n}" for r, n in summary.rejected.most_common()) or "none"
+        text = f"{exc} ({summary.images} frames read, {summary.accepted} accepted; rejected: {rejected})"
+        try:
+            error = type(exc)(text)  # keep the type (InsufficientDataError, ...) with the counts added
+        except TypeError:
+            error = CalibrationError(text)
+        raise error from exc
+    status = session.status()
+    for warning in status.get("warnings", []):
+        print(f"warning: {warning}", file=sys.stderr)
+
+    comparison = compare_with_truth(result, truth) if truth is not None else None
+    left_out = session.rejected_views(result)
+    print(summarize(result, summary, comparison, trust_poses=config.mode == "known_pose" and config.trust_poses,
+                    left_out=left_out))
+
+    failed = session.check_gates(result)
+    if failed:
+        kept = ", ".join(str(p) for p in (args.output, args.report) if p is not None)
+        raise CalibrationError(
+            f"calibration rejected by gate{'s' if len(failed) > 1 else ''}: " + "; ".join(failed)
+            + f". Nothing written ({kept} left as they were); relax the gates in the params file or record more views"
+        )
+
+    alpha = float(node_params.get("rectify_alpha", 0.0))
+    calibration = CameraCalibration.from_result(result, camera_name=config.camera_name, alpha=alpha)
+    report = None
+    if args.report:
+        views = solver_views(session, result)
+        report = build_report(result, views, summary, reader, config, truth, comparison, status, left_out)
+    write_camera_yaml(args.output, calibration)
+    if report is not None:
+        atomic_write(args.report, json.dumps(report, indent=1) + "\n")
+    print(f"wrote {args.output}" + (f" and {args.report}" if args.report else ""))
+    return 0

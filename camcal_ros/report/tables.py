@@ -1,0 +1,72 @@
+"""The report's text: summary lines and the parameter table, shared by HTML and PNG."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+
+def fmt(value: Optional[float], digits: int = 6) -> str:
+    if value is None or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return "-"
+    return f"{value:.{digits}g}"
+
+
+def fmt_signed(value: Optional[float], digits: int = 3) -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:+.{digits}g}"
+
+
+def parameter_table(data) -> tuple[list[str], list[list[str]]]:
+    """Header and rows: parameter, value, ± std (and truth, error, error/σ when the report has a truth)."""
+    rows = data.parameter_rows()
+    with_truth = any(r["truth"] is not None for r in rows)
+    header = ["parameter", "value", "± std (1σ)"] + (["truth", "error", "error / σ"] if with_truth else [])
+    out = []
+    for r in rows:
+        line = [r["name"], fmt(r["value"]), "fixed" if r["std"] is None else fmt(r["std"], 3)]
+        if with_truth:
+            sigma = r["error_sigma"]
+            line += [fmt(r["truth"]), fmt_signed(r["error"]), "-" if sigma is None else f"{sigma:+.2f}"]
+        out.append(line)
+    return header, out
+
+
+def summary_lines(data) -> list[str]:
+    """A few sentences a person reads first."""
+    doc = data.raw
+    w, h = data.image_size
+    lines = [
+        f"{doc.get('mode', 'calibration')} calibration of a {w}x{h} camera, {data.distortion.model} model",
+        f"RMS reprojection error {data.rms_px:.4f} px per 2-D point over {data.residuals.shape[0]} corners "
+        f"in {len(data.views_used)} views"
+        + (f"; {len(doc.get('views_rejected') or [])} views rejected by the solver" if doc.get("views_rejected") else ""),
+    ]
+    T = doc.get("T_camera_world")
+    if T is not None:
+        import numpy as np
+
+        from ..core.transforms import invert_transform
+
+        p = invert_transform(np.asarray(T, dtype=float))[:3, 3]
+        lines.append(f"camera position in the world frame ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m")
+    comparison = data.truth_comparison or {}
+    ext = comparison.get("extrinsic")
+    if ext:
+        maha = ext.get("mahalanobis")
+        lines.append(
+            f"extrinsic vs ground truth: translation {ext['translation_error_mm']:.2f} mm, rotation "
+            f"{ext['rotation_error_deg']:.4f} deg" + ("" if maha is None else f" ({maha:.2f}σ, 6 dof)"))
+    recording = doc.get("recording")
+    if isinstance(recording, dict):
+        line = (f"recording {recording.get('path', '?')}: {recording.get('images', '?')} images, "
+                f"{recording.get('poses', 0)} poses")
+        if recording.get("damaged"):
+            line += " - DAMAGED, calibrated on the part that survives"
+        lines.append(line)
+    views = doc.get("views")
+    if isinstance(views, dict) and isinstance(views.get("frames_rejected"), dict) and views["frames_rejected"]:
+        lines.append("frames rejected: " + ", ".join(
+            f"{reason} {count}" for reason, count in sorted(views["frames_rejected"].items(), key=lambda kv: -kv[1])))
+    return lines
