@@ -1,0 +1,602 @@
+"""Planar calibration targets: geometry, configuration and an analytic rendering.
+
+Glossary
+--------
+Target frame
+    The plane of the printed board, ``z = 0``, metres. ``x`` runs along a printed
+    row (to the right when the board is read upright), ``y`` down the rows, and so
+    ``z = x cross y`` points *into* the board, away from a camera that sees its
+    printed side. A camera looking straight at the upright board therefore has
+    ``R_camera_target ~ I``.
+``object_points``
+    ``(N, 3)`` float64 array of the feature points in the target frame; the index of
+    a point is its *id*, and :class:`camcal_ros.core.detection.Detection` ``ids``
+    index this array.
+Extent
+    ``extent_m = (x_min, y_min, x_max, y_max)`` is the printed sheet in the target
+    frame: the pattern plus a white quiet zone (one square, or one circle spacing,
+    wide) that the detectors need around it.
+
+Each target is a frozen dataclass with ``object_points``, ``extent_m``,
+``to_config()``, ``description`` and a vectorised, exact ``intensity_at(xy)`` so
+that a renderer can map pixels back onto the board plane and supersample.
+:func:`target_from_config` builds a target from a parameter dictionary.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, ClassVar, Union
+
+import numpy as np
+
+from .errors import ConfigurationError
+
+#: Largest accepted square size / spacing; larger values are almost always
+#: millimetres typed where metres are expected.
+_MAX_FEATURE_SIZE_M = 2.0
+#: Upper bound on feature count: far beyond any printable board, and it keeps
+#: a typo (rows=600) from allocating and searching forever.
+_MAX_POINTS = 10_000
+
+
+def _check_count(owner: str, name: str, value: Any, minimum: int, meaning: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigurationError(
+            f"{owner}.{name} must be an integer ({meaning}), got {value!r} of type {type(value).__name__}"
+        )
+    if value < minimum:
+        raise ConfigurationError(f"{owner}.{name} must be >= {minimum} ({meaning}), got {value}")
+    return int(value)
+
+
+def _check_length(owner: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigurationError(f"{owner}.{name} must be a number in metres, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ConfigurationError(f"{owner}.{name} must be a positive length in metres, got {value!r}")
+    if value > _MAX_FEATURE_SIZE_M:
+        raise ConfigurationError(
+            f"{owner}.{name} = {value} m is implausibly large: sizes are in metres "
+            f"(write 0.03 for 30 mm)"
+        )
+    return value
+
+
+def _check_total(owner: str, count: int) -> None:
+    if count > _MAX_POINTS:
+        raise ConfigurationError(
+            f"{owner} has {count} feature points, more than the supported {_MAX_POINTS}; check cols and rows"
+        )
+
+
+def _frozen_array(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    a.setflags(write=False)  # shared by every caller: keep it immutable
+    return a
+
+
+def _as_xy(xy_target: np.ndarray) -> np.ndarray:
+    xy = np.asarray(xy_target, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ConfigurationError(f"xy_target must have shape (N, 2) in metres, got {xy.shape}")
+    return xy
+
+
+def _outside(xy: np.ndarray, extent: tuple[float, float, float, float]) -> np.ndarray:
+    x_min, y_min, x_max, y_max = extent
+    return (xy[:, 0] < x_min) | (xy[:, 0] > x_max) | (xy[:, 1] < y_min) | (xy[:, 1] > y_max)
+
+
+def _mm(value_m: float) -> str:
+    return f"{value_m * 1e3:g} mm"
+
+
+@dataclass(frozen=True)
+class Chessboard:
+    """A chessboard of ``cols x rows`` *inner* corners (``(cols+1) x (rows+1)`` squares).
+
+    Parameters
+    ----------
+    cols : int
+        Inner corners along a printed row (OpenCV's ``patternSize.width``), >= 3.
+    rows : int
+        Inner corners along a printed column (``patternSize.height``), >= 3.
+    square_size_m : float
+        Side of one square, metres.
+
+    Notes
+    -----
+    Target frame: origin at the first inner corner, so inner corner ``(row i,
+    col j)`` is ``(j, i, 0) * square_size_m`` and has id ``i * cols + j`` (row
+    index slow), the order ``cv2.findChessboardCorners`` reports. The square
+    diagonally before corner 0 (towards ``-x, -y``) is black; squares alternate
+    from there. The squares cover ``[-s, cols*s] x [-s, rows*s]`` and the white
+    quiet zone adds one more square on every side.
+
+    A board with one even and one odd count (e.g. 9 x 6) looks different when
+    turned by 180 degrees, so the detector ties ids to physical corners; with
+    both counts even or both odd it cannot (see :func:`~camcal_ros.core.detection.detect`).
+    """
+
+    cols: int
+    rows: int
+    square_size_m: float
+
+    pattern: ClassVar[str] = "chessboard"
+
+    def __post_init__(self) -> None:
+        meaning = "inner corners, i.e. squares minus one"
+        object.__setattr__(self, "cols", _check_count("Chessboard", "cols", self.cols, 3, meaning))
+        object.__setattr__(self, "rows", _check_count("Chessboard", "rows", self.rows, 3, meaning))
+        object.__setattr__(self, "square_size_m", _check_length("Chessboard", "square_size_m", self.square_size_m))
+        _check_total("Chessboard", self.cols * self.rows)
+
+    @property
+    def pattern_size(self) -> tuple[int, int]:
+        """``(cols, rows)`` as OpenCV's ``patternSize``."""
+        return (self.cols, self.rows)
+
+    @cached_property
+    def object_points(self) -> np.ndarray:
+        """``(cols*rows, 3)`` inner corners in the target frame, metres, row-major."""
+        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+        points = np.zeros((self.rows * self.cols, 3))
+        points[:, 0] = j.ravel() * self.square_size_m
+        points[:, 1] = i.ravel() * self.square_size_m
+        return _frozen_array(points)
+
+    @property
+    def extent_m(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` of the sheet including the quiet zone, metres."""
+        s = self.square_size_m
+        return (-2.0 * s, -2.0 * s, (self.cols + 1) * s, (self.rows + 1) * s)
+
+    @property
+    def is_rotation_symmetric(self) -> bool:
+        """True if the printed board maps onto itself under a 180-degree turn."""
+        return (self.cols % 2) == (self.rows % 2)
+
+    @property
+    def description(self) -> str:
+        return (
+            f"chessboard {self.cols}x{self.rows} inner corners "
+            f"({self.cols + 1}x{self.rows + 1} squares of {_mm(self.square_size_m)})"
+        )
+
+    def to_config(self) -> dict[str, Any]:
+        """The dictionary :func:`target_from_config` turns back into this target."""
+        return {"pattern": self.pattern, "cols": self.cols, "rows": self.rows, "square_size": self.square_size_m}
+
+    def intensity_at(self, xy_target: np.ndarray, background: float = 1.0) -> np.ndarray:
+        """Printed reflectance at points of the target plane.
+
+        Parameters
+        ----------
+        xy_target : (N, 2) array_like
+            Points ``(x, y)`` in the target frame, metres.
+        background : float
+            Value returned outside :attr:`extent_m` (white by default; pass
+            ``np.nan`` to composite the board onto a scene).
+
+        Returns
+        -------
+        (N,) float64
+            1 white, 0 black; exact point samples (supersample to anti-alias).
+        """
+        xy = _as_xy(xy_target)
+        s = self.square_size_m
+        # square index with square (0, 0) the black one before corner 0
+        a = np.floor(xy[:, 0] / s) + 1.0
+        b = np.floor(xy[:, 1] / s) + 1.0
+        on_squares = (a >= 0) & (a <= self.cols) & (b >= 0) & (b <= self.rows)
+        black = on_squares & (np.mod(a + b, 2.0) == 0.0)
+        out = np.where(black, 0.0, 1.0)
+        out[_outside(xy, self.extent_m)] = background
+        return out
+
+
+@dataclass(frozen=True)
+class Charuco:
+    """A ChArUco board of ``squares_x x squares_y`` squares, ArUco markers in the white ones.
+
+    Parameters
+    ----------
+    squares_x, squares_y : int
+        Squares along a printed row / column (OpenCV's ``CharucoBoard((squares_x,
+        squares_y), ...)``), each >= 2 and together >= 3.
+    square_size_m, marker_size_m : float
+        Side of a square and of a marker (including its black border), metres;
+        ``marker_size_m < square_size_m``.
+    dictionary : str
+        Name of a predefined ``cv2.aruco`` dictionary, e.g. ``"DICT_4X4_50"``; it
+        must hold at least one marker per white square.
+
+    Notes
+    -----
+    The layout is OpenCV's (identical in 4.6 and >= 4.7; the pre-4.6 "legacy"
+    layout of boards with an even number of rows is not supported): origin at the
+    board's outer top-left corner, square ``(a, b)`` spans
+    ``[a s, (a+1) s] x [b s, (b+1) s]`` and is black when ``a + b`` is even, and
+    the white squares carry markers ``0, 1, 2, ...`` in row-major order, centred.
+    ``object_points`` are the ``(squares_x-1) * (squares_y-1)`` inner corners
+    ``((a+1) s, (b+1) s, 0)``, id ``b * (squares_x-1) + a`` -- OpenCV's
+    ``charucoIds``. The quiet zone is one square wide.
+    """
+
+    squares_x: int
+    squares_y: int
+    square_size_m: float
+    marker_size_m: float
+    dictionary: str = "DICT_4X4_50"
+
+    pattern: ClassVar[str] = "charuco"
+
+    def __post_init__(self) -> None:
+        sx = _check_count("Charuco", "squares_x", self.squares_x, 2, "squares along a row")
+        sy = _check_count("Charuco", "squares_y", self.squares_y, 2, "squares along a column")
+        if sx * sy < 6:
+            raise ConfigurationError(
+                f"Charuco {sx}x{sy} squares has too few inner corners to calibrate with; use at least 3x2 squares"
+            )
+        _check_total("Charuco", (sx - 1) * (sy - 1))
+        square = _check_length("Charuco", "square_size_m", self.square_size_m)
+        marker = _check_length("Charuco", "marker_size_m", self.marker_size_m)
+        if marker >= square:
+            raise ConfigurationError(
+                f"Charuco.marker_size_m ({marker} m) must be smaller than square_size_m ({square} m); "
+                f"markers sit inside the white squares (typically 0.7-0.8 of the square)"
+            )
+        if not isinstance(self.dictionary, str):
+            raise ConfigurationError(f"Charuco.dictionary must be a name such as 'DICT_4X4_50', got {self.dictionary!r}")
+        dictionary = self.dictionary.strip().upper()
+        if not dictionary.startswith("DICT_"):
+            dictionary = "DICT_" + dictionary
+        n_markers, _ = _aruco_dictionary_info(dictionary)
+        n_white = (sx * sy) // 2
+        if n_markers < n_white:
+            raise ConfigurationError(
+                f"Charuco {sx}x{sy} needs {n_white} distinct markers but {dictionary} has only "
+                f"{n_markers}; choose a larger dictionary (e.g. DICT_5X5_250)"
+            )
+        object.__setattr__(self, "squares_x", sx)
+        object.__setattr__(self, "squares_y", sy)
+        object.__setattr__(self, "square_size_m", square)
+        object.__setattr__(self, "marker_size_m", marker)
+        object.__setattr__(self, "dictionary", dictionary)
+
+    @cached_property
+    def object_points(self) -> np.ndarray:
+        """``((squares_x-1)*(squares_y-1), 3)`` inner chessboard corners, metres."""
+        nx, ny = self.squares_x - 1, self.squares_y - 1
+        a, b = np.meshgrid(np.arange(nx), np.arange(ny))
+        points = np.zeros((nx * ny, 3))
+        points[:, 0] = (a.ravel() + 1) * self.square_size_m
+        points[:, 1] = (b.ravel() + 1) * self.square_size_m
+        return _frozen_array(points)
+
+    @property
+    def num_markers(self) -> int:
+        """Markers on the board (one per white square)."""
+        return (self.squares_x * self.squares_y) // 2
+
+    @cached_property
+    def marker_corners(self) -> np.ndarray:
+        """``(num_markers, 4, 3)`` marker corners (top-left, top-right, bottom-right,
+        bottom-left as printed), metres; marker ``k`` is row ``k`` (OpenCV's ``objPoints``)."""
+        a, b = self._white_squares()
+        offset = 0.5 * (self.square_size_m - self.marker_size_m)
+        x0 = a * self.square_size_m + offset
+        y0 = b * self.square_size_m + offset
+        m = self.marker_size_m
+        corners = np.zeros((len(a), 4, 3))
+        corners[:, :, 0] = x0[:, None] + np.array([0.0, m, m, 0.0])
+        corners[:, :, 1] = y0[:, None] + np.array([0.0, 0.0, m, m])
+        return _frozen_array(corners)
+
+    def _white_squares(self) -> tuple[np.ndarray, np.ndarray]:
+        a, b = np.meshgrid(np.arange(self.squares_x), np.arange(self.squares_y))
+        a, b = a.ravel(), b.ravel()  # row-major: marker ids follow this order
+        white = (a + b) % 2 == 1
+        return a[white].astype(float), b[white].astype(float)
+
+    @property
+    def extent_m(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` of the sheet including the quiet zone, metres."""
+        s = self.square_size_m
+        return (-s, -s, (self.squares_x + 1) * s, (self.squares_y + 1) * s)
+
+    @property
+    def description(self) -> str:
+        return (
+            f"charuco {self.squares_x}x{self.squares_y} squares of {_mm(self.square_size_m)}, "
+            f"{_mm(self.marker_size_m)} {self.dictionary} markers"
+        )
+
+    def to_config(self) -> dict[str, Any]:
+        """The dictionary :func:`target_from_config` turns back into this target."""
+        return {
+            "pattern": self.pattern,
+            "cols": self.squares_x,
+            "rows": self.squares_y,
+            "square_size": self.square_size_m,
+            "marker_size": self.marker_size_m,
+            "dictionary": self.dictionary,
+        }
+
+    @cached_property
+    def _marker_cells(self) -> np.ndarray:
+        """``(num_markers, n+2, n+2)`` marker cells, 1 white, border included."""
+        _, bits = _aruco_dictionary_info(self.dictionary, bits_for=self.num_markers)
+        n = bits.shape[1]
+        cells = np.zeros((self.num_markers, n + 2, n + 2))
+        cells[:, 1:-1, 1:-1] = bits
+        return cells
+
+    def intensity_at(self, xy_target: np.ndarray, background: float = 1.0) -> np.ndarray:
+        """Printed reflectance at points of the target plane (see :meth:`Chessboard.intensity_at`).
+
+        Marker bits come from the ``cv2.aruco`` dictionary with a one-cell black
+        border, as ``cv2.aruco.CharucoBoard.generateImage`` draws them.
+        """
+        xy = _as_xy(xy_target)
+        s = self.square_size_m
+        a = np.floor(xy[:, 0] / s)
+        b = np.floor(xy[:, 1] / s)
+        on_squares = (a >= 0) & (a < self.squares_x) & (b >= 0) & (b < self.squares_y)
+        out = np.ones(len(xy))
+        out[on_squares & (np.mod(a + b, 2.0) == 0.0)] = 0.0
+
+        white = on_squares & (np.mod(a + b, 2.0) == 1.0)
+        if np.any(white):
+            ai = a[white].astype(np.int64)
+            bi = b[white].astype(np.int64)
+            marker_id = (bi * self.squares_x + ai) // 2  # row-major rank among white squares
+            cells = self._marker_cells
+            n_cells = cells.shape[1]
+            offset = 0.5 * (s - self.marker_size_m)
+            u = (xy[white, 0] - ai * s - offset) / self.marker_size_m * n_cells
+            v = (xy[white, 1] - bi * s - offset) / self.marker_size_m * n_cells
+            cu, cv = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+            inside = (cu >= 0) & (cu < n_cells) & (cv >= 0) & (cv < n_cells)
+            values = np.ones(len(u))
+            values[inside] = cells[marker_id[inside], cv[inside], cu[inside]]
+            out[white] = values
+        out[_outside(xy, self.extent_m)] = background
+        return out
+
+
+@dataclass(frozen=True)
+class CircleGrid:
+    """A grid of black circles on white, symmetric or asymmetric (OpenCV's conventions).
+
+    Parameters
+    ----------
+    cols, rows : int
+        Circles per row and number of rows (OpenCV's ``patternSize``), each >= 2
+        (asymmetric: rows >= 3, cols >= 2).
+    spacing_m : float
+        Symmetric: centre distance between neighbours in a row or column.
+        Asymmetric: the row pitch; circles in a row are ``2 * spacing_m`` apart and
+        odd rows are shifted by ``spacing_m`` (OpenCV's ``acircles`` pattern).
+    asymmetric : bool
+        Asymmetric (staggered) grid.
+    diameter_m : float or None
+        Circle diameter, metres; used to render the board and to tune the blob
+        detector. ``None`` means OpenCV's ``gen_pattern.py`` default of
+        ``0.4 * spacing_m``.
+
+    Notes
+    -----
+    Circle ``(row i, col j)`` has id ``i * cols + j`` and centre ``(j s, i s, 0)``
+    (symmetric) or ``((2 j + i mod 2) s, i s, 0)`` (asymmetric), the order
+    ``cv2.findCirclesGrid`` reports. The quiet zone reaches one spacing beyond the
+    outermost centres.
+    """
+
+    cols: int
+    rows: int
+    spacing_m: float
+    asymmetric: bool = False
+    diameter_m: Union[float, None] = None
+
+    pattern: ClassVar[str] = "circles"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.asymmetric, (bool, np.bool_)):
+            raise ConfigurationError(f"CircleGrid.asymmetric must be True or False, got {self.asymmetric!r}")
+        asym = bool(self.asymmetric)
+        cols = _check_count("CircleGrid", "cols", self.cols, 2, "circles per row")
+        rows = _check_count("CircleGrid", "rows", self.rows, 3 if asym else 2, "rows of circles")
+        if cols * rows < 6:
+            raise ConfigurationError(f"CircleGrid {cols}x{rows} has too few circles; use at least 6")
+        _check_total("CircleGrid", cols * rows)
+        spacing = _check_length("CircleGrid", "spacing_m", self.spacing_m)
+        nearest = spacing * (math.sqrt(2.0) if asym else 1.0)
+        if self.diameter_m is None:
+            diameter = 0.4 * spacing
+        else:
+            diameter = _check_length("CircleGrid", "diameter_m", self.diameter_m)
+            if diameter >= 0.8 * nearest:
+                raise ConfigurationError(
+                    f"CircleGrid.diameter_m ({diameter} m) must be below 0.8 x the nearest centre distance "
+                    f"({nearest:.4g} m) or the blobs merge; use a smaller diameter or a larger spacing"
+                )
+        object.__setattr__(self, "asymmetric", asym)
+        object.__setattr__(self, "cols", cols)
+        object.__setattr__(self, "rows", rows)
+        object.__setattr__(self, "spacing_m", spacing)
+        object.__setattr__(self, "diameter_m", diameter)
+
+    @property
+    def pattern_name(self) -> str:
+        """``"acircles"`` or ``"circles"``, as :func:`target_from_config` spells it."""
+        return "acircles" if self.asymmetric else "circles"
+
+    @property
+    def pattern_size(self) -> tuple[int, int]:
+        """``(cols, rows)`` as OpenCV's ``patternSize``."""
+        return (self.cols, self.rows)
+
+    @cached_property
+    def object_points(self) -> np.ndarray:
+        """``(cols*rows, 3)`` circle centres in the target frame, metres, row-major."""
+        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+        j, i = j.ravel(), i.ravel()
+        points = np.zeros((self.rows * self.cols, 3))
+        if self.asymmetric:
+            points[:, 0] = (2 * j + i % 2) * self.spacing_m
+        else:
+            points[:, 0] = j * self.spacing_m
+        points[:, 1] = i * self.spacing_m
+        return _frozen_array(points)
+
+    @property
+    def extent_m(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` of the sheet including the quiet zone, metres."""
+        s = self.spacing_m
+        x_max = float(self.object_points[:, 0].max())
+        y_max = float(self.object_points[:, 1].max())
+        return (-s, -s, x_max + s, y_max + s)
+
+    @property
+    def description(self) -> str:
+        kind = "asymmetric" if self.asymmetric else "symmetric"
+        return (
+            f"{kind} circle grid {self.cols}x{self.rows}, spacing {_mm(self.spacing_m)}, "
+            f"circles {_mm(self.diameter_m)}"
+        )
+
+    def to_config(self) -> dict[str, Any]:
+        """The dictionary :func:`target_from_config` turns back into this target."""
+        return {
+            "pattern": self.pattern_name,
+            "cols": self.cols,
+            "rows": self.rows,
+            "square_size": self.spacing_m,
+            "circle_diameter": self.diameter_m,
+        }
+
+    def intensity_at(self, xy_target: np.ndarray, background: float = 1.0) -> np.ndarray:
+        """Printed reflectance at points of the target plane (see :meth:`Chessboard.intensity_at`)."""
+        xy = _as_xy(xy_target)
+        s = self.spacing_m
+        r2 = (0.5 * self.diameter_m) ** 2
+        inside = np.zeros(len(xy), dtype=bool)
+        # A point can only be covered by a circle of one of the two rows around it,
+        # and within a row only by the nearest centre (diameter < 0.8 x spacing).
+        row_below = np.floor(xy[:, 1] / s)
+        for i in (row_below, row_below + 1.0):
+            i = np.clip(i, 0, self.rows - 1)
+            if self.asymmetric:
+                shift = np.mod(i, 2.0)
+                j = np.clip(np.round((xy[:, 0] / s - shift) / 2.0), 0, self.cols - 1)
+                cx = (2.0 * j + shift) * s
+            else:
+                j = np.clip(np.round(xy[:, 0] / s), 0, self.cols - 1)
+                cx = j * s
+            inside |= (xy[:, 0] - cx) ** 2 + (xy[:, 1] - i * s) ** 2 <= r2
+        out = np.where(inside, 0.0, 1.0)
+        out[_outside(xy, self.extent_m)] = background
+        return out
+
+
+Target = Union[Chessboard, Charuco, CircleGrid]
+
+#: pattern name -> (required keys, optional keys)
+_CONFIG_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "chessboard": (("cols", "rows", "square_size"), ()),
+    "charuco": (("cols", "rows", "square_size", "marker_size"), ("dictionary",)),
+    "circles": (("cols", "rows", "square_size"), ("circle_diameter",)),
+    "acircles": (("cols", "rows", "square_size"), ("circle_diameter",)),
+}
+
+
+def target_from_config(config: dict[str, Any]) -> Target:
+    """Build a target from a parameter dictionary (node parameters, YAML, CLI).
+
+    Parameters
+    ----------
+    config : dict
+        ``pattern``: one of ``"chessboard"``, ``"charuco"``, ``"circles"``,
+        ``"acircles"``; then
+
+        - chessboard: ``cols``, ``rows`` (inner corners), ``square_size`` (m);
+        - charuco: ``cols``, ``rows`` (**squares**, as OpenCV's ``squaresX``,
+          ``squaresY``), ``square_size``, ``marker_size`` (m), optional
+          ``dictionary`` (default ``"DICT_4X4_50"``);
+        - circles / acircles: ``cols``, ``rows`` (circles), ``square_size`` (the
+          circle spacing, m, as ROS ``camera_calibration``'s ``--square``),
+          optional ``circle_diameter`` (m).
+
+    Returns
+    -------
+    Chessboard, Charuco or CircleGrid
+
+    Raises
+    ------
+    ConfigurationError
+        Unknown pattern, missing or unknown keys, or invalid values; the message
+        names the key and what to change.
+    """
+    if not isinstance(config, dict):
+        raise ConfigurationError(f"target config must be a dict, got {type(config).__name__}")
+    valid = ", ".join(repr(name) for name in _CONFIG_KEYS)
+    if "pattern" not in config:
+        raise ConfigurationError(f"target config needs 'pattern' (one of {valid})")
+    pattern = config["pattern"]
+    if not isinstance(pattern, str) or pattern.strip().lower() not in _CONFIG_KEYS:
+        raise ConfigurationError(f"unknown target pattern {pattern!r}; valid patterns are {valid}")
+    pattern = pattern.strip().lower()
+    required, optional = _CONFIG_KEYS[pattern]
+    missing = [key for key in required if key not in config]
+    if missing:
+        raise ConfigurationError(f"{pattern} target config is missing {', '.join(missing)}")
+    unknown = sorted(set(config) - set(required) - set(optional) - {"pattern"})
+    if unknown:
+        allowed = ", ".join(required + optional)
+        raise ConfigurationError(
+            f"{pattern} target config has unknown key(s) {', '.join(unknown)}; allowed: pattern, {allowed}"
+        )
+    if pattern == "chessboard":
+        return Chessboard(config["cols"], config["rows"], config["square_size"])
+    if pattern == "charuco":
+        extra = {"dictionary": config["dictionary"]} if "dictionary" in config else {}
+        return Charuco(config["cols"], config["rows"], config["square_size"], config["marker_size"], **extra)
+    return CircleGrid(
+        config["cols"],
+        config["rows"],
+        config["square_size"],
+        asymmetric=(pattern == "acircles"),
+        diameter_m=config.get("circle_diameter"),
+    )
+
+
+def _aruco_dictionary_info(name: str, bits_for: int = 0):
+    """``(number of markers, bits (bits_for, n, n) of markers 0.. with 1 = white, or
+    None)`` of a predefined ``cv2.aruco`` dictionary; ConfigurationError for an
+    unknown name."""
+    import cv2  # deferred: constructing a chessboard should not load cv2
+
+    aruco = getattr(cv2, "aruco", None)
+    if aruco is None:
+        raise ConfigurationError(
+            "this OpenCV build has no cv2.aruco module; install opencv-python(-headless) >= 4.7 "
+            "or opencv-contrib-python for ChArUco boards"
+        )
+    value = getattr(aruco, name, None)
+    if not isinstance(value, int):
+        known = sorted(k for k in dir(aruco) if k.startswith("DICT_") and isinstance(getattr(aruco, k), int))
+        raise ConfigurationError(f"unknown ArUco dictionary {name!r}; choose one of {', '.join(known)}")
+    dictionary = aruco.getPredefinedDictionary(value)
+    bytes_list = np.asarray(dictionary.bytesList)
+    if bits_for <= 0:
+        return len(bytes_list), None
+    n = int(dictionary.markerSize)
+    bits = np.stack(
+        [aruco.Dictionary_getBitsFromByteList(bytes_list[k : k + 1], n) for k in range(bits_for)]
+    ).astype(np.float64)
+    return len(bytes_list), bits
