@@ -1,7 +1,9 @@
 # Parameters of the camcal node (ros2 run camcal_ros camcal_node --ros-args --params-file camcal.yaml)
 # and of `camcal calibrate BAG.mcap --params camcal.yaml`.
-# These values are the defaults of camcal_ros/core/config.py (a test keeps the two equal);
-# `camcal synth` writes recordings that fit them. Units: metres, seconds, pixels.
+# Every parameter is listed here, with its default from camcal_ros/core/config.py (a test
+# keeps the two equal); `camcal synth` writes recordings that fit them. The node-only
+# parameters at the end are read by the node and ignored (but checked) by the offline CLI.
+# Units: metres, seconds, pixels.
 camcal:
   ros__parameters:
     image_topic: /camera/image_raw      # sensor_msgs/Image
@@ -35,9 +37,32 @@ camcal:
       max_views: 200
     output_dir: '~/.ros/camcal'         # every file is written inside this directory (~ expanded)
     camera_name: camera                 # camera_name in the written YAML
-    queue_size: 5                       # subscription depth
+    queue_size: 5                       # frames waiting for detection (oldest dropped when full)
     optical_frame: ''                   # CameraInfo frame_id; empty: the image header's
     world_frame: ''                     # frame of the poses; empty: the first pose's header
     estimate_target_offset: false       # known_pose: also estimate T_tracked_target
-    trust_poses: true                   # known_pose: poses are exact (true) or refined by the solver
-    resume: false                       # start from output_dir/observations.npz
+    trust_poses: true                   # known_pose: fuse the tracked poses (true) or average per-view poses
+    pose_noise: auto                    # known_pose: tracked-pose noise auto (estimated) | fixed | exact
+    pose_sigma_m: 0.0                   # pose_noise fixed: 1-sigma per axis of the tracked position, metres
+    pose_sigma_deg: 0.0                 # pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees
+    robust_loss: none                   # solver loss per point: none | huber | cauchy
+    robust_scale_px: 1.0                # scale of the robust loss, pixels
+    outlier_k_sigma: 5.0                # reject points beyond k x the robust noise; a view losing half
+                                        # its points (a wrong pose) is left out and reported; 0: off
+    resume: false                       # start from the journal in output_dir (else observations.npz)
+
+    # --- node only (camcal_node) --------------------------------------------------------
+    image_transport: raw                # raw: sensor_msgs/Image; compressed: <image_topic>/compressed
+    image_reliability: best_effort      # image QoS: best_effort (matches every publisher) | reliable
+    pose_type: PoseStamped              # PoseStamped | TransformStamped on pose_topic
+    pose_reliability: best_effort       # pose QoS: best_effort | reliable
+    camera_info_topic: ''               # the driver's CameraInfo, reported in ~/status; empty: none
+    calibration_url: ''                 # published at start if present: file:///x.yaml, package://pkg/x.yaml
+                                        # (${NAME}, ${ROS_HOME}); an unreadable file is reported, skipped
+    set_camera_info_service: /camera/set_camera_info   # called by /camcal/commit
+    commit_timeout_s: 5.0               # how long /camcal/commit waits for the driver (settable at run time)
+    status_period_s: 1.0                # ~/status period, seconds (also published on every accepted view)
+    rectify_alpha: 0.0                  # P of CameraInfo: 0 only valid pixels .. 1 every source pixel
+    tracked_frame: ''                   # TF name of the tracked body; empty: the poses' child_frame_id
+    target_frame: calibration_target    # TF name of the target (T_tracked_target, estimate_target_offset)
+    journal: true                       # append accepted views to output_dir/journal_NNNN.mcap (resume)

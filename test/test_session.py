@@ -18,10 +18,12 @@ from scipy.spatial.transform import Rotation
 
 from camcal_ros.core import selection, sync
 from camcal_ros.core.config import (
+    NODE_PARAMETERS,
     SessionConfig,
     format_params_file,
     load_config,
     load_params_file,
+    node_parameter_defaults,
 )
 from camcal_ros.core.detection import Detection
 from camcal_ros.core.errors import CalibrationError, ConfigurationError, FileFormatError, InsufficientDataError
@@ -456,9 +458,12 @@ def test_solver_errors_stay_typed(tmp_path):
 
 def test_params_file_mirrors_the_defaults():
     params = load_params_file(REPO / "config" / "camcal.yaml")
-    assert params == SessionConfig().to_params()
+    # every parameter in one place: the session's and the node's own
+    assert params == {**SessionConfig().to_params(), **node_parameter_defaults()}
+    assert set(NODE_PARAMETERS).isdisjoint(SessionConfig().to_flat_params())
     config = SessionConfig.from_params(params)
     assert config == SessionConfig()
+    assert load_config(REPO / "config" / "camcal.yaml") == SessionConfig()  # what `camcal calibrate --params` does
     # what camcal synth records: image and pose topics, a 9x6 chessboard of 25 mm
     assert (config.image_topic, config.pose_topic, config.mode) == ("/camera/image_raw", "/target_pose", "known_pose")
     assert (config.target.pattern, config.target.cols, config.target.rows, config.target.square_size) == (
@@ -523,6 +528,82 @@ def test_nested_dotted_and_string_forms_agree():
     assert SessionConfig.from_params({"queue_size": np.int64(3)}).queue_size == 3
     with pytest.raises(ConfigurationError, match="queue_size: must be an integer"):
         SessionConfig.from_params({"queue_size": True})
+
+
+def test_node_parameters_in_a_params_file_are_checked_but_do_not_change_the_session():
+    given = {"image_transport": "compressed", "commit_timeout_s": 2, "journal": False, "calibration_url": ""}
+    assert SessionConfig.from_params(given) == SessionConfig()
+    with pytest.raises(ConfigurationError) as info:
+        SessionConfig.from_params({"image_transport": "theora", "rectify_alpha": 2.0, "status_period_s": "often",
+                                   "image_transprot": "raw"})
+    message = str(info.value)
+    for fragment in ("image_transport: 'theora' is not one of raw, compressed",
+                     "rectify_alpha: 2.0 is out of range [0, 1]",
+                     "status_period_s: must be a number",
+                     "image_transprot: unknown parameter; did you mean image_transport?"):
+        assert fragment in message, fragment
+
+
+def test_solver_options_reach_the_solver(tmp_path, monkeypatch):
+    from camcal_ros.core import calibrate as solvers
+
+    seen = {}
+
+    def fake_known_poses(*args, **kwargs):
+        seen.update(kwargs)
+        raise InsufficientDataError("stop here")
+
+    monkeypatch.setattr(solvers, "calibrate_known_poses", fake_known_poses)
+    rng = np.random.default_rng(26)
+    config = known_pose_config(tmp_path, trust_poses=False, robust_loss="cauchy", robust_scale_px=2.0,
+                               outlier_k_sigma=0.0, estimate_target_offset=True)
+    session = CalibrationSession(config)
+    T_world_camera = invert_transform(T_CAMERA_WORLD)
+    T_camera_target = diverse_poses()[0]
+    session.add_pose(T_world_camera @ T_camera_target, S - 5 * MS, "world")
+    session.add_detection(detection_at(T_camera_target, rng), S)
+    session.add_pose(T_world_camera @ T_camera_target, S + 5 * MS, "world")
+    assert [d.accepted for d in session.poll()] == [True]
+    with pytest.raises(InsufficientDataError, match="stop here"):
+        session.calibrate()
+    assert seen["trust_poses"] is False and seen["estimate_target_offset"] is True
+    assert (seen["robust_loss"], seen["robust_scale_px"], seen["outlier_k_sigma"]) == ("cauchy", 2.0, None)
+    with pytest.raises(InsufficientDataError):
+        session.calibrate(outlier_k_sigma=4.0)  # the caller's options win over the config's
+    assert seen["outlier_k_sigma"] == 4.0
+
+
+def test_a_view_with_a_wrong_pose_is_left_out_and_named(tmp_path):
+    # 14 good views; the mocap pose of one is off by 20 degrees and 6 cm (a tracking glitch)
+    rng = np.random.default_rng(27)
+    session = CalibrationSession(known_pose_config(tmp_path))
+    T_world_camera = invert_transform(T_CAMERA_WORLD)
+    wrong = 6
+    for k, T_camera_target in enumerate(diverse_poses()):
+        T_world_tracked = T_world_camera @ T_camera_target
+        if k == wrong:
+            T_world_tracked = T_world_tracked.copy()
+            T_world_tracked[:3, :3] = Rotation.from_euler("z", 20, degrees=True).as_matrix() @ T_world_tracked[:3, :3]
+            T_world_tracked[:3, 3] += [0.05, -0.03, 0.02]
+        stamp = (k + 1) * S
+        session.add_pose(T_world_tracked, stamp - 5 * MS, "world")
+        session.add_detection(detection_at(T_camera_target, rng), stamp)
+        session.add_pose(T_world_tracked, stamp + 5 * MS, "world")
+    assert all(d.accepted for d in session.poll())
+    result = session.calibrate()
+    assert_recovers_camera(result)
+    assert session.check_gates(result) == []
+    ((view, reason),) = session.rejected_views(result)
+    assert view.stamp_ns == (wrong + 1) * S and "outliers" in reason
+    # without rejection the wrong pose drags the whole solve: with the poses taken as exact the
+    # same data fail the RMS gate; with their noise estimated (the default) the glitch inflates
+    # that estimate to its ceiling, which fails a gate too
+    dragged = session.calibrate(outlier_k_sigma=None, pose_sigma_m=None, pose_sigma_rad=None)
+    assert session.rejected_views(dragged) == []
+    assert any("RMS reprojection error" in gate for gate in session.check_gates(dragged))
+    dragged = session.calibrate(outlier_k_sigma=None)
+    assert dragged.variance_components["at_ceiling"]
+    assert any("tracked-pose noise" in gate for gate in session.check_gates(dragged))
 
 
 def test_direct_construction_is_validated_by_the_session(tmp_path):

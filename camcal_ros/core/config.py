@@ -20,8 +20,16 @@ Parameter reference (units in the names' docstrings below):
 ``pose_sync_tolerance_s``   max time from an image to each pose bracketing it
 ``gates.*``                 acceptance gates of a calibration result
 ``selection.*``             per-frame view acceptance
+``pose_noise``, ...         noise of the tracked poses: auto (estimated), fixed, exact
+``robust_loss``, ...        outlier handling of the solver
 ``output_dir``, ...         where files go and how the node behaves
 ==========================  =====================================================
+
+The node's own parameters (QoS, transports, calibration_url, ...; see
+:data:`NODE_PARAMETERS`) may sit in the same params file: they are checked
+here too (type, choices, range) but do not change the session, so the
+offline ``camcal calibrate --params config/camcal.yaml`` reads the file the
+node reads.
 """
 
 from __future__ import annotations
@@ -43,9 +51,86 @@ PATTERNS: tuple[str, ...] = ("chessboard", "charuco", "circles", "acircles")
 #: Calibration modes.
 MODES: tuple[str, ...] = ("known_pose", "planar")
 
+#: Robust losses of the solver (``"none"``: least squares).
+ROBUST_LOSSES: tuple[str, ...] = ("none", "huber", "cauchy")
+
+#: Noise models of the tracked poses (known_pose mode), see ``SessionConfig.pose_noise``.
+POSE_NOISE: tuple[str, ...] = ("auto", "fixed", "exact")
+
 #: ROS-level parameters every node may carry; never an error, never used here.
 _ROS_PARAMETERS: tuple[str, ...] = ("use_sim_time", "start_type_description_service")
 _ROS_PARAMETER_PREFIXES: tuple[str, ...] = ("qos_overrides.",)
+
+
+@dataclass(frozen=True)
+class NodeParameter:
+    """One parameter of the node itself (not of the session).
+
+    Attributes
+    ----------
+    default : bool, int, float or str
+        Also fixes the parameter's type.
+    description : str
+        What ``ros2 param describe`` shows.
+    choices : tuple of str
+        Allowed values of a string parameter (empty: any).
+    value_range : tuple, optional
+        ``(low, high)`` inclusive bounds of a number.
+    read_only : bool
+        Fixed after start (most are: changing them mid-run makes no sense).
+    """
+
+    default: Any
+    description: str
+    choices: tuple[str, ...] = ()
+    value_range: Union[tuple[float, float], None] = None
+    read_only: bool = True
+
+
+#: The node's own parameters, defined here once: the node declares them from this
+#: table, ``config/camcal.yaml`` lists them, and :func:`build_config` accepts
+#: (and checks) them in a params file, so the offline CLI reads the node's file.
+NODE_PARAMETERS: dict[str, NodeParameter] = {
+    "image_transport": NodeParameter(
+        "raw", "raw: sensor_msgs/Image on image_topic; compressed: sensor_msgs/CompressedImage on "
+        "<image_topic>/compressed", choices=("raw", "compressed")),
+    "image_reliability": NodeParameter(
+        "best_effort", "QoS reliability of the image subscription: best_effort (matches every publisher) "
+        "or reliable", choices=("best_effort", "reliable")),
+    "pose_type": NodeParameter(
+        "PoseStamped", "message type on pose_topic: PoseStamped or TransformStamped",
+        choices=("PoseStamped", "TransformStamped")),
+    "pose_reliability": NodeParameter(
+        "best_effort", "QoS reliability of the pose subscription", choices=("best_effort", "reliable")),
+    "camera_info_topic": NodeParameter(
+        "", "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status, checked against "
+        "the image size); empty: not subscribed"),
+    "calibration_url": NodeParameter(
+        "", "calibration loaded and published at start if the file exists (file:///path.yaml, "
+        "package://pkg/path.yaml; ${NAME}, ${ROS_HOME}); an unreadable file is reported and skipped"),
+    "set_camera_info_service": NodeParameter(
+        "/camera/set_camera_info", "sensor_msgs/SetCameraInfo service of the camera driver, called by "
+        "/camcal/commit"),
+    "commit_timeout_s": NodeParameter(
+        5.0, "seconds /camcal/commit waits for the driver's service and its answer",
+        value_range=(0.1, 300.0), read_only=False),
+    "status_period_s": NodeParameter(1.0, "period of ~/status, seconds", value_range=(0.05, 60.0)),
+    "rectify_alpha": NodeParameter(
+        0.0, "0: the rectified image (P) keeps only valid pixels; 1: every source pixel",
+        value_range=(0.0, 1.0), read_only=False),
+    "tracked_frame": NodeParameter(
+        "", "TF name of the tracked body carrying the target; empty: the pose messages' child_frame_id "
+        "(TransformStamped) or 'tracked'"),
+    "target_frame": NodeParameter("calibration_target", "TF name of the target frame (T_tracked_target)"),
+    "journal": NodeParameter(
+        True, "append every accepted view to output_dir/journal_NNNN.mcap as it is accepted (on disk "
+        "within 1 s), so that resume: true after a crash loses at most the last second"),
+}
+
+
+def node_parameter_defaults() -> dict[str, Any]:
+    """``{name: default}`` of :data:`NODE_PARAMETERS` (what ``config/camcal.yaml`` lists)."""
+    return {name: p.default for name, p in NODE_PARAMETERS.items()}
 
 
 @dataclass(frozen=True)
@@ -184,10 +269,32 @@ class SessionConfig:
         known_pose mode: also estimate ``T_tracked_target`` (the board is not
         exactly where the tracked body's origin is).
     trust_poses : bool
-        known_pose mode: treat the tracked poses as exact (True) or let the
-        solver refine them (False).
+        known_pose mode: fuse the tracked poses into the solve (True; how much
+        they are trusted is ``pose_noise``) or calibrate with per-view poses and
+        average (False).
+    pose_noise : str
+        known_pose mode, noise of the tracked poses: ``"auto"`` (estimated from
+        the data by variance components; the reported uncertainty includes it),
+        ``"fixed"`` (``pose_sigma_m`` / ``pose_sigma_deg``) or ``"exact"``
+        (poses taken as exact: fastest, honest only for a tracker far better
+        than the images).
+    pose_sigma_m, pose_sigma_deg : float
+        ``pose_noise: fixed``: 1-sigma per axis of the tracked frame's position
+        (metres, world frame) and orientation (degrees, about its origin).
+    robust_loss : str
+        Per-point loss of the solver: ``"none"`` (least squares), ``"huber"``
+        or ``"cauchy"`` (scale ``robust_scale_px``).
+    robust_scale_px : float
+        Scale of the robust loss, pixels.
+    outlier_k_sigma : float
+        Points farther than this many times the robustly estimated noise are
+        rejected, and a view that loses half its points (a wrong pose, a
+        mismatched detection) is left out and reported; 0 turns rejection off.
     resume : bool
-        Start from ``output_dir/observations.npz`` if it exists.
+        Start from the views saved in ``output_dir``. The node reads its journals
+        (``journal_NNNN.mcap``, every view as it was accepted) or, without one,
+        ``observations.npz``; a :class:`~camcal_ros.core.session.CalibrationSession`
+        on its own reads ``observations.npz`` (the core does not read MCAP).
     """
 
     image_topic: str = "/camera/image_raw"
@@ -208,7 +315,34 @@ class SessionConfig:
     world_frame: str = ""
     estimate_target_offset: bool = False
     trust_poses: bool = True
+    pose_noise: str = "auto"
+    pose_sigma_m: float = 0.0
+    pose_sigma_deg: float = 0.0
+    robust_loss: str = "none"
+    robust_scale_px: float = 1.0
+    # 5 sigma: a Gaussian 2-D residual exceeds it with probability exp(-12.5) ~ 4e-6,
+    # so clean data loses nothing, while a view with a wrong pose (residuals of
+    # tens of pixels) is found and left out.
+    outlier_k_sigma: float = 5.0
     resume: bool = False
+
+    @property
+    def solver_options(self) -> dict[str, Any]:
+        """Keyword arguments of the solvers for ``robust_loss``, ``robust_scale_px``, ``outlier_k_sigma``."""
+        return {
+            "robust_loss": None if self.robust_loss == "none" else self.robust_loss,
+            "robust_scale_px": self.robust_scale_px,
+            "outlier_k_sigma": self.outlier_k_sigma if self.outlier_k_sigma > 0 else None,
+        }
+
+    @property
+    def pose_noise_options(self) -> dict[str, Any]:
+        """``pose_sigma_m`` / ``pose_sigma_rad`` of ``calibrate_known_poses`` for ``pose_noise``."""
+        if self.pose_noise == "auto":
+            return {"pose_sigma_m": "auto", "pose_sigma_rad": "auto"}
+        if self.pose_noise == "fixed":
+            return {"pose_sigma_m": self.pose_sigma_m, "pose_sigma_rad": math.radians(self.pose_sigma_deg)}
+        return {"pose_sigma_m": None, "pose_sigma_rad": None}
 
     @property
     def output_path(self) -> Path:
@@ -252,8 +386,10 @@ class SessionConfig:
         params : mapping
             ``ros__parameters`` content; missing keys keep their defaults.
         allow_unknown : iterable of str
-            Further dotted keys to ignore (a node's own parameters). ROS-level
-            ones (``use_sim_time``, ``qos_overrides.*``) are always ignored.
+            Further dotted keys to ignore. The node's own parameters
+            (:data:`NODE_PARAMETERS`) are always accepted (their type, choices
+            and range checked, their values unused), and ROS-level ones
+            (``use_sim_time``, ``qos_overrides.*``) always ignored.
 
         Raises
         ------
@@ -298,16 +434,45 @@ def _kind(default: Any) -> str:
     raise TypeError(f"no parameter kind for {default!r}")  # programming error in the schema
 
 
-def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """``{"target": {"cols": 9}}`` -> ``{"target.cols": 9}``; dotted keys pass through."""
+#: Deepest nesting of parameter sections accepted (the schema has 2 levels).
+MAX_PARAMETER_DEPTH = 8
+#: Longest rendering of a wrong value in a problem message (an alias bomb expands to megabytes).
+MAX_VALUE_CHARS = 80
+
+
+def flatten_params(params: Mapping[str, Any], prefix: str = "", _depth: int = 0) -> dict[str, Any]:
+    """``{"target": {"cols": 9}}`` -> ``{"target.cols": 9}``; dotted keys pass through.
+
+    Raises
+    ------
+    ConfigurationError
+        For sections nested deeper than :data:`MAX_PARAMETER_DEPTH` (or a
+        YAML alias that contains itself).
+    """
+    if _depth > MAX_PARAMETER_DEPTH:
+        raise ConfigurationError(
+            f"{prefix.rstrip('.')[:MAX_VALUE_CHARS]}: parameters nested more than {MAX_PARAMETER_DEPTH} deep "
+            "(a YAML alias that refers to itself?)"
+        )
     flat: dict[str, Any] = {}
     for key, value in params.items():
         name = f"{prefix}{key}"
         if isinstance(value, Mapping):
-            flat.update(flatten_params(value, prefix=f"{name}."))
+            flat.update(flatten_params(value, prefix=f"{name}.", _depth=_depth + 1))
         else:
             flat[name] = value
     return flat
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut to :data:`MAX_VALUE_CHARS` (without building a huge repr first)."""
+    if isinstance(value, (list, tuple, dict)) and len(value) > MAX_VALUE_CHARS:
+        return f"a {type(value).__name__} of {len(value)} items"
+    try:
+        text = repr(value)
+    except RecursionError:
+        return f"a {type(value).__name__} nested too deeply to show"
+    return text if len(text) <= MAX_VALUE_CHARS else text[: MAX_VALUE_CHARS - 3] + "..."
 
 
 def _coerce(key: str, kind: str, value: Any, problems: list[str]) -> Any:
@@ -317,31 +482,36 @@ def _coerce(key: str, kind: str, value: Any, problems: list[str]) -> Any:
             return value
         if isinstance(value, str) and value.lower() in ("true", "false"):
             return value.lower() == "true"
-        problems.append(f"{key}: must be true or false, got {value!r}")
+        problems.append(f"{key}: must be true or false, got {_shown(value)}")
     elif kind == "int":
         if isinstance(value, numbers.Integral) and not isinstance(value, bool):
             return int(value)
-        if isinstance(value, numbers.Real) and not isinstance(value, bool) and float(value).is_integer():
+        if isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) \
+                and float(value).is_integer():
             return int(value)
-        problems.append(f"{key}: must be an integer, got {value!r}")
+        problems.append(f"{key}: must be an integer, got {_shown(value)}")
     elif kind == "float":
         if isinstance(value, numbers.Real) and not isinstance(value, bool):
-            if math.isfinite(float(value)):
-                return float(value)
-            problems.append(f"{key}: must be finite, got {value!r}")
+            try:
+                number = float(value)
+            except OverflowError:  # an integer of hundreds of digits
+                number = math.inf
+            if math.isfinite(number):
+                return number
+            problems.append(f"{key}: must be finite, got {_shown(value)}")
         else:
-            problems.append(f"{key}: must be a number, got {value!r}")
+            problems.append(f"{key}: must be a number, got {_shown(value)}")
     elif kind == "str":
         if isinstance(value, str):
             return value
-        problems.append(f"{key}: must be a string, got {value!r}")
+        problems.append(f"{key}: must be a string, got {_shown(value)}")
     elif kind == "str_list":
         # a list, or a comma-separated string (what a command line gives)
         if isinstance(value, str):
             return tuple(p.strip() for p in value.split(",") if p.strip())
         if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
             return tuple(v.strip() for v in value if v.strip())
-        problems.append(f"{key}: must be a list of names or a comma-separated string, got {value!r}")
+        problems.append(f"{key}: must be a list of names or a comma-separated string, got {_shown(value)}")
     return None
 
 
@@ -358,11 +528,15 @@ def build_config(params: Mapping[str, Any], *, allow_unknown: Iterable[str] = ()
     problems: list[str] = []
     values: dict[str, Any] = {key: default for key, (_kind_, default) in schema.items()}
     for key, value in flatten_params(params).items():
+        if key in NODE_PARAMETERS and key not in schema:
+            _check_node_parameter(key, value, problems)
+            continue
         if key not in schema:
             if not (_is_ros_parameter(key) or key in allowed_extra):
-                close = difflib.get_close_matches(key, list(schema), n=1)
+                close = difflib.get_close_matches(key, list(schema) + list(NODE_PARAMETERS), n=1)
                 hint = f"; did you mean {close[0]}?" if close else ""
-                problems.append(f"{key}: unknown parameter{hint}")
+                shown_key = key if len(key) <= MAX_VALUE_CHARS else key[: MAX_VALUE_CHARS - 3] + "..."
+                problems.append(f"{shown_key}: unknown parameter{hint}")
             continue
         coerced = _coerce(key, schema[key][0], value, problems)
         if coerced is not None:
@@ -378,6 +552,18 @@ def build_config(params: Mapping[str, Any], *, allow_unknown: Iterable[str] = ()
     }
     top = {k: v for k, v in values.items() if "." not in k}
     return SessionConfig(**top, **sections)
+
+
+def _check_node_parameter(key: str, value: Any, problems: list[str]) -> None:
+    """Type, choices and range of one of the node's own parameters (the value is not used here)."""
+    spec = NODE_PARAMETERS[key]
+    coerced = _coerce(key, _kind(spec.default), value, problems)
+    if coerced is None:
+        return
+    if spec.choices and coerced not in spec.choices:
+        problems.append(f"{key}: {_shown(coerced)} is not one of {', '.join(spec.choices)}")
+    if spec.value_range is not None and not spec.value_range[0] <= coerced <= spec.value_range[1]:
+        problems.append(f"{key}: {_shown(coerced)} is out of range [{spec.value_range[0]:g}, {spec.value_range[1]:g}]")
 
 
 #: ``fix`` entries beyond parameter names: the solver's groups plus "distortion" and "aspect".
@@ -404,14 +590,14 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
         if not condition:
             problems.append(message)
 
-    need(v["mode"] in MODES, f"mode: unknown mode {v['mode']!r}; use one of {', '.join(MODES)}")
+    need(v["mode"] in MODES, f"mode: unknown mode {_shown(v['mode'])}; use one of {', '.join(MODES)}")
     need(bool(v["image_topic"]), "image_topic: must not be empty")
     if v["mode"] == "known_pose":
         need(bool(v["pose_topic"]), "pose_topic: must not be empty in known_pose mode")
 
     pattern = v["target.pattern"]
     n_before = len(problems)
-    need(pattern in PATTERNS, f"target.pattern: unknown pattern {pattern!r}; use one of {', '.join(PATTERNS)}")
+    need(pattern in PATTERNS, f"target.pattern: unknown pattern {_shown(pattern)}; use one of {', '.join(PATTERNS)}")
     for key in ("target.cols", "target.rows"):
         need(v[key] >= 2, f"{key}: must be at least 2, got {v[key]}")
     square = v["target.square_size"]
@@ -435,13 +621,14 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
 
     model = v["model"]
     if model not in DISTORTION_COEFFICIENTS:
-        problems.append(f"model: unknown distortion model {model!r}; use one of {', '.join(DISTORTION_COEFFICIENTS)}")
+        problems.append(
+            f"model: unknown distortion model {_shown(model)}; use one of {', '.join(DISTORTION_COEFFICIENTS)}")
     else:
         allowed = fixable_parameters(model)
         for name in v["fix"]:
             if name in _FIX_NEEDS_VALUE:
                 problems.append(
-                    f"fix: {name!r} needs a known value to hold, and a session starts from none; "
+                    f"fix: {_shown(name)} needs a known value to hold, and a session starts from none; "
                     "remove it (or use 'aspect' to tie fy/fx)"
                 )
             elif name not in allowed:
@@ -450,7 +637,7 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
                 if other:
                     hint = f" ({name} belongs to {', '.join(other)})"
                 listed = " ".join(n for n in allowed if n not in _FIX_NEEDS_VALUE)
-                problems.append(f"fix: {name!r} is not a parameter of model {model}{hint}; it has {listed}")
+                problems.append(f"fix: {_shown(name)} is not a parameter of model {model}{hint}; it has {listed}")
 
     for key in ("pose_sync_tolerance_s", "pending_timeout_s", "no_pose_warning_s"):
         need(v[key] > 0, f"{key}: must be positive (seconds), got {v[key]}")
@@ -474,6 +661,21 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
         problems.append(
             f"gates.min_views: {v['gates.min_views']} can never be reached with selection.max_views {v['selection.max_views']}"
         )
+
+    need(v["robust_loss"] in ROBUST_LOSSES,
+         f"robust_loss: unknown loss {_shown(v['robust_loss'])}; use one of {', '.join(ROBUST_LOSSES)}")
+    need(v["robust_scale_px"] > 0, f"robust_scale_px: must be positive (pixels), got {v['robust_scale_px']}")
+    need(v["outlier_k_sigma"] == 0 or v["outlier_k_sigma"] >= 2,
+         f"outlier_k_sigma: must be 0 (no rejection) or at least 2 (sigmas), got {v['outlier_k_sigma']}")
+    need(v["pose_noise"] in POSE_NOISE,
+         f"pose_noise: unknown {v['pose_noise']!r}; use one of {', '.join(POSE_NOISE)}")
+    # the bounds catch millimetres typed as metres; no tracker worth fusing is worse
+    need(0.0 <= v["pose_sigma_m"] <= 0.05,
+         f"pose_sigma_m: must be in [0, 0.05] metres, got {v['pose_sigma_m']} (millimetres typed as metres?)")
+    need(0.0 <= v["pose_sigma_deg"] <= 3.0,
+         f"pose_sigma_deg: must be in [0, 3] degrees, got {v['pose_sigma_deg']}")
+    if v["pose_noise"] == "fixed" and v["pose_sigma_m"] == 0 and v["pose_sigma_deg"] == 0:
+        problems.append("pose_noise: fixed needs pose_sigma_m or pose_sigma_deg > 0 (or use exact / auto)")
 
     need(bool(v["output_dir"]), "output_dir: must not be empty")
     need(bool(v["camera_name"]), "camera_name: must not be empty")
@@ -502,8 +704,14 @@ def load_params_file(path: Union[str, Path], node_name: str = "camcal") -> dict[
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except yaml.YAMLError as exc:
-        raise FileFormatError(f"{path}: not valid YAML: {exc}") from None
+        raise FileFormatError(f"{path}: not valid YAML: {str(exc)[:500]}") from None
+    except RecursionError:
+        raise FileFormatError(f"{path}: YAML nested too deeply to be a params file") from None
+    except ValueError as exc:  # e.g. an integer of thousands of digits
+        raise FileFormatError(f"{path}: unreadable value: {str(exc)[:200]}") from None
     if not isinstance(doc, dict):
         raise FileFormatError(f"{path}: expected '{node_name}: {{ros__parameters: ...}}' at the top level")
     merged: dict[str, Any] = {}

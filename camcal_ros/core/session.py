@@ -178,9 +178,16 @@ class CalibrationSession:
         if detector is None:
             from .detection import detect as detector
         self._detect = detector
+        # Modules that code under the lock imports on first use, imported now: a first
+        # import there (scipy.spatial alone takes 0.7 s) stalls every image and pose
+        # callback waiting for the lock, and a live subscription drops their messages.
+        import scipy.spatial.transform  # noqa: F401
+
+        from . import coverage, selection, zhang  # noqa: F401
         self.known_pose = config.mode == "known_pose"
         self._goals = CoverageGoals(min_grid_fraction=config.gates.min_coverage)
         self._lock = threading.Lock()
+        self._solved_views: dict[int, tuple[Any, tuple[View, ...], tuple[tuple[View, str], ...]]] = {}
         self._metadata = {
             "target": config.target.to_dict(),
             "mode": config.mode,
@@ -223,7 +230,8 @@ class CalibrationSession:
         if saved_target is not None and saved_target != self._metadata["target"]:
             raise ConfigurationError(
                 f"saved observations were taken with target {saved_target}, but this session uses "
-                f"{self._metadata['target']}; delete {OBSERVATIONS_FILE} or set resume: false"
+                f"{self._metadata['target']}; move the saved observations ({OBSERVATIONS_FILE}, "
+                "journal_*.mcap) out of output_dir or set resume: false"
             )
         for view in observations:
             try:
@@ -514,6 +522,12 @@ class CalibrationSession:
         with self._lock:
             return self._current_size
 
+    def contains(self, view: View) -> bool:
+        """Whether ``view`` (this very object, e.g. ``FrameDecision.view``) is among the
+        accepted views; False after a :meth:`reset` that cleared it."""
+        with self._lock:
+            return any(v is view for v in reversed(self._observations.views))
+
     def observations(self) -> ObservationSet:
         """A snapshot of every accepted view (all image sizes)."""
         with self._lock:
@@ -637,13 +651,17 @@ class CalibrationSession:
         image_size : tuple of int, optional
             ``(width, height)`` to calibrate; default the current image size.
         **solver_options
-            Passed to the solver (e.g. ``robust_loss``), over the config's.
+            Passed to the solver (e.g. ``robust_loss``, ``outlier_k_sigma``), over
+            the config's (:attr:`SessionConfig.solver_options`).
 
         Returns
         -------
         CalibrationResult
             From :func:`~camcal_ros.core.calibrate.calibrate_known_poses`
             (known_pose mode) or :func:`~camcal_ros.core.calibrate.calibrate_planar`.
+            If the solver's outlier rejection left views out (a wrong pose, a
+            mismatched detection), the result is that of a second solve from
+            scratch without them; :meth:`rejected_views` names them.
 
         Raises
         ------
@@ -668,26 +686,50 @@ class CalibrationSession:
             raise CalibrationError(f"calibration failed: {type(exc).__name__}: {exc}") from exc
 
     def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict):
-        from . import calibrate as solvers
-
         cfg = self.config
+        # robust_loss, robust_scale_px, outlier_k_sigma from the config; the caller's win
+        options = {**cfg.solver_options, **options}
         if self.known_pose:
-            with_pose = [v for v in views if v.T_world_tracked is not None]
-            if not with_pose:
+            views = tuple(v for v in views if v.T_world_tracked is not None)
+            if not views:
                 raise InsufficientDataError(
                     f"no views with a tracked pose at {_size_text(size)}: publish {cfg.pose_topic} "
                     "or set mode: planar"
                 )
+        result = self._solve_views(views, size, options)
+        left_out: list[tuple[View, str]] = []
+        if result.views_rejected:
+            # A gross outlier (a wrong pose, a mismatched detection) also poisoned the
+            # initial estimate the solver started from; solve again without it, from scratch.
+            rejected = {int(i): str(reason) for i, reason in result.views_rejected}
+            left_out = [(views[i], reason) for i, reason in sorted(rejected.items()) if 0 <= i < len(views)]
+            kept = tuple(v for i, v in enumerate(views) if i not in rejected)
+            try:
+                result, views = self._solve_views(kept, size, options), kept
+            except CalibrationError:
+                left_out = []  # keep the first result; its views_rejected name the views
+        with self._lock:
+            # the result is kept with its views so that its id() is not reused meanwhile
+            self._solved_views[id(result)] = (result, views, tuple(left_out))
+            while len(self._solved_views) > 4:  # only the latest results are asked about
+                self._solved_views.pop(next(iter(self._solved_views)))
+        return result
+
+    def _solve_views(self, views: tuple[View, ...], size: ImageSize, options: dict):
+        from . import calibrate as solvers
+
+        cfg = self.config
+        if self.known_pose:
             return solvers.calibrate_known_poses(
-                [v.object_points for v in with_pose],
-                [v.image_points for v in with_pose],
-                [v.T_world_tracked for v in with_pose],
+                [v.object_points for v in views],
+                [v.image_points for v in views],
+                [v.T_world_tracked for v in views],
                 size,
                 model=cfg.model,
                 fix=cfg.fix,
                 estimate_target_offset=cfg.estimate_target_offset,
                 trust_poses=cfg.trust_poses,
-                **options,
+                **{**cfg.pose_noise_options, **options},
             )
         return solvers.calibrate_planar(
             [v.object_points for v in views],
@@ -697,6 +739,35 @@ class CalibrationSession:
             fix=cfg.fix,
             **options,
         )
+
+    def solved_views(self, result: Any) -> tuple[View, ...]:
+        """The views the solver was given for ``result``, in solver order.
+
+        ``result.views_used`` and ``result.views_rejected`` index into this
+        tuple (one of the last few results of this session; ``()`` otherwise).
+        """
+        with self._lock:
+            entry = self._solved_views.get(id(result))
+            return entry[1] if entry is not None and entry[0] is result else ()
+
+    def rejected_views(self, result: Any) -> list[tuple[View, str]]:
+        """``(view, reason)`` for every view left out of ``result`` (a wrong pose, a
+        mismatched detection), so a user can be told which image it was.
+
+        When the solver rejects views, :meth:`calibrate` solves again from scratch
+        without them (a gross outlier also spoils the initial estimate); the views
+        of both rounds are listed.
+        """
+        with self._lock:
+            entry = self._solved_views.get(id(result))
+        if entry is None or entry[0] is not result:
+            return []
+        _, solved, left_out = entry
+        out = list(left_out)
+        for index, reason in getattr(result, "views_rejected", ()) or ():
+            if 0 <= int(index) < len(solved):
+                out.append((solved[int(index)], str(reason)))
+        return out
 
     def check_gates(self, result: Any) -> list[str]:
         """Every gate ``result`` fails, as sentences (empty: the calibration is good enough)."""
@@ -722,6 +793,13 @@ class CalibrationSession:
                     f"{name} uncertainty {100 * relative:.2f} % exceeds gates.max_rel_std_f "
                     f"{100 * gates.max_rel_std_f:g} %: add tilted views at several distances"
                 )
+        at_ceiling = (getattr(result, "variance_components", None) or {}).get("at_ceiling")
+        if at_ceiling:
+            failed.append(
+                f"the estimated tracked-pose noise ({' and '.join(at_ceiling)}) reached its ceiling: the poses "
+                "disagree with the images far beyond tracker noise (a wrong pose, wrong frames or "
+                "T_tracked_target); keep outlier_k_sigma on, check the tracker, or set trust_poses: false"
+            )
         n_used = len(getattr(result, "views_used", ()) or ()) or len(getattr(result, "per_view_rms_px", ()))
         if n_used < gates.min_views:
             failed.append(f"{n_used} views used, gates.min_views needs {gates.min_views}: collect more views")

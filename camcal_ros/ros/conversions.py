@@ -276,7 +276,7 @@ def camera_info_to_calibration(msg: CameraInfo, camera_name: str = "camera") -> 
 
 def _rotation_from_quaternion(x: float, y: float, z: float, w: float, tolerance: float) -> np.ndarray:
     q = np.array([x, y, z, w], dtype=np.float64)
-    norm = float(np.linalg.norm(q))
+    norm = math.hypot(x, y, z, w)  # scaled internally: no overflow warning for a 1e154 glitch
     if abs(norm - 1.0) > tolerance:
         raise RejectedMessage(
             "quaternion",

@@ -26,10 +26,32 @@ Calls
 advice, warnings, its rejection reasons), ``rejected`` (``"image.<reason>"`` /
 ``"pose.<reason>"`` -> count of messages this node refused: ``encoding``,
 ``size``, ``data``, ``decode``, ``non_finite``, ``quaternion``,
-``time_backwards``, ...), ``rejected_total``, ``dropped_frames`` (latest-frame
-queue overflow), ``queued_frames``, ``calibrating``, ``calibration`` (what is
-published: source, intrinsics, RMS, standard deviations, transforms) and
-``driver_camera_info`` when ``camera_info_topic`` is set.
+``time_backwards``, ...; ``internal.<callback>`` for a bug met by one message),
+``rejected_total``, ``dropped_frames`` (latest-frame queue overflow),
+``queued_frames``, ``time_jumps`` (image time jumped back: bag loop, simulator
+reset), ``calibrating``, ``calibration`` (what is published: source,
+intrinsics, RMS, standard deviations, transforms), ``last_calibration`` (the
+last ``/camcal/calibrate`` outcome, with the views the solver left out),
+``resumed`` (with ``resume: true``: how many views, from which files),
+``journal`` (file, views written, error), ``warnings`` (stored calibration,
+journal and resume problems) and ``driver_camera_info`` when
+``camera_info_topic`` is set.
+
+Files
+-----
+Everything is written inside ``output_dir``: ``journal_NNNN.mcap`` (every
+accepted view as it is accepted; parameter ``journal``), and on
+``/camcal/save`` ``observations.npz``, ``camera.yaml`` and ``report.json``,
+each atomically (a failure mid-save leaves the previous file whole). With
+``resume: true`` the node starts from the journals (else from
+``observations.npz``), after the last ``/camcal/reset``.
+
+Faults
+------
+A bad message is counted and dropped; an exception in a callback is logged and
+counted, never ends the node; a calibration that fails or fails a gate
+replaces nothing that is published or saved; an unreadable ``calibration_url``
+is reported and skipped. See RELIABILITY.md.
 
 Threads: subscription callbacks only validate and enqueue; detection runs in
 one worker thread fed through a :class:`~camcal_ros.ros.frame_queue.LatestFrameQueue`;
@@ -39,17 +61,20 @@ MultiThreadedExecutor images and poses keep flowing while it solves.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Optional
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -58,8 +83,8 @@ from sensor_msgs.srv import SetCameraInfo
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ..core.camera_yaml import CameraCalibration, read_camera_yaml, write_camera_yaml
-from ..core.config import SessionConfig
+from ..core.camera_yaml import CameraCalibration, read_camera_yaml, sanitize_camera_name, write_camera_yaml
+from ..core.config import NODE_PARAMETERS, SessionConfig
 from ..core.errors import CalibrationError, ConfigurationError
 from ..core.fileio import atomic_write, resolve_inside
 from ..core.transforms import invert_transform
@@ -89,41 +114,17 @@ DEFAULT_TRACKED_FRAME = "tracked"
 WARNING_THROTTLE_S = 5.0
 #: ``~/status`` is published on change at most this often (and periodically anyway).
 STATUS_MIN_INTERVAL_S = 0.1
+#: Most node-level warnings (stored calibration, journal, resume) kept for ``~/status``.
+MAX_NODE_WARNINGS = 20
+#: Views named in a calibrate response when the solver left some out.
+MAX_NAMED_VIEWS = 3
 
 
 # ----------------------------------------------------------------------------- parameters
 
-# Parameters of the node itself (not of the calibration session), with their
-# descriptors. (default, description, read_only, range)
-_NODE_PARAMETERS: dict[str, tuple[Any, str, bool, Optional[tuple]]] = {
-    "image_transport": ("raw", "raw: sensor_msgs/Image on image_topic; compressed: "
-                        "sensor_msgs/CompressedImage on <image_topic>/compressed", True, None),
-    "image_reliability": ("best_effort", "QoS reliability of the image subscription: best_effort "
-                          "(matches every publisher) or reliable", True, None),
-    "pose_type": ("PoseStamped", "message type on pose_topic: PoseStamped or TransformStamped", True, None),
-    "pose_reliability": ("best_effort", "QoS reliability of the pose subscription", True, None),
-    "camera_info_topic": ("", "optional sensor_msgs/CameraInfo of the camera driver (reported in "
-                          "~/status, checked against the image size); empty: not subscribed", True, None),
-    "calibration_url": ("", "calibration loaded and published at start if the file exists "
-                        "(file:///path.yaml, package://pkg/path.yaml; ${NAME}, ${ROS_HOME})", True, None),
-    "set_camera_info_service": ("/camera/set_camera_info", "sensor_msgs/SetCameraInfo service of the "
-                                "camera driver, called by /camcal/commit", True, None),
-    "commit_timeout_s": (5.0, "seconds /camcal/commit waits for the driver's service and its answer",
-                         False, (0.1, 300.0)),
-    "status_period_s": (1.0, "period of ~/status, seconds", True, (0.05, 60.0)),
-    "rectify_alpha": (0.0, "0: the rectified image (P) keeps only valid pixels; 1: every source pixel",
-                      False, (0.0, 1.0)),
-    "tracked_frame": ("", "TF name of the tracked body carrying the target; empty: the pose "
-                      "messages' child_frame_id (TransformStamped) or 'tracked'", True, None),
-    "target_frame": ("calibration_target", "TF name of the target frame (T_tracked_target)", True, None),
-}
-
-_CHOICES = {
-    "image_transport": ("raw", "compressed"),
-    "image_reliability": ("best_effort", "reliable"),
-    "pose_reliability": ("best_effort", "reliable"),
-    "pose_type": ("PoseStamped", "TransformStamped"),
-}
+# The node's own parameters (not the calibration session's) are defined once, in
+# camcal_ros.core.config.NODE_PARAMETERS, so that config/camcal.yaml and the
+# offline CLI know them too; here they become ROS parameter descriptors.
 
 # Ranges of session parameters that rclpy enforces on top of the core's checks
 # (which give the messages); only bounds that are simple facts.
@@ -157,8 +158,15 @@ _SESSION_DESCRIPTIONS: dict[str, str] = {
     "optical_frame": "CameraInfo.header.frame_id; empty: the image header's (else camera_optical_frame)",
     "world_frame": "frame of the poses; empty: the first pose's header (else world)",
     "estimate_target_offset": "known_pose: also estimate T_tracked_target",
-    "trust_poses": "known_pose: poses are exact (true) or refined by the solver",
-    "resume": "start from output_dir/observations.npz",
+    "trust_poses": "known_pose: fuse the tracked poses (true) or average per-view poses (false)",
+    "pose_noise": "known_pose: tracked-pose noise auto (estimated) | fixed (pose_sigma_m, pose_sigma_deg) | exact",
+    "pose_sigma_m": "pose_noise fixed: 1-sigma per axis of the tracked position, metres",
+    "pose_sigma_deg": "pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees",
+    "robust_loss": "solver loss per point: none | huber | cauchy",
+    "robust_scale_px": "scale of the robust loss, pixels",
+    "outlier_k_sigma": "reject points beyond k times the robust noise estimate (a view losing half its "
+                       "points is left out and reported); 0: no rejection",
+    "resume": "start from the views journaled in output_dir (journal_NNNN.mcap; else observations.npz)",
 }
 
 def _parameter_type(value: Any) -> int:
@@ -199,7 +207,7 @@ _TYPE_NAMES = {
 
 @dataclass(frozen=True)
 class NodeOptions:
-    """The node's own parameters (see ``_NODE_PARAMETERS``), validated."""
+    """The node's own parameters (see :data:`camcal_ros.core.config.NODE_PARAMETERS`), validated."""
 
     image_transport: str
     image_reliability: str
@@ -213,6 +221,7 @@ class NodeOptions:
     rectify_alpha: float
     tracked_frame: str
     target_frame: str
+    journal: bool = True
 
 
 @dataclass(frozen=True)
@@ -258,14 +267,30 @@ class CalibrationNode(Node):
     # -- construction ---------------------------------------------------------
 
     def _setup(self) -> None:
-        from ..core.session import CalibrationSession  # the node's one heavy dependency
+        from ..core.session import IMAGE_REORDER_TOLERANCE_S, CalibrationSession  # the node's one heavy dependency
 
         self._worker: Optional[threading.Thread] = None
         self._frames: Optional[LatestFrameQueue] = None
+        self._journal = None  # camcal_ros.bag.journal.JournalWriter while journaling
         self.config, self.options = self._declare_parameters()
-        self._session = CalibrationSession(self.config)
+        self._reorder_tolerance_ns = int(IMAGE_REORDER_TOLERANCE_S * 1e9)
 
         self._lock = threading.Lock()  # guards the fields below
+        self._node_warnings: deque[str] = deque(maxlen=MAX_NODE_WARNINGS)
+        self._resumed: Optional[dict] = None
+        self._journal_info: dict[str, Any] = {"enabled": self.options.journal, "path": "", "error": "",
+                                              "last_stamp_ns": None}
+        self._last_calibration: Optional[dict] = None
+        self._time_jumps = 0
+        # Held while a view is journaled and while the session and journal are reset,
+        # so a view accepted just before a reset never reaches the journal after it.
+        self._journal_lock = threading.Lock()
+
+        observations, resumed_from = self._resume_observations()
+        self._session = CalibrationSession(self.config, observations=observations)
+        self._report_resume(resumed_from)
+        if self.options.journal:
+            self._open_journal(resumed=resumed_from is not None and resumed_from["source"] == "journal")
         self._published: Optional[PublishedCalibration] = None
         self._rejected: Counter = Counter()
         self._dropped = 0
@@ -308,11 +333,17 @@ class CalibrationNode(Node):
 
         self._load_stored_calibration()
         self._create_subscriptions()
-        self.create_service(Trigger, SERVICE_CALIBRATE, self._on_calibrate, callback_group=self._calibrate_group)
-        self.create_service(Trigger, SERVICE_RESET, self._on_reset, callback_group=self._service_group)
-        self.create_service(Trigger, SERVICE_SAVE, self._on_save, callback_group=self._service_group)
-        self.create_service(Trigger, SERVICE_COMMIT, self._on_commit, callback_group=self._service_group)
-        self._status_timer = self.create_timer(self.options.status_period_s, self._on_status_timer)
+        self.create_service(Trigger, SERVICE_CALIBRATE, self._guarded_service(self._on_calibrate),
+                            callback_group=self._calibrate_group)
+        self.create_service(Trigger, SERVICE_RESET, self._guarded_service(self._on_reset),
+                            callback_group=self._service_group)
+        self.create_service(Trigger, SERVICE_SAVE, self._guarded_service(self._on_save),
+                            callback_group=self._service_group)
+        self.create_service(Trigger, SERVICE_COMMIT, self._guarded_service(self._on_commit),
+                            callback_group=self._service_group)
+        # Steady clock: ~/status keeps its period when sim time (/clock) jumps back or stops.
+        self._status_timer = self.create_timer(self.options.status_period_s, self._guarded(self._on_status_timer),
+                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publish_coverage()
         self._publish_status(force=True)
         self.get_logger().info(
@@ -320,6 +351,137 @@ class CalibrationNode(Node):
             + (f" and {self.config.pose_topic}" if self.config.mode == "known_pose" else "")
             + f"; call {SERVICE_CALIBRATE} when ~/status shows enough views"
         )
+
+    # An exception escaping a callback ends rclpy's spin, i.e. the node: a bug met
+    # by one message or request must cost that message or request, not the session.
+
+    def _internal_error(self, where: str, exc: BaseException) -> str:
+        import traceback
+
+        with self._lock:
+            self._rejected[f"internal.{where}"] += 1
+        text = f"internal error in {where}: {type(exc).__name__}: {exc}"
+        self.get_logger().error(f"{text}\n{''.join(traceback.format_exception(exc))}",
+                                throttle_duration_sec=WARNING_THROTTLE_S)
+        return text
+
+    def _guarded(self, callback):
+        """``callback`` for a subscription or timer, with any exception logged and counted."""
+        def guarded(*args):
+            try:
+                callback(*args)
+            except Exception as exc:  # noqa: BLE001 - see above
+                self._internal_error(callback.__name__.lstrip("_"), exc)
+        return guarded
+
+    def _guarded_service(self, handler):
+        """A Trigger service handler that answers ``success=False`` on an unexpected exception."""
+        def guarded(request, response):
+            try:
+                return handler(request, response)
+            except Exception as exc:  # noqa: BLE001 - see above
+                response.success = False
+                response.message = (f"{self._internal_error(handler.__name__.lstrip('_'), exc)} "
+                                    "(please report it; the node goes on with its views)")
+                return response
+        return guarded
+
+    def _warn_node(self, text: str) -> None:
+        """Log a warning and keep it for ``~/status`` (``warnings``)."""
+        with self._lock:
+            self._node_warnings.append(text)
+        self.get_logger().warning(text)
+
+    def _resume_observations(self) -> tuple[Any, Optional[dict]]:
+        """With ``resume``: the journaled views of ``output_dir`` (None: let the session read
+        ``observations.npz``), and where they came from.
+
+        The journals win over ``observations.npz`` unless that file is newer than
+        all of them: they hold every view accepted up to a crash, and a
+        ``/camcal/reset`` after the last save, whereas a newer ``.npz`` was put
+        there after the journaling session (by hand, or by a run with
+        ``journal: false``).
+        """
+        if not self.config.resume:
+            return None, None
+        from ..bag.journal import journal_paths, load_journals
+        from ..core.observations import ObservationSet
+        from ..core.session import OBSERVATIONS_FILE
+
+        output_dir = self.config.output_path
+        journals_found = journal_paths(output_dir)
+        npz = output_dir / OBSERVATIONS_FILE
+        npz_is_newer = npz.is_file() and all(npz.stat().st_mtime_ns > j.stat().st_mtime_ns for j in journals_found)
+        if journals_found and not npz_is_newer:
+            journals = load_journals(output_dir)  # FileFormatError: mixed targets, not a journal
+            for damaged in journals.damaged:
+                # the expected end of a killed session: a record cut short
+                self._warn_node(f"resume: {damaged.summary}")
+            observations = ObservationSet(journals.views, metadata=journals.metadata)
+            return observations, {"source": "journal", "files": [Path(f).name for f in journals.used],
+                                  "views_in_files": len(journals.views),
+                                  "damaged": [d.summary for d in journals.damaged]}
+        if npz.is_file():
+            return None, {"source": OBSERVATIONS_FILE, "files": [OBSERVATIONS_FILE], "damaged": []}
+        return None, {"source": "", "files": [], "damaged": []}
+
+    def _report_resume(self, resumed_from: Optional[dict]) -> None:
+        if resumed_from is None:
+            return
+        n_views = len(self._session.observations())
+        with self._lock:
+            self._resumed = dict(resumed_from, views=n_views)
+        if not resumed_from["files"]:
+            self.get_logger().info(f"resume: nothing to resume in {self.config.output_path}; starting empty")
+            return
+        sizes = ", ".join(f"{n} at {w}x{h}" for (w, h), n in self._session.observations().image_sizes().items())
+        self.get_logger().info(
+            f"resumed {n_views} views ({sizes or 'none'}) from {', '.join(resumed_from['files'])} "
+            f"in {self.config.output_path}")
+
+    def _open_journal(self, resumed: bool) -> None:
+        """Start ``output_dir/journal_NNNN.mcap``; without it the node still collects (and says so)."""
+        from ..bag.journal import open_journal
+
+        restored = self._session.observations()
+        try:
+            journal = open_journal(self.config.output_path, restored.metadata, resumed=resumed)
+            if not resumed:
+                # a fresh chain (or one seeded from observations.npz): the file holds every view
+                for view in restored:
+                    journal.append(view)
+        except (OSError, CalibrationError) as exc:
+            with self._lock:
+                self._journal_info["error"] = str(exc)
+            self._warn_node(f"journal disabled: {exc}; views are collected, but a crash loses them "
+                            f"(call {SERVICE_SAVE} to keep them)")
+            return
+        self._journal = journal
+        with self._lock:
+            self._journal_info["path"] = str(journal.path)
+
+    def _journal_view(self, view: Any) -> None:
+        """Append a newly accepted view to the journal (before ``~/status`` reports it)."""
+        with self._journal_lock:
+            journal = self._journal
+            if journal is None or not self._session.contains(view):  # reset meanwhile
+                return
+            try:
+                journal.append(view)
+                with self._lock:
+                    self._journal_info["last_stamp_ns"] = view.stamp_ns
+                return
+            except (OSError, CalibrationError) as exc:
+                self._journal = None
+                error = exc
+            try:
+                journal.close()
+            except OSError:
+                pass
+        with self._lock:
+            self._journal_info["error"] = str(error)
+        self._warn_node(f"journal stopped: {error}; views are still collected, but a crash now loses "
+                        f"them (call {SERVICE_SAVE} to keep them)")
 
     def _declare_parameters(self) -> tuple[SessionConfig, NodeOptions]:
         """Declare every parameter with a descriptor; validate all of them at once."""
@@ -356,12 +518,11 @@ class CalibrationNode(Node):
             declare(name, default, _descriptor(
                 name, default, _SESSION_DESCRIPTIONS.get(name, "see config/camcal.yaml"),
                 True, _SESSION_RANGES.get(name)))
-        for name, (default, description, read_only, value_range) in _NODE_PARAMETERS.items():
-            declare(name, default, _descriptor(name, default, description, read_only, value_range))
-
-        for name, choices in _CHOICES.items():
-            if values[name] not in choices:
-                problems.append(f"{name}: {values[name]!r} is not one of {', '.join(choices)}")
+        for name, spec in NODE_PARAMETERS.items():
+            declare(name, spec.default, _descriptor(name, spec.default, spec.description, spec.read_only,
+                                                    spec.value_range))
+            if spec.choices and values[name] not in spec.choices:
+                problems.append(f"{name}: {values[name]!r} is not one of {', '.join(spec.choices)}")
 
         # Undeclared overrides are typos rclpy would ignore silently: hand them to
         # the core's check, which names them and suggests the closest parameter.
@@ -379,7 +540,7 @@ class CalibrationNode(Node):
                 f"node '{self.get_name()}': {len(problems)} configuration problem"
                 f"{'s' if len(problems) > 1 else ''}:\n  - " + "\n  - ".join(problems)
             )
-        options = NodeOptions(**{name: values[name] for name in _NODE_PARAMETERS})
+        options = NodeOptions(**{name: values[name] for name in NODE_PARAMETERS})
         return config, options
 
     def _create_subscriptions(self) -> None:
@@ -387,26 +548,27 @@ class CalibrationNode(Node):
         reliability = self.options.image_reliability
         if self.options.image_transport == "compressed":
             self._image_topic = self.config.image_topic.rstrip("/") + "/compressed"
-            self.create_subscription(CompressedImage, self._image_topic, self._on_image,
+            self.create_subscription(CompressedImage, self._image_topic, self._guarded(self._on_image),
                                      image_qos(reliability, depth), callback_group=self._input_group)
         else:
             self._image_topic = self.config.image_topic
-            self.create_subscription(Image, self._image_topic, self._on_image,
+            self.create_subscription(Image, self._image_topic, self._guarded(self._on_image),
                                      image_qos(reliability, depth), callback_group=self._input_group)
         if self.config.mode == "known_pose":
             pose_type = TransformStamped if self.options.pose_type == "TransformStamped" else PoseStamped
-            self.create_subscription(pose_type, self.config.pose_topic, self._on_pose,
+            self.create_subscription(pose_type, self.config.pose_topic, self._guarded(self._on_pose),
                                      pose_qos(self.options.pose_reliability), callback_group=self._input_group)
         if self.options.camera_info_topic:
-            self.create_subscription(CameraInfo, self.options.camera_info_topic, self._on_camera_info,
+            self.create_subscription(CameraInfo, self.options.camera_info_topic, self._guarded(self._on_camera_info),
                                      CAMERA_INFO_INPUT_QOS, callback_group=self._input_group)
 
     def _load_stored_calibration(self) -> None:
         url = self.options.calibration_url
         try:
-            path = resolve_calibration_url(url, self.config.camera_name)
+            # sanitised as camera_info_manager does: ${NAME} must not walk out of a directory
+            path = resolve_calibration_url(url, sanitize_camera_name(self.config.camera_name))
         except ConfigurationError as exc:
-            self.get_logger().error(f"ignoring calibration_url: {exc}")
+            self._warn_node(f"ignoring calibration_url: {exc}")
             return
         if path is None:
             return
@@ -415,8 +577,9 @@ class CalibrationNode(Node):
             return
         try:
             calibration = read_camera_yaml(path)
-        except (CalibrationError, OSError) as exc:
-            self.get_logger().error(f"ignoring the stored calibration {path}: {exc}")
+        except Exception as exc:  # noqa: BLE001 - whatever is in the file, the node starts without it
+            self._warn_node(f"ignoring the stored calibration {path} (calibration_url): {exc}; "
+                            "starting without a calibration")
             return
         self._publish_calibration(calibration, result=None, source=str(path))
         self.get_logger().info(f"published the stored calibration {path}")
@@ -451,10 +614,21 @@ class CalibrationNode(Node):
             if msg.header.frame_id and not self._image_frame:
                 self._image_frame = msg.header.frame_id
         if previous is not None and stamp_ns <= previous:
-            self._reject("image", "time_backwards",
-                         f"image stamp {stamp_ns * 1e-9:.6f} s is not after the previous image's "
-                         f"{previous * 1e-9:.6f} s")
-            return
+            if previous - stamp_ns <= self._reorder_tolerance_ns:
+                # a repeated or slightly reordered frame: not a new view of anything
+                self._reject("image", "time_backwards",
+                             f"image stamp {stamp_ns * 1e-9:.6f} s is not after the previous image's "
+                             f"{previous * 1e-9:.6f} s")
+                return
+            # A jump back (a bag replayed in a loop, a simulator reset): the stream goes
+            # on from here; the session clears its pose buffer and waiting frames (and
+            # says so in its warnings), the views collected so far are kept.
+            with self._lock:
+                self._time_jumps += 1
+            self.get_logger().warning(
+                f"image time jumped back by {(previous - stamp_ns) * 1e-9:.3f} s (bag loop or simulator reset?): "
+                "pose buffer and waiting frames cleared; the views collected so far are kept",
+                throttle_duration_sec=WARNING_THROTTLE_S)
         dropped = self._frames.put((msg, stamp_ns))
         if dropped:
             with self._lock:
@@ -521,6 +695,8 @@ class CalibrationNode(Node):
 
     def _after_frame(self, frame: Any) -> None:
         if getattr(frame, "accepted", False):
+            # journaled before ~/status reports it: a view a user saw counted survives a crash
+            self._journal_view(frame.view)
             self._publish_coverage()
             self._publish_status(force=True)
         else:
@@ -583,6 +759,7 @@ class CalibrationNode(Node):
     def status(self) -> dict:
         """The JSON-able dict ``~/status`` carries."""
         session = self._session.status()
+        journal = self._journal
         with self._lock:
             published = self._published
             status = {
@@ -596,6 +773,12 @@ class CalibrationNode(Node):
                 "queued_frames": len(self._frames) if self._frames is not None else 0,
                 "tf_static": self._tf is not None,
                 "calibration": _calibration_summary(published),
+                "last_calibration": self._last_calibration,
+                "time_jumps": self._time_jumps,
+                "resumed": self._resumed,
+                "journal": dict(self._journal_info,
+                                views_written=journal.views_written if journal is not None else 0),
+                "warnings": list(self._node_warnings),
             }
             if self._driver_camera_info is not None:
                 info = self._driver_camera_info
@@ -637,39 +820,86 @@ class CalibrationNode(Node):
             with self._lock:
                 self._calibrating = False
             self._calibrate_lock.release()
-        log = self.get_logger().info if response.success else self.get_logger().warning
-        log(response.message)
+        self._log_outcome(response.success, response.message)
         self._publish_status(force=True)
         return response
 
+    def _log_outcome(self, success: bool, message: str) -> None:
+        # One call site per severity: rclpy raises ValueError when a call site's
+        # severity changes between calls, which would kill the service callback.
+        if success:
+            self.get_logger().info(message)
+        else:
+            self.get_logger().warning(message)
+
     def _calibrate(self) -> tuple[bool, str]:
-        kept = " (the previous calibration stays published)" if self._published is not None else ""
+        with self._lock:
+            kept = " (the previous calibration stays published)" if self._published is not None else ""
+        size = self._session.current_image_size
+        sizes = self._session.observations().image_sizes()
+        # after a resolution change the current size is calibrated; say what was left out
+        others = "; ".join(f"{n} views at {w}x{h}" for (w, h), n in sizes.items() if (w, h) != size)
+        not_used = f" (not used, another image size: {others})" if others else ""
+        result = None
         try:
             result = self._session.calibrate()
-        except CalibrationError as exc:
-            return False, f"calibration failed: {exc}{kept}"
-        failed = list(self._session.check_gates(result))
-        if failed:
-            return False, (f"calibration rejected by gate{'s' if len(failed) > 1 else ''} "
-                           f"{'; '.join(str(g) for g in failed)}: {_result_line(result)}{kept}")
-        try:
+            failed = list(self._session.check_gates(result))
+            if failed:
+                return self._calibration_done(False, (
+                    f"calibration rejected by gate{'s' if len(failed) > 1 else ''} "
+                    f"{'; '.join(str(g) for g in failed)}: {_result_line(result)}"
+                    f"{self._rejected_text(result)}{not_used}{kept}"), result)
             calibration = CameraCalibration.from_result(
                 result, camera_name=self.config.camera_name,
                 alpha=float(self.get_parameter("rectify_alpha").value))
         except CalibrationError as exc:
-            return False, f"calibration failed: {exc}{kept}"
+            return self._calibration_done(False, f"calibration failed: {exc}{not_used}{kept}", result)
         self._publish_calibration(calibration, result, source="calibrate")
-        return True, _result_line(result)
+        return self._calibration_done(True, _result_line(result) + self._rejected_text(result) + not_used, result)
+
+    def _rejected_text(self, result: Any) -> str:
+        """``; left out ...`` naming the views the solver rejected (a wrong pose, a bad detection)."""
+        rejected = self._session.rejected_views(result)
+        if not rejected:
+            return ""
+        named = ", ".join(f"image at {view.stamp_ns * 1e-9:.6f} s ({reason})"
+                          for view, reason in rejected[:MAX_NAMED_VIEWS])
+        more = f" and {len(rejected) - MAX_NAMED_VIEWS} more" if len(rejected) > MAX_NAMED_VIEWS else ""
+        return f"; left out {len(rejected)} view{'s' if len(rejected) > 1 else ''}: {named}{more}"
+
+    def _calibration_done(self, success: bool, message: str, result: Any) -> tuple[bool, str]:
+        """Keep the outcome for ``~/status`` (``last_calibration``) and return it."""
+        rejected = self._session.rejected_views(result) if result is not None else []
+        outcome = {
+            "success": success,
+            "message": message,
+            "stamp_ns": self.get_clock().now().nanoseconds,
+            "image_size": list(result.image_size) if result is not None else None,
+            "rms_px": float(result.rms_px) if result is not None else None,
+            "rejected_views": [{"stamp_ns": view.stamp_ns, "reason": reason} for view, reason in rejected],
+        }
+        with self._lock:
+            self._last_calibration = outcome
+        return success, message
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self._calibrate_lock.locked():
             response.success = False
             response.message = "busy: a calibration is running; reset after it has finished"
             return response
-        self._session.reset()
+        with self._journal_lock:
+            self._session.reset()
+            journal = self._journal
+            if journal is not None:
+                try:
+                    journal.append_reset()  # a later resume starts after this point
+                except (OSError, CalibrationError) as exc:
+                    self._warn_node(f"journal: could not record the reset ({exc}); a resume would restore "
+                                    "the views cleared now")
         with self._lock:
             self._rejected.clear()
             self._dropped = 0
+            self._time_jumps = 0
             self._last_image_stamp_ns = None
             kept = self._published is not None
         self._publish_coverage()
@@ -688,7 +918,9 @@ class CalibrationNode(Node):
             self._session.save_observations(OBSERVATIONS_NPZ)
             written.append(OBSERVATIONS_NPZ)
             if published is not None:
-                write_camera_yaml(resolve_inside(output_dir, CAMERA_YAML), published.calibration)
+                # the node's camera_name (sanitised by CameraCalibration), also for a stored calibration
+                calibration = dataclasses.replace(published.calibration, camera_name=self.config.camera_name)
+                write_camera_yaml(resolve_inside(output_dir, CAMERA_YAML), calibration)
                 written.append(CAMERA_YAML)
                 if published.result is not None:
                     report = json.dumps(published.result.to_dict(), indent=2, default=_json_default)
@@ -710,7 +942,7 @@ class CalibrationNode(Node):
 
     def _on_commit(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self._commit()
-        (self.get_logger().info if response.success else self.get_logger().warning)(response.message)
+        self._log_outcome(response.success, response.message)
         return response
 
     def _commit(self) -> tuple[bool, str]:
@@ -743,6 +975,13 @@ class CalibrationNode(Node):
             frames.close()
         if worker is not None and worker is not threading.current_thread():
             worker.join(timeout=30.0)
+        journal = getattr(self, "_journal", None)
+        if journal is not None:
+            self._journal = None
+            try:
+                journal.close()  # summary and footer: a complete MCAP file
+            except OSError as exc:
+                self.get_logger().warning(f"journal {journal.path}: closing failed: {exc}")
 
     def destroy_node(self) -> None:
         """Stop the worker (it finishes the frame in hand), then destroy the node."""

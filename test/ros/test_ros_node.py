@@ -449,7 +449,7 @@ def test_bad_messages_are_counted_and_the_node_keeps_its_views(ros, tmp_path, fr
     weird = conv.numpy_to_image(frames_identity[0].image, "mono8", "cam", conv.ns_to_stamp(player.next_stamp()))
     weird.encoding = "yuv_unheard_of"
     player.image_pub.publish(weird)
-    player.image(frames_identity[1].image, stamp - 5 * 10**9)  # time going backwards
+    player.image(frames_identity[1].image, player.stamp_ns)  # a repeated stamp: time not moving forward
 
     nan_pose = frames_identity[0].T_world_tracked.copy()
     nan_pose[0, 3] = np.nan
