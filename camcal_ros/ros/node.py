@@ -96,10 +96,12 @@ from .tf_publisher import StaticTransformPublisher, tf_message_type
 
 NODE_NAME = "camcal"
 
-SERVICE_CALIBRATE = "/camcal/calibrate"
-SERVICE_RESET = "/camcal/reset"
-SERVICE_SAVE = "/camcal/save"
-SERVICE_COMMIT = "/camcal/commit"
+# Private names: with the default node name they are /camcal/calibrate etc., and two
+# cameras calibrated at once (nodes camcal_left, camcal_right) do not collide.
+SERVICE_CALIBRATE = "~/calibrate"
+SERVICE_RESET = "~/reset"
+SERVICE_SAVE = "~/save"
+SERVICE_COMMIT = "~/commit"
 
 #: File names written by ``/camcal/save`` inside ``output_dir``.
 CAMERA_YAML = "camera.yaml"
@@ -349,7 +351,7 @@ class CalibrationNode(Node):
         self.get_logger().info(
             f"calibrating in {self.config.mode} mode from {self._image_topic}"
             + (f" and {self.config.pose_topic}" if self.config.mode == "known_pose" else "")
-            + f"; call {SERVICE_CALIBRATE} when ~/status shows enough views"
+            + f"; call {self.resolve_service_name(SERVICE_CALIBRATE)} when ~/status shows enough views"
         )
 
     # An exception escaping a callback ends rclpy's spin, i.e. the node: a bug met
@@ -454,7 +456,7 @@ class CalibrationNode(Node):
             with self._lock:
                 self._journal_info["error"] = str(exc)
             self._warn_node(f"journal disabled: {exc}; views are collected, but a crash loses them "
-                            f"(call {SERVICE_SAVE} to keep them)")
+                            f"(call {self.resolve_service_name(SERVICE_SAVE)} to keep them)")
             return
         self._journal = journal
         with self._lock:
@@ -481,7 +483,7 @@ class CalibrationNode(Node):
         with self._lock:
             self._journal_info["error"] = str(error)
         self._warn_node(f"journal stopped: {error}; views are still collected, but a crash now loses "
-                        f"them (call {SERVICE_SAVE} to keep them)")
+                        f"them (call {self.resolve_service_name(SERVICE_SAVE)} to keep them)")
 
     def _declare_parameters(self) -> tuple[SessionConfig, NodeOptions]:
         """Declare every parameter with a descriptor; validate all of them at once."""
@@ -932,7 +934,7 @@ class CalibrationNode(Node):
             return response
         if published is None:
             response.success = False
-            response.message = (f"no calibration to save yet (call {SERVICE_CALIBRATE} first); "
+            response.message = (f"no calibration to save yet (call {self.resolve_service_name(SERVICE_CALIBRATE)} first); "
                                 f"wrote {', '.join(written)} ({len(self._session.observations())} views) "
                                 f"to {output_dir}")
         else:
@@ -949,7 +951,7 @@ class CalibrationNode(Node):
         with self._lock:
             published = self._published
         if published is None:
-            return False, f"nothing to commit: no calibration yet (call {SERVICE_CALIBRATE} first)"
+            return False, f"nothing to commit: no calibration yet (call {self.resolve_service_name(SERVICE_CALIBRATE)} first)"
         service = self._set_camera_info.srv_name
         timeout_s = float(self.get_parameter("commit_timeout_s").value)
         if not self._set_camera_info.wait_for_service(timeout_sec=timeout_s):

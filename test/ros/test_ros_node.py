@@ -343,6 +343,16 @@ def test_commit_without_a_driver_fails_cleanly(ros, tmp_path):
     assert node.status()["calibration"] is not None
 
 
+def test_services_and_outputs_follow_the_node_name_so_two_cameras_do_not_collide(ros, tmp_path):
+    overrides = [Parameter("output_dir", value=str(tmp_path / "left"))]
+    ros.add(CalibrationNode("camcal_left", context=ros.context, parameter_overrides=overrides))
+    response = ros.call(_client(ros, "/camcal_left/calibrate"), Trigger.Request())
+    assert not response.success and response.message  # no views yet: refused with a reason
+    assert ros.call(_client(ros, "/camcal_left/reset"), Trigger.Request()).success
+    # nothing is served under the default name
+    assert not _client(ros, "/camcal/calibrate").wait_for_service(timeout_sec=0.5)
+
+
 def test_commit_before_any_calibration_says_so_and_driver_info_is_reported(ros, tmp_path):
     node = _make_node(ros, tmp_path, camera_info_topic="/drv/camera_info")
     response = ros.call(_client(ros, "/camcal/commit"), Trigger.Request())
