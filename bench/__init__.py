@@ -1,0 +1,23 @@
+"""camcal_ros benchmarks: accuracy, speed and throughput, each against a reference.
+
+Every figure is a *ratio* against a reference measured in the same run, on the
+same data: OpenCV on the same corners, mrcal on the same corners, or the
+Cramér–Rao lower bound computed from the Jacobian at the ground truth.
+
+Run ``python -m bench.run_all`` (``make bench``) for the full run that writes
+``BENCHMARKS.md``; ``--quick`` for the CI-sized run; ``--only NAME`` for one.
+
+Modules
+-------
+``accuracy``          synthetic Monte-Carlo error vs the CRLB and vs OpenCV / mrcal
+``real_images``       OpenCV's left/right sample images: ours vs OpenCV vs mrcal vs Bouguet
+``solver_speed``      calibration time vs number of views, ours vs ``cv2.calibrateCamera``
+``detection_speed``   per-frame detection cost, ours vs plain ``findChessboardCorners``
+``node_throughput``   the ROS 2 node end to end over real DDS
+
+This package deliberately imports nothing heavy here: ``run_all`` must set the
+BLAS thread environment before numpy is first imported.
+"""
+
+#: Benchmark module names in the order ``run_all`` runs and the report shows them.
+BENCHMARKS = ("accuracy", "real_images", "solver_speed", "detection_speed", "node_throughput")

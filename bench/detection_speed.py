@@ -1,0 +1,225 @@
+"""Per-frame detection cost: our ``detect()`` vs plain OpenCV, board present and absent.
+
+Frames are rendered with :func:`camcal_ros.sim.render.render_target` (exact
+inverse mapping through the lens, 3x3 supersampled edges) on a cluttered
+background, blur sigma 0.7 px and grey-level noise sigma 2; the frames without a
+board are the same clutter with the same blur and noise. The camera keeps the
+field of view of camera A (fx = 0.9375 x width) and mild plumb_bob distortion at
+every resolution; board poses as in :mod:`bench.scene` (9x6, 25 mm, 0.4–1.2 m).
+
+References, on the very same frames:
+
+* **plain OpenCV**: ``cv2.findChessboardCorners`` (default flags
+  ADAPTIVE_THRESH | NORMALIZE_IMAGE) at full resolution, then ``cornerSubPix``
+  with an 11x11 window (half-window 5) when found — what a straightforward
+  implementation does;
+* **OpenCV + FAST_CHECK**: the same plus ``CALIB_CB_FAST_CHECK`` (what ROS's
+  camera_calibration passes), for context.
+
+Corner error is measured against the projected truth (ordering-independent: the
+better of the given and the reversed order).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+import numpy as np
+
+from .common import BenchConfig, Result, fmt, median, optional_import, ratio
+from .plot import bar_plot
+from .scene import apply, board_points, random_board_poses
+
+NAME = "detection_speed"
+RESOLUTIONS = ((640, 480), (1280, 720), (1920, 1080))
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+PATTERN = (9, 6)
+
+
+def _camera(width, height):
+    from camcal_ros.core.intrinsics import Distortion, Intrinsics
+
+    f = 0.9375 * width
+    return (Intrinsics(fx=f, fy=f, cx=(width - 1) / 2 + 1.3, cy=(height - 1) / 2 - 0.7),
+            Distortion("plumb_bob", (-0.12, 0.03, 0.0005, -0.0003, 0.0)))
+
+
+def make_frames(width, height, n_with, n_without, seed):
+    """Rendered frames: list of (gray uint8, true corners (54, 2) or None)."""
+    from camcal_ros.core.projection import project
+    from camcal_ros.core.targets import Chessboard
+    from camcal_ros.sim.render import clutter_background, render_target
+
+    intr, dist = _camera(width, height)
+    board = Chessboard(cols=PATTERN[0], rows=PATTERN[1], square_size_m=0.025)
+    rng = np.random.default_rng(seed)
+    obj = board_points()
+    # the margin keeps the quiet zone (one square) in view: detectors need it
+    poses = random_board_poses(n_with, intr, dist, rng, image_size=(width, height),
+                               margin_px=0.12 * width, max_tilt_deg=40.0)
+    frames = []
+    for T in poses:
+        img = render_target(board, intr, dist, T, (width, height), supersample=3, blur_sigma_px=0.7,
+                            noise_sigma=2.0, background="clutter", rng=rng)
+        frames.append((img, project(apply(T, obj), intr, dist)))
+    for _ in range(n_without):
+        scene = clutter_background((width, height), rng)
+        img = 255.0 * (0.08 + 0.84 * scene)
+        img = cv2.GaussianBlur(img, (0, 0), 0.7) + rng.normal(0.0, 2.0, img.shape)
+        frames.append((np.clip(np.round(img), 0, 255).astype(np.uint8), None))
+    return frames
+
+
+def _cell(ms, n) -> str:
+    """Time with the number of frames behind it: ``"12.3 (10)"``."""
+    return "not measured" if not n else f"{fmt(ms)} ({n})"
+
+
+def _display(path) -> str:
+    from .common import REPO_ROOT
+
+    try:
+        return str(path.resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path)
+
+
+def opencv_plain(gray, fast_check=False):
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    if fast_check:
+        flags |= cv2.CALIB_CB_FAST_CHECK
+    found, corners = cv2.findChessboardCorners(gray, PATTERN, flags=flags)
+    if not found:
+        return None
+    corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), SUBPIX_CRITERIA)
+    return corners.reshape(-1, 2).astype(float)
+
+
+def _corner_error(found, truth):
+    """RMS px of found vs true corners, in the better of the two orderings."""
+    if found is None or truth is None or len(found) != len(truth):
+        return float("nan")
+    e1 = np.sqrt(np.mean(np.sum((found - truth) ** 2, axis=1)))
+    e2 = np.sqrt(np.mean(np.sum((found[::-1] - truth) ** 2, axis=1)))
+    return float(min(e1, e2))
+
+
+def _time(fn, reps):
+    """Median wall time of up to ``reps`` calls (one only if a call takes > 0.5 s) and the result."""
+    times = []
+    out = None
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        if times[-1] > 0.5:
+            break
+    return median(times), out
+
+
+def run(config: BenchConfig) -> dict:
+    res = Result(NAME, "Detection cost per frame (ours vs plain cv2.findChessboardCorners)", config)
+    sim, why = optional_import("camcal_ros.sim.render")
+    det_mod, why_det = optional_import("camcal_ros.core.detection")
+    if sim is None:
+        res.skip("everything", why)
+        return res.finish(ran_anything=False)
+    if det_mod is None:
+        res.skip("camcal_ros detect()", why_det)
+    from camcal_ros.core.targets import Chessboard
+
+    board = Chessboard(cols=PATTERN[0], rows=PATTERN[1], square_size_m=0.025)
+    resolutions = config.pick(smoke=RESOLUTIONS[:1], quick=RESOLUTIONS, full=RESOLUTIONS)
+    n_each = config.pick(smoke=1, quick=2, full=10)
+    reps = config.pick(smoke=1, quick=2, full=3)
+    # plain OpenCV spends seconds on a frame without a board (18 s at 1080p here): once a cell
+    # has used this much time, its remaining frames are not measured (the count is reported)
+    cell_budget_s = config.pick(smoke=2.0, quick=2.0, full=45.0)
+    methods = {"ours": "ours detect()", "plain": "plain OpenCV", "fast": "OpenCV + FAST_CHECK"}
+    res.note(f"{n_each} frames with and {n_each} without a board per resolution; each frame timed {reps}× "
+             "(median; once if a call takes > 0.5 s), then the median over frames. Times are wall-clock per call, single process, "
+             f"OpenCV with {cv2.getNumThreads()} threads.")
+
+    summary = {}
+    rows = []
+    for (w, h) in resolutions:
+        t0 = time.perf_counter()
+        frames = make_frames(w, h, n_each, n_each, seed=config.seed + w)
+        render_s = time.perf_counter() - t0
+        per = {m: {"board": [], "empty": [], "found": 0, "false": 0, "err": []} for m in methods}
+        for gray, truth in frames:
+            key = "board" if truth is not None else "empty"
+            calls = {"plain": lambda: opencv_plain(gray)}
+            if config.level == "full" or w == 640:  # context only: --quick measures it at VGA alone
+                calls["fast"] = lambda: opencv_plain(gray, fast_check=True)
+            if det_mod is not None:
+                calls["ours"] = lambda: det_mod.detect(gray, board)
+            for m, call in calls.items():
+                if sum(per[m][key]) > cell_budget_s:
+                    continue
+                t, out = _time(call, reps)
+                if m == "ours" and out is not None:
+                    uv = np.full((board.object_points.shape[0], 2), np.nan)
+                    uv[np.asarray(out.ids)] = out.image_points
+                    out = uv
+                per[m][key].append(t)
+                if out is not None:
+                    if truth is not None:
+                        per[m]["found"] += 1
+                        per[m]["err"].append(_corner_error(out, truth))
+                    else:
+                        per[m]["false"] += 1
+                elif truth is not None and m == "ours":
+                    # keep the frames we miss, for whoever improves the detector
+                    miss_dir = config.work_dir / "detection_misses"
+                    miss_dir.mkdir(parents=True, exist_ok=True)
+                    cv2.imwrite(str(miss_dir / f"{w}x{h}_{len(per[m]['board'])}.png"), gray)
+        s = {m: {"board_ms": 1e3 * median(v["board"]), "empty_ms": 1e3 * median(v["empty"]),
+                 "n_board": len(v["board"]), "n_empty": len(v["empty"]),
+                 "found": v["found"], "false_positives": v["false"],
+                 "corner_rms_px": median(v["err"]) if v["err"] else None} for m, v in per.items()}
+        s["render_s"] = render_s
+        summary[f"{w}x{h}"] = s
+        for key, label in (("board_ms", "board present"), ("empty_ms", "no board")):
+            n_key = "n_board" if key == "board_ms" else "n_empty"
+            rows.append([f"{w}×{h}", label] + [_cell(s[m][key], s[m][n_key]) for m in methods] +
+                        [fmt(ratio(s["ours"][key], s["plain"][key])), fmt(ratio(s["ours"][key], s["fast"][key]))])
+    res.table("Median ms per frame (frames measured)", ["resolution", "frames", "ours", "plain OpenCV", "OpenCV + FAST_CHECK",
+                                      "ours / plain", "ours / FAST_CHECK"], rows)
+    qrows = []
+    for res_name, s in summary.items():
+        qrows.append([res_name] + [f"{s[m]['found']}/{n_each}" for m in methods] +
+                     [fmt(s[m]["corner_rms_px"]) for m in methods] + [f"{s[m]['false_positives']}" for m in methods])
+    res.table("Detections, corner accuracy and false positives",
+              ["resolution", "found: ours", "plain", "FAST_CHECK", "corner RMS px: ours", "plain", "FAST_CHECK",
+               "false positives: ours", "plain", "FAST_CHECK"], qrows,
+              note="Corner RMS: median over found boards of the per-board RMS distance (px) to the projected truth.")
+    res.data["summary"] = summary
+    if any(s["ours"]["found"] < n_each for s in summary.values() if isinstance(s, dict) and "ours" in s):
+        res.note(f"Frames with a board that ours missed are saved in `{_display(config.work_dir / 'detection_misses')}` "
+                 "(not committed).")
+
+    groups = list(summary)
+    for key, label, file in (("board_ms", "board present", "detection_board.png"),
+                             ("empty_ms", "no board", "detection_empty.png")):
+        series = [(methods[m], [summary[g][m][key] for g in groups]) for m in methods]
+        bar_plot(config.figures_dir / file, groups, series, f"Detection time per frame, {label}", "median ms",
+                 logy=True)
+        res.figure(file, f"Median detection time per frame, {label} (log scale).")
+
+    if "1280x720" in summary:
+        t = summary["1280x720"]["ours"]["empty_ms"]
+        res.goal("ours, no board, 1280×720", "≤ 10 ms", f"{fmt(t)} ms (plain OpenCV {fmt(summary['1280x720']['plain']['empty_ms'])} ms)",
+                 (t <= 10.0) if det_mod is not None and math.isfinite(t) else None)
+    per_res = {g: ratio(s["ours"]["board_ms"], s["plain"]["board_ms"]) for g, s in summary.items()}
+    worst = [r for r in per_res.values() if math.isfinite(r)]
+    res.goal("ours / plain OpenCV, board present, every resolution", "≤ 1.2",
+             ", ".join(f"{g}: {fmt(r)}" for g, r in per_res.items()) if worst else "not measured",
+             (max(worst) <= 1.2) if worst else None)
+    missed = {g: summary[g]["ours"]["found"] for g in summary}
+    res.goal("ours finds every rendered board", f"{n_each}/{n_each} per resolution",
+             ", ".join(f"{g}: {v}/{n_each}" for g, v in missed.items()),
+             all(v == n_each for v in missed.values()) if det_mod is not None else None)
+    return res.finish()
