@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from ..core.camera_yaml import CameraCalibration, write_camera_yaml
     from ..core.errors import InsufficientDataError, InvalidInputError
     from ..core.fileio import atomic_write
-    from ._console import Progress, format_table
+    from ._console import Progress
 
     directory: Path = args.directory
     if not directory.is_dir():
@@ -126,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         rejected.append({"image": names[index], "reason": reason})
     if args.report:
         report = result.to_dict()
+        # Flat copies of the headline values, so a reader need not know the nesting.
+        report.update({name: getattr(result.intrinsics, name) for name in ("fx", "fy", "cx", "cy", "skew")})
         report["views"] = {"used": used, "rejected": rejected}
         report["images_directory"] = str(directory)
         atomic_write(args.report, json.dumps(report, indent=1))
