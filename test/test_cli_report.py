@@ -37,8 +37,7 @@ def run_cli(*argv) -> tuple[int, str, str]:
 def report_path(tmp_path_factory) -> Path:
     directory = tmp_path_factory.mktemp("report")
     bag = directory / "synth.mcap"
-    code, _, err = run_cli("synth", "--output", bag, "--views", "25", "--seed", "9", "--fps", "1",
-                           "--dwell-frames", "2", "--motion-frames", "0", "--supersample", "2")
+    code, _, err = run_cli("synth", "--output", bag, "--views", "25", "--seed", "9", "--supersample", "2")
     assert code == 0, err
     path = directory / "report.json"
     code, _, err = run_cli("calibrate", bag, "--output", directory / "camera.yaml", "--report", path)

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from fuzz_settings import fuzz
+from hypothesis import given
 from hypothesis import strategies as st
 
 from camcal_ros.bag import journal
@@ -43,28 +44,6 @@ from camcal_ros.core.observations import View
 REPO_ROOT = Path(__file__).resolve().parents[1]
 METADATA = {"target": {"pattern": "chessboard", "cols": 9, "rows": 6, "square_size": 0.025},
             "mode": "known_pose", "camera_name": "cam"}
-
-_PROFILE = os.environ.get("CAMCAL_FUZZ_PROFILE", "ci")
-
-
-def _fuzz(ci_examples: int):
-    """Hypothesis settings for one property (same in every fuzz file of this suite).
-
-    ``CAMCAL_FUZZ_PROFILE=ci`` (default): ``ci_examples`` derandomized examples and
-    no shrinking, so a run is bounded even while a bug is open (set
-    ``CAMCAL_FUZZ_SHRINK=1`` for a minimal counterexample). ``long``: 50x the
-    examples (``CAMCAL_FUZZ_LONG_FACTOR``), random, shrinking (``bench/fuzz_long.py``).
-    """
-    long = _PROFILE == "long"
-    shrink = long or os.environ.get("CAMCAL_FUZZ_SHRINK") == "1"
-    return settings(
-        max_examples=ci_examples * (int(os.environ.get("CAMCAL_FUZZ_LONG_FACTOR", "50")) if long else 1),
-        deadline=None,
-        derandomize=not long,
-        database=None,
-        phases=tuple(p for p in Phase if shrink or p not in (Phase.shrink, Phase.explain)),
-        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
-    )
 
 
 def make_view(rng: np.random.Generator, index: int, n_points: int = 54, pose: bool = True) -> View:
@@ -183,7 +162,7 @@ def views(draw):
     )
 
 
-@_fuzz(60)
+@fuzz(60)
 @given(st.lists(views(), min_size=1, max_size=4))
 def test_round_trip_of_arbitrary_views_is_exact(written):
     # -0.0, subnormals, 1e308, NaN/inf sharpness, unicode frames, 70-bit stamps

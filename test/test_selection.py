@@ -23,6 +23,9 @@ CAMERA = Intrinsics(600.0, 605.0, 322.0, 238.0)
 LENS = Distortion("plumb_bob", (-0.2, 0.05, 0.001, -0.0005, 0.0))
 BOARD = Chessboard(9, 6, 0.025)
 MS = 1_000_000
+#: For the tests of the other criteria: their views are isolated stills seconds apart, so
+#: the motion test (which needs a previous detection within motion_window_s) is switched off.
+NO_MOTION_TEST = {"motion_window_s": 0.0}
 
 
 def board_view(u, v, depth, tilt_x_deg=0.0, tilt_y_deg=0.0, stamp_ns=0, lens=LENS, sharpness=0.6) -> View:
@@ -53,12 +56,13 @@ def _accept_if_good(selector: ViewSelector, view: View):
 
 
 def test_blurred_frames_are_rejected():
-    selector = ViewSelector(SelectionConfig(min_sharpness=0.2))
+    selector = ViewSelector(SelectionConfig(min_sharpness=0.2, **NO_MOTION_TEST))
     decision = selector.check_frame(board_view(320, 240, 0.6, sharpness=0.1))
     assert not decision.accepted and decision.reason == selection.BLURRED
     assert "0.1" in decision.detail
     assert selector.check_frame(board_view(320, 240, 0.6, stamp_ns=1000 * MS, sharpness=float("nan"))).accepted
-    assert ViewSelector(SelectionConfig(min_sharpness=0.0)).check_frame(board_view(320, 240, 0.6, sharpness=0.01)).accepted
+    unblurred = ViewSelector(SelectionConfig(min_sharpness=0.0, **NO_MOTION_TEST))
+    assert unblurred.check_frame(board_view(320, 240, 0.6, sharpness=0.01)).accepted
 
 
 def test_default_blur_threshold_separates_real_sharp_and_blurred_images(shared_data):
@@ -75,23 +79,50 @@ def test_default_blur_threshold_separates_real_sharp_and_blurred_images(shared_d
         assert sharp.sharpness > default > blurred.sharpness, name
 
 
-def test_moving_target_is_rejected_only_between_close_frames():
+def test_a_view_is_taken_only_when_the_target_is_confirmed_still():
     cfg = SelectionConfig(max_motion_px=2.0, motion_window_s=0.5, min_view_difference=0.0)
     selector = ViewSelector(cfg)
     first = board_view(320, 240, 0.6, stamp_ns=0)
-    assert selector.check_frame(first).accepted
+    # one frame cannot show the target's speed: the first detection is only the reference
+    decision = selector.check_frame(first)
+    assert not decision.accepted and decision.reason == selection.UNCONFIRMED_MOTION
     moving = selector.check_frame(_shifted(first, 5.0, 33 * MS))  # 5 px in one 30 fps frame
     assert not moving.accepted and moving.reason == selection.MOVING
     assert "5.00 px" in moving.detail
     # 1 px per frame is slow enough
     assert selector.check_frame(_shifted(first, 6.0, 66 * MS)).accepted
-    # frames 2 s apart are not compared: the board was moved and held still
-    assert selector.check_frame(_shifted(first, 60.0, 2066 * MS)).accepted
+    # 2 s later nothing within motion_window_s tells whether the board is still moving:
+    # that frame becomes the reference, the next one (0.1 px later) confirms it still
+    gap = selector.check_frame(_shifted(first, 60.0, 2066 * MS))
+    assert not gap.accepted and gap.reason == selection.UNCONFIRMED_MOTION and "2 s older" in gap.detail
+    assert selector.check_frame(_shifted(first, 60.1, 2166 * MS)).accepted
+    assert selector.counts[selection.UNCONFIRMED_MOTION] == 2 and selector.counts[selection.MOVING] == 1
+
+
+def test_a_board_moving_into_view_gives_no_view_until_it_stops():
+    """The bug this rule fixes: the first detection after the board was out of sight was taken
+    unchecked, so a board swept into view at 3 px per frame became a (blurred, mis-synced) view."""
+    selector = ViewSelector(SelectionConfig(max_motion_px=2.0, motion_window_s=0.5, min_view_difference=0.0))
+    arriving = board_view(300, 240, 0.6, stamp_ns=0)
+    decisions = [selector.check_frame(_shifted(arriving, 3.0 * k, k * 100 * MS)) for k in range(4)]  # 10 fps, moving
+    assert [d.reason for d in decisions] == [selection.UNCONFIRMED_MOTION] + [selection.MOVING] * 3
+    # it stops: the frame after the stop is compared with the last moving one, the next confirms it still
+    stopped = _shifted(arriving, 12.0, 400 * MS)
+    assert selector.check_frame(stopped).reason == selection.MOVING
+    assert selector.check_frame(_shifted(stopped, 0.05, 500 * MS)).accepted
+
+
+def test_a_zero_motion_window_switches_the_motion_test_off():
+    selector = ViewSelector(SelectionConfig(max_motion_px=2.0, motion_window_s=0.0, min_view_difference=0.0))
+    first = board_view(320, 240, 0.6, stamp_ns=0)
+    assert selector.check_frame(first).accepted  # an isolated still (triggered camera, photo folder)
+    assert selector.check_frame(_shifted(first, 50.0, 33 * MS)).accepted
+    assert not selector.counts
 
 
 def test_near_duplicate_views_are_rejected_distinct_ones_kept():
     rng = np.random.default_rng(0)
-    selector = ViewSelector(SelectionConfig(min_view_difference=0.15))
+    selector = ViewSelector(SelectionConfig(min_view_difference=0.15, **NO_MOTION_TEST))
     base = board_view(320, 240, 0.6, stamp_ns=0)
     assert _accept_if_good(selector, base).accepted
     # the same board held still 1 s later, corners jittering by detector noise
@@ -108,7 +139,8 @@ def test_near_duplicate_views_are_rejected_distinct_ones_kept():
 
 def test_duplicate_tracked_pose_is_rejected_in_known_pose_mode():
     # image parameters switched off to isolate the pose test
-    cfg = SelectionConfig(min_view_difference=0.0, min_pose_translation_m=0.02, min_pose_rotation_deg=2.0)
+    cfg = SelectionConfig(min_view_difference=0.0, min_pose_translation_m=0.02, min_pose_rotation_deg=2.0,
+                          **NO_MOTION_TEST)
     selector = ViewSelector(cfg, use_poses=True)
     base = board_view(320, 240, 0.6, stamp_ns=0)
     assert _accept_if_good(selector, base).accepted
@@ -125,7 +157,7 @@ def test_duplicate_tracked_pose_is_rejected_in_known_pose_mode():
 
 
 def test_too_few_points_and_view_limit():
-    selector = ViewSelector(SelectionConfig(min_points=6, max_views=2))
+    selector = ViewSelector(SelectionConfig(min_points=6, max_views=2, **NO_MOTION_TEST))
     tiny = board_view(320, 240, 0.6)
     tiny = View(tiny.object_points[:5], tiny.image_points[:5], tiny.ids[:5], SIZE, 0)
     decision = selector.check_frame(tiny)

@@ -12,11 +12,11 @@ the same ``T_world_tracked``, mapping tracked-frame points into world.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
+from ..core import pose_validation as _pose_validation
 from ..core.errors import InvalidInputError
 from ..core.image_encoding import image_from_buffer, image_to_buffer
 from ..core.intrinsics import DISTORTION_COEFFICIENTS, Distortion, Intrinsics
@@ -164,11 +164,10 @@ def image_to_array(message: Any) -> np.ndarray:
     )
 
 
-#: Largest accepted deviation of a pose quaternion's norm from 1; within it the
-#: quaternion is normalised, beyond it the pose is rejected. The live node
-#: (``camcal_ros.ros.conversions``) applies the same rule, so a recording
-#: calibrated offline sees the poses the node saw.
-QUATERNION_NORM_TOLERANCE = 1e-3
+#: Largest accepted deviation of a pose quaternion's norm from 1 (the rule is
+#: :func:`~camcal_ros.core.pose_validation.pose_to_transform`'s, which the live node
+#: applies too, so a recording calibrated offline sees the poses the node saw).
+QUATERNION_NORM_TOLERANCE = _pose_validation.QUATERNION_NORM_TOLERANCE
 
 
 def pose_to_matrix(message: Any, quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE) -> np.ndarray:
@@ -180,10 +179,10 @@ def pose_to_matrix(message: Any, quaternion_tolerance: float = QUATERNION_NORM_T
     Raises
     ------
     InvalidInputError
-        If a value is not finite, or the quaternion's norm differs from 1 by
-        more than ``quaternion_tolerance`` (a quaternion within it is normalised).
+        An :class:`~camcal_ros.core.pose_validation.InvalidPoseError` if a value
+        is not finite, or the quaternion's norm differs from 1 by more than
+        ``quaternion_tolerance`` (a quaternion within it is normalised).
     """
-    from ..core.transforms import quaternion_to_matrix
 
     def has(obj: Any, name: str) -> bool:
         return name in obj if isinstance(obj, dict) else hasattr(obj, name)
@@ -197,24 +196,11 @@ def pose_to_matrix(message: Any, quaternion_tolerance: float = QUATERNION_NORM_T
         t, q = field(body, "position"), field(body, "orientation")
     else:
         t, q = field(body, "translation"), field(body, "rotation")
-    quaternion = np.array([field(q, "x"), field(q, "y"), field(q, "z"), field(q, "w")], dtype=float)
-    translation = np.array([field(t, "x"), field(t, "y"), field(t, "z")], dtype=float)
-    if not (np.all(np.isfinite(quaternion)) and np.all(np.isfinite(translation))):
-        raise InvalidInputError(
-            f"pose has non-finite values: translation {translation.tolist()}, rotation {quaternion.tolist()}"
-        )
-    # norm without overflow for huge components (a glitching tracker sends 1e200)
-    largest = float(np.max(np.abs(quaternion)))
-    norm = largest * math.sqrt(float(np.sum((quaternion / largest) ** 2))) if largest > 0.0 else 0.0
-    if abs(norm - 1.0) > quaternion_tolerance:
-        raise InvalidInputError(
-            f"orientation quaternion (x, y, z, w) = {quaternion.tolist()} has norm {norm:.6g}, not 1 "
-            f"(tolerance {quaternion_tolerance:g}); the pose source publishes unnormalised rotations"
-        )
-    T = np.eye(4)
-    T[:3, :3] = quaternion_to_matrix(quaternion / norm)
-    T[:3, 3] = translation
-    return T
+    return _pose_validation.pose_to_transform(
+        [field(t, "x"), field(t, "y"), field(t, "z")],
+        [field(q, "x"), field(q, "y"), field(q, "z"), field(q, "w")],
+        quaternion_tolerance,
+    )
 
 
 def camera_info_to_model(message: Any) -> tuple[Intrinsics, Distortion, tuple[int, int]]:

@@ -73,9 +73,20 @@ class RecordingError(FileFormatError):
         close to 1 for a file that was cut short (its full size is unknown).
     messages_recovered : int
         Messages (of the requested topics) yielded before the damage.
+
+    ``consequence`` replaces the end of the message (what was lost, what to do)
+    for damage outside the message stream, e.g. an unreadable Metadata record.
     """
 
-    def __init__(self, path: str, reason: str, offset: Optional[int], fraction: Optional[float], messages_recovered: int):
+    def __init__(
+        self,
+        path: str,
+        reason: str,
+        offset: Optional[int],
+        fraction: Optional[float],
+        messages_recovered: int,
+        consequence: Optional[str] = None,
+    ):
         self.path = str(path)
         self.reason = reason
         self.offset = offset
@@ -87,10 +98,12 @@ class RecordingError(FileFormatError):
         else:
             where = f"after {fraction:.0%} of its bytes" if fraction is not None else "part-way"
             what = f"is damaged {where} ({reason}{at})"
-        super().__init__(
-            f"recording {self.path} {what}; {self.messages_recovered} messages before the damage were read, "
-            "the rest is lost. Re-record, or use the messages recovered."
-        )
+        if consequence is None:
+            consequence = (
+                f"{self.messages_recovered} messages before the damage were read, "
+                "the rest is lost. Re-record, or use the messages recovered."
+            )
+        super().__init__(f"recording {self.path} {what}; {consequence}")
 
     @property
     def truncated(self) -> bool:
@@ -181,6 +194,10 @@ class _Damage(Exception):
         super().__init__(reason)
         self.reason = reason
         self.offset = offset
+
+
+def _clip(text: str, limit: int) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _describe(exc: BaseException) -> str:
@@ -398,11 +415,28 @@ class _McapFile:
         except Exception as exc:
             raise _Damage(_describe(exc), offset) from None
 
-    def read_record_at(self, offset: int):
+    def read_record_at(self, offset: int, expected: type):
+        """The ``expected`` record (e.g. ``mcap.records.Metadata``) at ``offset``, from a summary index.
+
+        The summary's CRC does not cover the record it points at; raises
+        :class:`_Damage` if that record is cut short, unparsable or of another kind.
+        """
+        offset = int(offset)
+        if not 8 <= offset <= self.size - 9:
+            raise _Damage(f"summary index points outside the file (offset {offset}, size {self.size})", offset)
         with open(self.path, "rb") as f:
             f.seek(offset)
             opcode, length = _RECORD_PREFIX.unpack(f.read(9))
-            return _parse_record(opcode, f.read(length))
+            if offset + 9 + length > self.size:  # checked before reading: a damaged length can claim exabytes
+                raise _Damage(f"indexed {expected.__name__} record runs past the end of the file", offset)
+            body = f.read(length)
+        try:
+            record = _parse_record(opcode, body)
+        except Exception as exc:  # mcap raises EndOfFile, UnicodeDecodeError, struct.error ... on damage
+            raise _Damage(f"unreadable {expected.__name__} record ({_describe(exc)})", offset) from None
+        if not isinstance(record, expected):
+            raise _Damage(f"summary index points at a record that is not a {expected.__name__}", offset)
+        return record
 
 
 # ---------------------------------------------------------------------- decoders
@@ -509,31 +543,47 @@ class BagReader:
         return found
 
     def _files_from_metadata(self, metadata_path: Path) -> List[Path]:
+        """Files listed by rosbag2's ``metadata.yaml``, in the order of their ``starting_time``.
+
+        Raises :class:`FileFormatError` naming the field for a file rosbag2
+        would not have written (wrong types, missing ``path``).
+        """
         import yaml
+
+        def bad(problem: str) -> FileFormatError:
+            return FileFormatError(f"{metadata_path} is not a rosbag2 metadata file: {problem}")
 
         try:
             with open(metadata_path, encoding="utf-8") as stream:
                 document = yaml.safe_load(stream)
-            info = document["rosbag2_bagfile_information"]
-        except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-            raise FileFormatError(
-                f"{metadata_path} is not a rosbag2 metadata file ({type(exc).__name__}: {exc})"
-            ) from None
+        except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError, ValueError) as exc:
+            # ValueError: an integer of thousands of digits; RecursionError: absurd nesting
+            raise bad(f"{type(exc).__name__}: {_clip(str(exc), 300)}") from None
+        info = document.get("rosbag2_bagfile_information") if isinstance(document, dict) else None
+        if not isinstance(info, dict):
+            raise bad("no 'rosbag2_bagfile_information' mapping at the top level")
         self.bag_metadata = info
         storage = info.get("storage_identifier", "mcap")
+        if not isinstance(storage, str):
+            raise bad(f"'storage_identifier' must be a string, got {type(storage).__name__}")
         if storage not in ("mcap", ""):
             raise FileFormatError(
-                f"{self.path} is stored as {storage!r}; only mcap recordings can be read "
+                f"{self.path} is stored as {_clip(repr(storage), 80)}; only mcap recordings can be read "
                 "(convert with: ros2 bag convert)"
             )
         entries: List[Tuple[int, int, str]] = []
         files_info = info.get("files") or []
         if files_info:
+            if not isinstance(files_info, list):
+                raise bad(f"'files' must be a list, got {type(files_info).__name__}")
             for index, entry in enumerate(files_info):
-                start = int(((entry.get("starting_time") or {}).get("nanoseconds_since_epoch")) or 0)
-                entries.append((start, index, str(entry["path"])))
+                start_ns, relative = self._file_entry(entry, index, bad)
+                entries.append((start_ns, index, relative))
         else:
-            entries = [(0, index, str(p)) for index, p in enumerate(info.get("relative_file_paths") or [])]
+            relative = info.get("relative_file_paths") or []
+            if not isinstance(relative, list) or not all(isinstance(p, str) and p for p in relative):
+                raise bad("'relative_file_paths' must be a list of file names")
+            entries = [(0, index, p) for index, p in enumerate(relative)]
         if not entries:
             raise FileFormatError(f"{metadata_path} lists no files")
         paths = []
@@ -544,6 +594,30 @@ class BagReader:
                 raise FileFormatError(f"{metadata_path} lists {relative}, which is not in {self.path}")
             paths.append(existing)
         return paths
+
+    @staticmethod
+    def _file_entry(entry: Any, index: int, bad: Callable[[str], FileFormatError]) -> Tuple[int, str]:
+        """``(starting_time_ns, path)`` of one ``files`` entry of ``metadata.yaml``."""
+        where = f"files[{index}]"
+        if not isinstance(entry, dict):
+            raise bad(f"'{where}' must be a mapping with 'path' and 'starting_time', got {type(entry).__name__}")
+        relative = entry.get("path")
+        if not isinstance(relative, str) or not relative:
+            got = "nothing" if relative is None else "''" if relative == "" else type(relative).__name__
+            raise bad(f"'{where}.path' must be a file name, got {got}")
+        start = entry.get("starting_time")
+        if start is None:
+            return 0, relative
+        if not isinstance(start, dict):
+            raise bad(f"'{where}.starting_time' must be a mapping with 'nanoseconds_since_epoch', "
+                      f"got {type(start).__name__}")
+        start_ns = start.get("nanoseconds_since_epoch")
+        if start_ns is None:
+            return 0, relative
+        if isinstance(start_ns, bool) or not isinstance(start_ns, int):
+            raise bad(f"'{where}.starting_time.nanoseconds_since_epoch' must be an integer, "
+                      f"got {type(start_ns).__name__}")
+        return start_ns, relative
 
     # -- information
     def topics(self) -> Dict[str, TopicInfo]:
@@ -587,13 +661,31 @@ class BagReader:
             counts[channel.topic] = None if previous is None or count is None else previous + count
 
     def metadata(self) -> List[Tuple[str, Dict[str, str]]]:
-        """Every MCAP Metadata record, ``(name, {key: value})``, in file order."""
+        """Every MCAP Metadata record, ``(name, {key: value})``, in file order.
+
+        Raises
+        ------
+        RecordingError
+            If a file's intact summary indexes a Metadata record that is damaged
+            (the summary CRC does not cover it). In a file without a summary,
+            records after damage are simply not found.
+        """
+        from mcap import records as r
+
         out: List[Tuple[str, Dict[str, str]]] = []
         for mcap_file in self._files:
             summary = mcap_file.summary()
             if summary is not None:
                 for index in summary.metadata_indexes:
-                    record = mcap_file.read_record_at(index.offset)
+                    try:
+                        record = mcap_file.read_record_at(index.offset, r.Metadata)
+                    except _Damage as damage:
+                        fraction = damage.offset / mcap_file.size if damage.offset is not None and mcap_file.size else None
+                        raise RecordingError(
+                            str(mcap_file.path), damage.reason, damage.offset, fraction, 0,
+                            consequence=f"its metadata record {_clip(repr(index.name), 80)} is lost; "
+                            "the messages are read separately and may be intact",
+                        ) from None
                     out.append((record.name, dict(record.metadata)))
                 continue
             try:
@@ -610,7 +702,8 @@ class BagReader:
         Raises
         ------
         FileFormatError
-            If the record exists but its ``json`` value is not a JSON object.
+            If the record exists but its ``json`` value is not a JSON object;
+            :class:`RecordingError` if a Metadata record is damaged (see :meth:`metadata`).
         """
         for name, values in self.metadata():
             if name != GROUND_TRUTH_METADATA:

@@ -52,6 +52,7 @@ _EXPORTS: dict[str, str] = {
     "rotate_points_with_jacobian": "transforms",
     "slerp": "transforms",
     "interpolate_transform": "transforms",
+    "pose_to_transform": "pose_validation",
     # the seed's solvers
     "solve_linear_least_squares": "linalg",
     "solve_homogeneous_least_squares": "linalg",
@@ -77,6 +78,7 @@ _EXPORTS: dict[str, str] = {
     "CircleGrid": "targets",
     "target_from_config": "targets",
     "detect": "detection",
+    "draw_detection": "detection",
     "Detection": "detection",
     # files
     "read_camera_yaml": "camera_yaml",

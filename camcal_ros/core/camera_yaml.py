@@ -28,8 +28,10 @@ is the camera matrix of the *undistorted* (rectified) image, as
 
 from __future__ import annotations
 
+import functools
 import math
 import re
+import reprlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
@@ -41,6 +43,15 @@ from .fileio import atomic_write
 from .intrinsics import DISTORTION_COEFFICIENTS, Distortion, Intrinsics
 
 _NAME_CHARACTER = re.compile(r"[^A-Za-z0-9_]")
+
+#: Longest rendering of a file's value in an error message (a hostile file can
+#: hold megabytes in one value; the message must stay readable and cheap to build).
+MAX_SHOWN_CHARS = 80
+#: Deepest YAML nesting read. A camera file is 3 levels deep (camera_matrix.data[i]);
+#: the cap keeps PyYAML's recursive composer far from Python's recursion limit.
+MAX_YAML_DEPTH = 32
+#: CameraInfo.width and .height are uint32.
+_MAX_IMAGE_SIDE = 2**32 - 1
 
 
 def sanitize_camera_name(name: str) -> str:
@@ -92,7 +103,7 @@ class CameraCalibration:
         try:
             width, height = (int(v) for v in self.image_size)
         except (TypeError, ValueError):
-            raise InvalidInputError(f"image_size must be (width, height), got {self.image_size!r}") from None
+            raise InvalidInputError(f"image_size must be (width, height), got {_shown(self.image_size)}") from None
         if width <= 0 or height <= 0:
             raise InvalidInputError(f"image_size must be positive, got {(width, height)}")
         if not isinstance(self.distortion, Distortion):
@@ -251,6 +262,103 @@ def write_camera_yaml(path: Union[str, Path], calib: CameraCalibration) -> Path:
 # ----------------------------------------------------------------------------- reading
 
 
+class _ShortRepr(reprlib.Repr):
+    """``reprlib`` limits, plus huge integers shown by size (``repr`` refuses > 4300 digits)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel = 3
+        self.maxlist = self.maxtuple = self.maxdict = self.maxset = 6
+        self.maxstring = self.maxother = self.maxlong = 40
+
+    def repr_int(self, x: int, level: int) -> str:
+        if x.bit_length() > 128:
+            return f"<integer of about {int(x.bit_length() * math.log10(2)) + 1} digits>"
+        return super().repr_int(x, level)
+
+
+_SHORT_REPR = _ShortRepr()
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)`` cut to :data:`MAX_SHOWN_CHARS`, without building the full repr first."""
+    return _clip(_SHORT_REPR.repr(value), MAX_SHOWN_CHARS)
+
+
+def _clip(text: str, limit: int) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _Refused(Exception):
+    """Internal: the YAML text holds something a camera file never needs (message names the key)."""
+
+
+def _key_path(keys: list) -> str:
+    """``["camera_matrix", "data", "[3]"]`` -> ``"camera_matrix.data[3]"``."""
+    return "".join(k if k.startswith("[") or i == 0 else "." + k for i, k in enumerate(keys)) or "<document>"
+
+
+@functools.lru_cache(maxsize=None)
+def _loader() -> type:
+    """PyYAML's SafeLoader without aliases, deep nesting or unreadable integers.
+
+    * Aliases (``*name``) are refused: a camera file never needs them, and
+      nine levels of nine aliases ("billion laughs") make a 500-byte file
+      expand to 9**9 values for whatever walks it.
+    * Nesting beyond :data:`MAX_YAML_DEPTH` is refused before PyYAML's
+      recursive composer hits the recursion limit.
+    * An integer too long for ``int()`` (Python's 4300-digit limit) is refused
+      by name instead of a bare ``ValueError``.
+    """
+    import yaml
+
+    class CameraYamlLoader(yaml.SafeLoader):
+        def __init__(self, stream: Any) -> None:
+            super().__init__(stream)
+            self._keys: list = []  # path to the node being composed
+
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if isinstance(parent, yaml.MappingNode):
+                # index is None while the key itself is composed, else the key node
+                label = "<key>" if index is None else (
+                    _clip(str(index.value), 40) if isinstance(index, yaml.ScalarNode) else "<complex key>"
+                )
+            elif isinstance(parent, yaml.SequenceNode):
+                label = f"[{index}]"
+            else:
+                label = None  # the document root
+            if label is not None:
+                self._keys.append(label)
+            try:
+                where = _key_path(self._keys)
+                if self.check_event(yaml.AliasEvent):
+                    event = self.peek_event()
+                    raise _Refused(
+                        f"'{where}' is a YAML alias (*{_clip(str(event.anchor), 40)}, line "
+                        f"{event.start_mark.line + 1}); a camera calibration file needs none: write the values out"
+                    )
+                if len(self._keys) > MAX_YAML_DEPTH:
+                    raise _Refused(f"'{_clip(where, 200)}' is nested more than {MAX_YAML_DEPTH} levels deep")
+                node = super().compose_node(parent, index)
+                node.camcal_key = where  # named by construction errors
+                return node
+            finally:
+                if label is not None:
+                    self._keys.pop()
+
+        def construct_bounded_int(self, node: Any) -> int:
+            try:
+                return self.construct_yaml_int(node)
+            except ValueError:  # Python refuses int() of more than 4300 digits
+                raise _Refused(
+                    f"'{getattr(node, 'camcal_key', '?')}' is an integer of {len(node.value)} characters, "
+                    "too long to read"
+                ) from None
+
+    CameraYamlLoader.add_constructor("tag:yaml.org,2002:int", CameraYamlLoader.construct_bounded_int)
+    return CameraYamlLoader
+
+
 def _is_number(value: Any) -> bool:
     # YAML booleans load as bool, a subclass of int: "data: [true, ...]" is not a matrix
     return isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -260,8 +368,11 @@ def _positive_int(doc: dict, key: str, source: str) -> int:
     if key not in doc:
         raise FileFormatError(f"{source}: missing key '{key}'")
     value = doc[key]
-    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-        raise FileFormatError(f"{source}: '{key}' must be a positive integer, got {value!r}")
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 < value <= _MAX_IMAGE_SIDE:
+        raise FileFormatError(
+            f"{source}: '{key}' must be a positive integer (at most {_MAX_IMAGE_SIDE}, CameraInfo's uint32), "
+            f"got {_shown(value)}"
+        )
     return value
 
 
@@ -271,28 +382,32 @@ def _matrix(doc: dict, key: str, rows: int, cols: Union[int, None], source: str)
         raise FileFormatError(f"{source}: missing key '{key}'")
     node = doc[key]
     if not isinstance(node, dict):
-        raise FileFormatError(f"{source}: '{key}' must be a mapping with rows, cols, data; got {node!r}")
+        raise FileFormatError(f"{source}: '{key}' must be a mapping with rows, cols, data; got {_shown(node)}")
     for sub in ("rows", "cols", "data"):
         if sub not in node:
             raise FileFormatError(f"{source}: '{key}' is missing '{sub}'")
     n_rows, n_cols, data = node["rows"], node["cols"], node["data"]
     for sub, value in (("rows", n_rows), ("cols", n_cols)):
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise FileFormatError(f"{source}: '{key}.{sub}' must be a non-negative integer, got {value!r}")
+            raise FileFormatError(f"{source}: '{key}.{sub}' must be a non-negative integer, got {_shown(value)}")
     if n_rows != rows or (cols is not None and n_cols != cols):
         want = f"{rows}x{cols}" if cols is not None else f"{rows}xN"
-        raise FileFormatError(f"{source}: '{key}' must be {want}, got rows {n_rows}, cols {n_cols}")
+        raise FileFormatError(f"{source}: '{key}' must be {want}, got rows {_shown(n_rows)}, cols {_shown(n_cols)}")
     if not isinstance(data, list):
-        raise FileFormatError(f"{source}: '{key}.data' must be a list of numbers, got {data!r}")
+        raise FileFormatError(f"{source}: '{key}.data' must be a list of numbers, got {_shown(data)}")
     if len(data) != n_rows * n_cols:
         raise FileFormatError(
-            f"{source}: '{key}.data' has {len(data)} values but rows x cols = {n_rows * n_cols}"
+            f"{source}: '{key}.data' has {len(data)} values but rows x cols = {_shown(n_rows * n_cols)}"
         )
     for i, value in enumerate(data):
         if not _is_number(value):
-            raise FileFormatError(f"{source}: '{key}.data[{i}]' is not a number: {value!r}")
-        if not math.isfinite(float(value)):
-            raise FileFormatError(f"{source}: '{key}.data[{i}]' is not finite: {value!r}")
+            raise FileFormatError(f"{source}: '{key}.data[{i}]' is not a number: {_shown(value)}")
+        try:
+            finite = math.isfinite(float(value))
+        except OverflowError:  # an integer beyond float64's range (~1.8e308)
+            finite = False
+        if not finite:
+            raise FileFormatError(f"{source}: '{key}.data[{i}]' is not a finite float64: {_shown(value)}")
     return np.array(data, dtype=np.float64).reshape(n_rows, n_cols)
 
 
@@ -312,12 +427,14 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
         Naming the key and what is wrong with it. Unknown extra keys are ignored,
         as ``camera_calibration_parsers`` ignores them.
     """
-    import yaml  # PyYAML; safe_load only: a calibration file must never run code
+    import yaml  # PyYAML; a SafeLoader only: a calibration file must never run code
 
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_loader())  # noqa: S506 - a SafeLoader subclass
+    except _Refused as exc:
+        raise FileFormatError(f"{source}: {exc}") from None
     except yaml.YAMLError as exc:
-        raise FileFormatError(f"{source}: not valid YAML: {exc}") from None
+        raise FileFormatError(f"{source}: not valid YAML: {_clip(str(exc), 500)}") from None
     if not isinstance(doc, dict):
         raise FileFormatError(
             f"{source}: expected a mapping with image_width, image_height, camera_matrix, ...; "
@@ -329,7 +446,7 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
 
     name = doc.get("camera_name", "camera")
     if isinstance(name, bool) or not isinstance(name, (str, int)):
-        raise FileFormatError(f"{source}: 'camera_name' must be a string, got {name!r}")
+        raise FileFormatError(f"{source}: 'camera_name' must be a string, got {_shown(name)}")
 
     K = _matrix(doc, "camera_matrix", 3, 3, source)
     if K[2, 2] != 1.0 or K[1, 0] != 0.0 or K[2, 0] != 0.0 or K[2, 1] != 0.0:
@@ -348,20 +465,23 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
             "add 'distortion_model: plumb_bob' if its 5 coefficients are k1 k2 p1 p2 k3)"
         )
     model = doc["distortion_model"]
-    if model not in DISTORTION_COEFFICIENTS:
+    if not isinstance(model, str) or model not in DISTORTION_COEFFICIENTS:
         raise FileFormatError(
-            f"{source}: 'distortion_model' {model!r} is not one of {sorted(DISTORTION_COEFFICIENTS)}"
+            f"{source}: 'distortion_model' {_shown(model)} is not one of {sorted(DISTORTION_COEFFICIENTS)}"
         )
     D = _matrix(doc, "distortion_coefficients", 1, None, source).ravel()
     # camera_calibration_parsers writes rows 1, cols 0, data [] for no distortion; accept it.
     try:
         distortion = Distortion(model, tuple(D))
     except (InvalidInputError, ValueError) as exc:
-        raise FileFormatError(f"{source}: 'distortion_coefficients' do not fit {model}: {exc}") from None
+        raise FileFormatError(
+            f"{source}: 'distortion_coefficients' do not fit {model}: {_clip(str(exc), 300)}"
+        ) from None
 
     R = _matrix(doc, "rectification_matrix", 3, 3, source)
-    # 1e-4: files written with 6 decimals (ROS 1's camera_calibration) are orthonormal to ~1e-6 only
-    if np.max(np.abs(R @ R.T - np.eye(3))) > 1e-4 or np.linalg.det(R) <= 0:
+    # 1e-4: files written with 6 decimals (ROS 1's camera_calibration) are orthonormal to ~1e-6 only.
+    # Entries beyond 1 are checked first: R @ R.T of a 1e200 entry overflows (a RuntimeWarning).
+    if np.max(np.abs(R)) > 1.0 + 1e-4 or np.max(np.abs(R @ R.T - np.eye(3))) > 1e-4 or np.linalg.det(R) <= 0:
         raise FileFormatError(f"{source}: 'rectification_matrix' is not a rotation: {R.tolist()}")
 
     P = _matrix(doc, "projection_matrix", 3, 4, source)

@@ -12,6 +12,10 @@ encoding's (``rgb8`` stays RGB). :func:`to_gray` and :func:`to_bgr` give the
 forms OpenCV-based detection wants.
 
 Encoding names are those of ROS's ``sensor_msgs/image_encodings.hpp``.
+
+``sensor_msgs/CompressedImage`` payloads (JPEG, PNG, ...) are decoded by
+:func:`decode_compressed` and :func:`compressed_to_gray`, for the node and for
+recordings alike.
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ import numpy as np
 from .errors import InvalidInputError
 
 __all__ = [
+    "CompressedImageError",
+    "compressed_to_gray",
+    "decode_compressed",
     "EncodingInfo",
     "ENCODINGS",
     "encoding_info",
@@ -273,3 +280,89 @@ def to_gray(image: np.ndarray, encoding: str, *, eight_bit: bool = True) -> np.n
     else:
         raise InvalidInputError(f"cannot convert {encoding} ({info.channels} channels) to gray")
     return _to_8bit(gray) if eight_bit else gray
+
+
+# ----------------------------------------------------------------------------- compressed images
+
+#: :attr:`CompressedImageError.reason` keys (the node counts rejections by them).
+NO_DATA = "data"
+UNDECODABLE = "decode"
+
+
+class CompressedImageError(InvalidInputError):
+    """A compressed image that cannot be used; ``reason`` is :data:`NO_DATA` or :data:`UNDECODABLE`."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def decode_compressed(data, format: str = "") -> np.ndarray:
+    """Decode a ``sensor_msgs/CompressedImage`` payload with ``cv2.imdecode``.
+
+    Parameters
+    ----------
+    data : bytes-like
+        The message's ``data`` (``bytes``, ``array.array('B')``, a uint8 array, ...).
+    format : str
+        The message's ``format`` (``"jpeg"``, ``"png"``, ``"bgr8; jpeg compressed bgr8"``).
+        OpenCV recognises the codec from the bytes; the format only names it in errors.
+
+    Returns
+    -------
+    ndarray
+        ``(height, width)`` gray or ``(height, width, 3|4)`` in OpenCV's BGR(A)
+        order, uint8 or uint16 (16-bit PNG), as ``cv2.IMREAD_UNCHANGED`` gives.
+
+    Raises
+    ------
+    CompressedImageError
+        ``reason`` :data:`NO_DATA` if there are no bytes (or ``data`` is not
+        bytes-like), :data:`UNDECODABLE` if OpenCV cannot decode them or they
+        decode to something other than a 1-, 3- or 4-channel uint8/uint16 image.
+    """
+    import cv2
+
+    label = str(format)[:40]
+    try:
+        buffer = np.frombuffer(data, dtype=np.uint8) if len(data) else np.zeros(0, np.uint8)
+    except (TypeError, ValueError):
+        try:
+            buffer = np.frombuffer(bytes(data), dtype=np.uint8)
+        except (TypeError, ValueError, OverflowError):
+            raise CompressedImageError(
+                NO_DATA, f"compressed image ({label!r}) data must be bytes, got {type(data).__name__}"
+            ) from None
+    if buffer.size == 0:
+        raise CompressedImageError(NO_DATA, f"compressed image ({label!r}) has no data")
+    try:
+        image = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        raise CompressedImageError(
+            UNDECODABLE,
+            f"could not decode a {buffer.size}-byte compressed image of format {label!r}: {str(exc)[:200]}",
+        ) from None
+    if image is None or image.size == 0:
+        raise CompressedImageError(
+            UNDECODABLE, f"could not decode a {buffer.size}-byte compressed image of format {label!r}"
+        )
+    channels = 1 if image.ndim == 2 else image.shape[2]
+    if channels not in (1, 3, 4) or image.dtype not in (np.uint8, np.uint16):
+        raise CompressedImageError(
+            UNDECODABLE,
+            f"compressed image ({label!r}) decoded to an unsupported {image.dtype} image of shape {image.shape}",
+        )
+    return image
+
+
+def compressed_to_gray(data, format: str = "", *, eight_bit: bool = True) -> np.ndarray:
+    """Decode a ``CompressedImage`` payload to a ``(height, width)`` gray image for detection.
+
+    As :func:`decode_compressed`, then :func:`to_gray` (``eight_bit`` as there:
+    a 16-bit PNG keeps its 16 bits when False).
+    """
+    image = decode_compressed(data, format)
+    encoding = {1: "mono8", 3: "bgr8", 4: "bgra8"}[1 if image.ndim == 2 else image.shape[2]]
+    if image.dtype == np.uint16:
+        encoding = encoding.replace("8", "16")
+    return to_gray(image, encoding, eight_bit=eight_bit)

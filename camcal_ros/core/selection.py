@@ -9,15 +9,35 @@ counting and a *detail* sentence with the numbers):
 
 1. ``too few points``  -- fewer detected points than ``min_points``;
 2. ``blurred``         -- ``Detection.sharpness`` below ``min_sharpness``;
-3. ``moving``          -- mean corner displacement since the previous detection,
-   at most ``motion_window_s`` earlier, above ``max_motion_px`` (motion blur,
-   rolling shutter, and in known-pose mode the pose-sync error, all grow with speed);
+3. ``unconfirmed motion`` / ``moving`` -- a view is taken only when the target
+   is *confirmed still*: see below;
 4. ``view limit``      -- ``max_views`` already accepted at this image size;
 5. ``duplicate view``  -- L1 distance in ``(x, y, size, skew)`` to an accepted
    view (of the same image size) below ``min_view_difference``;
 6. ``duplicate pose``  -- known-pose mode: tracked pose within
    ``min_pose_translation_m`` *and* ``min_pose_rotation_deg`` of an accepted
    view's (same image size).
+
+Confirmed still
+---------------
+Motion blur, rolling shutter and, in known-pose mode, the pose-sync error all
+grow with the target's speed, and one frame cannot show its speed. So a frame
+is compared with the previous detection of the target (every detection, taken
+or not, becomes the reference for the next one), and it passes only if
+
+* that detection exists, is at most ``motion_window_s`` older, at the same
+  image size, and shares points with this one -- otherwise the frame is
+  rejected as ``unconfirmed motion`` (the first detection, or the first after
+  the target was out of sight for longer than the window, or after a time
+  jump): it is held as the reference, so a target held still is taken from
+  its second frame on;
+* the mean displacement of the shared corners is at most ``max_motion_px`` --
+  otherwise ``moving``.
+
+ROS camera_calibration's ``is_slow_moving`` refuses a frame without a previous
+detection the same way. ``motion_window_s = 0`` switches the test off (every
+frame counts as still), for sources that deliver isolated still images, such
+as a triggered camera or a folder of photographs.
 """
 
 from __future__ import annotations
@@ -38,6 +58,7 @@ from .sync import rotation_angle_rad
 TOO_FEW_POINTS = "too few points"
 BLURRED = "blurred"
 MOVING = "moving"
+UNCONFIRMED_MOTION = "unconfirmed motion"
 VIEW_LIMIT = "view limit"
 DUPLICATE_VIEW = "duplicate view"
 DUPLICATE_POSE = "duplicate pose"
@@ -115,6 +136,9 @@ class ViewSelector:
     def check_frame(self, view: View, sharpness: Optional[float] = None) -> SelectionDecision:
         """Tests 1-5 (points, blur, motion, limit, image duplicate); updates the motion reference.
 
+        ``view`` becomes the motion reference whatever the verdict (see the
+        module docstring, *Confirmed still*).
+
         Parameters
         ----------
         view : View
@@ -132,9 +156,14 @@ class ViewSelector:
         if cfg.min_sharpness > 0 and math.isfinite(value) and value < cfg.min_sharpness:
             return self._reject(BLURRED, f"sharpness {value:.3g} below min_sharpness {cfg.min_sharpness:g}")
 
-        if previous is not None:
-            motion = _mean_motion_px(previous, view, cfg.motion_window_s)
-            if motion is not None and motion > cfg.max_motion_px:
+        if cfg.motion_window_s > 0:  # 0: motion test off (isolated still images)
+            motion, why = _mean_motion_px(previous, view, cfg.motion_window_s)
+            if motion is None:
+                return self._reject(
+                    UNCONFIRMED_MOTION,
+                    f"cannot confirm the target is still: {why}; this frame is the reference for the next one",
+                )
+            if motion > cfg.max_motion_px:
                 return self._reject(
                     MOVING, f"target moved {motion:.2f} px since the previous frame (max_motion_px {cfg.max_motion_px:g})"
                 )
@@ -205,13 +234,22 @@ class ViewSelector:
             self._accepted_poses.setdefault(view.image_size, []).append(np.asarray(view.T_world_tracked))
 
 
-def _mean_motion_px(previous, view: View, window_s: float) -> Optional[float]:
-    """Mean displacement of the points both detections share, or None if not comparable."""
+def _mean_motion_px(previous, view: View, window_s: float) -> tuple[Optional[float], str]:
+    """``(mean displacement in px of the points both detections share, "")``, or ``(None, why not)``."""
+    if previous is None:
+        return None, "no earlier detection to compare with"
     stamp_ns, image_size, ids, points = previous
     dt_ns = view.stamp_ns - stamp_ns
-    if dt_ns <= 0 or dt_ns > window_s * 1e9 or image_size != view.image_size:
-        return None
-    _common, i_prev, i_now = np.intersect1d(ids, view.ids, assume_unique=True, return_indices=True)
-    if len(_common) == 0:
-        return None
-    return float(np.linalg.norm(view.image_points[i_now] - points[i_prev], axis=1).mean())
+    if image_size != view.image_size:
+        return None, "the previous detection is at another image size"
+    if dt_ns <= 0:
+        return None, "the previous detection is not older than this frame"
+    if dt_ns > window_s * 1e9:
+        return None, (
+            f"the previous detection is {dt_ns * 1e-9:.3g} s older (motion_window_s {window_s:g}; "
+            "raise it if the camera delivers frames further apart)"
+        )
+    common, i_prev, i_now = np.intersect1d(ids, view.ids, assume_unique=True, return_indices=True)
+    if len(common) == 0:
+        return None, "the previous detection shares no points with this one"
+    return float(np.linalg.norm(view.image_points[i_now] - points[i_prev], axis=1).mean()), ""

@@ -81,6 +81,12 @@ def check_transform(T: np.ndarray, orthonormal_tolerance: float = 1e-4) -> str:
     if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-9:
         return f"pose bottom row must be [0, 0, 0, 1], got {T[3].tolist()}"
     R = T[:3, :3]
+    # A rotation's entries lie in [-1, 1] (and max |R^T R - I| <= tol bounds them by
+    # sqrt(1 + tol)), so a larger one is rejected before the product, whose squares
+    # overflow for a 1e154 glitch.
+    largest = float(np.max(np.abs(R)))
+    if largest > 1.0 + orthonormal_tolerance:
+        return f"pose rotation is not orthonormal (an entry of magnitude {largest:.3g}); normalise the quaternion"
     error = float(np.max(np.abs(R.T @ R - np.eye(3))))
     if error > orthonormal_tolerance:
         return f"pose rotation is not orthonormal (max |R^T R - I| = {error:.2g}); normalise the quaternion"

@@ -21,7 +21,6 @@ byte-layout rules shared with the recording reader).
 
 from __future__ import annotations
 
-import math
 from typing import Optional, Union
 
 import numpy as np
@@ -29,16 +28,14 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped, Transform, TransformStamped
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from ..core import image_encoding, transforms
+from ..core import image_encoding, pose_validation, transforms
 from ..core.camera_yaml import CameraCalibration
 from ..core.errors import InvalidInputError
 from ..core.intrinsics import DISTORTION_COEFFICIENTS, Distortion
 
-#: Largest accepted deviation of a pose quaternion's norm from 1. Trackers
-#: publish float32-rounded quaternions (|q| - 1 ~ 1e-7); a norm off by more
-#: than this is a bug upstream (an unnormalised or zero quaternion), and
-#: normalising it silently would hide it.
-QUATERNION_NORM_TOLERANCE = 1e-3
+#: Largest accepted deviation of a pose quaternion's norm from 1 (the rule lives in
+#: :mod:`camcal_ros.core.pose_validation`, shared with the recording reader).
+QUATERNION_NORM_TOLERANCE = pose_validation.QUATERNION_NORM_TOLERANCE
 
 
 class RejectedMessage(InvalidInputError):
@@ -170,28 +167,18 @@ def compressed_image_to_numpy(msg: CompressedImage) -> np.ndarray:
         ``reason`` ``data`` for an empty payload, ``decode`` when OpenCV
         cannot decode it.
     """
-    import cv2
-
-    buffer = np.frombuffer(msg.data, dtype=np.uint8) if len(msg.data) else np.zeros(0, np.uint8)
-    if buffer.size == 0:
-        raise RejectedMessage("data", f"compressed image ({msg.format!r}) has no data")
-    image = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED)
-    if image is None or image.size == 0:
-        raise RejectedMessage(
-            "decode", f"could not decode a {len(msg.data)}-byte compressed image of format {msg.format!r}"
-        )
-    return image
+    try:
+        return image_encoding.decode_compressed(msg.data, msg.format)
+    except image_encoding.CompressedImageError as exc:  # reason: "data" or "decode"
+        raise RejectedMessage(exc.reason, str(exc)) from None
 
 
 def compressed_image_to_gray(msg: CompressedImage, *, eight_bit: bool = True) -> np.ndarray:
     """``sensor_msgs/CompressedImage`` -> ``(height, width)`` gray for detection (see :func:`image_to_gray`)."""
-    image = compressed_image_to_numpy(msg)
-    encoding = {1: "mono8", 3: "bgr8", 4: "bgra8"}.get(1 if image.ndim == 2 else image.shape[2])
-    if encoding is None:
-        raise RejectedMessage("decode", f"compressed image decoded to unsupported shape {image.shape}")
-    if image.dtype == np.uint16:
-        encoding = encoding.replace("8", "16")
-    return image_encoding.to_gray(image, encoding, eight_bit=eight_bit)
+    try:
+        return image_encoding.compressed_to_gray(msg.data, msg.format, eight_bit=eight_bit)
+    except image_encoding.CompressedImageError as exc:  # reason: "data" or "decode"
+        raise RejectedMessage(exc.reason, str(exc)) from None
 
 
 # ----------------------------------------------------------------------------- camera info
@@ -274,29 +261,11 @@ def camera_info_to_calibration(msg: CameraInfo, camera_name: str = "camera") -> 
 # ----------------------------------------------------------------------------- poses
 
 
-def _rotation_from_quaternion(x: float, y: float, z: float, w: float, tolerance: float) -> np.ndarray:
-    q = np.array([x, y, z, w], dtype=np.float64)
-    norm = math.hypot(x, y, z, w)  # scaled internally: no overflow warning for a 1e154 glitch
-    if abs(norm - 1.0) > tolerance:
-        raise RejectedMessage(
-            "quaternion",
-            f"orientation quaternion (x, y, z, w) = {q.tolist()} has norm {norm:.6g}, not 1 "
-            f"(tolerance {tolerance:g}); the pose source publishes unnormalised rotations",
-        )
-    return transforms.quaternion_to_matrix(q / norm)
-
-
 def _matrix(translation: tuple, quaternion: tuple, tolerance: float) -> np.ndarray:
-    values = translation + quaternion
-    if not all(math.isfinite(v) for v in values):
-        raise RejectedMessage(
-            "non_finite",
-            f"pose has non-finite values: translation {list(translation)}, rotation {list(quaternion)}",
-        )
-    T = np.eye(4)
-    T[:3, :3] = _rotation_from_quaternion(*quaternion, tolerance=tolerance)
-    T[:3, 3] = translation
-    return T
+    try:
+        return pose_validation.pose_to_transform(translation, quaternion, tolerance)
+    except pose_validation.InvalidPoseError as exc:  # reason: "non_finite" or "quaternion"
+        raise RejectedMessage(exc.reason, str(exc)) from None
 
 
 def pose_to_matrix(

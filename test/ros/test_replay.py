@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 import signal
 import subprocess
 import sys
@@ -67,10 +66,12 @@ def run_cli(*argv) -> tuple[int, str, str]:
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("replay") / "synth.mcap"
-    # Poses at 10 Hz (frames at the half seconds get an exact pose stamp): replayed
+    # Poses at 10 Hz (frames every 0.4 s get an exact pose stamp): replayed
     # 5x that is 50 poses/s. At 250/s the node, spun by the test harness, lost
     # 1-40 % of them in its subscription queue (depth 100), which changes views.
-    code, _, err = run_cli("synth", "--output", path, "--views", "25", "--seed", "5", "--fps", "1",
+    # Frames 0.4 s apart: within selection.motion_window_s, so the second frame of
+    # each key pose is confirmed still and becomes a view.
+    code, _, err = run_cli("synth", "--output", path, "--views", "25", "--seed", "5", "--fps", "2.5",
                            "--pose-rate", "10", "--dwell-frames", "2", "--motion-frames", "0", "--supersample", "2")
     assert code == 0, err
     return path
@@ -208,7 +209,7 @@ def _make_node(ros, tmp_path: Path) -> CalibrationNode:
 
 
 def test_node_fed_by_replay_equals_offline_calibration_and_the_truth(ros, recording, tmp_path):
-    from test_cli_calibrate_bag import N_SIGMA, PIXEL_FLOOR_PX, pose_noise_std
+    from test_cli_calibrate_bag import N_SIGMA, PIXEL_FLOOR_PX
 
     node = _make_node(ros, tmp_path)
     camera_info = ros_harness.MessageCollector()
@@ -250,13 +251,13 @@ def test_node_fed_by_replay_equals_offline_calibration_and_the_truth(ros, record
     np.testing.assert_allclose(info.d, offline.distortion.coefficients, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(np.reshape(info.p, (3, 4)), offline.P, rtol=1e-9, atol=1e-9)
 
-    # and the live CameraInfo is the true camera, within its uncertainty (see test_cli_calibrate_bag)
+    # and the live CameraInfo is the true camera, within its uncertainty (see test_cli_calibrate_bag;
+    # the reported sigma includes the recording's pose noise, estimated by pose_noise: auto)
     truth = report["ground_truth"]
     std = node.status()["calibration"]["std"]
-    extra = pose_noise_std(report)
     K = np.reshape(info.k, (3, 3))
     for name, value in (("fx", K[0, 0]), ("fy", K[1, 1]), ("cx", K[0, 2]), ("cy", K[1, 2])):
-        sigma = math.hypot(std[name], extra[name])
+        sigma = std[name]
         assert abs(value - truth[name]) <= N_SIGMA * sigma + PIXEL_FLOOR_PX, (name, value, truth[name], sigma)
     player.close()
 
