@@ -28,8 +28,8 @@ camcal:
       min_views: 10
     selection:
       min_sharpness: 0.2                # 1 / edge width in px (in focus: 0.5-1); 0 disables
-      max_motion_px: 2.0                # mean corner motion since the previous detection
-      motion_window_s: 0.5              # detections further apart are not compared for motion
+      max_motion_px: 2.0                # a view needs mean corner motion since the previous detection below this
+      motion_window_s: 0.5              # ... and that detection this recent (> frame interval); 0 disables
       min_view_difference: 0.15         # L1 distance in (x, y, size, skew) to every accepted view
       min_pose_translation_m: 0.02      # known_pose: a pose closer than this ...
       min_pose_rotation_deg: 2.0        # ... and this to an accepted one is a duplicate
@@ -53,9 +53,10 @@ camcal:
 
     # --- node only (camcal_node) --------------------------------------------------------
     image_transport: raw                # raw: sensor_msgs/Image; compressed: <image_topic>/compressed
-    image_reliability: best_effort      # image QoS: best_effort (matches every publisher) | reliable
+    image_reliability: auto             # image QoS: auto (reliable if every publisher is, else best_effort,
+                                        # as rosbag2 records) | best_effort (matches every publisher) | reliable
     pose_type: PoseStamped              # PoseStamped | TransformStamped on pose_topic
-    pose_reliability: best_effort       # pose QoS: best_effort | reliable
+    pose_reliability: auto              # pose QoS: auto | best_effort | reliable
     camera_info_topic: ''               # the driver's CameraInfo, reported in ~/status; empty: none
     calibration_url: ''                 # published at start if present: file:///x.yaml, package://pkg/x.yaml
                                         # (${NAME}, ${ROS_HOME}); an unreadable file is reported, skipped

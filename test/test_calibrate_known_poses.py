@@ -27,6 +27,7 @@ from camcal_ros.core import (
 )
 from camcal_ros.core import invert_transform as inv
 from camcal_ros.core.hand_eye import robust_average_pose, solve_robot_world_hand_eye
+from camcal_ros.core.transforms import rodrigues_to_matrix
 
 T_CAMERA_WORLD = make_transform(Rotation.from_rotvec([0.1, -0.2, 0.05]).as_matrix(), [0.1, -0.05, 0.3])
 T_TRACKED_TARGET = make_transform(Rotation.from_rotvec([0.3, 0.1, -0.2]).as_matrix(), [0.02, -0.03, 0.05])
@@ -253,3 +254,102 @@ def test_robust_average_pose_ignores_a_minority():
     assert np.linalg.norm(perturbation(make_transform(R_mean, t_mean), T_CAMERA_WORLD)[:3]) < 0.003
     assert np.linalg.norm(t_mean - T_CAMERA_WORLD[:3, 3]) < 0.002
     assert spread["rotation_max_rad"] > 0.4
+
+
+# --------------------------------------------------------------------------- noisy tracked poses
+
+
+def perturbed(rng, T_world_tracked, sigma_m, sigma_rad):
+    """Measured poses: each true ``T_world_tracked`` with a random rotation about its own
+    origin and a shift of that origin (world frame), as the pose-noise model has them."""
+    errors = np.column_stack([rng.normal(0.0, sigma_rad, (len(T_world_tracked), 3)),
+                              rng.normal(0.0, sigma_m, (len(T_world_tracked), 3))])
+    measured = [make_transform(Rotation.from_rotvec(e[:3]).as_matrix() @ T[:3, :3], T[:3, 3] + e[3:])
+                for T, e in zip(T_world_tracked, errors)]
+    return measured
+
+
+@pytest.mark.parametrize("camera_on_tracked", [False, True])
+def test_pose_corrections_move_the_tracked_poses_towards_the_truth(camera_on_tracked):
+    """Sharp images (0.05 px) of poses measured with 1 mm / 0.1 deg of noise: the estimated
+    correction, applied as documented (``[exp([w]x) R, t + tau]`` on the measured
+    ``T_world_tracked``, in both geometries), brings the poses much closer to the truth
+    (the images resolve most of each pose; only the part shared by all views stays with
+    the prior), and the estimated noise is the simulated one to within 30 % (its
+    scatter over scenes is about 10 %)."""
+    rng = np.random.default_rng(38)
+    obj = chessboard(9, 6, 0.025)
+    A, B = T_CAMERA_WORLD, T_TRACKED_TARGET
+    poses = random_poses(rng, 20, obj)
+    if camera_on_tracked:  # A = T_camera_tracked, B = T_world_target
+        truth = [B @ inv(T) @ A for T in poses]
+        options = dict(camera_on_tracked=True, T_world_target=B)
+        name = "T_camera_tracked"
+    else:
+        truth = [inv(A) @ T @ inv(B) for T in poses]
+        options = dict(T_tracked_target=B)
+        name = "T_camera_world"
+    O, I = observe(rng, obj, poses, noise_px=0.05)
+    measured = perturbed(rng, truth, 1e-3, math.radians(0.1))
+    result = calibrate_known_poses(O, I, measured, IMAGE_SIZE, fix="k3", pose_sigma_m="auto",
+                                   pose_sigma_rad="auto", **options)
+    assert result.pose_noise == "auto" and result.pose_corrections.shape == (20, 6)
+    assert result.pose_sigma_m == pytest.approx(1e-3, rel=0.3)
+    assert result.pose_sigma_rad == pytest.approx(math.radians(0.1), rel=0.3)
+    corrected = [make_transform(rodrigues_to_matrix(c[:3]) @ T[:3, :3], T[:3, 3] + c[3:])
+                 for T, c in zip(measured, result.pose_corrections)]
+
+    def rms_errors(Ts):
+        t = [np.linalg.norm(T[:3, 3] - Tt[:3, 3]) for T, Tt in zip(Ts, truth)]
+        w = [np.linalg.norm(Rotation.from_matrix(T[:3, :3] @ Tt[:3, :3].T).as_rotvec()) for T, Tt in zip(Ts, truth)]
+        return np.sqrt(np.mean(np.square(t))), np.sqrt(np.mean(np.square(w)))
+
+    before, after = rms_errors(measured), rms_errors(corrected)
+    assert after[0] < 0.5 * before[0] and after[1] < 0.5 * before[1], (before, after)
+    # T_camera_target is the chain through the corrected poses
+    X = [inv(T) if camera_on_tracked else T for T in corrected]
+    for T_ct, Xi in zip(result.T_camera_target, X):
+        np.testing.assert_allclose(T_ct, getattr(result, name) @ Xi @ B, atol=1e-12)
+    assert_camera_within(result)
+    assert_transform_within(result, name, A)
+    # exact poses on the same data: the pose errors leak into the camera
+    exact = calibrate_known_poses(O, I, measured, IMAGE_SIZE, fix="k3", **options)
+    assert exact.pose_noise == "exact" and exact.rms_px > 3 * result.rms_px
+
+
+def test_pose_noise_with_the_target_offset_estimated():
+    rng = np.random.default_rng(39)
+    O, I, X, _ = tracked_scene(rng, 20)
+    X = perturbed(rng, X, 0.5e-3, math.radians(0.05))
+    result = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", estimate_target_offset=True,
+                                   pose_sigma_m="auto", pose_sigma_rad="auto")
+    assert result.success and result.pose_noise == "auto"
+    assert_camera_within(result)
+    assert_transform_within(result, "T_camera_world", T_CAMERA_WORLD)
+    assert_transform_within(result, "T_tracked_target", T_TRACKED_TARGET)
+    assert "Tracked-pose noise modelled (auto)" in result.message
+    report = json.loads(json.dumps(result.to_dict()))
+    assert report["pose_noise"] == "auto" and report["pose_sigma_m"] == result.pose_sigma_m
+    assert np.shape(report["pose_corrections"]) == (20, 6)
+    assert report["variance_components"]["converged"] is True
+
+
+def test_stated_pose_noise_is_held_and_one_part_may_be_exact():
+    rng = np.random.default_rng(40)
+    O, I, X, _ = tracked_scene(rng, 15)
+    X = perturbed(rng, X, 0.5e-3, 0.0)
+    stated = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET,
+                                   pose_sigma_m=0.5e-3, pose_sigma_rad=0.0)
+    assert stated.pose_noise == "fixed" and stated.pose_sigma_m == 0.5e-3
+    # rotation held exact (up to the floor): its corrections vanish
+    assert np.abs(stated.pose_corrections[:, :3]).max() < 1e-6
+    assert np.abs(stated.pose_corrections[:, 3:]).max() > 1e-4
+    assert_camera_within(stated)
+    assert_transform_within(stated, "T_camera_world", T_CAMERA_WORLD)
+
+
+@pytest.mark.parametrize("bad", ["fast", -1e-3, float("nan"), True, [0.001]])
+def test_pose_noise_options_are_checked(scene, bad):
+    O, I, X, _ = scene
+    with pytest.raises(ConfigurationError, match="pose_sigma_m"):
+        calibrate_known_poses(O, I, X, IMAGE_SIZE, pose_sigma_m=bad)

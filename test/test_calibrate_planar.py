@@ -261,7 +261,9 @@ def test_rational_model_converges_on_rational_data():
         assert abs(values[name] - true) < 4 * result.std[name], name
     # as deep a minimum as OpenCV's rational model finds (the valley is flat: the
     # default ftol stops within 1e-4 of the cost)
-    rms, *_ = cv2.calibrateCamera(O, I, IMAGE_SIZE, None, None, flags=cv2.CALIB_RATIONAL_MODEL)
+    # (float32 points: older OpenCV accepts nothing else)
+    rms, *_ = cv2.calibrateCamera([o.astype(np.float32) for o in O], [i.astype(np.float32) for i in I],
+                                  IMAGE_SIZE, None, None, flags=cv2.CALIB_RATIONAL_MODEL)
     assert result.rms_px < rms * (1 + 3e-4)
 
 

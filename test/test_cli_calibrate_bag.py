@@ -1,22 +1,23 @@
-"""``camcal calibrate BAG``: offline calibration of a ``camcal synth`` recording against its ground truth.
+"""``camcal calibrate BAG``: offline calibration of ``camcal synth`` recordings against their ground truth.
 
-The recording is made here by ``camcal synth`` (25 key poses, 640x480, the
-default pose noise of 0.2 mm and 0.02 deg on, the default lens) and calibrated
-with the shipped ``config/camcal.yaml``, the file the node uses.
+Two recordings: one made here by ``camcal synth`` (25 key poses, 640x480, the
+default pose noise of 0.2 mm and 0.02 deg on, the default lens), and the
+shipped demo ``data/demo.mcap`` (the same pose noise); both calibrated with the
+shipped ``config/camcal.yaml``, the file the node uses.
 
 Tolerances
 ----------
 Every estimated value must lie within 3 sigma of the truth (two-sided: about
-1 in 370 per value for Gaussian errors), with
+1 in 370 per value for Gaussian errors), with sigma the *reported* standard
+deviation: in known-pose mode the default ``pose_noise: auto`` estimates the
+tracked-pose noise and the sigma includes it. The extrinsic ``T_camera_world``
+must also pass as a whole: squared Mahalanobis distance (6 dof) at most
+``chi2_6(0.997) = 20.06``, the 3-sigma-equivalent region.
 
-* sigma = the reported standard deviation, and in known-pose mode combined with
-  the spread that the stated pose noise causes (``trust_poses: true`` makes the
-  solver treat the tracked poses as exact, so its sigma leaves their noise out;
-  :func:`pose_noise_std` propagates the recording's stated noise through the
-  same solver on the same views, 16 draws);
-* plus a floor of 0.05 px on fx, fy, cx, cy for detector bias: corners found on
-  rendered boards are biased by 0.02-0.03 px (shared/ENVIRONMENT.md), the same
-  way in every view, which no sigma computed from the residuals contains.
+The recording made here adds a floor of 0.05 px on fx, fy, cx, cy for detector
+bias: corners found on rendered boards are biased by 0.02-0.03 px
+(shared/ENVIRONMENT.md), the same way in every view, which no sigma computed
+from the residuals contains. The demo recording is checked without the floor.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 import shutil
 from pathlib import Path
 
@@ -37,14 +37,14 @@ from camcal_ros.core.camera_yaml import read_camera_yaml
 N_SIGMA = 3.0
 PIXEL_FLOOR_PX = 0.05
 PIXEL_PARAMETERS = ("fx", "fy", "cx", "cy")
-POSE_NOISE_DRAWS = 16
+#: chi-square quantile, 6 dof, p = 0.997 (the 3-sigma-equivalent region)
+CHI2_6_997 = 20.06
+DEMO = Path(__file__).resolve().parents[1] / "data" / "demo.mcap"
 
 SYNTH_ARGS = [
-    "--views", "25", "--seed", "5", "--resolution", "640x480",
-    # one frame 1 s after the other, two per key pose, none while moving: every
-    # accepted view shows the board at rest (see the report: motion frames that
-    # follow a frame without the board cannot be checked for motion)
-    "--fps", "1", "--dwell-frames", "2", "--motion-frames", "0", "--supersample", "2",
+    "--views", "25", "--seed", "5", "--resolution", "640x480", "--supersample", "2",
+    # synth's default timing (10 fps, 2 frames per key pose, 1 while moving between them):
+    # a view is taken only once confirmed still, so the motion frames never become views
 ]
 
 
@@ -78,63 +78,22 @@ def calibrated(recording, tmp_path_factory):
     return out
 
 
-def pose_noise_std(report: dict, draws: int = POSE_NOISE_DRAWS, seed: int = 0) -> dict:
-    """Spread of each estimate caused by the recording's stated pose noise.
-
-    Re-solves the report's views (points and tracked poses are in it) with the
-    poses perturbed as ``camcal synth`` perturbs them (translation in the world
-    frame, rotation vector in the tracked frame, 1-sigma from the ground truth
-    record), and returns the sample standard deviation of every intrinsic,
-    distortion coefficient and ``T_camera_world`` component (left perturbation,
-    as the solver reports its sigmas).
-    """
-    from camcal_ros.core.calibrate import calibrate_known_poses
-    from camcal_ros.core.config import TargetConfig
-    from camcal_ros.core.targets import target_from_config
-    from camcal_ros.core.transforms import matrix_to_rodrigues, rodrigues_to_matrix
-
-    truth = report["ground_truth"]
-    sigma_t, sigma_r = truth["pose_noise_position_m"], truth["pose_noise_angle_rad"]
-    target = target_from_config(TargetConfig(**report["config"]["target"]).to_dict())
-    views = [o for o in report["views"]["observations"] if o["used"]]
-    object_points = [target.object_points[np.asarray(o["ids"])] for o in views]
-    image_points = [np.asarray(o["image_points"]) for o in views]
-    poses = [np.asarray(o["T_world_tracked"]) for o in views]
-    T_ref = np.asarray(report["T_camera_world"])
-    names = ["fx", "fy", "cx", "cy"] + report["distortion"]["names"] + [
-        f"T_camera_world.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
-    rng = np.random.default_rng(seed)
-    samples = []
-    for _ in range(draws):
-        noisy = []
-        for T in poses:
-            T = T.copy()
-            T[:3, :3] = T[:3, :3] @ rodrigues_to_matrix(rng.normal(0.0, sigma_r, 3))
-            T[:3, 3] += rng.normal(0.0, sigma_t, 3)
-            noisy.append(T)
-        r = calibrate_known_poses(object_points, image_points, noisy, tuple(report["image_size"]),
-                                  model=report["distortion"]["model"], fix=tuple(report["config"]["fix"]))
-        w = matrix_to_rodrigues(r.T_camera_world[:3, :3] @ T_ref[:3, :3].T)
-        dt = r.T_camera_world[:3, 3] - T_ref[:3, 3]
-        samples.append([getattr(r.intrinsics, n) for n in ("fx", "fy", "cx", "cy")]
-                       + list(r.distortion.coefficients) + list(w) + list(dt))
-    return dict(zip(names, np.std(np.asarray(samples), axis=0, ddof=1)))
-
-
-def assert_within_uncertainty(report: dict, extra_std: dict | None = None) -> int:
-    """Every compared value within N_SIGMA of the truth; returns how many were checked."""
-    extra_std = extra_std or {}
+def assert_within_uncertainty(report: dict, floor_px: float = PIXEL_FLOOR_PX) -> int:
+    """Every compared value within N_SIGMA of the truth (and the extrinsic within the
+    chi-square region); returns how many values were checked."""
     comparison = report["truth_comparison"]
     checks = [(r["name"], r["error"], r["std"]) for r in comparison["parameters"] if r["std"] is not None]
     for block in ("extrinsic",):
         for name, c in (comparison.get(block) or {}).get("components", {}).items():
             checks.append((name, c["error"], c["std"]))
     failures = []
-    for name, error, std in checks:
-        sigma = math.hypot(std, extra_std.get(name, 0.0))
-        floor = PIXEL_FLOOR_PX if name in PIXEL_PARAMETERS else 0.0
+    for name, error, sigma in checks:
+        floor = floor_px if name in PIXEL_PARAMETERS else 0.0
         if abs(error) > N_SIGMA * sigma + floor:
             failures.append(f"{name}: error {error:+.4g}, sigma {sigma:.3g} ({error / sigma:+.1f} sigma)")
+    extrinsic = comparison.get("extrinsic")
+    if extrinsic is not None and extrinsic["mahalanobis"] ** 2 > CHI2_6_997:
+        failures.append(f"T_camera_world: Mahalanobis distance {extrinsic['mahalanobis']:.2f} (6 dof)")
     assert not failures, failures
     return len(checks)
 
@@ -142,9 +101,15 @@ def assert_within_uncertainty(report: dict, extra_std: dict | None = None) -> in
 def test_known_pose_mode_recovers_the_truth_within_its_uncertainty(calibrated):
     stdout, _, report, yaml_path = calibrated["known_pose"]
     assert report["mode"] == "known_poses"
-    extra = pose_noise_std(report)
-    checked = assert_within_uncertainty(report, extra)
+    checked = assert_within_uncertainty(report)
     assert checked == 4 + 5 + 6  # fx fy cx cy, k1 k2 p1 p2 k3, T_camera_world (skew fixed)
+    # the pose noise is modelled and its estimate is the recording's 0.2 mm: the images resolve
+    # most of the ~60 translation coordinates (redundancy ~55), so the estimate scatters by
+    # about 1 / sqrt(2 * 55) = 10 %; 30 % is 3 of those
+    assert report["pose_noise"] == "auto"
+    truth = report["ground_truth"]
+    assert report["pose_sigma_m"] == pytest.approx(truth["pose_noise_position_m"], rel=0.3)
+    assert "tracked-pose noise (estimated from the data)" in stdout and "treats the tracked poses" not in stdout
     # the camera's position, as a person would measure it, to the millimetre
     assert report["truth_comparison"]["extrinsic"]["position_error_mm"] < 2.0
     # the written YAML is the reported camera, bit for bit
@@ -293,3 +258,50 @@ def test_images_are_converted_for_detection_as_the_node_converts_them():
 
     with pytest.raises(InvalidInputError):
         image_for_detection({"format": "png", "data": b"not a png"}, "sensor_msgs/msg/CompressedImage")
+
+
+@pytest.fixture(scope="module")
+def demo_calibrated(tmp_path_factory):
+    """The shipped demo recording, calibrated with the defaults, with --mode planar and
+    with the tracked poses taken as exact."""
+    if not DEMO.is_file():
+        pytest.skip(f"{DEMO} is not in this checkout")
+    out = {}
+    for mode, extra in (("known_pose", ()), ("planar", ("--mode", "planar")), ("exact", ("--pose-noise", "exact"))):
+        directory = tmp_path_factory.mktemp("demo_" + mode)
+        report_path = directory / "report.json"
+        code, stdout, stderr = run_cli("calibrate", DEMO, *extra, "--output", directory / "camera.yaml",
+                                       "--report", report_path)
+        assert code == 0, stderr
+        out[mode] = (stdout, json.loads(report_path.read_text()))
+    return out
+
+
+def test_demo_recording_known_pose_recovers_the_truth_within_its_uncertainty(demo_calibrated):
+    """The issue's acceptance test: the defaults (known_pose mode, pose noise estimated) on
+    the demo recording, synthesised with 0.2 mm / 0.02 deg of pose noise. With the poses
+    taken as exact the same recording put cx at 6.9 sigma and the extrinsic at 13 sigma."""
+    stdout, report = demo_calibrated["known_pose"]
+    assert report["mode"] == "known_poses" and report["pose_noise"] == "auto"
+    assert assert_within_uncertainty(report, floor_px=0.0) == 4 + 5 + 6
+    assert report["truth_comparison"]["extrinsic"]["mahalanobis"] is not None
+    assert "tracked-pose noise (estimated from the data)" in stdout
+    # the estimate is the recording's 0.2 mm / 0.02 deg (38 views: within 30 %, ~3 std)
+    truth = report["ground_truth"]
+    assert report["pose_sigma_m"] == pytest.approx(truth["pose_noise_position_m"], rel=0.3)
+    assert report["pose_sigma_rad"] == pytest.approx(truth["pose_noise_angle_rad"], rel=0.3)
+
+
+def test_demo_recording_with_the_poses_taken_as_exact_is_overconfident(demo_calibrated):
+    """The failure the pose-noise model fixes: the same recording, poses trusted as exact,
+    puts the extrinsic far outside its reported uncertainty (13 sigma when measured)."""
+    stdout, report = demo_calibrated["exact"]
+    assert report["pose_noise"] == "exact" and report["pose_sigma_m"] == 0.0
+    assert report["truth_comparison"]["extrinsic"]["mahalanobis"] ** 2 > 5 * CHI2_6_997
+    assert "treats the tracked poses as exact" in stdout
+
+
+def test_demo_recording_planar_recovers_the_truth_within_its_uncertainty(demo_calibrated):
+    _, report = demo_calibrated["planar"]
+    assert report["mode"] == "planar" and report["pose_noise"] == ""
+    assert assert_within_uncertainty(report, floor_px=0.0) == 4 + 5

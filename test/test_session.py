@@ -107,14 +107,20 @@ def assert_recovers_camera(result) -> None:
     assert _distortion_difference_px(result.distortion) < 0.6
 
 
+#: The tests feed isolated detections seconds apart, which the motion test (a view needs an
+#: earlier detection within motion_window_s to confirm the target still) would all refuse:
+#: it is switched off here and exercised by test_a_view_is_taken_once_the_target_is_seen_still.
+ISOLATED_STILLS = {"selection.motion_window_s": 0.0}
+
+
 def planar_config(tmp_path, **overrides) -> SessionConfig:
-    params = {"mode": "planar", "output_dir": str(tmp_path)}
+    params = {"mode": "planar", "output_dir": str(tmp_path), **ISOLATED_STILLS}
     params.update(overrides)
     return SessionConfig.from_params(params)
 
 
 def known_pose_config(tmp_path, **overrides) -> SessionConfig:
-    params = {"mode": "known_pose", "output_dir": str(tmp_path)}
+    params = {"mode": "known_pose", "output_dir": str(tmp_path), **ISOLATED_STILLS}
     params.update(overrides)
     return SessionConfig.from_params(params)
 
@@ -204,6 +210,27 @@ def test_real_images_through_detector_and_solver(shared_data, tmp_path):
     assert result.intrinsics.fx == pytest.approx(532.8, rel=0.005)
     assert result.intrinsics.cx == pytest.approx(341.8, abs=4.0)
     assert result.rms_px < 0.3
+
+
+def test_a_view_is_taken_once_the_target_is_seen_still(tmp_path):
+    """Default selection (motion_window_s 0.5 s): the first frame of each stop only shows where
+    the board is, the next one (100 ms later, corners 0.1 px of noise apart) confirms it still
+    and becomes the view; a board swept through the image gives none, not even its first frame."""
+    rng = np.random.default_rng(19)
+    session = CalibrationSession(SessionConfig.from_params({"mode": "planar", "output_dir": str(tmp_path)}))
+    decisions, stamp = [], 0
+    for T in diverse_poses()[:4]:
+        stamp += 2 * S  # the board is moved, out of sight, for 2 s, then held
+        decisions += [session.add_detection(detection_at(T, rng), stamp),
+                      session.add_detection(detection_at(T, rng), stamp + 100 * MS)]
+    assert [d.reason for d in decisions[::2]] == [selection.UNCONFIRMED_MOTION] * 4
+    assert all(d.accepted for d in decisions[1::2])
+    for k in range(5):  # 2 s later, swept through the image at 20 px per 10 fps frame
+        swept = session.add_detection(detection_at(board_pose(200 + 20 * k, 240, 0.6, 0, 0), rng),
+                                      stamp + 2 * S + k * 100 * MS)
+        assert not swept.accepted
+    assert session.status()["rejected"] == {selection.UNCONFIRMED_MOTION: 5, selection.MOVING: 4}
+    assert session.status()["views_accepted"] == 4
 
 
 # ============================================================================ pose sync in the session

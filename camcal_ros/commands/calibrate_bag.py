@@ -220,25 +220,11 @@ def image_for_detection(message: Any, type_name: str):
     InvalidInputError
         If the message cannot be decoded.
     """
-    import numpy as np
-
     from ..bag.messages import field as get, image_to_array
     from ..core import image_encoding
-    from ..core.errors import InvalidInputError
 
     if type_name == "sensor_msgs/msg/CompressedImage":
-        import cv2
-
-        data = np.frombuffer(bytes(get(message, "data")), dtype=np.uint8)
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-        if image is None or image.size == 0:
-            raise InvalidInputError(f"could not decode a {data.size}-byte {get(message, 'format')!r} image")
-        encoding = {1: "mono8", 3: "bgr8", 4: "bgra8"}.get(1 if image.ndim == 2 else image.shape[2])
-        if encoding is None:
-            raise InvalidInputError(f"compressed image decoded to unsupported shape {image.shape}")
-        if image.dtype == np.uint16:
-            encoding = encoding.replace("8", "16")
-        return image_encoding.to_gray(image, encoding, eight_bit=False)
+        return image_encoding.compressed_to_gray(get(message, "data"), get(message, "format"), eight_bit=False)
     return image_encoding.to_gray(image_to_array(message), get(message, "encoding"), eight_bit=False)
 
 
@@ -554,8 +540,9 @@ def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, t
               left_out=()) -> str:
     """Parameter table (value ± 1σ, and against the truth when known), RMS, view counts.
 
-    ``trust_poses`` (known-pose mode) adds the caveat that σ treats the tracked
-    poses as exact, so it leaves their noise out; ``left_out`` lists
+    Known-pose mode: the tracked-pose noise the solve modelled (estimated with
+    ``pose_noise: auto``), or, with ``pose_noise: exact`` and ``trust_poses``,
+    the caveat that σ treats the tracked poses as exact; ``left_out`` lists
     ``(view, reason)`` of the views the solver rejected.
     """
     from ._console import format_table
@@ -595,8 +582,15 @@ def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, t
     if offset is not None:
         text += (f"\ntarget offset error vs truth: translation {offset['translation_error_mm']:.2f} mm, "
                  f"rotation {offset['rotation_error_deg']:.4f} deg")
-    if trust_poses and result.T_camera_world is not None:
-        text += "\n  (σ treats the tracked poses as exact (trust_poses: true): pose noise is not in it)"
+    pose_noise = getattr(result, "pose_noise", "")
+    if pose_noise in ("auto", "fixed"):
+        how = "estimated from the data" if pose_noise == "auto" else "as configured"
+        text += (f"\ntracked-pose noise ({how}): {result.pose_sigma_m * 1e3:.3g} mm, "
+                 f"{math.degrees(result.pose_sigma_rad):.3g} deg per axis; σ includes it")
+        if (result.variance_components or {}).get("at_ceiling"):
+            text += "\n  (the estimate reached its ceiling: the poses disagree with the images)"
+    elif trust_poses and result.T_camera_world is not None:
+        text += "\n  (σ treats the tracked poses as exact (pose_noise: exact): pose noise is not in it)"
     for note in (comparison or {}).get("notes", []):
         text += f"\n  ({note})"
     used = len(result.views_used)
@@ -630,7 +624,7 @@ def damage_warning(summary: FeedSummary) -> str:
 
 
 def register(subparsers) -> None:
-    from ..core.config import MODES
+    from ..core.config import MODES, POSE_NOISE
 
     p = subparsers.add_parser(
         "calibrate",
@@ -648,6 +642,11 @@ def register(subparsers) -> None:
     p.add_argument("--image-topic", help="sensor_msgs/Image (or CompressedImage) topic (default: from the params)")
     p.add_argument("--pose-topic", help="PoseStamped/TransformStamped topic of the tracked target")
     p.add_argument("--mode", choices=list(MODES), help="known_pose or planar (default: from the params)")
+    p.add_argument("--pose-noise", choices=list(POSE_NOISE),
+                   help="known_pose: noise of the tracked poses, auto (estimated), fixed or exact (default: from the params)")
+    p.add_argument("--pose-sigma-m", type=float, help="pose_noise fixed: 1-sigma per axis of the tracked position, metres")
+    p.add_argument("--pose-sigma-deg", type=float,
+                   help="pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees")
     add_model_arguments(p)
     p.add_argument("--camera-name", help="camera_name written to the YAML (default: from the params)")
     p.add_argument("--output", "-o", type=Path, required=True, help="camera YAML to write")
@@ -657,7 +656,8 @@ def register(subparsers) -> None:
 
 def _overrides(args: argparse.Namespace) -> dict:
     overrides: dict[str, Any] = {}
-    for key in ("image_topic", "pose_topic", "mode", "model", "camera_name"):
+    for key in ("image_topic", "pose_topic", "mode", "model", "camera_name", "pose_noise", "pose_sigma_m",
+                "pose_sigma_deg"):
         value = getattr(args, key, None)
         if value is not None:
             overrides[key] = value
@@ -667,7 +667,7 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..bag.reader import BagReader
+    from ..bag.reader import BagReader, RecordingError
     from ..core.camera_yaml import CameraCalibration, write_camera_yaml
     from ..core.errors import CalibrationError, InsufficientDataError
     from ..core.fileio import atomic_write
@@ -679,7 +679,12 @@ def run(args: argparse.Namespace) -> int:
     reader = BagReader(args.bag)
     topics = reader.topics()
     image_topic, pose_topic = resolve_topics(topics, config, str(node_params.get("image_transport", "raw")))
-    truth = reader.ground_truth()
+    try:
+        truth = reader.ground_truth()
+    except RecordingError as exc:
+        # The truth is only for the comparison table: a damaged record must not cost the calibration.
+        print(f"camcal calibrate: warning: ground truth unreadable, comparison skipped: {exc}", file=sys.stderr)
+        truth = None
 
     session = CalibrationSession(config)
     print(f"camcal calibrate: {args.bag} ({config.mode} mode, {config.target.pattern} "

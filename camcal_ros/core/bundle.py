@@ -31,6 +31,22 @@ aspect ratio).
 
 Views with different numbers of points are padded to ``(V, N_max)`` with a mask;
 padded rows carry zero weight.
+
+Noisy tracked poses
+-------------------
+A :class:`ChainBundle` with ``pose_weight`` set gives every view a 6-dof
+correction ``delta_i = (w_i, tau_i)`` of its tracked pose with a Gaussian prior:
+the true ``T_world_tracked_i`` is ``[exp([w_i]x) R_i, t_i + tau_i]``, i.e. the
+tracked frame rotated about its *own origin* by ``w_i`` (radians, world axes) and
+its origin shifted by ``tau_i`` (metres, world frame). The solver then minimises
+``1/2 sum rho(s) + 1/2 sum_i delta_i^T Lambda delta_i`` with
+``Lambda = diag(lambda_rot I3, lambda_trans I3)`` in pixel^2 per rad^2 and per
+m^2 (``lambda = sigma_px^2 / sigma_pose^2``, the MAP problem in the units of the
+pixel residuals). Each ``delta_i`` touches its own view's residuals only, so it
+is a view block exactly like a planar pose, eliminated by the same Schur
+complement; the prior adds ``Lambda`` to ``V_i`` and ``Lambda delta_i`` to
+``g_i``. ``delta`` is a plain vector (additive updates); its rotation enters
+through the exact left jacobian of SO(3), so the prior stays quadratic.
 """
 
 from __future__ import annotations
@@ -185,6 +201,8 @@ class ChainState:
     ``p_camera = A X_i B p_target``: eye-to-hand ``A = T_camera_world``,
     ``X_i = T_world_tracked_i``, ``B = T_tracked_target``; eye-in-hand
     ``A = T_camera_tracked``, ``X_i = T_tracked_world_i``, ``B = T_world_target``.
+    ``delta`` (V, 6): corrections of the tracked poses ``T_world_tracked_i``
+    when the bundle models pose noise (see the module notes), else None.
     """
 
     camera: np.ndarray
@@ -193,6 +211,8 @@ class ChainState:
     t_A: np.ndarray
     R_B: np.ndarray
     t_B: np.ndarray
+    #: (V, 6) tracked-pose corrections ``(w rad, tau m)`` (module notes); None: poses exact
+    delta: np.ndarray | None = None
 
 
 def _camera_columns(param: CameraParameterization, jac) -> list[np.ndarray]:
@@ -302,6 +322,34 @@ class PlanarBundle:
         )
 
 
+def so3_left_jacobian(w: np.ndarray) -> np.ndarray:
+    """Left jacobian of SO(3), ``exp([w + dw]x) = exp([J_l(w) dw]x) exp([w]x) + O(dw^2)``.
+
+    ``J_l = I + (1 - cos t)/t^2 [w]x + (t - sin t)/t^3 [w]x^2`` with ``t = |w|``
+    (Barfoot, "State Estimation for Robotics", eq. 7.77a); series below 1e-3 rad.
+
+    Parameters
+    ----------
+    w : (V, 3) array
+        Rotation vectors, radians.
+
+    Returns
+    -------
+    (V, 3, 3) array
+    """
+    w = np.asarray(w, dtype=float).reshape(-1, 3)
+    t2 = np.einsum("vk,vk->v", w, w)
+    t = np.sqrt(t2)
+    small = t < 1e-3
+    safe = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(safe)) / np.where(small, 1.0, t2))
+    b = np.where(small, 1.0 / 6.0 - t2 / 120.0, (safe - np.sin(safe)) / (safe * np.where(small, 1.0, t2)))
+    W = np.zeros((len(w), 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return np.eye(3) + a[:, None, None] * W + b[:, None, None] * np.matmul(W, W)
+
+
 @dataclass(frozen=True)
 class ChainBundle:
     """Residuals and jacobians of ``p_camera = A X_i B p_target`` (known ``X_i``).
@@ -311,11 +359,18 @@ class ChainBundle:
     object_points, observed, mask, camera, warp_basis
         As :class:`PlanarBundle`.
     R_X : (V, 3, 3) array, t_X : (V, 3) array
-        The known per-view transforms.
+        The known per-view transforms, as measured.
     estimate_B : bool
         Whether ``B`` is free (hand-eye offset) or held.
     names_A, names_B : tuple of str
         Names of the 6 perturbation parameters of ``A`` and ``B``.
+    pose_weight : (2,) array or None
+        ``(lambda_rot, lambda_trans)``, pixel^2 per rad^2 and per m^2: prior
+        weight of the per-view corrections of the tracked poses (module notes).
+        None: the poses are exact and there are no view blocks.
+    X_is_inverse : bool
+        ``X_i = inv(T_world_tracked_i)`` (eye-in-hand): the correction still
+        perturbs ``T_world_tracked_i`` (the tracker's measurement).
     """
 
     object_points: np.ndarray
@@ -328,8 +383,16 @@ class ChainBundle:
     warp_basis: np.ndarray | None = None
     names_A: tuple[str, ...] = ("A.rx", "A.ry", "A.rz", "A.tx", "A.ty", "A.tz")
     names_B: tuple[str, ...] = ("B.rx", "B.ry", "B.rz", "B.tx", "B.ty", "B.tz")
-    has_view_blocks = False
-    n_view = 0
+    pose_weight: np.ndarray | None = None
+    X_is_inverse: bool = False
+
+    @property
+    def has_view_blocks(self) -> bool:
+        return self.pose_weight is not None
+
+    @property
+    def n_view(self) -> int:
+        return 6 if self.pose_weight is not None else 0
 
     @property
     def n_shared(self) -> int:
@@ -350,12 +413,29 @@ class ChainBundle:
 
     target_points = PlanarBundle.target_points
 
+    def corrected_X(self, delta: np.ndarray | None, views=slice(None)):
+        """``R_X, t_X`` of ``views`` with the pose corrections ``delta`` (V, 6) applied."""
+        R_X, t_X = self.R_X[views], self.t_X[views]
+        if delta is None:
+            return R_X, t_X
+        R_d = rodrigues_to_matrix(delta[:, :3])
+        if not self.X_is_inverse:
+            # T_world_tracked <- [exp([w]x) R, t + tau]
+            return np.matmul(R_d, R_X), t_X + delta[:, 3:]
+        # X = inv(T_world_tracked): R_X = R^T, t_X = -R^T t
+        t_Y = -np.einsum("vji,vj->vi", R_X, t_X)
+        R_c = np.matmul(R_X, R_d.transpose(0, 2, 1))
+        return R_c, -np.einsum("vij,vj->vi", R_c, t_Y + delta[:, 3:])
+
     def evaluate(self, state: ChainState, jacobians: bool = True, views=slice(None)):
-        """Residuals ``(V, N, 2)`` and, if asked, the jacobian ``(V, N, 2, P)``
-        (of ``views``, a slice, if given)."""
+        """Residuals ``(V, N, 2)`` and, if asked, the jacobian ``(V, N, 2, P [+ 6])``
+        (of ``views``, a slice, if given); with pose noise modelled the last 6
+        columns are the view's correction ``delta_i``."""
         observed = self.observed[views]
         V, N = observed.shape[:2]
-        R_X, t_X = self.R_X[views], self.t_X[views]
+        with_delta = self.pose_weight is not None
+        delta = (state.delta[views] if state.delta is not None else np.zeros((V, 6))) if with_delta else None
+        R_X, t_X = self.corrected_X(delta, views)
         intr, dist = self.camera.split(state.camera)
         q_B = self.target_points(state, views) @ state.R_B.T  # R_B p, (V, N, 3)
         p_tracked = q_B + state.t_B
@@ -381,7 +461,32 @@ class ChainBundle:
         if self.estimate_B:
             blocks.append(_cross(q_B.reshape(-1, 1, 3), a))
             blocks.append(a)
+        if with_delta:
+            blocks.extend(self._delta_columns(d_points, state.R_A, R_X, t_X, p_world, delta, V, N))
         return r, _assemble(self.camera, jac, blocks).reshape(V, N, 2, -1)
+
+    def _delta_columns(self, d_points, R_A, R_X, t_X, p_mid, delta, V, N):
+        """``d uv / d w_i`` and ``d uv / d tau_i`` (each (V N, 2, 3)); ``R_X, t_X``
+        corrected, ``p_mid = X_i B p`` (V, N, 3)."""
+        a_mid = np.matmul(d_points.reshape(V, 2 * N, 3), R_A)  # d uv / d p_mid, (V, 2N, 3)
+        if not self.X_is_inverse:
+            # p_world = exp([w]x) R_i q + t_i + tau with v = exp([w]x) R_i q:
+            # d/dw = -[v]x J_l(w), and the row d^T (-[v]x) is (v x d)^T
+            v = (p_mid - t_X[:, None, :]).reshape(V, N, 1, 3)
+            d_w = np.matmul(_cross(v, a_mid.reshape(V, N, 2, 3)).reshape(V, 2 * N, 3), so3_left_jacobian(delta[:, :3]))
+            d_tau = a_mid
+        else:
+            # p_tracked = R_i^T exp(-[w]x) (q - t_i - tau) with s = exp(-[w]x)(q - t_i - tau) = R_i p_tracked:
+            # d/dw = R_i^T [s]x J_l(-w), and the row b^T [s]x is -(s x b)^T
+            R_meas_T = np.matmul(R_X, rodrigues_to_matrix(delta[:, :3]))  # R_i^T = (corrected R_X) exp([w]x)
+            b = np.matmul(a_mid, R_meas_T)  # (V, 2N, 3)
+            s = np.matmul(p_mid, R_meas_T)  # s = R_i p_tracked, rows (V, N, 3)
+            d_w = -np.matmul(
+                _cross(s.reshape(V, N, 1, 3), b.reshape(V, N, 2, 3)).reshape(V, 2 * N, 3),
+                so3_left_jacobian(-delta[:, :3]),
+            )
+            d_tau = -np.matmul(a_mid, R_X)
+        return [d_w.reshape(V * N, 2, 3), d_tau.reshape(V * N, 2, 3)]
 
     def retract(self, state: ChainState, d_shared: np.ndarray, d_views=None) -> ChainState:
         nc = self.camera.n_free
@@ -398,7 +503,10 @@ class ChainBundle:
         if self.estimate_B:
             R_B = rodrigues_to_matrix(d_shared[k : k + 3]) @ R_B
             t_B = t_B + d_shared[k + 3 : k + 6]
-        return ChainState(camera, warp, R_A, t_A, R_B, t_B)
+        delta = state.delta
+        if self.pose_weight is not None and d_views is not None:
+            delta = (delta if delta is not None else 0.0) + d_views
+        return ChainState(camera, warp, R_A, t_A, R_B, t_B, delta)
 
 
 # --------------------------------------------------------------------------- normal equations
@@ -486,9 +594,10 @@ def marginal_information(ne: NormalEquations):
 class BundleSolution:
     """Outcome of :func:`solve`.
 
-    state : the solution; cost : ``1/2 sum rho(s)`` there; residuals (V, N, 2);
+    state : the solution; cost : ``1/2 sum rho(s)`` there (plus the pose prior's
+    ``1/2 sum delta^T Lambda delta`` if the problem has one); residuals (V, N, 2);
     weights (V, N) the final IRLS point weights (0 for masked points);
-    normal_equations at the solution (undamped); iterations; status
+    normal_equations at the solution (undamped, prior included); iterations; status
     (``"cost"``, ``"gradient"``, ``"step"``, ``"max_iterations"``, ``"diverged"``).
     """
 
@@ -517,15 +626,48 @@ def _cost_and_weights(r, mask, loss, scale):
 VIEW_CHUNK = 64
 
 
+def pose_prior_diagonal(problem) -> np.ndarray | None:
+    """``diag(Lambda)`` (6,) of a problem's pose-correction prior (pixel^2 per
+    rad^2, per m^2), or None without one."""
+    weight = getattr(problem, "pose_weight", None)
+    if weight is None:
+        return None
+    return np.repeat(np.asarray(weight, dtype=float), 3)
+
+
+def pose_prior_cost(problem, state) -> float:
+    """``1/2 sum_i delta_i^T Lambda delta_i`` (pixel^2), 0 without a prior."""
+    lam = pose_prior_diagonal(problem)
+    if lam is None or state.delta is None:
+        return 0.0
+    return 0.5 * float(np.sum(lam * state.delta * state.delta))
+
+
+def _with_prior(problem, state, cost, ne):
+    """Cost and normal equations with the pose prior added to the view blocks."""
+    lam = pose_prior_diagonal(problem)
+    if lam is None or ne is None or not math.isfinite(cost):
+        return cost, ne
+    delta = state.delta if state.delta is not None else np.zeros(ne.g_views.shape)
+    Vb = ne.Vb.copy()
+    idx = np.arange(6)
+    Vb[:, idx, idx] += lam
+    return cost + pose_prior_cost(problem, state), replace(ne, Vb=Vb, g_views=ne.g_views + lam * delta)
+
+
 def _linearize(problem, state, loss, loss_scale, chunk: int = VIEW_CHUNK):
     """Cost, residuals (V, N, 2), IRLS weights (V, N) and normal equations at
-    ``state``, evaluated ``chunk`` views at a time (cost inf if not finite)."""
+    ``state``, evaluated ``chunk`` views at a time (cost inf if not finite).
+    A pose prior (:class:`ChainBundle` ``pose_weight``) is in the cost and the
+    normal equations, not in the residuals."""
     V = problem.mask.shape[0]
     P = problem.n_shared
     if V <= chunk:
         r, J = problem.evaluate(state, True)
         cost, w = _cost_and_weights(r, problem.mask, loss, loss_scale)
-        return cost, r, w, (normal_equations(r, J, w, P) if math.isfinite(cost) else None)
+        ne = normal_equations(r, J, w, P) if math.isfinite(cost) else None
+        cost, ne = _with_prior(problem, state, cost, ne)
+        return cost, r, w, ne
     cost = 0.0
     rs, ws, nes = [], [], []
     for start in range(0, V, chunk):
@@ -548,6 +690,7 @@ def _linearize(problem, state, loss, loss_scale, chunk: int = VIEW_CHUNK):
             else ()
         ),
     )
+    cost, ne = _with_prior(problem, state, cost, ne)
     return cost, np.concatenate(rs), np.concatenate(ws), ne
 
 

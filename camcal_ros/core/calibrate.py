@@ -87,6 +87,35 @@ _PARALLEL_VIEWS_RAD = math.radians(3.0)
 #: Rounds of outlier rejection at most.
 _MAX_OUTLIER_ROUNDS = 20
 
+#: Tracked-pose noise (1-sigma per axis) below these counts as exact: the floor
+#: keeps the prior weight finite when a stated sigma is 0 and stops the
+#: variance-component iteration from collapsing to 0 (metres, radians).
+MIN_POSE_SIGMA_M = 1e-7
+MIN_POSE_SIGMA_RAD = 1e-7
+#: Estimated pose noise is capped here (5 cm, 2.9 deg): beyond, the poses do not
+#: belong to the images (wrong frames, a wrong T_tracked_target), which a bigger
+#: sigma would only hide; the message says so.
+MAX_POSE_SIGMA_M = 0.05
+MAX_POSE_SIGMA_RAD = 0.05
+#: Nonlinear solves of the variance-component estimation at most, and the
+#: relative change of every sigma between two solves that ends it.
+_VCE_MAX_ITERATIONS = 10
+_VCE_RTOL = 0.01
+#: Variance-component iterations on one linearisation at most, and their tolerance.
+_VCE_LINEAR_ITERATIONS = 100
+_VCE_LINEAR_RTOL = 3e-3
+#: Variance factors are clipped to [this, 1 / this] per iteration: a negative
+#: Helmert factor (REML estimate at 0) shrinks a sigma 10-fold at a time.
+_VCE_MIN_FACTOR = 1e-2
+#: A group with less redundancy than this takes Foerstner's update, not Helmert's.
+_VCE_MIN_REDUNDANCY = 1e-2
+#: A pose group whose redundancy falls below this while its sigma falls is
+#: settled (the images carry under half an observation's worth about it).
+_VCE_VANISHING_REDUNDANCY = 0.5
+#: Pixel noise (per coordinate) assumed for the first solve with pose noise;
+#: the variance components replace it after that solve.
+_PIXEL_NOISE_GUESS_PX = 0.5
+
 _STATUS_TEXT = {
     "cost": "converged (cost change below tolerance)",
     "gradient": "converged (gradient below tolerance)",
@@ -363,9 +392,11 @@ class CalibrationProblem:
     ``bundle`` (a :class:`bundle.PlanarBundle` or :class:`bundle.ChainBundle`)
     holds the observations and the final inlier mask; ``solution`` the state,
     residuals and undamped normal equations at the optimum; ``view_indices`` maps
-    bundle rows to input views; ``robust_loss`` / ``robust_scale_px`` the loss.
-    :meth:`information` rebuilds the marginal information matrix so the
-    uncertainty can be recomputed for any assumed noise.
+    bundle rows to input views; ``robust_loss`` / ``robust_scale_px`` the loss;
+    ``pixel_noise_px`` the pixel noise the result's covariance uses when it is not
+    the plain residual estimate (noisy tracked poses: the variance-component
+    estimate). :meth:`information` rebuilds the marginal information matrix so
+    the uncertainty can be recomputed for any assumed noise.
     """
 
     bundle: object
@@ -373,14 +404,18 @@ class CalibrationProblem:
     view_indices: tuple[int, ...]
     robust_loss: str | None
     robust_scale_px: float
+    pixel_noise_px: float | None = None
 
     def information(self) -> np.ndarray:
-        """``J^T W J`` of the shared parameters with poses marginalised (pixels^-2 units)."""
+        """``J^T W J`` (+ the pose prior) of the shared parameters with the view
+        blocks marginalised (pixels^-2 units)."""
         S, _ = bundle.marginal_information(self.solution.normal_equations)
         return S
 
     def uncertainty(self, observed_pixel_noise_px: float | None = None) -> Uncertainty:
-        """Covariances again, for an assumed noise (default: estimated from the residuals)."""
+        """Covariances again, for an assumed noise (default: the result's)."""
+        if observed_pixel_noise_px is None:
+            observed_pixel_noise_px = self.pixel_noise_px
         return estimate_uncertainty(self.bundle, self.solution, observed_pixel_noise_px)
 
 
@@ -397,6 +432,7 @@ def _solve_with_outliers(
     ftol,
     min_points_per_view: int,
     min_views: int = 1,
+    initial_damping: float = 1e-4,
 ):
     """Bundle adjustment with iterative outlier rejection.
 
@@ -418,6 +454,7 @@ def _solve_with_outliers(
             loss_scale=robust_scale_px,
             max_iterations=max_iterations,
             ftol=ftol,
+            initial_damping=initial_damping,
         )
         total_iterations += sol.iterations
         if not math.isfinite(sol.cost):
@@ -464,7 +501,8 @@ def _solve_with_outliers(
     else:
         # rounds exhausted right after a rejection: solve the final inlier set
         sol = bundle.solve(
-            problem, state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=max_iterations, ftol=ftol
+            problem, state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=max_iterations, ftol=ftol,
+            initial_damping=initial_damping,
         )
         total_iterations += sol.iterations
     return problem, sol, view_indices, outliers, views_rejected, total_iterations
@@ -477,6 +515,8 @@ def _select_views(problem, state, keep, mask):
         fields["warp_basis"] = problem.warp_basis[keep]
     if isinstance(problem, bundle.ChainBundle):
         fields.update(R_X=problem.R_X[keep], t_X=problem.t_X[keep])
+        if state.delta is not None:
+            state = replace(state, delta=state.delta[keep])
         return replace(problem, **fields), state
     state = bundle.PlanarState(state.camera, state.warp, state.R_camera_target[keep], state.t_camera_target[keep])
     return replace(problem, **fields), state
@@ -517,11 +557,13 @@ def _build_result(
     T_camera_target,
     shared_names,
     extra_message="",
+    pixel_noise_px=None,
+    pose_fields: dict | None = None,
 ):
     state = sol.state
     _check_solution(state.camera)
     intrinsics, distortion = problem.camera.split(state.camera)
-    unc = estimate_uncertainty(problem, sol)
+    unc = estimate_uncertainty(problem, sol, pixel_noise_px)
     cov = unc.covariance
     std = {name: float(math.sqrt(max(cov[i, i], 0.0))) for i, name in enumerate(shared_names)}
     pose_std: dict = {}
@@ -576,8 +618,9 @@ def _build_result(
         outliers=tuple(outliers),
         robust_loss=robust_loss,
         robust_scale_px=robust_scale_px if robust_loss is not None else None,
-        problem=CalibrationProblem(problem, sol, tuple(view_indices), robust_loss, robust_scale_px),
+        problem=CalibrationProblem(problem, sol, tuple(view_indices), robust_loss, robust_scale_px, pixel_noise_px),
         **transforms,
+        **(pose_fields or {}),
     )
 
 
@@ -842,6 +885,8 @@ def calibrate_known_poses(
     camera_on_tracked: bool = False,
     T_world_target=None,
     trust_poses: bool = True,
+    pose_sigma_m=None,
+    pose_sigma_rad=None,
     robust_loss: str | None = None,
     robust_scale_px: float = 1.0,
     outlier_threshold_px: float | None = None,
@@ -885,6 +930,27 @@ def calibrate_known_poses(
         False: do not fuse the tracked poses into the solve; calibrate with per-view
         poses (planar bundle adjustment) and report ``T_camera_world`` (or
         ``T_camera_tracked``) as a robust average of the per-view estimates.
+    pose_sigma_m, pose_sigma_rad : None, float or "auto"
+        Noise of the tracked poses, 1-sigma per axis: translation of the tracked
+        frame's origin (metres, world frame) and rotation about that origin
+        (radians). Both None or 0 (default): the poses are exact. Otherwise every
+        view gets a correction ``delta_i`` of its pose, ``T_world_tracked_i <-
+        [exp([w_i]x) R_i, t_i + tau_i]``, with the prior ``w_i ~ N(0,
+        pose_sigma_rad^2 I3)``, ``tau_i ~ N(0, pose_sigma_m^2 I3)`` (eye-in-hand
+        too: the correction perturbs the measured ``T_world_tracked_i``), and the
+        reported covariance includes the pose noise. ``w_i`` is about world axes;
+        the prior being isotropic, that is the same as a rotation vector in the
+        tracked frame (``R_i exp([w']x)``, how ``camcal synth`` perturbs poses).
+        ``"auto"`` estimates that sigma from the data by iterated
+        variance-component estimation (Helmert's equations, Foerstner's update
+        as the fallback; the REML estimate), alternating with the solve; a
+        number holds it (a 0 beside a nonzero other holds that part exact). The
+        pixel noise is always estimated. Used values: ``result.pose_sigma_m``,
+        ``pose_sigma_rad``. With ``"auto"`` the covariance is honest from about
+        10 views; with fewer, the estimated sigma scatters enough to make the
+        3-sigma region somewhat optimistic (see BENCHMARKS.md). Estimates that
+        reach ``MAX_POSE_SIGMA_*`` are flagged in ``variance_components``
+        (``at_ceiling``) and the message: the poses disagree with the images.
     robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma,
     estimate_board_warp, max_iterations, ftol, initial_intrinsics, initial_distortion
         As :func:`calibrate_planar`.
@@ -896,6 +962,9 @@ def calibrate_known_poses(
         ``T_camera_world``/``T_tracked_target`` (or
         ``T_camera_tracked``/``T_world_target``) are set; ``parameter_names`` include
         their 6 perturbation parameters each (``.rx .ry .rz`` rad, ``.tx .ty .tz`` m).
+        With pose noise, ``pose_noise``, ``pose_sigma_*``, ``pose_corrections``
+        and ``variance_components`` describe it and ``T_camera_target`` uses the
+        corrected poses.
 
     Raises
     ------
@@ -907,6 +976,7 @@ def calibrate_known_poses(
     views = _check_views(object_points, image_points)
     fixed, tie_aspect = _parse_fix(fix, model, estimate_skew)
     _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations)
+    pose_sigma = (_check_pose_sigma(pose_sigma_rad, "pose_sigma_rad"), _check_pose_sigma(pose_sigma_m, "pose_sigma_m"))
     initial_intrinsics, initial_distortion = _check_initial(initial_intrinsics, initial_distortion, model)
     R_wt, t_wt = _check_transforms(T_world_tracked, len(views), "T_world_tracked")
     offset_given = T_world_target if camera_on_tracked else T_tracked_target
@@ -976,6 +1046,7 @@ def calibrate_known_poses(
         obj, img, mask, param, R_X, t_X, estimate_target_offset, warp_basis,
         names_A=tuple(f"{names[0]}.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")),
         names_B=tuple(f"{names[1]}.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")),
+        X_is_inverse=camera_on_tracked,
     )
     if 2 * int(mask.sum()) <= problem.n_shared:
         raise InsufficientDataError(
@@ -983,10 +1054,7 @@ def calibrate_known_poses(
             "add views or detect more of the target"
         )
     state = bundle.ChainState(camera, np.zeros(2), R_A, t_A, R_B, t_B)
-    problem, sol, view_indices, outliers, rejected_more, iterations = _solve_with_outliers(
-        problem,
-        state,
-        list(kept),
+    solve_options = dict(
         robust_loss=robust_loss,
         robust_scale_px=robust_scale_px,
         outlier_threshold_px=outlier_threshold_px,
@@ -995,10 +1063,24 @@ def calibrate_known_poses(
         ftol=ftol,
         min_points_per_view=1,
     )
+    pixel_noise_px = None
+    extra_message = ""
+    if all(value is None for value in pose_sigma):
+        problem, sol, view_indices, outliers, rejected_more, iterations = _solve_with_outliers(
+            problem, state, list(kept), **solve_options
+        )
+        pose_fields = {"pose_noise": "exact", "pose_sigma_m": 0.0, "pose_sigma_rad": 0.0}
+    else:
+        # the MAP problem with a correction per tracked pose, from the start: the
+        # outliers are judged against residuals that the pose noise does not inflate
+        problem, sol, view_indices, outliers, rejected_more, iterations, pose_fields, pixel_noise_px = \
+            _solve_pose_noise(problem, state, list(kept), pose_sigma, solve_options)
+        extra_message = _pose_noise_message(pose_fields)
     st = sol.state
     A = make_transform(st.R_A, st.t_A)
     B = make_transform(st.R_B, st.t_B)
-    T_camera_target = list(A @ make_transform(problem.R_X, problem.t_X) @ B)
+    R_Xc, t_Xc = problem.corrected_X(st.delta if problem.has_view_blocks else None)
+    T_camera_target = list(A @ make_transform(R_Xc, t_Xc) @ B)
     return _build_result(
         mode=mode,
         problem=problem,
@@ -1013,7 +1095,244 @@ def calibrate_known_poses(
         transforms={names[0]: A, names[1]: B},
         T_camera_target=T_camera_target,
         shared_names=problem.shared_names,
+        extra_message=extra_message,
+        pixel_noise_px=pixel_noise_px,
+        pose_fields=pose_fields,
     )
+
+
+def _check_pose_sigma(value, name: str):
+    """None (exact), ``"auto"`` or a sigma >= 0 (0 -> None)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        if value.strip().lower() == "auto":
+            return "auto"
+        raise ConfigurationError(f"{name} must be None, a number >= 0 or 'auto', got {value!r}")
+    try:
+        sigma = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{name} must be None, a number >= 0 or 'auto', got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(sigma) or sigma < 0:
+        raise ConfigurationError(f"{name} must be None, a number >= 0 or 'auto', got {value!r}")
+    return sigma if sigma > 0 else None
+
+
+def _pose_noise_message(fields: dict) -> str:
+    vc = fields["variance_components"]
+    text = (
+        f" Tracked-pose noise modelled ({fields['pose_noise']}): "
+        f"{fields['pose_sigma_m'] * 1000:.3g} mm, {math.degrees(fields['pose_sigma_rad']):.3g} deg per axis"
+    )
+    if fields["pose_noise"] == "auto":
+        text += (
+            f" (estimated by variance components: {vc['iterations']} iterations, {vc['solves']} solves"
+            + ("" if vc["converged"] else ", not converged")
+            + ")"
+        )
+    text += "."
+    if vc.get("at_floor"):
+        text += f" The {' and '.join(vc['at_floor'])} of the tracked poses counts as exact (sigma at its floor)."
+    if vc.get("at_ceiling"):
+        text += (
+            f" The estimated {', '.join(vc['at_ceiling'])} noise reached its ceiling: the tracked poses "
+            "disagree with the images far beyond tracker noise; check the frames, T_tracked_target "
+            "(estimate_target_offset) and the pose stamps, or use trust_poses=False."
+        )
+    return text
+
+
+def _linear_vce(ne, lam_used, delta0, ssr0, n_points, sigma_px, sigma, auto, floors, ceilings):
+    """Variance-component iteration on the problem linearised at a solve.
+
+    ``ne`` (with the prior ``diag(lam_used)`` in it), the corrections ``delta0``
+    and the image ``r^T W r`` ``ssr0`` there fix the linearised problem; for
+    other weights its minimiser is one Schur solve away, and the image square
+    sum at it follows from the normal equations,
+    ``|r0 + J d|^2 = ssr0 + 2 g^T d + d^T J^T W J d``, so no jacobian is
+    evaluated. Returns ``(sigma_px, sigma, iterations, converged, components,
+    step)``, ``step`` the ``(d_shared, d_views)`` minimising the linearised
+    problem at the returned sigmas (a warm start for the next solve).
+
+    The update is Helmert's (:meth:`VarianceComponents.helmert_factors`):
+    Foerstner's simpler ``sigma_k^2 = e_k / r_k`` has the same fixed point but
+    crawls (hundreds of iterations) where a pose group has little redundancy or
+    its REML estimate is 0 (exact poses); it remains the fallback if Helmert's
+    equations are singular. Factors are clipped to ``[_VCE_MIN_FACTOR,
+    1 / _VCE_MIN_FACTOR]``, sigmas to ``[floors, ceilings]``; a sigma held at its
+    floor stays there (exact poses, up to the floor).
+    """
+    from .uncertainty import inverse_blocks, variance_components_at
+
+    idx = np.arange(6)
+    Vb_img = ne.Vb.copy()
+    Vb_img[:, idx, idx] -= lam_used
+    g_img = ne.g_views - lam_used * delta0
+
+    def minimise(sigma_px, sigma):
+        """Prior diagonal, normal equations, inverse blocks and minimising step at these sigmas."""
+        lam = np.repeat((sigma_px / sigma) ** 2, 3)
+        Vb = Vb_img.copy()
+        Vb[:, idx, idx] += lam
+        g_views = g_img + lam * delta0
+        full = bundle.NormalEquations(ne.U, ne.g_shared, ne.W, Vb, g_views)
+        inverse = inverse_blocks(full)
+        S_inv, V_inv, Y = inverse
+        d_shared = S_inv @ (-ne.g_shared + np.einsum("vpk,vk->p", Y, g_views))
+        d_views = -np.einsum("vkl,vl->vk", V_inv, g_views + np.einsum("p,vpk->vk", d_shared, ne.W))
+        return lam, full, inverse, d_shared, d_views
+
+    converged = False
+    vc = None
+    estimated = np.r_[True, auto]
+    log_min = math.log(_VCE_MIN_FACTOR)
+    damping = np.ones(3)  # exponent on Helmert's factor, halved each time it turns back
+    previous_step = np.zeros(3)
+    for iteration in range(1, _VCE_LINEAR_ITERATIONS + 1):
+        lam, full, inverse, d_shared, d_views = minimise(sigma_px, sigma)
+        quad = (
+            d_shared @ ne.U @ d_shared
+            + 2.0 * float(np.einsum("p,vpk,vk->", d_shared, ne.W, d_views))
+            + float(np.einsum("vk,vkl,vl->", d_views, Vb_img, d_views))
+        )
+        ssr = max(ssr0 + 2.0 * (d_shared @ ne.g_shared + float(np.sum(g_img * d_views))) + quad, 0.0)
+        vc = variance_components_at(full, lam, delta0 + d_views, ssr, n_points, inverse)
+        redundancy = np.array([vc.redundancy_px, vc.redundancy_rotation, vc.redundancy_translation])
+        # Foerstner's factor e_k / (r_k sigma_k^2), for groups that (nearly) lost their
+        # redundancy (a sigma at its floor: Helmert's row is then 0 = 0) or if
+        # Helmert's equations fail
+        foerstner = np.where(redundancy > 0, vc.weighted_ssr / sigma_px**2 / np.maximum(redundancy, 1e-300), 1.0)
+        helmert = estimated & (redundancy > _VCE_MIN_REDUNDANCY)
+        theta = vc.helmert_factors(helmert, sigma_px)
+        if theta is None:
+            helmert[:] = False
+            theta = foerstner
+        # log factors; a negative Helmert factor (the REML estimate is below the present
+        # sigma, possibly 0: exact poses) becomes the largest allowed decrease
+        log_theta = np.log(np.clip(np.where(helmert, theta, foerstner), _VCE_MIN_FACTOR, 1.0 / _VCE_MIN_FACTOR))
+        # Helmert's Newton-like step overshoots on a flat likelihood: damp it where it turns back
+        damping = np.where(helmert & (log_theta * previous_step < 0), np.maximum(damping / 2.0, 1.0 / 16.0), damping)
+        step = np.where(estimated, np.where(helmert, damping, 1.0) * log_theta, 0.0)
+        step = np.clip(step, log_min, -log_min)
+        previous_step = step
+        new_px = sigma_px * math.exp(0.5 * step[0])
+        new_sigma = np.where(auto, np.clip(sigma * np.exp(0.5 * step[1:]), floors, ceilings), sigma)
+        # distance to the fixed point: Helmert's undamped factor estimates it; Foerstner's
+        # steps are a slow contraction, so where they are used the step is all there is
+        distance = np.where(helmert, np.abs(np.exp(0.5 * log_theta) - 1.0), np.abs(np.exp(0.5 * step) - 1.0))
+        pinned = np.r_[False, ((new_sigma <= floors) & (log_theta[1:] < 0)) | ((new_sigma >= ceilings) & (log_theta[1:] > 0))]
+        # a pose group left with almost no redundancy while its sigma still falls is
+        # settled: the images say next to nothing about it, and below it changes nothing
+        settled = np.r_[False, (redundancy[1:] < _VCE_VANISHING_REDUNDANCY) & (log_theta[1:] < 0)]
+        change = float(np.max(np.where(estimated & ~pinned & ~settled, distance, 0.0)))
+        sigma_px, sigma = new_px, new_sigma
+        if change <= _VCE_LINEAR_RTOL:
+            converged = True
+            break
+    _, _, _, d_shared, d_views = minimise(sigma_px, sigma)
+    return sigma_px, sigma, iteration, converged, vc, (d_shared, d_views)
+
+
+def _sigma_change(old_px, old, new_px, new, vc) -> float:
+    """Largest relative change of the sigmas, ignoring a pose group that is
+    settled: falling with (almost) no redundancy left (see :func:`_linear_vce`)."""
+    redundancy = np.array([vc.redundancy_rotation, vc.redundancy_translation])
+    settled = (redundancy < _VCE_VANISHING_REDUNDANCY) & (new <= old)
+    moved = np.where(settled, 0.0, np.abs(new / old - 1.0))
+    return max(abs(new_px / old_px - 1.0), float(np.max(moved)))
+
+
+def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
+    """MAP solve with a per-view tracked-pose correction, alternating with
+    variance-component estimation of the ``"auto"`` sigmas and of the pixel noise.
+
+    ``pose_sigma`` is ``(rotation, translation)``, each None (exact: the floor),
+    a sigma, or ``"auto"``. The prior weights are ``lambda = sigma_px^2 /
+    sigma^2`` (pixel units, :mod:`bundle`). An ``"auto"`` sigma starts where the
+    prior is as informative as a median view's image about that pose
+    coordinate (neither side dominates) and is updated by variance-component
+    estimation (Helmert's equations, Foerstner's ``sigma_k^2 = e_k / r_k`` as the
+    fallback; :mod:`camcal_ros.core.uncertainty`), clipped to
+    ``[MIN, MAX]_POSE_SIGMA_*``; the pixel noise likewise (starting from
+    :data:`_PIXEL_NOISE_GUESS_PX`). The fixed point is the REML estimate of the
+    variance components. The iteration runs on the problem
+    linearised at the latest nonlinear solve (:func:`_linear_vce`); the
+    nonlinear solve is repeated with the new weights until no sigma moves by
+    more than ``_VCE_RTOL`` (relative) between solves, ``_VCE_MAX_ITERATIONS``
+    solves at most. The final solve and covariance use the sigmas it was run with.
+
+    Returns
+    -------
+    problem, sol, view_indices, outliers, views_rejected, iterations, pose_fields, sigma_px
+    """
+    floors = np.array([MIN_POSE_SIGMA_RAD, MIN_POSE_SIGMA_M])
+    ceilings = np.array([MAX_POSE_SIGMA_RAD, MAX_POSE_SIGMA_M])
+    auto = np.array([s == "auto" for s in pose_sigma])
+    sigma_px = _PIXEL_NOISE_GUESS_PX
+    state = replace(state, delta=np.zeros((problem.mask.shape[0], 6)))
+    sigma = np.array([s if isinstance(s, float) else 0.0 for s in pose_sigma])
+    if auto.any():
+        # image information about each pose coordinate, per view (pixel^-2 units)
+        probe = replace(problem, pose_weight=np.zeros(2))
+        _, _, _, ne = bundle._linearize(probe, state, solve_options["robust_loss"], solve_options["robust_scale_px"])
+        info = np.diagonal(ne.Vb, axis1=1, axis2=2)  # (V, 6)
+        per_view = np.array([np.median(info[:, :3].mean(axis=1)), np.median(info[:, 3:].mean(axis=1))])
+        sigma = np.where(auto, sigma_px / np.sqrt(np.maximum(per_view, 1e-300)), sigma)
+    sigma = np.clip(sigma, floors, np.where(auto, ceilings, np.inf))
+    outliers: list = []
+    rejected: list = []
+    iterations = 0
+    converged = False
+    linear_iterations = 0
+    for solves in range(1, _VCE_MAX_ITERATIONS + 1):
+        lam_pair = (sigma_px / sigma) ** 2
+        problem = replace(problem, pose_weight=lam_pair)
+        # warm starts get little damping (Nielsen's schedule needs many steps to
+        # shed 1e-4 along the weakly determined pose-correction directions)
+        problem, sol, view_indices, out_k, rej_k, its = _solve_with_outliers(
+            problem, state, view_indices, initial_damping=1e-4 if solves == 1 else 1e-8, **solve_options
+        )
+        outliers += out_k
+        rejected += rej_k
+        iterations += its
+        state = sol.state
+        ssr = float(np.sum(np.where(problem.mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0) * sol.weights))
+        new_px, new_sigma, k, _, vc, step = _linear_vce(
+            sol.normal_equations, np.repeat(lam_pair, 3), state.delta, ssr, int(problem.mask.sum()),
+            sigma_px, sigma, auto, floors, ceilings,
+        )
+        linear_iterations += k
+        change = _sigma_change(sigma_px, sigma, new_px, new_sigma, vc)
+        if change <= _VCE_RTOL:
+            converged = True
+            break
+        if solves < _VCE_MAX_ITERATIONS:
+            sigma_px, sigma = new_px, new_sigma
+            state = problem.retract(state, *step)
+    names = ("rotation", "translation")
+    at_ceiling = [name for name, a, s, top in zip(names, auto, sigma, ceilings) if a and s >= 0.999 * top]
+    at_floor = [name for name, s, low in zip(names, sigma, floors) if s <= 1.001 * low]
+    fields = {
+        "pose_noise": "auto" if auto.any() else "fixed",
+        "pose_sigma_rad": float(sigma[0]),
+        "pose_sigma_m": float(sigma[1]),
+        "pose_corrections": sol.state.delta.copy(),
+        "variance_components": {
+            "sigma_px": float(new_px),
+            "pose_sigma_rad": float(new_sigma[0]),
+            "pose_sigma_m": float(new_sigma[1]),
+            "redundancy_px": vc.redundancy_px,
+            "redundancy_rotation": vc.redundancy_rotation,
+            "redundancy_translation": vc.redundancy_translation,
+            "estimated": [name for name, a in zip(names, auto) if a],
+            "solves": solves,
+            "iterations": linear_iterations,
+            "converged": converged,
+            "at_floor": at_floor,
+            "at_ceiling": at_ceiling,
+        },
+    }
+    return problem, sol, view_indices, outliers, rejected, iterations, fields, sigma_px
 
 
 def _known_poses_untrusted(views, R_X, t_X, B0, image_size, model, fix, estimate_skew,

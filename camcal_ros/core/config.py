@@ -95,13 +95,15 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
         "raw", "raw: sensor_msgs/Image on image_topic; compressed: sensor_msgs/CompressedImage on "
         "<image_topic>/compressed", choices=("raw", "compressed")),
     "image_reliability": NodeParameter(
-        "best_effort", "QoS reliability of the image subscription: best_effort (matches every publisher) "
-        "or reliable", choices=("best_effort", "reliable")),
+        "auto", "QoS reliability of the image subscription: auto (reliable when every publisher offers "
+        "reliable, else best_effort, as rosbag2 records), best_effort (matches every publisher) or reliable",
+        choices=("auto", "best_effort", "reliable")),
     "pose_type": NodeParameter(
         "PoseStamped", "message type on pose_topic: PoseStamped or TransformStamped",
         choices=("PoseStamped", "TransformStamped")),
     "pose_reliability": NodeParameter(
-        "best_effort", "QoS reliability of the pose subscription", choices=("best_effort", "reliable")),
+        "auto", "QoS reliability of the pose subscription: auto (as image_reliability), best_effort or "
+        "reliable", choices=("auto", "best_effort", "reliable")),
     "camera_info_topic": NodeParameter(
         "", "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status, checked against "
         "the image size); empty: not subscribed"),
@@ -205,9 +207,13 @@ class SelectionConfig:
         default 0.2 rejects edges wider than 5 px. 0 disables the test.
     max_motion_px : float
         Reject a frame whose corners moved more than this (mean, pixels) since the
-        previous detection, when that detection is at most ``motion_window_s`` older.
+        previous detection.
     motion_window_s : float
-        Detections further apart than this are not compared for motion.
+        A frame is taken only if confirmed still: the previous detection is at
+        most this much older and within ``max_motion_px``; the first detection
+        after a longer gap is only the reference (``unconfirmed motion``). Keep
+        it above the frame interval; 0 switches the motion test off (isolated
+        still images).
     min_view_difference : float
         Smallest L1 distance, in ROS camera_calibration's normalised
         ``(x, y, size, skew)`` view parameters, to every accepted view.

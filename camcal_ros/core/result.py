@@ -15,6 +15,15 @@ residuals (``P`` counts every free parameter, poses included). Poses of
 transforms are perturbed on the left: ``R <- exp([w]x) R``, ``t <- t + dt``,
 so ``<name>.rx, .ry, .rz`` are radians about the axes of the transform's
 *destination* frame and ``<name>.tx, .ty, .tz`` metres.
+
+Known poses with noise: when the tracked poses are modelled as noisy
+(``pose_noise`` ``"fixed"`` or ``"auto"``), every view also has a correction of
+its tracked pose with a Gaussian prior of ``pose_sigma_rad`` / ``pose_sigma_m``
+per axis; the covariance then holds the pose noise too (the corrections are
+marginalised like planar poses), ``sigma_px`` is the image group's variance
+component and ``degrees_of_freedom`` counts the 6V prior pseudo-observations
+(``2N - P_shared``). See :mod:`camcal_ros.core.bundle` for the correction's
+frames.
 """
 
 from __future__ import annotations
@@ -88,11 +97,14 @@ class CalibrationResult:
     pose_std : dict
         Summary of the per-view pose uncertainty: ``"rotation_rad"`` and
         ``"translation_m"`` (V,) lists (root of the trace of each 3x3 block),
-        and their medians; empty when poses are known.
+        and their medians; planar: of the target poses; known poses with noise:
+        of the corrected tracked poses; empty when the poses are taken as exact.
     sigma_px : float
-        Estimated noise per measured coordinate, ``sqrt(SSR / (2N - P))``.
+        Estimated noise per measured coordinate, ``sqrt(SSR / (2N - P))``
+        (known poses with noise: ``SSR / redundancy`` of the image residuals).
     n_points, n_parameters, degrees_of_freedom : int
-        Inlier 2-D points, free parameters (poses included), ``2N - P``.
+        Inlier 2-D points, free parameters (poses and pose corrections
+        included), ``2N - P`` (plus 6V prior pseudo-observations with pose noise).
     T_camera_world : (4, 4) array or None
         Known-pose mode: maps world points into the camera frame.
     T_tracked_target : (4, 4) array or None
@@ -105,6 +117,25 @@ class CalibrationResult:
     board_warp : (2,) array or None
         mrcal-style board flex (metres), ``z += c_x (1 - x^2) + c_y (1 - y^2)``
         over the board extent normalised to ``[-1, 1]``; None if not estimated.
+    pose_noise : str
+        Known-pose modes: ``"exact"`` (the tracked poses are taken as exact),
+        ``"fixed"`` (noise of the stated sigmas) or ``"auto"`` (sigmas estimated
+        from the data); ``""`` in planar mode.
+    pose_sigma_m, pose_sigma_rad : float or None
+        1-sigma per axis of the tracked poses' translation (metres, world frame)
+        and rotation (radians, about the tracked frame's origin) used in the
+        solve: stated, or estimated with ``"auto"``; 0 with ``"exact"``, None in
+        planar mode.
+    pose_corrections : (V, 6) array or None
+        Estimated correction of each used view's tracked pose (``views_used``
+        order): rotation vector (rad, world axes, about the tracked frame's
+        origin) and translation (m, world frame), taking the measured
+        ``T_world_tracked`` to the estimate ``[exp([w]x) R, t + tau]``.
+    variance_components : dict
+        With pose noise: ``sigma_px``, ``pose_sigma_rad``, ``pose_sigma_m`` (the
+        latest estimates), the ``redundancy_*`` of the image, rotation and
+        translation groups, ``iterations`` and ``converged`` of the variance-
+        component iteration; empty otherwise.
     iterations : int
         Levenberg-Marquardt iterations of the final solve (summed over outlier rounds).
     status : str
@@ -149,6 +180,11 @@ class CalibrationResult:
     T_camera_tracked: np.ndarray | None = None
     T_world_target: np.ndarray | None = None
     board_warp: np.ndarray | None = None
+    pose_noise: str = ""
+    pose_sigma_m: float | None = None
+    pose_sigma_rad: float | None = None
+    pose_corrections: np.ndarray | None = None
+    variance_components: dict = field(default_factory=dict)
     iterations: int = 0
     status: str = ""
     success: bool = True
@@ -170,6 +206,7 @@ class CalibrationResult:
             "T_camera_tracked",
             "T_world_target",
             "board_warp",
+            "pose_corrections",
         ):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
         for name in ("residual_view", "residual_point"):
@@ -199,7 +236,9 @@ class CalibrationResult:
 
         ``covariance`` uses ``sigma_px`` estimated from the residuals; with a known
         detector noise (pixels, per coordinate) the covariance scales by
-        ``(noise / sigma_px)^2``.
+        ``(noise / sigma_px)^2``. With pose noise modelled the pose part scales
+        alike (the prior weights stay those of the solve); to assume another
+        pose noise, calibrate again with ``pose_sigma_m`` / ``pose_sigma_rad``.
         """
         if self.sigma_px <= 0:
             raise ValueError("sigma_px is zero (a perfect fit); the covariance cannot be rescaled")
@@ -247,6 +286,11 @@ class CalibrationResult:
             "T_world_target": self.T_world_target,
             "T_camera_target": list(self.T_camera_target),
             "board_warp": self.board_warp,
+            "pose_noise": self.pose_noise,
+            "pose_sigma_m": self.pose_sigma_m,
+            "pose_sigma_rad": self.pose_sigma_rad,
+            "pose_corrections": self.pose_corrections,
+            "variance_components": dict(self.variance_components),
             "iterations": self.iterations,
             "status": self.status,
             "success": self.success,
