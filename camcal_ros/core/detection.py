@@ -29,15 +29,14 @@ search_max_side`` for the frame. Chessboard squares must image at 13 px or more:
 the gate ignores blobs smaller than 10 px after a 1-px erosion (the detector
 itself would manage 8 px, but only at the cost of the slow no-board case).
 ChArUco markers need a perimeter of 3 % of the search image's longer side
-(OpenCV's ``minMarkerPerimeterRate``), circles an area of 6 px. Pass a larger
-``search_max_side``, or ``None`` for the full frame, to find smaller boards;
-the no-board time grows with the searched area (about 14 ms at 1280x720 and
-33 ms at 1920x1080 for the chessboard gate).
+(OpenCV's ``minMarkerPerimeterRate``), circles an area of 16 px^2 (4.5 px
+diameter). Pass a larger ``search_max_side``, or ``None`` for the full frame,
+to find smaller boards; the no-board time grows with the searched area (about
+14 ms at 1280x720 and 33 ms at 1920x1080 for the chessboard gate).
 """
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Optional, Union
 
@@ -164,11 +163,13 @@ def detect(
     board (id 0 is the corner whose diagonal neighbour square towards ``-x, -y``
     is black) in every view. When both are even or both odd no image can tell the
     two orientations apart; then id 0 is chosen so that the board's ``+x`` axis
-    points to the right half of the image (the ids of a board turned through
-    about 90 degrees in the image may swap between views). Square boards
-    (``cols == rows``) are additionally ambiguous under 90-degree turns and
-    resolved the same way. Symmetric circle grids behave like symmetric
-    chessboards; asymmetric grids with an odd number of rows are unambiguous.
+    (the mean direction of its rows) points into the right half of the image, so
+    the ids of a board turned through about 90 degrees in the image may swap
+    between views. Square boards (``cols == rows``) can also be read after a
+    quarter turn; with an odd count the colours tell quarter turns apart, with
+    an even count they do not and the ``+x`` axis is taken within 45 degrees of
+    the image's ``+u``. Symmetric circle grids have no colours and follow the
+    ``+x`` rule; asymmetric grids with an odd number of rows are unambiguous.
     In all cases the ordering is right-handed: a camera that sees the printed side
     finds the target's ``z`` axis pointing away from it.
     """
@@ -325,10 +326,9 @@ def _corner_subpix(
     return out.reshape(-1, 2).astype(np.float64) + origin
 
 
-def _corner_half_windows(uv: np.ndarray, cells: np.ndarray, cap_fraction: Optional[float]) -> np.ndarray:
-    d = _lattice_neighbour_distance(uv, cells)
-    cap = None if cap_fraction is None else np.floor(cap_fraction * d)
-    return _half_windows(d, _SUBPIX_WINDOW_FRACTION, cap)
+def _corner_half_windows(neighbour_px: np.ndarray, cap_fraction: Optional[float]) -> np.ndarray:
+    cap = None if cap_fraction is None else np.floor(cap_fraction * neighbour_px)
+    return _half_windows(neighbour_px, _SUBPIX_WINDOW_FRACTION, cap)
 
 
 def _refine_corners(
@@ -346,21 +346,25 @@ def _refine_corners(
     Returns ``(uv (M, 2) full-resolution pixels, half_windows (M,))``.
     """
     uv_small = np.asarray(uv_small, dtype=np.float64).reshape(-1, 2)
-    if search.downscaled:
-        # Refining in the search image first brings the start point to ~0.1 px
-        # there, so the full-resolution window, sized for the squares, converges
-        # even where it is smaller than the upscaled detector error.
-        uv_small = _corner_subpix(search.image, uv_small, _corner_half_windows(uv_small, cells, cap_fraction))
     uv = search.to_full(uv_small)
+    neighbour = _lattice_neighbour_distance(uv, cells)
     if fixed_half_window is not None:
         # a fixed window reproduces plain OpenCV refinement: no pre-smoothing either
         half_windows = np.full(len(uv), int(fixed_half_window))
         sigma = 0.0
     else:
-        half_windows = _corner_half_windows(uv, cells, cap_fraction)
+        half_windows = _corner_half_windows(neighbour, cap_fraction)
         # small squares get less blur so that neighbouring edges stay apart
-        spacing = float(np.median(_lattice_neighbour_distance(uv, cells)))
+        spacing = float(np.median(neighbour))
         sigma = float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
+    scale = max(search.scale_x, search.scale_y)
+    if search.downscaled and half_windows.min() < 2.0 * scale:
+        # The detector's corners are good to about half a search pixel, so
+        # upscaled they can be further off than a small full-resolution window
+        # reaches; refining in the search image first brings them to ~0.1 px.
+        neighbour_small = _lattice_neighbour_distance(uv_small, cells)
+        uv_small = _corner_subpix(search.image, uv_small, _corner_half_windows(neighbour_small, cap_fraction))
+        uv = search.to_full(uv_small)
     return _corner_subpix(search.full, uv, half_windows, sigma), half_windows
 
 
@@ -368,9 +372,15 @@ def _refine_corners(
 
 
 def _quality(gray: np.ndarray, uv: np.ndarray, half_size: int) -> tuple[float, float]:
-    """``(edge_width_px, contrast)``: medians over square patches around ``uv``."""
+    """``(edge_width_px, contrast)``: medians over square patches around ``uv``.
+
+    At most 24 features (spread over the ids) are looked at: the medians do not
+    need more, and the cost stays flat for large boards.
+    """
     h, w = gray.shape
-    r = int(max(2, half_size))
+    r = int(np.clip(half_size, 3, 8))  # enough to hold black, white and an edge
+    if len(uv) > 24:
+        uv = uv[np.linspace(0, len(uv) - 1, 24).round().astype(np.int64)]
     centre = np.round(uv).astype(np.int64)
     keep = (centre[:, 0] >= r + 1) & (centre[:, 0] < w - r - 1) & (centre[:, 1] >= r + 1) & (centre[:, 1] < h - r - 1)
     if not np.any(keep):
@@ -513,9 +523,10 @@ def _orient_chessboard(gray: np.ndarray, corners: np.ndarray, board: Chessboard)
     return chosen.reshape(-1, 2)
 
 
-def _orient_circles(centres: np.ndarray, grid_target: CircleGrid) -> np.ndarray:
+def _orient_circles(centres: np.ndarray, grid_target: CircleGrid) -> Optional[np.ndarray]:
     """Make a circle grid's ordering right-handed and, where the pattern is
-    symmetric, pick the turn whose ``+x`` axis points most to the right."""
+    symmetric, pick the turn whose ``+x`` axis points most to the right.
+    None if an asymmetric grid's ordering cannot be made right-handed."""
     rows, cols = grid_target.rows, grid_target.cols
     grid = centres.reshape(rows, cols, 2)
     if not grid_target.asymmetric:
@@ -538,7 +549,7 @@ def _orient_circles(centres: np.ndarray, grid_target: CircleGrid) -> np.ndarray:
         if np.linalg.det(J) > 0:
             good.append(cand)
     if not good:
-        return candidates[0]
+        return None  # a mirrored ordering would give a pose behind the board
     return max(good, key=lambda c: _x_axis_rightness(c.reshape(rows, cols, 2)))
 
 
@@ -579,9 +590,9 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Optional[
 _HAS_CHARUCO_DETECTOR = hasattr(cv2, "aruco") and hasattr(cv2.aruco, "CharucoDetector")
 
 
-@functools.lru_cache(maxsize=8)
 def _charuco_backend(board: Charuco, modern: bool):
-    """OpenCV board and detector objects for ``board`` (cached: building them per frame costs)."""
+    """OpenCV board and detector objects for ``board``; built per call (microseconds)
+    so that concurrent callers never share a detector."""
     aruco = cv2.aruco
     dictionary = aruco.getPredefinedDictionary(getattr(aruco, board.dictionary))
     size = (board.squares_x, board.squares_y)
@@ -645,6 +656,9 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
 
 #: grey-level step between the blob detector's thresholds (OpenCV default 10)
 _BLOB_THRESHOLD_STEP = 10.0
+#: smallest blob area, px^2 of the search image (OpenCV default 25); smaller lets
+#: clutter confuse the grid search
+_BLOB_MIN_AREA = 16.0
 
 
 def _blob_detector(image_shape, grid: CircleGrid):
@@ -654,9 +668,9 @@ def _blob_detector(image_shape, grid: CircleGrid):
     cell = (w * h) / (grid.cols * grid.rows * (2.0 if grid.asymmetric else 1.0))
     circle_fraction = np.pi * (0.5 * grid.diameter_m) ** 2 / grid.spacing_m ** 2
     params.thresholdStep = float(_BLOB_THRESHOLD_STEP)
-    params.minArea = 6.0
+    params.minArea = float(_BLOB_MIN_AREA)
     params.maxArea = float(max(params.minArea * 4, 2.0 * cell * circle_fraction))
-    params.minDistBetweenBlobs = 2.0
+    params.minDistBetweenBlobs = 10.0  # OpenCV default; grid neighbours are further apart
     params.filterByColor = True
     params.blobColor = 0
     return cv2.SimpleBlobDetector_create(params)
@@ -747,13 +761,20 @@ def _ellipse_centre_offsets(H: np.ndarray, centres_xy: np.ndarray, radius_m: flo
 
 def _detect_circles(gray, grid: CircleGrid, max_side) -> Optional[Detection]:
     search = _SearchImage(gray, max_side)
+    blobs = _blob_detector(search.image.shape, grid)
     flags = cv2.CALIB_CB_ASYMMETRIC_GRID if grid.asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
-    found, centres = cv2.findCirclesGrid(
-        search.image, grid.pattern_size, flags=flags, blobDetector=_blob_detector(search.image.shape, grid)
-    )
+    found, centres = cv2.findCirclesGrid(search.image, grid.pattern_size, flags=flags, blobDetector=blobs)
+    if not found and len(blobs.detect(search.image)) >= grid.cols * grid.rows:
+        # k-means clustering copes with stronger perspective but is confused by
+        # clutter, so it is only the fallback, and only where enough blobs are
+        found, centres = cv2.findCirclesGrid(
+            search.image, grid.pattern_size, flags=flags | cv2.CALIB_CB_CLUSTERING, blobDetector=blobs
+        )
     if not found or centres is None:
         return None
     centres = _orient_circles(centres.reshape(-1, 2).astype(np.float64), grid)
+    if centres is None:
+        return None
     uv = search.to_full(centres)
     # imaged radius from the local spacing: nearest neighbour x diameter / nearest pitch
     nearest_pitch = grid.spacing_m * (np.sqrt(2.0) if grid.asymmetric else 1.0)
