@@ -39,7 +39,13 @@ START_TIMEOUT_S = 60.0
 
 
 def write_params(path: Path, params: dict[str, Any]) -> Path:
-    """A ROS 2 params file for the node (``camcal: ros__parameters: ...``)."""
+    """A ROS 2 params file for the node (``camcal: ros__parameters: ...``).
+
+    :class:`Camera` publishes isolated stills (1 s apart by default), so unless the
+    test says otherwise the stillness check (``selection.motion_window_s``) is off.
+    """
+    params = dict(params)
+    params["selection"] = {"motion_window_s": 0.0, **params.get("selection", {})}
     path.write_text(yaml.safe_dump({NODE_NAME: {"ros__parameters": params}}, sort_keys=False))
     return path
 

@@ -61,7 +61,9 @@ def frames():
 
 
 def _node(ros, tmp_path: Path, **params) -> CalibrationNode:
-    values = {"output_dir": str(tmp_path / "out"), "image_reliability": "reliable", "pose_reliability": "reliable"}
+    # isolated stills 1 s apart: the stillness check (selection.motion_window_s) is off
+    values = {"output_dir": str(tmp_path / "out"), "image_reliability": "reliable", "pose_reliability": "reliable",
+              "selection.motion_window_s": 0.0}
     values.update(params)
     overrides = [Parameter(name, value=value) for name, value in values.items()]
     return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))

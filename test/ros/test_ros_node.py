@@ -63,7 +63,8 @@ def frames_offset():
 
 
 def _make_node(ros, tmp_path: Path, **params) -> CalibrationNode:
-    defaults = {"output_dir": str(tmp_path / "out")}
+    # isolated stills 1 s apart: the stillness check (selection.motion_window_s) is off
+    defaults = {"output_dir": str(tmp_path / "out"), "selection.motion_window_s": 0.0}
     defaults.update(params)
     overrides = [Parameter(name, value=value) for name, value in defaults.items()]
     return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))

@@ -107,7 +107,7 @@ def test_resume_starts_after_a_reset_and_falls_back_to_saved_observations(ros, t
     from camcal_ros.ros.node import CalibrationNode
 
     out = tmp_path / "out"
-    config = SessionConfig.from_params({"mode": "planar", "output_dir": str(out)})
+    config = SessionConfig.from_params({"mode": "planar", "output_dir": str(out), "selection": {"motion_window_s": 0.0}})
     older = CalibrationSession(config)  # an older run that only saved observations.npz (no journal)
     saved = sum(older.add_image(f.image, (k + 1) * 10**9).accepted for k, f in enumerate(frames[:4]))
     older.save_observations()
@@ -115,7 +115,7 @@ def test_resume_starts_after_a_reset_and_falls_back_to_saved_observations(ros, t
 
     def start():
         overrides = [Parameter("mode", value="planar"), Parameter("output_dir", value=str(out)),
-                     Parameter("resume", value=True)]
+                     Parameter("resume", value=True), Parameter("selection.motion_window_s", value=0.0)]
         return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
 
     node = start()
