@@ -197,7 +197,10 @@ def run(config: BenchConfig) -> dict:
                     uv = list(scene.noisy(sigma, rng))
                     poses = perturb_poses(T_world_tracked, s_t, s_r, rng)
                     try:
-                        r = ours.calibrate_known_poses(obj, uv, poses, scene.image_size)
+                        # pose_noise "auto" (the node's default): the tracker noise is
+                        # estimated from the data (variance components) and modelled
+                        r = ours.calibrate_known_poses(obj, uv, poses, scene.image_size,
+                                                       pose_sigma_m="auto", pose_sigma_rad="auto")
                     except Exception:
                         continue
                     errs.append(_error_row(r.params, truth))
@@ -258,7 +261,7 @@ def _tracker_note(res: Result, summary: dict) -> None:
                      if lv["n"] and math.isfinite(lv["measured_gain"][n] or float("nan")) and lv["measured_gain"][n] < 0.9]
             if worse:
                 res.note(f"Camera {cam.split()[0]}: from tracker noise {lv['sigma_t_mm']:g} mm / {lv['sigma_r_deg']:g}° per "
-                         f"axis, calibrate_known_poses with the poses trusted is *less* accurate than planar calibration "
+                         f"axis, calibrate_known_poses (pose_noise auto) is *less* accurate than planar calibration "
                          f"for {', '.join(worse)} (gain " + ", ".join(f"{lv['measured_gain'][n]:.2f}" for n in worse)
                          + "), while the bound for an estimator that models the tracker noise still allows "
                          + ", ".join(f"{lv['bound_gain'][n]:.2f}" for n in worse) + ".")
