@@ -28,7 +28,9 @@ advice, warnings, its rejection reasons), ``rejected`` (``"image.<reason>"`` /
 ``size``, ``data``, ``decode``, ``non_finite``, ``quaternion``,
 ``time_backwards``, ...; ``internal.<callback>`` for a bug met by one message),
 ``rejected_total``, ``dropped_frames`` (latest-frame queue overflow),
-``queued_frames``, ``time_jumps`` (image time jumped back: bag loop, simulator
+``queued_frames``, ``qos`` (per input: topic, requested and chosen
+reliability, why), ``lost`` (per input: messages DDS reports lost before they
+reached the node, best effort only), ``time_jumps`` (image time jumped back: bag loop, simulator
 reset), ``calibrating``, ``calibration`` (what is published: source,
 intrinsics, RMS, standard deviations, transforms), ``last_calibration`` (the
 last ``/camcal/calibrate`` outcome, with the views the solver left out),
@@ -53,8 +55,21 @@ counted, never ends the node; a calibration that fails or fails a gate
 replaces nothing that is published or saved; an unreadable ``calibration_url``
 is reported and skipped. See RELIABILITY.md.
 
-Threads: subscription callbacks only validate and enqueue; detection runs in
-one worker thread fed through a :class:`~camcal_ros.ros.frame_queue.LatestFrameQueue`;
+QoS
+---
+``image_reliability`` / ``pose_reliability`` ``auto`` (the default) subscribe
+as ``ros2 bag record`` does: once a publisher is seen, RELIABLE if every
+publisher offers reliable, else BEST_EFFORT; re-checked every
+:data:`QOS_CHECK_PERIOD_S` so that publishers appearing, leaving or changing
+later are followed (each choice is logged and shown in ``~/status``, key
+``qos``). ``best_effort`` / ``reliable`` subscribe at once with that policy.
+
+Threads: subscription callbacks only validate and enqueue (images: the
+stamp check and a :class:`~camcal_ros.ros.frame_queue.LatestFrameQueue`; poses:
+the pose buffer); images and poses have callback groups of their own, so
+neither waits for the other. Detection runs in one worker thread; what a
+decision changes (journal, ``~/coverage``, ``~/status``) is published by an
+output thread, so neither the worker nor a pose callback waits for it.
 ``/camcal/calibrate`` runs in its own callback group, so with a
 MultiThreadedExecutor images and poses keep flowing while it solves.
 """
@@ -68,7 +83,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, TransformStamped
@@ -78,6 +93,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+from rclpy.qos import ReliabilityPolicy, qos_policy_name_from_kind
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from sensor_msgs.srv import SetCameraInfo
 from std_msgs.msg import String
@@ -91,7 +108,8 @@ from ..core.transforms import invert_transform
 from . import conversions as conv
 from .calibration_url import resolve_calibration_url
 from .frame_queue import LatestFrameQueue
-from .qos import CAMERA_INFO_INPUT_QOS, LATCHED_QOS, STATUS_QOS, image_qos, pose_qos
+from .qos import (CAMERA_INFO_INPUT_QOS, IMAGE_HISTORY_DEPTH, LATCHED_QOS, STATUS_QOS, image_qos, pose_qos,
+                  reliability_for_offers)
 from .tf_publisher import StaticTransformPublisher, tf_message_type
 
 NODE_NAME = "camcal"
@@ -120,6 +138,9 @@ STATUS_MIN_INTERVAL_S = 0.1
 MAX_NODE_WARNINGS = 20
 #: Views named in a calibrate response when the solver left some out.
 MAX_NAMED_VIEWS = 3
+#: ``auto`` QoS: how often the publishers of an input are looked at (rosbag2 polls
+#: topics every 0.1 s too); a graph query, microseconds.
+QOS_CHECK_PERIOD_S = 0.1
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -237,6 +258,27 @@ class PublishedCalibration:
     transforms: tuple = ()  # TransformStamped published on ~/extrinsic and /tf_static
 
 
+@dataclass
+class _Input:
+    """One input subscription; with ``requested == "auto"`` its reliability follows the publishers."""
+
+    name: str  # "image" or "pose": the key in ~/status "qos"
+    msg_type: type
+    topic: str  # as configured (create_subscription and the graph queries resolve it alike)
+    requested: str  # auto | best_effort | reliable
+    make_qos: Callable[[str], Any]  # reliability -> QoSProfile
+    callback: Callable[[Any], None]
+    callback_group: Any
+    subscription: Any = None
+    reliability: str = ""  # in force; "" while auto waits for a first publisher
+    reason: str = ""
+    resolved_topic: str = ""  # fully qualified, for logs and ~/status
+
+    def summary(self) -> dict:
+        return {"topic": self.resolved_topic, "requested": self.requested,
+                "reliability": self.reliability or "waiting for a publisher", "reason": self.reason}
+
+
 # ----------------------------------------------------------------------------- node
 
 
@@ -273,6 +315,12 @@ class CalibrationNode(Node):
 
         self._worker: Optional[threading.Thread] = None
         self._frames: Optional[LatestFrameQueue] = None
+        self._output: Optional[threading.Thread] = None
+        # Frame decisions waiting for the output thread (journal, ~/coverage, ~/status).
+        self._decisions: deque = deque()
+        self._decisions_ready = threading.Condition()
+        self._decisions_closed = False
+        self._inputs: list[_Input] = []
         self._journal = None  # camcal_ros.bag.journal.JournalWriter while journaling
         self.config, self.options = self._declare_parameters()
         self._reorder_tolerance_ns = int(IMAGE_REORDER_TOLERANCE_S * 1e9)
@@ -295,6 +343,7 @@ class CalibrationNode(Node):
             self._open_journal(resumed=resumed_from is not None and resumed_from["source"] == "journal")
         self._published: Optional[PublishedCalibration] = None
         self._rejected: Counter = Counter()
+        self._lost: Counter = Counter()  # input name -> samples DDS reports lost on the way
         self._dropped = 0
         self._last_image_stamp_ns: Optional[int] = None
         self._image_frame = ""
@@ -308,7 +357,11 @@ class CalibrationNode(Node):
         self._publish_lock = threading.Lock()
         self._calibrate_lock = threading.Lock()  # held while a calibration runs: "busy"
 
-        self._input_group = MutuallyExclusiveCallbackGroup()
+        # Images and poses in groups of their own: a pose never waits for an image
+        # callback, nor an image for a pose (each group runs one callback at a time).
+        self._image_group = MutuallyExclusiveCallbackGroup()
+        self._pose_group = MutuallyExclusiveCallbackGroup()
+        self._aux_group = MutuallyExclusiveCallbackGroup()  # camera_info, QoS checks
         self._calibrate_group = ReentrantCallbackGroup()
         self._service_group = MutuallyExclusiveCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
@@ -332,6 +385,8 @@ class CalibrationNode(Node):
         self._frames = LatestFrameQueue(self.config.queue_size)
         self._worker = threading.Thread(target=self._work, name="camcal-detection", daemon=True)
         self._worker.start()
+        self._output = threading.Thread(target=self._publish_decisions, name="camcal-output", daemon=True)
+        self._output.start()
 
         self._load_stored_calibration()
         self._create_subscriptions()
@@ -546,23 +601,107 @@ class CalibrationNode(Node):
         return config, options
 
     def _create_subscriptions(self) -> None:
-        depth = max(1, self.config.queue_size)
-        reliability = self.options.image_reliability
+        # Images: at least queue_size deep, so the node's queue drops (and counts), not DDS.
+        image_depth = max(IMAGE_HISTORY_DEPTH, self.config.queue_size)
         if self.options.image_transport == "compressed":
             self._image_topic = self.config.image_topic.rstrip("/") + "/compressed"
-            self.create_subscription(CompressedImage, self._image_topic, self._guarded(self._on_image),
-                                     image_qos(reliability, depth), callback_group=self._input_group)
+            image_type = CompressedImage
         else:
             self._image_topic = self.config.image_topic
-            self.create_subscription(Image, self._image_topic, self._guarded(self._on_image),
-                                     image_qos(reliability, depth), callback_group=self._input_group)
+            image_type = Image
+        self._inputs.append(_Input(
+            "image", image_type, self._image_topic, self.options.image_reliability,
+            lambda reliability: image_qos(reliability, image_depth), self._guarded(self._on_image),
+            self._image_group))
         if self.config.mode == "known_pose":
             pose_type = TransformStamped if self.options.pose_type == "TransformStamped" else PoseStamped
-            self.create_subscription(pose_type, self.config.pose_topic, self._guarded(self._on_pose),
-                                     pose_qos(self.options.pose_reliability), callback_group=self._input_group)
+            self._inputs.append(_Input(
+                "pose", pose_type, self.config.pose_topic, self.options.pose_reliability,
+                pose_qos, self._guarded(self._on_pose), self._pose_group))
+        for put in self._inputs:
+            put.resolved_topic = self.resolve_topic_name(put.topic)
+            if put.requested == "auto":
+                self._follow_publishers(put)
+                if put.subscription is None:
+                    self.get_logger().info(f"{put.name} QoS on {put.resolved_topic}: auto, subscribing once a "
+                                           "publisher is seen (reliable if every publisher is, else best effort)")
+            else:
+                self._subscribe(put, put.requested, "as set")
+        if any(put.requested == "auto" for put in self._inputs):
+            self._qos_timer = self.create_timer(QOS_CHECK_PERIOD_S, self._guarded(self._check_publishers),
+                                                callback_group=self._aux_group,
+                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.options.camera_info_topic:
             self.create_subscription(CameraInfo, self.options.camera_info_topic, self._guarded(self._on_camera_info),
-                                     CAMERA_INFO_INPUT_QOS, callback_group=self._input_group)
+                                     CAMERA_INFO_INPUT_QOS, callback_group=self._aux_group)
+
+    def _subscribe(self, put: _Input, reliability: str, reason: str) -> None:
+        """(Re)create ``put``'s subscription with ``reliability`` and say so."""
+        previous = put.subscription
+        incompatible = lambda event: self._on_incompatible_qos(put, event)  # noqa: E731
+        lost = lambda event: self._on_message_lost(put, event)  # noqa: E731
+        try:
+            subscription = self.create_subscription(
+                put.msg_type, put.topic, put.callback, put.make_qos(reliability), callback_group=put.callback_group,
+                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible, message_lost=lost))
+        except UnsupportedEventTypeError:  # an RMW without the message-lost event
+            subscription = self.create_subscription(
+                put.msg_type, put.topic, put.callback, put.make_qos(reliability), callback_group=put.callback_group,
+                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible))
+        with self._lock:
+            put.subscription, put.reliability, put.reason = subscription, reliability, reason
+        if previous is not None:
+            # after the new one exists: a publisher sees a matched reader throughout
+            self.destroy_subscription(previous)
+        self.get_logger().info(f"{put.name} QoS on {put.resolved_topic}: {reliability} ({reason})")
+
+    def _follow_publishers(self, put: _Input) -> None:
+        """``auto``: subscribe, or re-subscribe, with what every publisher of the topic offers."""
+        offers = self.get_publishers_info_by_topic(put.topic)
+        reliability = reliability_for_offers(info.qos_profile.reliability for info in offers)
+        if reliability is None or reliability == put.reliability:
+            return  # no publisher (yet, or any more): keep what is there
+        if reliability == "reliable":
+            reason = (f"auto: the publisher offers reliable" if len(offers) == 1
+                      else f"auto: all {len(offers)} publishers offer reliable")
+        else:
+            weaker = [info for info in offers if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE]
+            names = ", ".join(sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in weaker}))
+            reason = (f"auto: {len(weaker)} of {len(offers)} publishers offer best effort ({names}); "
+                      "a reliable subscription would not match them")
+        self._subscribe(put, reliability, reason)
+
+    def _on_incompatible_qos(self, put: _Input, event: Any) -> None:
+        """A publisher this subscription cannot match: say what to set (auto re-decides by itself)."""
+        if put.requested == "auto":
+            return  # the next publisher check follows the publishers (and logs it)
+        policy = qos_policy_name_from_kind(event.last_policy_kind)
+        self._warn_node(
+            f"a publisher on {put.resolved_topic} offers a QoS the {put.reliability} {put.name} subscription "
+            f"cannot match ({policy}): nothing it sends reaches the node; set {put.name}_reliability: auto "
+            "(or best_effort)")
+
+    def _on_message_lost(self, put: _Input, event: Any) -> None:
+        """DDS reports samples that never arrived (best effort: a fragment or datagram dropped)."""
+        with self._lock:
+            self._lost[put.name] += int(event.total_count_change)
+            total = self._lost[put.name]
+        self.get_logger().warning(
+            f"{total} {put.name} messages on {put.resolved_topic} lost before reaching the node so far "
+            f"({put.reliability} QoS). Publish them reliably ({put.name}_reliability auto then subscribes "
+            "reliably); for images above 0.5 MB give the camera driver and this node a Fast DDS profile "
+            "with a larger shared-memory segment (config/fastdds_large_data.xml)",
+            throttle_duration_sec=WARNING_THROTTLE_S)
+
+    def _check_publishers(self) -> None:
+        for put in self._inputs:
+            if put.requested == "auto":
+                self._follow_publishers(put)
+
+    def input_qos(self) -> dict:
+        """``{"image": {...}, "pose": {...}}``: topic, requested and chosen reliability, why."""
+        with self._lock:
+            return {put.name: put.summary() for put in self._inputs}
 
     def _load_stored_calibration(self) -> None:
         url = self.options.calibration_url
@@ -647,21 +786,21 @@ class CalibrationNode(Node):
         except conv.RejectedMessage as exc:
             self._reject("pose", exc.reason, str(exc))
             return
-        with self._lock:
-            if msg.header.frame_id and not self._pose_frame:
-                self._pose_frame = msg.header.frame_id
-            if isinstance(msg, TransformStamped) and msg.child_frame_id and not self._tracked_child_frame:
-                self._tracked_child_frame = msg.child_frame_id
-        # The session never raises on a bad pose: it rejects it with a reason.
+        child_frame = msg.child_frame_id if isinstance(msg, TransformStamped) else ""
+        if (msg.header.frame_id and not self._pose_frame) or (child_frame and not self._tracked_child_frame):
+            with self._lock:  # the first pose only
+                self._pose_frame = self._pose_frame or msg.header.frame_id
+                self._tracked_child_frame = self._tracked_child_frame or child_frame
+        # The session never raises on a bad pose: it rejects it with a reason. Under its
+        # lock: the rigidity check, the append, and deciding images that waited for it.
         decision = self._session.add_pose(T_world_tracked, conv.stamp_to_ns(msg.header.stamp),
                                           msg.header.frame_id)
         if decision.warning:  # accepted after clearing the buffer (time went backwards)
             self._reject("pose", "time_backwards", decision.warning)
         if not decision.accepted:
             self._reject("pose", _reason_key(decision.reason), decision.reason)
-        # Images that waited for a pose bracketing them are decided now.
-        for frame in self._session.poll():
-            self._after_frame(frame)
+        # What those decisions change is published by the output thread, not here.
+        self._post(self._session.poll())
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         with self._lock:
@@ -691,15 +830,40 @@ class CalibrationNode(Node):
                 self.get_logger().error(f"unexpected error while processing a frame: {exc!r}",
                                         throttle_duration_sec=WARNING_THROTTLE_S)
                 continue
-            self._after_frame(frame)
-            for late in self._session.poll():  # frames that timed out waiting for a pose
-                self._after_frame(late)
+            # with the frames that timed out waiting for a pose
+            self._post([frame] + self._session.poll())
 
-    def _after_frame(self, frame: Any) -> None:
-        if getattr(frame, "accepted", False):
-            # journaled before ~/status reports it: a view a user saw counted survives a crash
-            self._journal_view(frame.view)
-            self._publish_coverage()
+    def _post(self, decisions: list) -> None:
+        """Journal the views accepted, then hand the decisions to the output thread."""
+        if not decisions:
+            return
+        for frame in decisions:
+            if getattr(frame, "accepted", False):
+                # journaled here, right after the session took it (an append to an open
+                # file; its fsync is batched), before any ~/status can count it: a view a
+                # user saw counted survives a crash
+                self._journal_view(frame.view)
+        with self._decisions_ready:
+            self._decisions.extend(decisions)
+            self._decisions_ready.notify()
+
+    def _publish_decisions(self) -> None:
+        """Output thread: publish ~/coverage and ~/status for the decisions posted."""
+        while True:
+            with self._decisions_ready:
+                self._decisions_ready.wait_for(lambda: self._decisions or self._decisions_closed)
+                if not self._decisions:
+                    return  # closed, and everything posted before was published
+                decisions = list(self._decisions)
+                self._decisions.clear()
+            try:
+                self._after_frames(decisions)
+            except Exception as exc:  # noqa: BLE001 - the outputs must outlive one bad decision
+                self._internal_error("publish_decisions", exc)
+
+    def _after_frames(self, decisions: list) -> None:
+        if any(getattr(frame, "accepted", False) for frame in decisions):
+            self._publish_coverage()  # once for however many views arrived together
             self._publish_status(force=True)
         else:
             self._publish_status()
@@ -773,6 +937,8 @@ class CalibrationNode(Node):
                 "rejected_total": int(sum(self._rejected.values())),
                 "dropped_frames": self._dropped,
                 "queued_frames": len(self._frames) if self._frames is not None else 0,
+                "qos": {put.name: put.summary() for put in self._inputs},
+                "lost": {put.name: self._lost[put.name] for put in self._inputs},
                 "tf_static": self._tf is not None,
                 "calibration": _calibration_summary(published),
                 "last_calibration": self._last_calibration,
@@ -802,8 +968,7 @@ class CalibrationNode(Node):
             self._status_pub.publish(msg)
 
     def _on_status_timer(self) -> None:
-        for frame in self._session.poll():
-            self._after_frame(frame)
+        self._post(self._session.poll())  # frames that timed out waiting for a pose
         self._publish_status(force=True)
 
     # -- services -------------------------------------------------------------
@@ -900,6 +1065,7 @@ class CalibrationNode(Node):
                                     "the views cleared now")
         with self._lock:
             self._rejected.clear()
+            self._lost.clear()
             self._dropped = 0
             self._time_jumps = 0
             self._last_image_stamp_ns = None
@@ -977,6 +1143,14 @@ class CalibrationNode(Node):
             frames.close()
         if worker is not None and worker is not threading.current_thread():
             worker.join(timeout=30.0)
+        output = getattr(self, "_output", None)
+        if output is not None:
+            # after the worker: the decision on its last frame is still journaled
+            with self._decisions_ready:
+                self._decisions_closed = True
+                self._decisions_ready.notify_all()
+            if output is not threading.current_thread():
+                output.join(timeout=30.0)
         journal = getattr(self, "_journal", None)
         if journal is not None:
             self._journal = None
@@ -1071,9 +1245,10 @@ def main(args: Optional[list[str]] = None) -> int:
         except CalibrationError as exc:  # bad parameters, unreadable saved observations to resume
             rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
             return 2
-        # Threads: the worker is separate; here the calibrate service, the
-        # inputs, the other services and the driver client each need one.
-        executor = MultiThreadedExecutor(num_threads=4)
+        # Threads: the worker and the output thread are separate; here the calibrate
+        # service, images, poses, the other services, the driver client (a commit
+        # waits for it) and the timers each need one.
+        executor = MultiThreadedExecutor(num_threads=6)
         executor.add_node(node)
         try:
             executor.spin()

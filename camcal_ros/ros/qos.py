@@ -3,14 +3,39 @@
 Latched outputs (``~/camera_info``, ``~/extrinsic``, ``/tf_static``) are
 TRANSIENT_LOCAL with depth 1, so a subscriber that starts after the calibration
 still receives it, exactly as ``camera_info_manager`` drivers and tf2_ros's
-static broadcaster behave. Sensor inputs are BEST_EFFORT: such a subscription
-matches both reliable and best-effort publishers, and a calibration is better
-served by the freshest frame than by a queue of late ones.
+static broadcaster behave.
+
+Sensor inputs (images, poses) take their reliability from their publishers by
+default (``auto``), as ``ros2 bag record`` does: RELIABLE when every publisher
+offers reliable, BEST_EFFORT otherwise (a best-effort subscription is the only
+one that matches a best-effort publisher). Reliable matters for large samples:
+over UDP a best-effort 1280x720 image (0.9 MB, ~15 fragments) is lost when any
+fragment is, and a burst of them overflows the kernel's default socket buffer,
+so about 90 % of a 30 Hz 720p stream never arrives (BENCHMARKS.md, node
+section), and small samples sharing the socket (poses) go with them.
+
+History depths are sized so that DDS never is where frames are dropped: the
+callbacks only enqueue, and the node's latest-frame queue (``queue_size``)
+decides what is dropped, oldest first, and counts it.
 """
 
 from __future__ import annotations
 
+from typing import Iterable, Optional
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Values of the ``image_reliability`` / ``pose_reliability`` parameters.
+RELIABILITY_CHOICES: tuple[str, ...] = ("auto", "best_effort", "reliable")
+
+#: Image history depth (at least ``queue_size``): the image callback only enqueues, so
+#: this covers executor stalls (0.3 s at 30 Hz); older frames are dropped by the node's
+#: queue, where they are counted, not here.
+IMAGE_HISTORY_DEPTH = 10
+
+#: Pose history depth: 2 s of a 250 Hz tracker, so a stall of the pose callback
+#: (a first solve, a loaded machine) loses none.
+POSE_HISTORY_DEPTH = 500
 
 #: Latched outputs: a late joiner gets the last calibration.
 LATCHED_QOS = QoSProfile(
@@ -47,17 +72,17 @@ CAMERA_INFO_INPUT_QOS = QoSProfile(
 )
 
 
-def image_qos(reliability: str, depth: int = 5) -> QoSProfile:
+def image_qos(reliability: str, depth: int = IMAGE_HISTORY_DEPTH) -> QoSProfile:
     """QoS of the image subscription.
 
     Parameters
     ----------
     reliability : {"best_effort", "reliable"}
-        ``best_effort`` (the default of the node) matches every publisher;
-        ``reliable`` matches only reliable publishers but never loses a frame
-        on the wire (useful when replaying a recording at full speed).
+        ``reliable`` never loses a frame on the wire but matches only reliable
+        publishers; ``best_effort`` matches every publisher. ``"auto"`` is
+        resolved first (:func:`reliability_for_offers`).
     depth : int
-        History depth; the node keeps only the latest frame anyway.
+        KEEP_LAST history depth, see :data:`IMAGE_HISTORY_DEPTH`.
     """
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
@@ -67,7 +92,7 @@ def image_qos(reliability: str, depth: int = 5) -> QoSProfile:
     )
 
 
-def pose_qos(reliability: str, depth: int = 100) -> QoSProfile:
+def pose_qos(reliability: str, depth: int = POSE_HISTORY_DEPTH) -> QoSProfile:
     """QoS of the tracker-pose subscription (deep: poses arrive faster than images)."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
@@ -77,8 +102,22 @@ def pose_qos(reliability: str, depth: int = 100) -> QoSProfile:
     )
 
 
+def reliability_for_offers(offered: Iterable[ReliabilityPolicy]) -> Optional[str]:
+    """The reliability ``auto`` subscribes with, given the publishers' offered reliabilities.
+
+    rosbag2's rule: ``"reliable"`` if every publisher offers RELIABLE (no sample
+    lost on the wire), ``"best_effort"`` if any offers less (the only request
+    that matches it), ``None`` without publishers (nothing to decide yet).
+    """
+    offered = list(offered)
+    if not offered:
+        return None
+    return "reliable" if all(r == ReliabilityPolicy.RELIABLE for r in offered) else "best_effort"
+
+
 def _reliability(name: str) -> ReliabilityPolicy:
     try:
         return {"best_effort": ReliabilityPolicy.BEST_EFFORT, "reliable": ReliabilityPolicy.RELIABLE}[name]
     except KeyError:
-        raise ValueError(f"unknown QoS reliability {name!r}; use 'best_effort' or 'reliable'") from None
+        hint = " ('auto' is resolved from the publishers first)" if name == "auto" else ""
+        raise ValueError(f"unknown QoS reliability {name!r}; use 'best_effort' or 'reliable'{hint}") from None
