@@ -1,16 +1,28 @@
 """The calibration node end to end over real DDS: throughput, latency, memory, service latency.
 
 Set-up: the node (``python -m camcal_ros.ros.node``, :class:`camcal_ros.ros.node.CalibrationNode`)
-runs in its own process, so its CPU time and RSS are its own; this process
-publishes to it over Fast DDS on loopback, isolated from anything else on the
-machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a random ``ROS_DOMAIN_ID`` in
-1..100, ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``, ``AMENT_PREFIX_PATH`` = the venv).
+runs in its own process, so its CPU time and RSS are its own, with its default
+parameters (``image_reliability`` / ``pose_reliability`` ``auto``: it subscribes as
+its publishers offer). A camera and a tracker process (:mod:`bench.stream_publisher`,
+one DDS participant each, as drivers are on a robot) publish to it on this
+process's command; this process keeps the clock and listens to ``~/status``. All
+isolated from anything else on the machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
+a random ``ROS_DOMAIN_ID`` in 1..100, ``AMENT_PREFIX_PATH`` = the venv).
 
-Stream: 1280x720 mono8 ``sensor_msgs/Image`` at 30 Hz (best effort, as cameras
-publish), rendered with :mod:`camcal_ros.sim` from a pool of distinct board poses;
-each pose is held for 6 frames (0.2 s), as a person holding a board still, then
-jumps to the next. In ``known_pose`` mode every image is bracketed by two
+Stream: 1280x720 mono8 ``sensor_msgs/Image`` at 30 Hz (reliable or best effort),
+rendered with :mod:`camcal_ros.sim` from a pool of distinct board poses; each
+pose is held for 6 frames (0.2 s), as a person holding a board still, then jumps
+to the next. In ``known_pose`` mode every image is bracketed by two reliable
 ``PoseStamped`` of the tracked target (1 ms before and after its stamp).
+
+Transport: with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps ignores
+``FASTDDS_BUILTIN_TRANSPORTS`` (set, it still maps ``/dev/shm/fastdds_*``), so these
+processes talk through Fast DDS's default shared-memory transport, whose segment
+(512 KB per participant) is smaller than one 0.9 MB image: a sample that does not
+fit is dropped (best effort: lost; reliable: resent at the writer's next heartbeat,
+later samples of that writer waiting for it), and samples arriving with it are
+caught too. Each stream runs on that default and again with
+``config/fastdds_large_data.xml`` (a 16 MB segment) for the camera, tracker and node.
 
 Figures
 -------
@@ -45,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import BenchConfig, Result, fmt, median, optional_import
+from .common import REPO_ROOT, BenchConfig, Result, fmt, median, optional_import
 
 NAME = "node_throughput"
 IMAGE_TOPIC = "/bench/image_raw"
@@ -57,10 +69,18 @@ SIZE = (1280, 720)
 WORLD_FRAME = "world"
 
 
+#: Fast DDS set-ups the streams run on: name -> environment of the camera, tracker and node.
+TRANSPORTS = {
+    "default": {},
+    "shm 16 MB": {"FASTDDS_DEFAULT_PROFILES_FILE": str(REPO_ROOT / "config" / "fastdds_large_data.xml")},
+}
+
+
 def _isolation_env(domain_id: int) -> dict:
     return {
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
         "ROS_DOMAIN_ID": str(domain_id),
+        # no effect with the LOCALHOST range (see the module docstring); kept as the tests set it
         "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
         "AMENT_PREFIX_PATH": os.environ.get("AMENT_PREFIX_PATH") or sys.prefix,
     }
@@ -151,15 +171,43 @@ class NodeProcess:
 # --------------------------------------------------------------------------- the bench's ROS side
 
 
-class Peer:
-    """Publishers, subscribers and a service client in this process, spun in a thread."""
+class PublisherProcess:
+    """A :mod:`bench.stream_publisher` process: publishes pool item ``k`` with a stamp on command."""
 
-    def __init__(self, domain_id: int, reliable_images: bool = False):
+    def __init__(self, role: str, topic: str, pool_path: Path, reliability: str, env: dict):
+        self.role = role
+        self.proc = subprocess.Popen([sys.executable, "-m", "bench.stream_publisher", role, topic, str(pool_path),
+                                      reliability], env=env, cwd=str(REPO_ROOT), stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, bufsize=1)
+        if self.proc.stdout.readline().strip() != "ready":  # "" if it died
+            self.close()
+            raise RuntimeError(f"the {role} process did not start (exit code {self.proc.returncode})")
+
+    def publish(self, k: int, stamp_ns: int) -> None:
+        self.proc.stdin.write(f"{k} {stamp_ns // 10**9} {stamp_ns % 10**9}\n")
+        self.proc.stdin.flush()
+
+    def get_subscription_count(self) -> int:
+        self.proc.stdin.write("?\n")
+        self.proc.stdin.flush()
+        return int(self.proc.stdout.readline() or 0)
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+
+class Peer:
+    """Subscribers and service clients in this process, spun in a thread."""
+
+    def __init__(self, domain_id: int):
         import rclpy
-        from geometry_msgs.msg import PoseStamped
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import CameraInfo, Image
+        from sensor_msgs.msg import CameraInfo
         from std_msgs.msg import String
         from std_srvs.srv import Trigger
 
@@ -169,12 +217,6 @@ class Peer:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("camcal_bench", context=self.context)
-        self.image_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE if reliable_images
-                                    else ReliabilityPolicy.BEST_EFFORT)
-        self.Image = Image
-        self.image_pub = self.node.create_publisher(Image, IMAGE_TOPIC, self.image_qos)
-        self.pose_pub = self.node.create_publisher(
-            PoseStamped, POSE_TOPIC, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.lock = threading.Lock()
         self.status = None
         self.status_events = []  # (monotonic time, views_accepted)
@@ -204,15 +246,6 @@ class Peer:
     def _on_camera_info(self, msg):
         with self.lock:
             self.camera_info_times.append(time.monotonic())
-
-    def set_image_reliability(self, reliable: bool) -> None:
-        """Recreate the image publisher with RELIABLE or BEST_EFFORT QoS."""
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-        self.node.destroy_publisher(self.image_pub)
-        self.image_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE if reliable
-                                    else ReliabilityPolicy.BEST_EFFORT)
-        self.image_pub = self.node.create_publisher(self.Image, IMAGE_TOPIC, self.image_qos)
 
     def latest(self):
         with self.lock:
@@ -297,12 +330,14 @@ def _write_session(out_dir: Path, mode: str, n_views: int, seed: int) -> int:
     for k, T in enumerate(candidates):
         if accepted >= n_views:
             break
-        stamp = (k + 1) * 1_000_000_000  # 1 s apart: no motion gating between synthetic views
+        stamp = (k + 1) * 1_000_000_000  # 1 s apart: each view is a new pose of the board
         uv = project(apply(T, obj), intr, dist) + rng.normal(0.0, 0.1, (len(obj), 2))
         if mode == "known_pose":
             T_world_tracked = T_world_camera @ T
-            session.add_pose(T_world_tracked, stamp - 1_000_000, WORLD_FRAME)
+            session.add_pose(T_world_tracked, stamp - 20_000_000, WORLD_FRAME)
             session.add_pose(T_world_tracked, stamp + 1_000_000, WORLD_FRAME)
+        # a view is taken only once the board is seen still: the same detection 10 ms earlier first
+        session.add_detection(_Detection(uv, obj.copy(), ids, SIZE), stamp - 10_000_000)
         decision = session.add_detection(_Detection(uv, obj.copy(), ids, SIZE), stamp)
         accepted += bool(decision.accepted)
     session.save_observations()
@@ -319,33 +354,28 @@ def _node_params(mode: str, out_dir: Path, **extra) -> dict:
 # --------------------------------------------------------------------------- measurements
 
 
-def _stream(peer: Peer, node: NodeProcess, pool, mode: str, n_frames: int, checkpoints) -> dict:
-    from geometry_msgs.msg import PoseStamped
-    from sensor_msgs.msg import Image
-
+def _write_pools(pool, work: Path) -> tuple[Path, Path]:
+    """The camera's images and the tracker's poses (T_world_tracked of each board pose) as .npz files."""
     from camcal_ros.core.transforms import matrix_to_quaternion
-    from camcal_ros.ros import conversions as conv
 
     from .scene import T_CAMERA_WORLD
 
     T_world_camera = np.linalg.inv(T_CAMERA_WORLD)
-    msgs, pose_msgs = [], []
-    for gray, T in pool:
-        m = Image(height=SIZE[1], width=SIZE[0], encoding="mono8", is_bigendian=0, step=SIZE[0])
-        m.header.frame_id = "camera_optical_frame"
-        m.data = gray.tobytes()
-        msgs.append(m)
+    poses = []
+    for _, T in pool:
         T_wt = T_world_camera @ T
-        p = PoseStamped()
-        p.header.frame_id = WORLD_FRAME
-        p.pose.position.x, p.pose.position.y, p.pose.position.z = (float(v) for v in T_wt[:3, 3])
-        q = matrix_to_quaternion(T_wt[:3, :3])
-        p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w = (float(v) for v in q)
-        pose_msgs.append(p)
+        poses.append(np.concatenate([T_wt[:3, 3], matrix_to_quaternion(T_wt[:3, :3])]))
+    images_path, poses_path = work / "camera_pool.npz", work / "tracker_pool.npz"
+    np.savez(images_path, images=np.stack([gray for gray, _ in pool]))
+    np.savez(poses_path, poses=np.array(poses), frame_id=WORLD_FRAME)
+    return images_path, poses_path
 
-    peer.wait(lambda: peer.image_pub.get_subscription_count() > 0, 30.0, "the node's image subscription")
+
+def _stream(peer: Peer, node: NodeProcess, camera: PublisherProcess, tracker, pool_size: int, mode: str,
+            n_frames: int, checkpoints) -> dict:
+    peer.wait(lambda: camera.get_subscription_count() > 0, 30.0, "the node's image subscription")
     if mode == "known_pose":
-        peer.wait(lambda: peer.pose_pub.get_subscription_count() > 0, 30.0, "the node's pose subscription")
+        peer.wait(lambda: tracker.get_subscription_count() > 0, 30.0, "the node's pose subscription")
     peer.wait(peer.latest, 30.0, "the node's first ~/status")
     time.sleep(0.5)  # let the remaining discovery traffic settle
     with peer.lock:
@@ -361,20 +391,15 @@ def _stream(peer: Peer, node: NodeProcess, pool, mode: str, n_frames: int, check
         if delay > 0:
             time.sleep(delay)
         hold = i // HOLD_FRAMES
-        k = hold % len(pool)
+        k = hold % pool_size
         stamp_ns = time.time_ns()
         if mode == "known_pose":
-            pm = pose_msgs[k]
-            pm.header.stamp = conv.ns_to_stamp(stamp_ns - 1_000_000)
-            peer.pose_pub.publish(pm)
-        m = msgs[k]
-        m.header.stamp = conv.ns_to_stamp(stamp_ns)
+            tracker.publish(k, stamp_ns - 1_000_000)
         pub_times[i] = time.monotonic()
-        peer.image_pub.publish(m)
+        camera.publish(k, stamp_ns)
         if mode == "known_pose":
-            pm.header.stamp = conv.ns_to_stamp(stamp_ns + 1_000_000)
-            peer.pose_pub.publish(pm)
-        if i % HOLD_FRAMES == 1 and hold < len(pool):
+            tracker.publish(k, stamp_ns + 1_000_000)
+        if i % HOLD_FRAMES == 1 and hold < pool_size:
             first_acceptable.append(pub_times[i])
         if i + 1 in checkpoints:
             rss[i + 1] = node.rss_bytes()
@@ -404,7 +429,9 @@ def _stream(peer: Peer, node: NodeProcess, pool, mode: str, n_frames: int, check
         "rejected_by_node": rejected_by_node,
         "node_rejections": status.get("rejected", {}),
         "lost_before_node": max(0, n_frames - seen - dropped - rejected_by_node),
-        "views_accepted": int(session.get("views_accepted", 0)), "distinct_poses": len(pool),
+        "views_accepted": int(session.get("views_accepted", 0)), "distinct_poses": pool_size,
+        "node_qos": {name: q.get("reliability") for name, q in status.get("qos", {}).items()},
+        "poses_received": int(session.get("poses_received", 0)),
         "latency_ms": [1e3 * v for v in latencies],
         "latency_median_ms": 1e3 * median(latencies) if latencies else None,
         "latency_max_ms": 1e3 * max(latencies) if latencies else None,
@@ -475,14 +502,18 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
                  + ((probe.stderr.strip().splitlines() or ["?"])[-1]))
         return res.finish(ran_anything=False)
 
-    # (mode, image QoS, frames, RSS checkpoints). Reliable images measure the node's own capacity;
-    # best effort (the node's default) over UDPv4 shows what the transport delivers.
+    # (mode, camera QoS, transport, frames, RSS checkpoints). The node subscribes as the camera
+    # offers (auto). Reliable images measure the node's own capacity; best effort shows what
+    # the transport delivers, on Fast DDS's default and with a 16 MB shared-memory segment.
+    big = "shm 16 MB"
     stream_plan = config.pick(
-        smoke=[("planar", "reliable", 45, (15, 45))],
-        quick=[("planar", "reliable", 300, (60, 300)), ("planar", "best_effort", 90, (90,)),
-               ("known_pose", "reliable", 120, (120,))],
-        full=[("planar", "reliable", 10_000, (1_000, 10_000)), ("planar", "best_effort", 600, (600,)),
-              ("known_pose", "reliable", 1_000, (1_000,))])
+        smoke=[("planar", "reliable", "default", 45, (15, 45))],
+        quick=[("planar", "reliable", "default", 300, (60, 300)), ("planar", "best_effort", "default", 90, (90,)),
+               ("known_pose", "reliable", "default", 120, (120,)), ("planar", "best_effort", big, 90, (90,)),
+               ("known_pose", "reliable", big, 120, (120,))],
+        full=[("planar", "reliable", "default", 10_000, (1_000, 10_000)),
+              ("planar", "best_effort", "default", 600, (600,)), ("known_pose", "reliable", "default", 1_000, (1_000,)),
+              ("planar", "best_effort", big, 600, (600,)), ("known_pose", "reliable", big, 1_000, (1_000,))])
     pool_size = config.pick(smoke=3, quick=8, full=40)
     service_views = config.pick(smoke=(20,), quick=(20, 50), full=(20, 50, 100))
     service_modes = config.pick(smoke=("planar",), quick=("planar", "known_pose"), full=("planar", "known_pose"))
@@ -497,30 +528,38 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
     res.note(f"{pool_size} distinct board poses rendered at {SIZE[0]}×{SIZE[1]} in {time.perf_counter() - t0:.1f} s "
              f"(before streaming); each held {HOLD_FRAMES} frames, the pool cycled. ROS_DOMAIN_ID {domain_id}.")
 
+    camera_pool, tracker_pool = _write_pools(pool, work)
     peer = Peer(domain_id)
     streams, services = {}, {}
     try:
-        for mode, qos, n_frames, checkpoints in stream_plan:
-            key = f"{mode}, {qos}"
-            out_dir = work / f"stream_{mode}_{qos}"
+        for mode, qos, transport, n_frames, checkpoints in stream_plan:
+            key = f"{mode}, {qos}, {transport}"
+            tag = f"{mode}_{qos}_{transport.replace(' ', '')}"
+            out_dir = work / f"stream_{tag}"
             out_dir.mkdir(parents=True, exist_ok=True)
             for f in out_dir.glob("*"):
                 f.unlink()
-            peer.set_image_reliability(qos == "reliable")
-            node = NodeProcess(_node_params(mode, out_dir, image_reliability=qos), env,
-                               work / f"node_stream_{mode}_{qos}.log")
+            stream_env = dict(env, **TRANSPORTS[transport])
+            camera = tracker = node = None
             try:
-                s = _stream(peer, node, pool, mode, n_frames, set(checkpoints))
-                s["qos"] = qos
+                camera = PublisherProcess("camera", IMAGE_TOPIC, camera_pool, qos, stream_env)
+                if mode == "known_pose":
+                    tracker = PublisherProcess("tracker", POSE_TOPIC, tracker_pool, "reliable", stream_env)
+                node = NodeProcess(_node_params(mode, out_dir), stream_env, work / f"node_stream_{tag}.log")
+                s = _stream(peer, node, camera, tracker, len(pool), mode, n_frames, set(checkpoints))
+                s["qos"], s["transport"] = qos, transport
                 npz = out_dir / "observations.npz"
                 s["observations_bytes"] = npz.stat().st_size if npz.exists() else None
                 s["bytes_per_view"] = (s["observations_bytes"] / s["views_accepted"]
                                        if s["observations_bytes"] and s["views_accepted"] else None)
                 streams[key] = s
             except Exception as exc:
-                res.skip(f"{key} stream", f"{type(exc).__name__}: {exc}; node log: {node.log_tail()}")
+                res.skip(f"{key} stream", f"{type(exc).__name__}: {exc}; node log: "
+                         f"{node.log_tail() if node is not None else '(not started)'}")
             finally:
-                node.stop()
+                for process in (node, camera, tracker):
+                    if process is not None:
+                        process.stop() if process is node else process.close()
             with peer.lock:
                 peer.status = None
         for mode in service_modes:
@@ -549,19 +588,24 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
     rows = []
     for key, s in streams.items():
         ck = [k for k in s["rss_mb"] if k != "start"]
-        rows.append([s["mode"], s["qos"], s["published"], fmt(s["publish_rate_hz"]), fmt(s["processed_per_s"]),
-                     f"{s['dropped_by_node']} / {s['rejected_by_node']}", s["lost_before_node"], s["views_accepted"], fmt(s["latency_median_ms"]), fmt(s["latency_max_ms"]),
+        chosen = " / ".join(f"{name} {q}" for name, q in s["node_qos"].items())
+        rows.append([s["mode"], s["qos"], s["transport"], chosen, s["published"], fmt(s["publish_rate_hz"]),
+                     fmt(s["processed_per_s"]), f"{s['dropped_by_node']} / {s['rejected_by_node']}",
+                     s["lost_before_node"], s["views_accepted"], fmt(s["latency_median_ms"]), fmt(s["latency_max_ms"]),
                      fmt(s["cpu_cores"], 2), " → ".join(f"{fmt(s['rss_mb'][k])} ({k})" for k in ["start"] + ck),
                      fmt(s["bytes_per_view"])])
     res.table(f"Streaming {SIZE[0]}×{SIZE[1]} mono8 at {FPS:g} Hz into the node",
-              ["mode", "image QoS", "frames published", "publish Hz", "processed / s", "dropped / rejected by node", "lost before node",
-               "views accepted", "latency median ms", "latency max ms", "node CPU cores", "node RSS MB (after frames)",
+              ["mode", "camera QoS", "Fast DDS transport", "node QoS (auto chose)", "frames published", "publish Hz",
+               "processed / s", "dropped / rejected by node", "lost before node", "views accepted",
+               "latency median ms", "latency max ms", "node CPU cores", "node RSS MB (after frames)",
                "bytes / accepted view (observations.npz)"], rows,
               note="Latency: publish of the first acceptable frame of a hold -> ~/status counting the new view "
                    "(upper bound, see the module docstring). The reference for throughput is the publish rate. "
                    "'lost before node' = published − seen by the session − dropped by the node's queue − rejected "
-                   "by the node before detection: samples DDS did not deliver. Per-view session rejections "
-                   "(duplicate view, moving, not detected) are in the JSON results.")
+                   "by the node before detection: samples DDS did not deliver. Transport 'default': Fast DDS's "
+                   "built-in shared memory (512 KB segment); 'shm 16 MB': config/fastdds_large_data.xml for the "
+                   "camera, tracker and node. Per-view session rejections (duplicate view, moving, not detected) "
+                   "are in the JSON results.")
     srows = []
     for (mode, n), s in services.items():
         srows.append([mode, n, s["calls"], fmt(s["response_ms"]), fmt(s["camera_info_ms"]), fmt(s["camera_info_min_ms"]),
@@ -572,21 +616,28 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
               note="Each call re-solves the same resumed session; the node was started with gates.min_coverage 0 "
                    "and gates.max_rel_std_f 1 so that every solve publishes.")
     res.data.update(streams=streams, services={f"{m} {n}": v for (m, n), v in services.items()})
-    be = [s for s in streams.values() if s["qos"] == "best_effort"]
-    if be and be[0]["lost_before_node"] > 0.1 * be[0]["published"]:
-        s = be[0]
-        res.note(f"**Best-effort images over UDPv4 lose most frames:** {s['lost_before_node']} of {s['published']} "
-                 f"{SIZE[0]}×{SIZE[1]} mono8 samples (0.9 MB, ~15 UDP fragments each) never reached the node, which "
-                 "was idle. A best-effort sample is lost when any fragment is, and a 0.9 MB burst overflows the "
-                 "kernel's default socket receive buffer (net.core.rmem_default 208 KB here). The same stream with "
-                 "reliable QoS arrives whole. On a robot: publish images reliable (and set image_reliability: "
-                 "reliable), or give Fast DDS shared memory with segments larger than a frame, or larger socket "
-                 "buffers.")
-    rel = [s for s in streams.values() if s["qos"] == "reliable" and s["lost_before_node"]]
-    if rel:
-        res.note("With reliable QoS the few frames 'lost before node' are samples the node's subscription "
-                 "did not take in time: keep-last (depth queue_size) history lets newer samples replace older "
-                 "ones while its callback is busy.")
+    be = {s["transport"]: s for s in streams.values() if s["qos"] == "best_effort"}
+    if "default" in be and be["default"]["lost_before_node"] > 0.1 * be["default"]["published"]:
+        s = be["default"]
+        fixed = be.get("shm 16 MB")
+        res.note(f"**Best-effort 720p images on Fast DDS's default transport lose most frames:** "
+                 f"{s['lost_before_node']} of {s['published']} {SIZE[0]}×{SIZE[1]} mono8 samples (0.9 MB) never "
+                 "reached the node, which was idle. The processes talk through shared memory (rmw_fastrtps ignores "
+                 "FASTDDS_BUILTIN_TRANSPORTS with the LOCALHOST discovery range) and its default segment, 512 KB per "
+                 "participant, is smaller than one frame: a sample that does not fit is dropped. "
+                 + (f"With config/fastdds_large_data.xml (a 16 MB segment) {fixed['lost_before_node']} of "
+                    f"{fixed['published']} were lost. " if fixed else "")
+                 + "The node's default image_reliability auto subscribes reliably to a reliable camera, which "
+                 "delivers every frame either way; best-effort cameras need the larger segment.")
+    kp = {s["transport"]: s for s in streams.values() if s["mode"] == "known_pose"}
+    if "default" in kp and "shm 16 MB" in kp:
+        a, b = kp["default"], kp["shm 16 MB"]
+        res.note(f"Known-pose latency (median) {fmt(a['latency_median_ms'])} ms on the default transport, "
+                 f"{fmt(b['latency_median_ms'])} ms with the 16 MB segment; poses that reached the session "
+                 f"{a['poses_received']} of {2 * a['published']} and {b['poses_received']} of {2 * b['published']} "
+                 "(the node subscribes reliably to the reliable tracker: auto). On the default transport a pose "
+                 "arriving together with an image can still be dropped and resent at the tracker's next "
+                 "heartbeat; in-order delivery then holds the later poses, and the images they bracket, with it.")
 
     xs = sorted({n for (_, n) in services})
     series = []
@@ -604,7 +655,7 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
         res.figure(file, "Calibrate-service latency (request to CameraInfo received) against the number of views.")
 
     for key, s in streams.items():
-        mode = key if s["qos"] == "reliable" else f"{key} (the node's default QoS, UDPv4 only)"
+        mode = key
         res.goal(f"{mode}: frames processed per second at 30 Hz 720p", "≥ 30 (with ≤ 1 core)",
                  f"{fmt(s['processed_per_s'])} fps with {fmt(s['cpu_cores'], 2)} cores; "
                  f"{s['lost_before_node']} of {s['published']} lost before the node",

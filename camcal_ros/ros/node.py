@@ -29,8 +29,7 @@ advice, warnings, its rejection reasons), ``rejected`` (``"image.<reason>"`` /
 ``time_backwards``, ...; ``internal.<callback>`` for a bug met by one message),
 ``rejected_total``, ``dropped_frames`` (latest-frame queue overflow),
 ``queued_frames``, ``qos`` (per input: topic, requested and chosen
-reliability, why), ``lost`` (per input: messages DDS reports lost before they
-reached the node, best effort only), ``time_jumps`` (image time jumped back: bag loop, simulator
+reliability, why), ``time_jumps`` (image time jumped back: bag loop, simulator
 reset), ``calibrating``, ``calibration`` (what is published: source,
 intrinsics, RMS, standard deviations, transforms), ``last_calibration`` (the
 last ``/camcal/calibrate`` outcome, with the views the solver left out),
@@ -93,8 +92,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
-from rclpy.qos import ReliabilityPolicy, qos_policy_name_from_kind
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from sensor_msgs.srv import SetCameraInfo
 from std_msgs.msg import String
@@ -273,6 +272,7 @@ class _Input:
     reliability: str = ""  # in force; "" while auto waits for a first publisher
     reason: str = ""
     resolved_topic: str = ""  # fully qualified, for logs and ~/status
+    unmatched: set = dataclasses.field(default_factory=set)  # best-effort publishers a reliable one misses
 
     def summary(self) -> dict:
         return {"topic": self.resolved_topic, "requested": self.requested,
@@ -343,7 +343,6 @@ class CalibrationNode(Node):
             self._open_journal(resumed=resumed_from is not None and resumed_from["source"] == "journal")
         self._published: Optional[PublishedCalibration] = None
         self._rejected: Counter = Counter()
-        self._lost: Counter = Counter()  # input name -> samples DDS reports lost on the way
         self._dropped = 0
         self._last_image_stamp_ns: Optional[int] = None
         self._image_frame = ""
@@ -620,17 +619,16 @@ class CalibrationNode(Node):
                 pose_qos, self._guarded(self._on_pose), self._pose_group))
         for put in self._inputs:
             put.resolved_topic = self.resolve_topic_name(put.topic)
-            if put.requested == "auto":
-                self._follow_publishers(put)
-                if put.subscription is None:
-                    self.get_logger().info(f"{put.name} QoS on {put.resolved_topic}: auto, subscribing once a "
-                                           "publisher is seen (reliable if every publisher is, else best effort)")
-            else:
+            if put.requested != "auto":
                 self._subscribe(put, put.requested, "as set")
-        if any(put.requested == "auto" for put in self._inputs):
-            self._qos_timer = self.create_timer(QOS_CHECK_PERIOD_S, self._guarded(self._check_publishers),
-                                                callback_group=self._aux_group,
-                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._follow_publishers(put)
+            if put.subscription is None:
+                self.get_logger().info(f"{put.name} QoS on {put.resolved_topic}: auto, subscribing once a "
+                                       "publisher is seen (reliable if every publisher is, else best effort)")
+        # publishers that appear, leave or change later: auto follows them, reliable reports misfits
+        self._qos_timer = self.create_timer(QOS_CHECK_PERIOD_S, self._guarded(self._check_publishers),
+                                            callback_group=self._aux_group,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.options.camera_info_topic:
             self.create_subscription(CameraInfo, self.options.camera_info_topic, self._guarded(self._on_camera_info),
                                      CAMERA_INFO_INPUT_QOS, callback_group=self._aux_group)
@@ -638,16 +636,13 @@ class CalibrationNode(Node):
     def _subscribe(self, put: _Input, reliability: str, reason: str) -> None:
         """(Re)create ``put``'s subscription with ``reliability`` and say so."""
         previous = put.subscription
-        incompatible = lambda event: self._on_incompatible_qos(put, event)  # noqa: E731
-        lost = lambda event: self._on_message_lost(put, event)  # noqa: E731
-        try:
-            subscription = self.create_subscription(
-                put.msg_type, put.topic, put.callback, put.make_qos(reliability), callback_group=put.callback_group,
-                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible, message_lost=lost))
-        except UnsupportedEventTypeError:  # an RMW without the message-lost event
-            subscription = self.create_subscription(
-                put.msg_type, put.topic, put.callback, put.make_qos(reliability), callback_group=put.callback_group,
-                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible))
+        # No QoS-event handlers: each is a waitable that rclpy's executor adds to, and
+        # checks in, every wait, in Python; at these message rates that overhead tipped
+        # the node into saturation (bench/node_throughput.py). Incompatible publishers
+        # are found by the publisher check instead (_check_publishers).
+        subscription = self.create_subscription(
+            put.msg_type, put.topic, put.callback, put.make_qos(reliability), callback_group=put.callback_group,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         with self._lock:
             put.subscription, put.reliability, put.reason = subscription, reliability, reason
         if previous is not None:
@@ -656,13 +651,19 @@ class CalibrationNode(Node):
         self.get_logger().info(f"{put.name} QoS on {put.resolved_topic}: {reliability} ({reason})")
 
     def _follow_publishers(self, put: _Input) -> None:
-        """``auto``: subscribe, or re-subscribe, with what every publisher of the topic offers."""
+        """``auto``: subscribe, or re-subscribe, with what every publisher of the topic offers.
+
+        An explicit ``reliable`` is kept; a best-effort publisher it cannot match is reported.
+        """
         offers = self.get_publishers_info_by_topic(put.topic)
+        if put.requested != "auto":
+            self._report_unmatched(put, offers)
+            return
         reliability = reliability_for_offers(info.qos_profile.reliability for info in offers)
         if reliability is None or reliability == put.reliability:
             return  # no publisher (yet, or any more): keep what is there
         if reliability == "reliable":
-            reason = (f"auto: the publisher offers reliable" if len(offers) == 1
+            reason = ("auto: the publisher offers reliable" if len(offers) == 1
                       else f"auto: all {len(offers)} publishers offer reliable")
         else:
             weaker = [info for info in offers if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE]
@@ -671,32 +672,25 @@ class CalibrationNode(Node):
                       "a reliable subscription would not match them")
         self._subscribe(put, reliability, reason)
 
-    def _on_incompatible_qos(self, put: _Input, event: Any) -> None:
-        """A publisher this subscription cannot match: say what to set (auto re-decides by itself)."""
-        if put.requested == "auto":
-            return  # the next publisher check follows the publishers (and logs it)
-        policy = qos_policy_name_from_kind(event.last_policy_kind)
-        self._warn_node(
-            f"a publisher on {put.resolved_topic} offers a QoS the {put.reliability} {put.name} subscription "
-            f"cannot match ({policy}): nothing it sends reaches the node; set {put.name}_reliability: auto "
-            "(or best_effort)")
-
-    def _on_message_lost(self, put: _Input, event: Any) -> None:
-        """DDS reports samples that never arrived (best effort: a fragment or datagram dropped)."""
-        with self._lock:
-            self._lost[put.name] += int(event.total_count_change)
-            total = self._lost[put.name]
-        self.get_logger().warning(
-            f"{total} {put.name} messages on {put.resolved_topic} lost before reaching the node so far "
-            f"({put.reliability} QoS). Publish them reliably ({put.name}_reliability auto then subscribes "
-            "reliably); for images above 0.5 MB give the camera driver and this node a Fast DDS profile "
-            "with a larger shared-memory segment (config/fastdds_large_data.xml)",
-            throttle_duration_sec=WARNING_THROTTLE_S)
+    def _report_unmatched(self, put: _Input, offers: list) -> None:
+        """Warn (once per set of such publishers) about publishers a reliable subscription cannot match."""
+        unmatched = set()
+        if put.reliability == "reliable":
+            unmatched = {f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in offers
+                         if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE}
+        if unmatched == put.unmatched:
+            return
+        put.unmatched = unmatched
+        if unmatched:
+            self._warn_node(
+                f"{', '.join(sorted(unmatched))} publish{'es' if len(unmatched) == 1 else ''} {put.resolved_topic} "
+                f"best effort, which the reliable {put.name} subscription cannot match: nothing from "
+                f"{'it' if len(unmatched) == 1 else 'them'} reaches the node; set {put.name}_reliability: auto "
+                "(or best_effort)")
 
     def _check_publishers(self) -> None:
         for put in self._inputs:
-            if put.requested == "auto":
-                self._follow_publishers(put)
+            self._follow_publishers(put)
 
     def input_qos(self) -> dict:
         """``{"image": {...}, "pose": {...}}``: topic, requested and chosen reliability, why."""
@@ -938,7 +932,6 @@ class CalibrationNode(Node):
                 "dropped_frames": self._dropped,
                 "queued_frames": len(self._frames) if self._frames is not None else 0,
                 "qos": {put.name: put.summary() for put in self._inputs},
-                "lost": {put.name: self._lost[put.name] for put in self._inputs},
                 "tf_static": self._tf is not None,
                 "calibration": _calibration_summary(published),
                 "last_calibration": self._last_calibration,
@@ -1065,7 +1058,6 @@ class CalibrationNode(Node):
                                     "the views cleared now")
         with self._lock:
             self._rejected.clear()
-            self._lost.clear()
             self._dropped = 0
             self._time_jumps = 0
             self._last_image_stamp_ns = None
@@ -1145,7 +1137,7 @@ class CalibrationNode(Node):
             worker.join(timeout=30.0)
         output = getattr(self, "_output", None)
         if output is not None:
-            # after the worker: the decision on its last frame is still journaled
+            # after the worker: the decision on its last frame is still published
             with self._decisions_ready:
                 self._decisions_closed = True
                 self._decisions_ready.notify_all()
