@@ -253,7 +253,13 @@ def _parse_fix(fix, model: str, estimate_skew: bool) -> tuple[frozenset[str], bo
     return frozenset(fixed), tie_aspect
 
 
-def _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations):
+def _solve_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations, ftol) -> dict:
+    """Check the solver options both calibrations share; return them as keywords.
+
+    The dict holds the arguments as given (``robust_loss, robust_scale_px,
+    outlier_threshold_px, outlier_k_sigma, max_iterations, ftol``): the keywords
+    of :func:`_solve_with_outliers` and of :func:`calibrate_planar`.
+    """
     check_loss(robust_loss, robust_scale_px)
     if outlier_threshold_px is not None and not (np.isfinite(outlier_threshold_px) and outlier_threshold_px > 0):
         raise ConfigurationError(f"outlier_threshold_px must be positive, got {outlier_threshold_px!r}")
@@ -261,6 +267,14 @@ def _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k
         raise ConfigurationError(f"outlier_k_sigma must be positive, got {outlier_k_sigma!r}")
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ConfigurationError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+    return dict(
+        robust_loss=robust_loss,
+        robust_scale_px=robust_scale_px,
+        outlier_threshold_px=outlier_threshold_px,
+        outlier_k_sigma=outlier_k_sigma,
+        max_iterations=max_iterations,
+        ftol=ftol,
+    )
 
 
 def _check_initial(initial_intrinsics, initial_distortion, model):
@@ -326,6 +340,16 @@ def _screen_planar_views(obj: np.ndarray, mask: np.ndarray):
         else:
             kept.append(v)
     return kept, rejected
+
+
+def _check_residual_count(mask: np.ndarray, n_unknown: int) -> None:
+    """Raise unless the observed points (``mask`` (V, N) true) give more residuals than unknowns."""
+    n_points = int(mask.sum())
+    if 2 * n_points <= n_unknown:
+        raise InsufficientDataError(
+            f"{n_points} points give {2 * n_points} residuals for {n_unknown} unknowns; "
+            "add views or detect more of the target"
+        )
 
 
 def _check_planar_target(views, mode_name: str):
@@ -419,6 +443,24 @@ class CalibrationProblem:
         return estimate_uncertainty(self.bundle, self.solution, observed_pixel_noise_px)
 
 
+@dataclass(frozen=True)
+class _SolveOutcome:
+    """What :func:`_solve_with_outliers` (and :func:`_solve_pose_noise`) found.
+
+    ``problem`` is the bundle restricted to the surviving views and inlier mask,
+    ``solution`` its :class:`bundle.BundleSolution`; ``view_indices`` maps its
+    rows to input views; ``outliers`` lists ``(view, point, residual_px)``,
+    ``views_rejected`` ``(view, reason)``; ``iterations`` counts every solve's.
+    """
+
+    problem: object
+    solution: bundle.BundleSolution
+    view_indices: list
+    outliers: list
+    views_rejected: list
+    iterations: int
+
+
 def _solve_with_outliers(
     problem,
     state,
@@ -505,7 +547,7 @@ def _solve_with_outliers(
             initial_damping=initial_damping,
         )
         total_iterations += sol.iterations
-    return problem, sol, view_indices, outliers, views_rejected, total_iterations
+    return _SolveOutcome(problem, sol, view_indices, outliers, views_rejected, total_iterations)
 
 
 def _select_views(problem, state, keep, mask):
@@ -542,24 +584,29 @@ def _check_solution(camera: np.ndarray):
 
 
 def _build_result(
+    mode: str,
+    solved: _SolveOutcome,
+    options: dict,
     *,
-    mode,
-    problem,
-    sol,
-    view_indices,
-    views_rejected,
-    outliers,
-    iterations,
     image_size,
-    robust_loss,
-    robust_scale_px,
+    views_rejected: list,
     transforms: dict,
     T_camera_target,
-    shared_names,
     extra_message="",
     pixel_noise_px=None,
     pose_fields: dict | None = None,
 ):
+    """The :class:`CalibrationResult` of a finished solve.
+
+    ``options`` are the :func:`_solve_options` the solve ran with (for the loss);
+    ``views_rejected`` those screened out before it (the solve's own rejections
+    are appended); ``transforms`` the mode's named 4x4 results.
+    """
+    problem, sol, view_indices = solved.problem, solved.solution, solved.view_indices
+    outliers, iterations = solved.outliers, solved.iterations
+    views_rejected = views_rejected + solved.views_rejected
+    robust_loss, robust_scale_px = options["robust_loss"], options["robust_scale_px"]
+    shared_names = problem.shared_names
     state = sol.state
     _check_solution(state.camera)
     intrinsics, distortion = problem.camera.split(state.camera)
@@ -758,7 +805,7 @@ def calibrate_planar(
     image_size = _check_image_size(image_size)
     views = _check_views(object_points, image_points)
     fixed, tie_aspect = _parse_fix(fix, model, estimate_skew)
-    _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations)
+    options = _solve_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations, ftol)
     initial_intrinsics, initial_distortion = _check_initial(initial_intrinsics, initial_distortion, model)
     _check_planar_target(views, "calibrate_planar")
     obj, img, mask = _pack(views)
@@ -784,41 +831,16 @@ def calibrate_planar(
     _check_orientations(R, param)
     warp_basis = bundle.warp_basis(obj, mask) if estimate_board_warp else None
     problem = bundle.PlanarBundle(obj, img, mask, param, warp_basis)
-    n_unknown = problem.n_shared + 6 * len(kept)
-    if 2 * int(mask.sum()) <= n_unknown:
-        raise InsufficientDataError(
-            f"{int(mask.sum())} points give {2 * int(mask.sum())} residuals for {n_unknown} unknowns; "
-            "add views or detect more of the target"
-        )
+    _check_residual_count(mask, problem.n_shared + 6 * len(kept))
     state = bundle.PlanarState(camera, np.zeros(2), R, t)
-    problem, sol, view_indices, outliers, rejected_more, iterations = _solve_with_outliers(
-        problem,
-        state,
-        list(kept),
-        robust_loss=robust_loss,
-        robust_scale_px=robust_scale_px,
-        outlier_threshold_px=outlier_threshold_px,
-        outlier_k_sigma=outlier_k_sigma,
-        max_iterations=max_iterations,
-        ftol=ftol,
-        min_points_per_view=4,
-        min_views=required,
+    solved = _solve_with_outliers(
+        problem, state, list(kept), min_points_per_view=4, min_views=required, **options
     )
-    T_camera_target = list(make_transform(sol.state.R_camera_target, sol.state.t_camera_target))
+    final = solved.solution.state
+    T_camera_target = list(make_transform(final.R_camera_target, final.t_camera_target))
     return _build_result(
-        mode="planar",
-        problem=problem,
-        sol=sol,
-        view_indices=view_indices,
-        views_rejected=views_rejected + rejected_more,
-        outliers=outliers,
-        iterations=iterations,
-        image_size=image_size,
-        robust_loss=robust_loss,
-        robust_scale_px=robust_scale_px,
-        transforms={},
-        T_camera_target=T_camera_target,
-        shared_names=problem.shared_names,
+        "planar", solved, options,
+        image_size=image_size, views_rejected=views_rejected, transforms={}, T_camera_target=T_camera_target,
     )
 
 
@@ -975,7 +997,7 @@ def calibrate_known_poses(
     image_size = _check_image_size(image_size)
     views = _check_views(object_points, image_points)
     fixed, tie_aspect = _parse_fix(fix, model, estimate_skew)
-    _check_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations)
+    options = _solve_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations, ftol)
     pose_sigma = (_check_pose_sigma(pose_sigma_rad, "pose_sigma_rad"), _check_pose_sigma(pose_sigma_m, "pose_sigma_m"))
     initial_intrinsics, initial_distortion = _check_initial(initial_intrinsics, initial_distortion, model)
     R_wt, t_wt = _check_transforms(T_world_tracked, len(views), "T_world_tracked")
@@ -1004,9 +1026,7 @@ def calibrate_known_poses(
         return _known_poses_untrusted(
             views, R_X, t_X, B0, image_size, model, fix, estimate_skew, estimate_target_offset,
             names, mode, dict(
-                robust_loss=robust_loss, robust_scale_px=robust_scale_px,
-                outlier_threshold_px=outlier_threshold_px, outlier_k_sigma=outlier_k_sigma,
-                estimate_board_warp=estimate_board_warp, max_iterations=max_iterations, ftol=ftol,
+                options, estimate_board_warp=estimate_board_warp,
                 initial_intrinsics=initial_intrinsics, initial_distortion=initial_distortion,
             ),
         )
@@ -1048,55 +1068,28 @@ def calibrate_known_poses(
         names_B=tuple(f"{names[1]}.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")),
         X_is_inverse=camera_on_tracked,
     )
-    if 2 * int(mask.sum()) <= problem.n_shared:
-        raise InsufficientDataError(
-            f"{int(mask.sum())} points give {2 * int(mask.sum())} residuals for {problem.n_shared} unknowns; "
-            "add views or detect more of the target"
-        )
+    _check_residual_count(mask, problem.n_shared)
     state = bundle.ChainState(camera, np.zeros(2), R_A, t_A, R_B, t_B)
-    solve_options = dict(
-        robust_loss=robust_loss,
-        robust_scale_px=robust_scale_px,
-        outlier_threshold_px=outlier_threshold_px,
-        outlier_k_sigma=outlier_k_sigma,
-        max_iterations=max_iterations,
-        ftol=ftol,
-        min_points_per_view=1,
-    )
+    solve_options = dict(options, min_points_per_view=1)
     pixel_noise_px = None
     extra_message = ""
     if all(value is None for value in pose_sigma):
-        problem, sol, view_indices, outliers, rejected_more, iterations = _solve_with_outliers(
-            problem, state, list(kept), **solve_options
-        )
+        solved = _solve_with_outliers(problem, state, list(kept), **solve_options)
         pose_fields = {"pose_noise": "exact", "pose_sigma_m": 0.0, "pose_sigma_rad": 0.0}
     else:
         # the MAP problem with a correction per tracked pose, from the start: the
         # outliers are judged against residuals that the pose noise does not inflate
-        problem, sol, view_indices, outliers, rejected_more, iterations, pose_fields, pixel_noise_px = \
-            _solve_pose_noise(problem, state, list(kept), pose_sigma, solve_options)
+        solved, pose_fields, pixel_noise_px = _solve_pose_noise(problem, state, list(kept), pose_sigma, solve_options)
         extra_message = _pose_noise_message(pose_fields)
-    st = sol.state
+    problem, st = solved.problem, solved.solution.state
     A = make_transform(st.R_A, st.t_A)
     B = make_transform(st.R_B, st.t_B)
     R_Xc, t_Xc = problem.corrected_X(st.delta if problem.has_view_blocks else None)
     T_camera_target = list(A @ make_transform(R_Xc, t_Xc) @ B)
     return _build_result(
-        mode=mode,
-        problem=problem,
-        sol=sol,
-        view_indices=view_indices,
-        views_rejected=views_rejected + rejected_more,
-        outliers=outliers,
-        iterations=iterations,
-        image_size=image_size,
-        robust_loss=robust_loss,
-        robust_scale_px=robust_scale_px,
-        transforms={names[0]: A, names[1]: B},
-        T_camera_target=T_camera_target,
-        shared_names=problem.shared_names,
-        extra_message=extra_message,
-        pixel_noise_px=pixel_noise_px,
+        mode, solved, options,
+        image_size=image_size, views_rejected=views_rejected, transforms={names[0]: A, names[1]: B},
+        T_camera_target=T_camera_target, extra_message=extra_message, pixel_noise_px=pixel_noise_px,
         pose_fields=pose_fields,
     )
 
@@ -1263,7 +1256,12 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
 
     Returns
     -------
-    problem, sol, view_indices, outliers, views_rejected, iterations, pose_fields, sigma_px
+    solved : _SolveOutcome
+        The last solve, with the outliers, rejected views and iterations of all.
+    pose_fields : dict
+        The pose-noise fields of the result.
+    sigma_px : float
+        The pixel noise the final solve was weighted with.
     """
     floors = np.array([MIN_POSE_SIGMA_RAD, MIN_POSE_SIGMA_M])
     ceilings = np.array([MAX_POSE_SIGMA_RAD, MAX_POSE_SIGMA_M])
@@ -1289,12 +1287,13 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
         problem = replace(problem, pose_weight=lam_pair)
         # warm starts get little damping (Nielsen's schedule needs many steps to
         # shed 1e-4 along the weakly determined pose-correction directions)
-        problem, sol, view_indices, out_k, rej_k, its = _solve_with_outliers(
+        solved = _solve_with_outliers(
             problem, state, view_indices, initial_damping=1e-4 if solves == 1 else 1e-8, **solve_options
         )
-        outliers += out_k
-        rejected += rej_k
-        iterations += its
+        problem, sol, view_indices = solved.problem, solved.solution, solved.view_indices
+        outliers += solved.outliers
+        rejected += solved.views_rejected
+        iterations += solved.iterations
         state = sol.state
         ssr = float(np.sum(np.where(problem.mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0) * sol.weights))
         new_px, new_sigma, k, _, vc, step = _linear_vce(
@@ -1332,7 +1331,7 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
             "at_ceiling": at_ceiling,
         },
     }
-    return problem, sol, view_indices, outliers, rejected, iterations, fields, sigma_px
+    return _SolveOutcome(problem, sol, view_indices, outliers, rejected, iterations), fields, sigma_px
 
 
 def _known_poses_untrusted(views, R_X, t_X, B0, image_size, model, fix, estimate_skew,

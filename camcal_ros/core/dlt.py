@@ -79,6 +79,27 @@ def _correspondences(world_points, image_points) -> tuple[np.ndarray, np.ndarray
     return world, image
 
 
+def _require_points(n: int, minimum: int, requirement: str) -> None:
+    """Raise :class:`UnderdeterminedError` ``"<requirement>, got <n>"`` if ``n < minimum``.
+
+    ``requirement`` says what the method needs and why, e.g. "DLT needs at least 6
+    point correspondences for the 11 unknowns of M".
+    """
+    if n < minimum:
+        raise UnderdeterminedError(f"{requirement}, got {n}")
+
+
+def _require_non_planar(world: np.ndarray, threshold: float, message: str) -> None:
+    """Raise :class:`DegenerateGeometryError` if the world points (N, 3) are (nearly) coplanar.
+
+    Coplanar means :func:`planarity_ratio` ``<= threshold``; ``message`` is a
+    :meth:`str.format` template that may use ``{ratio}`` and ``{threshold}``.
+    """
+    ratio = planarity_ratio(world)
+    if ratio <= threshold:
+        raise DegenerateGeometryError(message.format(ratio=ratio, threshold=threshold))
+
+
 def planarity_ratio(points) -> float:
     """Smallest over largest singular value of the centred points (N, 3).
 
@@ -159,18 +180,15 @@ def estimate_projection_matrix(
     """
     world, image = _correspondences(world_points, image_points)
     n = world.shape[0]
-    if n < 6:
-        # 11 unknowns, 2 equations per point (seed 1.100).
-        raise UnderdeterminedError(
-            f"DLT needs at least 6 point correspondences for the 11 unknowns of M, got {n}"
-        )
-    ratio = planarity_ratio(world)
-    if ratio <= planarity_threshold:
-        raise DegenerateGeometryError(
-            f"the world points are coplanar (thickness/extent {ratio:.1e} <= {planarity_threshold:.0e}): "
-            "a plane leaves the z-column of M undetermined, so the DLT needs a non-planar rig; "
-            "for a planar target use tsai_calibrate or calibrate_planar"
-        )
+    # 11 unknowns, 2 equations per point (seed 1.100).
+    _require_points(n, 6, "DLT needs at least 6 point correspondences for the 11 unknowns of M")
+    _require_non_planar(
+        world,
+        planarity_threshold,
+        "the world points are coplanar (thickness/extent {ratio:.1e} <= {threshold:.0e}): "
+        "a plane leaves the z-column of M undetermined, so the DLT needs a non-planar rig; "
+        "for a planar target use tsai_calibrate or calibrate_planar",
+    )
     T_world = _similarity_normaliser(world)  # (4, 4)
     T_image = _similarity_normaliser(image)  # (3, 3)
     P = np.column_stack([world, np.ones(n)]) @ T_world.T  # (N, 4) normalised
@@ -199,6 +217,28 @@ def estimate_projection_matrix(
 # --------------------------------------------------------------------------- decomposition
 
 
+# The seed's single-view solvers (this module, radial, tsai) report a camera as
+# K, R, t; their result types share these accessors as properties.
+def _pose_matrix(R, t) -> np.ndarray:
+    """(4, 4) ``[[R, t], [0, 1]]`` as given: no orthonormality check (unlike
+    :func:`~camcal_ros.core.transforms.make_transform`), so a linear estimate is
+    reported unchanged."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def _intrinsics_of(result) -> Intrinsics:
+    """:class:`Intrinsics` of ``K`` (skew included)."""
+    return Intrinsics.from_K(result.K)
+
+
+def _T_camera_world_of(result) -> np.ndarray:
+    """(4, 4) rigid transform mapping world points into the camera frame."""
+    return _pose_matrix(result.R, result.t)
+
+
 class ProjectionDecomposition(NamedTuple):
     """``M ~ K [R | t]``; unpacks as ``K, R, t``.
 
@@ -216,17 +256,8 @@ class ProjectionDecomposition(NamedTuple):
     R: np.ndarray
     t: np.ndarray
 
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return Intrinsics.from_K(self.K)
-
-    @property
-    def T_camera_world(self) -> np.ndarray:
-        """(4, 4) rigid transform mapping world points into the camera frame."""
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.t
-        return T
+    intrinsics = property(_intrinsics_of)
+    T_camera_world = property(_T_camera_world_of)
 
     @property
     def seed_parameters(self) -> tuple[float, float, float, float, float]:

@@ -36,6 +36,7 @@ from typing import Callable, Optional
 import numpy as np
 import scipy.linalg
 
+from ._arrays import frozen_copy
 from .errors import DegenerateGeometryError, InvalidInputError
 from .linalg import solve_linear_least_squares
 
@@ -109,12 +110,6 @@ class OptimizeResult:
         return float(np.sqrt(2.0 * self.cost / max(self.fun.size, 1)))
 
 
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=float)
-    array.setflags(write=False)
-    return array
-
-
 def finite_difference_jacobian(residual_fn: Callable, x: np.ndarray, f0: np.ndarray, args=()) -> np.ndarray:
     """Forward-difference Jacobian ``(m, n)`` of ``residual_fn`` at ``x``.
 
@@ -153,6 +148,12 @@ class _Problem:
         self.nfev = 0
         self.njev = 0
         self.m: Optional[int] = None
+
+    def start(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``x0`` (a copy), ``f(x0)`` and ``J(x0)``: where both solvers begin."""
+        x = self.x0.copy()
+        f = self.residuals(x)
+        return x, f, self.jacobian(x, f)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         self.nfev += 1
@@ -193,11 +194,11 @@ def _result(problem, x, f, J, iterations, status, method, damping=None, detail="
     g = J.T @ f
     message = STATUS_MESSAGES[status] + (f" ({detail})" if detail else "")
     return OptimizeResult(
-        x=_frozen(x),
+        x=frozen_copy(x),
         cost=float(0.5 * f @ f),
-        fun=_frozen(f),
-        jac=_frozen(J),
-        grad=_frozen(g),
+        fun=frozen_copy(f),
+        jac=frozen_copy(J),
+        grad=frozen_copy(g),
         optimality=float(np.max(np.abs(g))),
         iterations=int(iterations),
         nfev=problem.nfev,
@@ -208,6 +209,12 @@ def _result(problem, x, f, J, iterations, status, method, damping=None, detail="
         method=method,
         damping=None if damping is None else float(damping),
     )
+
+
+def _final_result(problem, x, f, J, iterations, gtol, method, damping=None):
+    """Result when ``max_iterations`` ran out: converged (1) only if the gradient test holds there."""
+    status = 1 if np.max(np.abs(J.T @ f)) <= gtol else 0
+    return _result(problem, x, f, J, iterations, status, method, damping)
 
 
 def _finite(*arrays) -> bool:
@@ -264,41 +271,38 @@ def gauss_newton(
         ``success`` is False when the iteration failed; the last iterate is kept.
     """
     _check_tolerances(ftol, xtol, gtol, max_iterations)
+    method = "gauss_newton"
     problem = _Problem(residual_fn, jacobian_fn, x0, args)
-    x = problem.x0.copy()
-    f = problem.residuals(x)
-    J = problem.jacobian(x, f)
+    x, f, J = problem.start()
     if not _finite(f, J):
-        return _result(problem, x, f, J, 0, -2, "gauss_newton", detail="at x0")
+        return _result(problem, x, f, J, 0, -2, method, detail="at x0")
     cost = 0.5 * f @ f
     for iteration in range(1, max_iterations + 1):
         g = J.T @ f
         if np.max(np.abs(g)) <= gtol:
-            return _result(problem, x, f, J, iteration - 1, 1, "gauss_newton")
+            return _result(problem, x, f, J, iteration - 1, 1, method)
         try:
             # Seed eq. 1.97: the linear least-squares problem min |J dx + f|.
             dx = solve_linear_least_squares(J, -f, method=linear_solver)
         except DegenerateGeometryError as error:
             _log.debug("Gauss-Newton stopped: %s", error)
-            return _result(problem, x, f, J, iteration - 1, -1, "gauss_newton", detail=str(error))
+            return _result(problem, x, f, J, iteration - 1, -1, method, detail=str(error))
         x_new = x + dx
         f_new = problem.residuals(x_new)
         if not _finite(f_new):
-            return _result(problem, x, f, J, iteration - 1, -2, "gauss_newton")
+            return _result(problem, x, f, J, iteration - 1, -2, method)
         cost_new = 0.5 * f_new @ f_new
         step_small = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
         cost_flat = abs(cost - cost_new) <= ftol * cost
         x, f, cost = x_new, f_new, cost_new
         J = problem.jacobian(x, f)
         if not _finite(J):
-            return _result(problem, x, f, J, iteration, -2, "gauss_newton")
+            return _result(problem, x, f, J, iteration, -2, method)
         if step_small:
-            return _result(problem, x, f, J, iteration, 3, "gauss_newton")
+            return _result(problem, x, f, J, iteration, 3, method)
         if cost_flat:
-            return _result(problem, x, f, J, iteration, 2, "gauss_newton")
-    g = J.T @ f
-    status = 1 if np.max(np.abs(g)) <= gtol else 0
-    return _result(problem, x, f, J, max_iterations, status, "gauss_newton")
+            return _result(problem, x, f, J, iteration, 2, method)
+    return _final_result(problem, x, f, J, max_iterations, gtol, method)
 
 
 # --------------------------------------------------------------------------- Levenberg-Marquardt
@@ -350,9 +354,7 @@ def levenberg_marquardt(
         raise InvalidInputError(f"scaling must be 'identity' or 'marquardt', got {scaling!r}")
     method = "levenberg_marquardt"
     problem = _Problem(residual_fn, jacobian_fn, x0, args)
-    x = problem.x0.copy()
-    f = problem.residuals(x)
-    J = problem.jacobian(x, f)
+    x, f, J = problem.start()
     if not _finite(f, J):
         return _result(problem, x, f, J, 0, -2, method, detail="at x0")
     cost = 0.5 * f @ f
@@ -412,5 +414,4 @@ def levenberg_marquardt(
             nu *= 2.0
             if not math.isfinite(mu):
                 return _result(problem, x, f, J, accepted, -3, method, mu, detail="damping overflowed")
-    status = 1 if np.max(np.abs(g)) <= gtol else 0
-    return _result(problem, x, f, J, accepted, status, method, mu)
+    return _final_result(problem, x, f, J, accepted, gtol, method, mu)

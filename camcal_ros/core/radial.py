@@ -35,10 +35,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dlt import DEFAULT_PLANARITY_THRESHOLD, _correspondences, planarity_ratio, _similarity_normaliser
+from ._arrays import frozen_copy
+from .dlt import (
+    DEFAULT_PLANARITY_THRESHOLD,
+    _correspondences,
+    _intrinsics_of,
+    _require_non_planar,
+    _require_points,
+    _similarity_normaliser,
+    _T_camera_world_of,
+)
 from .errors import ConfigurationError, DegenerateGeometryError, InvalidInputError
-from .intrinsics import Intrinsics
-from .linalg import UnderdeterminedError, _homogeneous_svd, solve_linear_least_squares
+from .linalg import _homogeneous_svd, solve_linear_least_squares
 from .optimize import OptimizeResult, levenberg_marquardt
 
 __all__ = [
@@ -163,27 +171,12 @@ class RadialAlignmentResult:
     m12: np.ndarray
     optimize: OptimizeResult
 
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return Intrinsics.from_K(self.K)
-
-    @property
-    def T_camera_world(self) -> np.ndarray:
-        """(4, 4) rigid transform mapping world points into the camera frame."""
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.t
-        return T
+    intrinsics = property(_intrinsics_of)
+    T_camera_world = property(_T_camera_world_of)
 
     def project(self, world_points) -> np.ndarray:
         """Model pixels (N, 2) of world points (N, 3), distortion included."""
         return seed_project(world_points, self.K, self.R, self.t, self.k)
-
-
-def _frozen(array) -> np.ndarray:
-    array = np.array(array, dtype=float)
-    array.setflags(write=False)
-    return array
 
 
 # --------------------------------------------------------------------------- calibration
@@ -237,16 +230,15 @@ def calibrate_radial_alignment(
     if not isinstance(num_radial, (int, np.integer)) or not 0 <= num_radial <= 3:
         raise ConfigurationError(f"num_radial must be an integer in 0..3 (seed: q <= 3), got {num_radial!r}")
     n = world.shape[0]
-    if n < 8:
-        raise UnderdeterminedError(
-            f"the radial alignment constraint needs at least 8 points for the 8 unknowns of m1, m2 (seed 1.124), got {n}"
-        )
-    ratio = planarity_ratio(world)
-    if ratio <= planarity_threshold:
-        raise DegenerateGeometryError(
-            f"the world points are coplanar (thickness/extent {ratio:.1e}): the radial alignment "
-            "constraint then leaves m13, m23 undetermined; use a 3-D rig, or tsai_calibrate for a planar target"
-        )
+    _require_points(
+        n, 8, "the radial alignment constraint needs at least 8 points for the 8 unknowns of m1, m2 (seed 1.124)"
+    )
+    _require_non_planar(
+        world,
+        planarity_threshold,
+        "the world points are coplanar (thickness/extent {ratio:.1e}): the radial alignment "
+        "constraint then leaves m13, m23 undetermined; use a 3-D rig, or tsai_calibrate for a planar target",
+    )
     uv = image - centre  # centred pixels: u0 = v0 = 0 (seed 1.3.3)
 
     # ---- linear step: Q n = 0 (seed eqs. 1.123-1.124), world points normalised.
@@ -351,14 +343,14 @@ def calibrate_radial_alignment(
     predicted = seed_project(world, K, R, t, k)
     rms_px = float(np.sqrt(np.mean(np.sum((predicted - image) ** 2, axis=1))))
     return RadialAlignmentResult(
-        K=_frozen(K),
-        R=_frozen(R),
-        t=_frozen(t),
-        k=_frozen(k),
+        K=frozen_copy(K),
+        R=frozen_copy(R),
+        t=frozen_copy(t),
+        k=frozen_copy(k),
         rms_px=rms_px,
         alpha=float(alpha),
         beta=float(beta),
         theta=float(np.arccos(cos_theta)),
-        m12=_frozen(m12),
+        m12=frozen_copy(m12),
         optimize=solution,
     )

@@ -32,6 +32,7 @@ from typing import Any, ClassVar, Union
 
 import numpy as np
 
+from ._arrays import frozen_copy
 from .errors import ConfigurationError
 
 #: Largest accepted square size / spacing; larger values are almost always
@@ -73,10 +74,32 @@ def _check_total(owner: str, count: int) -> None:
         )
 
 
-def _frozen_array(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a, dtype=np.float64)
-    a.setflags(write=False)  # shared by every caller: keep it immutable
-    return a
+def _set_fields(target, **values: Any) -> None:
+    """Store validated, normalised field values on a frozen dataclass from ``__post_init__``.
+
+    ``frozen=True`` forbids plain assignment, so each goes through
+    ``object.__setattr__`` (as :mod:`dataclasses` itself does), in the given order.
+    """
+    for name, value in values.items():
+        object.__setattr__(target, name, value)
+
+
+def _grid_indices(cols: int, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """Column and row index ``(j, i)`` of the cells of a ``cols x rows`` grid, each
+    (rows*cols,) int, row-major (``j`` runs fastest): the id order of every target."""
+    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+    return j.ravel(), i.ravel()
+
+
+def _plane_points(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Read-only ``(N, 3)`` points ``(x, y, 0)`` of the target plane, metres, from (N,) ``x``, ``y``.
+
+    Shared by every caller of a target's cached geometry, hence immutable.
+    """
+    points = np.zeros((len(x), 3))
+    points[:, 0] = x
+    points[:, 1] = y
+    return frozen_copy(points)
 
 
 def _as_xy(xy_target: np.ndarray) -> np.ndarray:
@@ -130,9 +153,12 @@ class Chessboard:
 
     def __post_init__(self) -> None:
         meaning = "inner corners, i.e. squares minus one"
-        object.__setattr__(self, "cols", _check_count("Chessboard", "cols", self.cols, 3, meaning))
-        object.__setattr__(self, "rows", _check_count("Chessboard", "rows", self.rows, 3, meaning))
-        object.__setattr__(self, "square_size_m", _check_length("Chessboard", "square_size_m", self.square_size_m))
+        _set_fields(
+            self,
+            cols=_check_count("Chessboard", "cols", self.cols, 3, meaning),
+            rows=_check_count("Chessboard", "rows", self.rows, 3, meaning),
+            square_size_m=_check_length("Chessboard", "square_size_m", self.square_size_m),
+        )
         _check_total("Chessboard", self.cols * self.rows)
 
     @property
@@ -143,11 +169,8 @@ class Chessboard:
     @cached_property
     def object_points(self) -> np.ndarray:
         """``(cols*rows, 3)`` inner corners in the target frame, metres, row-major."""
-        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
-        points = np.zeros((self.rows * self.cols, 3))
-        points[:, 0] = j.ravel() * self.square_size_m
-        points[:, 1] = i.ravel() * self.square_size_m
-        return _frozen_array(points)
+        j, i = _grid_indices(self.cols, self.rows)
+        return _plane_points(j * self.square_size_m, i * self.square_size_m)
 
     @property
     def extent_m(self) -> tuple[float, float, float, float]:
@@ -262,21 +285,15 @@ class Charuco:
                 f"Charuco {sx}x{sy} needs {n_white} distinct markers but {dictionary} has only "
                 f"{n_markers}; choose a larger dictionary (e.g. DICT_5X5_250)"
             )
-        object.__setattr__(self, "squares_x", sx)
-        object.__setattr__(self, "squares_y", sy)
-        object.__setattr__(self, "square_size_m", square)
-        object.__setattr__(self, "marker_size_m", marker)
-        object.__setattr__(self, "dictionary", dictionary)
+        _set_fields(
+            self, squares_x=sx, squares_y=sy, square_size_m=square, marker_size_m=marker, dictionary=dictionary
+        )
 
     @cached_property
     def object_points(self) -> np.ndarray:
         """``((squares_x-1)*(squares_y-1), 3)`` inner chessboard corners, metres."""
-        nx, ny = self.squares_x - 1, self.squares_y - 1
-        a, b = np.meshgrid(np.arange(nx), np.arange(ny))
-        points = np.zeros((nx * ny, 3))
-        points[:, 0] = (a.ravel() + 1) * self.square_size_m
-        points[:, 1] = (b.ravel() + 1) * self.square_size_m
-        return _frozen_array(points)
+        a, b = _grid_indices(self.squares_x - 1, self.squares_y - 1)
+        return _plane_points((a + 1) * self.square_size_m, (b + 1) * self.square_size_m)
 
     @property
     def num_markers(self) -> int:
@@ -295,11 +312,10 @@ class Charuco:
         corners = np.zeros((len(a), 4, 3))
         corners[:, :, 0] = x0[:, None] + np.array([0.0, m, m, 0.0])
         corners[:, :, 1] = y0[:, None] + np.array([0.0, 0.0, m, m])
-        return _frozen_array(corners)
+        return frozen_copy(corners)
 
     def _white_squares(self) -> tuple[np.ndarray, np.ndarray]:
-        a, b = np.meshgrid(np.arange(self.squares_x), np.arange(self.squares_y))
-        a, b = a.ravel(), b.ravel()  # row-major: marker ids follow this order
+        a, b = _grid_indices(self.squares_x, self.squares_y)  # row-major: marker ids follow this order
         white = (a + b) % 2 == 1
         return a[white].astype(float), b[white].astype(float)
 
@@ -425,11 +441,7 @@ class CircleGrid:
                     f"CircleGrid.diameter_m ({diameter} m) must be below 0.8 x the nearest centre distance "
                     f"({nearest:.4g} m) or the blobs merge; use a smaller diameter or a larger spacing"
                 )
-        object.__setattr__(self, "asymmetric", asym)
-        object.__setattr__(self, "cols", cols)
-        object.__setattr__(self, "rows", rows)
-        object.__setattr__(self, "spacing_m", spacing)
-        object.__setattr__(self, "diameter_m", diameter)
+        _set_fields(self, asymmetric=asym, cols=cols, rows=rows, spacing_m=spacing, diameter_m=diameter)
 
     @property
     def pattern_name(self) -> str:
@@ -444,15 +456,9 @@ class CircleGrid:
     @cached_property
     def object_points(self) -> np.ndarray:
         """``(cols*rows, 3)`` circle centres in the target frame, metres, row-major."""
-        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
-        j, i = j.ravel(), i.ravel()
-        points = np.zeros((self.rows * self.cols, 3))
-        if self.asymmetric:
-            points[:, 0] = (2 * j + i % 2) * self.spacing_m
-        else:
-            points[:, 0] = j * self.spacing_m
-        points[:, 1] = i * self.spacing_m
-        return _frozen_array(points)
+        j, i = _grid_indices(self.cols, self.rows)
+        column = 2 * j + i % 2 if self.asymmetric else j  # odd rows shifted by one spacing
+        return _plane_points(column * self.spacing_m, i * self.spacing_m)
 
     @property
     def extent_m(self) -> tuple[float, float, float, float]:

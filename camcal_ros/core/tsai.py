@@ -38,9 +38,11 @@ from typing import Optional
 
 import numpy as np
 
+from ._arrays import frozen_copy
+from .dlt import _pose_matrix, _require_points, _T_camera_world_of
 from .errors import DegenerateGeometryError, InvalidInputError
 from .intrinsics import Intrinsics
-from .linalg import UnderdeterminedError, solve_linear_least_squares
+from .linalg import solve_linear_least_squares
 from .optimize import OptimizeResult, levenberg_marquardt
 from .radial import seed_distort
 
@@ -171,13 +173,9 @@ class TsaiResult:
     def tz(self) -> float:
         return float(self.t[2])
 
-    @property
-    def T_camera_world(self) -> np.ndarray:
-        """(4, 4) ``[R | t]``: world -> the seed's camera frame (x right, y up, z forward)."""
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.t
-        return T
+    T_camera_world = property(
+        _T_camera_world_of, doc="(4, 4) ``[R | t]``: world -> the seed's camera frame (x right, y up, z forward)."
+    )
 
     @property
     def T_optical_world(self) -> np.ndarray:
@@ -188,10 +186,7 @@ class TsaiResult:
         proper rotation of a target frame mirrored in z (the two agree on the
         plane ``z = 0``), so ``R_optical = diag(1,-1,1) R diag(1,1,-1)``.
         """
-        T = np.eye(4)
-        T[:3, :3] = _FLIP_Y @ self.R @ np.diag([1.0, 1.0, -1.0])
-        T[:3, 3] = _FLIP_Y @ self.t
-        return T
+        return _pose_matrix(_FLIP_Y @ self.R @ np.diag([1.0, 1.0, -1.0]), _FLIP_Y @ self.t)
 
     def to_intrinsics(self, image_center, pixel_size, aspect: float = 1.0) -> Intrinsics:
         """Pixel intrinsics: ``fx = f / (tau dx)``, ``fy = f / dy``, principal point ``image_center``."""
@@ -203,12 +198,6 @@ class TsaiResult:
         X = np.asarray(world_points, dtype=float) @ self.R.T + self.t
         ideal = self.f * X[:, :2] / X[:, 2:3]
         return seed_distort(ideal, [self.k1]) if self.k1 != 0.0 else ideal
-
-
-def _frozen(array) -> np.ndarray:
-    array = np.array(array, dtype=float)
-    array.setflags(write=False)
-    return array
 
 
 # --------------------------------------------------------------------------- calibration
@@ -264,8 +253,7 @@ def tsai_calibrate(
     if not (np.all(np.isfinite(world)) and np.all(np.isfinite(image))):
         raise InvalidInputError("world_points and image_points must be finite")
     n = world.shape[0]
-    if n < 5:
-        raise UnderdeterminedError(f"Tsai's step 1 has 5 unknowns and needs at least 5 points, got {n}")
+    _require_points(n, 5, "Tsai's step 1 has 5 unknowns and needs at least 5 points")
     x, y = world[:, 0], world[:, 1]
     extent = max(float(np.max(np.abs(world[:, :2]))), 1.0)
     if world.shape[1] == 3 and np.max(np.abs(world[:, 2])) > 1e-9 * extent:
@@ -394,21 +382,21 @@ def tsai_calibrate(
     rms = float(np.sqrt(np.mean(np.sum((model - image) ** 2, axis=1))))
 
     return TsaiResult(
-        R=_frozen(R),
-        t=_frozen(t),
+        R=frozen_copy(R),
+        t=frozen_copy(t),
         f=float(f),
         k1=float(k1),
         rms=rms,
-        mu=_frozen(mu),
+        mu=frozen_copy(mu),
         U=U,
         D=D,
         ty_squared=float(ty2),
-        step3=_frozen(step3),
+        step3=frozen_copy(step3),
         reference_point=ref,
-        xi=_frozen(xi),
+        xi=frozen_copy(xi),
         ty_flipped=ty_flipped,
-        step5=_frozen(step5),
-        step6=_frozen(step6),
+        step5=frozen_copy(step5),
+        step6=frozen_copy(step6),
         f_flipped=f_flipped,
         optimize=solution,
     )
