@@ -83,7 +83,8 @@ def main(argv=None) -> int:
     seen = final["session"]["frames_seen"] - len(pool)
     print(f"published {sent} images in {elapsed:.1f} s ({sent / elapsed:.0f} Hz, 640x480 mono8)")
     print(f"node: {seen} processed ({seen / elapsed:.0f} Hz), {final['dropped_frames']} dropped by its queue, "
-          f"{sent - seen - final['dropped_frames']} lost before it (best effort); peak queue {peak_queue} "
+          f"{sent - seen - final['dropped_frames']} lost before it (best effort; the node counted "
+          f"{final.get('lost', {}).get('image')} from sequence gaps); peak queue {peak_queue} "
           f"(queue_size {args.queue_size})")
     print(f"RSS: {baseline / 2**20:.0f} MB before, peak {max(r for _, r in samples) / 2**20:.0f} MB, "
           f"last {samples[-1][1] / 2**20:.0f} MB")

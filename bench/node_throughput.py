@@ -13,21 +13,26 @@ Stream: 1280x720 mono8 ``sensor_msgs/Image`` at 30 Hz (reliable or best effort),
 rendered with :mod:`camcal_ros.sim` from a pool of distinct board poses; each
 pose is held for 6 frames (0.2 s), as a person holding a board still, then jumps
 to the next. In ``known_pose`` mode every image is bracketed by two reliable
-``PoseStamped`` of the tracked target (1 ms before and after its stamp).
+``PoseStamped`` of the tracked target (1 ms before and after its stamp). Stamps
+are the capture schedule (start + i / 30 s), as a camera stamps frames, so they
+stay 33 ms apart when a loaded machine makes this process publish late. The
+camera publisher keeps 5 frames (KEEP_LAST 5), the tracker 100 poses.
 
 Transport: with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps ignores
 ``FASTDDS_BUILTIN_TRANSPORTS`` (set, it still maps ``/dev/shm/fastdds_*``), so these
 processes talk through Fast DDS's default shared-memory transport, whose segment
 (512 KB per participant) is smaller than one 0.9 MB image: a sample that does not
-fit is dropped (best effort: lost; reliable: resent at the writer's next heartbeat,
-later samples of that writer waiting for it), and samples arriving with it are
-caught too. Each stream runs on that default and again with
-``config/fastdds_large_data.xml`` (a 16 MB segment) for the camera, tracker and node.
+fit is dropped (best effort: lost; reliable: resent if the writer still holds it in
+its KEEP_LAST history, later samples of that writer waiting for it, else lost), and
+samples arriving with it are caught too. Each stream runs on that default and again
+with ``config/fastdds_large_data.xml`` (a 16 MB segment) for the camera, tracker and node.
 
 Figures
 -------
 * frames processed per second (``frames_seen`` of the session over the stream's
-  duration), frames dropped by the node's queue, frames lost before it;
+  duration), frames dropped by the node's queue, frames lost before it (published
+  minus what the node's subscription received, ``~/status`` ``received``), and the
+  node's own count of those (``~/status`` ``lost``, from sequence-number gaps);
 * latency publish -> accepted observation: from publishing the first frame of a
   hold that *can* be accepted (its second: the first one has just moved, and the
   motion gate rejects it) to receiving the ``~/status`` that counts the new view.
@@ -174,10 +179,12 @@ class NodeProcess:
 class PublisherProcess:
     """A :mod:`bench.stream_publisher` process: publishes pool item ``k`` with a stamp on command."""
 
-    def __init__(self, role: str, topic: str, pool_path: Path, reliability: str, env: dict):
+    def __init__(self, role: str, topic: str, pool_path: Path, reliability: str, env: dict,
+                 depth: int | None = None):
         self.role = role
+        extra = [str(depth)] if depth is not None else []
         self.proc = subprocess.Popen([sys.executable, "-m", "bench.stream_publisher", role, topic, str(pool_path),
-                                      reliability], env=env, cwd=str(REPO_ROOT), stdin=subprocess.PIPE,
+                                      reliability] + extra, env=env, cwd=str(REPO_ROOT), stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, bufsize=1)
         if self.proc.stdout.readline().strip() != "ready":  # "" if it died
             self.close()
@@ -199,6 +206,8 @@ class PublisherProcess:
         except (OSError, subprocess.TimeoutExpired):
             self.proc.kill()
             self.proc.wait(timeout=10)
+        finally:
+            self.proc.stdout.close()  # else a ResourceWarning when it is collected
 
 
 class Peer:
@@ -383,6 +392,7 @@ def _stream(peer: Peer, node: NodeProcess, camera: PublisherProcess, tracker, po
     rss, pub_times = {}, np.zeros(n_frames)
     first_acceptable = []  # publish time of the 2nd frame of each first-pass hold
     cpu0, t_start = node.cpu_s(), time.monotonic()
+    wall_start_ns = time.time_ns()
     rss["start"] = node.rss_bytes()
     period = 1.0 / FPS
     for i in range(n_frames):
@@ -392,7 +402,9 @@ def _stream(peer: Peer, node: NodeProcess, camera: PublisherProcess, tracker, po
             time.sleep(delay)
         hold = i // HOLD_FRAMES
         k = hold % pool_size
-        stamp_ns = time.time_ns()
+        # the capture time, as a camera stamps it: on schedule even if this process publishes
+        # late (a loaded machine), so stamps and the poses around them never go backwards
+        stamp_ns = wall_start_ns + round(i * period * 1e9)
         if mode == "known_pose":
             tracker.publish(k, stamp_ns - 1_000_000)
         pub_times[i] = time.monotonic()
@@ -421,19 +433,30 @@ def _stream(peer: Peer, node: NodeProcess, camera: PublisherProcess, tracker, po
     duration = t_end - t_start
     seen = int(session.get("frames_seen", 0))
     dropped = int(status.get("dropped_frames", 0))
-    rejected_by_node = int(status.get("rejected_total", 0))  # before the session (bad stamp, encoding)
+    rejections = status.get("rejected", {})
+    # refused before the session (bad stamp, encoding); pose rejections are not frames
+    rejected_by_node = int(sum(n for key, n in rejections.items() if not key.startswith("pose.")))
+    received = status.get("received", {})  # per input, what the subscription took (not on older nodes)
+    lost_counted = status.get("lost", {})  # per input, the node's count from sequence-number gaps
+    images_received = received.get("image", seen + dropped + rejected_by_node)
     out = {
         "mode": mode, "published": n_frames, "duration_s": duration, "publish_rate_hz": n_frames / duration,
         "frames_seen": seen, "frames_detected": int(session.get("frames_detected", 0)),
         "processed_per_s": seen / duration, "dropped_by_node": dropped,
         "rejected_by_node": rejected_by_node,
-        "node_rejections": status.get("rejected", {}),
-        "lost_before_node": max(0, n_frames - seen - dropped - rejected_by_node),
+        "node_rejections": rejections,
+        "images_received": images_received,
+        "lost_before_node": max(0, n_frames - images_received),
+        "lost_counted_by_node": lost_counted.get("image"),
+        "poses_published": 2 * n_frames if mode == "known_pose" else 0,
+        "poses_taken": received.get("pose"),
+        "poses_lost_counted_by_node": lost_counted.get("pose"),
         "views_accepted": int(session.get("views_accepted", 0)), "distinct_poses": pool_size,
         "node_qos": {name: q.get("reliability") for name, q in status.get("qos", {}).items()},
         "poses_received": int(session.get("poses_received", 0)),
         "latency_ms": [1e3 * v for v in latencies],
         "latency_median_ms": 1e3 * median(latencies) if latencies else None,
+        "latency_p90_ms": float(np.percentile(latencies, 90)) * 1e3 if latencies else None,
         "latency_max_ms": 1e3 * max(latencies) if latencies else None,
         "cpu_cores": (cpu1 - cpu0) / duration,
         "rss_mb": {str(k): v / 2**20 for k, v in rss.items()},
@@ -589,23 +612,31 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
     for key, s in streams.items():
         ck = [k for k in s["rss_mb"] if k != "start"]
         chosen = " / ".join(f"{name} {q}" for name, q in s["node_qos"].items())
+        poses = (f"{s['poses_published'] - s['poses_taken']} / {s['poses_lost_counted_by_node']}"
+                 if s["poses_published"] and s.get("poses_taken") is not None else "–")
         rows.append([s["mode"], s["qos"], s["transport"], chosen, s["published"], fmt(s["publish_rate_hz"]),
                      fmt(s["processed_per_s"]), f"{s['dropped_by_node']} / {s['rejected_by_node']}",
-                     s["lost_before_node"], s["views_accepted"], fmt(s["latency_median_ms"]), fmt(s["latency_max_ms"]),
-                     fmt(s["cpu_cores"], 2), " → ".join(f"{fmt(s['rss_mb'][k])} ({k})" for k in ["start"] + ck),
-                     fmt(s["bytes_per_view"])])
+                     s["lost_before_node"], "–" if s["lost_counted_by_node"] is None else s["lost_counted_by_node"],
+                     poses, s["views_accepted"], fmt(s["latency_median_ms"]), fmt(s["latency_p90_ms"]),
+                     fmt(s["latency_max_ms"]), fmt(s["cpu_cores"], 2),
+                     " → ".join(f"{fmt(s['rss_mb'][k])} ({k})" for k in ["start"] + ck), fmt(s["bytes_per_view"])])
     res.table(f"Streaming {SIZE[0]}×{SIZE[1]} mono8 at {FPS:g} Hz into the node",
               ["mode", "camera QoS", "Fast DDS transport", "node QoS (auto chose)", "frames published", "publish Hz",
-               "processed / s", "dropped / rejected by node", "lost before node", "views accepted",
-               "latency median ms", "latency max ms", "node CPU cores", "node RSS MB (after frames)",
+               "processed / s", "dropped / rejected by node", "lost before node", "lost, node's count",
+               "poses lost / node's count", "views accepted", "latency median ms", "latency 90th pct ms",
+               "latency max ms", "node CPU cores", "node RSS MB (after frames)",
                "bytes / accepted view (observations.npz)"], rows,
               note="Latency: publish of the first acceptable frame of a hold -> ~/status counting the new view "
                    "(upper bound, see the module docstring). The reference for throughput is the publish rate. "
-                   "'lost before node' = published − seen by the session − dropped by the node's queue − rejected "
-                   "by the node before detection: samples DDS did not deliver. Transport 'default': Fast DDS's "
-                   "built-in shared memory (512 KB segment); 'shm 16 MB': config/fastdds_large_data.xml for the "
-                   "camera, tracker and node. Per-view session rejections (duplicate view, moving, not detected) "
-                   "are in the JSON results.")
+                   "Every frame published is accounted for: processed (seen by the session), dropped by the "
+                   "node's latest-frame queue, rejected by the node before detection, or 'lost before node' = "
+                   "published − received by the node's subscription (~/status 'received'): samples DDS did not "
+                   "deliver. 'Lost, node's count' is the node's own figure (~/status 'lost', from gaps in the "
+                   "publisher's sequence numbers); it cannot see samples before the first or after the last one "
+                   "it received. Poses "
+                   "likewise (two per frame). Transport 'default': Fast DDS's built-in shared memory (512 KB "
+                   "segment); 'shm 16 MB': config/fastdds_large_data.xml for the camera, tracker and node. "
+                   "Per-view session rejections (duplicate view, moving, not detected) are in the JSON results.")
     srows = []
     for (mode, n), s in services.items():
         srows.append([mode, n, s["calls"], fmt(s["response_ms"]), fmt(s["camera_info_ms"]), fmt(s["camera_info_min_ms"]),
@@ -628,16 +659,17 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
                  + (f"With config/fastdds_large_data.xml (a 16 MB segment) {fixed['lost_before_node']} of "
                     f"{fixed['published']} were lost. " if fixed else "")
                  + "The node's default image_reliability auto subscribes reliably to a reliable camera, which "
-                 "delivers every frame either way; best-effort cameras need the larger segment.")
+                 "(keeping 5 frames for resends) delivered every frame here; best-effort cameras need the larger "
+                 "segment.")
     kp = {s["transport"]: s for s in streams.values() if s["mode"] == "known_pose"}
     if "default" in kp and "shm 16 MB" in kp:
         a, b = kp["default"], kp["shm 16 MB"]
-        res.note(f"Known-pose latency (median) {fmt(a['latency_median_ms'])} ms on the default transport, "
-                 f"{fmt(b['latency_median_ms'])} ms with the 16 MB segment; poses that reached the session "
-                 f"{a['poses_received']} of {2 * a['published']} and {b['poses_received']} of {2 * b['published']} "
-                 "(the node subscribes reliably to the reliable tracker: auto). On the default transport a pose "
-                 "arriving together with an image can still be dropped and resent at the tracker's next "
-                 "heartbeat; in-order delivery then holds the later poses, and the images they bracket, with it.")
+        res.note(f"Known-pose latency (median / 90th pct) {fmt(a['latency_median_ms'])} / "
+                 f"{fmt(a['latency_p90_ms'])} ms on the default transport, {fmt(b['latency_median_ms'])} / "
+                 f"{fmt(b['latency_p90_ms'])} ms with the 16 MB segment; poses that reached the session "
+                 f"{a['poses_received']} of {a['poses_published']} and {b['poses_received']} of "
+                 f"{b['poses_published']}, lost by the node's count {a['poses_lost_counted_by_node']} and "
+                 f"{b['poses_lost_counted_by_node']} (it subscribes reliably to the reliable tracker: auto).")
 
     xs = sorted({n for (_, n) in services})
     series = []
@@ -658,12 +690,13 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
         mode = key
         res.goal(f"{mode}: frames processed per second at 30 Hz 720p", "≥ 30 (with ≤ 1 core)",
                  f"{fmt(s['processed_per_s'])} fps with {fmt(s['cpu_cores'], 2)} cores; "
-                 f"{s['lost_before_node']} of {s['published']} lost before the node",
+                 f"{s['lost_before_node']} of {s['published']} lost before the node "
+                 f"({s['lost_counted_by_node']} counted by it), {s['dropped_by_node']} dropped by its queue",
                  s["processed_per_s"] >= 30.0 * 0.98 and s["cpu_cores"] <= 1.0)
         lat = s["latency_ms"]
         if s["qos"] == "reliable":
             res.goal(f"{mode}: latency publish → accepted observation (median of {len(lat)} views)", "≤ 100 ms",
-                     f"median {fmt(s['latency_median_ms'])} ms, 90th pct {fmt(float(np.percentile(lat, 90)))} ms, "
+                     f"median {fmt(s['latency_median_ms'])} ms, 90th pct {fmt(s['latency_p90_ms'])} ms, "
                      f"max {fmt(s['latency_max_ms'])} ms" if lat else "no accepted view observed",
                      (s["latency_median_ms"] <= 100.0) if lat else None)
         keys = [k for k in s["rss_mb"] if k != "start"]

@@ -7,7 +7,7 @@ the poses share the images' segment, which a 0.9 MB image fills (see the
 ``node_throughput`` docstring). This process publishes pre-built messages on
 command, so the benchmark keeps the clock:
 
-    python -m bench.stream_publisher camera|tracker TOPIC POOL.npz RELIABILITY
+    python -m bench.stream_publisher camera|tracker TOPIC POOL.npz RELIABILITY [DEPTH]
 
 reads lines on stdin: ``K SEC NANOSEC`` publishes item ``K`` of the pool with
 that stamp; ``?`` prints the number of matched subscriptions. It exits at the
@@ -23,7 +23,10 @@ import numpy as np
 
 
 def main(argv: list[str]) -> int:
-    role, topic, pool_path, reliability = argv
+    role, topic, pool_path, reliability = argv[:4]
+    # KEEP_LAST depth of the writer: what a reliable writer can still resend (a camera
+    # driver's is typically 1-10; a tracker's deeper)
+    depth = int(argv[4]) if len(argv) > 4 else (100 if role == "tracker" else 5)
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -32,7 +35,7 @@ def main(argv: list[str]) -> int:
     pool = np.load(pool_path)
     rclpy.init()
     node = rclpy.create_node(f"camcal_bench_{role}")
-    qos = QoSProfile(depth=100 if role == "tracker" else 5,
+    qos = QoSProfile(depth=depth,
                      reliability=ReliabilityPolicy.RELIABLE if reliability == "reliable"
                      else ReliabilityPolicy.BEST_EFFORT)
     messages = []

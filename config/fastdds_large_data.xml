@@ -3,10 +3,11 @@
   Fast DDS profile for camera images above 0.5 MB (1280x720 mono8 is 0.9 MB, 1920x1080 rgb8 6.2 MB).
 
   Fast DDS's default shared-memory transport gives each participant (process) a 512 KB
-  segment. A larger sample does not fit: best effort, most of them are dropped (90 % of a
-  30 Hz 720p stream here); reliable, they and every later sample of the same writer wait
-  for a resend, up to ~1.6 s. Small samples arriving with them (tracker poses) are caught
-  too. With a 16 MB segment the same streams arrive whole (BENCHMARKS.md, node section).
+  segment. A larger sample does not fit: best effort, many of them are dropped (9-90 % of a
+  30 Hz 720p stream here, depending on load); reliable, they and every later sample of the
+  same writer wait for a resend, and one the writer no longer holds (KEEP_LAST depth 1) is
+  lost. Small samples arriving with them (tracker poses) are caught too. With a 16 MB
+  segment the same streams arrive whole (BENCHMARKS.md, node section).
 
   Use it for the camera driver and the calibration node (every process on the image path):
       export FASTDDS_DEFAULT_PROFILES_FILE=/path/to/fastdds_large_data.xml

@@ -28,7 +28,13 @@ advice, warnings, its rejection reasons), ``rejected`` (``"image.<reason>"`` /
 ``size``, ``data``, ``decode``, ``non_finite``, ``quaternion``,
 ``time_backwards``, ...; ``internal.<callback>`` for a bug met by one message),
 ``rejected_total``, ``dropped_frames`` (latest-frame queue overflow),
-``queued_frames``, ``qos`` (per input: topic, requested and chosen
+``queued_frames``, ``received`` and ``lost`` (per input, ``image`` / ``pose``:
+messages the subscription received, and messages its publishers sent that it
+never received, from gaps in their sequence numbers, see
+:class:`MessageLossCounter`; ``lost`` is null where the RMW or rclpy gives no
+sequence numbers, e.g. Humble; every image published is thus accounted for as
+``lost``, ``rejected`` ``image.*``, ``dropped_frames``, or seen by the session),
+``qos`` (per input: topic, requested and chosen
 reliability, why), ``time_jumps`` (image time jumped back: bag loop, simulator
 reset), ``calibrating``, ``calibration`` (what is published: source,
 intrinsics, RMS, standard deviations, transforms), ``last_calibration`` (the
@@ -69,12 +75,16 @@ the pose buffer); images and poses have callback groups of their own, so
 neither waits for the other. Detection runs in one worker thread; what a
 decision changes (journal, ``~/coverage``, ``~/status``) is published by an
 output thread, so neither the worker nor a pose callback waits for it.
-``/camcal/calibrate`` runs in its own callback group, so with a
-MultiThreadedExecutor images and poses keep flowing while it solves.
+``/camcal/calibrate`` runs in its own callback group, so with a multi-threaded
+executor images and poses keep flowing while it solves. ``camcal_node`` spins
+a :class:`NodeExecutor`, which runs the input callbacks in its own thread (no
+hand-off to a pool thread per message) and the services and the status timer
+in a pool; the node works the same under rclpy's MultiThreadedExecutor.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import threading
@@ -90,10 +100,12 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException, ShutdownException,
+                             TimeoutException)
 from rclpy.node import Node
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import ReliabilityPolicy
+from rclpy.subscription import Subscription
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from sensor_msgs.srv import SetCameraInfo
 from std_msgs.msg import String
@@ -140,6 +152,157 @@ MAX_NAMED_VIEWS = 3
 #: ``auto`` QoS: how often the publishers of an input are looked at (rosbag2 polls
 #: topics every 0.1 s too); a graph query, microseconds.
 QOS_CHECK_PERIOD_S = 0.1
+#: Publishers per input whose sequence numbers are followed (a restarted driver is a new one).
+MAX_TRACKED_PUBLISHERS = 64
+#: Whether this rclpy hands subscription callbacks a MessageInfo (Iron and later); Humble does not.
+MESSAGE_INFO_SUPPORTED = hasattr(Subscription, "CallbackType")
+
+
+# ----------------------------------------------------------------------------- executor
+
+
+class InlineCallbackGroup(MutuallyExclusiveCallbackGroup):
+    """A mutually exclusive group of callbacks that only hand work on (tens of microseconds).
+
+    :class:`NodeExecutor` runs them in its spinning thread; any other executor
+    treats the group as a plain :class:`MutuallyExclusiveCallbackGroup`.
+    """
+
+
+class NodeExecutor(Executor):
+    """The executor of ``camcal_node``: input callbacks inline, everything else in a pool.
+
+    rclpy's MultiThreadedExecutor hands every callback to a pool thread, and the
+    hand-off (a submit, and the wait set rebuilt when the callback ends) costs more
+    than the node's input callbacks themselves. Callbacks of an
+    :class:`InlineCallbackGroup` (images, poses, camera_info, the QoS check) run
+    here in the spinning thread instead; services (``~/calibrate`` solves for
+    seconds, ``~/commit`` waits for the driver) and the status timer still run
+    in the pool, so inputs keep flowing meanwhile.
+
+    :meth:`shutdown` waits for the pool before rclpy destroys the executor's
+    guard condition: rclpy 9.1.2's ``Executor.shutdown`` does not wait, and a
+    callback finishing later dies on the destroyed guard ("exception was never
+    retrieved: cannot use Destroyable").
+
+    Parameters
+    ----------
+    num_threads : int
+        Pool threads: one per service or timer that may run at the same time as another.
+    context : rclpy.Context, optional
+    """
+
+    def __init__(self, num_threads: int = 4, *, context: Any = None) -> None:
+        super().__init__(context=context)
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=num_threads,
+                                                           thread_name_prefix="camcal-executor")
+        self._pool_lock = threading.Lock()
+        self._in_pool: list = []  # (handler Task, concurrent future)
+        self._stopping = False
+
+    def _spin_once_impl(self, timeout_sec: Optional[float] = None,
+                        wait_condition: Callable[[], bool] = lambda: False) -> None:
+        try:
+            handler, entity, _ = self.wait_for_ready_callbacks(timeout_sec, None, wait_condition)
+        except (ShutdownException, ExternalShutdownException, TimeoutException, ConditionReachedException):
+            return
+        if isinstance(getattr(entity, "callback_group", None), InlineCallbackGroup):
+            handler()
+            handler.result()  # what the callback raised ends the spin, as in rclpy's executors
+            return
+        with self._pool_lock:
+            if self._stopping:
+                return
+            self._in_pool.append((handler, self._pool.submit(handler)))
+            done = [item for item in self._in_pool if item[0].done()]
+            self._in_pool = [item for item in self._in_pool if not item[0].done()]
+        for finished, _ in done:
+            finished.result()
+
+    def spin_once(self, timeout_sec: Optional[float] = None) -> None:
+        self._spin_once_impl(timeout_sec)
+
+    def _spin_once_until_future_complete(self, future: Any, timeout_sec: Optional[float] = None) -> None:
+        self._spin_once_impl(timeout_sec, future.done)
+
+    def spin_once_until_future_complete(self, future: Any, timeout_sec: Optional[float] = None) -> None:
+        future.add_done_callback(lambda _future: self.wake())
+        self._spin_once_until_future_complete(future, timeout_sec)
+
+    def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
+        """Stop taking work, wait for the callbacks in the pool, then shut down (True: all finished)."""
+        with self._pool_lock:
+            self._stopping = True
+            running = [future for _, future in self._in_pool]
+        _, not_done = concurrent.futures.wait(running, timeout=timeout_sec)
+        done = super().shutdown(timeout_sec)
+        self._pool.shutdown(wait=not not_done)
+        return done and not not_done
+
+
+class MessageLossCounter:
+    """Messages an input subscription never received, counted from publisher sequence numbers.
+
+    Each DDS writer numbers its samples 1, 2, 3, ... (``MessageInfo``
+    ``publication_sequence_number``, per ``publisher_gid``); receiving ``n`` and
+    then ``n + k`` from one publisher means ``k - 1`` of its samples never reached
+    this subscription: lost on the wire (best effort), overwritten in the
+    publisher's history before a resend (reliable, KEEP_LAST), or in this
+    subscription's history before the executor took them. Samples before the
+    first one received from a publisher, and after its last, are not counted
+    (they may not have been meant for this subscription).
+
+    Thread-safe; :meth:`count` costs about a microsecond.
+
+    Attributes
+    ----------
+    received : int
+    lost : int
+    supported : bool or None
+        False once a message came without a sequence number (rclpy before Iron,
+        an RMW without them): ``lost`` is then meaningless.
+    """
+
+    def __init__(self, max_publishers: int = MAX_TRACKED_PUBLISHERS) -> None:
+        self._lock = threading.Lock()
+        self._last: dict = {}  # publisher gid bytes -> newest sequence number received
+        self._max_publishers = int(max_publishers)
+        self.received = 0
+        self.lost = 0
+        self.supported: Optional[bool] = None
+
+    def count(self, info: Optional[dict]) -> int:
+        """Count one received message; returns how many of its publisher's samples it shows were lost."""
+        sequence = info.get("publication_sequence_number") if info else None
+        gid = info.get("publisher_gid") if info else None
+        key = gid.get("data") if isinstance(gid, dict) else gid
+        with self._lock:
+            self.received += 1
+            if sequence is None or key is None:
+                self.supported = False
+                return 0
+            if self.supported is None:
+                self.supported = True
+            last = self._last.get(key)
+            if last is None and len(self._last) >= self._max_publishers:
+                del self._last[next(iter(self._last))]  # the oldest publisher followed
+            if last is not None and sequence <= last:
+                return 0  # a duplicate (two subscriptions briefly, while re-subscribing)
+            self._last[key] = sequence
+            gap = sequence - last - 1 if last is not None else 0
+            self.lost += gap
+            return gap
+
+    def reset(self) -> None:
+        """Zero the counts; the publishers' positions are kept (no false gap after a reset)."""
+        with self._lock:
+            self.received = 0
+            self.lost = 0
+
+    def summary(self) -> tuple[int, Optional[int]]:
+        """``(received, lost)``; ``lost`` is None when the messages carry no sequence numbers."""
+        with self._lock:
+            return self.received, (None if self.supported is False else self.lost)
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -273,6 +436,7 @@ class _Input:
     reason: str = ""
     resolved_topic: str = ""  # fully qualified, for logs and ~/status
     unmatched: set = dataclasses.field(default_factory=set)  # best-effort publishers a reliable one misses
+    loss: MessageLossCounter = dataclasses.field(default_factory=MessageLossCounter)  # across re-subscriptions
 
     def summary(self) -> dict:
         return {"topic": self.resolved_topic, "requested": self.requested,
@@ -307,6 +471,19 @@ class CalibrationNode(Node):
             self._teardown()
             super().destroy_node()
             raise
+
+    def create_publisher(self, *args: Any, **kwargs: Any):
+        """As :meth:`rclpy.node.Node.create_publisher`, without default QoS-event handlers.
+
+        rclpy gives every publisher two (incompatible QoS, incompatible type) that
+        only log; each is a waitable the executor re-adds in Python on every wake-up,
+        and with the node's six publishers (``/parameter_events`` included, which
+        ``Node.__init__`` creates through this method) they were a quarter of the
+        executor's cost per message. A subscriber meeting an incompatible offer is
+        told so by its own RMW (and rclpy/rclcpp log it there).
+        """
+        kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))
+        return super().create_publisher(*args, **kwargs)
 
     # -- construction ---------------------------------------------------------
 
@@ -358,9 +535,10 @@ class CalibrationNode(Node):
 
         # Images and poses in groups of their own: a pose never waits for an image
         # callback, nor an image for a pose (each group runs one callback at a time).
-        self._image_group = MutuallyExclusiveCallbackGroup()
-        self._pose_group = MutuallyExclusiveCallbackGroup()
-        self._aux_group = MutuallyExclusiveCallbackGroup()  # camera_info, QoS checks
+        # Their callbacks only enqueue: NodeExecutor runs them without a thread hand-off.
+        self._image_group = InlineCallbackGroup()
+        self._pose_group = InlineCallbackGroup()
+        self._aux_group = InlineCallbackGroup()  # camera_info, QoS checks
         self._calibrate_group = ReentrantCallbackGroup()
         self._service_group = MutuallyExclusiveCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
@@ -428,6 +606,31 @@ class CalibrationNode(Node):
                 callback(*args)
             except Exception as exc:  # noqa: BLE001 - see above
                 self._internal_error(callback.__name__.lstrip("_"), exc)
+        return guarded
+
+    def _guarded_input(self, callback, loss: MessageLossCounter):
+        """``callback(msg)`` for an input subscription: guarded, and counting in ``loss``.
+
+        With a MessageInfo (rclpy Iron and later) it counts the messages its
+        publishers' sequence numbers show were never received; rclpy decides from
+        the signature whether to pass one, so the wrapper has exactly two
+        parameters then, one otherwise.
+        """
+        where = callback.__name__.lstrip("_")
+        if MESSAGE_INFO_SUPPORTED:
+            def guarded(msg, info):
+                try:
+                    loss.count(info)
+                    callback(msg)
+                except Exception as exc:  # noqa: BLE001 - see above
+                    self._internal_error(where, exc)
+        else:
+            def guarded(msg):
+                try:
+                    loss.count(None)
+                    callback(msg)
+                except Exception as exc:  # noqa: BLE001 - see above
+                    self._internal_error(where, exc)
         return guarded
 
     def _guarded_service(self, handler):
@@ -608,15 +811,17 @@ class CalibrationNode(Node):
         else:
             self._image_topic = self.config.image_topic
             image_type = Image
+        image_loss = MessageLossCounter()
         self._inputs.append(_Input(
             "image", image_type, self._image_topic, self.options.image_reliability,
-            lambda reliability: image_qos(reliability, image_depth), self._guarded(self._on_image),
-            self._image_group))
+            lambda reliability: image_qos(reliability, image_depth), self._guarded_input(self._on_image, image_loss),
+            self._image_group, loss=image_loss))
         if self.config.mode == "known_pose":
             pose_type = TransformStamped if self.options.pose_type == "TransformStamped" else PoseStamped
+            pose_loss = MessageLossCounter()
             self._inputs.append(_Input(
                 "pose", pose_type, self.config.pose_topic, self.options.pose_reliability,
-                pose_qos, self._guarded(self._on_pose), self._pose_group))
+                pose_qos, self._guarded_input(self._on_pose, pose_loss), self._pose_group, loss=pose_loss))
         for put in self._inputs:
             put.resolved_topic = self.resolve_topic_name(put.topic)
             if put.requested != "auto":
@@ -920,6 +1125,7 @@ class CalibrationNode(Node):
         """The JSON-able dict ``~/status`` carries."""
         session = self._session.status()
         journal = self._journal
+        counts = {put.name: put.loss.summary() for put in self._inputs}  # (received, lost)
         with self._lock:
             published = self._published
             status = {
@@ -931,6 +1137,8 @@ class CalibrationNode(Node):
                 "rejected_total": int(sum(self._rejected.values())),
                 "dropped_frames": self._dropped,
                 "queued_frames": len(self._frames) if self._frames is not None else 0,
+                "received": {name: received for name, (received, _) in counts.items()},
+                "lost": {name: lost for name, (_, lost) in counts.items()},
                 "qos": {put.name: put.summary() for put in self._inputs},
                 "tf_static": self._tf is not None,
                 "calibration": _calibration_summary(published),
@@ -1056,6 +1264,8 @@ class CalibrationNode(Node):
                 except (OSError, CalibrationError) as exc:
                     self._warn_node(f"journal: could not record the reset ({exc}); a resume would restore "
                                     "the views cleared now")
+        for put in self._inputs:
+            put.loss.reset()
         with self._lock:
             self._rejected.clear()
             self._dropped = 0
@@ -1237,10 +1447,10 @@ def main(args: Optional[list[str]] = None) -> int:
         except CalibrationError as exc:  # bad parameters, unreadable saved observations to resume
             rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
             return 2
-        # Threads: the worker and the output thread are separate; here the calibrate
-        # service, images, poses, the other services, the driver client (a commit
-        # waits for it) and the timers each need one.
-        executor = MultiThreadedExecutor(num_threads=6)
+        # Inputs run in the spinning thread (NodeExecutor); the pool serves the calibrate
+        # service, the other services, the driver client (a commit waits for it) and
+        # the status timer, each of which may run while another does.
+        executor = NodeExecutor(num_threads=4)
         executor.add_node(node)
         try:
             executor.spin()

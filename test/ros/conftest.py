@@ -24,7 +24,7 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture
 def ros():
-    """A fresh rclpy context with a spinning MultiThreadedExecutor; closed after the test."""
+    """A fresh rclpy context with a spinning multi-threaded executor (NodeExecutor); closed after the test."""
     if ros_harness.ROS_UNAVAILABLE:
         pytest.skip(ros_harness.ROS_UNAVAILABLE)
     harness = ros_harness.RosHarness()

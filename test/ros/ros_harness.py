@@ -18,7 +18,10 @@ and :func:`require_ros` skips a test module with it.
 
 Every wait has a timeout. Executors spin with ``spin_once`` under a stop flag
 in a thread that is joined before the executor is shut down, because rclpy
-9.1.2's ``Executor.shutdown()`` does not wait for callbacks in flight.
+9.1.2's ``Executor.shutdown()`` does not wait for callbacks in flight. The
+executor is the node's own :class:`~camcal_ros.ros.node.NodeExecutor` (as
+``camcal_node`` spins it: input callbacks inline, the rest in a pool), whose
+``shutdown`` waits for the pool before rclpy destroys its guard condition.
 """
 
 from __future__ import annotations
@@ -85,18 +88,19 @@ def wait_for(predicate: Callable[[], Any], timeout_s: float = DEFAULT_TIMEOUT_S,
 
 
 class RosHarness:
-    """A fresh ``rclpy.Context`` with nodes spun by one MultiThreadedExecutor in a thread.
+    """A fresh ``rclpy.Context`` with nodes spun by one multi-threaded executor in a thread.
 
     Use through the ``ros`` fixture; :meth:`close` runs at teardown.
     """
 
     def __init__(self, num_threads: int = 6) -> None:
         import rclpy
-        from rclpy.executors import MultiThreadedExecutor
+
+        from camcal_ros.ros.node import NodeExecutor
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=num_threads, context=self.context)
+        self.executor = NodeExecutor(num_threads=num_threads, context=self.context)
         self._nodes: list = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name="ros-harness-spin", daemon=True)

@@ -165,6 +165,9 @@ def test_every_frame_of_a_reliable_30_hz_640x480_stream_reaches_the_node(ros, tm
     status = node.status()
     assert arrived() == n_frames, status  # none lost on the wire or in DDS history
     assert status["rejected_total"] == 0, status["rejected"]
+    assert status["received"]["image"] == n_frames
+    if status["lost"]["image"] is not None:  # the node's own count (publisher sequence numbers) agrees
+        assert status["lost"]["image"] == 0
 
 
 def test_every_pose_of_a_250_hz_tracker_reaches_the_session_while_images_stream(ros, tmp_path, frames):
