@@ -320,10 +320,13 @@ def test_zero_pose_noise_keeps_the_exact_pose_result():
         ratios.append(np.array([auto.std[n] for n in exact.parameter_names]) / std)
         shifts.append(np.abs(np.array([values_of(auto)[n] - values_of(exact)[n] for n in names])) / std[:8])
     # "auto" on exact poses estimates a small noise (the estimate's own scatter: the REML
-    # estimate is 0 in about half the scenes), so it costs a little: a few % of std and a
-    # fraction of sigma in the values (Monte-Carlo over 40 scenes: median 0.03 sigma, max 0.6)
+    # estimate is 0 in about half the scenes), so it costs a little: a fraction of sigma in
+    # the values (Monte-Carlo over 40 scenes: median 0.03 sigma, max 0.6) and some std, as
+    # the covariance integrates over the pose noise the images cannot rule out (40 scenes:
+    # per-scene median std ratio 1.03-1.11, largest 1.33; with the estimate plugged in
+    # 1.00-1.10 and 1.20)
     ratios, shifts = np.array(ratios), np.array(shifts)
-    assert np.all(ratios > 0.98) and np.median(ratios) < 1.05 and np.all(ratios < 1.3)
+    assert np.all(ratios > 0.98) and np.median(ratios) < 1.12 and np.all(ratios < 1.4)
     assert np.median(shifts) < 0.1 and np.all(shifts < 1.0)
 
 

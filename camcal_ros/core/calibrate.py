@@ -62,7 +62,7 @@ from .projection import undistort_points
 from .result import CalibrationResult
 from .robust import check_loss
 from .transforms import invert_transform, make_transform
-from .uncertainty import Uncertainty, estimate_uncertainty
+from .uncertainty import PoseNoisePrior, Uncertainty, estimate_uncertainty
 from .zhang import (
     MIN_FORESHORTENING,
     estimate_homographies,
@@ -421,6 +421,8 @@ class CalibrationProblem:
     the plain residual estimate (noisy tracked poses: the variance-component
     estimate). :meth:`information` rebuilds the marginal information matrix so
     the uncertainty can be recomputed for any assumed noise.
+    ``pose_noise_prior`` marks estimated ("auto") pose sigmas, over whose
+    posterior the covariance is integrated (:func:`uncertainty.pose_noise_posterior`).
     """
 
     bundle: object
@@ -429,6 +431,7 @@ class CalibrationProblem:
     robust_loss: str | None
     robust_scale_px: float
     pixel_noise_px: float | None = None
+    pose_noise_prior: PoseNoisePrior | None = None
 
     def information(self) -> np.ndarray:
         """``J^T W J`` (+ the pose prior) of the shared parameters with the view
@@ -440,7 +443,7 @@ class CalibrationProblem:
         """Covariances again, for an assumed noise (default: the result's)."""
         if observed_pixel_noise_px is None:
             observed_pixel_noise_px = self.pixel_noise_px
-        return estimate_uncertainty(self.bundle, self.solution, observed_pixel_noise_px)
+        return estimate_uncertainty(self.bundle, self.solution, observed_pixel_noise_px, self.pose_noise_prior)
 
 
 @dataclass(frozen=True)
@@ -610,7 +613,8 @@ def _build_result(
     state = sol.state
     _check_solution(state.camera)
     intrinsics, distortion = problem.camera.split(state.camera)
-    unc = estimate_uncertainty(problem, sol, pixel_noise_px)
+    pose_noise_prior = _pose_noise_prior(pose_fields, pixel_noise_px)
+    unc = estimate_uncertainty(problem, sol, pixel_noise_px, pose_noise_prior)
     cov = unc.covariance
     std = {name: float(math.sqrt(max(cov[i, i], 0.0))) for i, name in enumerate(shared_names)}
     pose_std: dict = {}
@@ -628,6 +632,9 @@ def _build_result(
         if unc.singular
         else ""
     )
+    if unc.posterior is not None:
+        pose_fields, posterior_note = _with_posterior_summary(pose_fields, unc, len(view_indices))
+        extra_message += posterior_note
     residuals, res_view, res_point, per_view, rms = _residual_tables(problem, sol, view_indices)
     converged = sol.status in ("cost", "gradient", "step")
     message = f"{_STATUS_TEXT.get(sol.status, sol.status)} after {iterations} iterations; RMS {rms:.4f} px"
@@ -665,7 +672,9 @@ def _build_result(
         outliers=tuple(outliers),
         robust_loss=robust_loss,
         robust_scale_px=robust_scale_px if robust_loss is not None else None,
-        problem=CalibrationProblem(problem, sol, tuple(view_indices), robust_loss, robust_scale_px, pixel_noise_px),
+        problem=CalibrationProblem(
+            problem, sol, tuple(view_indices), robust_loss, robust_scale_px, pixel_noise_px, pose_noise_prior
+        ),
         **transforms,
         **(pose_fields or {}),
     )
@@ -968,11 +977,16 @@ def calibrate_known_poses(
         as the fallback; the REML estimate), alternating with the solve; a
         number holds it (a 0 beside a nonzero other holds that part exact). The
         pixel noise is always estimated. Used values: ``result.pose_sigma_m``,
-        ``pose_sigma_rad``. With ``"auto"`` the covariance is honest from about
-        10 views; with fewer, the estimated sigma scatters enough to make the
-        3-sigma region somewhat optimistic (see BENCHMARKS.md). Estimates that
-        reach ``MAX_POSE_SIGMA_*`` are flagged in ``variance_components``
-        (``at_ceiling``) and the message: the poses disagree with the images.
+        ``pose_sigma_rad``. With ``"auto"`` the estimated sigmas are not
+        plugged in as if exact: the covariance is integrated over their
+        posterior (uniform prior on each sigma; :mod:`uncertainty`), which
+        matters with few views, where they are poorly determined;
+        ``variance_components`` gives their 95 % intervals
+        (``pose_sigma_rad_interval``, ``pose_sigma_m_interval``) and the
+        largest std increase over the plug-in value (``std_inflation``).
+        Estimates that reach ``MAX_POSE_SIGMA_*`` are flagged in
+        ``variance_components`` (``at_ceiling``) and the message: the poses
+        disagree with the images.
     robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma,
     estimate_board_warp, max_iterations, ftol, initial_intrinsics, initial_distortion
         As :func:`calibrate_planar`.
@@ -1133,6 +1147,48 @@ def _pose_noise_message(fields: dict) -> str:
             "(estimate_target_offset) and the pose stamps, or use trust_poses=False."
         )
     return text
+
+
+def _pose_noise_prior(fields: dict | None, pixel_noise_px) -> PoseNoisePrior | None:
+    """The sigmas a pose-noise solve estimated ("auto"), each with a uniform prior
+    over ``[MIN, MAX]_POSE_SIGMA_*``; None if none was estimated."""
+    if not fields or fields.get("pose_noise") != "auto" or pixel_noise_px is None:
+        return None
+    estimated = fields["variance_components"]["estimated"]
+    return PoseNoisePrior(
+        sigma_rad=(MIN_POSE_SIGMA_RAD, MAX_POSE_SIGMA_RAD) if "rotation" in estimated else None,
+        sigma_m=(MIN_POSE_SIGMA_M, MAX_POSE_SIGMA_M) if "translation" in estimated else None,
+        pixel_noise_px=float(pixel_noise_px),
+    )
+
+
+def _with_posterior_summary(fields: dict, unc: Uncertainty, n_views: int) -> tuple[dict, str]:
+    """``variance_components`` with the posterior's intervals and std inflation, and a message note.
+
+    The note is added when the integration over the estimated sigmas widens some
+    std by 5 % or more (few views: the sigmas themselves are uncertain).
+    """
+    posterior = unc.posterior
+    plugin = np.sqrt(np.maximum(np.diag(unc.plugin_covariance), 0.0))
+    ratio = np.sqrt(np.maximum(np.diag(unc.covariance), 0.0)) / np.where(plugin > 0, plugin, np.inf)
+    inflation = float(np.max(ratio, initial=1.0))
+    vc = dict(fields["variance_components"], std_inflation=inflation, posterior_evaluations=posterior.evaluations)
+    parts = []
+    if posterior.sigma_rad_interval is not None:
+        vc["pose_sigma_rad_interval"] = [float(v) for v in posterior.sigma_rad_interval]
+        lo, hi = np.degrees(posterior.sigma_rad_interval)
+        parts.append(f"rotation {lo:.2g}-{hi:.2g} deg")
+    if posterior.sigma_m_interval is not None:
+        vc["pose_sigma_m_interval"] = [float(v) for v in posterior.sigma_m_interval]
+        lo, hi = 1000.0 * posterior.sigma_m_interval
+        parts.append(f"translation {lo:.2g}-{hi:.2g} mm")
+    note = ""
+    if inflation >= 1.05:
+        note = (
+            f" With {n_views} views the pose-noise estimate is itself uncertain (95 %: {', '.join(parts)}); "
+            f"the std integrates over it (up to {inflation:.2f}x the plug-in value)."
+        )
+    return dict(fields, variance_components=vc), note
 
 
 def _linear_vce(ne, lam_used, delta0, ssr0, n_points, sigma_px, sigma, auto, floors, ceilings):

@@ -23,7 +23,10 @@ per axis; the covariance then holds the pose noise too (the corrections are
 marginalised like planar poses), ``sigma_px`` is the image group's variance
 component and ``degrees_of_freedom`` counts the 6V prior pseudo-observations
 (``2N - P_shared``). See :mod:`camcal_ros.core.bundle` for the correction's
-frames.
+frames. With ``"auto"`` the estimated sigmas are not plugged in as if exact:
+the covariance (and ``std``, ``pose_std``) is integrated over their posterior
+(:func:`camcal_ros.core.uncertainty.pose_noise_posterior`), which widens it
+where few views leave them uncertain and vanishes with many.
 """
 
 from __future__ import annotations
@@ -135,7 +138,11 @@ class CalibrationResult:
         With pose noise: ``sigma_px``, ``pose_sigma_rad``, ``pose_sigma_m`` (the
         latest estimates), the ``redundancy_*`` of the image, rotation and
         translation groups, ``iterations`` and ``converged`` of the variance-
-        component iteration; empty otherwise.
+        component iteration; empty otherwise. With ``"auto"`` also
+        ``pose_sigma_rad_interval`` / ``pose_sigma_m_interval`` (2.5 % and
+        97.5 % posterior quantiles of each estimated sigma, rad / m),
+        ``std_inflation`` (the largest ratio of a reported std to the one with
+        the estimates plugged in) and ``posterior_evaluations``.
     iterations : int
         Levenberg-Marquardt iterations of the final solve (summed over outlier rounds).
     status : str
@@ -239,6 +246,9 @@ class CalibrationResult:
         ``(noise / sigma_px)^2``. With pose noise modelled the pose part scales
         alike (the prior weights stay those of the solve); to assume another
         pose noise, calibrate again with ``pose_sigma_m`` / ``pose_sigma_rad``.
+        With ``"auto"`` this scales the integrated covariance as a whole;
+        ``problem.uncertainty(noise)`` integrates again for that noise (the
+        spread of the estimate over the pose sigmas does not scale with it).
         """
         if self.sigma_px <= 0:
             raise ValueError("sigma_px is zero (a perfect fit); the covariance cannot be rescaled")

@@ -31,6 +31,49 @@ variance components, a simplified Helmert estimate that never goes negative;
 redundancy and converge in far fewer iterations (Koch, "Parameter estimation
 and hypothesis testing in linear models", 1999, section 3.6; Foerstner 1979).
 Both iterations have the REML estimate as their fixed point.
+
+Uncertain variance components
+-----------------------------
+``sigma_px^2 N^-1`` with the *estimated* pose sigmas plugged in treats them as
+exact. A pose group's redundancy is at most ``3V``, so with few views its REML
+estimate scatters widely (at 5 views and 0.05 deg it is below 1/50 of the truth
+in a fifth of the scenes) and the plug-in covariance is too small exactly where
+the estimate is low: at 5 views the extrinsic fell outside its 99.7 % region in
+5 % of the trials, single parameters outside 3 sigma in up to 4 %. The usual
+remedies fall short here (both tried): a Kenward-Roger-type correction
+(Kackar-Harville term plus the plug-in bias, from the Helmert matrix) is a
+local expansion that fails at the boundary ``sigma -> 0``, where the trouble
+is (still 3 % outside the 99.7 % region at 5 views), and a Student-t factor
+from Satterthwaite's degrees of freedom cannot make both the 1-sigma and the
+3-sigma interval right once those fall below ~8 (the 1-sigma coverage of the
+extrinsic's roll rose to 80 %).
+
+:func:`pose_noise_posterior` instead integrates over the variance components.
+With ``s_k = log(sigma_k / sigma_px)`` (``lambda_k = exp(-2 s_k)``) the REML
+likelihood of the problem linearised at the solve, the pixel variance profiled
+out, is::
+
+    l(s) = -1/2 [(2N - P_shared) log q(s) + 6V (s_rot + s_trans) + log det N(s)]
+
+(``q(s)`` the minimised ``r^T W r + delta^T Lambda delta`` and ``N(s)`` the
+information at those prior weights). An estimated sigma gets a uniform prior
+over ``[MIN, MAX]_POSE_SIGMA_*`` (density ``e^s`` in ``s``): uniform on the
+standard deviation is the usual weakly informative choice for a variance
+component with few groups, and unlike a uniform prior on ``log sigma`` it is
+proper at 0, where the likelihood stays flat (Gelman, "Prior distributions for
+variance parameters in hierarchical models", Bayesian Analysis 1(3), 2006).
+The reported covariance is the posterior mean of ``(x - x_hat)(x - x_hat)^T``
+about the reported estimate,
+``E[theta_px(s) N(s)^-1] + E[(x_hat(s) - x_hat)(x_hat(s) - x_hat)^T]``, whose
+second term is the Kackar-Harville inflation (the estimate moves with the
+weights); ``theta_px(s) = sigma_px^2 q(s) / q(s_hat)`` is the pixel variance's
+conditional estimate. The integral is a tensor quadrature over the estimated
+``s_k``: a box bracketing each posterior where its log density has dropped by
+``_POSTERIOR_DROP`` (from the solve's ``s_hat`` along each axis), trapezoid
+nodes over it or, where the posterior of ``s_k`` is close to a Gaussian, Gauss-
+Hermite nodes. Each node is one linearised Schur solve, batched over nodes.
+The estimate itself does not change. With many views the posterior shrinks to
+a point and the covariance to the plug-in one (+0.2 % std at 400 views).
 """
 
 from __future__ import annotations
@@ -63,6 +106,12 @@ class Uncertainty:
         The information matrix was singular (some parameter combination is not
         determined by the data); a pseudo-inverse was used and the std of those
         directions means nothing.
+    posterior : PoseNoisePosterior or None
+        With estimated pose sigmas (a :class:`PoseNoisePrior` given): the
+        integration over them, whose covariances ``covariance`` and
+        ``pose_covariance`` are; None otherwise (the plug-in ``sigma^2 N^-1``).
+    plugin_covariance : (P, P) array or None
+        With ``posterior``: the plug-in covariance it replaced.
     """
 
     covariance: np.ndarray
@@ -72,6 +121,8 @@ class Uncertainty:
     n_parameters: int
     degrees_of_freedom: int
     singular: bool
+    posterior: "PoseNoisePosterior | None" = None
+    plugin_covariance: np.ndarray | None = None
 
 
 def _inverse_blocks(ne: bundle.NormalEquations):
@@ -97,7 +148,8 @@ def _weighted_ssr(problem, solution) -> float:
     return float(np.sum(solution.weights * s))
 
 
-def estimate_uncertainty(problem, solution: bundle.BundleSolution, observed_pixel_noise_px=None) -> Uncertainty:
+def estimate_uncertainty(problem, solution: bundle.BundleSolution, observed_pixel_noise_px=None,
+                         pose_noise_prior: "PoseNoisePrior | None" = None) -> Uncertainty:
     """Covariance of the shared block and of every view block at a solution.
 
     Parameters
@@ -113,6 +165,10 @@ def estimate_uncertainty(problem, solution: bundle.BundleSolution, observed_pixe
         variance components agree with the data, :func:`variance_components`).
         With a pose prior the covariance is ``sigma^2 N^-1`` at the prior
         weights of the solve: a stated noise scales the pose noise alike.
+    pose_noise_prior : PoseNoisePrior, optional
+        With a pose prior whose sigmas were estimated: integrate the
+        covariances over their posterior (:func:`pose_noise_posterior`; module
+        notes) instead of plugging the estimates in.
     """
     mask = problem.mask
     n_points = int(mask.sum())
@@ -126,14 +182,25 @@ def estimate_uncertainty(problem, solution: bundle.BundleSolution, observed_pixe
     else:
         sigma2 = float(observed_pixel_noise_px) ** 2
     S_inv, view_blocks, singular = _inverse_blocks(solution.normal_equations)
+    covariance = sigma2 * S_inv
+    pose_covariance = sigma2 * view_blocks if view_blocks is not None else None
+    posterior = None
+    if has_prior and pose_noise_prior is not None and not singular and sigma2 > 0:
+        delta = solution.state.delta if solution.state.delta is not None else np.zeros((n_views, 6))
+        posterior = pose_noise_posterior(
+            solution.normal_equations, bundle.pose_prior_diagonal(problem), delta,
+            _weighted_ssr(problem, solution), n_points, sigma2, pose_noise_prior,
+        )
     return Uncertainty(
-        covariance=sigma2 * S_inv,
-        pose_covariance=sigma2 * view_blocks if view_blocks is not None else None,
+        covariance=posterior.covariance if posterior is not None else covariance,
+        pose_covariance=posterior.pose_covariance if posterior is not None else pose_covariance,
         sigma_px=math.sqrt(sigma2) if sigma2 >= 0 else math.nan,
         n_points=n_points,
         n_parameters=n_params,
         degrees_of_freedom=dof,
         singular=singular,
+        posterior=posterior,
+        plugin_covariance=covariance if posterior is not None else None,
     )
 
 
@@ -294,3 +361,399 @@ def variance_components_at(ne: bundle.NormalEquations, lam: np.ndarray, delta: n
         # e_k / sigma_k^2 with sigma_px^2 = 1 in these pixel units and lambda = sigma_px^2 / sigma^2
         weighted_ssr=np.array([float(ssr_px2), lam[0] * ssr_rot, lam[3] * ssr_trans]),
     )
+
+
+# --------------------------------------------------------------------------- uncertain pose noise
+
+#: Log-density drop (nats) that bounds the quadrature box of an estimated sigma:
+#: beyond it lies ~1e-4 of the posterior (a Gaussian's 4.5 sigma, or the e^-10
+#: tail of the uniform prior towards sigma = 0).
+_POSTERIOR_DROP = 10.0
+#: Trapezoid nodes per estimated sigma over its box (in log sigma): 17 keep the std
+#: within 0.3 % of a 61-node rule at 5 views, where the posterior is widest.
+_TRAPEZOID_NODES = 17
+#: Gauss-Hermite nodes where the posterior of log sigma is close to a Gaussian:
+#: its box is interior, symmetric about the estimate within this fraction, and
+#: narrower than this (log sigma; a Gaussian of std < 0.32).
+_HERMITE_NODES = 5
+_HERMITE_ASYMMETRY = 0.25
+_HERMITE_MAX_WIDTH = 2.0
+#: Bracketing steps in log sigma (doubling from the first) and bisections of each end.
+_BRACKET_STEPS = 0.02 * 2.0 ** np.arange(12)
+_BRACKET_BISECTIONS = 4
+#: A trapezoid box grows by half its width at an end holding more than this share
+#: of the mass (the brackets follow the axes; a tilted posterior can reach past them).
+_EDGE_MASS = 1e-4
+_MAX_BOX_GROWTH = 4
+#: Views x nodes per batch: keeps the (nodes, V, P, 6) arrays at a few MB.
+_BATCH_VIEW_NODES = 8192
+
+
+@dataclass(frozen=True)
+class PoseNoisePrior:
+    """Which tracked-pose sigmas were estimated, for :func:`pose_noise_posterior`.
+
+    Attributes
+    ----------
+    sigma_rad, sigma_m : (float, float) or None
+        Range of an estimated sigma (rotation rad, translation m; per axis),
+        over which it gets a uniform prior; None for a sigma that was held.
+    pixel_noise_px : float
+        The pixel noise the solve's prior weights were built with
+        (``lambda = pixel_noise_px^2 / sigma^2``, :mod:`bundle`).
+    """
+
+    sigma_rad: tuple[float, float] | None
+    sigma_m: tuple[float, float] | None
+    pixel_noise_px: float
+
+
+@dataclass(frozen=True)
+class PoseNoisePosterior:
+    """Covariances integrated over the posterior of the estimated pose sigmas.
+
+    Attributes
+    ----------
+    covariance : (P, P) array
+        Posterior mean of ``(x - x_hat)(x - x_hat)^T`` of the shared parameters
+        about the solve's estimate (module notes).
+    pose_covariance : (V, 6, 6) array
+        The same for each view's pose correction.
+    sigma_rad_interval, sigma_m_interval : (2,) array or None
+        2.5 % and 97.5 % posterior quantiles of an estimated sigma (rad, m);
+        None for a held one.
+    evaluations : int
+        Linearised solves (quadrature nodes and brackets) it took.
+    quadrature : (str, str)
+        Rule along the rotation and translation sigma: ``"trapezoid"``,
+        ``"hermite"`` (near-Gaussian posterior) or ``"held"``.
+    """
+
+    covariance: np.ndarray
+    pose_covariance: np.ndarray
+    sigma_rad_interval: np.ndarray | None
+    sigma_m_interval: np.ndarray | None
+    evaluations: int
+    quadrature: tuple[str, str] = ("held", "held")
+
+
+class _LinearisedPrior:
+    """A pose-prior problem linearised at its solve, minimised again for other
+    prior weights, many weights at a time.
+
+    ``ne`` holds the prior ``diag(lam)``; removing it leaves the image blocks,
+    and for weights ``lam'`` the minimiser of the linearised problem is one
+    Schur solve, the image square sum at it
+    ``|r0 + J d|^2 = ssr0 + 2 g^T d + d^T J^T W J d`` (as the variance-component
+    iteration of :mod:`calibrate` computes it).
+    """
+
+    def __init__(self, ne: bundle.NormalEquations, lam: np.ndarray, delta: np.ndarray, ssr_px2: float):
+        idx = np.arange(6)
+        self.ne = ne
+        self.V_img = ne.Vb.copy()
+        self.V_img[:, idx, idx] -= lam
+        self.g_img = ne.g_views - lam * delta  # (V, 6)
+        self.delta = delta
+        self.ssr_px2 = float(ssr_px2)
+        V, P = ne.W.shape[:2]
+        self.W_flat = ne.W.transpose(1, 0, 2).reshape(P, 6 * V)  # (P, 6V)
+
+    def evaluate(self, lam_pairs: np.ndarray, blocks: bool = False) -> dict:
+        """Minimise at each row of ``lam_pairs`` (G, 2) (rotation, translation weights).
+
+        Returns ``q`` (G,) the minimised ``r^T W r + delta^T Lambda delta``,
+        ``logdet`` (G,) ``log det N``, ``S_inv`` (G, P, P), ``d`` (G, P) the
+        shared step from the linearisation point and, with ``blocks``, the view
+        blocks of ``N^-1`` (G, V, 6, 6) and the correction steps ``dv`` (G, V, 6).
+        """
+        ne = self.ne
+        G = len(lam_pairs)
+        V, P = ne.W.shape[:2]
+        idx = np.arange(6)
+        lam = np.repeat(lam_pairs, 3, axis=1)  # (G, 6)
+        Vb = np.repeat(self.V_img[None], G, axis=0)
+        Vb[:, :, idx, idx] += lam[:, None, :]
+        V_inv = np.linalg.inv(Vb)  # (G, V, 6, 6)
+        Y = np.matmul(ne.W[None], V_inv)  # (G, V, P, 6)
+        Y_flat = Y.transpose(0, 2, 1, 3).reshape(G, P, 6 * V)
+        S = ne.U - np.matmul(Y_flat, self.W_flat.T)
+        S_inv = np.linalg.inv(S)
+        g_views = self.g_img[None] + lam[:, None, :] * self.delta[None]  # (G, V, 6)
+        rhs = -ne.g_shared + np.matmul(Y_flat, g_views.reshape(G, 6 * V, 1))[..., 0]
+        d = np.matmul(S_inv, rhs[..., None])[..., 0]  # (G, P)
+        WT_d = (d @ self.W_flat).reshape(G, V, 6)
+        dv = -np.matmul(V_inv, (g_views + WT_d)[..., None])[..., 0]  # (G, V, 6)
+        quad = (
+            np.einsum("gp,gp->g", d @ ne.U, d)
+            + 2.0 * np.einsum("gvk,gvk->g", WT_d, dv)
+            + np.einsum("gvk,gvk->g", np.matmul(self.V_img[None], dv[..., None])[..., 0], dv)
+        )
+        ssr = self.ssr_px2 + 2.0 * (d @ ne.g_shared + np.einsum("vk,gvk->g", self.g_img, dv)) + quad
+        corrected = self.delta[None] + dv
+        q = np.maximum(ssr, 0.0) + np.einsum("gk,gvk->g", lam, corrected * corrected)
+        sign_S, logdet_S = np.linalg.slogdet(S)
+        sign_V, logdet_V = np.linalg.slogdet(Vb)
+        logdet = np.where((sign_S > 0) & np.all(sign_V > 0, axis=1), logdet_S + logdet_V.sum(axis=1), np.nan)
+        out = {"q": q, "logdet": logdet, "S_inv": S_inv, "d": d}
+        if blocks:
+            out["view_blocks"] = V_inv + np.matmul(Y.transpose(0, 1, 3, 2), np.matmul(S_inv[:, None], Y))
+            out["dv"] = dv
+        return out
+
+
+def pose_noise_posterior(ne: bundle.NormalEquations, lam: np.ndarray, delta: np.ndarray, ssr_px2: float,
+                         n_points: int, sigma2_px: float, prior: PoseNoisePrior) -> PoseNoisePosterior | None:
+    """Covariances integrated over the posterior of the estimated pose sigmas (module notes).
+
+    Parameters
+    ----------
+    ne : bundle.NormalEquations
+        At the solve, prior ``diag(lam)`` included (pixel units).
+    lam : (6,) array
+        The solve's prior diagonal (pixel^2 per rad^2, per m^2).
+    delta : (V, 6) array
+        The pose corrections at the solve.
+    ssr_px2 : float
+        ``r^T W r`` of the image residuals there, pixels^2.
+    n_points : int
+        Observed 2-D points.
+    sigma2_px : float
+        Pixel variance of the plug-in covariance (estimated or stated), px^2.
+    prior : PoseNoisePrior
+        Which sigmas were estimated, and their ranges.
+
+    Returns
+    -------
+    PoseNoisePosterior or None
+        None if no sigma was estimated or the likelihood cannot be evaluated
+        (no redundancy, a perfect fit, singular blocks): keep the plug-in.
+    """
+    estimated = np.array([prior.sigma_rad is not None, prior.sigma_m is not None])
+    n_views, n_shared = ne.W.shape[:2]
+    dof = 2 * n_points - n_shared
+    if not estimated.any() or dof <= 0 or not sigma2_px > 0:
+        return None
+    family = _LinearisedPrior(ne, lam, delta, ssr_px2)
+    # s = log(sigma / pixel_noise_px) of rotation and translation; s_hat the solve's
+    s_hat = -0.5 * np.log(np.array([lam[0], lam[3]]))
+    bounds = np.array([
+        np.log(np.asarray(b, dtype=float) / prior.pixel_noise_px) if b is not None else (s, s)
+        for b, s in zip((prior.sigma_rad, prior.sigma_m), s_hat)
+    ])
+    s_hat = np.clip(s_hat, bounds[:, 0], bounds[:, 1])
+
+    def log_density(out, s):
+        """REML log likelihood (pixel variance profiled out) + uniform prior in sigma."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ll = -0.5 * (dof * np.log(out["q"]) + 6 * n_views * s.sum(axis=1) + out["logdet"])
+        return ll + s[:, estimated].sum(axis=1)
+
+    batch = max(1, _BATCH_VIEW_NODES // n_views)
+
+    def evaluate(s, blocks=False):
+        parts = []
+        for start in range(0, len(s), batch):
+            out = family.evaluate(np.exp(-2.0 * s[start:start + batch]), blocks)
+            out["log_density"] = log_density(out, s[start:start + batch])
+            parts.append(out)
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def integrate(nodes, log_node_weights, at_hat):
+        """Weights of the nodes (G,), the shared covariance and the view blocks'
+        weighted sum, accumulated a batch at a time (the per-node (V, 6, 6)
+        blocks are never all held) against the largest log weight so far."""
+        q_hat, d_hat, dv_hat = at_hat["q"][0], at_hat["d"][0], at_hat["dv"][0]
+        log_w, covariance, pose_sum, reference = [], 0.0, 0.0, -np.inf
+        for start in range(0, len(nodes), batch):
+            s = nodes[start:start + batch]
+            out = family.evaluate(np.exp(-2.0 * s), blocks=True)
+            lw = log_density(out, s) + log_node_weights[start:start + batch]
+            if not np.all(np.isfinite(lw)):
+                return None
+            if lw.max() > reference:
+                scale = math.exp(reference - lw.max()) if np.isfinite(reference) else 0.0
+                covariance, pose_sum, reference = covariance * scale, pose_sum * scale, float(lw.max())
+            w = np.exp(lw - reference)
+            theta = sigma2_px * out["q"] / q_hat  # the pixel variance's conditional estimate
+            d, dv = out["d"] - d_hat, out["dv"] - dv_hat
+            covariance = (covariance + np.einsum("g,gpq->pq", w * theta, out["S_inv"])
+                          + np.einsum("g,gp,gq->pq", w, d, d))
+            pose_sum = (pose_sum + np.einsum("g,gvkl->vkl", w * theta, out["view_blocks"])
+                        + np.einsum("g,gvk,gvl->vkl", w, dv, dv))
+            log_w.append(lw)
+        w = np.exp(np.concatenate(log_w) - reference)
+        total = w.sum()
+        return w / total, covariance / total, pose_sum / total
+
+    try:
+        box, n_evaluations = _bracket(evaluate, s_hat, bounds, estimated)
+        if box is None:
+            return None
+        at_hat = evaluate(s_hat[None], blocks=True)
+        if not (at_hat["q"][0] > 0 and np.isfinite(at_hat["log_density"][0])):
+            return None
+        lo, hi, interior = box
+        for _ in range(_MAX_BOX_GROWTH + 1):
+            axes = [_quadrature_nodes(a, s_hat, lo, hi, interior, estimated) for a in range(2)]
+            nodes = np.stack(np.meshgrid(axes[0][0], axes[1][0], indexing="ij"), axis=-1).reshape(-1, 2)
+            integrated = integrate(nodes, np.log(np.outer(axes[0][1], axes[1][1]).ravel()), at_hat)
+            n_evaluations += len(nodes)
+            if integrated is None:
+                return None
+            w, covariance, pose_covariance = integrated
+            # a trapezoid box whose end still holds mass grows (unless at the prior's bound)
+            grow = False
+            marginals = w.reshape(len(axes[0][0]), len(axes[1][0]))
+            for a in range(2):
+                if not estimated[a] or axes[a][2]:
+                    continue
+                m = marginals.sum(axis=1 - a)
+                width = hi[a] - lo[a]
+                if m[0] > _EDGE_MASS and lo[a] > bounds[a, 0]:
+                    lo[a], grow = max(lo[a] - 0.5 * width, bounds[a, 0]), True
+                if m[-1] > _EDGE_MASS and hi[a] < bounds[a, 1]:
+                    hi[a], grow = min(hi[a] + 0.5 * width, bounds[a, 1]), True
+            if not grow:
+                break
+    except np.linalg.LinAlgError:
+        return None
+    intervals = []
+    for a in range(2):
+        if not estimated[a]:
+            intervals.append(None)
+            continue
+        if axes[a][2]:  # Gauss-Hermite: 5 nodes say little about the tails; the moments do
+            mean = float(w @ nodes[:, a])
+            sd = math.sqrt(max(float(w @ (nodes[:, a] - mean) ** 2), 0.0))
+            quantiles = mean + 1.959964 * sd * np.array([-1.0, 1.0])
+        else:
+            density = marginals.sum(axis=1 - a) / axes[a][1]
+            quantiles = _marginal_quantiles(axes[a][0], density, (0.025, 0.975))
+        intervals.append(prior.pixel_noise_px * np.exp(np.clip(quantiles, bounds[a, 0], bounds[a, 1])))
+    return PoseNoisePosterior(
+        covariance=0.5 * (covariance + covariance.T),
+        pose_covariance=0.5 * (pose_covariance + pose_covariance.transpose(0, 2, 1)),
+        sigma_rad_interval=intervals[0],
+        sigma_m_interval=intervals[1],
+        evaluations=n_evaluations,
+        quadrature=tuple("held" if not estimated[a] else "hermite" if axes[a][2] else "trapezoid" for a in range(2)),
+    )
+
+
+def _bracket(evaluate, s_hat, bounds, estimated):
+    """Box ``(lo, hi, interior)`` around the posterior along each estimated axis.
+
+    From ``s_hat`` each end steps out by doubling steps (batched, in two
+    stages: most posteriors end within the first six) until the log density is
+    ``_POSTERIOR_DROP`` below the best value seen on that side, then bisects to
+    that crossing; an end that reaches the prior's bound stays there
+    (``interior`` false). Returns ``(None, n)`` if the density cannot be
+    evaluated, with ``n`` the evaluations.
+    """
+    sides = [(a, sign) for a in np.nonzero(estimated)[0] for sign in (1.0, -1.0)]
+    n_steps = len(_BRACKET_STEPS)
+    reach = [np.abs(np.clip(s_hat[a] + sign * _BRACKET_STEPS, bounds[a, 0], bounds[a, 1]) - s_hat[a])
+             for a, sign in sides]
+    values = [np.full(n_steps, -np.inf) for _ in sides]
+    done = np.zeros(len(sides), dtype=bool)
+    centre, n_evaluations = None, 0
+    for stage in (slice(0, n_steps // 2), slice(n_steps // 2, n_steps)):
+        todo = [j for j in range(len(sides)) if not done[j]]
+        if not todo:
+            break
+        rows = [s_hat] if centre is None else []
+        for j in todo:
+            a, sign = sides[j]
+            for k in range(stage.start, stage.stop):
+                row = s_hat.copy()
+                row[a] = s_hat[a] + sign * reach[j][k]
+                rows.append(row)
+        density = np.nan_to_num(evaluate(np.array(rows))["log_density"], nan=-np.inf)
+        n_evaluations += len(rows)
+        if centre is None:
+            centre, density = density[0], density[1:]
+            if not np.isfinite(centre):
+                return None, n_evaluations
+        for i, j in enumerate(todo):
+            values[j][stage] = density[i * (stage.stop - stage.start):(i + 1) * (stage.stop - stage.start)]
+            seen = values[j][:stage.stop]
+            best = np.maximum.accumulate(np.r_[centre, seen])
+            at_bound = reach[j][stage.stop - 1] == reach[j][-1]
+            if np.any(seen < best[:-1] - _POSTERIOR_DROP) or at_bound:
+                done[j] = True
+                if at_bound:  # the steps beyond are the bound itself
+                    values[j][stage.stop:] = values[j][stage.stop - 1]
+    inner, outer, threshold, dropped = [], [], [], []
+    for j in range(len(sides)):
+        best = np.maximum.accumulate(np.r_[centre, values[j]])  # best up to and including each step
+        below = np.nonzero(values[j] < best[:-1] - _POSTERIOR_DROP)[0]
+        if below.size:
+            k = below[0]
+            inner.append(reach[j][k - 1] if k else 0.0)
+            outer.append(reach[j][k])
+            threshold.append(best[k] - _POSTERIOR_DROP)
+            dropped.append(True)
+        else:
+            inner.append(reach[j][-1])
+            outer.append(reach[j][-1])
+            threshold.append(-np.inf)
+            dropped.append(False)
+    inner, outer, threshold = np.array(inner), np.array(outer), np.array(threshold)
+    for _ in range(_BRACKET_BISECTIONS):
+        mid = 0.5 * (inner + outer)
+        s = np.repeat(s_hat[None], len(sides), axis=0)
+        for j, (a, sign) in enumerate(sides):
+            s[j, a] = s_hat[a] + sign * mid[j]
+        values = np.nan_to_num(evaluate(s)["log_density"], nan=-np.inf)
+        n_evaluations += len(s)
+        below = values < threshold
+        outer = np.where(below, mid, outer)
+        inner = np.where(below, inner, mid)
+    lo, hi = s_hat.copy(), s_hat.copy()
+    interior = np.zeros((2, 2), dtype=bool)  # (axis, [low end, high end])
+    for j, (a, sign) in enumerate(sides):
+        if sign > 0:
+            hi[a], interior[a, 1] = s_hat[a] + outer[j], dropped[j]
+        else:
+            lo[a], interior[a, 0] = s_hat[a] - outer[j], dropped[j]
+    return (lo, hi, interior), n_evaluations
+
+
+def _quadrature_nodes(a, s_hat, lo, hi, interior, estimated):
+    """Nodes, weights (``integral f ds ~ sum w f(s_i)``) and whether Gauss-Hermite, of axis ``a``."""
+    if not estimated[a]:
+        return np.array([s_hat[a]]), np.ones(1), True
+    width = hi[a] - lo[a]
+    symmetric = abs((hi[a] - s_hat[a]) - (s_hat[a] - lo[a])) <= _HERMITE_ASYMMETRY * width
+    if interior[a].all() and width < _HERMITE_MAX_WIDTH and symmetric:
+        # a Gaussian through the box ends at the drop: sd = width / (2 sqrt(2 drop))
+        x, w = np.polynomial.hermite.hermgauss(_HERMITE_NODES)
+        sd = width / (2.0 * math.sqrt(2.0 * _POSTERIOR_DROP))
+        return 0.5 * (lo[a] + hi[a]) + math.sqrt(2.0) * sd * x, math.sqrt(2.0) * sd * w * np.exp(x * x), True
+    nodes = np.linspace(lo[a], hi[a], _TRAPEZOID_NODES)
+    w = np.full(_TRAPEZOID_NODES, nodes[1] - nodes[0])
+    w[[0, -1]] *= 0.5
+    return nodes, w, False
+
+
+def _marginal_quantiles(nodes, density, quantiles):
+    """Quantiles of a density known at uniform ``nodes``, log-linear between them
+    (exact for the exponential and near-Gaussian tails of these posteriors)."""
+    h = nodes[1] - nodes[0]
+    log_f = np.log(np.maximum(density, 1e-300))
+    b = np.diff(log_f) / h  # log-slope in each cell
+    f0 = np.exp(log_f[:-1])
+    with np.errstate(over="ignore", invalid="ignore"):
+        mass = np.where(np.abs(b * h) > 1e-9, f0 * np.expm1(b * h) / np.where(b == 0.0, 1.0, b), f0 * h)
+    cdf = np.r_[0.0, np.cumsum(mass)]
+    out = []
+    for target in np.asarray(quantiles) * cdf[-1]:
+        i = int(np.clip(np.searchsorted(cdf, target) - 1, 0, len(mass) - 1))
+        rest = target - cdf[i]
+        if abs(b[i] * h) > 1e-9:
+            x = math.log1p(max(b[i] * rest / f0[i], -1.0 + 1e-12)) / b[i]
+        else:
+            x = rest / f0[i]
+        out.append(nodes[i] + min(max(x, 0.0), h))
+    return np.array(out)
