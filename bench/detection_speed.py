@@ -18,6 +18,10 @@ References, on the very same frames:
 
 Corner error is measured against the projected truth (ordering-independent: the
 better of the given and the reversed order).
+
+A second, untimed set checks recall beyond the easy poses: harder 640x480
+renders (board 0.8-2.4 m away, so squares of 5-20 px, tilted up to 60°, blur
+0.3-2.5 px, contrast down to 20 %, vignetting) found by ours and by plain OpenCV.
 """
 
 from __future__ import annotations
@@ -69,6 +73,29 @@ def make_frames(width, height, n_with, n_without, seed):
         img = 255.0 * (0.08 + 0.84 * scene)
         img = cv2.GaussianBlur(img, (0, 0), 0.7) + rng.normal(0.0, 2.0, img.shape)
         frames.append((np.clip(np.round(img), 0, 255).astype(np.uint8), None))
+    return frames
+
+
+def make_hard_frames(n, seed):
+    """Harder 640x480 renders: list of (gray uint8, true corners (54, 2))."""
+    from camcal_ros.core.projection import project
+    from camcal_ros.core.targets import Chessboard
+    from camcal_ros.sim.render import render_target
+
+    w, h = 640, 480
+    intr, dist = _camera(w, h)
+    board = Chessboard(cols=PATTERN[0], rows=PATTERN[1], square_size_m=0.025)
+    rng = np.random.default_rng(seed)
+    obj = board_points()
+    frames = []
+    for T in random_board_poses(n, intr, dist, rng, image_size=(w, h), margin_px=0.06 * w,
+                                max_tilt_deg=60.0, distance_m=(0.8, 2.4)):
+        black = rng.uniform(0.05, 0.4)
+        img = render_target(board, intr, dist, T, (w, h), supersample=3, blur_sigma_px=rng.uniform(0.3, 2.5),
+                            noise_sigma=rng.uniform(1.0, 4.0), vignetting=rng.uniform(0.0, 0.5),
+                            background="clutter", rng=rng, black_level=black,
+                            white_level=rng.uniform(black + 0.2, 0.95))
+        frames.append((img, project(apply(T, obj), intr, dist)))
     return frames
 
 
@@ -144,6 +171,7 @@ def run(config: BenchConfig) -> dict:
 
     summary = {}
     rows = []
+    paths = {}  # how ours found the boards (quick attempt, lattice crop, ...)
     for (w, h) in resolutions:
         t0 = time.perf_counter()
         frames = make_frames(w, h, n_each, n_each, seed=config.seed + w)
@@ -161,6 +189,8 @@ def run(config: BenchConfig) -> dict:
                     continue
                 t, out = _time(call, reps)
                 if m == "ours" and out is not None:
+                    path = out.method.split("(")[-1].split(")")[0] if "(" in out.method else out.method
+                    paths[path] = paths.get(path, 0) + 1
                     uv = np.full((board.object_points.shape[0], 2), np.nan)
                     uv[np.asarray(out.ids)] = out.image_points
                     out = uv
@@ -197,6 +227,37 @@ def run(config: BenchConfig) -> dict:
                "false positives: ours", "plain", "FAST_CHECK"], qrows,
               note="Corner RMS: median over found boards of the per-board RMS distance (px) to the projected truth.")
     res.data["summary"] = summary
+    if paths:
+        res.note("How ours found the boards (all resolutions): " +
+                 ", ".join(f"{n} × {p}" for p, n in sorted(paths.items(), key=lambda kv: -kv[1])) + ".")
+
+    if det_mod is not None:
+        n_hard = config.pick(smoke=2, quick=6, full=20)
+        hard = make_hard_frames(n_hard, seed=config.seed + 7)
+        found = {"ours": [], "plain": []}
+        for gray, truth in hard:
+            out = det_mod.detect(gray, board)
+            ours = None
+            if out is not None:
+                ours = np.full((board.object_points.shape[0], 2), np.nan)
+                ours[np.asarray(out.ids)] = out.image_points
+            found["ours"].append(ours)
+            found["plain"].append(opencv_plain(gray))
+        both = [k for k in range(n_hard) if found["ours"][k] is not None and found["plain"][k] is not None]
+        hard_rows = [["640×480, harder renders", f"{sum(v is not None for v in found['ours'])}/{n_hard}",
+                      f"{sum(v is not None for v in found['plain'])}/{n_hard}",
+                      f"{sum(found['ours'][k] is None and found['plain'][k] is not None for k in range(n_hard))}",
+                      fmt(median([_corner_error(found["ours"][k], hard[k][1]) for k in both]) if both else None),
+                      fmt(median([_corner_error(found["plain"][k], hard[k][1]) for k in both]) if both else None)]]
+        res.table("Recall on harder renders (untimed)",
+                  ["frames", "found: ours", "plain OpenCV", "plain finds, ours misses",
+                   "corner RMS px (both found): ours", "plain"], hard_rows,
+                  note="Board 0.8-2.4 m away (squares of 5-20 px), tilt up to 60°, blur 0.3-2.5 px, "
+                       "contrast 20-90 %, noise 1-4 grey levels, vignetting up to 50 %, on clutter.")
+        res.data["hard_renders"] = {"n": n_hard, "found_ours": sum(v is not None for v in found["ours"]),
+                                    "found_plain": sum(v is not None for v in found["plain"]),
+                                    "plain_only": sum(found["ours"][k] is None and found["plain"][k] is not None
+                                                      for k in range(n_hard))}
     if any(s["ours"]["found"] < n_each for s in summary.values() if isinstance(s, dict) and "ours" in s):
         res.note(f"Frames with a board that ours missed are saved in `{_display(config.work_dir / 'detection_misses')}` "
                  "(not committed).")

@@ -236,10 +236,10 @@ def test_real_stereo_pairs_agree_on_ids(real_views):
 
 
 def test_real_fixed_window_reproduces_opencv_reference(real_views):
-    """With the reference's own half-window, detect() is the reference: same
-    findChessboardCorners start, same cornerSubPix. Only the stopping step
-    differs (1e-4 px here, 1e-3 px there), hence a 0.01 px bound, five times
-    tighter than the brief's 0.05 px."""
+    """With the reference's own half-window, detect() is the reference: the same
+    cornerSubPix (40 iterations here, 30 there, both to 1e-3 px), from a start
+    that is the same corner to well within the window, hence a 0.01 px bound,
+    five times tighter than the brief's 0.05 px."""
     for side, views in real_views.items():
         for k, (gray, _) in enumerate(views):
             det = detect(gray, BOARD_9x6, subpix_half_window=5)
@@ -281,13 +281,28 @@ def test_real_fixed_11px_window_hurts_calibration(real_views):
     assert rms_fixed > 2.0 * rms_ours
 
 
-def test_real_scenes_without_the_board_are_rejected_by_the_gate(real_views, monkeypatch):
-    """The lab scenes with the board painted out: detect() returns None and never
-    reaches the slow findChessboardCorners (on a board-less frame it costs
-    0.2-3 s); the scenes include keyboards and a monitor showing chessboards."""
+def _spy_on_full_searches(monkeypatch):
+    """Record ``(pixels searched, single attempt?)`` of every findChessboardCorners call."""
     calls = []
     original = cv2.findChessboardCorners
-    monkeypatch.setattr(detection_module.cv2, "findChessboardCorners", lambda *a, **k: calls.append(1) or original(*a, **k))
+    plain = getattr(cv2, "CALIB_CB_PLAIN", 0)
+
+    def spy(image, pattern, *args, **kwargs):
+        flags = kwargs.get("flags", args[1] if len(args) > 1 else 0)
+        calls.append((image.shape[0] * image.shape[1], bool(plain and flags & plain)))
+        return original(image, pattern, *args, **kwargs)
+
+    monkeypatch.setattr(detection_module.cv2, "findChessboardCorners", spy)
+    return calls
+
+
+def test_real_scenes_without_the_board_are_rejected_cheaply(real_views, monkeypatch):
+    """The lab scenes with the board painted out: detect() returns None, and
+    OpenCV's full cascade of retries (0.2-3 s on a whole board-less frame) only
+    ever runs on small crops where a lattice of X-junctions was seen: the
+    scenes include keyboards and a monitor showing small chessboards. Every
+    other call is a single attempt on a binary image."""
+    calls = _spy_on_full_searches(monkeypatch)
     for side, views in real_views.items():
         for gray, det in views[::3]:
             H = detection_module._fit_homography(det.object_points[:, :2], det.image_points)
@@ -298,7 +313,8 @@ def test_real_scenes_without_the_board_are_rejected_by_the_gate(real_views, monk
             cv2.fillConvexPoly(mask, np.round(sheet).astype(np.int32), 255)
             empty = cv2.inpaint(gray, mask, 3, cv2.INPAINT_TELEA)
             assert detect(empty, BOARD_9x6) is None
-    assert calls == []
+    cascades = [pixels for pixels, single in calls if not single]
+    assert all(pixels <= 640 * 480 / 16 for pixels in cascades), cascades
 
 
 # --------------------------------------------------------------------------- synthetic chessboards
@@ -372,17 +388,162 @@ def test_adaptive_window_beats_fixed_11px_on_a_small_board():
         assert error_fixed > 3 * error_adaptive
 
 
-def test_small_boards_below_the_search_floor_need_a_larger_search_image():
+def test_small_boards_in_a_downscaled_frame_are_found_and_refined_at_full_resolution():
     """A 1280x720 frame with ~20 px squares images them at ~10 px in the 640 px
-    search image, under the gate's 13 px floor: the default misses the board,
-    searching the full frame finds it."""
+    search image, under the former gate's 13 px floor: found by default now, and
+    refined at full resolution as accurately as a search of the whole frame."""
     rng = np.random.default_rng(12)
     size = (1280, 720)
     H = view_homography(BOARD_9x6, size, rng, fill=0.26, tilt=0.05, angle=0.2)
     image = render(BOARD_9x6, H, size, rng)
-    assert detect(image, BOARD_9x6) is None
-    det = detect(image, BOARD_9x6, search_max_side=None)
-    assert det is not None and rms(det.image_points, true_points(H, det)) <= TOL_RMS_PX
+    det = detect(image, BOARD_9x6)
+    assert det is not None and det.image_size == size
+    assert rms(det.image_points, true_points(H, det)) <= TOL_RMS_PX
+    full = detect(image, BOARD_9x6, search_max_side=None)
+    assert full is not None and rms(full.image_points, det.image_points) <= 0.02
+
+
+def test_crops_of_small_squares_are_decoded_at_full_resolution():
+    """When the saddle lattice (not the quick whole-frame attempt) finds a board
+    whose squares are small in the downscaled search image, its crop is decoded
+    in the full-resolution frame."""
+    rng = np.random.default_rng(12)
+    size = (1280, 720)
+    H = view_homography(BOARD_9x6, size, rng, fill=0.26, tilt=0.05, angle=0.2)
+    image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
+    search = detection_module._SearchImage(image, 640)
+    uv, strength, polarity = detection_module._saddle_points(search.image, 1.0)
+    regions = detection_module._lattice_regions(uv, strength, polarity, 54)
+    assert regions and regions[0].spacing_px < detection_module._FULL_RES_BELOW_SPACING_PX
+    decoded = detection_module._decode_region(search, regions[0], BOARD_9x6)
+    assert decoded is not None
+    view, corners, _ = decoded
+    assert not view.downscaled and view.image.shape == (720, 1280)
+    truth = _apply(H, BOARD_9x6.object_points[:, :2])
+    assert rms(corners, _match(corners, truth)) <= 3.0  # before refinement
+
+
+@pytest.mark.parametrize("spacing_px, seed, tolerance_px", [(8.0, 15, 0.08), (10.0, 16, TOL_RMS_PX), (12.0, 17, TOL_RMS_PX)])
+def test_far_boards_with_small_squares_are_found(spacing_px, seed, tolerance_px):
+    """Squares of 8-12 px in a 640x480 frame on clutter: too small for the former
+    gate (its 1-px erosion needed about 13 px), found now; plain
+    findChessboardCorners on the whole frame finds them too. At 8 px the
+    refinement window is only 2 px and its error reaches 0.05-0.06 px on these
+    renders (whichever path found the corners), hence 0.08 px there."""
+    rng = np.random.default_rng(seed)
+    size = (640, 480)
+    H = view_homography(BOARD_9x6, size, rng, fill=0.3, tilt=0.1)
+    H = view_homography(BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6),
+                        tilt=0.1)
+    image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
+    assert cv2.findChessboardCorners(image, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)[0]
+    det = detect(image, BOARD_9x6)
+    assert det is not None
+    assert rms(det.image_points, true_points(H, det)) <= tolerance_px
+    assert right_handed(det)
+
+
+@pytest.mark.parametrize("seed, blur_sigma, spacing_px", [(26, 1.8, 10.0), (25, 2.2, 12.0)])
+def test_defocused_boards_with_small_squares_keep_their_accuracy(seed, blur_sigma, spacing_px):
+    """Blur of ~2 px on 10-12 px squares: the 0.3-spacing window (3 px) alone
+    sees mostly noise and drifted by 0.3-1 px RMS on these renders; widened to
+    1.5 edge widths (here ~4-5 px, at most half the spacing) the corners are
+    as good as with OpenCV's customary fixed 5 px half-window, and within
+    0.07 px of the truth."""
+    rng = np.random.default_rng(seed)
+    size = (640, 480)
+    H = view_homography(BOARD_9x6, size, rng, fill=0.3, tilt=0.15)
+    H = view_homography(BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6),
+                        tilt=0.15)
+    image = render(BOARD_9x6, H, size, rng, blur_sigma=blur_sigma, background=clutter(size, rng))
+    det = detect(image, BOARD_9x6)
+    fixed = detect(image, BOARD_9x6, subpix_half_window=5)
+    assert det is not None and fixed is not None
+    assert det.edge_width_px > 2.5  # the board is blurred
+    error = rms(det.image_points, true_points(H, det))
+    assert error <= 0.07
+    assert error <= rms(fixed.image_points, true_points(H, fixed)) + 0.02
+
+
+def test_a_corner_that_converged_off_the_lattice_is_refined_again(board_view):
+    """Blurred boards can leave a corner 3-4 px off after refinement (it started
+    too far away): such a corner stands out from the line through its
+    neighbours and is refined again from their midpoint; the others stay."""
+    H, gray, det = board_view
+    uv = np.array(det.image_points)
+    half_windows = np.full(len(uv), 4)
+    spacing = float(np.median(detection_module._lattice_neighbour_distance(uv, detection_module._board_cells(BOARD_9x6))))
+    for k, direction in ((22, (0.8, -0.6)), (0, (-0.6, 0.8))):  # an inner corner and a corner of the board
+        moved = uv.copy()
+        moved[k] += 0.3 * spacing * np.array(direction)  # further off than the 0.2 spacing allowed
+        repaired = detection_module._repair_misfits(gray, moved, half_windows, BOARD_9x6)
+        assert np.linalg.norm(repaired[k] - uv[k]) <= 0.1
+        others = np.arange(len(uv)) != k
+        np.testing.assert_array_equal(repaired[others], moved[others])
+    assert detection_module._repair_misfits(gray, uv, half_windows, BOARD_9x6) is uv  # nothing to repair
+
+
+def test_saddle_lattice_marks_every_corner_and_nothing_in_clutter():
+    """The locator's evidence: each of the 54 corners of a rendered board has a
+    saddle point within 1.5 px and they form one lattice region around the board;
+    busy clutter yields saddles but no region."""
+    rng = np.random.default_rng(18)
+    size = (640, 480)
+    H = view_homography(BOARD_9x6, size, rng, fill=0.5, tilt=0.2)
+    image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
+    uv, strength, polarity = detection_module._saddle_points(image, 1.0)
+    truth = _apply(H, BOARD_9x6.object_points[:, :2])
+    nearest = np.linalg.norm(truth[:, None] - uv[None], axis=2).min(axis=1)
+    assert np.all(nearest <= 1.5)
+    regions = detection_module._lattice_regions(uv, strength, polarity, 54)
+    assert len(regions) >= 1
+    u0, v0, u1, v1 = regions[0].box
+    assert np.all((truth >= [u0 - 2, v0 - 2]) & (truth <= [u1 + 2, v1 + 2]))
+    assert 0.6 * 54 <= regions[0].count <= 1.2 * 54
+    for _ in range(3):
+        uv, strength, polarity = detection_module._saddle_points(clutter(size, rng), 1.0)
+        assert len(uv) > 0 and detection_module._lattice_regions(uv, strength, polarity, 54) == []
+
+
+@pytest.mark.parametrize("seed", [19, 20])
+def test_quick_binary_decode_is_as_accurate_as_the_full_cascade(seed, monkeypatch):
+    """The corners of the single binary attempt are only good to 1-3 px; after
+    refinement they agree with those from OpenCV's full cascade (the path taken
+    on OpenCV 4.6, forced here) to 0.02 px."""
+    if not detection_module._HAS_PLAIN_FLAG:
+        pytest.skip("this OpenCV has no CALIB_CB_PLAIN: the cascade is the only path")
+    rng = np.random.default_rng(seed)
+    H = view_homography(BOARD_9x6, (640, 480), rng, fill=rng.uniform(0.4, 0.7), tilt=0.2)
+    image = render(BOARD_9x6, H, (640, 480), rng, background=clutter((640, 480), rng))
+    quick = detect(image, BOARD_9x6)
+    assert quick is not None and "(binary" in quick.method
+    monkeypatch.setattr(detection_module, "_HAS_PLAIN_FLAG", False)
+    cascade = detect(image, BOARD_9x6)
+    assert cascade is not None and "(cascade" in cascade.method
+    np.testing.assert_array_equal(quick.ids, cascade.ids)
+    assert rms(quick.image_points, cascade.image_points) <= 0.02
+    assert rms(quick.image_points, true_points(H, quick)) <= TOL_RMS_PX
+
+
+def test_boards_cut_by_the_frame_or_covered_give_none_cheaply(monkeypatch):
+    """Calibration streams show many incomplete boards. They are rejected, and
+    the full cascade, if it runs, only runs on a crop around the visible part
+    (OpenCV < 4.8, without single attempts, keeps the former gated full search)."""
+    calls = _spy_on_full_searches(monkeypatch)
+    rng = np.random.default_rng(21)
+    size = (640, 480)
+    H = view_homography(BOARD_9x6, size, rng, fill=0.55, angle=0.1, tilt=0.1)
+    image = render(BOARD_9x6, H, size, rng)
+    cut = _apply(H, np.array([[0.125, 0.0]]))[0, 0]  # between the 5th and 6th corner columns
+    covered = image.copy()
+    covered[:, int(cut):] = clutter(size, rng)[:, int(cut):]
+    shifted = np.roll(image, -int(cut) + 20, axis=1)
+    shifted[:, -(int(cut) - 20):] = 200  # the board runs off the left edge
+    for frame in (covered, shifted):
+        assert detect(frame, BOARD_9x6) is None
+    if detection_module._HAS_PLAIN_FLAG:
+        cascades = [pixels for pixels, single in calls if not single]
+        assert all(pixels <= 640 * 480 / 4 for pixels in cascades), cascades
 
 
 @pytest.mark.parametrize(
@@ -402,13 +563,13 @@ def test_frames_without_a_target_give_none(target):
 
 
 def test_clutter_never_reaches_the_full_chessboard_search(monkeypatch):
-    calls = []
-    original = cv2.findChessboardCorners
-    monkeypatch.setattr(detection_module.cv2, "findChessboardCorners", lambda *a, **k: calls.append(1) or original(*a, **k))
+    """Busy board-less 720p frames cost at most single findChessboardCorners
+    attempts: the full cascade of retries never runs on them."""
+    calls = _spy_on_full_searches(monkeypatch)
     rng = np.random.default_rng(14)
     for _ in range(5):
         assert detect(clutter((1280, 720), rng), BOARD_9x6) is None
-    assert calls == []
+    assert [pixels for pixels, single in calls if not single] == []
 
 
 # --------------------------------------------------------------------------- ChArUco
