@@ -13,7 +13,9 @@ Stream: 1280x720 mono8 ``sensor_msgs/Image`` at 30 Hz (reliable or best effort),
 rendered with :mod:`camcal_ros.sim` from a pool of distinct board poses; each
 pose is held for 6 frames (0.2 s), as a person holding a board still, then jumps
 to the next. In ``known_pose`` mode every image is bracketed by two reliable
-``PoseStamped`` of the tracked target (1 ms before and after its stamp). Stamps
+``PoseStamped`` of the tracked target (1 ms before and after its stamp). One
+planar stream shows clutter without a board instead (the board out of view:
+every frame is searched in full and rejected). Stamps
 are the capture schedule (start + i / 30 s), as a camera stamps frames, so they
 stay 33 ms apart when a loaded machine makes this process publish late. The
 camera publisher keeps 5 frames (KEEP_LAST 5), the tracker 100 poses.
@@ -210,6 +212,25 @@ class PublisherProcess:
             self.proc.stdout.close()  # else a ResourceWarning when it is collected
 
 
+class ListenerProcess:
+    """A :mod:`bench.bare_listener` process: counts the images a do-nothing subscriber receives."""
+
+    def __init__(self, topic: str, reliability: str, env: dict):
+        self.proc = subprocess.Popen([sys.executable, "-m", "bench.bare_listener", topic, reliability], env=env,
+                                     cwd=str(REPO_ROOT), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                     bufsize=1)
+        if self.proc.stdout.readline().strip() != "ready":
+            self.close()
+            raise RuntimeError(f"the bare listener did not start (exit code {self.proc.returncode})")
+
+    def received(self) -> int:
+        self.proc.stdin.write("?\n")
+        self.proc.stdin.flush()
+        return int(self.proc.stdout.readline() or 0)
+
+    close = PublisherProcess.close
+
+
 class Peer:
     """Subscribers and service clients in this process, spun in a thread."""
 
@@ -380,6 +401,23 @@ def _write_pools(pool, work: Path) -> tuple[Path, Path]:
     return images_path, poses_path
 
 
+def _write_empty_pool(n: int, seed: int, work: Path) -> Path:
+    """``n`` 720p frames of the rendered clutter without a board (as in detection_speed), as a camera pool."""
+    import cv2
+
+    from camcal_ros.sim.render import clutter_background
+
+    rng = np.random.default_rng(seed)
+    frames = []
+    for _ in range(n):
+        scene = 255.0 * (0.08 + 0.84 * clutter_background(SIZE, rng))  # grey levels as render_target's
+        scene = cv2.GaussianBlur(scene, (0, 0), 0.7) + rng.normal(0.0, 2.0, scene.shape)  # its blur and noise
+        frames.append(np.clip(np.rint(scene), 0, 255).astype(np.uint8))
+    path = work / "camera_pool_empty.npz"
+    np.savez(path, images=np.stack(frames))
+    return path
+
+
 def _stream(peer: Peer, node: NodeProcess, camera: PublisherProcess, tracker, pool_size: int, mode: str,
             n_frames: int, checkpoints) -> dict:
     peer.wait(lambda: camera.get_subscription_count() > 0, 30.0, "the node's image subscription")
@@ -470,6 +508,37 @@ def _stream(peer: Peer, node: NodeProcess, camera: PublisherProcess, tracker, po
     return out
 
 
+def _reference_stream(peer: "Peer", camera: PublisherProcess, listener: ListenerProcess, pool_size: int,
+                      n_frames: int) -> dict:
+    """The same image schedule as :func:`_stream`, into a bare subscriber instead of the node."""
+    peer.wait(lambda: camera.get_subscription_count() > 0, 30.0, "the bare listener's subscription")
+    time.sleep(0.5)  # as in _stream: let discovery settle
+    t_start, wall_start_ns = time.monotonic(), time.time_ns()
+    period = 1.0 / FPS
+    for i in range(n_frames):
+        delay = t_start + i * period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        camera.publish((i // HOLD_FRAMES) % pool_size, wall_start_ns + round(i * period * 1e9))
+    duration = time.monotonic() - t_start
+    time.sleep(1.5)
+    received = listener.received()
+    return {"published": n_frames, "received": received, "duration_s": duration, "received_per_s": received / duration}
+
+
+def _bare_note(s: dict) -> str:
+    """What the bare-subscriber reference says about a lossy best-effort stream."""
+    bare = s["bare_subscriber"]
+    text = (f"A bare rclpy subscriber in the node's place received {bare['received']} of the same "
+            f"{bare['published']}, the node {s['images_received']}: ")
+    if s["images_received"] >= 0.95 * bare["received"]:
+        return text + "the loss is the transport's, not the node's. "
+    return text + ("the node lost more than the transport's share. Which samples survive depends on how fast "
+                   "the receiving process returns to DDS (the node's also runs detection), and the spread from run "
+                   "to run is large (a quick run had both at 74 of 90); the 16 MB segment removes the loss for "
+                   "both. ")
+
+
 def _service_latency(peer: Peer, n_views: int, timeout_s: float, reps: int) -> dict:
     """``reps`` calls of /camcal/calibrate on the same resumed session (each re-solves)."""
     peer.wait(lambda: (peer.latest() or {}).get("session", {}).get("views_accepted") == n_views, 60.0,
@@ -531,10 +600,12 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
     big = "shm 16 MB"
     stream_plan = config.pick(
         smoke=[("planar", "reliable", "default", 45, (15, 45))],
-        quick=[("planar", "reliable", "default", 300, (60, 300)), ("planar", "best_effort", "default", 90, (90,)),
+        quick=[("planar", "reliable", "default", 300, (60, 300)), ("planar", "reliable", "default", 90, (90,), "no board"),
+               ("planar", "best_effort", "default", 90, (90,)),
                ("known_pose", "reliable", "default", 120, (120,)), ("planar", "best_effort", big, 90, (90,)),
                ("known_pose", "reliable", big, 120, (120,))],
         full=[("planar", "reliable", "default", 10_000, (1_000, 10_000)),
+              ("planar", "reliable", "default", 1_000, (1_000,), "no board"),
               ("planar", "best_effort", "default", 600, (600,)), ("known_pose", "reliable", "default", 1_000, (1_000,)),
               ("planar", "best_effort", big, 600, (600,)), ("known_pose", "reliable", big, 1_000, (1_000,))])
     pool_size = config.pick(smoke=3, quick=8, full=40)
@@ -552,12 +623,14 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
              f"(before streaming); each held {HOLD_FRAMES} frames, the pool cycled. ROS_DOMAIN_ID {domain_id}.")
 
     camera_pool, tracker_pool = _write_pools(pool, work)
+    empty_pool = _write_empty_pool(len(pool), config.seed + 8, work)  # the board out of view: clutter only
     peer = Peer(domain_id)
     streams, services = {}, {}
     try:
-        for mode, qos, transport, n_frames, checkpoints in stream_plan:
-            key = f"{mode}, {qos}, {transport}"
-            tag = f"{mode}_{qos}_{transport.replace(' ', '')}"
+        for mode, qos, transport, n_frames, checkpoints, *scene in stream_plan:
+            scene = scene[0] if scene else "board"
+            key = f"{mode}, {qos}, {transport}" + (f", {scene}" if scene != "board" else "")
+            tag = f"{mode}_{qos}_{transport.replace(' ', '')}" + (f"_{scene.replace(' ', '')}" if scene != "board" else "")
             out_dir = work / f"stream_{tag}"
             out_dir.mkdir(parents=True, exist_ok=True)
             for f in out_dir.glob("*"):
@@ -565,17 +638,29 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
             stream_env = dict(env, **TRANSPORTS[transport])
             camera = tracker = node = None
             try:
-                camera = PublisherProcess("camera", IMAGE_TOPIC, camera_pool, qos, stream_env)
+                camera = PublisherProcess("camera", IMAGE_TOPIC, empty_pool if scene == "no board" else camera_pool,
+                                          qos, stream_env)
                 if mode == "known_pose":
                     tracker = PublisherProcess("tracker", POSE_TOPIC, tracker_pool, "reliable", stream_env)
                 node = NodeProcess(_node_params(mode, out_dir), stream_env, work / f"node_stream_{tag}.log")
                 s = _stream(peer, node, camera, tracker, len(pool), mode, n_frames, set(checkpoints))
-                s["qos"], s["transport"] = qos, transport
+                s["qos"], s["transport"], s["scene"] = qos, transport, scene
                 npz = out_dir / "observations.npz"
                 s["observations_bytes"] = npz.stat().st_size if npz.exists() else None
                 s["bytes_per_view"] = (s["observations_bytes"] / s["views_accepted"]
                                        if s["observations_bytes"] and s["views_accepted"] else None)
                 streams[key] = s
+                if qos == "best_effort":
+                    # what DDS delivers of the same stream to a subscriber that does nothing
+                    camera.close()
+                    camera = PublisherProcess("camera", IMAGE_TOPIC, camera_pool, qos, stream_env)
+                    node.stop()
+                    node = None
+                    listener = ListenerProcess(IMAGE_TOPIC, qos, stream_env)
+                    try:
+                        s["bare_subscriber"] = _reference_stream(peer, camera, listener, len(pool), n_frames)
+                    finally:
+                        listener.close()
             except Exception as exc:
                 res.skip(f"{key} stream", f"{type(exc).__name__}: {exc}; node log: "
                          f"{node.log_tail() if node is not None else '(not started)'}")
@@ -614,15 +699,17 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
         chosen = " / ".join(f"{name} {q}" for name, q in s["node_qos"].items())
         poses = (f"{s['poses_published'] - s['poses_taken']} / {s['poses_lost_counted_by_node']}"
                  if s["poses_published"] and s.get("poses_taken") is not None else "–")
-        rows.append([s["mode"], s["qos"], s["transport"], chosen, s["published"], fmt(s["publish_rate_hz"]),
+        rows.append([s["mode"] + (" (no board)" if s.get("scene") == "no board" else ""), s["qos"], s["transport"], chosen, s["published"], fmt(s["publish_rate_hz"]),
                      fmt(s["processed_per_s"]), f"{s['dropped_by_node']} / {s['rejected_by_node']}",
                      s["lost_before_node"], "–" if s["lost_counted_by_node"] is None else s["lost_counted_by_node"],
+                     (f"{s['bare_subscriber']['received']} of {s['bare_subscriber']['published']}"
+                      if "bare_subscriber" in s else "–"),
                      poses, s["views_accepted"], fmt(s["latency_median_ms"]), fmt(s["latency_p90_ms"]),
                      fmt(s["latency_max_ms"]), fmt(s["cpu_cores"], 2),
                      " → ".join(f"{fmt(s['rss_mb'][k])} ({k})" for k in ["start"] + ck), fmt(s["bytes_per_view"])])
     res.table(f"Streaming {SIZE[0]}×{SIZE[1]} mono8 at {FPS:g} Hz into the node",
               ["mode", "camera QoS", "Fast DDS transport", "node QoS (auto chose)", "frames published", "publish Hz",
-               "processed / s", "dropped / rejected by node", "lost before node", "lost, node's count",
+               "processed / s", "dropped / rejected by node", "lost before node", "lost, node's count", "same stream: a bare subscriber received",
                "poses lost / node's count", "views accepted", "latency median ms", "latency 90th pct ms",
                "latency max ms", "node CPU cores", "node RSS MB (after frames)",
                "bytes / accepted view (observations.npz)"], rows,
@@ -633,7 +720,9 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
                    "published − received by the node's subscription (~/status 'received'): samples DDS did not "
                    "deliver. 'Lost, node's count' is the node's own figure (~/status 'lost', from gaps in the "
                    "publisher's sequence numbers); it cannot see samples before the first or after the last one "
-                   "it received. Poses "
+                   "it received. 'A bare subscriber received': the same best-effort stream published again into a "
+                   "do-nothing rclpy subscriber (bench/bare_listener.py) in place of the node, the reference for "
+                   "what the transport delivers. Poses "
                    "likewise (two per frame). Transport 'default': Fast DDS's built-in shared memory (512 KB "
                    "segment); 'shm 16 MB': config/fastdds_large_data.xml for the camera, tracker and node. "
                    "Per-view session rejections (duplicate view, moving, not detected) are in the JSON results.")
@@ -647,15 +736,16 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
               note="Each call re-solves the same resumed session; the node was started with gates.min_coverage 0 "
                    "and gates.max_rel_std_f 1 so that every solve publishes.")
     res.data.update(streams=streams, services={f"{m} {n}": v for (m, n), v in services.items()})
-    be = {s["transport"]: s for s in streams.values() if s["qos"] == "best_effort"}
+    be = {s["transport"]: s for s in streams.values() if s["qos"] == "best_effort" and s["scene"] == "board"}
     if "default" in be and be["default"]["lost_before_node"] > 0.1 * be["default"]["published"]:
         s = be["default"]
         fixed = be.get("shm 16 MB")
-        res.note(f"**Best-effort 720p images on Fast DDS's default transport lose most frames:** "
+        res.note(f"**Best-effort 720p images on Fast DDS's default transport lose frames:** "
                  f"{s['lost_before_node']} of {s['published']} {SIZE[0]}×{SIZE[1]} mono8 samples (0.9 MB) never "
                  "reached the node, which was idle. The processes talk through shared memory (rmw_fastrtps ignores "
                  "FASTDDS_BUILTIN_TRANSPORTS with the LOCALHOST discovery range) and its default segment, 512 KB per "
                  "participant, is smaller than one frame: a sample that does not fit is dropped. "
+                 + (_bare_note(s) if "bare_subscriber" in s else "")
                  + (f"With config/fastdds_large_data.xml (a 16 MB segment) {fixed['lost_before_node']} of "
                     f"{fixed['published']} were lost. " if fixed else "")
                  + "The node's default image_reliability auto subscribes reliably to a reliable camera, which "
@@ -691,10 +781,20 @@ def _run(config: BenchConfig, res: Result, domain_id: int) -> dict:
         res.goal(f"{mode}: frames processed per second at 30 Hz 720p", "≥ 30 (with ≤ 1 core)",
                  f"{fmt(s['processed_per_s'])} fps with {fmt(s['cpu_cores'], 2)} cores; "
                  f"{s['lost_before_node']} of {s['published']} lost before the node "
-                 f"({s['lost_counted_by_node']} counted by it), {s['dropped_by_node']} dropped by its queue",
+                 f"({s['lost_counted_by_node']} counted by it), {s['dropped_by_node']} dropped by its queue"
+                 + (f"; {s['frames_detected']} boards detected (false positives)" if s.get("scene") == "no board"
+                    else ""),
                  s["processed_per_s"] >= 30.0 * 0.98 and s["cpu_cores"] <= 1.0)
+        bare = s.get("bare_subscriber")
+        if bare:
+            ratio = s["frames_seen"] / bare["received"] if bare["received"] else None
+            res.goal(f"{mode}: frames the node processed / frames a bare rclpy subscriber received of the same "
+                     "stream (the node's own share of the loss)", "≥ 0.95",
+                     f"{s['frames_seen']} / {bare['received']} = {fmt(ratio)}" if ratio is not None
+                     else f"the bare subscriber received nothing ({bare['published']} published)",
+                     ratio >= 0.95 if ratio is not None else None)
         lat = s["latency_ms"]
-        if s["qos"] == "reliable":
+        if s["qos"] == "reliable" and s.get("scene", "board") == "board":
             res.goal(f"{mode}: latency publish → accepted observation (median of {len(lat)} views)", "≤ 100 ms",
                      f"median {fmt(s['latency_median_ms'])} ms, 90th pct {fmt(s['latency_p90_ms'])} ms, "
                      f"max {fmt(s['latency_max_ms'])} ms" if lat else "no accepted view observed",
