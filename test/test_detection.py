@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from camcal_ros.core import Charuco, Chessboard, CircleGrid, Detection, DetectionError, detect
+from camcal_ros.core import charuco_corners, chessboard_search, circle_grids, corner_refinement, search_image
 from camcal_ros.core import detection as detection_module
 from camcal_ros.core.detection import draw_detection
 
@@ -138,7 +139,7 @@ def x_axis_rightness(H_or_points, target=None) -> float:
 
 def right_handed(detection) -> bool:
     """Does the fitted plane-to-image map keep orientation (z into the board)?"""
-    H = detection_module._fit_homography(detection.object_points[:, :2], detection.image_points)
+    H = corner_refinement._fit_homography(detection.object_points[:, :2], detection.image_points)
     c = detection.object_points[:, :2].mean(axis=0)
     a, bx, by = _apply(H, np.array([c, c + [1e-3, 0], c + [0, 1e-3]]))
     ex, ey = bx - a, by - a
@@ -292,7 +293,7 @@ def _spy_on_full_searches(monkeypatch):
         calls.append((image.shape[0] * image.shape[1], bool(plain and flags & plain)))
         return original(image, pattern, *args, **kwargs)
 
-    monkeypatch.setattr(detection_module.cv2, "findChessboardCorners", spy)
+    monkeypatch.setattr(cv2, "findChessboardCorners", spy)
     return calls
 
 
@@ -305,7 +306,7 @@ def test_real_scenes_without_the_board_are_rejected_cheaply(real_views, monkeypa
     calls = _spy_on_full_searches(monkeypatch)
     for side, views in real_views.items():
         for gray, det in views[::3]:
-            H = detection_module._fit_homography(det.object_points[:, :2], det.image_points)
+            H = corner_refinement._fit_homography(det.object_points[:, :2], det.image_points)
             x0, y0, x1, y1 = BOARD_9x6.extent_m
             sheet = _apply(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
             sheet = (sheet - sheet.mean(axis=0)) * 1.08 + sheet.mean(axis=0)
@@ -358,7 +359,7 @@ def test_symmetric_chessboards_follow_the_documented_rule(target, min_rightness)
         H = view_homography(target, (640, 480), rng, fill=0.7, angle=angle, tilt=0.1)
         det = detect(render(target, H, (640, 480), rng), target)
         assert det is not None and right_handed(det)
-        fitted = detection_module._fit_homography(det.object_points[:, :2], det.image_points)
+        fitted = corner_refinement._fit_homography(det.object_points[:, :2], det.image_points)
         assert x_axis_rightness(fitted, target) >= min_rightness - 1e-9
         # the points themselves are right: each lies on one true corner
         truth = _apply(H, target.object_points[:, :2])
@@ -411,11 +412,11 @@ def test_crops_of_small_squares_are_decoded_at_full_resolution():
     size = (1280, 720)
     H = view_homography(BOARD_9x6, size, rng, fill=0.26, tilt=0.05, angle=0.2)
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    search = detection_module._SearchImage(image, 640)
-    uv, strength, polarity = detection_module._saddle_points(search.image, 1.0)
-    regions = detection_module._lattice_regions(uv, strength, polarity, 54)
-    assert regions and regions[0].spacing_px < detection_module._FULL_RES_BELOW_SPACING_PX
-    decoded = detection_module._decode_region(search, regions[0], BOARD_9x6)
+    search = search_image._SearchImage(image, 640)
+    uv, strength, polarity = chessboard_search._saddle_points(search.image, 1.0)
+    regions = chessboard_search._lattice_regions(uv, strength, polarity, 54)
+    assert regions and regions[0].spacing_px < chessboard_search._FULL_RES_BELOW_SPACING_PX
+    decoded = chessboard_search._decode_region(search, regions[0], BOARD_9x6)
     assert decoded is not None
     view, corners, _ = decoded
     assert not view.downscaled and view.image.shape == (720, 1280)
@@ -472,15 +473,16 @@ def test_a_corner_that_converged_off_the_lattice_is_refined_again(board_view):
     H, gray, det = board_view
     uv = np.array(det.image_points)
     half_windows = np.full(len(uv), 4)
-    spacing = float(np.median(detection_module._lattice_neighbour_distance(uv, detection_module._board_cells(BOARD_9x6))))
+    cells = chessboard_search._board_cells(BOARD_9x6)
+    spacing = float(np.median(corner_refinement._lattice_neighbour_distance(uv, cells)))
     for k, direction in ((22, (0.8, -0.6)), (0, (-0.6, 0.8))):  # an inner corner and a corner of the board
         moved = uv.copy()
         moved[k] += 0.3 * spacing * np.array(direction)  # further off than the 0.2 spacing allowed
-        repaired = detection_module._repair_misfits(gray, moved, half_windows, BOARD_9x6)
+        repaired = chessboard_search._repair_misfits(gray, moved, half_windows, BOARD_9x6)
         assert np.linalg.norm(repaired[k] - uv[k]) <= 0.1
         others = np.arange(len(uv)) != k
         np.testing.assert_array_equal(repaired[others], moved[others])
-    assert detection_module._repair_misfits(gray, uv, half_windows, BOARD_9x6) is uv  # nothing to repair
+    assert chessboard_search._repair_misfits(gray, uv, half_windows, BOARD_9x6) is uv  # nothing to repair
 
 
 def test_saddle_lattice_marks_every_corner_and_nothing_in_clutter():
@@ -491,18 +493,18 @@ def test_saddle_lattice_marks_every_corner_and_nothing_in_clutter():
     size = (640, 480)
     H = view_homography(BOARD_9x6, size, rng, fill=0.5, tilt=0.2)
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    uv, strength, polarity = detection_module._saddle_points(image, 1.0)
+    uv, strength, polarity = chessboard_search._saddle_points(image, 1.0)
     truth = _apply(H, BOARD_9x6.object_points[:, :2])
     nearest = np.linalg.norm(truth[:, None] - uv[None], axis=2).min(axis=1)
     assert np.all(nearest <= 1.5)
-    regions = detection_module._lattice_regions(uv, strength, polarity, 54)
+    regions = chessboard_search._lattice_regions(uv, strength, polarity, 54)
     assert len(regions) >= 1
     u0, v0, u1, v1 = regions[0].box
     assert np.all((truth >= [u0 - 2, v0 - 2]) & (truth <= [u1 + 2, v1 + 2]))
     assert 0.6 * 54 <= regions[0].count <= 1.2 * 54
     for _ in range(3):
-        uv, strength, polarity = detection_module._saddle_points(clutter(size, rng), 1.0)
-        assert len(uv) > 0 and detection_module._lattice_regions(uv, strength, polarity, 54) == []
+        uv, strength, polarity = chessboard_search._saddle_points(clutter(size, rng), 1.0)
+        assert len(uv) > 0 and chessboard_search._lattice_regions(uv, strength, polarity, 54) == []
 
 
 @pytest.mark.parametrize("seed", [19, 20])
@@ -510,14 +512,14 @@ def test_quick_binary_decode_is_as_accurate_as_the_full_cascade(seed, monkeypatc
     """The corners of the single binary attempt are only good to 1-3 px; after
     refinement they agree with those from OpenCV's full cascade (the path taken
     on OpenCV 4.6, forced here) to 0.02 px."""
-    if not detection_module._HAS_PLAIN_FLAG:
+    if not chessboard_search._HAS_PLAIN_FLAG:
         pytest.skip("this OpenCV has no CALIB_CB_PLAIN: the cascade is the only path")
     rng = np.random.default_rng(seed)
     H = view_homography(BOARD_9x6, (640, 480), rng, fill=rng.uniform(0.4, 0.7), tilt=0.2)
     image = render(BOARD_9x6, H, (640, 480), rng, background=clutter((640, 480), rng))
     quick = detect(image, BOARD_9x6)
     assert quick is not None and "(binary" in quick.method
-    monkeypatch.setattr(detection_module, "_HAS_PLAIN_FLAG", False)
+    monkeypatch.setattr(chessboard_search, "_HAS_PLAIN_FLAG", False)
     cascade = detect(image, BOARD_9x6)
     assert cascade is not None and "(cascade" in cascade.method
     np.testing.assert_array_equal(quick.ids, cascade.ids)
@@ -541,7 +543,7 @@ def test_boards_cut_by_the_frame_or_covered_give_none_cheaply(monkeypatch):
     shifted[:, -(int(cut) - 20):] = 200  # the board runs off the left edge
     for frame in (covered, shifted):
         assert detect(frame, BOARD_9x6) is None
-    if detection_module._HAS_PLAIN_FLAG:
+    if chessboard_search._HAS_PLAIN_FLAG:
         cascades = [pixels for pixels, single in calls if not single]
         assert all(pixels <= 640 * 480 / 4 for pixels in cascades), cascades
 
@@ -584,7 +586,7 @@ _CHARUCO_PATHS = [
 
 
 def test_charuco_api_is_chosen_by_feature():
-    assert detection_module._HAS_CHARUCO_DETECTOR == HAS_MODERN_CHARUCO
+    assert charuco_corners._HAS_CHARUCO_DETECTOR == HAS_MODERN_CHARUCO
 
 
 @pytest.mark.parametrize("modern", _CHARUCO_PATHS)
@@ -597,7 +599,7 @@ def test_charuco_full_board_matches_ground_truth(modern, seed):
     assert det is not None and not det.partial
     np.testing.assert_array_equal(det.ids, np.arange(24))
     assert rms(det.image_points, true_points(H, det)) <= TOL_RMS_PX
-    if modern == detection_module._HAS_CHARUCO_DETECTOR:  # the path detect() takes
+    if modern == charuco_corners._HAS_CHARUCO_DETECTOR:  # the path detect() takes
         public = detect(gray, CHARUCO)
         np.testing.assert_allclose(public.image_points, det.image_points)
 
@@ -653,7 +655,7 @@ def test_ellipse_centre_offsets_match_the_imaged_disc():
     jac = abs(np.linalg.det(H)) / np.abs(p[:, 2]) ** 3  # |d(u,v)/d(x,y)| of a homography
     uv = p[:, :2] / p[:, 2:]
     centroid = (uv * jac[:, None]).sum(axis=0) / jac.sum()
-    offset = detection_module._ellipse_centre_offsets(H, centre_xy, radius)[0]
+    offset = circle_grids._ellipse_centre_offsets(H, centre_xy, radius)[0]
     np.testing.assert_allclose(_apply(H, centre_xy)[0] + offset, centroid, atol=1e-4)
     assert np.hypot(*offset) > 0.05  # the correction matters at this tilt
 
@@ -686,7 +688,7 @@ def test_circle_grid_centres_match_ground_truth(target, seed):
         assert rms(det.image_points, truth[det.ids]) <= TOL_RMS_PX
     else:
         assert rms(det.image_points, _match(det.image_points, truth)) <= TOL_RMS_PX
-        fitted = detection_module._fit_homography(det.object_points[:, :2], det.image_points)
+        fitted = corner_refinement._fit_homography(det.object_points[:, :2], det.image_points)
         assert x_axis_rightness(fitted, target) >= -1e-9
 
 

@@ -1,0 +1,384 @@
+"""Find a chessboard's inner corners in the search image; repair misplaced corners.
+
+Steps 2-4 of the cascade described in :mod:`camcal_ros.core.detection`:
+
+- **quick attempt**, :func:`_binary_attempt`: one ``findChessboardCorners``
+  attempt (``CALIB_CB_PLAIN``) on the image binarised by Otsu's threshold and
+  dilated;
+- **locate**, :func:`_saddle_points` and :func:`_lattice_regions`: saddle points
+  of the grey levels linked into lattice-like clusters (:class:`_Region`);
+- **decode**, :func:`_decode_region`: OpenCV's full cascade and/or single
+  attempts on a crop around a cluster.
+
+:func:`_find_chessboard` runs them in turn and returns ``(view, corners, how)``:
+the image the corners were found in (the search image, or the full frame for
+small squares of a downscaled one), the ``(rows*cols, 2)`` corners in
+OpenCV's row-major order in pixels ``(u, v)`` of that image, and a note on
+the path taken. Saddle points and regions are in search-image pixels.
+
+After refinement, :func:`_repair_misfits` refines again the corners left off
+the line through their lattice neighbours (``cells`` are ``(col, row)``
+lattice coordinates, :func:`_board_cells`).
+
+OpenCV without ``CALIB_CB_PLAIN`` (4.6; ``_HAS_PLAIN_FLAG`` False) has no
+single attempts: the quick attempt is then ``cv2.checkChessboard`` as a gate
+before the full search of the search image, and regions are decoded by the
+full cascade only.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .corner_refinement import (
+    _PRESMOOTH_PER_SPACING,
+    _PRESMOOTH_SIGMA_PX,
+    _SUBPIX_MIN_HALF_WINDOW,
+    _SUBPIX_WINDOW_FRACTION,
+    _corner_subpix,
+    _lattice_neighbour_distance,
+    _median,
+)
+from .search_image import _scratch, _SearchImage
+from .targets import Chessboard
+
+# --------------------------------------------------------------------------- locating the board
+
+#: newer OpenCV (not 4.6) runs a single findChessboardCorners attempt on a binary
+#: image we made (CALIB_CB_PLAIN); without it only the full retry cascade exists
+_HAS_PLAIN_FLAG = hasattr(cv2, "CALIB_CB_PLAIN")
+_KERNEL_3x3 = np.ones((3, 3), np.uint8)
+#: saddle peaks are maxima over 5x5 pixels of the analysed image
+_SADDLE_NMS = np.ones((5, 5), np.uint8)
+#: smallest saddle response R = 16 (Ixy^2 - Ixx Iyy) (3x3 Sobel, grey levels):
+#: an X-junction of about 25 grey levels contrast under 1.3 px of blur
+_SADDLE_FLOOR = 300.0
+#: R must exceed this times the squared central-difference gradient at the peak.
+#: The gradient vanishes at an X-junction and peaks on edges, where the 3x3
+#: Hessian is not isotropic (diagonal edges) and gives spurious saddles.
+_SADDLE_GRADIENT_WEIGHT = 2.8
+#: saddles weaker than this fraction of the board's typical ones are dropped
+#: (R scales with contrast squared: a 3x brighter half of the board still passes)
+_SADDLE_RELATIVE = 0.1
+#: lattice neighbours are at most this many times a saddle's nearest-neighbour distance
+_LATTICE_REACH = 2.2
+#: a region needs this fraction of the board's corners as lattice saddles to be tried ...
+_REGION_MIN_FRACTION = 0.6
+#: ... and this fraction before the full findChessboardCorners cascade runs on it
+#: (but not more than the upper one: a larger board than the one asked for, whose
+#: every frame would otherwise pay the cascade's failure)
+_CASCADE_MIN_FRACTION = 0.75
+_CASCADE_MAX_FRACTION = 1.25
+#: regions whose corners are closer than this (search px) cannot be decoded
+_REGION_MIN_SPACING_PX = 4.0
+#: below this corner spacing (search px) a downscaled frame is decoded at full resolution
+_FULL_RES_BELOW_SPACING_PX = 12.0
+#: pixels Otsu's threshold is computed from
+_OTSU_SAMPLES = 20000
+#: at most this many regions are decoded per analysed image
+_MAX_REGIONS = 2
+#: a refined chessboard corner further off the line through its neighbours than
+#: this fraction of the spacing is refined again from their midpoint
+_MISFIT_FRACTION = 0.2
+_CHESSBOARD_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+
+
+@dataclass(frozen=True)
+class _Region:
+    """A cluster of lattice-like saddle points: where a chessboard may be."""
+
+    box: tuple[float, float, float, float]  # (u0, v0, u1, v1) of the saddles, search px
+    spacing_px: float  # 90th percentile nearest-neighbour distance, search px
+    count: int  # saddles in the cluster
+
+
+def _saddle_points(image: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X-junction candidates: ``(uv (N, 2), strength (N,), polarity (N, 2))``.
+
+    ``uv`` in pixels of an image ``scale`` times the size of ``image`` (the search
+    image). A chessboard corner is a saddle of the grey levels: the Hessian
+    determinant is strongly negative there and the gradient vanishes. ``polarity``
+    is the unit traceless part of the Hessian, ``(Ixy, (Ixx - Iyy) / 2)``: it
+    flips sign between neighbouring corners of a chessboard, whose dark and light
+    quadrants are swapped.
+    """
+    shape = image.shape
+    smooth = cv2.GaussianBlur(image, (3, 3), 0, dst=_scratch("saddle smooth", shape))
+    dxx = cv2.Sobel(smooth, cv2.CV_16S, 2, 0, ksize=3, dst=_scratch("saddle dxx", shape, np.int16))
+    dyy = cv2.Sobel(smooth, cv2.CV_16S, 0, 2, ksize=3, dst=_scratch("saddle dyy", shape, np.int16))
+    dxy = cv2.Sobel(smooth, cv2.CV_16S, 1, 1, ksize=3, dst=_scratch("saddle dxy", shape, np.int16))
+    response = cv2.multiply(dxy, dxy, dst=_scratch("saddle response", shape, np.float32), dtype=cv2.CV_32F)
+    product = cv2.multiply(dxx, dyy, dst=_scratch("saddle product", shape, np.float32), dtype=cv2.CV_32F)
+    cv2.subtract(response, product, dst=response)
+    cv2.dilate(response, _SADDLE_NMS, dst=product)  # the 5x5 maxima
+    peaks = cv2.compare(response, product, cv2.CMP_GE, dst=_scratch("saddle peaks", shape))
+    above = cv2.compare(response, _SADDLE_FLOOR, cv2.CMP_GT, dst=_scratch("saddle above", shape))
+    cv2.bitwise_and(peaks, above, dst=peaks)
+    found = cv2.findNonZero(peaks)
+    if found is None:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2))
+    h, w = smooth.shape
+    found = found.reshape(-1, 2)
+    # flat indices, kept a pixel off the border for the central differences
+    at = np.clip(found[:, 1], 1, h - 2) * w + np.clip(found[:, 0], 1, w - 2)
+    flat = smooth.ravel()
+    gx = flat[at + 1].astype(np.float32) - flat[at - 1]
+    gy = flat[at + w].astype(np.float32) - flat[at - w]
+    strength = response.ravel()[at]
+    keep = strength >= _SADDLE_GRADIENT_WEIGHT * (gx * gx + gy * gy)
+    at, found, strength = at[keep], found[keep], strength[keep].astype(np.float64)
+    sxy, sxx, syy = dxy.ravel()[at], dxx.ravel()[at], dyy.ravel()[at]
+    polarity = np.empty((len(at), 2))
+    polarity[:, 0] = sxy
+    polarity[:, 1] = 0.5 * (sxx.astype(np.float64) - syy)
+    polarity /= np.maximum(np.sqrt(polarity[:, 0] ** 2 + polarity[:, 1] ** 2), 1e-9)[:, None]
+    uv = (found.astype(np.float64) + 0.5) * scale - 0.5
+    return uv, strength, polarity
+
+
+def _lattice_regions(uv: np.ndarray, strength: np.ndarray, polarity: np.ndarray, n_corners: int) -> list[_Region]:
+    """Clusters of saddles that sit on a chessboard-like lattice, largest first.
+
+    A saddle is on a lattice when at least two saddles of opposite polarity lie
+    within ``_LATTICE_REACH`` of its (and their) nearest-neighbour distance: a
+    board's corner has two such neighbours, an edge corner three, an inner one
+    four, while isolated saddles of clutter rarely have any.
+    """
+    need = int(np.ceil(_REGION_MIN_FRACTION * n_corners))
+    if len(uv) < need:
+        return []
+    rank = len(strength) - min(len(strength), n_corners // 2 + 1)
+    typical = np.partition(strength, rank)[rank]  # the (n/2 + 1)-th strongest
+    keep = strength >= _SADDLE_RELATIVE * typical
+    uv, polarity = uv[keep], polarity[keep]
+    if len(uv) < need:
+        return []
+    k = min(9, len(uv))
+    dist, index = cKDTree(uv).query(uv, k=k)
+    dist, index = dist[:, 1:], index[:, 1:]
+    nearest = dist[:, 0]
+    linked = (dist <= _LATTICE_REACH * nearest[:, None]) & (dist <= _LATTICE_REACH * nearest[index])
+    linked &= np.einsum("ikj,ij->ik", polarity[index], polarity) < -0.3
+    on_lattice = linked.sum(axis=1) >= 2
+    if np.count_nonzero(on_lattice) < need:
+        return []
+    linked &= on_lattice[:, None] & on_lattice[index]
+    label = _linked_components(np.where(linked, index, np.arange(len(uv))[:, None]))
+    label = np.where(on_lattice, label, -1)
+    counts = np.bincount(label[on_lattice], minlength=len(uv))
+    regions = []
+    for lab in np.argsort(counts)[::-1][:_MAX_REGIONS]:
+        if counts[lab] < need:
+            break
+        pick = label == lab
+        spacing = float(np.percentile(nearest[pick], 90))
+        if spacing < _REGION_MIN_SPACING_PX:
+            continue
+        lo, hi = uv[pick].min(axis=0), uv[pick].max(axis=0)
+        regions.append(_Region((lo[0], lo[1], hi[0], hi[1]), spacing, int(counts[lab])))
+    return regions
+
+
+def _linked_components(neighbours: np.ndarray) -> np.ndarray:
+    """Connected-component labels (the smallest member index) of a graph given as
+    ``(M, K)`` neighbour indices per node (a node's own index where it has none)."""
+    label = np.arange(len(neighbours))
+    flat = neighbours.ravel()
+    for _ in range(len(neighbours)):
+        new = np.minimum(label, label[neighbours].min(axis=1))  # pull from neighbours
+        np.minimum.at(new, flat, np.repeat(new, neighbours.shape[1]))  # push to them (links are directed)
+        new = new[new]  # jump to the label's own label
+        if np.array_equal(new, label):
+            break
+        label = new
+    return label
+
+
+def _crop_box(region: _Region, view: "_SearchImage", search: "_SearchImage") -> tuple[int, int, int, int]:
+    """Integer crop ``(u0, v0, u1, v1)`` of ``view.image`` around ``region`` (found in ``search``).
+
+    The margin of two corner spacings holds the outer squares and a quiet zone
+    beyond them; findChessboardCorners also rejects corners within 8 px of the
+    image border.
+    """
+    margin = 2.0 * region.spacing_px + 6.0
+    # search px -> full px -> view px
+    sx, sy = search.scale_x / view.scale_x, search.scale_y / view.scale_y
+    u0, v0, u1, v1 = region.box
+    h, w = view.image.shape
+    a0 = max(0, int(np.floor((u0 - margin + 0.5) * sx - 0.5)))
+    b0 = max(0, int(np.floor((v0 - margin + 0.5) * sy - 0.5)))
+    a1 = min(w, int(np.ceil((u1 + margin + 0.5) * sx - 0.5)) + 1)
+    b1 = min(h, int(np.ceil((v1 + margin + 0.5) * sy - 0.5)) + 1)
+    return a0, b0, a1, b1
+
+
+def _binary_attempt(image: np.ndarray, board: Chessboard, dilations: int) -> Optional[np.ndarray]:
+    """findChessboardCorners on ``image`` binarised by Otsu's threshold, dilated
+    once, then (``dilations`` = 2) twice, as a single attempt each
+    (CALIB_CB_PLAIN): ``(rows*cols, 2)`` corners good to 1-3 px, or None.
+
+    Dilating the white squares separates black squares that touch at a corner.
+    An attempt costs about as much when it fails as when it succeeds (under a
+    millisecond on a 640x480 image), unlike OpenCV's own cascade of up to 56
+    threshold and dilation variants.
+    """
+    # Otsu's threshold from a subsample: the histogram of every pixel costs
+    # more than the rest of the binarisation
+    step = max(1, int(np.sqrt(image.size / _OTSU_SAMPLES)))
+    sample = np.ascontiguousarray(image[::step, ::step]) if step > 1 else image
+    level, _ = cv2.threshold(sample, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    binary = _scratch("binary", image.shape)
+    cv2.threshold(image, level, 255, cv2.THRESH_BINARY, dst=binary)
+    for _ in range(dilations):
+        cv2.dilate(binary, _KERNEL_3x3, dst=binary)
+        found, corners = cv2.findChessboardCorners(binary, board.pattern_size, flags=cv2.CALIB_CB_PLAIN)
+        if found and corners is not None:
+            return corners.reshape(-1, 2).astype(np.float64)
+    return None
+
+
+def _decode_region(search: "_SearchImage", region: _Region, board: Chessboard):
+    """The board's corners in ``region``: ``(view, corners (rows*cols, 2) view px, how)`` or None.
+
+    ``view`` is the image the corners are in: the search image, or the full
+    frame for small squares in a downscaled one. A cluster of 75-125 % of the
+    board's corners gets OpenCV's full cascade of thresholds and dilations on
+    the crop (its cost grows with the crop, not the frame); then, or for a
+    sparser cluster only, the single attempts of :func:`_binary_attempt`.
+    """
+    view = search
+    if search.downscaled and region.spacing_px < _FULL_RES_BELOW_SPACING_PX:
+        view = _SearchImage(search.full, None)
+    a0, b0, a1, b1 = _crop_box(region, view, search)
+    crop = view.image[b0:b1, a0:a1]
+    if min(crop.shape) < 24:
+        return None
+    offset = np.array([a0, b0], dtype=np.float64)
+    n = board.object_points.shape[0]
+    cascade = _CASCADE_MIN_FRACTION * n <= region.count <= _CASCADE_MAX_FRACTION * n
+    if cascade or not _HAS_PLAIN_FLAG:
+        # A cluster this complete is almost surely the board: OpenCV's own search
+        # usually succeeds in its first attempts on the crop, and its corners
+        # are refined on grey levels already.
+        found, corners = cv2.findChessboardCorners(crop, board.pattern_size, flags=_CHESSBOARD_FLAGS)
+        if found and corners is not None:
+            return view, corners.reshape(-1, 2).astype(np.float64) + offset, "cascade, saddle-lattice crop"
+    if _HAS_PLAIN_FLAG:
+        corners = _binary_attempt(crop, board, dilations=2)
+        if corners is not None:
+            return view, corners + offset, "binary, saddle-lattice crop"
+    return None
+
+
+def _find_chessboard(search: "_SearchImage", board: Chessboard):
+    """Locate and decode the board: ``(view, corners (rows*cols, 2) view px, how)`` or None.
+
+    A board in plain view (most frames of a calibration) comes out of one
+    binary attempt on the whole search image, for less than locating it costs.
+    Otherwise the board is located as a lattice of saddle points, at half the
+    search resolution first (enough for squares of about 10 search px, at a
+    quarter of the cost), then in the search image itself, and decoded in a
+    crop around it. ``how`` says which path found it; "binary" corners are
+    good to a few pixels only.
+    """
+    if _HAS_PLAIN_FLAG:
+        corners = _binary_attempt(search.image, board, dilations=1)
+        if corners is not None:
+            return search, corners, "binary, whole frame"
+    elif cv2.checkChessboard(search.image, board.pattern_size):
+        # Without single attempts, the former pipeline first (same corners as
+        # ever): OpenCV's gate, then its full search of the search image
+        found, corners = cv2.findChessboardCorners(search.image, board.pattern_size, flags=_CHESSBOARD_FLAGS)
+        if found and corners is not None:
+            return search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame"
+    n = board.object_points.shape[0]
+    levels = []
+    if min(search.image.shape) >= 200:
+        h, w = search.image.shape
+        half = cv2.resize(search.image, (w // 2, h // 2), dst=_scratch("half", (h // 2, w // 2)),
+                          interpolation=cv2.INTER_AREA)
+        levels.append((half, 2.0))
+    levels.append((search.image, 1.0))
+    for image, scale in levels:
+        uv, strength, polarity = _saddle_points(image, scale)
+        for region in _lattice_regions(uv, strength, polarity, n):
+            # A board the coarse level saw but could not decode is tried again in
+            # the finer level's crop: the cascade's outcome depends on the crop.
+            result = _decode_region(search, region, board)
+            if result is not None:
+                return result
+    return None
+
+
+# --------------------------------------------------------------------------- lattice cells and misfit repair
+
+
+def _board_cells(board: Chessboard) -> np.ndarray:
+    """``(rows*cols, 2)`` lattice coordinates ``(col, row)`` of the corners, row-major (read-only)."""
+    return _grid_cells(board.rows, board.cols)
+
+
+@functools.lru_cache(maxsize=16)
+def _grid_cells(rows: int, cols: int) -> np.ndarray:
+    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+    cells = np.column_stack([j.ravel(), i.ravel()])
+    cells.setflags(write=False)
+    return cells
+
+
+def _lattice_misfits(uv: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """``(rows*cols,)`` how far (px) each corner is from being collinear with
+    its lattice neighbours: the smallest second difference ``|p[j-1] - 2 p[j] +
+    p[j+1]|`` over the row and column triples that contain it. Perspective and
+    lens distortion bend the lattice only slowly (a fraction of a pixel per
+    triple), so a corner that converged onto the wrong point stands out in all
+    its triples, and its neighbours keep one clean triple each."""
+    g = uv.reshape(rows, cols, 2)
+    best = np.full((rows, cols), np.inf)
+    dh = g[:, :-2] + g[:, 2:] - 2.0 * g[:, 1:-1]  # (rows, cols-2), centred on column j+1
+    dh = np.sqrt(dh[..., 0] ** 2 + dh[..., 1] ** 2)
+    dv = g[:-2] + g[2:] - 2.0 * g[1:-1]
+    dv = np.sqrt(dv[..., 0] ** 2 + dv[..., 1] ** 2)
+    for s in (0, 1, 2):  # the triples centred before, on and after each corner
+        np.minimum(best[:, s:cols - 2 + s], dh, out=best[:, s:cols - 2 + s])
+        np.minimum(best[s:rows - 2 + s], dv, out=best[s:rows - 2 + s])
+    return best.ravel()
+
+
+def _repair_misfits(image: np.ndarray, uv: np.ndarray, half_windows: np.ndarray, board: Chessboard) -> np.ndarray:
+    """Corners more than a fifth of the spacing off the lattice are refined again
+    from the midpoint of their row or column neighbours (blurred boards: a few
+    corners start 3-4 px off and converge onto the wrong point)."""
+    rows, cols = board.rows, board.cols
+    misfit = _lattice_misfits(uv, rows, cols)
+    # quick test against the smallest spacing that could be: the window sizes
+    if not np.any(misfit > _MISFIT_FRACTION * _SUBPIX_MIN_HALF_WINDOW / _SUBPIX_WINDOW_FRACTION):
+        return uv
+    neighbour = _lattice_neighbour_distance(uv, _board_cells(board))
+    bad = misfit > _MISFIT_FRACTION * neighbour
+    if not np.any(bad) or np.count_nonzero(bad) > len(uv) // 4:
+        return uv
+    g = uv.reshape(rows, cols, 2)
+    seeds = []
+    for k in np.flatnonzero(bad):
+        r, c = divmod(int(k), cols)
+        guesses = [0.5 * (g[r, c - 1] + g[r, c + 1])] if 0 < c < cols - 1 else []
+        guesses += [0.5 * (g[r - 1, c] + g[r + 1, c])] if 0 < r < rows - 1 else []
+        if not guesses:  # a corner of the board: extrapolate along its row
+            step = 1 if c == 0 else -1
+            guesses = [2.0 * g[r, c + step] - g[r, c + 2 * step]]
+        seeds.append(np.mean(guesses, axis=0))
+    sigma = float(np.clip(_PRESMOOTH_PER_SPACING * _median(neighbour), 0.0, _PRESMOOTH_SIGMA_PX))
+    repaired = uv.copy()
+    repaired[bad] = _corner_subpix(image, np.array(seeds), half_windows[bad], sigma)
+    fixed = _lattice_misfits(repaired, rows, cols) <= _MISFIT_FRACTION * neighbour
+    out = uv.copy()
+    out[bad & fixed] = repaired[bad & fixed]  # keep a corner the retry did not place on the lattice
+    return out

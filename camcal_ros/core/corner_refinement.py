@@ -1,0 +1,360 @@
+"""Sub-pixel refinement of corners, and the quality figures of a detection.
+
+Positions are pixels ``(u, v)`` (``(0, 0)`` the centre of the top-left pixel)
+of the image named: the search image or the full-resolution frame (see
+:class:`~camcal_ros.core.search_image._SearchImage`). Corner sets are
+``(M, 2)`` float64, with ``cells`` ``(M, 2)`` integer lattice coordinates
+``(col, row)`` of the same corners.
+
+- :func:`_refine_corners`: corners found in the search image refined at full
+  resolution with ``cv2.cornerSubPix`` on a lightly smoothed crop, the
+  half-window sized per corner from the distance to its nearest lattice
+  neighbour (0.3 x, at least 1.5 edge widths on blurred boards, clamped to
+  [2, 11] px); corners from a binary image, good to 1-3 px, get a coarse
+  first pass. :func:`_corner_subpix` is the cornerSubPix call with a window
+  per corner.
+- :func:`_quality`: ``(edge_width_px, contrast)`` around the features, the
+  figures :class:`~camcal_ros.core.detection.Detection` reports (px and 8-bit
+  grey levels).
+- plane-to-image homographies ``uv ~ H [x, y, 1]`` from target-plane ``xy``
+  (metres, target frame) to pixels: :func:`_fit_homography` (normalised DLT),
+  :func:`_apply_homography`, :func:`_homography_jacobian`, and
+  :func:`_homography_rms` (``Detection.homography_rms_px``).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from .search_image import _scratch, _SearchImage
+
+#: cornerSubPix stopping rule: 40 iterations or a step below 1e-3 px (50 times
+#: finer than the corners' accuracy; 1e-4 px moved no corner by more than 1e-3 px)
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
+#: cornerSubPix half-window as a fraction of the distance to the nearest
+#: neighbouring corner. Larger windows average more pixels (less noise) until
+#: they reach the neighbouring squares' edges, which do not pass through the
+#: corner and pull it off. 0.3 keeps the window inside the four squares around
+#: the corner with room for blur and perspective. On the OpenCV left/right
+#: images it gave the lowest calibration RMS of 0.2-0.4 (0.177/0.179 px; a fixed
+#: half-window of 5 gives 0.198/0.210 px, 0.4 gives 0.205/0.266 px).
+_SUBPIX_WINDOW_FRACTION = 0.3
+#: Gaussian pre-smoothing before cornerSubPix (see _corner_subpix), px, and its
+#: reduction for small squares (sigma <= 0.1 x corner spacing)
+_PRESMOOTH_SIGMA_PX = 1.0
+_PRESMOOTH_PER_SPACING = 0.1
+#: first pass for corners found in a binary image (off by up to 2-3 px): windows
+#: reaching about half-way to the neighbouring corners (at most 6 px, which
+#: covers the error), loose stopping rule
+_COARSE_WINDOW_FRACTION = 0.5
+_COARSE_MIN_HALF_WINDOW = 3
+_COARSE_MAX_HALF_WINDOW = 6
+_COARSE_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 6, 0.1)
+#: the cornerSubPix that ends findChessboardCorners on grey images (half-window 2)
+_OPENCV_FINAL_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 15, 0.1)
+_SUBPIX_MIN_HALF_WINDOW = 2
+_SUBPIX_MAX_HALF_WINDOW = 11
+#: half-windows also span this many edge widths (10-90 % rise, as
+#: Detection.edge_width_px) of the imaged edges, up to this fraction of the
+#: corner spacing: on defocused boards with small squares the 0.3-spacing
+#: window alone drifts by a pixel or more
+_BLUR_WINDOW_PER_EDGE_WIDTH = 1.5
+_BLUR_REACH_FRACTION = 0.5
+
+
+# --------------------------------------------------------------------------- sub-pixel corners
+
+
+#: lattice steps to the neighbouring corners; the diagonals matter where a
+#: steeply viewed square images as a thin parallelogram with a short diagonal
+_NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _lattice_neighbour_distance(uv: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Distance (px) from each corner to its nearest found neighbour (of 8) on the lattice.
+
+    ``uv`` (M, 2) image points, ``cells`` (M, 2) integer lattice coordinates
+    ``(col, row)``. Corners without a found neighbour get the median of the others.
+    """
+    neighbours, present = _lattice_neighbours(np.asarray(cells, dtype=np.int64).tobytes(), len(cells))
+    diff = uv[neighbours] - uv[None]  # (8, M, 2); absent neighbours point at the corner itself
+    d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+    nearest = np.where(present, d, np.inf).min(axis=0)
+    known = np.isfinite(nearest)
+    if not np.all(known) and np.any(known):
+        nearest[~known] = np.median(nearest[known])
+    return nearest
+
+
+@functools.lru_cache(maxsize=64)
+def _lattice_neighbours(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(index (8, M), present (8, M))``: each corner's 8 lattice neighbours among
+    the found corners (``index`` is the corner itself where one is absent)."""
+    cells = np.frombuffer(cells_bytes, dtype=np.int64).reshape(m, 2)
+    origin = cells.min(axis=0)
+    c, r = (cells - origin).T
+    grid = np.full((r.max() + 3, c.max() + 3), -1, dtype=np.int64)  # one cell of padding all round
+    grid[r + 1, c + 1] = np.arange(m)
+    dr, dc = np.array(_NEIGHBOURS).T
+    index = grid[r[None] + 1 + dr[:, None], c[None] + 1 + dc[:, None]]
+    present = index >= 0
+    index = np.where(present, index, np.arange(m)[None])
+    index.setflags(write=False)
+    present.setflags(write=False)
+    return index, present
+
+
+def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: Optional[np.ndarray] = None) -> np.ndarray:
+    """Per-corner cornerSubPix half-windows from the neighbour distances (px)."""
+    hw = np.floor(fraction * neighbour_px)
+    if cap_px is not None:
+        hw = np.minimum(hw, cap_px)
+    hw = np.where(np.isfinite(hw), hw, _SUBPIX_MAX_HALF_WINDOW)
+    return np.clip(hw, _SUBPIX_MIN_HALF_WINDOW, _SUBPIX_MAX_HALF_WINDOW).astype(np.int64)
+
+
+def _corner_subpix(
+    gray: np.ndarray, uv: np.ndarray, half_windows: np.ndarray, presmooth_sigma: float = 0.0,
+    criteria=_SUBPIX_CRITERIA,
+) -> np.ndarray:
+    """cornerSubPix with a half-window per corner (one call per distinct size).
+
+    ``presmooth_sigma`` > 0 first blurs the region around the corners with a
+    Gaussian of that sigma (px). The blurred image of a corner is still
+    point-symmetric about it, so the corner does not move, but cornerSubPix's
+    interpolated gradients lock far less onto pixel centres on smooth edges:
+    on rendered boards sigma = 1 px cuts the error of sharp images about in half.
+    """
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    origin = np.zeros(2)
+    image = gray
+    sizes = sorted(set(np.asarray(half_windows).tolist()))
+    if presmooth_sigma > 0:
+        h, w = gray.shape
+        pad = int(sizes[-1]) + int(np.ceil(4 * presmooth_sigma)) + 3
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        u0, v0 = max(int(lo[0]) - pad, 0), max(int(lo[1]) - pad, 0)
+        u1, v1 = min(int(hi[0]) + pad + 2, w), min(int(hi[1]) + pad + 2, h)
+        crop = _scratch("subpix crop", (v1 - v0, u1 - u0), np.float32)
+        crop[...] = gray[v0:v1, u0:u1]
+        image = cv2.GaussianBlur(crop, (0, 0), presmooth_sigma, dst=_scratch("subpix blur", crop.shape, np.float32))
+        origin = np.array([u0, v0], dtype=np.float64)
+    out = (uv - origin).astype(np.float32).reshape(-1, 1, 2)
+    if len(sizes) == 1:
+        out = cv2.cornerSubPix(image, out, (int(sizes[0]),) * 2, (-1, -1), criteria)
+    else:
+        # one call per window size, on contiguous runs of the corners sorted by size
+        order = np.argsort(half_windows, kind="stable")
+        runs = np.searchsorted(np.asarray(half_windows)[order], sizes + [sizes[-1] + 1])
+        ordered = out[order]
+        for hw, start, stop in zip(sizes, runs[:-1], runs[1:]):
+            ordered[start:stop] = cv2.cornerSubPix(image, ordered[start:stop], (int(hw), int(hw)), (-1, -1), criteria)
+        out[order] = ordered
+    return out.reshape(-1, 2).astype(np.float64) + origin
+
+
+def _corner_half_windows(neighbour_px: np.ndarray, cap_fraction: Optional[float]) -> np.ndarray:
+    cap = None if cap_fraction is None else np.floor(cap_fraction * neighbour_px)
+    return _half_windows(neighbour_px, _SUBPIX_WINDOW_FRACTION, cap)
+
+
+def _refine_corners(
+    search: _SearchImage,
+    uv_small: np.ndarray,
+    cells: np.ndarray,
+    fixed_half_window: Optional[int],
+    cap_fraction: Optional[float] = None,
+    coarse: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Refine corners found in the search image at full resolution.
+
+    ``cells`` (M, 2) lattice coordinates ``(col, row)`` of the corners.
+    ``cap_fraction``: also keep each half-window below ``cap_fraction x`` the
+    neighbour distance (ChArUco markers sit that close to the corners).
+    ``coarse``: the corners are only good to a few search pixels (found in a
+    binary image) and are first brought to findChessboardCorners' own accuracy.
+    Returns ``(uv (M, 2) full-resolution pixels, half_windows (M,), quality)``;
+    ``quality`` is :func:`_quality`'s ``(edge_width_px, contrast)`` around the
+    corners, or None where it was not measured.
+    """
+    uv_small = np.asarray(uv_small, dtype=np.float64).reshape(-1, 2)
+    neighbour_small = _lattice_neighbour_distance(uv_small, cells)
+
+    def first_pass(uv_small):
+        # Corners from a binary image are off by up to 2-3 search pixels, and so
+        # are OpenCV's own on blurred squares: a first pass in the search image,
+        # with windows reaching about half-way to the neighbouring corners,
+        # brings them to about 0.1 px; then the step that ends
+        # findChessboardCorners on grey images, so that the corners start where
+        # OpenCV's own would. Only then are the windows below sized from the
+        # corner spacing (sized from the rough corners, some would differ by a
+        # pixel and converge elsewhere).
+        pre = np.clip(np.floor(_COARSE_WINDOW_FRACTION * neighbour_small),
+                      _COARSE_MIN_HALF_WINDOW, _COARSE_MAX_HALF_WINDOW).astype(np.int64)
+        uv_small = _corner_subpix(search.image, uv_small, pre, criteria=_COARSE_CRITERIA)
+        return _corner_subpix(search.image, uv_small, np.full(len(uv_small), 2), criteria=_OPENCV_FINAL_CRITERIA)
+
+    if coarse:
+        uv_small = first_pass(uv_small)
+    quality = None
+    edge_width = float("nan")
+    if fixed_half_window is None:
+        # How blurred the corners are: a blurred corner spreads its gradients over
+        # a few edge widths, and a window much smaller than that sees mostly noise.
+        # The figures are those the Detection reports (the corners move by a
+        # fraction of a pixel from here on, the patches not at all).
+        window_px = _SUBPIX_WINDOW_FRACTION * _median(neighbour_small) * search.scale_x
+        quality = _quality(search.full, search.to_full(uv_small), int(window_px))
+        edge_width = quality[0]
+        if not coarse and np.isfinite(edge_width) and _BLUR_WINDOW_PER_EDGE_WIDTH * edge_width > window_px:
+            uv_small = first_pass(uv_small)
+            quality = None  # measured around corners that have moved since
+    uv = search.to_full(uv_small)
+    neighbour = _lattice_neighbour_distance(uv, cells)
+    if fixed_half_window is not None:
+        # a fixed window reproduces plain OpenCV refinement: no pre-smoothing either
+        half_windows = np.full(len(uv), int(fixed_half_window))
+        sigma = 0.0
+    else:
+        half_windows = _corner_half_windows(neighbour, cap_fraction)
+        if np.isfinite(edge_width):
+            # the window also spans _BLUR_WINDOW_PER_EDGE_WIDTH edge widths, as far
+            # as half-way to the neighbouring corners (and clear of ChArUco markers)
+            reach = np.floor(_BLUR_REACH_FRACTION * neighbour)
+            if cap_fraction is not None:
+                reach = np.minimum(reach, np.floor(cap_fraction * neighbour))
+            blur_min = np.minimum(np.ceil(_BLUR_WINDOW_PER_EDGE_WIDTH * edge_width), reach)
+            half_windows = np.clip(np.maximum(half_windows, blur_min), _SUBPIX_MIN_HALF_WINDOW,
+                                   _SUBPIX_MAX_HALF_WINDOW).astype(np.int64)
+        # small squares get less blur so that neighbouring edges stay apart
+        spacing = _median(neighbour)
+        sigma = float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
+    scale = max(search.scale_x, search.scale_y)
+    if search.downscaled and half_windows.min() < 2.0 * scale:
+        # The detector's corners are good to about half a search pixel, so
+        # upscaled they can be further off than a small full-resolution window
+        # reaches; refining in the search image first brings them to ~0.1 px.
+        neighbour_small = _lattice_neighbour_distance(uv_small, cells)
+        uv_small = _corner_subpix(search.image, uv_small, _corner_half_windows(neighbour_small, cap_fraction))
+        uv = search.to_full(uv_small)
+    return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality
+
+
+# --------------------------------------------------------------------------- quality
+
+
+def _median(values: np.ndarray) -> float:
+    """Median of a small 1-D array (np.median's overhead is ten times the work here)."""
+    s = np.sort(values)
+    n = len(s)
+    return float(s[n // 2]) if n % 2 else float(0.5 * (s[n // 2 - 1] + s[n // 2]))
+
+
+@functools.lru_cache(maxsize=64)
+def _spread_picks(n: int, k: int) -> np.ndarray:
+    """``k`` indices spread evenly over ``range(n)``."""
+    pick = np.linspace(0, n - 1, k).round().astype(np.int64)
+    pick.setflags(write=False)
+    return pick
+
+
+def _quality(gray: np.ndarray, uv: np.ndarray, half_size: int) -> tuple[float, float]:
+    """``(edge_width_px, contrast)``: medians over square patches around ``uv``.
+
+    At most 24 features (spread over the ids) are looked at: the medians do not
+    need more, and the cost stays flat for large boards.
+    """
+    h, w = gray.shape
+    r = int(min(max(half_size, 3), 8))  # enough to hold black, white and an edge
+    if len(uv) > 24:
+        uv = uv[_spread_picks(len(uv), 24)]
+    centre = np.rint(uv).astype(np.int64)
+    keep = (centre[:, 0] >= r + 1) & (centre[:, 0] < w - r - 1) & (centre[:, 1] >= r + 1) & (centre[:, 1] < h - r - 1)
+    if not np.any(keep):
+        return float("nan"), float("nan")
+    centre = centre[keep]
+    k = len(centre)
+    side = 2 * r + 3
+    offsets = np.arange(-r - 1, r + 2)
+    window = (offsets[:, None] * w + offsets[None, :]).ravel()
+    patches = np.ascontiguousarray(gray).ravel()[(centre[:, 1] * w + centre[:, 0])[:, None] + window]
+    patches = patches.reshape(k, side, side).astype(np.float32)  # (K, 2r+3, 2r+3)
+    gy = patches[:, 2:, 1:-1] - patches[:, :-2, 1:-1]
+    gx = patches[:, 1:-1, 2:] - patches[:, 1:-1, :-2]
+    steepest = 0.5 * np.sqrt((gx * gx + gy * gy).reshape(k, -1).max(axis=1))
+    ranked = np.sort(patches[:, 1:-1, 1:-1].reshape(k, -1), axis=1)
+    n = ranked.shape[1]
+    contrast = ranked[:, int(0.95 * (n - 1))] - ranked[:, int(0.05 * (n - 1))]  # 95th - 5th percentile
+    valid = steepest > 0
+    # rise distance of a blurred step ~ contrast / steepest slope (Gaussian: 2.56 sigma)
+    width = _median(contrast[valid] / steepest[valid]) if np.any(valid) else float("nan")
+    return width, _median(contrast)
+
+
+def _fit_homography(xy: np.ndarray, uv: np.ndarray) -> Optional[np.ndarray]:
+    """Normalised DLT homography ``uv ~ H [xy; 1]`` from (N >= 4) point pairs (Hartley-Zisserman alg. 4.2)."""
+    mx, mu = xy.mean(axis=0), uv.mean(axis=0)
+    a, b = xy - mx, uv - mu
+    sx = np.sqrt(2.0) / max(np.sqrt(a[:, 0] ** 2 + a[:, 1] ** 2).mean(), 1e-12)
+    su = np.sqrt(2.0) / max(np.sqrt(b[:, 0] ** 2 + b[:, 1] ** 2).mean(), 1e-12)
+    a, b = a * sx, b * su
+    n = len(a)
+    A = np.zeros((2 * n, 9))
+    A[0::2, 0:2], A[0::2, 2] = a, 1.0
+    A[0::2, 6:8], A[0::2, 8] = -b[:, :1] * a, -b[:, 0]
+    A[1::2, 3:5], A[1::2, 5] = a, 1.0
+    A[1::2, 6:8], A[1::2, 8] = -b[:, 1:] * a, -b[:, 1]
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)
+    if sv[-2] < 1e-12 * sv[0]:
+        return None
+    Tx = np.array([[sx, 0.0, -sx * mx[0]], [0.0, sx, -sx * mx[1]], [0.0, 0.0, 1.0]])
+    Tu_inv = np.array([[1.0 / su, 0.0, mu[0]], [0.0, 1.0 / su, mu[1]], [0.0, 0.0, 1.0]])
+    H = Tu_inv @ vt[-1].reshape(3, 3) @ Tx
+    return H / H[2, 2] if abs(H[2, 2]) > 1e-15 else H
+
+
+def _apply_homography(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    p = xy @ H[:, :2].T + H[:, 2]
+    return p[:, :2] / p[:, 2:]
+
+
+def _homography_jacobian(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """``(2, 2)`` derivative of the image point ``H [x, y, 1]`` (px) w.r.t. the plane point ``xy`` (2,)."""
+    x, y = xy
+    p = H @ np.array([x, y, 1.0])
+    J = np.empty((2, 2))
+    for a in range(2):
+        J[a] = (H[a, :2] * p[2] - p[a] * H[2, :2]) / p[2] ** 2
+    return J
+
+
+def _homography_rms(object_xy: np.ndarray, uv: np.ndarray) -> float:
+    """RMS distance (px) of ``uv`` from the normalised-DLT homography fitted to them.
+
+    The same fit as :func:`_fit_homography`, solved through the 9x9 normal
+    matrix (a third of the cost of the SVD, and as exact for a well-spread set)
+    and evaluated in the normalised coordinates.
+    """
+    if len(uv) < 5:
+        return 0.0 if len(uv) == 4 else float("nan")
+    a, b = object_xy - object_xy.mean(axis=0), uv - uv.mean(axis=0)
+    sx = np.sqrt(2.0) / max(np.sqrt((a * a).sum(axis=1)).mean(), 1e-12)
+    su = np.sqrt(2.0) / max(np.sqrt((b * b).sum(axis=1)).mean(), 1e-12)
+    a, b = a * sx, b * su
+    A = np.zeros((len(a), 2, 9))
+    A[:, 0, 0:2], A[:, 0, 2] = a, 1.0
+    A[:, 0, 6:8], A[:, 0, 8] = -b[:, :1] * a, -b[:, 0]
+    A[:, 1, 3:5], A[:, 1, 5] = a, 1.0
+    A[:, 1, 6:8], A[:, 1, 8] = -b[:, 1:] * a, -b[:, 1]
+    A = A.reshape(-1, 9)
+    eigenvalues, vectors = np.linalg.eigh(A.T @ A)
+    if not eigenvalues[1] > 1e-12 * eigenvalues[-1]:
+        return float("nan")  # the points do not fix a homography
+    h = vectors[:, 0].reshape(3, 3)
+    p = a @ h[:, :2].T + h[:, 2]
+    r = p[:, :2] / p[:, 2:] - b
+    return float(np.sqrt((r * r).sum(axis=1).mean()) / su)
