@@ -31,8 +31,8 @@ advice, warnings, its rejection reasons), ``rejected`` (``"image.<reason>"`` /
 ``queued_frames``, ``received`` and ``lost`` (per input, ``image`` / ``pose``:
 messages the subscription received, and messages its publishers sent that it
 never received, from gaps in their sequence numbers, see
-:class:`MessageLossCounter`; ``lost`` is null where the RMW or rclpy gives no
-sequence numbers, e.g. Humble; every image published is thus accounted for as
+:mod:`camcal_ros.ros.message_loss`; ``lost`` is null where the RMW or rclpy
+gives no sequence numbers, e.g. Humble; every image published is thus accounted for as
 ``lost``, ``rejected`` ``image.*``, ``dropped_frames``, or seen by the session),
 ``qos`` (per input: topic, requested and chosen
 reliability, why), ``time_jumps`` (image time jumped back: bag loop, simulator
@@ -77,14 +77,14 @@ decision changes (journal, ``~/coverage``, ``~/status``) is published by an
 output thread, so neither the worker nor a pose callback waits for it.
 ``/camcal/calibrate`` runs in its own callback group, so with a multi-threaded
 executor images and poses keep flowing while it solves. ``camcal_node`` spins
-a :class:`NodeExecutor`, which runs the input callbacks in its own thread (no
-hand-off to a pool thread per message) and the services and the status timer
-in a pool; the node works the same under rclpy's MultiThreadedExecutor.
+a :class:`~camcal_ros.ros.executor.NodeExecutor`, which runs the input
+callbacks in its own thread (no hand-off to a pool thread per message) and the
+services and the status timer in a pool; the node works the same under rclpy's
+MultiThreadedExecutor.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
 import threading
@@ -96,16 +96,14 @@ from typing import Any, Callable, Optional
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, TransformStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException, ShutdownException,
-                             TimeoutException)
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import ReliabilityPolicy
-from rclpy.subscription import Subscription
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from sensor_msgs.srv import SetCameraInfo
 from std_msgs.msg import String
@@ -118,7 +116,13 @@ from ..core.fileio import atomic_write, resolve_inside
 from ..core.transforms import invert_transform
 from . import conversions as conv
 from .calibration_url import resolve_calibration_url
+# NodeExecutor, InlineCallbackGroup, MessageLossCounter, MESSAGE_INFO_SUPPORTED and
+# MAX_TRACKED_PUBLISHERS lived here first and are still importable from this module.
+from .executor import InlineCallbackGroup, NodeExecutor
 from .frame_queue import LatestFrameQueue
+from .message_loss import MAX_TRACKED_PUBLISHERS, MESSAGE_INFO_SUPPORTED, MessageLossCounter  # noqa: F401
+from .parameter_descriptors import (SESSION_DESCRIPTIONS, SESSION_RANGES, TYPE_NAMES, coerce_override,
+                                    parameter_descriptor)
 from .qos import (CAMERA_INFO_INPUT_QOS, IMAGE_HISTORY_DEPTH, LATCHED_QOS, STATUS_QOS, image_qos, pose_qos,
                   reliability_for_offers)
 from .tf_publisher import StaticTransformPublisher, tf_message_type
@@ -152,242 +156,14 @@ MAX_NAMED_VIEWS = 3
 #: ``auto`` QoS: how often the publishers of an input are looked at (rosbag2 polls
 #: topics every 0.1 s too); a graph query, microseconds.
 QOS_CHECK_PERIOD_S = 0.1
-#: Publishers per input whose sequence numbers are followed (a restarted driver is a new one).
-MAX_TRACKED_PUBLISHERS = 64
-#: Whether this rclpy hands subscription callbacks a MessageInfo (Iron and later); Humble does not.
-MESSAGE_INFO_SUPPORTED = hasattr(Subscription, "CallbackType")
-
-
-# ----------------------------------------------------------------------------- executor
-
-
-class InlineCallbackGroup(MutuallyExclusiveCallbackGroup):
-    """A mutually exclusive group of callbacks that only hand work on (tens of microseconds).
-
-    :class:`NodeExecutor` runs them in its spinning thread; any other executor
-    treats the group as a plain :class:`MutuallyExclusiveCallbackGroup`.
-    """
-
-
-class NodeExecutor(Executor):
-    """The executor of ``camcal_node``: input callbacks inline, everything else in a pool.
-
-    rclpy's MultiThreadedExecutor hands every callback to a pool thread, and the
-    hand-off (a submit, and the wait set rebuilt when the callback ends) costs more
-    than the node's input callbacks themselves. Callbacks of an
-    :class:`InlineCallbackGroup` (images, poses, camera_info, the QoS check) run
-    here in the spinning thread instead; services (``~/calibrate`` solves for
-    seconds, ``~/commit`` waits for the driver) and the status timer still run
-    in the pool, so inputs keep flowing meanwhile.
-
-    :meth:`shutdown` waits for the pool before rclpy destroys the executor's
-    guard condition: rclpy 9.1.2's ``Executor.shutdown`` does not wait, and a
-    callback finishing later dies on the destroyed guard ("exception was never
-    retrieved: cannot use Destroyable").
-
-    Parameters
-    ----------
-    num_threads : int
-        Pool threads: one per service or timer that may run at the same time as another.
-    context : rclpy.Context, optional
-    """
-
-    def __init__(self, num_threads: int = 4, *, context: Any = None) -> None:
-        super().__init__(context=context)
-        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=num_threads,
-                                                           thread_name_prefix="camcal-executor")
-        self._pool_lock = threading.Lock()
-        self._in_pool: list = []  # (handler Task, concurrent future)
-        self._stopping = False
-
-    def _spin_once_impl(self, timeout_sec: Optional[float] = None,
-                        wait_condition: Callable[[], bool] = lambda: False) -> None:
-        try:
-            handler, entity, _ = self.wait_for_ready_callbacks(timeout_sec, None, wait_condition)
-        except (ShutdownException, ExternalShutdownException, TimeoutException, ConditionReachedException):
-            return
-        if isinstance(getattr(entity, "callback_group", None), InlineCallbackGroup):
-            handler()
-            handler.result()  # what the callback raised ends the spin, as in rclpy's executors
-            return
-        with self._pool_lock:
-            if self._stopping:
-                return
-            self._in_pool.append((handler, self._pool.submit(handler)))
-            done = [item for item in self._in_pool if item[0].done()]
-            self._in_pool = [item for item in self._in_pool if not item[0].done()]
-        for finished, _ in done:
-            finished.result()
-
-    def spin_once(self, timeout_sec: Optional[float] = None) -> None:
-        self._spin_once_impl(timeout_sec)
-
-    def _spin_once_until_future_complete(self, future: Any, timeout_sec: Optional[float] = None) -> None:
-        self._spin_once_impl(timeout_sec, future.done)
-
-    def spin_once_until_future_complete(self, future: Any, timeout_sec: Optional[float] = None) -> None:
-        future.add_done_callback(lambda _future: self.wake())
-        self._spin_once_until_future_complete(future, timeout_sec)
-
-    def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
-        """Stop taking work, wait for the callbacks in the pool, then shut down (True: all finished)."""
-        with self._pool_lock:
-            self._stopping = True
-            running = [future for _, future in self._in_pool]
-        _, not_done = concurrent.futures.wait(running, timeout=timeout_sec)
-        done = super().shutdown(timeout_sec)
-        self._pool.shutdown(wait=not not_done)
-        return done and not not_done
-
-
-class MessageLossCounter:
-    """Messages an input subscription never received, counted from publisher sequence numbers.
-
-    Each DDS writer numbers its samples 1, 2, 3, ... (``MessageInfo``
-    ``publication_sequence_number``, per ``publisher_gid``); receiving ``n`` and
-    then ``n + k`` from one publisher means ``k - 1`` of its samples never reached
-    this subscription: lost on the wire (best effort), overwritten in the
-    publisher's history before a resend (reliable, KEEP_LAST), or in this
-    subscription's history before the executor took them. Samples before the
-    first one received from a publisher, and after its last, are not counted
-    (they may not have been meant for this subscription).
-
-    Thread-safe; :meth:`count` costs about a microsecond.
-
-    Attributes
-    ----------
-    received : int
-    lost : int
-    supported : bool or None
-        False once a message came without a sequence number (rclpy before Iron,
-        an RMW without them): ``lost`` is then meaningless.
-    """
-
-    def __init__(self, max_publishers: int = MAX_TRACKED_PUBLISHERS) -> None:
-        self._lock = threading.Lock()
-        self._last: dict = {}  # publisher gid bytes -> newest sequence number received
-        self._max_publishers = int(max_publishers)
-        self.received = 0
-        self.lost = 0
-        self.supported: Optional[bool] = None
-
-    def count(self, info: Optional[dict]) -> int:
-        """Count one received message; returns how many of its publisher's samples it shows were lost."""
-        sequence = info.get("publication_sequence_number") if info else None
-        gid = info.get("publisher_gid") if info else None
-        key = gid.get("data") if isinstance(gid, dict) else gid
-        with self._lock:
-            self.received += 1
-            if sequence is None or key is None:
-                self.supported = False
-                return 0
-            if self.supported is None:
-                self.supported = True
-            last = self._last.get(key)
-            if last is None and len(self._last) >= self._max_publishers:
-                del self._last[next(iter(self._last))]  # the oldest publisher followed
-            if last is not None and sequence <= last:
-                return 0  # a duplicate (two subscriptions briefly, while re-subscribing)
-            self._last[key] = sequence
-            gap = sequence - last - 1 if last is not None else 0
-            self.lost += gap
-            return gap
-
-    def reset(self) -> None:
-        """Zero the counts; the publishers' positions are kept (no false gap after a reset)."""
-        with self._lock:
-            self.received = 0
-            self.lost = 0
-
-    def summary(self) -> tuple[int, Optional[int]]:
-        """``(received, lost)``; ``lost`` is None when the messages carry no sequence numbers."""
-        with self._lock:
-            return self.received, (None if self.supported is False else self.lost)
 
 
 # ----------------------------------------------------------------------------- parameters
 
 # The node's own parameters (not the calibration session's) are defined once, in
 # camcal_ros.core.config.NODE_PARAMETERS, so that config/camcal.yaml and the
-# offline CLI know them too; here they become ROS parameter descriptors.
-
-# Ranges of session parameters that rclpy enforces on top of the core's checks
-# (which give the messages); only bounds that are simple facts.
-_SESSION_RANGES: dict[str, tuple] = {
-    "gates.min_coverage": (0.0, 1.0),
-    "queue_size": (1, 1000),
-    "target.cols": (2, 1000),
-    "target.rows": (2, 1000),
-    "gates.min_views": (1, 100000),
-    "selection.max_views": (1, 100000),
-}
-
-_SESSION_DESCRIPTIONS: dict[str, str] = {
-    "image_topic": "sensor_msgs/Image topic",
-    "pose_topic": "pose of the tracked target (known_pose mode)",
-    "mode": "known_pose: target poses from motion capture; planar: poses estimated per view",
-    "target.pattern": "chessboard | charuco | circles | acircles",
-    "target.cols": "inner corners (circles; ChArUco: squares) per row",
-    "target.rows": "inner corners (circles; ChArUco: squares) per column",
-    "target.square_size": "square side / circle spacing, metres",
-    "target.marker_size": "ChArUco marker side, metres",
-    "target.dictionary": "ChArUco dictionary, e.g. DICT_5X5_100",
-    "model": "distortion model: none | plumb_bob | rational_polynomial | equidistant",
-    "fix": "parameters held fixed (fx fy cx cy skew, or the model's coefficients)",
-    "pose_sync_tolerance_s": "both poses bracketing an image must be this close to its stamp, seconds",
-    "pending_timeout_s": "how long an image waits for a later pose, seconds",
-    "no_pose_warning_s": "known_pose: status warns after this long with images but no poses, seconds",
-    "output_dir": "every file /camcal/save writes goes inside this directory",
-    "camera_name": "camera_name of the written YAML",
-    "queue_size": "frames waiting for detection; the oldest is dropped when full",
-    "optical_frame": "CameraInfo.header.frame_id; empty: the image header's (else camera_optical_frame)",
-    "world_frame": "frame of the poses; empty: the first pose's header (else world)",
-    "estimate_target_offset": "known_pose: also estimate T_tracked_target",
-    "trust_poses": "known_pose: fuse the tracked poses (true) or average per-view poses (false)",
-    "pose_noise": "known_pose: tracked-pose noise auto (estimated) | fixed (pose_sigma_m, pose_sigma_deg) | exact",
-    "pose_sigma_m": "pose_noise fixed: 1-sigma per axis of the tracked position, metres",
-    "pose_sigma_deg": "pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees",
-    "robust_loss": "solver loss per point: none | huber | cauchy",
-    "robust_scale_px": "scale of the robust loss, pixels",
-    "outlier_k_sigma": "reject points beyond k times the robust noise estimate (a view losing half its "
-                       "points is left out and reported); 0: no rejection",
-    "resume": "start from the views journaled in output_dir (journal_NNNN.mcap; else observations.npz)",
-}
-
-def _parameter_type(value: Any) -> int:
-    if isinstance(value, bool):
-        return ParameterType.PARAMETER_BOOL
-    if isinstance(value, int):
-        return ParameterType.PARAMETER_INTEGER
-    if isinstance(value, float):
-        return ParameterType.PARAMETER_DOUBLE
-    if isinstance(value, str):
-        return ParameterType.PARAMETER_STRING
-    if isinstance(value, (list, tuple)):
-        return ParameterType.PARAMETER_STRING_ARRAY
-    raise TypeError(f"no ROS parameter type for {value!r}")  # programming error
-
-
-def _descriptor(name: str, default: Any, description: str, read_only: bool,
-                value_range: Optional[tuple]) -> ParameterDescriptor:
-    kind = _parameter_type(default)
-    descriptor = ParameterDescriptor(name=name, type=kind, description=description, read_only=read_only)
-    if value_range is not None:
-        low, high = value_range
-        if kind == ParameterType.PARAMETER_INTEGER:
-            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-        else:
-            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-    return descriptor
-
-
-_TYPE_NAMES = {
-    ParameterType.PARAMETER_BOOL: "a boolean",
-    ParameterType.PARAMETER_INTEGER: "an integer",
-    ParameterType.PARAMETER_DOUBLE: "a number",
-    ParameterType.PARAMETER_STRING: "a string",
-    ParameterType.PARAMETER_STRING_ARRAY: "a list of strings",
-}
+# offline CLI know them too; camcal_ros.ros.parameter_descriptors makes their
+# ROS parameter descriptors.
 
 
 @dataclass(frozen=True)
@@ -757,9 +533,9 @@ class CalibrationNode(Node):
                 return
             except InvalidParameterTypeException:
                 given = overrides[name].value if name in overrides else None
-                coerced = _coerce_override(descriptor.type, given)
+                coerced = coerce_override(descriptor.type, given)
                 if coerced is None:
-                    problems.append(f"{name}: must be {_TYPE_NAMES[descriptor.type]}, got {given!r}")
+                    problems.append(f"{name}: must be {TYPE_NAMES[descriptor.type]}, got {given!r}")
                     coerced = default
             except InvalidParameterValueException:
                 given = overrides[name].value if name in overrides else None
@@ -774,12 +550,12 @@ class CalibrationNode(Node):
 
         # The session is built once from these: all read-only.
         for name, default in session_defaults.items():
-            declare(name, default, _descriptor(
-                name, default, _SESSION_DESCRIPTIONS.get(name, "see config/camcal.yaml"),
-                True, _SESSION_RANGES.get(name)))
+            declare(name, default, parameter_descriptor(
+                name, default, SESSION_DESCRIPTIONS.get(name, "see config/camcal.yaml"),
+                True, SESSION_RANGES.get(name)))
         for name, spec in NODE_PARAMETERS.items():
-            declare(name, spec.default, _descriptor(name, spec.default, spec.description, spec.read_only,
-                                                    spec.value_range))
+            declare(name, spec.default, parameter_descriptor(name, spec.default, spec.description,
+                                                             spec.read_only, spec.value_range))
             if spec.choices and values[name] not in spec.choices:
                 problems.append(f"{name}: {values[name]!r} is not one of {', '.join(spec.choices)}")
 
@@ -1368,15 +1144,6 @@ class CalibrationNode(Node):
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def _coerce_override(kind: int, value: Any) -> Any:
-    """An override of the wrong but harmless type, converted (``1`` for a double); else None."""
-    if kind == ParameterType.PARAMETER_DOUBLE and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if kind == ParameterType.PARAMETER_STRING_ARRAY and value is not None and len(value) == 0:
-        return []  # "fix: []" in YAML arrives as an empty byte/integer array
-    return None
 
 
 def _problem_lines(message: str) -> list[str]:

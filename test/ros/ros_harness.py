@@ -19,7 +19,7 @@ and :func:`require_ros` skips a test module with it.
 Every wait has a timeout. Executors spin with ``spin_once`` under a stop flag
 in a thread that is joined before the executor is shut down, because rclpy
 9.1.2's ``Executor.shutdown()`` does not wait for callbacks in flight. The
-executor is the node's own :class:`~camcal_ros.ros.node.NodeExecutor` (as
+executor is the node's own :class:`~camcal_ros.ros.executor.NodeExecutor` (as
 ``camcal_node`` spins it: input callbacks inline, the rest in a pool), whose
 ``shutdown`` waits for the pool before rclpy destroys its guard condition.
 """
@@ -96,7 +96,7 @@ class RosHarness:
     def __init__(self, num_threads: int = 6) -> None:
         import rclpy
 
-        from camcal_ros.ros.node import NodeExecutor
+        from camcal_ros.ros.executor import NodeExecutor
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)

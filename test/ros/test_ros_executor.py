@@ -1,7 +1,7 @@
 """The node's executor (NodeExecutor): input callbacks inline, the rest in a pool, a clean shutdown.
 
-``camcal_node`` spins a :class:`~camcal_ros.ros.node.NodeExecutor`: callbacks
-of an :class:`~camcal_ros.ros.node.InlineCallbackGroup` (images, poses) run in
+``camcal_node`` spins a :class:`~camcal_ros.ros.executor.NodeExecutor`: callbacks
+of an :class:`~camcal_ros.ros.executor.InlineCallbackGroup` (images, poses) run in
 the spinning thread, everything else (a calibration that solves for seconds)
 in a pool, so inputs keep flowing meanwhile; and its shutdown waits for the
 pool, where rclpy's MultiThreadedExecutor destroys what callbacks still in
@@ -21,7 +21,7 @@ ros_harness.require_ros()
 import rclpy  # noqa: E402
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup  # noqa: E402
 
-from camcal_ros.ros.node import InlineCallbackGroup, NodeExecutor  # noqa: E402
+from camcal_ros.ros.executor import InlineCallbackGroup, NodeExecutor  # noqa: E402
 
 
 class _Spinner:

@@ -27,7 +27,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
 from camcal_ros.ros import conversions as conv  # noqa: E402
-from camcal_ros.ros.node import MESSAGE_INFO_SUPPORTED, CalibrationNode, MessageLossCounter, NodeExecutor  # noqa: E402
+from camcal_ros.ros.executor import NodeExecutor  # noqa: E402
+from camcal_ros.ros.message_loss import MESSAGE_INFO_SUPPORTED, MessageLossCounter  # noqa: E402
+from camcal_ros.ros.node import CalibrationNode  # noqa: E402
 from camcal_ros.ros.qos import IMAGE_HISTORY_DEPTH, POSE_HISTORY_DEPTH  # noqa: E402
 
 
