@@ -310,6 +310,8 @@ class CalibrationSession:
     def add_image(self, image: np.ndarray, stamp_ns: int) -> FrameDecision:
         """Detect the target in ``image`` and decide whether it becomes a view.
 
+        The same as :meth:`find_target` then, if it found one, :meth:`add_detection`.
+
         Parameters
         ----------
         image : ndarray
@@ -321,6 +323,18 @@ class CalibrationSession:
         -------
         FrameDecision
             Never raises for bad input: an unusable image is rejected with the reason.
+        """
+        found = self.find_target(image, stamp_ns)
+        return found if isinstance(found, FrameDecision) else self.add_detection(found, stamp_ns)
+
+    def find_target(self, image: np.ndarray, stamp_ns: int) -> Any:
+        """The detection step of :meth:`add_image` alone (slow; takes no lock while detecting).
+
+        Returns the target's detection, to pass to :meth:`add_detection` with the
+        same stamp, or the frame's rejection (already counted: bad stamp or image,
+        target not found). A caller that must make "accepted" and what it does with
+        an accepted view one step (the node journals each view before ``~/status``
+        may count it) holds its own lock around :meth:`add_detection` only.
         """
         stamp = _as_stamp(stamp_ns)
         if stamp is None:
@@ -336,7 +350,7 @@ class CalibrationSession:
             return self._reject_now(stamp, BAD_IMAGE, f"{type(exc).__name__}: {exc}", size=size)
         if detection is None:
             return self._reject_now(stamp, NOT_DETECTED, "the target was not found in the image", size=size)
-        return self.add_detection(detection, stamp)
+        return detection
 
     def add_detection(self, detection: Any, stamp_ns: int) -> FrameDecision:
         """Decide on an existing detection (e.g. computed once and shared with a preview).

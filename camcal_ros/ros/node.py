@@ -113,6 +113,7 @@ from ..core.camera_yaml import CameraCalibration, read_camera_yaml, sanitize_cam
 from ..core.config import NODE_PARAMETERS, SessionConfig
 from ..core.errors import CalibrationError, ConfigurationError
 from ..core.fileio import atomic_write, resolve_inside
+from ..core.session import FrameDecision
 from ..core.transforms import invert_transform
 from . import conversions as conv
 from .calibration_url import resolve_calibration_url
@@ -288,6 +289,11 @@ class CalibrationNode(Node):
         # Held while a view is journaled and while the session and journal are reset,
         # so a view accepted just before a reset never reaches the journal after it.
         self._journal_lock = threading.Lock()
+        # Held from the moment the session may accept a view until that view is journaled,
+        # and by status() while it reads the session: ~/status never counts a view the
+        # journal does not hold yet (a view a user saw counted survives a crash).
+        # Order: this lock, then _journal_lock, then the session's; never the reverse.
+        self._accept_lock = threading.RLock()
 
         observations, resumed_from = self._resume_observations()
         self._session = CalibrationSession(self.config, observations=observations)
@@ -768,14 +774,15 @@ class CalibrationNode(Node):
                 self._tracked_child_frame = self._tracked_child_frame or child_frame
         # The session never raises on a bad pose: it rejects it with a reason. Under its
         # lock: the rigidity check, the append, and deciding images that waited for it.
-        decision = self._session.add_pose(T_world_tracked, conv.stamp_to_ns(msg.header.stamp),
-                                          msg.header.frame_id)
+        with self._accept_lock:
+            decision = self._session.add_pose(T_world_tracked, conv.stamp_to_ns(msg.header.stamp),
+                                              msg.header.frame_id)
+            # What those decisions change is published by the output thread, not here.
+            self._post(self._session.poll())
         if decision.warning:  # accepted after clearing the buffer (time went backwards)
             self._reject("pose", "time_backwards", decision.warning)
         if not decision.accepted:
             self._reject("pose", _reason_key(decision.reason), decision.reason)
-        # What those decisions change is published by the output thread, not here.
-        self._post(self._session.poll())
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         with self._lock:
@@ -793,7 +800,7 @@ class CalibrationNode(Node):
                     gray = conv.compressed_image_to_gray(msg, eight_bit=False)
                 else:
                     gray = conv.image_to_gray(msg, eight_bit=False)
-                frame = self._session.add_image(gray, stamp_ns)
+                found = self._session.find_target(gray, stamp_ns)  # detection: no node lock held
             except conv.RejectedMessage as exc:
                 self._reject("image", exc.reason, str(exc))
                 continue
@@ -805,8 +812,10 @@ class CalibrationNode(Node):
                 self.get_logger().error(f"unexpected error while processing a frame: {exc!r}",
                                         throttle_duration_sec=WARNING_THROTTLE_S)
                 continue
-            # with the frames that timed out waiting for a pose
-            self._post([frame] + self._session.poll())
+            with self._accept_lock:
+                frame = found if isinstance(found, FrameDecision) else self._session.add_detection(found, stamp_ns)
+                # with the frames that timed out waiting for a pose
+                self._post([frame] + self._session.poll())
 
     def _post(self, decisions: list) -> None:
         """Journal the views accepted, then hand the decisions to the output thread."""
@@ -899,8 +908,10 @@ class CalibrationNode(Node):
 
     def status(self) -> dict:
         """The JSON-able dict ``~/status`` carries."""
-        session = self._session.status()
-        journal = self._journal
+        with self._accept_lock:  # no view accepted but not yet journaled (see _accept_lock)
+            session = self._session.status()
+            journal = self._journal
+            views_written = journal.views_written if journal is not None else 0
         counts = {put.name: put.loss.summary() for put in self._inputs}  # (received, lost)
         with self._lock:
             published = self._published
@@ -921,8 +932,7 @@ class CalibrationNode(Node):
                 "last_calibration": self._last_calibration,
                 "time_jumps": self._time_jumps,
                 "resumed": self._resumed,
-                "journal": dict(self._journal_info,
-                                views_written=journal.views_written if journal is not None else 0),
+                "journal": dict(self._journal_info, views_written=views_written),
                 "warnings": list(self._node_warnings),
             }
             if self._driver_camera_info is not None:
@@ -945,7 +955,8 @@ class CalibrationNode(Node):
             self._status_pub.publish(msg)
 
     def _on_status_timer(self) -> None:
-        self._post(self._session.poll())  # frames that timed out waiting for a pose
+        with self._accept_lock:
+            self._post(self._session.poll())  # frames that timed out waiting for a pose
         self._publish_status(force=True)
 
     # -- services -------------------------------------------------------------

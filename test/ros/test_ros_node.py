@@ -374,14 +374,14 @@ def test_commit_before_any_calibration_says_so_and_driver_info_is_reported(ros, 
 
 def test_a_slow_detector_drops_the_oldest_frames_and_counts_them(ros, tmp_path, monkeypatch, frames_identity):
     release, entered = threading.Event(), threading.Event()
-    original = core_session.CalibrationSession.add_image
+    original = core_session.CalibrationSession.find_target  # the node's detection step
 
-    def slow_add_image(self, image, stamp_ns):
+    def slow_find_target(self, image, stamp_ns):
         entered.set()
         release.wait(30.0)
         return original(self, image, stamp_ns)
 
-    monkeypatch.setattr(core_session.CalibrationSession, "add_image", slow_add_image)
+    monkeypatch.setattr(core_session.CalibrationSession, "find_target", slow_find_target)
     node = _make_node(ros, tmp_path, mode="planar", image_topic="/slow/image_raw", queue_size=2,
                       image_reliability="reliable")
     player = Player(ros, "/slow/image_raw")
