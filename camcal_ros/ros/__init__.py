@@ -8,6 +8,9 @@ Modules:
                   StaticTransformBroadcaster does)
     frame_queue   bounded latest-frame hand-off from callbacks to the detection worker
     calibration_url  camera_info_manager-style URLs (file://, package://, ${NAME}, ${ROS_HOME})
+    executor      NodeExecutor: input callbacks inline in the spinning thread, the rest in a pool
+    message_loss  messages an input never received, from publisher sequence-number gaps
+    parameter_descriptors  ROS parameter descriptors of the node's parameters
     node          ``CalibrationNode`` and the ``camcal_node`` entry point
 
 Importing this package does not import rclpy; its modules do.
