@@ -18,13 +18,14 @@ import sys, time, math, os
 from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for bench.scene
 import numpy as np
 from multiprocessing import Pool
 from calibration_scenes import IMAGE_SIZE, chessboard, observe, random_poses
 from scipy.spatial.transform import Rotation
 from camcal_ros.core import calibrate_known_poses, calibrate_planar, make_transform
-from camcal_ros.core.transforms import rodrigues_to_matrix
 from camcal_ros.core.uncertainty import estimate_uncertainty
+from bench.scene import perturb_poses
 
 TRUTH = dict(fx=800.0, fy=795.0, cx=330.0, cy=245.0, k1=-0.25, k2=0.09)
 T_CW = make_transform(Rotation.from_rotvec([0.1, -0.2, 0.05]).as_matrix(), [0.1, -0.05, 0.3])
@@ -68,12 +69,7 @@ def trial(args):
     geom_rng = np.random.default_rng(1234 if FIXED_GEOM else seed + 10**6)
     O, I0, X = scene(geom_rng, n_views)
     I = [uv + rng.normal(0, 0.3, uv.shape) for uv in I0]
-    Xn = []
-    for T in X:
-        T = T.copy()
-        T[:3, :3] = T[:3, :3] @ rodrigues_to_matrix(rng.normal(0, sr, 3))
-        T[:3, 3] += rng.normal(0, st, 3)
-        Xn.append(T)
+    Xn = perturb_poses(X, st, level[1], rng)  # the tracker's error, as the accuracy bench makes it
     res = {}
     modes = {"exact": dict(), "auto": dict(pose_sigma_m="auto", pose_sigma_rad="auto")}
     if st > 0:
