@@ -10,7 +10,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: venv jazzy-venv demo test test-main test-jazzy bench demo-data clean
+.PHONY: venv jazzy-venv demo test test-main test-jazzy lint bench demo-data clean
 
 venv: $(VENV)/.stamp
 $(VENV)/.stamp: requirements/ros-kilted.txt requirements/test.txt setup.py scripts/build_tf2_msgs.sh
@@ -40,6 +40,12 @@ test-main: venv
 # Core tests on the old stack, with rclpy absent (proves the core never needs it).
 test-jazzy: jazzy-venv
 	PYTHONPATH=$(CURDIR) $(JAZZY)/bin/python -m pytest test --ignore=test/ros --ignore=test/packaging -p no:cacheprovider
+
+# ruff (lint + format check) and mypy over the package, as CI runs them.
+lint: venv
+	$(VENV)/bin/ruff check camcal_ros
+	$(VENV)/bin/ruff format --check camcal_ros
+	$(VENV)/bin/mypy
 
 bench: venv
 	$(PY) -m bench.run_all

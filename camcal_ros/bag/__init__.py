@@ -7,7 +7,15 @@
 - :mod:`.messages` plain-dict message builders and decoded-message -> numpy conversions
 """
 
-from .reader import GROUND_TRUTH_METADATA, BagReader, RecordedMessage, RecordingError, TopicInfo, read_ground_truth, read_messages
+from .reader import (
+    GROUND_TRUTH_METADATA,
+    BagReader,
+    RecordedMessage,
+    RecordingError,
+    TopicInfo,
+    read_ground_truth,
+    read_messages,
+)
 from .writer import BagWriter, QosProfile
 
 __all__ = [

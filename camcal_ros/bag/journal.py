@@ -66,7 +66,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Union
 
 import numpy as np
 
@@ -257,7 +257,7 @@ class JournalWriter:
     def __init__(
         self,
         path: PathLike,
-        metadata: Optional[dict[str, Any]] = None,
+        metadata: dict[str, Any] | None = None,
         *,
         resumed: bool = False,
         fsync_interval_s: float = 1.0,
@@ -269,13 +269,17 @@ class JournalWriter:
         if not (isinstance(fsync_interval_s, (int, float)) and fsync_interval_s >= 0.0):
             raise InvalidInputError(f"fsync_interval_s must be a number >= 0, got {fsync_interval_s!r}")
         try:
-            start = json.dumps({
-                "event": "start",
-                "format_version": JOURNAL_FORMAT_VERSION,
-                "resumed": bool(resumed),
-                "metadata": dict(metadata or {}),
-                "library": f"camcal_ros/{__version__}",
-            }, allow_nan=False, separators=(",", ":")).encode("utf-8")
+            start = json.dumps(
+                {
+                    "event": "start",
+                    "format_version": JOURNAL_FORMAT_VERSION,
+                    "resumed": bool(resumed),
+                    "metadata": dict(metadata or {}),
+                    "library": f"camcal_ros/{__version__}",
+                },
+                allow_nan=False,
+                separators=(",", ":"),
+            ).encode("utf-8")
         except (TypeError, ValueError) as exc:
             raise InvalidInputError(f"journal metadata must be JSON-able: {exc}") from None
 
@@ -283,9 +287,9 @@ class JournalWriter:
         self.fsync_interval_s = float(fsync_interval_s)
         self.views_written = 0
         self._lock = threading.Lock()
-        self._timer: Optional[threading.Timer] = None
+        self._timer: threading.Timer | None = None
         self._closed = False
-        self._failure: Optional[OSError] = None
+        self._failure: OSError | None = None
         self._unsynced = False
         self._last_sync = time.monotonic()
 
@@ -322,8 +326,7 @@ class JournalWriter:
         """Add one message as its own chunk and hand it to the OS (the caller holds the lock)."""
         now_ns = time.time_ns()  # log time = when it was journaled (image stamps may be simulated)
         try:
-            self._writer.add_message(channel_id, log_time=now_ns, data=data, publish_time=now_ns,
-                                     sequence=sequence)
+            self._writer.add_message(channel_id, log_time=now_ns, data=data, publish_time=now_ns, sequence=sequence)
             self._writer.flush()  # finishes the chunk and flushes Python's buffer to the kernel
         except OSError as exc:
             self._failure = exc
@@ -435,7 +438,7 @@ class JournalWriter:
     def closed(self) -> bool:
         return self._closed
 
-    def __enter__(self) -> "JournalWriter":
+    def __enter__(self) -> JournalWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -479,7 +482,7 @@ class JournalContents:
     barrier: bool = False
     complete: bool = False
     damage: str = ""
-    damage_offset: Optional[int] = None
+    damage_offset: int | None = None
 
     @property
     def views_recovered(self) -> int:
@@ -498,7 +501,7 @@ class JournalContents:
 class _Stop(Exception):
     """Internal: damage at ``offset``; everything before it has been delivered."""
 
-    def __init__(self, reason: str, offset: Optional[int]):
+    def __init__(self, reason: str, offset: int | None):
         super().__init__(reason)
         self.reason = reason
         self.offset = offset
@@ -591,8 +594,7 @@ def parse_journal(data: bytes, source: str = "<journal>") -> JournalContents:
     data = bytes(data)
     if len(data) < len(_MAGIC):
         if _MAGIC.startswith(data):  # cut before its first record: an empty journal
-            return JournalContents(source, (), damage="file ends inside the MCAP magic (cut short)",
-                                   damage_offset=0)
+            return JournalContents(source, (), damage="file ends inside the MCAP magic (cut short)", damage_offset=0)
         raise FileFormatError(f"{source} is not a camcal journal (not an MCAP file)")
     if not data.startswith(_MAGIC):
         raise FileFormatError(f"{source} is not a camcal journal (not an MCAP file: starts {data[:8]!r})")
@@ -714,7 +716,7 @@ def next_journal_path(output_dir: PathLike) -> Path:
 
 def open_journal(
     output_dir: PathLike,
-    metadata: Optional[dict[str, Any]] = None,
+    metadata: dict[str, Any] | None = None,
     *,
     resumed: bool = False,
     fsync_interval_s: float = 1.0,
@@ -728,8 +730,9 @@ def open_journal(
     directory.mkdir(parents=True, exist_ok=True)
     for _ in range(100):  # another process may take the same number between listing and creating
         try:
-            return JournalWriter(next_journal_path(directory), metadata, resumed=resumed,
-                                 fsync_interval_s=fsync_interval_s)
+            return JournalWriter(
+                next_journal_path(directory), metadata, resumed=resumed, fsync_interval_s=fsync_interval_s
+            )
         except FileExistsError:
             continue
     raise OSError(f"could not create a new journal in {directory}: every name was taken")

@@ -131,9 +131,7 @@ def pose_stamped_message(T_frame_child: np.ndarray, stamp_ns: int, frame_id: str
     }
 
 
-def transform_stamped_message(
-    T_parent_child: np.ndarray, stamp_ns: int, parent_frame: str, child_frame: str
-) -> dict:
+def transform_stamped_message(T_parent_child: np.ndarray, stamp_ns: int, parent_frame: str, child_frame: str) -> dict:
     """``geometry_msgs/msg/TransformStamped`` (tf2 convention: child's pose in parent)."""
     translation, rotation = _pose_fields(T_parent_child)
     return {

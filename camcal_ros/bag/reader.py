@@ -31,9 +31,10 @@ import os
 import re
 import struct
 import zlib
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Callable, Dict, Iterable, Iterator, List, NamedTuple, Optional, Tuple, Union
+from typing import IO, Any, NamedTuple, Union
 
 from ..core.errors import ConfigurationError, FileFormatError
 
@@ -82,10 +83,10 @@ class RecordingError(FileFormatError):
         self,
         path: str,
         reason: str,
-        offset: Optional[int],
-        fraction: Optional[float],
+        offset: int | None,
+        fraction: float | None,
         messages_recovered: int,
-        consequence: Optional[str] = None,
+        consequence: str | None = None,
     ):
         self.path = str(path)
         self.reason = reason
@@ -145,7 +146,7 @@ class TopicInfo(NamedTuple):
 
     topic: str
     type_name: str
-    message_count: Optional[int]
+    message_count: int | None
     offered_qos_profiles: str
     type_hash: str
 
@@ -190,7 +191,7 @@ def _chunk_records(chunk) -> list:
 class _Damage(Exception):
     """Internal: damage found at the current position."""
 
-    def __init__(self, reason: str, offset: Optional[int] = None):
+    def __init__(self, reason: str, offset: int | None = None):
         super().__init__(reason)
         self.reason = reason
         self.offset = offset
@@ -231,12 +232,12 @@ class _McapFile:
         self.path = path
         self.compressed = path.name.endswith(".zstd")
         self.size = path.stat().st_size
-        self._summary: Optional[_Summary] = None
-        self._summary_error: Optional[str] = None
+        self._summary: _Summary | None = None
+        self._summary_error: str | None = None
         self._summary_read = False
 
     # -- opening
-    def _open(self) -> Tuple[IO[bytes], IO[bytes]]:
+    def _open(self) -> tuple[IO[bytes], IO[bytes]]:
         """(record stream, raw file) - the same object unless the file is zstd-compressed."""
         raw = open(self.path, "rb")
         if not self.compressed:
@@ -261,7 +262,7 @@ class _McapFile:
             )
 
     # -- summary
-    def summary(self) -> Optional[_Summary]:
+    def summary(self) -> _Summary | None:
         """The summary section, or None if the file has none or it is damaged."""
         if self._summary_read:
             return self._summary
@@ -275,7 +276,7 @@ class _McapFile:
             self._summary = None
         return self._summary
 
-    def _read_summary(self) -> Optional[_Summary]:
+    def _read_summary(self) -> _Summary | None:
         from mcap import records as r
         from mcap.opcode import Opcode
 
@@ -298,7 +299,8 @@ class _McapFile:
             if footer.summary_crc:
                 crc = zlib.crc32(summary_bytes)
                 crc = zlib.crc32(
-                    struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, footer.summary_start, footer.summary_offset_start), crc
+                    struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, footer.summary_start, footer.summary_offset_start),
+                    crc,
                 )
                 if crc != footer.summary_crc:
                     raise _Damage("summary CRC mismatch")
@@ -324,7 +326,7 @@ class _McapFile:
         return summary
 
     # -- linear scan
-    def records(self, skip_chunk_contents: bool = False) -> Iterator[Tuple[int, Any]]:
+    def records(self, skip_chunk_contents: bool = False) -> Iterator[tuple[int, Any]]:
         """``(offset, record)`` for every data-section record, chunks expanded.
 
         Raises :class:`_Damage` at the first incomplete or unparsable record.
@@ -449,7 +451,7 @@ class _Decoders:
         if kind not in ("mcap_ros2", "rclpy", "raw"):
             raise ConfigurationError(f"decoder must be 'mcap_ros2', 'rclpy' or 'raw', got {kind!r}")
         self.kind = kind
-        self._cache: Dict[Tuple[str, bytes], Callable[[bytes], Any]] = {}
+        self._cache: dict[tuple[str, bytes], Callable[[bytes], Any]] = {}
 
     def decoder_for(self, schema) -> Callable[[bytes], Any]:
         if self.kind == "raw":
@@ -520,13 +522,13 @@ class BagReader:
     def __init__(self, path: PathLike, decoder: str = "mcap_ros2"):
         self.path = Path(path)
         self._decoders = _Decoders(decoder)
-        self.bag_metadata: Optional[dict] = None
-        self.files: List[Path] = self._resolve_files()
+        self.bag_metadata: dict | None = None
+        self.files: list[Path] = self._resolve_files()
         self._files = [_McapFile(p) for p in self.files]
         self.size = sum(f.size for f in self._files)
 
     # -- layout
-    def _resolve_files(self) -> List[Path]:
+    def _resolve_files(self) -> list[Path]:
         if not self.path.exists():
             raise FileFormatError(f"recording {self.path} does not exist")
         if self.path.is_file():
@@ -542,7 +544,7 @@ class BagReader:
             raise FileFormatError(f"{self.path} contains no metadata.yaml and no .mcap files")
         return found
 
-    def _files_from_metadata(self, metadata_path: Path) -> List[Path]:
+    def _files_from_metadata(self, metadata_path: Path) -> list[Path]:
         """Files listed by rosbag2's ``metadata.yaml``, in the order of their ``starting_time``.
 
         Raises :class:`FileFormatError` naming the field for a file rosbag2
@@ -571,7 +573,7 @@ class BagReader:
                 f"{self.path} is stored as {_clip(repr(storage), 80)}; only mcap recordings can be read "
                 "(convert with: ros2 bag convert)"
             )
-        entries: List[Tuple[int, int, str]] = []
+        entries: list[tuple[int, int, str]] = []
         files_info = info.get("files") or []
         if files_info:
             if not isinstance(files_info, list):
@@ -596,7 +598,7 @@ class BagReader:
         return paths
 
     @staticmethod
-    def _file_entry(entry: Any, index: int, bad: Callable[[str], FileFormatError]) -> Tuple[int, str]:
+    def _file_entry(entry: Any, index: int, bad: Callable[[str], FileFormatError]) -> tuple[int, str]:
         """``(starting_time_ns, path)`` of one ``files`` entry of ``metadata.yaml``."""
         where = f"files[{index}]"
         if not isinstance(entry, dict):
@@ -609,21 +611,23 @@ class BagReader:
         if start is None:
             return 0, relative
         if not isinstance(start, dict):
-            raise bad(f"'{where}.starting_time' must be a mapping with 'nanoseconds_since_epoch', "
-                      f"got {type(start).__name__}")
+            raise bad(
+                f"'{where}.starting_time' must be a mapping with 'nanoseconds_since_epoch', got {type(start).__name__}"
+            )
         start_ns = start.get("nanoseconds_since_epoch")
         if start_ns is None:
             return 0, relative
         if isinstance(start_ns, bool) or not isinstance(start_ns, int):
-            raise bad(f"'{where}.starting_time.nanoseconds_since_epoch' must be an integer, "
-                      f"got {type(start_ns).__name__}")
+            raise bad(
+                f"'{where}.starting_time.nanoseconds_since_epoch' must be an integer, got {type(start_ns).__name__}"
+            )
         return start_ns, relative
 
     # -- information
-    def topics(self) -> Dict[str, TopicInfo]:
+    def topics(self) -> dict[str, TopicInfo]:
         """Topics of all files (types, counts where a summary has them, rosbag2 metadata)."""
-        out: Dict[str, TopicInfo] = {}
-        counts: Dict[str, Optional[int]] = {}
+        out: dict[str, TopicInfo] = {}
+        counts: dict[str, int | None] = {}
         for mcap_file in self._files:
             summary = mcap_file.summary()
             if summary is not None:
@@ -660,7 +664,7 @@ class BagReader:
             previous = counts[channel.topic]
             counts[channel.topic] = None if previous is None or count is None else previous + count
 
-    def metadata(self) -> List[Tuple[str, Dict[str, str]]]:
+    def metadata(self) -> list[tuple[str, dict[str, str]]]:
         """Every MCAP Metadata record, ``(name, {key: value})``, in file order.
 
         Raises
@@ -672,7 +676,7 @@ class BagReader:
         """
         from mcap import records as r
 
-        out: List[Tuple[str, Dict[str, str]]] = []
+        out: list[tuple[str, dict[str, str]]] = []
         for mcap_file in self._files:
             summary = mcap_file.summary()
             if summary is not None:
@@ -680,9 +684,15 @@ class BagReader:
                     try:
                         record = mcap_file.read_record_at(index.offset, r.Metadata)
                     except _Damage as damage:
-                        fraction = damage.offset / mcap_file.size if damage.offset is not None and mcap_file.size else None
+                        fraction = (
+                            damage.offset / mcap_file.size if damage.offset is not None and mcap_file.size else None
+                        )
                         raise RecordingError(
-                            str(mcap_file.path), damage.reason, damage.offset, fraction, 0,
+                            str(mcap_file.path),
+                            damage.reason,
+                            damage.offset,
+                            fraction,
+                            0,
                             consequence=f"its metadata record {_clip(repr(index.name), 80)} is lost; "
                             "the messages are read separately and may be intact",
                         ) from None
@@ -696,7 +706,7 @@ class BagReader:
                 pass
         return out
 
-    def ground_truth(self) -> Optional[dict]:
+    def ground_truth(self) -> dict | None:
         """The ``camcal.ground_truth`` record of a synthetic recording, parsed; None if absent.
 
         Raises
@@ -720,8 +730,8 @@ class BagReader:
     # -- messages
     def messages(
         self,
-        topics: Optional[Iterable[str]] = None,
-        on_damage: Optional[Callable[[RecordingError], None]] = None,
+        topics: Iterable[str] | None = None,
+        on_damage: Callable[[RecordingError], None] | None = None,
     ) -> Iterator[RecordedMessage]:
         """Messages of ``topics`` (all when None), in log-time order.
 
@@ -762,7 +772,7 @@ class BagReader:
                 return
             bytes_before += mcap_file.size
 
-    def _make(self, schema, channel, message, offset: Optional[int] = None) -> RecordedMessage:
+    def _make(self, schema, channel, message, offset: int | None = None) -> RecordedMessage:
         try:
             decoded = self._decoders.decoder_for(schema)(message.data)
         except ConfigurationError:
@@ -862,14 +872,14 @@ class BagReader:
 
 def read_messages(
     path: PathLike,
-    topics: Optional[Iterable[str]] = None,
+    topics: Iterable[str] | None = None,
     decoder: str = "mcap_ros2",
-    on_damage: Optional[Callable[[RecordingError], None]] = None,
+    on_damage: Callable[[RecordingError], None] | None = None,
 ) -> Iterator[RecordedMessage]:
     """Shorthand for ``BagReader(path, decoder).messages(topics, on_damage)``."""
     return BagReader(path, decoder=decoder).messages(topics, on_damage=on_damage)
 
 
-def read_ground_truth(path: PathLike) -> Optional[dict]:
+def read_ground_truth(path: PathLike) -> dict | None:
     """Shorthand for ``BagReader(path).ground_truth()``."""
     return BagReader(path, decoder="raw").ground_truth()

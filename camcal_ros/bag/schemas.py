@@ -103,9 +103,7 @@ def normalize_type_name(type_name: str) -> str:
 def _split_type_name(type_name: str) -> tuple[str, str]:
     match = _TYPE_NAME.match(type_name)
     if match is None:
-        raise ConfigurationError(
-            f"message type {type_name!r} is not of the form 'pkg/msg/Type' or 'pkg/Type'"
-        )
+        raise ConfigurationError(f"message type {type_name!r} is not of the form 'pkg/msg/Type' or 'pkg/Type'")
     return match.group(1), match.group(2)
 
 
@@ -129,7 +127,7 @@ def _share_dirs(package: str) -> list[Path]:
     return dirs
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def installed_msg_path(type_name: str) -> Path | None:
     """Path of the installed ``share/<pkg>/msg/<Type>.msg``, or None if ROS has none."""
     package, name = _split_type_name(type_name)
@@ -189,7 +187,7 @@ def _dependencies(text: str, package: str) -> list[str]:
     return sorted(found)  # std::set<std::string> order (byte-wise for ASCII)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_definition(type_name: str, source: str = "auto") -> str:
     """The full ``ros2msg`` schema text rosbag2 writes for ``type_name``.
 
@@ -224,7 +222,7 @@ def message_definition(type_name: str, source: str = "auto") -> str:
     return append_recursive(type_name, 50)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def type_hash(type_name: str) -> str | None:
     """RIHS01 type hash of ``type_name`` (``"RIHS01_<sha256 hex>"``), or None if unknown.
 

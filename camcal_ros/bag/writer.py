@@ -28,9 +28,10 @@ Example
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Dict, Mapping, Optional, Sequence, Union
+from typing import IO, Any
 
 from ..core.errors import ConfigurationError, InvalidInputError
 from .schemas import SCHEMA_ENCODING, message_definition, normalize_type_name, type_hash
@@ -78,10 +79,10 @@ class QosProfile:
     depth: int = 0
     reliability: str = "reliable"
     durability: str = "volatile"
-    deadline_ns: Optional[int] = None
-    lifespan_ns: Optional[int] = None
+    deadline_ns: int | None = None
+    lifespan_ns: int | None = None
     liveliness: str = "automatic"
-    liveliness_lease_duration_ns: Optional[int] = None
+    liveliness_lease_duration_ns: int | None = None
     avoid_ros_namespace_conventions: bool = False
 
     def __post_init__(self) -> None:
@@ -97,7 +98,7 @@ class QosProfile:
             raise ConfigurationError(f"QosProfile.depth must be >= 0, got {self.depth}")
 
     def _yaml_lines(self) -> list[str]:
-        def duration(name: str, ns: Optional[int]) -> list[str]:
+        def duration(name: str, ns: int | None) -> list[str]:
             sec, nsec = (_INFINITE_SEC, _INFINITE_NSEC) if ns is None else divmod(int(ns), 1_000_000_000)
             return [f"{name}:", f"  sec: {sec}", f"  nsec: {nsec}"]
 
@@ -165,7 +166,11 @@ def parse_offered_qos(text: str) -> list[dict[str, Any]]:
                 value = names[value] if 0 <= value < len(names) else "unknown"
             elif isinstance(value, dict) and "sec" in value:
                 sec, nsec = int(value["sec"]), int(value.get("nsec", 0))
-                infinite = (sec, nsec) in ((_INFINITE_SEC, _INFINITE_NSEC), (0x7FFFFFFF, 0xFFFFFFFF), (0x7FFFFFFF, 0x7FFFFFFF))
+                infinite = (sec, nsec) in (
+                    (_INFINITE_SEC, _INFINITE_NSEC),
+                    (0x7FFFFFFF, 0xFFFFFFFF),
+                    (0x7FFFFFFF, 0x7FFFFFFF),
+                )
                 value = None if infinite else sec * 1_000_000_000 + nsec
             item[key] = value
         out.append(item)
@@ -221,7 +226,7 @@ class BagWriter:
 
     def __init__(
         self,
-        output: Union[str, "os.PathLike[str]", IO[bytes]],
+        output: str | os.PathLike[str] | IO[bytes],
         compression: str = "zstd",
         chunk_size: int = 1024 * 1024,
     ):
@@ -241,11 +246,11 @@ class BagWriter:
         self.compression = compression
         self._writer = Writer(self._stream, chunk_size=int(chunk_size), compression=kind)
         self._writer.start(profile="ros2", library=f"camcal_ros/{__version__}")
-        self._schemas: Dict[str, int] = {}  # type name -> schema id
-        self._channels: Dict[str, int] = {}  # topic -> channel id
-        self._types: Dict[str, str] = {}  # topic -> type name
-        self._encoders: Dict[str, Any] = {}  # type name -> mcap_ros2 encoder
-        self._sequence: Dict[str, int] = {}
+        self._schemas: dict[str, int] = {}  # type name -> schema id
+        self._channels: dict[str, int] = {}  # topic -> channel id
+        self._types: dict[str, str] = {}  # topic -> type name
+        self._encoders: dict[str, Any] = {}  # type name -> mcap_ros2 encoder
+        self._sequence: dict[str, int] = {}
         self.message_count = 0
         self._closed = False
 
@@ -285,7 +290,9 @@ class BagWriter:
         schema_id = self._schemas.get(type_name)
         if schema_id is None:
             text = message_definition(type_name, definition_source)
-            schema_id = self._writer.register_schema(name=type_name, encoding=SCHEMA_ENCODING, data=text.encode("utf-8"))
+            schema_id = self._writer.register_schema(
+                name=type_name, encoding=SCHEMA_ENCODING, data=text.encode("utf-8")
+            )
             self._schemas[type_name] = schema_id
         metadata = {"offered_qos_profiles": offered_qos_yaml(list(qos))}
         hash_string = type_hash(type_name)
@@ -333,8 +340,8 @@ class BagWriter:
         self,
         topic: str,
         message: Any,
-        log_time_ns: Optional[int] = None,
-        publish_time_ns: Optional[int] = None,
+        log_time_ns: int | None = None,
+        publish_time_ns: int | None = None,
     ) -> None:
         """Append one message.
 
@@ -390,19 +397,19 @@ class BagWriter:
             if self._owns_stream:
                 self._stream.close()
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
         self.close()
 
 
-def _header_stamp_ns(message: Any) -> Optional[int]:
+def _header_stamp_ns(message: Any) -> int | None:
     from .messages import stamp_to_ns
 
     try:
-        header = message["header"] if isinstance(message, dict) else getattr(message, "header")
-        stamp = header["stamp"] if isinstance(header, dict) else getattr(header, "stamp")
+        header = message["header"] if isinstance(message, dict) else message.header
+        stamp = header["stamp"] if isinstance(header, dict) else header.stamp
         return stamp_to_ns(stamp)
     except (KeyError, AttributeError, TypeError):
         return None

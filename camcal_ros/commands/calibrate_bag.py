@@ -26,9 +26,10 @@ import json
 import math
 import sys
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any
 
 from .calibrate_images import add_model_arguments, parse_fix
 
@@ -44,7 +45,7 @@ IMAGE_UNREADABLE = "unreadable image message"
 # ----------------------------------------------------------------------------- parameters
 
 
-def default_params_path() -> Optional[Path]:
+def default_params_path() -> Path | None:
     """The package's ``config/camcal.yaml``: beside the sources, or in the ament share directory.
 
     Returns None when neither exists (then the built-in defaults, which that
@@ -72,8 +73,8 @@ def default_params_path() -> Optional[Path]:
 
 
 def load_parameters(
-    params_path: Optional[Path],
-    overrides: Optional[dict] = None,
+    params_path: Path | None,
+    overrides: dict | None = None,
     node_name: str = "camcal",
 ):
     """Session config and node parameters from a params file, with command-line overrides.
@@ -144,9 +145,9 @@ class FeedSummary:
     decisions: list = field(default_factory=list)
     rejected: Counter = field(default_factory=Counter)
     damage: Any = None
-    first_stamp_ns: Optional[int] = None
-    last_stamp_ns: Optional[int] = None
-    expected_messages: Optional[int] = None
+    first_stamp_ns: int | None = None
+    last_stamp_ns: int | None = None
+    expected_messages: int | None = None
 
     @property
     def accepted(self) -> int:
@@ -204,7 +205,8 @@ def resolve_topics(topics: dict, config, image_transport: str = "raw") -> tuple[
 
 
 def _stamp_ns(message: Any) -> int:
-    from ..bag.messages import field as get, stamp_to_ns
+    from ..bag.messages import field as get
+    from ..bag.messages import stamp_to_ns
 
     return stamp_to_ns(get(get(message, "header"), "stamp"))
 
@@ -220,7 +222,8 @@ def image_for_detection(message: Any, type_name: str):
     InvalidInputError
         If the message cannot be decoded.
     """
-    from ..bag.messages import field as get, image_to_array
+    from ..bag.messages import field as get
+    from ..bag.messages import image_to_array
     from ..core import image_encoding
 
     if type_name == "sensor_msgs/msg/CompressedImage":
@@ -233,7 +236,7 @@ def feed_recording(
     reader,
     image_topic: str,
     pose_topic: str = "",
-    on_message: Optional[Callable[[FeedSummary], None]] = None,
+    on_message: Callable[[FeedSummary], None] | None = None,
 ) -> FeedSummary:
     """Feed a recording's images and poses to ``session`` in log-time order.
 
@@ -259,7 +262,8 @@ def feed_recording(
         ``damage`` holds the :class:`~camcal_ros.bag.reader.RecordingError` if the
         recording ended early; the messages before it were used.
     """
-    from ..bag.messages import field as get, pose_to_matrix
+    from ..bag.messages import field as get
+    from ..bag.messages import pose_to_matrix
     from ..core.errors import CalibrationError
 
     topics = reader.topics()
@@ -286,7 +290,7 @@ def feed_recording(
         if not decision.accepted:
             summary.rejected[decision.reason] += 1
 
-    previous_image_ns: Optional[int] = None
+    previous_image_ns: int | None = None
     for recorded in reader.messages(wanted, on_damage=damaged):
         message = recorded.message
         if recorded.topic == image_topic:
@@ -405,14 +409,16 @@ def compare_with_truth(result, truth: dict) -> dict:
     def row(name: str, estimate: float, true: float) -> None:
         std = result.std.get(name)
         error = float(estimate) - float(true)
-        rows.append({
-            "name": name,
-            "estimate": float(estimate),
-            "truth": float(true),
-            "error": error,
-            "std": None if std is None else float(std),
-            "error_sigma": None if not std else error / float(std),
-        })
+        rows.append(
+            {
+                "name": name,
+                "estimate": float(estimate),
+                "truth": float(true),
+                "error": error,
+                "std": None if std is None else float(std),
+                "error_sigma": None if not std else error / float(std),
+            }
+        )
 
     for name in ("fx", "fy", "cx", "cy", "skew"):
         if name in truth:
@@ -435,10 +441,14 @@ def compare_with_truth(result, truth: dict) -> dict:
         out["extrinsic"] = _transform_error(result, "T_camera_world", result.T_camera_world, T_camera_world_true)
     elif result.T_camera_world is None:
         notes.append("extrinsic not compared: planar mode does not estimate where the camera is")
-    if (result.T_tracked_target is not None and "T_tracked_target" in truth
-            and any(n.startswith("T_tracked_target.") for n in result.parameter_names)):
+    if (
+        result.T_tracked_target is not None
+        and "T_tracked_target" in truth
+        and any(n.startswith("T_tracked_target.") for n in result.parameter_names)
+    ):
         out["target_offset"] = _transform_error(
-            result, "T_tracked_target", result.T_tracked_target, np.asarray(truth["T_tracked_target"], dtype=float))
+            result, "T_tracked_target", result.T_tracked_target, np.asarray(truth["T_tracked_target"], dtype=float)
+        )
     return out
 
 
@@ -450,8 +460,17 @@ def solver_views(session, result) -> tuple:
     return tuple(session.solved_views(result))
 
 
-def build_report(result, views, summary: FeedSummary, reader, config, truth: Optional[dict],
-                 comparison: Optional[dict], status: dict, left_out=()) -> dict:
+def build_report(
+    result,
+    views,
+    summary: FeedSummary,
+    reader,
+    config,
+    truth: dict | None,
+    comparison: dict | None,
+    status: dict,
+    left_out=(),
+) -> dict:
     """The JSON report: ``result.to_dict()`` plus what the pictures and a reader need.
 
     Added keys: ``image_points`` ((N, 2), the observed pixel of every residual
@@ -503,9 +522,14 @@ def build_report(result, views, summary: FeedSummary, reader, config, truth: Opt
         "first_image_stamp_ns": summary.first_stamp_ns,
         "last_image_stamp_ns": summary.last_stamp_ns,
         "damaged": damage is not None,
-        "damage": None if damage is None else {
-            "message": str(damage), "reason": damage.reason, "file": damage.path,
-            "offset": damage.offset, "fraction": damage.fraction,
+        "damage": None
+        if damage is None
+        else {
+            "message": str(damage),
+            "reason": damage.reason,
+            "file": damage.path,
+            "offset": damage.offset,
+            "fraction": damage.fraction,
             "messages_recovered": damage.messages_recovered,
         },
         "session_status": status,
@@ -530,14 +554,15 @@ def _json_default(value: Any) -> Any:
 # ----------------------------------------------------------------------------- text
 
 
-def _fmt(value: Optional[float], digits: int = 6) -> str:
+def _fmt(value: float | None, digits: int = 6) -> str:
     if value is None or not math.isfinite(value):
         return "-"
     return f"{value:.{digits}g}"
 
 
-def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, trust_poses: bool = False,
-              left_out=()) -> str:
+def summarize(
+    result, summary: FeedSummary, comparison: dict | None = None, trust_poses: bool = False, left_out=()
+) -> str:
     """Parameter table (value ± 1σ, and against the truth when known), RMS, view counts.
 
     Known-pose mode: the tracked-pose noise the solve modelled (estimated with
@@ -548,8 +573,10 @@ def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, t
     from ._console import format_table
 
     truth_rows = {r["name"]: r for r in (comparison or {}).get("parameters", [])}
-    values = {**{n: getattr(result.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
-              **dict(zip(result.distortion.names, result.distortion.coefficients))}
+    values = {
+        **{n: getattr(result.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
+        **dict(zip(result.distortion.names, result.distortion.coefficients)),
+    }
     header = ["parameter", "value", "std (1σ)"]
     if truth_rows:
         header += ["truth", "error", "error/σ"]
@@ -559,13 +586,21 @@ def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, t
         line = [name, _fmt(value), "fixed" if std is None else _fmt(std, 3)]
         if truth_rows:
             t = truth_rows.get(name)
-            line += ["-", "-", "-"] if t is None else [
-                _fmt(t["truth"]), f"{t['error']:+.3g}",
-                "-" if t["error_sigma"] is None else f"{t['error_sigma']:+.2f}"]
+            line += (
+                ["-", "-", "-"]
+                if t is None
+                else [
+                    _fmt(t["truth"]),
+                    f"{t['error']:+.3g}",
+                    "-" if t["error_sigma"] is None else f"{t['error_sigma']:+.2f}",
+                ]
+            )
         rows.append(line)
     text = format_table(rows, header)
-    text += (f"\nRMS reprojection error {result.rms_px:.4f} px (per 2-D point), "
-             f"{result.n_points} points, {result.iterations} iterations ({result.status})")
+    text += (
+        f"\nRMS reprojection error {result.rms_px:.4f} px (per 2-D point), "
+        f"{result.n_points} points, {result.iterations} iterations ({result.status})"
+    )
     extrinsic = (comparison or {}).get("extrinsic")
     if result.T_camera_world is not None:
         from ..core.transforms import invert_transform
@@ -574,19 +609,25 @@ def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, t
         text += f"\ncamera position in the world frame: ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m"
         if extrinsic is not None:
             maha = extrinsic["mahalanobis"]
-            text += (f"\nextrinsic error vs truth: translation {extrinsic['translation_error_mm']:.2f} mm "
-                     f"(camera position {extrinsic['position_error_mm']:.2f} mm), "
-                     f"rotation {extrinsic['rotation_error_deg']:.4f} deg"
-                     + ("" if maha is None else f", {maha:.2f}σ (Mahalanobis, 6 dof)"))
+            text += (
+                f"\nextrinsic error vs truth: translation {extrinsic['translation_error_mm']:.2f} mm "
+                f"(camera position {extrinsic['position_error_mm']:.2f} mm), "
+                f"rotation {extrinsic['rotation_error_deg']:.4f} deg"
+                + ("" if maha is None else f", {maha:.2f}σ (Mahalanobis, 6 dof)")
+            )
     offset = (comparison or {}).get("target_offset")
     if offset is not None:
-        text += (f"\ntarget offset error vs truth: translation {offset['translation_error_mm']:.2f} mm, "
-                 f"rotation {offset['rotation_error_deg']:.4f} deg")
+        text += (
+            f"\ntarget offset error vs truth: translation {offset['translation_error_mm']:.2f} mm, "
+            f"rotation {offset['rotation_error_deg']:.4f} deg"
+        )
     pose_noise = getattr(result, "pose_noise", "")
     if pose_noise in ("auto", "fixed"):
         how = "estimated from the data" if pose_noise == "auto" else "as configured"
-        text += (f"\ntracked-pose noise ({how}): {result.pose_sigma_m * 1e3:.3g} mm, "
-                 f"{math.degrees(result.pose_sigma_rad):.3g} deg per axis; σ includes it")
+        text += (
+            f"\ntracked-pose noise ({how}): {result.pose_sigma_m * 1e3:.3g} mm, "
+            f"{math.degrees(result.pose_sigma_rad):.3g} deg per axis; σ includes it"
+        )
         if (result.variance_components or {}).get("at_ceiling"):
             text += "\n  (the estimate reached its ceiling: the poses disagree with the images)"
     elif trust_poses and result.T_camera_world is not None:
@@ -594,8 +635,10 @@ def summarize(result, summary: FeedSummary, comparison: Optional[dict] = None, t
     for note in (comparison or {}).get("notes", []):
         text += f"\n  ({note})"
     used = len(result.views_used)
-    text += (f"\nviews used {used}, left out by the solver {len(left_out)}; "
-             f"frames read {summary.images}, accepted as views {summary.accepted}")
+    text += (
+        f"\nviews used {used}, left out by the solver {len(left_out)}; "
+        f"frames read {summary.images}, accepted as views {summary.accepted}"
+    )
     for view, reason in left_out:
         text += f"\n  view at {view.stamp_ns * 1e-9:.3f} s left out by the solver: {reason}"
     if summary.rejected:
@@ -615,9 +658,11 @@ def damage_warning(summary: FeedSummary) -> str:
         span = f" ({1e-9 * (summary.last_stamp_ns - summary.first_stamp_ns):.1f} s)"
     expected = f" of the {summary.expected_messages} announced" if summary.expected_messages else ""
     poses = f" and {summary.poses} poses" if summary.pose_topic else ""
-    return (f"warning: recording {damage.path} is damaged ({damage.reason}{where}); calibrating on what "
-            f"survives before it: {readable}{summary.images} images{span}{poses}{expected}, "
-            f"{summary.accepted} accepted as views")
+    return (
+        f"warning: recording {damage.path} is damaged ({damage.reason}{where}); calibrating on what "
+        f"survives before it: {readable}{summary.images} images{span}{poses}{expected}, "
+        f"{summary.accepted} accepted as views"
+    )
 
 
 # ----------------------------------------------------------------------------- command
@@ -636,17 +681,24 @@ def register(subparsers) -> None:
         ),
     )
     p.add_argument("bag", type=Path, metavar="BAG", help=".mcap file or rosbag2 folder")
-    p.add_argument("--params", type=Path, default=None,
-                   help="ROS 2 params file (default: the package's config/camcal.yaml)")
+    p.add_argument(
+        "--params", type=Path, default=None, help="ROS 2 params file (default: the package's config/camcal.yaml)"
+    )
     p.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
     p.add_argument("--image-topic", help="sensor_msgs/Image (or CompressedImage) topic (default: from the params)")
     p.add_argument("--pose-topic", help="PoseStamped/TransformStamped topic of the tracked target")
     p.add_argument("--mode", choices=list(MODES), help="known_pose or planar (default: from the params)")
-    p.add_argument("--pose-noise", choices=list(POSE_NOISE),
-                   help="known_pose: noise of the tracked poses, auto (estimated), fixed or exact (default: from the params)")
-    p.add_argument("--pose-sigma-m", type=float, help="pose_noise fixed: 1-sigma per axis of the tracked position, metres")
-    p.add_argument("--pose-sigma-deg", type=float,
-                   help="pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees")
+    p.add_argument(
+        "--pose-noise",
+        choices=list(POSE_NOISE),
+        help="known_pose: noise of the tracked poses, auto (estimated), fixed or exact (default: from the params)",
+    )
+    p.add_argument(
+        "--pose-sigma-m", type=float, help="pose_noise fixed: 1-sigma per axis of the tracked position, metres"
+    )
+    p.add_argument(
+        "--pose-sigma-deg", type=float, help="pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees"
+    )
     add_model_arguments(p)
     p.add_argument("--camera-name", help="camera_name written to the YAML (default: from the params)")
     p.add_argument("--output", "-o", type=Path, required=True, help="camera YAML to write")
@@ -656,8 +708,16 @@ def register(subparsers) -> None:
 
 def _overrides(args: argparse.Namespace) -> dict:
     overrides: dict[str, Any] = {}
-    for key in ("image_topic", "pose_topic", "mode", "model", "camera_name", "pose_noise", "pose_sigma_m",
-                "pose_sigma_deg"):
+    for key in (
+        "image_topic",
+        "pose_topic",
+        "mode",
+        "model",
+        "camera_name",
+        "pose_noise",
+        "pose_sigma_m",
+        "pose_sigma_deg",
+    ):
         value = getattr(args, key, None)
         if value is not None:
             overrides[key] = value
@@ -687,14 +747,20 @@ def run(args: argparse.Namespace) -> int:
         truth = None
 
     session = CalibrationSession(config)
-    print(f"camcal calibrate: {args.bag} ({config.mode} mode, {config.target.pattern} "
-          f"{config.target.cols}x{config.target.rows}, {config.model}; params "
-          f"{params_path if params_path is not None else 'built-in defaults'})", file=sys.stderr)
+    print(
+        f"camcal calibrate: {args.bag} ({config.mode} mode, {config.target.pattern} "
+        f"{config.target.cols}x{config.target.rows}, {config.model}; params "
+        f"{params_path if params_path is not None else 'built-in defaults'})",
+        file=sys.stderr,
+    )
     counts = [topics[t].message_count for t in (image_topic, pose_topic) if t]
     total = sum(counts) if all(c is not None for c in counts) else None  # unknown when cut short
     with Progress(total, "camcal calibrate: reading") as bar:
         summary = feed_recording(
-            session, reader, image_topic, pose_topic,
+            session,
+            reader,
+            image_topic,
+            pose_topic,
             on_message=lambda s: bar.update(status=f"{s.accepted} views"),
         )
     if summary.damage is not None:
@@ -718,14 +784,22 @@ def run(args: argparse.Namespace) -> int:
 
     comparison = compare_with_truth(result, truth) if truth is not None else None
     left_out = session.rejected_views(result)
-    print(summarize(result, summary, comparison, trust_poses=config.mode == "known_pose" and config.trust_poses,
-                    left_out=left_out))
+    print(
+        summarize(
+            result,
+            summary,
+            comparison,
+            trust_poses=config.mode == "known_pose" and config.trust_poses,
+            left_out=left_out,
+        )
+    )
 
     failed = session.check_gates(result)
     if failed:
         kept = ", ".join(str(p) for p in (args.output, args.report) if p is not None)
         raise CalibrationError(
-            f"calibration rejected by gate{'s' if len(failed) > 1 else ''}: " + "; ".join(failed)
+            f"calibration rejected by gate{'s' if len(failed) > 1 else ''}: "
+            + "; ".join(failed)
             + f". Nothing written ({kept} left as they were); relax the gates in the params file or record more views"
         )
 

@@ -17,23 +17,27 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".pp
 def add_target_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
     """Target options shared by the subcommands that detect a target."""
     g = parser.add_argument_group("target")
-    g.add_argument("--pattern", required=required, choices=["chessboard", "charuco", "circles", "acircles"],
-                   help="target type")
+    g.add_argument(
+        "--pattern", required=required, choices=["chessboard", "charuco", "circles", "acircles"], help="target type"
+    )
     g.add_argument("--cols", type=int, required=required, help="inner corners (or circles) per row")
     g.add_argument("--rows", type=int, required=required, help="inner corners (or circles) per column")
-    g.add_argument("--square-size", type=float, required=required,
-                   help="square size (circle spacing) in metres")
+    g.add_argument("--square-size", type=float, required=required, help="square size (circle spacing) in metres")
     g.add_argument("--marker-size", type=float, help="ChArUco marker side in metres")
     g.add_argument("--dictionary", help="ChArUco dictionary, e.g. DICT_5X5_100")
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("model")
-    g.add_argument("--model", default=None,
-                   choices=["plumb_bob", "rational_polynomial", "equidistant", "none"],
-                   help="distortion model (CameraInfo name; default plumb_bob)")
-    g.add_argument("--fix", default=None,
-                   help="comma-separated parameters held fixed, e.g. k3,skew (skew is fixed unless freed)")
+    g.add_argument(
+        "--model",
+        default=None,
+        choices=["plumb_bob", "rational_polynomial", "equidistant", "none"],
+        help="distortion model (CameraInfo name; default plumb_bob)",
+    )
+    g.add_argument(
+        "--fix", default=None, help="comma-separated parameters held fixed, e.g. k3,skew (skew is fixed unless freed)"
+    )
 
 
 def target_config_from_args(args: argparse.Namespace) -> dict:
@@ -95,8 +99,12 @@ def run(args: argparse.Namespace) -> int:
                 if image_size is None:
                     image_size = size
                 if size != image_size:
-                    rejected.append({"image": path.name,
-                                     "reason": f"size {size[0]}x{size[1]} differs from {image_size[0]}x{image_size[1]}"})
+                    rejected.append(
+                        {
+                            "image": path.name,
+                            "reason": f"size {size[0]}x{size[1]} differs from {image_size[0]}x{image_size[1]}",
+                        }
+                    )
                 else:
                     det = detect(image, target)
                     if det is None:
@@ -141,14 +149,18 @@ def summarize(result, used: list[str], rejected: list[dict]) -> str:
     from ._console import format_table
 
     rows = []
-    values = {**{n: getattr(result.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
-              **result.distortion.as_dict()}
+    values = {
+        **{n: getattr(result.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
+        **result.distortion.as_dict(),
+    }
     for name, value in values.items():
         std = result.std.get(name)
         rows.append([name, f"{value:.6g}", "fixed" if std is None else f"{std:.3g}"])
     text = format_table(rows, ["parameter", "value", "std (1σ)"])
-    text += (f"\nRMS reprojection error {result.rms_px:.4f} px (per 2-D point)"
-             f"\nviews used {len(used)}, rejected {len(rejected)}")
+    text += (
+        f"\nRMS reprojection error {result.rms_px:.4f} px (per 2-D point)"
+        f"\nviews used {len(used)}, rejected {len(rejected)}"
+    )
     for r in rejected:
         text += f"\n  rejected {r['image']}: {r['reason']}"
     return text

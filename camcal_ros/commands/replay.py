@@ -28,9 +28,10 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Optional
+from typing import Any
 
 #: History depth of non-latched publishers (rosbag2 records depth 0, "unknown").
 #: rosbag2's player uses 10; small messages (poses at hundreds of Hz when replayed
@@ -180,7 +181,7 @@ class BagPlayer:
         If a requested topic is not in it, or no topic can be published.
     """
 
-    def __init__(self, node, path, topics: Optional[Iterable[str]] = None) -> None:
+    def __init__(self, node, path, topics: Iterable[str] | None = None) -> None:
         from ..bag.reader import BagReader
         from ..core.errors import InsufficientDataError
 
@@ -191,7 +192,8 @@ class BagPlayer:
         missing = [t for t in wanted if t not in recorded]
         if missing:
             raise InsufficientDataError(
-                f"{', '.join(missing)} not in {path}; it has {', '.join(sorted(recorded)) or 'no topics'}")
+                f"{', '.join(missing)} not in {path}; it has {', '.join(sorted(recorded)) or 'no topics'}"
+            )
         self.skipped: dict[str, str] = {}
         self.publishers: dict[str, Any] = {}
         self.qos: dict[str, TopicQos] = {}
@@ -207,16 +209,17 @@ class BagPlayer:
         if not self.publishers:
             raise InsufficientDataError(
                 f"none of the topics of {path} can be published: "
-                + "; ".join(f"{t}: {r}" for t, r in self.skipped.items()))
+                + "; ".join(f"{t}: {r}" for t, r in self.skipped.items())
+            )
         counts = [recorded[t].message_count for t in self.publishers]
-        self.message_count: Optional[int] = sum(counts) if all(c is not None for c in counts) else None
+        self.message_count: int | None = sum(counts) if all(c is not None for c in counts) else None
 
     def play(
         self,
         rate: float = 1.0,
         loop: bool = False,
-        stop_event: Optional[threading.Event] = None,
-        on_publish: Optional[Callable[[Published], None]] = None,
+        stop_event: threading.Event | None = None,
+        on_publish: Callable[[Published], None] | None = None,
     ) -> ReplayStats:
         """Publish every message at its recorded time, scaled by ``1 / rate``.
 
@@ -246,8 +249,8 @@ class BagPlayer:
         loop_start_s = time.monotonic()
         stats.started_s = loop_start_s
         while not stop.is_set():
-            first_ns: Optional[int] = None
-            last_ns: Optional[int] = None
+            first_ns: int | None = None
+            last_ns: int | None = None
             count = 0
             damage = []
             for recorded in self.reader.messages(topics, on_damage=damage.append):
@@ -295,10 +298,10 @@ def replay_bag(
     node,
     path,
     rate: float = 1.0,
-    stop_event: Optional[threading.Event] = None,
-    topics: Optional[Iterable[str]] = None,
+    stop_event: threading.Event | None = None,
+    topics: Iterable[str] | None = None,
     loop: bool = False,
-    on_publish: Optional[Callable[[Published], None]] = None,
+    on_publish: Callable[[Published], None] | None = None,
 ) -> ReplayStats:
     """Replay ``path`` on ``node`` (see :class:`BagPlayer`); the publishers are destroyed at the end."""
     player = BagPlayer(node, path, topics)
@@ -325,8 +328,12 @@ def register(subparsers) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2: twice as fast)")
     p.add_argument("--loop", action="store_true", help="start over at the end until interrupted")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="topics to replay (default: all)")
-    p.add_argument("--delay", type=float, default=1.0,
-                   help="seconds to wait after creating the publishers, for subscribers to discover them")
+    p.add_argument(
+        "--delay",
+        type=float,
+        default=1.0,
+        help="seconds to wait after creating the publishers, for subscribers to discover them",
+    )
     p.set_defaults(func=run)
 
 
@@ -359,9 +366,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         node = rclpy.create_node("camcal_replay", context=context)
         player = BagPlayer(node, args.bag, args.topics)
-        rows = [[t, player.reader.topics()[t].type_name,
-                 ("latched" if q.transient_local else "volatile") + (", reliable" if q.reliable else ", best effort")]
-                for t, q in player.qos.items()]
+        rows = [
+            [
+                t,
+                player.reader.topics()[t].type_name,
+                ("latched" if q.transient_local else "volatile") + (", reliable" if q.reliable else ", best effort"),
+            ]
+            for t, q in player.qos.items()
+        ]
         print(format_table(rows, ["topic", "type", "QoS"]), file=sys.stderr)
         for topic, reason in player.skipped.items():
             print(f"camcal replay: skipping {topic}: {reason}", file=sys.stderr)
@@ -369,14 +381,18 @@ def run(args: argparse.Namespace) -> int:
             return 0
         total = None if args.loop else player.message_count
         with Progress(total, f"camcal replay x{args.rate:g}") as bar:
-            stats = player.play(args.rate, args.loop, stop,
-                                on_publish=lambda p: bar.update(status=f"pass {p.loop + 1}"))
+            stats = player.play(
+                args.rate, args.loop, stop, on_publish=lambda p: bar.update(status=f"pass {p.loop + 1}")
+            )
         if stats.damage is not None:
             print(f"warning: {stats.damage}", file=sys.stderr)
         how = "stopped" if stats.stopped else "finished"
-        print(f"camcal replay: {how} after {stats.messages} messages in {stats.loops} pass"
-              f"{'es' if stats.loops != 1 else ''} ({stats.finished_s - stats.started_s:.1f} s, "
-              f"largest lag behind schedule {1e3 * stats.max_lag_s:.0f} ms)", file=sys.stderr)
+        print(
+            f"camcal replay: {how} after {stats.messages} messages in {stats.loops} pass"
+            f"{'es' if stats.loops != 1 else ''} ({stats.finished_s - stats.started_s:.1f} s, "
+            f"largest lag behind schedule {1e3 * stats.max_lag_s:.0f} ms)",
+            file=sys.stderr,
+        )
         return 0
     finally:
         if player is not None:

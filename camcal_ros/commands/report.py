@@ -35,8 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
     kind = FORMATS.get(args.output.suffix.lower())
     if kind is None:
-        raise InvalidInputError(
-            f"cannot tell the format of {args.output}: name it .html or .png")
+        raise InvalidInputError(f"cannot tell the format of {args.output}: name it .html or .png")
     data = load_report(args.report)
     if kind == "html":
         from ..report.html import render_html
@@ -49,7 +48,10 @@ def run(args: argparse.Namespace) -> int:
             raise InvalidInputError(f"--width must be at least 640 pixels, got {args.width}")
         atomic_write(args.output, encode_png(render_png(data, args.width)))
     if data.image_points is None:
-        print(f"camcal report: {args.report} has no image points: the coverage map is empty "
-              "(reports of camcal calibrate --report have them)", file=sys.stderr)
+        print(
+            f"camcal report: {args.report} has no image points: the coverage map is empty "
+            "(reports of camcal calibrate --report have them)",
+            file=sys.stderr,
+        )
     print(f"wrote {args.output}")
     return 0

@@ -79,10 +79,18 @@ def register(subparsers) -> None:
     p.add_argument("--resolution", type=_resolution, default=(640, 480), help="image size WIDTHxHEIGHT")
 
     g = p.add_argument_group("camera (truth)")
-    g.add_argument("--model", default="plumb_bob", choices=["none", "plumb_bob", "rational_polynomial", "equidistant"],
-                   help="distortion model")
-    g.add_argument("--distortion", type=_floats, default=None,
-                   help="coefficients k1,k2,... in CameraInfo D order (default: a typical lens for the model)")
+    g.add_argument(
+        "--model",
+        default="plumb_bob",
+        choices=["none", "plumb_bob", "rational_polynomial", "equidistant"],
+        help="distortion model",
+    )
+    g.add_argument(
+        "--distortion",
+        type=_floats,
+        default=None,
+        help="coefficients k1,k2,... in CameraInfo D order (default: a typical lens for the model)",
+    )
     g.add_argument("--fx", type=float, help="focal length x, px (default 0.9375 * width)")
     g.add_argument("--fy", type=float, help="focal length y, px (default 1.003 * fx)")
     g.add_argument("--cx", type=float, help="principal point x, px (default slightly off centre)")
@@ -91,15 +99,24 @@ def register(subparsers) -> None:
 
     g = p.add_argument_group("target")
     g.add_argument("--pattern", default=defaults.target.pattern, choices=list(PATTERNS), help="target type")
-    g.add_argument("--cols", type=int, default=defaults.target.cols,
-                   help="inner corners (chessboard), circles or squares (charuco) per row")
+    g.add_argument(
+        "--cols",
+        type=int,
+        default=defaults.target.cols,
+        help="inner corners (chessboard), circles or squares (charuco) per row",
+    )
     g.add_argument("--rows", type=int, default=defaults.target.rows, help="the same per column")
-    g.add_argument("--square-size", type=float, default=defaults.target.square_size,
-                   help="square size (circle spacing), metres")
+    g.add_argument(
+        "--square-size", type=float, default=defaults.target.square_size, help="square size (circle spacing), metres"
+    )
     g.add_argument("--marker-size", type=float, help="ChArUco marker side, metres (default 0.75 * square)")
     g.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco dictionary")
-    g.add_argument("--target-offset", type=_floats, default=(0.0, 0.0, 0.0),
-                   help="T_tracked_target as x,y,z[,roll,pitch,yaw] in metres and degrees")
+    g.add_argument(
+        "--target-offset",
+        type=_floats,
+        default=(0.0, 0.0, 0.0),
+        help="T_tracked_target as x,y,z[,roll,pitch,yaw] in metres and degrees",
+    )
 
     g = p.add_argument_group("motion and timing")
     g.add_argument("--fps", type=float, default=10.0, help="camera frame rate, Hz")
@@ -107,14 +124,22 @@ def register(subparsers) -> None:
     g.add_argument("--dwell-frames", type=int, default=2, help="frames the robot holds each key pose")
     g.add_argument("--motion-frames", type=int, default=1, help="frames taken while moving between key poses")
     g.add_argument("--max-tilt-deg", type=float, default=45.0, help="largest board tilt from facing the camera")
-    g.add_argument("--out-of-view-every", type=int, default=8,
-                   help="after this many views, one with the board leaving the image (0: never)")
+    g.add_argument(
+        "--out-of-view-every",
+        type=int,
+        default=8,
+        help="after this many views, one with the board leaving the image (0: never)",
+    )
     g.add_argument("--pose-noise-mm", type=float, default=0.2, help="1-sigma position error of the published pose")
     g.add_argument("--pose-noise-deg", type=float, default=0.02, help="1-sigma angle error of the published pose")
 
     g = p.add_argument_group("rendering")
-    g.add_argument("--image-noise", type=float, default=0.0,
-                   help="Gaussian image noise, grey levels (noise makes recordings much larger)")
+    g.add_argument(
+        "--image-noise",
+        type=float,
+        default=0.0,
+        help="Gaussian image noise, grey levels (noise makes recordings much larger)",
+    )
     g.add_argument("--blur", type=float, default=0.8, help="Gaussian defocus blur sigma, px")
     g.add_argument("--supersample", type=int, default=3, help="anti-aliasing samples per pixel side")
     g.add_argument("--background", default="clutter", choices=["clutter", "gray"], help="what is behind the board")
@@ -225,8 +250,15 @@ def run(args: argparse.Namespace) -> int:
     noise_position_m = args.pose_noise_mm * 1e-3
     noise_angle_rad = math.radians(args.pose_noise_deg)
     trajectory = build_trajectory(
-        scene, key_poses, rng, fps=args.fps, dwell_frames=args.dwell_frames, motion_frames=args.motion_frames,
-        pose_rate_hz=args.pose_rate, pose_noise_position_m=noise_position_m, pose_noise_angle_rad=noise_angle_rad,
+        scene,
+        key_poses,
+        rng,
+        fps=args.fps,
+        dwell_frames=args.dwell_frames,
+        motion_frames=args.motion_frames,
+        pose_rate_hz=args.pose_rate,
+        pose_noise_position_m=noise_position_m,
+        pose_noise_angle_rad=noise_angle_rad,
     )
     width, height = scene.image_size
     image_topic, pose_topic = args.image_topic, args.pose_topic
@@ -240,14 +272,16 @@ def run(args: argparse.Namespace) -> int:
     views = []
     for index, key in enumerate(trajectory.key_poses):
         start_ns, end_ns = trajectory.dwell_intervals_ns[index]
-        views.append({
-            "in_view": key.in_view,
-            "dwell_start_ns": start_ns,
-            "dwell_end_ns": end_ns,
-            "T_camera_target": np.asarray(key.T_camera_target).tolist(),
-            "T_world_tracked": np.asarray(scene.T_world_tracked(key.T_camera_target)).tolist(),
-            "pose_error": trajectory.key_pose_errors[index].tolist(),
-        })
+        views.append(
+            {
+                "in_view": key.in_view,
+                "dwell_start_ns": start_ns,
+                "dwell_end_ns": end_ns,
+                "T_camera_target": np.asarray(key.T_camera_target).tolist(),
+                "T_world_tracked": np.asarray(scene.T_world_tracked(key.T_camera_target)).tolist(),
+                "pose_error": trajectory.key_pose_errors[index].tolist(),
+            }
+        )
     ground_truth = scene.ground_truth(
         pose_noise_position_m=noise_position_m,
         pose_noise_angle_rad=noise_angle_rad,
@@ -294,17 +328,29 @@ def run(args: argparse.Namespace) -> int:
                 for frame in trajectory.frames:
                     while next_pose < len(poses) and poses[next_pose].stamp_ns <= frame.stamp_ns:
                         pose = poses[next_pose]
-                        bag.write(pose_topic, pose_stamped_message(pose.T_world_tracked_published, pose.stamp_ns, WORLD_FRAME))
+                        bag.write(
+                            pose_topic, pose_stamped_message(pose.T_world_tracked_published, pose.stamp_ns, WORLD_FRAME)
+                        )
                         next_pose += 1
                     image = render_target(
-                        scene.target, scene.intrinsics, scene.distortion,
-                        scene.T_camera_target(frame.T_world_tracked), scene.image_size,
-                        supersample=args.supersample, blur_sigma_px=args.blur, noise_sigma=args.image_noise,
-                        background=background, rng=rng,
+                        scene.target,
+                        scene.intrinsics,
+                        scene.distortion,
+                        scene.T_camera_target(frame.T_world_tracked),
+                        scene.image_size,
+                        supersample=args.supersample,
+                        blur_sigma_px=args.blur,
+                        noise_sigma=args.image_noise,
+                        background=background,
+                        rng=rng,
                     )
                     bag.write(image_topic, image_message(image, frame.stamp_ns, OPTICAL_FRAME, "mono8"))
-                    bag.write(info_topic, camera_info_message(nominal, Distortion("none"), scene.image_size,
-                                                              frame.stamp_ns, OPTICAL_FRAME))
+                    bag.write(
+                        info_topic,
+                        camera_info_message(
+                            nominal, Distortion("none"), scene.image_size, frame.stamp_ns, OPTICAL_FRAME
+                        ),
+                    )
                     progress.update()
             for pose in poses[next_pose:]:
                 bag.write(pose_topic, pose_stamped_message(pose.T_world_tracked_published, pose.stamp_ns, WORLD_FRAME))

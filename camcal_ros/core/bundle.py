@@ -271,7 +271,7 @@ class PlanarBundle:
     def shared_names(self) -> tuple[str, ...]:
         return self.camera.free_names + (("warp_x", "warp_y") if self.warp_basis is not None else ())
 
-    def with_mask(self, mask: np.ndarray) -> "PlanarBundle":
+    def with_mask(self, mask: np.ndarray) -> PlanarBundle:
         return replace(self, mask=mask)
 
     def target_points(self, state, views=slice(None)) -> np.ndarray:
@@ -408,7 +408,7 @@ class ChainBundle:
             names += self.names_B
         return names
 
-    def with_mask(self, mask: np.ndarray) -> "ChainBundle":
+    def with_mask(self, mask: np.ndarray) -> ChainBundle:
         return replace(self, mask=mask)
 
     target_points = PlanarBundle.target_points
@@ -545,9 +545,7 @@ def normal_equations(r, J, weights, n_shared: int) -> NormalEquations:
     P = n_shared
     if T == P:
         return NormalEquations(H.sum(axis=0), g.sum(axis=0))
-    return NormalEquations(
-        H[:, :P, :P].sum(axis=0), g[:, :P].sum(axis=0), H[:, :P, P:], H[:, P:, P:], g[:, P:]
-    )
+    return NormalEquations(H[:, :P, :P].sum(axis=0), g[:, :P].sum(axis=0), H[:, :P, P:], H[:, P:, P:], g[:, P:])
 
 
 def _schur(U, W, V_inv):
@@ -684,8 +682,11 @@ def _linearize(problem, state, loss, loss_scale, chunk: int = VIEW_CHUNK):
         sum(n.U for n in nes),
         sum(n.g_shared for n in nes),
         *(
-            (np.concatenate([n.W for n in nes]), np.concatenate([n.Vb for n in nes]),
-             np.concatenate([n.g_views for n in nes]))
+            (
+                np.concatenate([n.W for n in nes]),
+                np.concatenate([n.Vb for n in nes]),
+                np.concatenate([n.g_views for n in nes]),
+            )
             if nes[0].W is not None
             else ()
         ),
@@ -759,9 +760,7 @@ def solve(
             d_shared, d_views = _solve_damped(ne, mu, Ds, Dv)
         except np.linalg.LinAlgError:
             d_shared = None
-        if d_shared is not None and np.all(np.isfinite(d_shared)) and (
-            d_views is None or np.all(np.isfinite(d_views))
-        ):
+        if d_shared is not None and np.all(np.isfinite(d_shared)) and (d_views is None or np.all(np.isfinite(d_views))):
             new_state = problem.retract(state, d_shared, d_views)
             cost_new, r_new, w_new, ne_new = _linearize(problem, new_state, loss, loss_scale)
             predicted = 0.5 * (d_shared @ (mu * Ds * d_shared - ne.g_shared))

@@ -166,9 +166,7 @@ def _check_views(object_points, image_points) -> list[tuple[np.ndarray, np.ndarr
         if img.ndim != 2 or img.shape[1] != 2:
             raise InvalidInputError(f"image_points[{i}] must have shape (N, 2), got {img.shape}")
         if len(obj) != len(img):
-            raise InvalidInputError(
-                f"object_points[{i}] has {len(obj)} points but image_points[{i}] has {len(img)}"
-            )
+            raise InvalidInputError(f"object_points[{i}] has {len(obj)} points but image_points[{i}] has {len(img)}")
         if not np.all(np.isfinite(obj)):
             raise InvalidInputError(f"object_points[{i}] contains NaN or infinite values")
         if not np.all(np.isfinite(img)):
@@ -195,7 +193,11 @@ def _check_transforms(transforms, n_views: int, name: str) -> tuple[np.ndarray, 
         if not np.all(np.isfinite(T)):
             raise InvalidInputError(f"{name}[{i}] contains NaN or infinite values")
         R = T[:3, :3]
-        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) <= 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-12:
+        if (
+            np.abs(R.T @ R - np.eye(3)).max() > 1e-6
+            or np.linalg.det(R) <= 0
+            or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-12
+        ):
             raise InvalidInputError(
                 f"{name}[{i}] is not a rigid transform (orthonormal rotation, bottom row [0, 0, 0, 1])"
             )
@@ -267,27 +269,28 @@ def _solve_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k
         raise ConfigurationError(f"outlier_k_sigma must be positive, got {outlier_k_sigma!r}")
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ConfigurationError(f"max_iterations must be a positive integer, got {max_iterations!r}")
-    return dict(
-        robust_loss=robust_loss,
-        robust_scale_px=robust_scale_px,
-        outlier_threshold_px=outlier_threshold_px,
-        outlier_k_sigma=outlier_k_sigma,
-        max_iterations=max_iterations,
-        ftol=ftol,
-    )
+    return {
+        "robust_loss": robust_loss,
+        "robust_scale_px": robust_scale_px,
+        "outlier_threshold_px": outlier_threshold_px,
+        "outlier_k_sigma": outlier_k_sigma,
+        "max_iterations": max_iterations,
+        "ftol": ftol,
+    }
 
 
 def _check_initial(initial_intrinsics, initial_distortion, model):
     if initial_intrinsics is not None and not isinstance(initial_intrinsics, Intrinsics):
-        initial_intrinsics = Intrinsics.from_K(initial_intrinsics) if np.shape(initial_intrinsics) == (3, 3) \
+        initial_intrinsics = (
+            Intrinsics.from_K(initial_intrinsics)
+            if np.shape(initial_intrinsics) == (3, 3)
             else Intrinsics.from_array(initial_intrinsics)
+        )
     if initial_distortion is not None:
         if not isinstance(initial_distortion, Distortion):
             initial_distortion = Distortion(model, tuple(np.ravel(initial_distortion)))
         if initial_distortion.model != model:
-            raise ConfigurationError(
-                f"initial_distortion is {initial_distortion.model!r} but model is {model!r}"
-            )
+            raise ConfigurationError(f"initial_distortion is {initial_distortion.model!r} but model is {model!r}")
     return initial_intrinsics, initial_distortion
 
 
@@ -398,8 +401,10 @@ def _camera_vector(
         else:
             f = 0.5 * (values["fx"] + values["fy"] / aspect)
             values["fx"], values["fy"] = f, f * aspect
-    coeffs = initial_distortion.as_array() if initial_distortion is not None else np.zeros(
-        len(DISTORTION_COEFFICIENTS[model])
+    coeffs = (
+        initial_distortion.as_array()
+        if initial_distortion is not None
+        else np.zeros(len(DISTORTION_COEFFICIENTS[model]))
     )
     camera = np.concatenate([[values[n] for n in INTRINSIC_NAMES], coeffs])
     param = bundle.CameraParameterization.build(model, fixed, aspect)
@@ -531,7 +536,10 @@ def _solve_with_outliers(
             keep = np.nonzero(~drop)[0]
             for v in np.nonzero(drop)[0]:
                 views_rejected.append(
-                    (view_indices[v], f"{int(original_counts[v] - remaining[v])} of {int(original_counts[v])} points were outliers")
+                    (
+                        view_indices[v],
+                        f"{int(original_counts[v] - remaining[v])} of {int(original_counts[v])} points were outliers",
+                    )
                 )
             if len(keep) < min_views:
                 raise InsufficientDataError(
@@ -546,7 +554,12 @@ def _solve_with_outliers(
     else:
         # rounds exhausted right after a rejection: solve the final inlier set
         sol = bundle.solve(
-            problem, state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=max_iterations, ftol=ftol,
+            problem,
+            state,
+            loss=robust_loss,
+            loss_scale=robust_scale_px,
+            max_iterations=max_iterations,
+            ftol=ftol,
             initial_damping=initial_damping,
         )
         total_iterations += sol.iterations
@@ -555,7 +568,7 @@ def _solve_with_outliers(
 
 def _select_views(problem, state, keep, mask):
     """Problem and state restricted to the views ``keep`` (rows of the arrays)."""
-    fields = dict(object_points=problem.object_points[keep], observed=problem.observed[keep], mask=mask[keep])
+    fields = {"object_points": problem.object_points[keep], "observed": problem.observed[keep], "mask": mask[keep]}
     if problem.warp_basis is not None:
         fields["warp_basis"] = problem.warp_basis[keep]
     if isinstance(problem, bundle.ChainBundle):
@@ -683,8 +696,9 @@ def _build_result(
 # --------------------------------------------------------------------------- planar
 
 
-def _initial_planar(obj, img, mask, image_size, param_fixed, tie_aspect, estimate_skew,
-                    initial_intrinsics, initial_distortion, model):
+def _initial_planar(
+    obj, img, mask, image_size, param_fixed, tie_aspect, estimate_skew, initial_intrinsics, initial_distortion, model
+):
     """Intrinsics, camera vector, parameterisation and poses to start the bundle adjustment."""
     V = len(obj)
     H = estimate_homographies(obj[..., :2], img, mask)
@@ -699,9 +713,7 @@ def _initial_planar(obj, img, mask, image_size, param_fixed, tie_aspect, estimat
                     "by at least 20 degrees about different axes in several views"
                 )
         pp_fixed = {"cx", "cy"} <= param_fixed
-        zs = zhang_solve(
-            H, image_size, fix_skew=not estimate_skew, fix_principal_point=pp_fixed or V < 2
-        )
+        zs = zhang_solve(H, image_size, fix_skew=not estimate_skew, fix_principal_point=pp_fixed or V < 2)
         intrinsics = zs.intrinsics
     else:
         intrinsics = initial_intrinsics
@@ -834,22 +846,33 @@ def calibrate_planar(
     if len(kept) < len(views):
         obj, img, mask = _pack([views[i] for i in kept])
     camera, param, R, t = _initial_planar(
-        obj, img, mask, image_size, fixed, tie_aspect, estimate_skew,
-        initial_intrinsics, initial_distortion, model,
+        obj,
+        img,
+        mask,
+        image_size,
+        fixed,
+        tie_aspect,
+        estimate_skew,
+        initial_intrinsics,
+        initial_distortion,
+        model,
     )
     _check_orientations(R, param)
     warp_basis = bundle.warp_basis(obj, mask) if estimate_board_warp else None
     problem = bundle.PlanarBundle(obj, img, mask, param, warp_basis)
     _check_residual_count(mask, problem.n_shared + 6 * len(kept))
     state = bundle.PlanarState(camera, np.zeros(2), R, t)
-    solved = _solve_with_outliers(
-        problem, state, list(kept), min_points_per_view=4, min_views=required, **options
-    )
+    solved = _solve_with_outliers(problem, state, list(kept), min_points_per_view=4, min_views=required, **options)
     final = solved.solution.state
     T_camera_target = list(make_transform(final.R_camera_target, final.t_camera_target))
     return _build_result(
-        "planar", solved, options,
-        image_size=image_size, views_rejected=views_rejected, transforms={}, T_camera_target=T_camera_target,
+        "planar",
+        solved,
+        options,
+        image_size=image_size,
+        views_rejected=views_rejected,
+        transforms={},
+        T_camera_target=T_camera_target,
     )
 
 
@@ -1018,7 +1041,9 @@ def calibrate_known_poses(
     offset_given = T_world_target if camera_on_tracked else T_tracked_target
     offset_name = "T_world_target" if camera_on_tracked else "T_tracked_target"
     if camera_on_tracked and T_tracked_target is not None:
-        raise ConfigurationError("with camera_on_tracked=True the target offset is T_world_target, not T_tracked_target")
+        raise ConfigurationError(
+            "with camera_on_tracked=True the target offset is T_world_target, not T_tracked_target"
+        )
     if not camera_on_tracked and T_world_target is not None:
         raise ConfigurationError("T_world_target applies to camera_on_tracked=True; use T_tracked_target")
     B0 = _check_single_transform(offset_given, offset_name) if offset_given is not None else np.eye(4)
@@ -1038,10 +1063,22 @@ def calibrate_known_poses(
 
     if not trust_poses:
         return _known_poses_untrusted(
-            views, R_X, t_X, B0, image_size, model, fix, estimate_skew, estimate_target_offset,
-            names, mode, dict(
-                options, estimate_board_warp=estimate_board_warp,
-                initial_intrinsics=initial_intrinsics, initial_distortion=initial_distortion,
+            views,
+            R_X,
+            t_X,
+            B0,
+            image_size,
+            model,
+            fix,
+            estimate_skew,
+            estimate_target_offset,
+            names,
+            mode,
+            dict(
+                options,
+                estimate_board_warp=estimate_board_warp,
+                initial_intrinsics=initial_intrinsics,
+                initial_distortion=initial_distortion,
             ),
         )
 
@@ -1053,31 +1090,48 @@ def calibrate_known_poses(
     if estimate_target_offset:
         # per-view poses from a planar calibration, then the linear hand-eye solve
         planar = calibrate_planar(
-            [views[i][0] for i in kept], [views[i][1] for i in kept], image_size, model, fix,
-            estimate_skew=estimate_skew, robust_loss=robust_loss, robust_scale_px=robust_scale_px,
-            max_iterations=max_iterations, initial_intrinsics=initial_intrinsics,
+            [views[i][0] for i in kept],
+            [views[i][1] for i in kept],
+            image_size,
+            model,
+            fix,
+            estimate_skew=estimate_skew,
+            robust_loss=robust_loss,
+            robust_scale_px=robust_scale_px,
+            max_iterations=max_iterations,
+            initial_intrinsics=initial_intrinsics,
             initial_distortion=initial_distortion,
         )
         used = list(planar.views_used)
         C = np.array(planar.T_camera_target)
         R_A, t_A, R_B, t_B = solve_robot_world_hand_eye(C[:, :3, :3], C[:, :3, 3], R_X[used], t_X[used])
         camera, param = _camera_vector(
-            planar.intrinsics, fixed, tie_aspect, initial_intrinsics,
-            planar.distortion, model, image_size,
+            planar.intrinsics,
+            fixed,
+            tie_aspect,
+            initial_intrinsics,
+            planar.distortion,
+            model,
+            image_size,
         )
     else:
         R_B, t_B = B0[:3, :3], B0[:3, 3]
         p_world = np.matmul(obj @ R_B.T + t_B, R_X.transpose(0, 2, 1)) + t_X[:, None, :]
         K, R_A, t_A = _dlt_initial(p_world[mask], img[mask])
-        intr0 = initial_intrinsics or Intrinsics(
-            K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1] if estimate_skew else 0.0
-        )
+        intr0 = initial_intrinsics or Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1] if estimate_skew else 0.0)
         camera, param = _camera_vector(
             intr0, fixed, tie_aspect, initial_intrinsics, initial_distortion, model, image_size
         )
     warp_basis = bundle.warp_basis(obj, mask) if estimate_board_warp else None
     problem = bundle.ChainBundle(
-        obj, img, mask, param, R_X, t_X, estimate_target_offset, warp_basis,
+        obj,
+        img,
+        mask,
+        param,
+        R_X,
+        t_X,
+        estimate_target_offset,
+        warp_basis,
         names_A=tuple(f"{names[0]}.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")),
         names_B=tuple(f"{names[1]}.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")),
         X_is_inverse=camera_on_tracked,
@@ -1101,9 +1155,15 @@ def calibrate_known_poses(
     R_Xc, t_Xc = problem.corrected_X(st.delta if problem.has_view_blocks else None)
     T_camera_target = list(A @ make_transform(R_Xc, t_Xc) @ B)
     return _build_result(
-        mode, solved, options,
-        image_size=image_size, views_rejected=views_rejected, transforms={names[0]: A, names[1]: B},
-        T_camera_target=T_camera_target, extra_message=extra_message, pixel_noise_px=pixel_noise_px,
+        mode,
+        solved,
+        options,
+        image_size=image_size,
+        views_rejected=views_rejected,
+        transforms={names[0]: A, names[1]: B},
+        T_camera_target=T_camera_target,
+        extra_message=extra_message,
+        pixel_noise_px=pixel_noise_px,
         pose_fields=pose_fields,
     )
 
@@ -1237,7 +1297,7 @@ def _linear_vce(ne, lam_used, delta0, ssr0, n_points, sigma_px, sigma, auto, flo
     log_min = math.log(_VCE_MIN_FACTOR)
     damping = np.ones(3)  # exponent on Helmert's factor, halved each time it turns back
     previous_step = np.zeros(3)
-    for iteration in range(1, _VCE_LINEAR_ITERATIONS + 1):
+    for iteration in range(1, _VCE_LINEAR_ITERATIONS + 1):  # noqa: B007 (returned after the loop)
         lam, full, inverse, d_shared, d_views = minimise(sigma_px, sigma)
         quad = (
             d_shared @ ne.U @ d_shared
@@ -1269,7 +1329,9 @@ def _linear_vce(ne, lam_used, delta0, ssr0, n_points, sigma_px, sigma, auto, flo
         # distance to the fixed point: Helmert's undamped factor estimates it; Foerstner's
         # steps are a slow contraction, so where they are used the step is all there is
         distance = np.where(helmert, np.abs(np.exp(0.5 * log_theta) - 1.0), np.abs(np.exp(0.5 * step) - 1.0))
-        pinned = np.r_[False, ((new_sigma <= floors) & (log_theta[1:] < 0)) | ((new_sigma >= ceilings) & (log_theta[1:] > 0))]
+        pinned = np.r_[
+            False, ((new_sigma <= floors) & (log_theta[1:] < 0)) | ((new_sigma >= ceilings) & (log_theta[1:] > 0))
+        ]
         # a pose group left with almost no redundancy while its sigma still falls is
         # settled: the images say next to nothing about it, and below it changes nothing
         settled = np.r_[False, (redundancy[1:] < _VCE_VANISHING_REDUNDANCY) & (log_theta[1:] < 0)]
@@ -1351,10 +1413,20 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
         rejected += solved.views_rejected
         iterations += solved.iterations
         state = sol.state
-        ssr = float(np.sum(np.where(problem.mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0) * sol.weights))
+        ssr = float(
+            np.sum(np.where(problem.mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0) * sol.weights)
+        )
         new_px, new_sigma, k, _, vc, step = _linear_vce(
-            sol.normal_equations, np.repeat(lam_pair, 3), state.delta, ssr, int(problem.mask.sum()),
-            sigma_px, sigma, auto, floors, ceilings,
+            sol.normal_equations,
+            np.repeat(lam_pair, 3),
+            state.delta,
+            ssr,
+            int(problem.mask.sum()),
+            sigma_px,
+            sigma,
+            auto,
+            floors,
+            ceilings,
         )
         linear_iterations += k
         change = _sigma_change(sigma_px, sigma, new_px, new_sigma, vc)
@@ -1390,12 +1462,18 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
     return _SolveOutcome(problem, sol, view_indices, outliers, rejected, iterations), fields, sigma_px
 
 
-def _known_poses_untrusted(views, R_X, t_X, B0, image_size, model, fix, estimate_skew,
-                           estimate_target_offset, names, mode, options):
+def _known_poses_untrusted(
+    views, R_X, t_X, B0, image_size, model, fix, estimate_skew, estimate_target_offset, names, mode, options
+):
     """``trust_poses=False``: planar bundle adjustment, then A (and B) from the per-view poses."""
     planar = calibrate_planar(
-        [v[0] for v in views], [v[1] for v in views], image_size, model, fix,
-        estimate_skew=estimate_skew, **options,
+        [v[0] for v in views],
+        [v[1] for v in views],
+        image_size,
+        model,
+        fix,
+        estimate_skew=estimate_skew,
+        **options,
     )
     used = list(planar.views_used)
     C = np.array(planar.T_camera_target)
@@ -1422,4 +1500,3 @@ def _known_poses_untrusted(views, R_X, t_X, B0, image_size, model, fix, estimate
         message=planar.message + extra,
         **{names[0]: A, names[1]: B},
     )
-

@@ -34,7 +34,7 @@ import re
 import reprlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 
@@ -143,7 +143,7 @@ class CameraCalibration:
         image_size: tuple[int, int],
         camera_name: str = "camera",
         alpha: float = 0.0,
-    ) -> "CameraCalibration":
+    ) -> CameraCalibration:
         """A monocular calibration: ``R = I`` and ``P = [K' | 0]``.
 
         Parameters
@@ -164,11 +164,9 @@ class CameraCalibration:
         return cls(image_size, camera_name, intrinsics.K, distortion, np.eye(3), P)
 
     @classmethod
-    def from_result(cls, result: Any, camera_name: str = "camera", alpha: float = 0.0) -> "CameraCalibration":
+    def from_result(cls, result: Any, camera_name: str = "camera", alpha: float = 0.0) -> CameraCalibration:
         """From a :class:`~camcal_ros.core.result.CalibrationResult` (monocular)."""
-        return cls.from_intrinsics(
-            result.intrinsics, result.distortion, tuple(result.image_size), camera_name, alpha
-        )
+        return cls.from_intrinsics(result.intrinsics, result.distortion, tuple(result.image_size), camera_name, alpha)
 
 
 def new_camera_matrix(
@@ -252,7 +250,7 @@ def format_camera_yaml(calib: CameraCalibration) -> str:
     )
 
 
-def write_camera_yaml(path: Union[str, Path], calib: CameraCalibration) -> Path:
+def write_camera_yaml(path: str | Path, calib: CameraCalibration) -> Path:
     """Write ``calib`` to ``path`` atomically (see :func:`~camcal_ros.core.fileio.atomic_write`)."""
     if not isinstance(calib, CameraCalibration):
         raise InvalidInputError(f"write_camera_yaml needs a CameraCalibration, got {type(calib).__name__}")
@@ -298,7 +296,7 @@ def _key_path(keys: list) -> str:
     return "".join(k if k.startswith("[") or i == 0 else "." + k for i, k in enumerate(keys)) or "<document>"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _loader() -> type:
     """PyYAML's SafeLoader without aliases, deep nesting or unreadable integers.
 
@@ -320,8 +318,10 @@ def _loader() -> type:
         def compose_node(self, parent: Any, index: Any) -> Any:
             if isinstance(parent, yaml.MappingNode):
                 # index is None while the key itself is composed, else the key node
-                label = "<key>" if index is None else (
-                    _clip(str(index.value), 40) if isinstance(index, yaml.ScalarNode) else "<complex key>"
+                label = (
+                    "<key>"
+                    if index is None
+                    else (_clip(str(index.value), 40) if isinstance(index, yaml.ScalarNode) else "<complex key>")
                 )
             elif isinstance(parent, yaml.SequenceNode):
                 label = f"[{index}]"
@@ -376,7 +376,7 @@ def _positive_int(doc: dict, key: str, source: str) -> int:
     return value
 
 
-def _matrix(doc: dict, key: str, rows: int, cols: Union[int, None], source: str) -> np.ndarray:
+def _matrix(doc: dict, key: str, rows: int, cols: int | None, source: str) -> np.ndarray:
     """Read ``{rows, cols, data}`` under ``key``; ``cols=None`` accepts any column count."""
     if key not in doc:
         raise FileFormatError(f"{source}: missing key '{key}'")
@@ -430,15 +430,14 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
     import yaml  # PyYAML; a SafeLoader only: a calibration file must never run code
 
     try:
-        doc = yaml.load(text, Loader=_loader())  # noqa: S506 - a SafeLoader subclass
+        doc = yaml.load(text, Loader=_loader())
     except _Refused as exc:
         raise FileFormatError(f"{source}: {exc}") from None
     except yaml.YAMLError as exc:
         raise FileFormatError(f"{source}: not valid YAML: {_clip(str(exc), 500)}") from None
     if not isinstance(doc, dict):
         raise FileFormatError(
-            f"{source}: expected a mapping with image_width, image_height, camera_matrix, ...; "
-            f"got {type(doc).__name__}"
+            f"{source}: expected a mapping with image_width, image_height, camera_matrix, ...; got {type(doc).__name__}"
         )
 
     width = _positive_int(doc, "image_width", source)
@@ -450,9 +449,7 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
 
     K = _matrix(doc, "camera_matrix", 3, 3, source)
     if K[2, 2] != 1.0 or K[1, 0] != 0.0 or K[2, 0] != 0.0 or K[2, 1] != 0.0:
-        raise FileFormatError(
-            f"{source}: 'camera_matrix' must be upper triangular with K[2,2] = 1, got {K.tolist()}"
-        )
+        raise FileFormatError(f"{source}: 'camera_matrix' must be upper triangular with K[2,2] = 1, got {K.tolist()}")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise FileFormatError(
             f"{source}: 'camera_matrix' has non-positive focal lengths fx={K[0, 0]}, fy={K[1, 1]}: "
@@ -488,14 +485,12 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
     if P[2, 0] != 0.0 or P[2, 1] != 0.0 or P[2, 2] != 1.0 or P[2, 3] != 0.0:
         raise FileFormatError(f"{source}: 'projection_matrix' last row must be [0, 0, 1, 0], got {P[2].tolist()}")
     if P[0, 0] <= 0 or P[1, 1] <= 0:
-        raise FileFormatError(
-            f"{source}: 'projection_matrix' has non-positive focal lengths {P[0, 0]}, {P[1, 1]}"
-        )
+        raise FileFormatError(f"{source}: 'projection_matrix' has non-positive focal lengths {P[0, 0]}, {P[1, 1]}")
 
     return CameraCalibration((width, height), str(name), K, distortion, R, P)
 
 
-def read_camera_yaml(path: Union[str, Path]) -> CameraCalibration:
+def read_camera_yaml(path: str | Path) -> CameraCalibration:
     """Read a ``camera_calibration_parsers`` YAML file.
 
     Raises

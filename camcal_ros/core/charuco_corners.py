@@ -34,8 +34,9 @@ def _charuco_backend(board: Charuco, modern: bool):
         charuco_params.minMarkers = 2
         detector = aruco.CharucoDetector(cv_board, charuco_params, aruco.DetectorParameters())
         return cv_board, detector, dictionary, None
-    cv_board = aruco.CharucoBoard_create(board.squares_x, board.squares_y, board.square_size_m,
-                                         board.marker_size_m, dictionary)
+    cv_board = aruco.CharucoBoard_create(
+        board.squares_x, board.squares_y, board.square_size_m, board.marker_size_m, dictionary
+    )
     return cv_board, None, dictionary, aruco.DetectorParameters_create()
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import Optional
 
 import cv2
 import numpy as np
@@ -200,7 +199,7 @@ def _linked_components(neighbours: np.ndarray) -> np.ndarray:
     return label
 
 
-def _crop_box(region: _Region, view: "_SearchImage", search: "_SearchImage") -> tuple[int, int, int, int]:
+def _crop_box(region: _Region, view: _SearchImage, search: _SearchImage) -> tuple[int, int, int, int]:
     """Integer crop ``(u0, v0, u1, v1)`` of ``view.image`` around ``region`` (found in ``search``).
 
     The margin of two corner spacings holds the outer squares and a quiet zone
@@ -219,7 +218,7 @@ def _crop_box(region: _Region, view: "_SearchImage", search: "_SearchImage") -> 
     return a0, b0, a1, b1
 
 
-def _binary_attempt(image: np.ndarray, board: Chessboard, dilations: int) -> Optional[np.ndarray]:
+def _binary_attempt(image: np.ndarray, board: Chessboard, dilations: int) -> np.ndarray | None:
     """findChessboardCorners on ``image`` binarised by Otsu's threshold, dilated
     once, then (``dilations`` = 2) twice, as a single attempt each
     (CALIB_CB_PLAIN): ``(rows*cols, 2)`` corners good to 1-3 px, or None.
@@ -244,7 +243,7 @@ def _binary_attempt(image: np.ndarray, board: Chessboard, dilations: int) -> Opt
     return None
 
 
-def _decode_region(search: "_SearchImage", region: _Region, board: Chessboard):
+def _decode_region(search: _SearchImage, region: _Region, board: Chessboard):
     """The board's corners in ``region``: ``(view, corners (rows*cols, 2) view px, how)`` or None.
 
     ``view`` is the image the corners are in: the search image, or the full
@@ -277,7 +276,7 @@ def _decode_region(search: "_SearchImage", region: _Region, board: Chessboard):
     return None
 
 
-def _find_chessboard(search: "_SearchImage", board: Chessboard):
+def _find_chessboard(search: _SearchImage, board: Chessboard):
     """Locate and decode the board: ``(view, corners (rows*cols, 2) view px, how)`` or None.
 
     A board in plain view (most frames of a calibration) comes out of one
@@ -302,8 +301,9 @@ def _find_chessboard(search: "_SearchImage", board: Chessboard):
     levels = []
     if min(search.image.shape) >= 200:
         h, w = search.image.shape
-        half = cv2.resize(search.image, (w // 2, h // 2), dst=_scratch("half", (h // 2, w // 2)),
-                          interpolation=cv2.INTER_AREA)
+        half = cv2.resize(
+            search.image, (w // 2, h // 2), dst=_scratch("half", (h // 2, w // 2)), interpolation=cv2.INTER_AREA
+        )
         levels.append((half, 2.0))
     levels.append((search.image, 1.0))
     for image, scale in levels:
@@ -347,8 +347,8 @@ def _lattice_misfits(uv: np.ndarray, rows: int, cols: int) -> np.ndarray:
     dv = g[:-2] + g[2:] - 2.0 * g[1:-1]
     dv = np.sqrt(dv[..., 0] ** 2 + dv[..., 1] ** 2)
     for s in (0, 1, 2):  # the triples centred before, on and after each corner
-        np.minimum(best[:, s:cols - 2 + s], dh, out=best[:, s:cols - 2 + s])
-        np.minimum(best[s:rows - 2 + s], dv, out=best[s:rows - 2 + s])
+        np.minimum(best[:, s : cols - 2 + s], dh, out=best[:, s : cols - 2 + s])
+        np.minimum(best[s : rows - 2 + s], dv, out=best[s : rows - 2 + s])
     return best.ravel()
 
 

@@ -30,7 +30,7 @@ def _blob_detector(image_shape, grid: CircleGrid):
     h, w = image_shape
     # a circle cannot be larger than its share of the image
     cell = (w * h) / (grid.cols * grid.rows * (2.0 if grid.asymmetric else 1.0))
-    circle_fraction = np.pi * (0.5 * grid.diameter_m) ** 2 / grid.spacing_m ** 2
+    circle_fraction = np.pi * (0.5 * grid.diameter_m) ** 2 / grid.spacing_m**2
     params.thresholdStep = float(_BLOB_THRESHOLD_STEP)
     params.minArea = float(_BLOB_MIN_AREA)
     params.maxArea = float(max(params.minArea * 4, 2.0 * cell * circle_fraction))
@@ -64,8 +64,13 @@ def _refine_circle_centres(
     offsets = np.arange(-reach, reach + 1)
     for _ in range(iterations):
         base = np.floor(out).astype(np.int64)  # (K, 2) integer anchor (u, v)
-        inside = usable & (base[:, 0] - reach >= 0) & (base[:, 1] - reach >= 0) \
-            & (base[:, 0] + reach < w) & (base[:, 1] + reach < h)
+        inside = (
+            usable
+            & (base[:, 0] - reach >= 0)
+            & (base[:, 1] - reach >= 0)
+            & (base[:, 0] + reach < w)
+            & (base[:, 1] + reach < h)
+        )
         k = np.flatnonzero(inside)
         if len(k) == 0:
             break

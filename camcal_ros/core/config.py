@@ -38,9 +38,10 @@ import dataclasses
 import difflib
 import math
 import numbers
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Union
+from typing import Any
 
 from .errors import ConfigurationError, FileFormatError
 from .intrinsics import DISTORTION_COEFFICIENTS, INTRINSIC_NAMES
@@ -83,7 +84,7 @@ class NodeParameter:
     default: Any
     description: str
     choices: tuple[str, ...] = ()
-    value_range: Union[tuple[float, float], None] = None
+    value_range: tuple[float, float] | None = None
     read_only: bool = True
 
 
@@ -92,41 +93,63 @@ class NodeParameter:
 #: (and checks) them in a params file, so the offline CLI reads the node's file.
 NODE_PARAMETERS: dict[str, NodeParameter] = {
     "image_transport": NodeParameter(
-        "raw", "raw: sensor_msgs/Image on image_topic; compressed: sensor_msgs/CompressedImage on "
-        "<image_topic>/compressed", choices=("raw", "compressed")),
+        "raw",
+        "raw: sensor_msgs/Image on image_topic; compressed: sensor_msgs/CompressedImage on <image_topic>/compressed",
+        choices=("raw", "compressed"),
+    ),
     "image_reliability": NodeParameter(
-        "auto", "QoS reliability of the image subscription: auto (reliable when every publisher offers "
+        "auto",
+        "QoS reliability of the image subscription: auto (reliable when every publisher offers "
         "reliable, else best_effort, as rosbag2 records), best_effort (matches every publisher) or reliable",
-        choices=("auto", "best_effort", "reliable")),
+        choices=("auto", "best_effort", "reliable"),
+    ),
     "pose_type": NodeParameter(
-        "PoseStamped", "message type on pose_topic: PoseStamped or TransformStamped",
-        choices=("PoseStamped", "TransformStamped")),
+        "PoseStamped",
+        "message type on pose_topic: PoseStamped or TransformStamped",
+        choices=("PoseStamped", "TransformStamped"),
+    ),
     "pose_reliability": NodeParameter(
-        "auto", "QoS reliability of the pose subscription: auto (as image_reliability), best_effort or "
-        "reliable", choices=("auto", "best_effort", "reliable")),
+        "auto",
+        "QoS reliability of the pose subscription: auto (as image_reliability), best_effort or reliable",
+        choices=("auto", "best_effort", "reliable"),
+    ),
     "camera_info_topic": NodeParameter(
-        "", "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status, checked against "
-        "the image size); empty: not subscribed"),
+        "",
+        "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status, checked against "
+        "the image size); empty: not subscribed",
+    ),
     "calibration_url": NodeParameter(
-        "", "calibration loaded and published at start if the file exists (file:///path.yaml, "
-        "package://pkg/path.yaml; ${NAME}, ${ROS_HOME}); an unreadable file is reported and skipped"),
+        "",
+        "calibration loaded and published at start if the file exists (file:///path.yaml, "
+        "package://pkg/path.yaml; ${NAME}, ${ROS_HOME}); an unreadable file is reported and skipped",
+    ),
     "set_camera_info_service": NodeParameter(
-        "/camera/set_camera_info", "sensor_msgs/SetCameraInfo service of the camera driver, called by "
-        "/camcal/commit"),
+        "/camera/set_camera_info", "sensor_msgs/SetCameraInfo service of the camera driver, called by /camcal/commit"
+    ),
     "commit_timeout_s": NodeParameter(
-        5.0, "seconds /camcal/commit waits for the driver's service and its answer",
-        value_range=(0.1, 300.0), read_only=False),
+        5.0,
+        "seconds /camcal/commit waits for the driver's service and its answer",
+        value_range=(0.1, 300.0),
+        read_only=False,
+    ),
     "status_period_s": NodeParameter(1.0, "period of ~/status, seconds", value_range=(0.05, 60.0)),
     "rectify_alpha": NodeParameter(
-        0.0, "0: the rectified image (P) keeps only valid pixels; 1: every source pixel",
-        value_range=(0.0, 1.0), read_only=False),
+        0.0,
+        "0: the rectified image (P) keeps only valid pixels; 1: every source pixel",
+        value_range=(0.0, 1.0),
+        read_only=False,
+    ),
     "tracked_frame": NodeParameter(
-        "", "TF name of the tracked body carrying the target; empty: the pose messages' child_frame_id "
-        "(TransformStamped) or 'tracked'"),
+        "",
+        "TF name of the tracked body carrying the target; empty: the pose messages' child_frame_id "
+        "(TransformStamped) or 'tracked'",
+    ),
     "target_frame": NodeParameter("calibration_target", "TF name of the target frame (T_tracked_target)"),
     "journal": NodeParameter(
-        True, "append every accepted view to output_dir/journal_NNNN.mcap as it is accepted (on disk "
-        "within 1 s), so that resume: true after a crash loses at most the last second"),
+        True,
+        "append every accepted view to output_dir/journal_NNNN.mcap as it is accepted (on disk "
+        "within 1 s), so that resume: true after a crash loses at most the last second",
+    ),
 }
 
 
@@ -164,7 +187,10 @@ class TargetConfig:
     def to_dict(self) -> dict[str, Any]:
         """The dict :func:`camcal_ros.core.targets.target_from_config` takes."""
         out: dict[str, Any] = {
-            "pattern": self.pattern, "cols": self.cols, "rows": self.rows, "square_size": self.square_size,
+            "pattern": self.pattern,
+            "cols": self.cols,
+            "rows": self.rows,
+            "square_size": self.square_size,
         }
         if self.pattern == "charuco":
             out["marker_size"] = self.marker_size
@@ -355,7 +381,7 @@ class SessionConfig:
         """``output_dir`` with ``~`` expanded."""
         return Path(self.output_dir).expanduser()
 
-    def validate(self) -> "SessionConfig":
+    def validate(self) -> SessionConfig:
         """Check a directly constructed config as :meth:`from_params` would; returns ``self``.
 
         Raises
@@ -384,7 +410,7 @@ class SessionConfig:
         return flatten_params(self.to_params())
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any], *, allow_unknown: Iterable[str] = ()) -> "SessionConfig":
+    def from_params(cls, params: Mapping[str, Any], *, allow_unknown: Iterable[str] = ()) -> SessionConfig:
         """Build and validate from nested or dotted parameters over the defaults.
 
         Parameters
@@ -492,8 +518,12 @@ def _coerce(key: str, kind: str, value: Any, problems: list[str]) -> Any:
     elif kind == "int":
         if isinstance(value, numbers.Integral) and not isinstance(value, bool):
             return int(value)
-        if isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) \
-                and float(value).is_integer():
+        if (
+            isinstance(value, numbers.Real)
+            and not isinstance(value, bool)
+            and math.isfinite(value)
+            and float(value).is_integer()
+        ):
             return int(value)
         problems.append(f"{key}: must be an integer, got {_shown(value)}")
     elif kind == "float":
@@ -628,7 +658,8 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     model = v["model"]
     if model not in DISTORTION_COEFFICIENTS:
         problems.append(
-            f"model: unknown distortion model {_shown(model)}; use one of {', '.join(DISTORTION_COEFFICIENTS)}")
+            f"model: unknown distortion model {_shown(model)}; use one of {', '.join(DISTORTION_COEFFICIENTS)}"
+        )
     else:
         allowed = fixable_parameters(model)
         for name in v["fix"]:
@@ -652,34 +683,55 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")
     need(v["gates.min_views"] >= 1, f"gates.min_views: must be at least 1, got {v['gates.min_views']}")
 
-    need(v["selection.min_sharpness"] >= 0, f"selection.min_sharpness: must be >= 0, got {v['selection.min_sharpness']}")
-    need(v["selection.max_motion_px"] > 0, f"selection.max_motion_px: must be positive, got {v['selection.max_motion_px']}")
-    need(v["selection.motion_window_s"] >= 0, f"selection.motion_window_s: must be >= 0, got {v['selection.motion_window_s']}")
-    need(v["selection.min_view_difference"] >= 0,
-         f"selection.min_view_difference: must be >= 0, got {v['selection.min_view_difference']}")
-    need(v["selection.min_pose_translation_m"] >= 0,
-         f"selection.min_pose_translation_m: must be >= 0, got {v['selection.min_pose_translation_m']}")
-    need(v["selection.min_pose_rotation_deg"] >= 0,
-         f"selection.min_pose_rotation_deg: must be >= 0, got {v['selection.min_pose_rotation_deg']}")
-    need(v["selection.min_points"] >= 4, f"selection.min_points: must be at least 4 (a homography), got {v['selection.min_points']}")
+    need(
+        v["selection.min_sharpness"] >= 0, f"selection.min_sharpness: must be >= 0, got {v['selection.min_sharpness']}"
+    )
+    need(
+        v["selection.max_motion_px"] > 0,
+        f"selection.max_motion_px: must be positive, got {v['selection.max_motion_px']}",
+    )
+    need(
+        v["selection.motion_window_s"] >= 0,
+        f"selection.motion_window_s: must be >= 0, got {v['selection.motion_window_s']}",
+    )
+    need(
+        v["selection.min_view_difference"] >= 0,
+        f"selection.min_view_difference: must be >= 0, got {v['selection.min_view_difference']}",
+    )
+    need(
+        v["selection.min_pose_translation_m"] >= 0,
+        f"selection.min_pose_translation_m: must be >= 0, got {v['selection.min_pose_translation_m']}",
+    )
+    need(
+        v["selection.min_pose_rotation_deg"] >= 0,
+        f"selection.min_pose_rotation_deg: must be >= 0, got {v['selection.min_pose_rotation_deg']}",
+    )
+    need(
+        v["selection.min_points"] >= 4,
+        f"selection.min_points: must be at least 4 (a homography), got {v['selection.min_points']}",
+    )
     need(v["selection.max_views"] >= 1, f"selection.max_views: must be at least 1, got {v['selection.max_views']}")
     if v["selection.max_views"] >= 1 and v["gates.min_views"] > v["selection.max_views"]:
         problems.append(
             f"gates.min_views: {v['gates.min_views']} can never be reached with selection.max_views {v['selection.max_views']}"
         )
 
-    need(v["robust_loss"] in ROBUST_LOSSES,
-         f"robust_loss: unknown loss {_shown(v['robust_loss'])}; use one of {', '.join(ROBUST_LOSSES)}")
+    need(
+        v["robust_loss"] in ROBUST_LOSSES,
+        f"robust_loss: unknown loss {_shown(v['robust_loss'])}; use one of {', '.join(ROBUST_LOSSES)}",
+    )
     need(v["robust_scale_px"] > 0, f"robust_scale_px: must be positive (pixels), got {v['robust_scale_px']}")
-    need(v["outlier_k_sigma"] == 0 or v["outlier_k_sigma"] >= 2,
-         f"outlier_k_sigma: must be 0 (no rejection) or at least 2 (sigmas), got {v['outlier_k_sigma']}")
-    need(v["pose_noise"] in POSE_NOISE,
-         f"pose_noise: unknown {v['pose_noise']!r}; use one of {', '.join(POSE_NOISE)}")
+    need(
+        v["outlier_k_sigma"] == 0 or v["outlier_k_sigma"] >= 2,
+        f"outlier_k_sigma: must be 0 (no rejection) or at least 2 (sigmas), got {v['outlier_k_sigma']}",
+    )
+    need(v["pose_noise"] in POSE_NOISE, f"pose_noise: unknown {v['pose_noise']!r}; use one of {', '.join(POSE_NOISE)}")
     # the bounds catch millimetres typed as metres; no tracker worth fusing is worse
-    need(0.0 <= v["pose_sigma_m"] <= 0.05,
-         f"pose_sigma_m: must be in [0, 0.05] metres, got {v['pose_sigma_m']} (millimetres typed as metres?)")
-    need(0.0 <= v["pose_sigma_deg"] <= 3.0,
-         f"pose_sigma_deg: must be in [0, 3] degrees, got {v['pose_sigma_deg']}")
+    need(
+        0.0 <= v["pose_sigma_m"] <= 0.05,
+        f"pose_sigma_m: must be in [0, 0.05] metres, got {v['pose_sigma_m']} (millimetres typed as metres?)",
+    )
+    need(0.0 <= v["pose_sigma_deg"] <= 3.0, f"pose_sigma_deg: must be in [0, 3] degrees, got {v['pose_sigma_deg']}")
     if v["pose_noise"] == "fixed" and v["pose_sigma_m"] == 0 and v["pose_sigma_deg"] == 0:
         problems.append("pose_noise: fixed needs pose_sigma_m or pose_sigma_deg > 0 (or use exact / auto)")
 
@@ -694,7 +746,7 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
 # ----------------------------------------------------------------------------- params files
 
 
-def load_params_file(path: Union[str, Path], node_name: str = "camcal") -> dict[str, Any]:
+def load_params_file(path: str | Path, node_name: str = "camcal") -> dict[str, Any]:
     """The ``ros__parameters`` of ``node_name`` in a ROS 2 params file.
 
     Entries under ``/**`` (every node) are merged first, then those under
@@ -748,9 +800,9 @@ def _deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, An
 
 
 def load_config(
-    path: Union[str, Path, None] = None,
+    path: str | Path | None = None,
     node_name: str = "camcal",
-    overrides: Union[Mapping[str, Any], None] = None,
+    overrides: Mapping[str, Any] | None = None,
     *,
     allow_unknown: Iterable[str] = (),
 ) -> SessionConfig:
@@ -767,5 +819,6 @@ def format_params_file(config: SessionConfig, node_name: str = "camcal") -> str:
     """A ROS 2 params file holding every parameter of ``config``."""
     import yaml
 
-    return yaml.safe_dump({node_name: {"ros__parameters": config.to_params()}}, sort_keys=False,
-                          default_flow_style=False)
+    return yaml.safe_dump(
+        {node_name: {"ros__parameters": config.to_params()}}, sort_keys=False, default_flow_style=False
+    )

@@ -25,7 +25,6 @@ of the image named: the search image or the full-resolution frame (see
 from __future__ import annotations
 
 import functools
-from typing import Optional
 
 import cv2
 import numpy as np
@@ -108,7 +107,7 @@ def _lattice_neighbours(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndar
     return index, present
 
 
-def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: Optional[np.ndarray] = None) -> np.ndarray:
+def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: np.ndarray | None = None) -> np.ndarray:
     """Per-corner cornerSubPix half-windows from the neighbour distances (px)."""
     hw = np.floor(fraction * neighbour_px)
     if cap_px is not None:
@@ -118,7 +117,10 @@ def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: Optional[np
 
 
 def _corner_subpix(
-    gray: np.ndarray, uv: np.ndarray, half_windows: np.ndarray, presmooth_sigma: float = 0.0,
+    gray: np.ndarray,
+    uv: np.ndarray,
+    half_windows: np.ndarray,
+    presmooth_sigma: float = 0.0,
     criteria=_SUBPIX_CRITERIA,
 ) -> np.ndarray:
     """cornerSubPix with a half-window per corner (one call per distinct size).
@@ -157,7 +159,7 @@ def _corner_subpix(
     return out.reshape(-1, 2).astype(np.float64) + origin
 
 
-def _corner_half_windows(neighbour_px: np.ndarray, cap_fraction: Optional[float]) -> np.ndarray:
+def _corner_half_windows(neighbour_px: np.ndarray, cap_fraction: float | None) -> np.ndarray:
     cap = None if cap_fraction is None else np.floor(cap_fraction * neighbour_px)
     return _half_windows(neighbour_px, _SUBPIX_WINDOW_FRACTION, cap)
 
@@ -166,8 +168,8 @@ def _refine_corners(
     search: _SearchImage,
     uv_small: np.ndarray,
     cells: np.ndarray,
-    fixed_half_window: Optional[int],
-    cap_fraction: Optional[float] = None,
+    fixed_half_window: int | None,
+    cap_fraction: float | None = None,
     coarse: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Refine corners found in the search image at full resolution.
@@ -193,8 +195,9 @@ def _refine_corners(
         # OpenCV's own would. Only then are the windows below sized from the
         # corner spacing (sized from the rough corners, some would differ by a
         # pixel and converge elsewhere).
-        pre = np.clip(np.floor(_COARSE_WINDOW_FRACTION * neighbour_small),
-                      _COARSE_MIN_HALF_WINDOW, _COARSE_MAX_HALF_WINDOW).astype(np.int64)
+        pre = np.clip(
+            np.floor(_COARSE_WINDOW_FRACTION * neighbour_small), _COARSE_MIN_HALF_WINDOW, _COARSE_MAX_HALF_WINDOW
+        ).astype(np.int64)
         uv_small = _corner_subpix(search.image, uv_small, pre, criteria=_COARSE_CRITERIA)
         return _corner_subpix(search.image, uv_small, np.full(len(uv_small), 2), criteria=_OPENCV_FINAL_CRITERIA)
 
@@ -228,11 +231,14 @@ def _refine_corners(
             if cap_fraction is not None:
                 reach = np.minimum(reach, np.floor(cap_fraction * neighbour))
             blur_min = np.minimum(np.ceil(_BLUR_WINDOW_PER_EDGE_WIDTH * edge_width), reach)
-            half_windows = np.clip(np.maximum(half_windows, blur_min), _SUBPIX_MIN_HALF_WINDOW,
-                                   _SUBPIX_MAX_HALF_WINDOW).astype(np.int64)
+            half_windows = np.clip(
+                np.maximum(half_windows, blur_min), _SUBPIX_MIN_HALF_WINDOW, _SUBPIX_MAX_HALF_WINDOW
+            ).astype(np.int64)
         # small squares get less blur so that neighbouring edges stay apart
         spacing = _median(neighbour)
-        sigma = float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
+        sigma = (
+            float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
+        )
     scale = max(search.scale_x, search.scale_y)
     if search.downscaled and half_windows.min() < 2.0 * scale:
         # The detector's corners are good to about half a search pixel, so
@@ -295,7 +301,7 @@ def _quality(gray: np.ndarray, uv: np.ndarray, half_size: int) -> tuple[float, f
     return width, _median(contrast)
 
 
-def _fit_homography(xy: np.ndarray, uv: np.ndarray) -> Optional[np.ndarray]:
+def _fit_homography(xy: np.ndarray, uv: np.ndarray) -> np.ndarray | None:
     """Normalised DLT homography ``uv ~ H [xy; 1]`` from (N >= 4) point pairs (Hartley-Zisserman alg. 4.2)."""
     mx, mu = xy.mean(axis=0), uv.mean(axis=0)
     a, b = xy - mx, uv - mu

@@ -33,8 +33,8 @@ target).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
 
 import numpy as np
 
@@ -91,7 +91,7 @@ def view_geometry(
     image_points: np.ndarray,
     object_points: np.ndarray,
     image_size: ImageSize,
-    focal_guess_px: Optional[float] = None,
+    focal_guess_px: float | None = None,
 ) -> ViewGeometry:
     """Measure one view of a planar target.
 
@@ -212,8 +212,8 @@ class Coverage:
     tilt_y_range_deg: float
     size_min: float
     size_max: float
-    pose_rotation_spread_deg: Optional[float]
-    pose_translation_spread_m: Optional[float]
+    pose_rotation_spread_deg: float | None
+    pose_translation_spread_m: float | None
     progress: dict
     advice: tuple
 
@@ -293,7 +293,7 @@ def compute_coverage(
     image_size: ImageSize,
     image_points: Sequence[np.ndarray],
     geometries: Sequence[ViewGeometry],
-    poses: Optional[Sequence[np.ndarray]] = None,
+    poses: Sequence[np.ndarray] | None = None,
     goals: CoverageGoals = CoverageGoals(),
 ) -> Coverage:
     """Coverage and advice for the views of one image size.
@@ -320,9 +320,19 @@ def compute_coverage(
 
     progress["grid"] = min(1.0, grid_fraction / goals.min_grid_fraction) if goals.min_grid_fraction > 0 else 1.0
     if n == 0:
-        empty = Coverage(0, hits, 0.0, 0.0, 0.0, 0.0, 0.0, None, None,
-                         {"grid": 0.0, "tilt": 0.0, "distance": 0.0, **({"pose_spread": 0.0} if poses is not None else {})},
-                         ("show the whole target to the camera",))
+        empty = Coverage(
+            0,
+            hits,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            None,
+            None,
+            {"grid": 0.0, "tilt": 0.0, "distance": 0.0, **({"pose_spread": 0.0} if poses is not None else {})},
+            ("show the whole target to the camera",),
+        )
         return empty
     if progress["grid"] < 1.0:
         advice.extend(text for _fraction, text in _region_advice(covered)[:2])
@@ -367,8 +377,17 @@ def compute_coverage(
                 f"aim for {goals.pose_rotation_spread_deg:.0f})"
             )
     return Coverage(
-        n, hits, grid_fraction, range_x, range_y, size_min, size_max, rotation_spread, translation_spread,
-        progress, tuple(advice),
+        n,
+        hits,
+        grid_fraction,
+        range_x,
+        range_y,
+        size_min,
+        size_max,
+        rotation_spread,
+        translation_spread,
+        progress,
+        tuple(advice),
     )
 
 
@@ -386,7 +405,7 @@ def render_coverage_image(
     views: Sequence,
     downscale: int = 4,
     grid: tuple[int, int] = (6, 4),
-    geometries: Optional[Sequence[ViewGeometry]] = None,
+    geometries: Sequence[ViewGeometry] | None = None,
 ) -> np.ndarray:
     """A picture of the coverage, for the node's ``~/coverage`` image topic.
 
@@ -435,8 +454,11 @@ def render_coverage_image(
         cv2.line(image, (0, y), (out_w - 1, y), _GRID_RGB, 1)
 
     if geometries:
-        quads = [np.round((g.outer_corners + 0.5) * scale - 0.5).astype(np.int32).reshape(-1, 1, 2)
-                 for g in geometries if np.all(np.isfinite(g.outer_corners))]
+        quads = [
+            np.round((g.outer_corners + 0.5) * scale - 0.5).astype(np.int32).reshape(-1, 1, 2)
+            for g in geometries
+            if np.all(np.isfinite(g.outer_corners))
+        ]
         if quads:
             cv2.polylines(image, quads, True, _OUTLINE_RGB, 1)
 

@@ -95,7 +95,6 @@ with the searched area.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Union
 
 import cv2
 import numpy as np
@@ -109,7 +108,7 @@ from .search_image import _SearchImage
 from .target_orientation import _orient_chessboard, _orient_circles
 from .targets import Charuco, Chessboard, CircleGrid
 
-Target = Union[Chessboard, Charuco, CircleGrid]
+Target = Chessboard | Charuco | CircleGrid
 
 
 @dataclass(frozen=True)
@@ -168,10 +167,10 @@ def detect(
     image: np.ndarray,
     target: Target,
     *,
-    search_max_side: Optional[int] = 640,
-    subpix_half_window: Optional[int] = None,
+    search_max_side: int | None = 640,
+    subpix_half_window: int | None = None,
     min_corners: int = 6,
-) -> Optional[Detection]:
+) -> Detection | None:
     """Find ``target`` in ``image``.
 
     Parameters
@@ -255,9 +254,7 @@ def _to_gray8(image: np.ndarray) -> np.ndarray:
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
     if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
-        raise DetectionError(
-            f"image must be (H, W) grey, (H, W, 3) BGR or (H, W, 4) BGRA, got shape {image.shape}"
-        )
+        raise DetectionError(f"image must be (H, W) grey, (H, W, 3) BGR or (H, W, 4) BGRA, got shape {image.shape}")
     if min(image.shape[:2]) < 16:
         raise DetectionError(f"image of {image.shape[1]}x{image.shape[0]} px is too small to hold a target")
     if image.dtype == np.uint16:
@@ -304,15 +301,16 @@ def _make_detection(gray, target, ids, uv, method, partial, feature_half_size, q
 # --------------------------------------------------------------------------- chessboard
 
 
-def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Optional[Detection]:
+def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection | None:
     search = _SearchImage(gray, max_side)
     found = _find_chessboard(search, board)
     if found is None:
         return None
     view, corners, how = found
     corners = _orient_chessboard(view.image, corners, board)
-    uv, half_windows, quality = _refine_corners(view, corners, _board_cells(board), fixed_hw,
-                                                coarse=how.startswith("binary"))
+    uv, half_windows, quality = _refine_corners(
+        view, corners, _board_cells(board), fixed_hw, coarse=how.startswith("binary")
+    )
     if fixed_hw is None and board.rows >= 3 and board.cols >= 3:
         uv = _repair_misfits(gray, uv, half_windows, board)
     hw = int(_median(half_windows))
@@ -323,7 +321,7 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Optional[
 # --------------------------------------------------------------------------- charuco
 
 
-def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, modern=None) -> Optional[Detection]:
+def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, modern=None) -> Detection | None:
     if modern is None:
         modern = _HAS_CHARUCO_DETECTOR
     search = _SearchImage(gray, max_side)
@@ -350,7 +348,7 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
 # --------------------------------------------------------------------------- circle grids
 
 
-def _detect_circles(gray, grid: CircleGrid, max_side) -> Optional[Detection]:
+def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
     search = _SearchImage(gray, max_side)
     blobs = _blob_detector(search.image.shape, grid)
     flags = cv2.CALIB_CB_ASYMMETRIC_GRID if grid.asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
@@ -370,7 +368,7 @@ def _detect_circles(gray, grid: CircleGrid, max_side) -> Optional[Detection]:
     # imaged radius from the local spacing: nearest neighbour x diameter / nearest pitch
     nearest_pitch = grid.spacing_m * (np.sqrt(2.0) if grid.asymmetric else 1.0)
     diff = uv[:, None, :] - uv[None, :, :]
-    dist = np.sqrt((diff ** 2).sum(axis=2))
+    dist = np.sqrt((diff**2).sum(axis=2))
     np.fill_diagonal(dist, np.inf)
     neighbour_px = dist.min(axis=1)
     radius_px = 0.5 * grid.diameter_m / nearest_pitch * neighbour_px

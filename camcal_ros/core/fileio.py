@@ -64,7 +64,7 @@ def _fsync_directory(directory: Path) -> None:
         os.close(fd)
 
 
-def atomic_write(path: PathLike, data: Union[bytes, str], *, encoding: str = "utf-8") -> Path:
+def atomic_write(path: PathLike, data: bytes | str, *, encoding: str = "utf-8") -> Path:
     """Replace ``path`` with ``data`` so that no reader ever sees a partial file.
 
     Steps: create a temporary file in the same directory (a rename is atomic
@@ -175,7 +175,5 @@ def resolve_inside(output_dir: PathLike, path: PathLike) -> Path:
             "give a file name inside output_dir or change the output_dir parameter"
         ) from None
     if relative == Path("."):
-        raise ConfigurationError(
-            f"refusing to write {str(path)!r}: it is output_dir {base} itself; give a file name"
-        )
+        raise ConfigurationError(f"refusing to write {str(path)!r}: it is output_dir {base} itself; give a file name")
     return candidate

@@ -94,9 +94,7 @@ def solve_robot_world_hand_eye(
     return R_A, sol[3:], R_B, sol[:3]
 
 
-def robust_average_pose(
-    R: np.ndarray, t: np.ndarray, iterations: int = 20
-) -> tuple[np.ndarray, np.ndarray, dict]:
+def robust_average_pose(R: np.ndarray, t: np.ndarray, iterations: int = 20) -> tuple[np.ndarray, np.ndarray, dict]:
     """Robust mean of rigid transforms: geometric median of rotations (chordal)
     and of translations, by Weiszfeld iterations.
 

@@ -156,9 +156,7 @@ def image_from_buffer(
         raise InvalidInputError(f"image size must be positive, got {width}x{height}")
     row_bytes = width * info.channels * info.bytes_per_channel
     if step < row_bytes:
-        raise InvalidInputError(
-            f"step {step} is smaller than one row of {width} {encoding} pixels ({row_bytes} bytes)"
-        )
+        raise InvalidInputError(f"step {step} is smaller than one row of {width} {encoding} pixels ({row_bytes} bytes)")
     if info.bytes_per_channel > 1 and step % info.bytes_per_channel:
         raise InvalidInputError(f"step {step} is not a multiple of the {info.bytes_per_channel}-byte sample size")
     buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1)
@@ -206,10 +204,14 @@ def image_to_buffer(image: np.ndarray, encoding: str) -> tuple[int, int, int, by
     if image.ndim != expected_ndim or (expected_ndim == 3 and image.shape[2] != info.channels):
         raise InvalidInputError(
             f"{encoding} needs an array of shape (height, width"
-            f"{', %d' % info.channels if info.channels > 1 else ''}), got {image.shape}"
+            f"{f', {info.channels}' if info.channels > 1 else ''}), got {image.shape}"
         )
     if image.dtype != info.dtype:
-        if not np.issubdtype(image.dtype, np.integer) or image.min(initial=0) < 0 or image.max(initial=0) > np.iinfo(info.dtype).max:
+        if (
+            not np.issubdtype(image.dtype, np.integer)
+            or image.min(initial=0) < 0
+            or image.max(initial=0) > np.iinfo(info.dtype).max
+        ):
             raise InvalidInputError(f"{encoding} needs {info.dtype} values, got {image.dtype}")
         image = image.astype(info.dtype)
     height, width = image.shape[:2]

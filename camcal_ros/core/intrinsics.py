@@ -63,16 +63,14 @@ class Intrinsics:
     @property
     def K(self) -> np.ndarray:
         """The 3x3 camera matrix."""
-        return np.array(
-            [[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
-        )
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def as_array(self) -> np.ndarray:
         """``(5,)`` array ``[fx, fy, cx, cy, skew]``."""
         return np.array([self.fx, self.fy, self.cx, self.cy, self.skew])
 
     @classmethod
-    def from_K(cls, K: np.ndarray) -> "Intrinsics":
+    def from_K(cls, K: np.ndarray) -> Intrinsics:
         """Build from a 3x3 upper-triangular camera matrix (normalised so K[2,2] = 1)."""
         K = np.asarray(K, dtype=float)
         if K.shape != (3, 3):
@@ -83,7 +81,7 @@ class Intrinsics:
         return cls(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], skew=K[0, 1])
 
     @classmethod
-    def from_array(cls, values) -> "Intrinsics":
+    def from_array(cls, values) -> Intrinsics:
         """From ``[fx, fy, cx, cy]`` or ``[fx, fy, cx, cy, skew]``."""
         values = [float(v) for v in values]
         if len(values) not in (4, 5):
@@ -102,7 +100,7 @@ class Intrinsics:
         return alpha, beta, theta, self.cx, self.cy
 
     @classmethod
-    def from_seed(cls, alpha: float, beta: float, theta: float, u0: float, v0: float) -> "Intrinsics":
+    def from_seed(cls, alpha: float, beta: float, theta: float, u0: float, v0: float) -> Intrinsics:
         """Inverse of :meth:`to_seed` (seed eq. 1.42)."""
         return cls(
             fx=alpha,
@@ -133,8 +131,7 @@ class Distortion:
     def __post_init__(self) -> None:
         if self.model not in DISTORTION_COEFFICIENTS:
             raise ConfigurationError(
-                f"unknown distortion model {self.model!r}; "
-                f"use one of {sorted(DISTORTION_COEFFICIENTS)}"
+                f"unknown distortion model {self.model!r}; use one of {sorted(DISTORTION_COEFFICIENTS)}"
             )
         n = len(DISTORTION_COEFFICIENTS[self.model])
         coeffs = tuple(float(c) for c in np.asarray(self.coefficients, dtype=float).ravel())
@@ -142,9 +139,7 @@ class Distortion:
             # CameraInfo producers sometimes pad D (OpenCV returns 14 for rational);
             # accept trailing zeros only, never silently drop information.
             if any(c != 0.0 for c in coeffs[n:]):
-                raise InvalidInputError(
-                    f"{self.model} takes {n} coefficients, got {len(coeffs)} with non-zero extras"
-                )
+                raise InvalidInputError(f"{self.model} takes {n} coefficients, got {len(coeffs)} with non-zero extras")
             coeffs = coeffs[:n]
         coeffs = coeffs + (0.0,) * (n - len(coeffs))
         if not all(math.isfinite(c) for c in coeffs):
@@ -164,5 +159,5 @@ class Distortion:
         return dict(zip(self.names, self.coefficients))
 
     @classmethod
-    def zeros(cls, model: str) -> "Distortion":
+    def zeros(cls, model: str) -> Distortion:
         return cls(model, ())

@@ -117,9 +117,7 @@ def solve_linear_least_squares(U, y, *, method: str = "auto", rcond: float | Non
     column_norm = np.linalg.norm(U, axis=0)
     if np.any(column_norm == 0.0):
         zero = np.flatnonzero(column_norm == 0.0).tolist()
-        raise DegenerateGeometryError(
-            f"U has all-zero column(s) {zero}: those unknowns do not appear in any equation"
-        )
+        raise DegenerateGeometryError(f"U has all-zero column(s) {zero}: those unknowns do not appear in any equation")
     Us = U / column_norm
 
     if method in ("auto", "normal"):

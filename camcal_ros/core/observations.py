@@ -16,9 +16,10 @@ from __future__ import annotations
 import io
 import json
 import math
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +66,7 @@ class View:
     ids: np.ndarray
     image_size: tuple[int, int]
     stamp_ns: int
-    T_world_tracked: Optional[np.ndarray] = None
+    T_world_tracked: np.ndarray | None = None
     sharpness: float = math.nan
     world_frame: str = ""
 
@@ -128,7 +129,7 @@ class ObservationSet:
         refuse resuming with a different target.
     """
 
-    def __init__(self, views: Sequence[View] = (), metadata: Optional[dict[str, Any]] = None) -> None:
+    def __init__(self, views: Sequence[View] = (), metadata: dict[str, Any] | None = None) -> None:
         self._views: list[View] = []
         self.metadata: dict[str, Any] = dict(metadata or {})
         for view in views:
@@ -164,7 +165,7 @@ class ObservationSet:
         size = (int(image_size[0]), int(image_size[1]))
         return tuple(v for v in self._views if v.image_size == size)
 
-    def snapshot(self) -> "ObservationSet":
+    def snapshot(self) -> ObservationSet:
         """An independent copy (views are shared; they are immutable)."""
         copy = ObservationSet(metadata=json.loads(json.dumps(self.metadata)))
         copy._views = list(self._views)
@@ -198,19 +199,31 @@ class ObservationSet:
         np.savez_compressed(buffer, **arrays)
         return buffer.getvalue()
 
-    def save(self, path: Union[str, Path]) -> Path:
+    def save(self, path: str | Path) -> Path:
         """Write all views to ``path`` (``.npz``) atomically."""
         return atomic_write(path, self.to_npz_bytes())
 
     @classmethod
-    def from_npz_bytes(cls, data: bytes, source: str = "<npz>") -> "ObservationSet":
+    def from_npz_bytes(cls, data: bytes, source: str = "<npz>") -> ObservationSet:
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as npz:
                 arrays = {name: npz[name] for name in npz.files}
         except (ValueError, OSError, EOFError) as exc:
             raise FileFormatError(f"{source}: not a camcal observations .npz file ({exc})") from None
-        required = ("format_version", "metadata_json", "counts", "object_points", "image_points", "ids",
-                    "image_size", "stamp_ns", "has_pose", "T_world_tracked", "sharpness", "world_frame")
+        required = (
+            "format_version",
+            "metadata_json",
+            "counts",
+            "object_points",
+            "image_points",
+            "ids",
+            "image_size",
+            "stamp_ns",
+            "has_pose",
+            "T_world_tracked",
+            "sharpness",
+            "world_frame",
+        )
         missing = [name for name in required if name not in arrays]
         if missing:
             raise FileFormatError(f"{source}: missing arrays {', '.join(missing)}")
@@ -223,9 +236,15 @@ class ObservationSet:
         n_views = len(counts)
         total = int(counts.sum()) if n_views else 0
         checks = {
-            "object_points": (total, 3), "image_points": (total, 2), "ids": (total,),
-            "image_size": (n_views, 2), "stamp_ns": (n_views,), "has_pose": (n_views,),
-            "T_world_tracked": (n_views, 4, 4), "sharpness": (n_views,), "world_frame": (n_views,),
+            "object_points": (total, 3),
+            "image_points": (total, 2),
+            "ids": (total,),
+            "image_size": (n_views, 2),
+            "stamp_ns": (n_views,),
+            "has_pose": (n_views,),
+            "T_world_tracked": (n_views, 4, 4),
+            "sharpness": (n_views,),
+            "world_frame": (n_views,),
         }
         for name, shape in checks.items():
             if arrays[name].shape != shape:
@@ -241,22 +260,24 @@ class ObservationSet:
         for i in range(n_views):
             sl = slice(int(starts[i]), int(starts[i + 1]))
             try:
-                out.append(View(
-                    object_points=arrays["object_points"][sl],
-                    image_points=arrays["image_points"][sl],
-                    ids=arrays["ids"][sl],
-                    image_size=tuple(int(x) for x in arrays["image_size"][i]),
-                    stamp_ns=int(arrays["stamp_ns"][i]),
-                    T_world_tracked=arrays["T_world_tracked"][i] if bool(arrays["has_pose"][i]) else None,
-                    sharpness=float(arrays["sharpness"][i]),
-                    world_frame=str(arrays["world_frame"][i]),
-                ))
+                out.append(
+                    View(
+                        object_points=arrays["object_points"][sl],
+                        image_points=arrays["image_points"][sl],
+                        ids=arrays["ids"][sl],
+                        image_size=tuple(int(x) for x in arrays["image_size"][i]),
+                        stamp_ns=int(arrays["stamp_ns"][i]),
+                        T_world_tracked=arrays["T_world_tracked"][i] if bool(arrays["has_pose"][i]) else None,
+                        sharpness=float(arrays["sharpness"][i]),
+                        world_frame=str(arrays["world_frame"][i]),
+                    )
+                )
             except InvalidInputError as exc:
                 raise FileFormatError(f"{source}: view {i} is invalid: {exc}") from None
         return out
 
     @classmethod
-    def load(cls, path: Union[str, Path]) -> "ObservationSet":
+    def load(cls, path: str | Path) -> ObservationSet:
         """Read a file written by :meth:`save`.
 
         Raises

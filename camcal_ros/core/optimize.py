@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
 
 import numpy as np
 import scipy.linalg
@@ -102,7 +102,7 @@ class OptimizeResult:
     status: int
     message: str
     method: str
-    damping: Optional[float] = None
+    damping: float | None = None
 
     @property
     def rms(self) -> float:
@@ -147,7 +147,7 @@ class _Problem:
         self.x0 = x0
         self.nfev = 0
         self.njev = 0
-        self.m: Optional[int] = None
+        self.m: int | None = None
 
     def start(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``x0`` (a copy), ``f(x0)`` and ``J(x0)``: where both solvers begin."""
@@ -176,9 +176,7 @@ class _Problem:
         else:
             J = np.asarray(self.jacobian_fn(x, *self.args), dtype=float)
         if J.shape != (f.size, x.size):
-            raise InvalidInputError(
-                f"jacobian_fn must return shape (m, n) = ({f.size}, {x.size}), got {J.shape}"
-            )
+            raise InvalidInputError(f"jacobian_fn must return shape (m, n) = ({f.size}, {x.size}), got {J.shape}")
         return J
 
 
@@ -227,7 +225,7 @@ def _finite(*arrays) -> bool:
 def gauss_newton(
     residual_fn: Callable,
     x0,
-    jacobian_fn: Optional[Callable] = None,
+    jacobian_fn: Callable | None = None,
     *,
     args=(),
     ftol: float = 1e-10,
@@ -311,7 +309,7 @@ def gauss_newton(
 def levenberg_marquardt(
     residual_fn: Callable,
     x0,
-    jacobian_fn: Optional[Callable] = None,
+    jacobian_fn: Callable | None = None,
     *,
     args=(),
     ftol: float = 1e-10,
@@ -374,7 +372,7 @@ def levenberg_marquardt(
     mu = initial_damping * (max_diag if scaling == "identity" and max_diag > 0 else 1.0)
     nu = 2.0
     accepted = 0
-    for iteration in range(1, max_iterations + 1):
+    for _iteration in range(1, max_iterations + 1):
         if np.max(np.abs(g)) <= gtol:
             return _result(problem, x, f, J, accepted, 1, method, mu)
         D = damping_diagonal()

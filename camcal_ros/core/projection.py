@@ -299,9 +299,7 @@ def project_points(points_camera, intrinsics, distortion, return_jacobians=False
     x = P[:, 0] * inv_z
     y = P[:, 1] * inv_z
 
-    xd, yd, j, coeff_cols = _distort(
-        x, y, dist.model, dist.coefficients, return_jacobians, return_jacobians
-    )
+    xd, yd, j, coeff_cols = _distort(x, y, dist.model, dist.coefficients, return_jacobians, return_jacobians)
 
     n = P.shape[0]
     uv = np.empty((n, 2))
@@ -785,4 +783,3 @@ def project_affine(points, A) -> np.ndarray:
     if not np.isfinite(A).all():
         raise InvalidInputError("A contains NaN or infinite values")
     return P @ A[:, :3].T + A[:, 3]
-

@@ -313,7 +313,13 @@ def calibrate_radial_alignment(
 
     x0 = np.concatenate([[rho0, tz0], np.zeros(q)])  # seed: start from lambda = 1, k = 0
     solution = levenberg_marquardt(
-        residuals, x0, jacobian, max_iterations=max_iterations, ftol=1e-15, xtol=1e-15, gtol=1e-15,
+        residuals,
+        x0,
+        jacobian,
+        max_iterations=max_iterations,
+        ftol=1e-15,
+        xtol=1e-15,
+        gtol=1e-15,
         scaling="marquardt",
     )
     rho, tz = float(solution.x[0]), float(solution.x[1])

@@ -17,7 +17,6 @@ ones on every frame.
 from __future__ import annotations
 
 import threading
-from typing import Optional
 
 import cv2
 import numpy as np
@@ -26,7 +25,7 @@ import numpy as np
 class _SearchImage:
     """The grey frame shrunk for searching, with the map back to full resolution."""
 
-    def __init__(self, gray: np.ndarray, max_side: Optional[int]):
+    def __init__(self, gray: np.ndarray, max_side: int | None):
         self.full = gray
         h, w = gray.shape
         if max_side is None or max(w, h) <= max_side:

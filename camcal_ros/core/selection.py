@@ -45,7 +45,6 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 
@@ -83,7 +82,7 @@ class SelectionDecision:
     accepted: bool
     reason: str = ""
     detail: str = ""
-    geometry: Optional[ViewGeometry] = None
+    geometry: ViewGeometry | None = None
 
 
 class ViewSelector:
@@ -111,7 +110,7 @@ class ViewSelector:
         # per image size: views at another resolution are never duplicates of these
         self._accepted_parameters: dict[tuple[int, int], list[np.ndarray]] = {}
         self._accepted_poses: dict[tuple[int, int], list[np.ndarray]] = {}
-        self._previous: Optional[tuple[int, tuple[int, int], np.ndarray, np.ndarray]] = None
+        self._previous: tuple[int, tuple[int, int], np.ndarray, np.ndarray] | None = None
 
     @property
     def n_accepted(self) -> int:
@@ -129,11 +128,11 @@ class ViewSelector:
         """Forget the previous detection (after time went backwards)."""
         self._previous = None
 
-    def _reject(self, reason: str, detail: str, geometry: Optional[ViewGeometry] = None) -> SelectionDecision:
+    def _reject(self, reason: str, detail: str, geometry: ViewGeometry | None = None) -> SelectionDecision:
         self.counts[reason] += 1
         return SelectionDecision(False, reason, detail, geometry)
 
-    def check_frame(self, view: View, sharpness: Optional[float] = None) -> SelectionDecision:
+    def check_frame(self, view: View, sharpness: float | None = None) -> SelectionDecision:
         """Tests 1-5 (points, blur, motion, limit, image duplicate); updates the motion reference.
 
         ``view`` becomes the motion reference whatever the verdict (see the
@@ -165,7 +164,8 @@ class ViewSelector:
                 )
             if motion > cfg.max_motion_px:
                 return self._reject(
-                    MOVING, f"target moved {motion:.2f} px since the previous frame (max_motion_px {cfg.max_motion_px:g})"
+                    MOVING,
+                    f"target moved {motion:.2f} px since the previous frame (max_motion_px {cfg.max_motion_px:g})",
                 )
 
         n_here = len(self._accepted_parameters.get(view.image_size, ()))
@@ -192,7 +192,7 @@ class ViewSelector:
                 )
         return SelectionDecision(True, "", "", geometry)
 
-    def check_novelty(self, view: View, geometry: Optional[ViewGeometry] = None) -> SelectionDecision:
+    def check_novelty(self, view: View, geometry: ViewGeometry | None = None) -> SelectionDecision:
         """Tests 4-6 against the views accepted so far; changes nothing but the counts.
 
         Run right before :meth:`accept`: views accepted while this one waited for
@@ -234,7 +234,7 @@ class ViewSelector:
             self._accepted_poses.setdefault(view.image_size, []).append(np.asarray(view.T_world_tracked))
 
 
-def _mean_motion_px(previous, view: View, window_s: float) -> tuple[Optional[float], str]:
+def _mean_motion_px(previous, view: View, window_s: float) -> tuple[float | None, str]:
     """``(mean displacement in px of the points both detections share, "")``, or ``(None, why not)``."""
     if previous is None:
         return None, "no earlier detection to compare with"

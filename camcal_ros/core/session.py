@@ -52,9 +52,10 @@ import logging
 import math
 import threading
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional, Union
+from typing import Any
 
 import cv2
 import numpy as np
@@ -120,7 +121,7 @@ class FrameDecision:
     status: str
     reason: str = ""
     detail: str = ""
-    view: Optional[View] = None
+    view: View | None = None
     n_views: int = 0
 
     @property
@@ -166,8 +167,8 @@ class CalibrationSession:
         self,
         config: SessionConfig,
         *,
-        detector: Optional[Detector] = None,
-        observations: Optional[ObservationSet] = None,
+        detector: Detector | None = None,
+        observations: ObservationSet | None = None,
     ) -> None:
         from .targets import target_from_config
 
@@ -184,6 +185,7 @@ class CalibrationSession:
         import scipy.spatial.transform  # noqa: F401
 
         from . import coverage, selection, zhang  # noqa: F401
+
         self.known_pose = config.mode == "known_pose"
         self._goals = CoverageGoals(min_grid_fraction=config.gates.min_coverage)
         self._lock = threading.Lock()
@@ -219,11 +221,11 @@ class CalibrationSession:
         self._poses_received = 0
         self._poses_rejected = 0
         self._last_pose_rejection = ""
-        self._current_size: Optional[ImageSize] = None
-        self._last_image_ns: Optional[int] = None
-        self._first_image_ns: Optional[int] = None
-        self._last_pose_ns: Optional[int] = None
-        self._latest_ns: Optional[int] = None
+        self._current_size: ImageSize | None = None
+        self._last_image_ns: int | None = None
+        self._first_image_ns: int | None = None
+        self._last_pose_ns: int | None = None
+        self._latest_ns: int | None = None
 
     def _restore(self, observations: ObservationSet) -> None:
         saved_target = observations.metadata.get("target")
@@ -259,7 +261,7 @@ class CalibrationSession:
         if self._latest_ns is None or stamp_ns > self._latest_ns:
             self._latest_ns = stamp_ns
 
-    def _n_views(self, size: Optional[ImageSize]) -> int:
+    def _n_views(self, size: ImageSize | None) -> int:
         if size is None:
             return 0
         return sum(1 for v in self._observations.views if v.image_size == size)
@@ -398,7 +400,7 @@ class CalibrationSession:
                 return FrameDecision(stamp, PENDING, lookup.reason, lookup.detail, view, self._n_views(view.image_size))
             return self._rejected(stamp, lookup.reason, lookup.detail, view.image_size)
 
-    def poll(self, now_ns: Optional[int] = None) -> list[FrameDecision]:
+    def poll(self, now_ns: int | None = None) -> list[FrameDecision]:
         """Final decisions of frames that were pending, since the last call.
 
         Parameters
@@ -432,7 +434,7 @@ class CalibrationSession:
 
     # ------------------------------------------------------------------ internals (lock held)
 
-    def _reject_now(self, stamp: int, reason: str, detail: str, size: Optional[ImageSize] = None) -> FrameDecision:
+    def _reject_now(self, stamp: int, reason: str, detail: str, size: ImageSize | None = None) -> FrameDecision:
         with self._lock:
             if size is not None:
                 self._note_frame(stamp, size)
@@ -440,7 +442,7 @@ class CalibrationSession:
                 self._frames_seen += 1
             return self._rejected(stamp, reason, detail, size)
 
-    def _rejected(self, stamp: int, reason: str, detail: str, size: Optional[ImageSize]) -> FrameDecision:
+    def _rejected(self, stamp: int, reason: str, detail: str, size: ImageSize | None) -> FrameDecision:
         self._rejections[reason] += 1
         return FrameDecision(stamp, REJECTED, reason, detail, None, self._n_views(size or self._current_size))
 
@@ -512,7 +514,9 @@ class CalibrationSession:
             reason, detail = lookup.reason, lookup.detail
             if timed_out and reason == sync.WAITING_FOR_POSE:
                 reason = sync.POSE_STALE
-                detail = f"pose stale: no pose after the image within pending_timeout_s {self.config.pending_timeout_s:g} s"
+                detail = (
+                    f"pose stale: no pose after the image within pending_timeout_s {self.config.pending_timeout_s:g} s"
+                )
             decision = self._rejected(view.stamp_ns, reason, detail, view.image_size)
         self._outbox.append(decision)
 
@@ -531,7 +535,7 @@ class CalibrationSession:
     # ------------------------------------------------------------------ outputs
 
     @property
-    def current_image_size(self) -> Optional[ImageSize]:
+    def current_image_size(self) -> ImageSize | None:
         """``(width, height)`` of the latest image (None before the first)."""
         with self._lock:
             return self._current_size
@@ -547,7 +551,7 @@ class CalibrationSession:
         with self._lock:
             return self._observations.snapshot()
 
-    def _coverage_locked(self, size: Optional[ImageSize]) -> Coverage:
+    def _coverage_locked(self, size: ImageSize | None) -> Coverage:
         if size is None:
             return compute_coverage((1, 1), [], [], [] if self.known_pose else None, self._goals)
         pairs = [(v, g) for v, g in zip(self._observations.views, self._geometries) if v.image_size == size]
@@ -555,12 +559,12 @@ class CalibrationSession:
         poses = [v.T_world_tracked for v in views if v.T_world_tracked is not None] if self.known_pose else None
         return compute_coverage(size, [v.image_points for v in views], [g for _, g in pairs], poses, self._goals)
 
-    def coverage(self, image_size: Optional[ImageSize] = None) -> Coverage:
+    def coverage(self, image_size: ImageSize | None = None) -> Coverage:
         """Coverage of the views at ``image_size`` (default: the current size)."""
         with self._lock:
             return self._coverage_locked(image_size or self._current_size)
 
-    def coverage_image(self, downscale: int = 4) -> Optional[np.ndarray]:
+    def coverage_image(self, downscale: int = 4) -> np.ndarray | None:
         """RGB ``(H, W, 3)`` uint8 coverage picture of the current size (None before the first image)."""
         with self._lock:
             size = self._current_size
@@ -569,7 +573,7 @@ class CalibrationSession:
             pairs = [(v, g) for v, g in zip(self._observations.views, self._geometries) if v.image_size == size]
         return render_coverage_image(size, [v for v, _ in pairs], downscale, self._goals.grid, [g for _, g in pairs])
 
-    def _no_pose_message(self) -> Optional[str]:
+    def _no_pose_message(self) -> str | None:
         if not self.known_pose or self._latest_ns is None:
             return None
         since = self._last_pose_ns if self._last_pose_ns is not None else self._first_image_ns
@@ -578,10 +582,7 @@ class CalibrationSession:
         silent_s = (self._latest_ns - since) * 1e-9
         if silent_s < self.config.no_pose_warning_s:
             return None
-        return (
-            f"no poses on {self.config.pose_topic} for {silent_s:.0f} s: "
-            "publish the target pose or set mode: planar"
-        )
+        return f"no poses on {self.config.pose_topic} for {silent_s:.0f} s: publish the target pose or set mode: planar"
 
     def status(self) -> dict[str, Any]:
         """JSON-able progress report.
@@ -638,7 +639,7 @@ class CalibrationSession:
 
     # ------------------------------------------------------------------ calibration
 
-    def _select_size(self, image_size: Optional[ImageSize]) -> tuple[ImageSize, tuple[View, ...], dict]:
+    def _select_size(self, image_size: ImageSize | None) -> tuple[ImageSize, tuple[View, ...], dict]:
         sizes = self._observations.image_sizes()
         if image_size is not None:
             size = (int(image_size[0]), int(image_size[1]))
@@ -657,7 +658,7 @@ class CalibrationSession:
             )
         return size, views, sizes
 
-    def calibrate(self, image_size: Optional[ImageSize] = None, **solver_options: Any):
+    def calibrate(self, image_size: ImageSize | None = None, **solver_options: Any):
         """Calibrate from the views of one image size.
 
         Parameters
@@ -707,8 +708,7 @@ class CalibrationSession:
             views = tuple(v for v in views if v.T_world_tracked is not None)
             if not views:
                 raise InsufficientDataError(
-                    f"no views with a tracked pose at {_size_text(size)}: publish {cfg.pose_topic} "
-                    "or set mode: planar"
+                    f"no views with a tracked pose at {_size_text(size)}: publish {cfg.pose_topic} or set mode: planar"
                 )
         result = self._solve_views(views, size, options)
         left_out: list[tuple[View, str]] = []
@@ -828,7 +828,7 @@ class CalibrationSession:
 
     # ------------------------------------------------------------------ files
 
-    def save_calibration(self, result: Any, path: Union[str, Path, None] = None, alpha: float = 0.0) -> Path:
+    def save_calibration(self, result: Any, path: str | Path | None = None, alpha: float = 0.0) -> Path:
         """Write ``result`` as camera YAML (atomically) inside ``output_dir``.
 
         Parameters
@@ -857,7 +857,7 @@ class CalibrationSession:
         target.parent.mkdir(parents=True, exist_ok=True)
         return write_camera_yaml(target, CameraCalibration.from_result(result, camera_name=name, alpha=alpha))
 
-    def save_observations(self, path: Union[str, Path, None] = None) -> Path:
+    def save_observations(self, path: str | Path | None = None) -> Path:
         """Save every view (atomically) inside ``output_dir`` (default ``observations.npz``).
 
         Raises
@@ -870,7 +870,7 @@ class CalibrationSession:
         return self.observations().save(target)
 
 
-def _as_stamp(stamp_ns: Any) -> Optional[int]:
+def _as_stamp(stamp_ns: Any) -> int | None:
     if isinstance(stamp_ns, bool):
         return None
     if isinstance(stamp_ns, (int, np.integer)):

@@ -20,7 +20,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import numpy as np
 
@@ -49,7 +49,7 @@ class PoseDecision:
 
     accepted: bool
     reason: str = ""
-    warning: Optional[str] = None
+    warning: str | None = None
 
 
 class PoseLookup(NamedTuple):
@@ -59,7 +59,7 @@ class PoseLookup(NamedTuple):
     success) and ``detail`` a sentence with the numbers.
     """
 
-    T_world_tracked: Optional[np.ndarray]
+    T_world_tracked: np.ndarray | None
     reason: str
     detail: str = ""
 
@@ -147,11 +147,11 @@ class PoseBuffer:
         return len(self._stamps)
 
     @property
-    def newest_stamp_ns(self) -> Optional[int]:
+    def newest_stamp_ns(self) -> int | None:
         return self._stamps[-1] if self._stamps else None
 
     @property
-    def oldest_stamp_ns(self) -> Optional[int]:
+    def oldest_stamp_ns(self) -> int | None:
         return self._stamps[0] if self._stamps else None
 
     def clear(self) -> None:
@@ -187,9 +187,7 @@ class PoseBuffer:
             return PoseDecision(False, f"pose stamp must be integer nanoseconds, got {stamp_ns!r}")
         frame_id = str(frame_id)
         if self.world_frame and frame_id and frame_id != self.world_frame:
-            return PoseDecision(
-                False, f"pose frame '{frame_id}' is not the world frame '{self.world_frame}'"
-            )
+            return PoseDecision(False, f"pose frame '{frame_id}' is not the world frame '{self.world_frame}'")
         if not self.world_frame and frame_id:
             self.world_frame = frame_id
 
@@ -253,10 +251,13 @@ class PoseBuffer:
             age_s = (stamp_ns - stamps[-1]) * 1e-9
             if stamp_ns - stamps[-1] > tolerance_ns:
                 return PoseLookup(None, POSE_STALE, f"pose stale: newest pose {age_s:.3g} s older than image")
-            return PoseLookup(None, WAITING_FOR_POSE, f"newest pose {age_s:.3g} s older than image; waiting for the next")
+            return PoseLookup(
+                None, WAITING_FOR_POSE, f"newest pose {age_s:.3g} s older than image; waiting for the next"
+            )
         if stamp_ns < stamps[0]:
             return PoseLookup(
-                None, IMAGE_TOO_OLD,
+                None,
+                IMAGE_TOO_OLD,
                 f"image older than pose buffer: oldest pose {(stamps[0] - stamp_ns) * 1e-9:.3g} s newer than image",
             )
         i = bisect.bisect_left(stamps, stamp_ns)
@@ -266,7 +267,8 @@ class PoseBuffer:
         before_s, after_s = (stamp_ns - t0) * 1e-9, (t1 - stamp_ns) * 1e-9
         if stamp_ns - t0 > tolerance_ns or t1 - stamp_ns > tolerance_ns:
             return PoseLookup(
-                None, POSE_GAP,
+                None,
+                POSE_GAP,
                 f"pose gap too large: poses {before_s:.3g} s before and {after_s:.3g} s after the image, "
                 f"tolerance {tolerance_s:g} s",
             )

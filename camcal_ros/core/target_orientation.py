@@ -16,7 +16,6 @@ Grids are ``(rows, cols, 2)`` arrays of pixels ``(u, v)``; the flat forms are
 from __future__ import annotations
 
 import functools
-from typing import Optional
 
 import numpy as np
 
@@ -101,7 +100,7 @@ def _orient_chessboard(gray: np.ndarray, corners: np.ndarray, board: Chessboard)
     return chosen.reshape(-1, 2)
 
 
-def _orient_circles(centres: np.ndarray, grid_target: CircleGrid) -> Optional[np.ndarray]:
+def _orient_circles(centres: np.ndarray, grid_target: CircleGrid) -> np.ndarray | None:
     """Make a circle grid's ordering right-handed and, where the pattern is
     symmetric, pick the turn whose ``+x`` axis points most to the right.
     None if an asymmetric grid's ordering cannot be made right-handed."""

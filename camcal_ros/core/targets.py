@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar, Union
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -61,8 +61,7 @@ def _check_length(owner: str, name: str, value: Any) -> float:
         raise ConfigurationError(f"{owner}.{name} must be a positive length in metres, got {value!r}")
     if value > _MAX_FEATURE_SIZE_M:
         raise ConfigurationError(
-            f"{owner}.{name} = {value} m is implausibly large: sizes are in metres "
-            f"(write 0.03 for 30 mm)"
+            f"{owner}.{name} = {value} m is implausibly large: sizes are in metres (write 0.03 for 30 mm)"
         )
     return value
 
@@ -274,7 +273,9 @@ class Charuco:
                 f"markers sit inside the white squares (typically 0.7-0.8 of the square)"
             )
         if not isinstance(self.dictionary, str):
-            raise ConfigurationError(f"Charuco.dictionary must be a name such as 'DICT_4X4_50', got {self.dictionary!r}")
+            raise ConfigurationError(
+                f"Charuco.dictionary must be a name such as 'DICT_4X4_50', got {self.dictionary!r}"
+            )
         dictionary = self.dictionary.strip().upper()
         if not dictionary.startswith("DICT_"):
             dictionary = "DICT_" + dictionary
@@ -285,9 +286,7 @@ class Charuco:
                 f"Charuco {sx}x{sy} needs {n_white} distinct markers but {dictionary} has only "
                 f"{n_markers}; choose a larger dictionary (e.g. DICT_5X5_250)"
             )
-        _set_fields(
-            self, squares_x=sx, squares_y=sy, square_size_m=square, marker_size_m=marker, dictionary=dictionary
-        )
+        _set_fields(self, squares_x=sx, squares_y=sy, square_size_m=square, marker_size_m=marker, dictionary=dictionary)
 
     @cached_property
     def object_points(self) -> np.ndarray:
@@ -417,7 +416,7 @@ class CircleGrid:
     rows: int
     spacing_m: float
     asymmetric: bool = False
-    diameter_m: Union[float, None] = None
+    diameter_m: float | None = None
 
     pattern: ClassVar[str] = "circles"
 
@@ -472,8 +471,7 @@ class CircleGrid:
     def description(self) -> str:
         kind = "asymmetric" if self.asymmetric else "symmetric"
         return (
-            f"{kind} circle grid {self.cols}x{self.rows}, spacing {_mm(self.spacing_m)}, "
-            f"circles {_mm(self.diameter_m)}"
+            f"{kind} circle grid {self.cols}x{self.rows}, spacing {_mm(self.spacing_m)}, circles {_mm(self.diameter_m)}"
         )
 
     def to_config(self) -> dict[str, Any]:
@@ -510,7 +508,7 @@ class CircleGrid:
         return out
 
 
-Target = Union[Chessboard, Charuco, CircleGrid]
+Target = Chessboard | Charuco | CircleGrid
 
 #: pattern name -> (required keys, optional keys)
 _CONFIG_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -602,7 +600,7 @@ def _aruco_dictionary_info(name: str, bits_for: int = 0):
     if bits_for <= 0:
         return len(bytes_list), None
     n = int(dictionary.markerSize)
-    bits = np.stack(
-        [aruco.Dictionary_getBitsFromByteList(bytes_list[k : k + 1], n) for k in range(bits_for)]
-    ).astype(np.float64)
+    bits = np.stack([aruco.Dictionary_getBitsFromByteList(bytes_list[k : k + 1], n) for k in range(bits_for)]).astype(
+        np.float64
+    )
     return len(bytes_list), bits

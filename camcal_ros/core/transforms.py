@@ -396,8 +396,7 @@ def make_transform(R, t) -> np.ndarray:
     ts, batched_t = _as_array(t, (3,), "t")
     if batched_R != batched_t or Rs.shape[0] != ts.shape[0]:
         raise InvalidInputError(
-            f"R and t must both be single or both batched with the same length, "
-            f"got R {np.shape(R)} and t {np.shape(t)}"
+            f"R and t must both be single or both batched with the same length, got R {np.shape(R)} and t {np.shape(t)}"
         )
     _check_rotation(Rs, "R")
     T = np.zeros((Rs.shape[0], 4, 4))

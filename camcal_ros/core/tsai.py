@@ -34,7 +34,6 @@ whereas ``R`` here has ``r13 = +0.5``. Every other printed value is reproduced.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 
@@ -159,7 +158,7 @@ class TsaiResult:
     step5: np.ndarray
     step6: np.ndarray
     f_flipped: bool
-    optimize: Optional[OptimizeResult] = None
+    optimize: OptimizeResult | None = None
 
     @property
     def tx(self) -> float:
@@ -368,15 +367,23 @@ def tsai_calibrate(
             return np.column_stack([-Yc / z, p[0] * Yc / z**2, v * d2])
 
         solution = levenberg_marquardt(
-            residuals, np.array([f, tz, 0.0]), jacobian, max_iterations=max_iterations,
-            ftol=1e-15, xtol=1e-15, gtol=1e-15, scaling="marquardt",
+            residuals,
+            np.array([f, tz, 0.0]),
+            jacobian,
+            max_iterations=max_iterations,
+            ftol=1e-15,
+            xtol=1e-15,
+            gtol=1e-15,
+            scaling="marquardt",
         )
         f, tz, k1 = (float(value) for value in solution.x)
         t = np.array([tx, ty, tz])
 
     X = world[:, :2] @ R[:, :2].T + t
     if np.median(X[:, 2]) <= 0:
-        raise DegenerateGeometryError("Tsai's solution puts the target behind the camera; check the image coordinates' signs")
+        raise DegenerateGeometryError(
+            "Tsai's solution puts the target behind the camera; check the image coordinates' signs"
+        )
     ideal = f * X[:, :2] / X[:, 2:3]
     model = seed_distort(ideal, [k1]) if k1 != 0.0 else ideal
     rms = float(np.sqrt(np.mean(np.sum((model - image) ** 2, axis=1))))

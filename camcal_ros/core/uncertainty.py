@@ -121,7 +121,7 @@ class Uncertainty:
     n_parameters: int
     degrees_of_freedom: int
     singular: bool
-    posterior: "PoseNoisePosterior | None" = None
+    posterior: PoseNoisePosterior | None = None
     plugin_covariance: np.ndarray | None = None
 
 
@@ -148,8 +148,12 @@ def _weighted_ssr(problem, solution) -> float:
     return float(np.sum(solution.weights * s))
 
 
-def estimate_uncertainty(problem, solution: bundle.BundleSolution, observed_pixel_noise_px=None,
-                         pose_noise_prior: "PoseNoisePrior | None" = None) -> Uncertainty:
+def estimate_uncertainty(
+    problem,
+    solution: bundle.BundleSolution,
+    observed_pixel_noise_px=None,
+    pose_noise_prior: PoseNoisePrior | None = None,
+) -> Uncertainty:
     """Covariance of the shared block and of every view block at a solution.
 
     Parameters
@@ -188,8 +192,13 @@ def estimate_uncertainty(problem, solution: bundle.BundleSolution, observed_pixe
     if has_prior and pose_noise_prior is not None and not singular and sigma2 > 0:
         delta = solution.state.delta if solution.state.delta is not None else np.zeros((n_views, 6))
         posterior = pose_noise_posterior(
-            solution.normal_equations, bundle.pose_prior_diagonal(problem), delta,
-            _weighted_ssr(problem, solution), n_points, sigma2, pose_noise_prior,
+            solution.normal_equations,
+            bundle.pose_prior_diagonal(problem),
+            delta,
+            _weighted_ssr(problem, solution),
+            n_points,
+            sigma2,
+            pose_noise_prior,
         )
     return Uncertainty(
         covariance=posterior.covariance if posterior is not None else covariance,
@@ -295,8 +304,9 @@ def inverse_blocks(ne: bundle.NormalEquations):
     return S_inv, V_inv, np.matmul(ne.W, V_inv)
 
 
-def variance_components_at(ne: bundle.NormalEquations, lam: np.ndarray, delta: np.ndarray,
-                           ssr_px2: float, n_points: int, inverse=None) -> VarianceComponents:
+def variance_components_at(
+    ne: bundle.NormalEquations, lam: np.ndarray, delta: np.ndarray, ssr_px2: float, n_points: int, inverse=None
+) -> VarianceComponents:
     """:class:`VarianceComponents` from normal equations that include the prior.
 
     Parameters
@@ -502,8 +512,15 @@ class _LinearisedPrior:
         return out
 
 
-def pose_noise_posterior(ne: bundle.NormalEquations, lam: np.ndarray, delta: np.ndarray, ssr_px2: float,
-                         n_points: int, sigma2_px: float, prior: PoseNoisePrior) -> PoseNoisePosterior | None:
+def pose_noise_posterior(
+    ne: bundle.NormalEquations,
+    lam: np.ndarray,
+    delta: np.ndarray,
+    ssr_px2: float,
+    n_points: int,
+    sigma2_px: float,
+    prior: PoseNoisePrior,
+) -> PoseNoisePosterior | None:
     """Covariances integrated over the posterior of the estimated pose sigmas (module notes).
 
     Parameters
@@ -537,10 +554,12 @@ def pose_noise_posterior(ne: bundle.NormalEquations, lam: np.ndarray, delta: np.
     family = _LinearisedPrior(ne, lam, delta, ssr_px2)
     # s = log(sigma / pixel_noise_px) of rotation and translation; s_hat the solve's
     s_hat = -0.5 * np.log(np.array([lam[0], lam[3]]))
-    bounds = np.array([
-        np.log(np.asarray(b, dtype=float) / prior.pixel_noise_px) if b is not None else (s, s)
-        for b, s in zip((prior.sigma_rad, prior.sigma_m), s_hat)
-    ])
+    bounds = np.array(
+        [
+            np.log(np.asarray(b, dtype=float) / prior.pixel_noise_px) if b is not None else (s, s)
+            for b, s in zip((prior.sigma_rad, prior.sigma_m), s_hat)
+        ]
+    )
     s_hat = np.clip(s_hat, bounds[:, 0], bounds[:, 1])
 
     def log_density(out, s):
@@ -554,8 +573,8 @@ def pose_noise_posterior(ne: bundle.NormalEquations, lam: np.ndarray, delta: np.
     def evaluate(s, blocks=False):
         parts = []
         for start in range(0, len(s), batch):
-            out = family.evaluate(np.exp(-2.0 * s[start:start + batch]), blocks)
-            out["log_density"] = log_density(out, s[start:start + batch])
+            out = family.evaluate(np.exp(-2.0 * s[start : start + batch]), blocks)
+            out["log_density"] = log_density(out, s[start : start + batch])
             parts.append(out)
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -566,9 +585,9 @@ def pose_noise_posterior(ne: bundle.NormalEquations, lam: np.ndarray, delta: np.
         q_hat, d_hat, dv_hat = at_hat["q"][0], at_hat["d"][0], at_hat["dv"][0]
         log_w, covariance, pose_sum, reference = [], 0.0, 0.0, -np.inf
         for start in range(0, len(nodes), batch):
-            s = nodes[start:start + batch]
+            s = nodes[start : start + batch]
             out = family.evaluate(np.exp(-2.0 * s), blocks=True)
-            lw = log_density(out, s) + log_node_weights[start:start + batch]
+            lw = log_density(out, s) + log_node_weights[start : start + batch]
             if not np.all(np.isfinite(lw)):
                 return None
             if lw.max() > reference:
@@ -577,10 +596,14 @@ def pose_noise_posterior(ne: bundle.NormalEquations, lam: np.ndarray, delta: np.
             w = np.exp(lw - reference)
             theta = sigma2_px * out["q"] / q_hat  # the pixel variance's conditional estimate
             d, dv = out["d"] - d_hat, out["dv"] - dv_hat
-            covariance = (covariance + np.einsum("g,gpq->pq", w * theta, out["S_inv"])
-                          + np.einsum("g,gp,gq->pq", w, d, d))
-            pose_sum = (pose_sum + np.einsum("g,gvkl->vkl", w * theta, out["view_blocks"])
-                        + np.einsum("g,gvk,gvl->vkl", w, dv, dv))
+            covariance = (
+                covariance + np.einsum("g,gpq->pq", w * theta, out["S_inv"]) + np.einsum("g,gp,gq->pq", w, d, d)
+            )
+            pose_sum = (
+                pose_sum
+                + np.einsum("g,gvkl->vkl", w * theta, out["view_blocks"])
+                + np.einsum("g,gvk,gvl->vkl", w, dv, dv)
+            )
             log_w.append(lw)
         w = np.exp(np.concatenate(log_w) - reference)
         total = w.sum()
@@ -653,8 +676,9 @@ def _bracket(evaluate, s_hat, bounds, estimated):
     """
     sides = [(a, sign) for a in np.nonzero(estimated)[0] for sign in (1.0, -1.0)]
     n_steps = len(_BRACKET_STEPS)
-    reach = [np.abs(np.clip(s_hat[a] + sign * _BRACKET_STEPS, bounds[a, 0], bounds[a, 1]) - s_hat[a])
-             for a, sign in sides]
+    reach = [
+        np.abs(np.clip(s_hat[a] + sign * _BRACKET_STEPS, bounds[a, 0], bounds[a, 1]) - s_hat[a]) for a, sign in sides
+    ]
     values = [np.full(n_steps, -np.inf) for _ in sides]
     done = np.zeros(len(sides), dtype=bool)
     centre, n_evaluations = None, 0
@@ -676,14 +700,14 @@ def _bracket(evaluate, s_hat, bounds, estimated):
             if not np.isfinite(centre):
                 return None, n_evaluations
         for i, j in enumerate(todo):
-            values[j][stage] = density[i * (stage.stop - stage.start):(i + 1) * (stage.stop - stage.start)]
-            seen = values[j][:stage.stop]
+            values[j][stage] = density[i * (stage.stop - stage.start) : (i + 1) * (stage.stop - stage.start)]
+            seen = values[j][: stage.stop]
             best = np.maximum.accumulate(np.r_[centre, seen])
             at_bound = reach[j][stage.stop - 1] == reach[j][-1]
             if np.any(seen < best[:-1] - _POSTERIOR_DROP) or at_bound:
                 done[j] = True
                 if at_bound:  # the steps beyond are the bound itself
-                    values[j][stage.stop:] = values[j][stage.stop - 1]
+                    values[j][stage.stop :] = values[j][stage.stop - 1]
     inner, outer, threshold, dropped = [], [], [], []
     for j in range(len(sides)):
         best = np.maximum.accumulate(np.r_[centre, values[j]])  # best up to and including each step

@@ -115,7 +115,9 @@ def estimate_homographies(
         return np.concatenate(
             [
                 estimate_homographies(
-                    object_xy[s : s + _VIEW_CHUNK], image_uv[s : s + _VIEW_CHUNK], mask[s : s + _VIEW_CHUNK],
+                    object_xy[s : s + _VIEW_CHUNK],
+                    image_uv[s : s + _VIEW_CHUNK],
+                    mask[s : s + _VIEW_CHUNK],
                     refine_iterations,
                 )
                 for s in range(0, V, _VIEW_CHUNK)
@@ -171,9 +173,7 @@ def _refine_homographies(H, object_xy, image_uv, mask):
     return H_new.reshape(V, 3, 3)
 
 
-def estimate_homography(
-    object_xy: np.ndarray, image_uv: np.ndarray, refine: bool = True
-) -> np.ndarray:
+def estimate_homography(object_xy: np.ndarray, image_uv: np.ndarray, refine: bool = True) -> np.ndarray:
     """Homography mapping target-plane points to pixels.
 
     Normalised DLT (Hartley) followed, if ``refine``, by a few Gauss-Newton steps
@@ -212,9 +212,7 @@ def estimate_homography(
             raise InvalidInputError("object_xy with 3 columns must have z == 0 (a planar target)")
         object_xy = object_xy[:, :2]
     if image_uv.shape != object_xy.shape:
-        raise InvalidInputError(
-            f"image_uv must have shape {object_xy.shape} like object_xy, got {image_uv.shape}"
-        )
+        raise InvalidInputError(f"image_uv must have shape {object_xy.shape} like object_xy, got {image_uv.shape}")
     if not (np.all(np.isfinite(object_xy)) and np.all(np.isfinite(image_uv))):
         raise InvalidInputError("object_xy and image_uv must be finite")
     if len(object_xy) < 4:
@@ -227,9 +225,7 @@ def estimate_homography(
         raise DegenerateGeometryError(
             "the target points are collinear, so no homography is defined; use points spanning an area"
         )
-    H = estimate_homographies(
-        object_xy[None], image_uv[None], refine_iterations=3 if refine else 0
-    )
+    H = estimate_homographies(object_xy[None], image_uv[None], refine_iterations=3 if refine else 0)
     return H[0]
 
 
@@ -368,9 +364,7 @@ def zhang_solve(
             return False
         alpha, beta, u0, v0, gamma = values
         # principal point within the image grown by half its size; aspect within 1:3
-        return (
-            abs(u0) * scale < w and abs(v0) * scale < h and 1 / 3 < alpha / beta < 3
-        )
+        return abs(u0) * scale < w and abs(v0) * scale < h and 1 / 3 < alpha / beta < 3
 
     if not fix_principal_point:
         if not fix_skew and margin_full > _RANK_TOLERANCE:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any
 
 import numpy as np
 
@@ -27,8 +27,15 @@ from ..core.intrinsics import Distortion, Intrinsics
 
 #: Keys every report has (those of CalibrationResult.to_dict that the pictures need).
 REQUIRED_KEYS: tuple[str, ...] = (
-    "image_size", "intrinsics", "distortion", "rms_px", "per_view_rms_px", "views_used",
-    "residuals", "residual_view", "residual_point",
+    "image_size",
+    "intrinsics",
+    "distortion",
+    "rms_px",
+    "per_view_rms_px",
+    "views_used",
+    "residuals",
+    "residual_view",
+    "residual_point",
 )
 
 
@@ -91,12 +98,12 @@ class ReportData:
     residuals: np.ndarray
     residual_view: np.ndarray
     residual_point: np.ndarray
-    image_points: Optional[np.ndarray]
+    image_points: np.ndarray | None
     raw: dict
     source: str = "<report>"
 
     @classmethod
-    def from_dict(cls, doc: Any, source: str = "<report>") -> "ReportData":
+    def from_dict(cls, doc: Any, source: str = "<report>") -> ReportData:
         """Check and convert a report document.
 
         Raises
@@ -115,13 +122,20 @@ class ReportData:
         try:
             width, height = (int(v) for v in doc["image_size"])
             k = doc["intrinsics"]
-            intrinsics = Intrinsics(fx=float(k["fx"]), fy=float(k["fy"]), cx=float(k["cx"]), cy=float(k["cy"]),
-                                    skew=float(k.get("skew") or 0.0))
+            intrinsics = Intrinsics(
+                fx=float(k["fx"]),
+                fy=float(k["fy"]),
+                cx=float(k["cx"]),
+                cy=float(k["cy"]),
+                skew=float(k.get("skew") or 0.0),
+            )
             d = doc["distortion"]
             distortion = Distortion(str(d["model"]), tuple(float(c) for c in d.get("coefficients") or ()))
             rms_px = float(doc["rms_px"]) if doc["rms_px"] is not None else float("nan")
         except (KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(f"{source}: malformed camera model in the report ({type(exc).__name__}: {exc})") from None
+            raise FileFormatError(
+                f"{source}: malformed camera model in the report ({type(exc).__name__}: {exc})"
+            ) from None
         except Exception as exc:  # the core's InvalidInputError for impossible values
             raise FileFormatError(f"{source}: invalid camera model in the report: {exc}") from None
         residuals = _array(doc["residuals"], (2,), "residuals", source)
@@ -134,10 +148,23 @@ class ReportData:
             raise FileFormatError(f"{source}: residual_view/residual_point must have {n} entries like residuals")
         if per_view.shape != (len(views_used),):
             raise FileFormatError(
-                f"{source}: per_view_rms_px has {per_view.size} entries but views_used {len(views_used)}")
+                f"{source}: per_view_rms_px has {per_view.size} entries but views_used {len(views_used)}"
+            )
         image_points = _image_points(doc, residual_view, residual_point, n, source)
-        return cls((width, height), intrinsics, distortion, rms_px, per_view, views_used, residuals,
-                   residual_view, residual_point, image_points, doc, source)
+        return cls(
+            (width, height),
+            intrinsics,
+            distortion,
+            rms_px,
+            per_view,
+            views_used,
+            residuals,
+            residual_view,
+            residual_point,
+            image_points,
+            doc,
+            source,
+        )
 
     # -- derived
 
@@ -146,7 +173,7 @@ class ReportData:
         lookup = {v: i for i, v in enumerate(self.views_used)}
         return np.array([lookup.get(int(v), 0) for v in self.residual_view], dtype=int)
 
-    def observed_points(self) -> Optional[np.ndarray]:
+    def observed_points(self) -> np.ndarray | None:
         """(N, 2) observed pixels of the residual rows, or None if the report has none."""
         return self.image_points
 
@@ -155,27 +182,35 @@ class ReportData:
         return dict(self.raw.get("std") or {})
 
     @property
-    def truth_comparison(self) -> Optional[dict]:
+    def truth_comparison(self) -> dict | None:
         value = self.raw.get("truth_comparison")
         return value if isinstance(value, dict) else None
 
     def parameter_rows(self) -> list[dict]:
         """``{name, value, std, truth, error, error_sigma}`` per intrinsic and distortion coefficient."""
         truth = {r["name"]: r for r in (self.truth_comparison or {}).get("parameters", [])}
-        values = {**{n: getattr(self.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
-                  **dict(zip(self.distortion.names, self.distortion.coefficients))}
+        values = {
+            **{n: getattr(self.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
+            **dict(zip(self.distortion.names, self.distortion.coefficients)),
+        }
         std = self.std
         rows = []
         for name, value in values.items():
             t = truth.get(name, {})
-            rows.append({
-                "name": name, "value": float(value), "std": std.get(name),
-                "truth": t.get("truth"), "error": t.get("error"), "error_sigma": t.get("error_sigma"),
-            })
+            rows.append(
+                {
+                    "name": name,
+                    "value": float(value),
+                    "std": std.get(name),
+                    "truth": t.get("truth"),
+                    "error": t.get("error"),
+                    "error_sigma": t.get("error_sigma"),
+                }
+            )
         return rows
 
 
-def _image_points(doc: dict, residual_view, residual_point, n: int, source: str) -> Optional[np.ndarray]:
+def _image_points(doc: dict, residual_view, residual_point, n: int, source: str) -> np.ndarray | None:
     if doc.get("image_points") is not None:
         points = _array(doc["image_points"], (2,), "image_points", source)
         if points.shape[0] != n:
@@ -186,15 +221,17 @@ def _image_points(doc: dict, residual_view, residual_point, n: int, source: str)
     if not isinstance(observations, list):
         return None
     try:
-        per_view = {int(o.get("index", i)): np.asarray(o["image_points"], dtype=float)
-                    for i, o in enumerate(observations)}
-        return np.array([per_view[int(v)][int(p)] for v, p in zip(residual_view, residual_point)],
-                        dtype=float).reshape(-1, 2)
+        per_view = {
+            int(o.get("index", i)): np.asarray(o["image_points"], dtype=float) for i, o in enumerate(observations)
+        }
+        return np.array([per_view[int(v)][int(p)] for v, p in zip(residual_view, residual_point)], dtype=float).reshape(
+            -1, 2
+        )
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise FileFormatError(f"{source}: views.observations do not match the residuals ({exc})") from None
 
 
-def load_report(path: Union[str, Path]) -> ReportData:
+def load_report(path: str | Path) -> ReportData:
     """Read and check a report JSON file.
 
     Raises

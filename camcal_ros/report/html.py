@@ -41,25 +41,36 @@ def figure_to_svg(fig: Figure, element_id: str = "") -> str:
         role = escape(item.role)
         if isinstance(item, Line):
             dash = ' stroke-dasharray="6 4"' if item.dashed else ""
-            out.append(f'<line class="{role}" x1="{_num(item.x1)}" y1="{_num(item.y1)}" x2="{_num(item.x2)}" '
-                       f'y2="{_num(item.y2)}" stroke="{item.color}" stroke-width="{_num(item.width)}"{dash}/>')
+            out.append(
+                f'<line class="{role}" x1="{_num(item.x1)}" y1="{_num(item.y1)}" x2="{_num(item.x2)}" '
+                f'y2="{_num(item.y2)}" stroke="{item.color}" stroke-width="{_num(item.width)}"{dash}/>'
+            )
         elif isinstance(item, Arrow):
-            out.append(f'<line class="{role}" x1="{_num(item.x1)}" y1="{_num(item.y1)}" x2="{_num(item.x2)}" '
-                       f'y2="{_num(item.y2)}" stroke="{item.color}" stroke-width="{_num(item.width)}" '
-                       f'marker-end="url(#{marker})"/>')
+            out.append(
+                f'<line class="{role}" x1="{_num(item.x1)}" y1="{_num(item.y1)}" x2="{_num(item.x2)}" '
+                f'y2="{_num(item.y2)}" stroke="{item.color}" stroke-width="{_num(item.width)}" '
+                f'marker-end="url(#{marker})"/>'
+            )
         elif isinstance(item, Circle):
-            paint = (f'fill="{item.color}" fill-opacity="{_num(item.opacity)}"' if item.fill
-                     else f'fill="none" stroke="{item.color}" stroke-width="{_num(item.width)}"')
+            paint = (
+                f'fill="{item.color}" fill-opacity="{_num(item.opacity)}"'
+                if item.fill
+                else f'fill="none" stroke="{item.color}" stroke-width="{_num(item.width)}"'
+            )
             out.append(f'<circle class="{role}" cx="{_num(item.x)}" cy="{_num(item.y)}" r="{_num(item.r)}" {paint}/>')
         elif isinstance(item, Rect):
             fill = f'fill="{item.fill}"' if item.fill else 'fill="none"'
             stroke = f' stroke="{item.stroke}" stroke-width="{_num(item.width)}"' if item.stroke else ""
-            out.append(f'<rect class="{role}" x="{_num(item.x)}" y="{_num(item.y)}" width="{_num(max(item.w, 0))}" '
-                       f'height="{_num(max(item.h, 0))}" {fill}{stroke}/>')
+            out.append(
+                f'<rect class="{role}" x="{_num(item.x)}" y="{_num(item.y)}" width="{_num(max(item.w, 0))}" '
+                f'height="{_num(max(item.h, 0))}" {fill}{stroke}/>'
+            )
         elif isinstance(item, Text):
             weight = ' font-weight="bold"' if item.bold else ""
-            out.append(f'<text class="{role}" x="{_num(item.x)}" y="{_num(item.y)}" font-size="{_num(item.size)}" '
-                       f'fill="{item.color}" text-anchor="{item.anchor}"{weight}>{escape(item.text)}</text>')
+            out.append(
+                f'<text class="{role}" x="{_num(item.x)}" y="{_num(item.y)}" font-size="{_num(item.size)}" '
+                f'fill="{item.color}" text-anchor="{item.anchor}"{weight}>{escape(item.text)}</text>'
+            )
     out.append("</svg>")
     return "\n".join(out)
 
@@ -81,12 +92,14 @@ def render_html(data) -> str:
     table.append("</table>")
     figures = []
     for element_id, fig in zip(_FIGURE_IDS, all_figures(data)):
-        figures.append(f"<figure>{figure_to_svg(fig, element_id)}<figcaption>{escape(fig.caption)}</figcaption></figure>")
+        figures.append(
+            f"<figure>{figure_to_svg(fig, element_id)}<figcaption>{escape(fig.caption)}</figcaption></figure>"
+        )
     summary = "\n".join(f'<p class="summary">{escape(line)}</p>' for line in summary_lines(data))
     return (
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
         f"<title>camcal calibration report: {escape(data.source)}</title>\n<style>{_STYLE}</style>\n</head>\n<body>\n"
         "<h1>Camera calibration report</h1>\n"
-        f"{summary}\n{''.join(table)}\n<div class=\"figures\">\n" + "\n".join(figures) + "\n</div>\n"
+        f'{summary}\n{"".join(table)}\n<div class="figures">\n' + "\n".join(figures) + "\n</div>\n"
         f"<footer>camcal report from {escape(data.source)}</footer>\n</body>\n</html>\n"
     )

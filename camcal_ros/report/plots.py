@@ -14,15 +14,23 @@ find the data marks among the axes and labels.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Optional, Sequence, Union
 
 import numpy as np
 
 #: Categorical colours for views (Tableau 10), cycled.
 PALETTE: tuple[str, ...] = (
-    "#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f",
-    "#edc948", "#b07aa1", "#ff9da7", "#9c755f", "#bab0ac",
+    "#4e79a7",
+    "#f28e2b",
+    "#e15759",
+    "#76b7b2",
+    "#59a14f",
+    "#edc948",
+    "#b07aa1",
+    "#ff9da7",
+    "#9c755f",
+    "#bab0ac",
 )
 AXIS_COLOR = "#333333"
 GRID_COLOR = "#dddddd"
@@ -67,8 +75,8 @@ class Rect:
     y: float
     w: float
     h: float
-    fill: Optional[str] = None
-    stroke: Optional[str] = None
+    fill: str | None = None
+    stroke: str | None = None
     width: float = 1.0
     role: str = "frame"
 
@@ -96,7 +104,7 @@ class Text:
     bold: bool = False
 
 
-Primitive = Union[Line, Circle, Rect, Arrow, Text]
+Primitive = Line | Circle | Rect | Arrow | Text
 
 
 @dataclass
@@ -177,8 +185,15 @@ class Axes:
         frac = (np.asarray(value, dtype=float) - y0) / (y1 - y0)
         return self.top + (frac if self.y_down else 1.0 - frac) * self.height
 
-    def frame(self, fig: Figure, xlabel: str, ylabel: str, grid: bool = True,
-              xticks: Optional[Sequence[float]] = None, yticks: Optional[Sequence[float]] = None) -> None:
+    def frame(
+        self,
+        fig: Figure,
+        xlabel: str,
+        ylabel: str,
+        grid: bool = True,
+        xticks: Sequence[float] | None = None,
+        yticks: Sequence[float] | None = None,
+    ) -> None:
         """Frame, grid lines, tick labels and axis labels."""
         xt = list(xticks) if xticks is not None else nice_ticks(*self.xlim)
         yt = list(yticks) if yticks is not None else nice_ticks(*self.ylim)
@@ -189,14 +204,18 @@ class Axes:
             px = float(self.x(value))
             if grid:
                 fig.add(Line(px, self.top, px, bottom, GRID_COLOR, 1.0, "grid"))
-            fig.add(Line(px, bottom, px, bottom + 4, AXIS_COLOR, 1.0, "tick"),
-                    Text(px, bottom + 17, _tick_text(value, x_step), anchor="middle", role="tick-label"))
+            fig.add(
+                Line(px, bottom, px, bottom + 4, AXIS_COLOR, 1.0, "tick"),
+                Text(px, bottom + 17, _tick_text(value, x_step), anchor="middle", role="tick-label"),
+            )
         for value in yt:
             py = float(self.y(value))
             if grid:
                 fig.add(Line(self.left, py, right, py, GRID_COLOR, 1.0, "grid"))
-            fig.add(Line(self.left - 4, py, self.left, py, AXIS_COLOR, 1.0, "tick"),
-                    Text(self.left - 7, py + 4, _tick_text(value, y_step), anchor="end", role="tick-label"))
+            fig.add(
+                Line(self.left - 4, py, self.left, py, AXIS_COLOR, 1.0, "tick"),
+                Text(self.left - 7, py + 4, _tick_text(value, y_step), anchor="end", role="tick-label"),
+            )
         fig.add(Rect(self.left, self.top, self.width, self.height, None, AXIS_COLOR, 1.0, "frame"))
         fig.add(Text(self.left + self.width / 2, bottom + 36, xlabel, anchor="middle", role="axis-label"))
         # Unrotated y label above the axis: readable, and the same in SVG and OpenCV.
@@ -218,17 +237,23 @@ def _title(fig: Figure) -> None:
     fig.add(Text(12, 22, fig.title, size=TITLE_PX, bold=True, role="title"))
 
 
-MARGIN = dict(left=70, right=24, top=56, bottom=56)
+MARGIN = {"left": 70, "right": 24, "top": 56, "bottom": 56}
 
 
 def _plot_area(fig: Figure) -> tuple[float, float, float, float]:
-    return (MARGIN["left"], MARGIN["top"], fig.width - MARGIN["left"] - MARGIN["right"],
-            fig.height - MARGIN["top"] - MARGIN["bottom"])
+    return (
+        MARGIN["left"],
+        MARGIN["top"],
+        fig.width - MARGIN["left"] - MARGIN["right"],
+        fig.height - MARGIN["top"] - MARGIN["bottom"],
+    )
 
 
 def _no_data(fig: Figure, message: str) -> Figure:
-    fig.add(Rect(8, 34, fig.width - 16, fig.height - 42, "#f6f6f6", GRID_COLOR, 1.0, "frame"),
-            Text(fig.width / 2, fig.height / 2, message, color=MUTED_COLOR, anchor="middle", role="note"))
+    fig.add(
+        Rect(8, 34, fig.width - 16, fig.height - 42, "#f6f6f6", GRID_COLOR, 1.0, "frame"),
+        Text(fig.width / 2, fig.height / 2, message, color=MUTED_COLOR, anchor="middle", role="note"),
+    )
     return fig
 
 
@@ -242,8 +267,12 @@ def residual_scatter_figure(data, width: int = 560, height: int = 520) -> Figure
     elongated one, or one view's colour far out, points to a bad view or a model
     that does not fit the lens.
     """
-    fig = Figure(width, height, "Reprojection residuals",
-                 f"projected - observed, one dot per corner, coloured by view; circle: RMS {data.rms_px:.3f} px")
+    fig = Figure(
+        width,
+        height,
+        "Reprojection residuals",
+        f"projected - observed, one dot per corner, coloured by view; circle: RMS {data.rms_px:.3f} px",
+    )
     _title(fig)
     residuals = data.residuals
     if residuals.size == 0:
@@ -256,8 +285,10 @@ def residual_scatter_figure(data, width: int = 560, height: int = 520) -> Figure
     ax = Axes(left + (w - side) / 2, top, side, side, (-extent, extent), (-extent, extent))
     ax.frame(fig, "du (px)", "dv (px)")
     cx, cy = float(ax.x(0.0)), float(ax.y(0.0))
-    fig.add(Line(ax.left, cy, ax.left + ax.width, cy, MUTED_COLOR, 1.0, "zero"),
-            Line(cx, ax.top, cx, ax.top + ax.height, MUTED_COLOR, 1.0, "zero"))
+    fig.add(
+        Line(ax.left, cy, ax.left + ax.width, cy, MUTED_COLOR, 1.0, "zero"),
+        Line(cx, ax.top, cx, ax.top + ax.height, MUTED_COLOR, 1.0, "zero"),
+    )
     xs, ys = ax.x(residuals[:, 0]), ax.y(residuals[:, 1])
     positions = data.view_positions()
     for x, y, position in zip(xs, ys, positions):
@@ -274,8 +305,9 @@ def per_view_rms_figure(data, width: int = 560, height: int = 520) -> Figure:
     A bar far above the line is a view worth looking at (blur, a wrong pose, a
     partially misdetected board).
     """
-    fig = Figure(width, height, "RMS error per view",
-                 f"per-view RMS (per 2-D point); line: overall RMS {data.rms_px:.3f} px")
+    fig = Figure(
+        width, height, "RMS error per view", f"per-view RMS (per 2-D point); line: overall RMS {data.rms_px:.3f} px"
+    )
     _title(fig)
     rms = data.per_view_rms_px
     if rms.size == 0:
@@ -311,9 +343,13 @@ def coverage_figure(data, width: int = 560, height: int = 520, grid: tuple[int, 
     from ..core.coverage import grid_hits
 
     width_px, height_px = data.image_size
-    fig = Figure(width, height, "Coverage",
-                 f"corners of the used views in the {width_px}x{height_px} image, coloured by view; "
-                 f"shading: corners per cell of a {grid[0]}x{grid[1]} grid")
+    fig = Figure(
+        width,
+        height,
+        "Coverage",
+        f"corners of the used views in the {width_px}x{height_px} image, coloured by view; "
+        f"shading: corners per cell of a {grid[0]}x{grid[1]} grid",
+    )
     _title(fig)
     points = data.observed_points()
     if points is None:
@@ -328,9 +364,18 @@ def coverage_figure(data, width: int = 560, height: int = 520, grid: tuple[int, 
     for r in range(rows):
         for c in range(cols):
             shade = hits[r, c] / peak
-            fig.add(Rect(ax.left + c * cell_w, ax.top + r * cell_h, cell_w, cell_h,
-                         _blend("#ffffff", "#9ecae1", shade) if hits[r, c] else "#fbe3e3", GRID_COLOR, 1.0,
-                         "cell" if hits[r, c] else "empty-cell"))
+            fig.add(
+                Rect(
+                    ax.left + c * cell_w,
+                    ax.top + r * cell_h,
+                    cell_w,
+                    cell_h,
+                    _blend("#ffffff", "#9ecae1", shade) if hits[r, c] else "#fbe3e3",
+                    GRID_COLOR,
+                    1.0,
+                    "cell" if hits[r, c] else "empty-cell",
+                )
+            )
     ax.frame(fig, "u (px)", "v (px)", grid=False)
     positions = data.view_positions()
     xs, ys = ax.x(points[:, 0]), ax.y(points[:, 1])
@@ -376,35 +421,62 @@ def distortion_figure(data, width: int = 560, height: int = 520, nx: int = 16, n
     width_px, height_px = data.image_size
     cell = min(width_px / nx, height_px / ny)
     scale = 0.9 * cell / peak if peak > 0 else 1.0
-    fig = Figure(width, height, f"Distortion field ({data.distortion.model})",
-                 f"arrows: pinhole position -> distorted position, drawn x{scale:.3g}; "
-                 f"shading: displacement, 0 to {peak:.1f} px")
+    fig = Figure(
+        width,
+        height,
+        f"Distortion field ({data.distortion.model})",
+        f"arrows: pinhole position -> distorted position, drawn x{scale:.3g}; "
+        f"shading: displacement, 0 to {peak:.1f} px",
+    )
     _title(fig)
     left, top, w, h = _plot_area(fig)
     pw, ph = _fit_rect(w - 64, h, width_px / height_px)  # room for the colour bar
     ax = Axes(left + (w - 64 - pw) / 2, top, pw, ph, (-0.5, width_px - 0.5), (-0.5, height_px - 0.5), y_down=True)
     cw, ch = pw / nx, ph / ny
     for (u, v), m in zip(uv, magnitude):
-        fig.add(Rect(float(ax.x(u)) - cw / 2, float(ax.y(v)) - ch / 2, cw, ch,
-                     _ramp(m / peak if peak > 0 else 0.0), None, 1.0, "magnitude"))
+        fig.add(
+            Rect(
+                float(ax.x(u)) - cw / 2,
+                float(ax.y(v)) - ch / 2,
+                cw,
+                ch,
+                _ramp(m / peak if peak > 0 else 0.0),
+                None,
+                1.0,
+                "magnitude",
+            )
+        )
     ax.frame(fig, "u (px)", "v (px)", grid=False)
     for (u, v), (du, dv) in zip(uv, disp):
         # arrow drawn in image pixels, scaled for visibility
         x0, y0 = float(ax.x(u - scale * du)), float(ax.y(v - scale * dv))
         fig.add(Arrow(x0, y0, float(ax.x(u)), float(ax.y(v)), "#222222", 1.1, "arrow"))
-    fig.add(Circle(float(ax.x(data.intrinsics.cx)), float(ax.y(data.intrinsics.cy)), 4.0, REFERENCE_COLOR,
-                   False, 2.0, "principal-point"))
+    fig.add(
+        Circle(
+            float(ax.x(data.intrinsics.cx)),
+            float(ax.y(data.intrinsics.cy)),
+            4.0,
+            REFERENCE_COLOR,
+            False,
+            2.0,
+            "principal-point",
+        )
+    )
     # colour bar
     bar_left = ax.left + ax.width + 14
     steps = 24
     for i in range(steps):
         frac = 1.0 - (i + 0.5) / steps
         fig.add(Rect(bar_left, ax.top + i * ph / steps, 12, ph / steps + 0.5, _ramp(frac), None, 1.0, "colorbar"))
-    fig.add(Rect(bar_left, ax.top, 12, ph, None, AXIS_COLOR, 1.0, "frame"),
-            Text(bar_left + 16, ax.top + 10, f"{peak:.1f} px", size=11, role="tick-label"),
-            Text(bar_left + 16, ax.top + ph, "0", size=11, role="tick-label"))
+    fig.add(
+        Rect(bar_left, ax.top, 12, ph, None, AXIS_COLOR, 1.0, "frame"),
+        Text(bar_left + 16, ax.top + 10, f"{peak:.1f} px", size=11, role="tick-label"),
+        Text(bar_left + 16, ax.top + ph, "0", size=11, role="tick-label"),
+    )
     if peak == 0:
-        fig.add(Text(ax.left + pw / 2, ax.top + ph / 2, "no distortion", color=MUTED_COLOR, anchor="middle", role="note"))
+        fig.add(
+            Text(ax.left + pw / 2, ax.top + ph / 2, "no distortion", color=MUTED_COLOR, anchor="middle", role="note")
+        )
     return fig
 
 

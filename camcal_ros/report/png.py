@@ -45,8 +45,16 @@ def _pt(x: float, y: float, dx: int = 0, dy: int = 0) -> tuple[int, int]:
     return int(round(x)) + dx, int(round(y)) + dy
 
 
-def draw_text(canvas: np.ndarray, x: float, y: float, text: str, size: float, color: str = "#222222",
-              anchor: str = "start", bold: bool = False) -> None:
+def draw_text(
+    canvas: np.ndarray,
+    x: float,
+    y: float,
+    text: str,
+    size: float,
+    color: str = "#222222",
+    anchor: str = "start",
+    bold: bool = False,
+) -> None:
     import cv2
 
     text = ascii_text(text)
@@ -79,23 +87,37 @@ def draw_figure(fig: Figure) -> np.ndarray:
                 n = max(1, int(length // 10))
                 for i in range(n):
                     a, b = i / n, min(1.0, (i + 0.6) / n)
-                    cv2.line(canvas, _pt(item.x1 + a * (item.x2 - item.x1), item.y1 + a * (item.y2 - item.y1)),
-                             _pt(item.x1 + b * (item.x2 - item.x1), item.y1 + b * (item.y2 - item.y1)),
-                             color, width, cv2.LINE_AA)
+                    cv2.line(
+                        canvas,
+                        _pt(item.x1 + a * (item.x2 - item.x1), item.y1 + a * (item.y2 - item.y1)),
+                        _pt(item.x1 + b * (item.x2 - item.x1), item.y1 + b * (item.y2 - item.y1)),
+                        color,
+                        width,
+                        cv2.LINE_AA,
+                    )
             else:
                 cv2.line(canvas, _pt(item.x1, item.y1), _pt(item.x2, item.y2), color, width, cv2.LINE_AA)
         elif isinstance(item, Arrow):
             length = math.hypot(item.x2 - item.x1, item.y2 - item.y1)
             if length >= 1.0:
-                cv2.arrowedLine(canvas, _pt(item.x1, item.y1), _pt(item.x2, item.y2), _bgr(item.color),
-                                max(1, int(round(item.width))), cv2.LINE_AA, 0, min(0.5, 5.0 / length))
+                cv2.arrowedLine(
+                    canvas,
+                    _pt(item.x1, item.y1),
+                    _pt(item.x2, item.y2),
+                    _bgr(item.color),
+                    max(1, int(round(item.width))),
+                    cv2.LINE_AA,
+                    0,
+                    min(0.5, 5.0 / length),
+                )
         elif isinstance(item, Circle):
             radius = max(1, int(round(item.r)))
             if item.fill:
                 cv2.circle(canvas, _pt(item.x, item.y), radius, _bgr(item.color), -1, cv2.LINE_AA)
             else:
-                cv2.circle(canvas, _pt(item.x, item.y), radius, _bgr(item.color),
-                           max(1, int(round(item.width))), cv2.LINE_AA)
+                cv2.circle(
+                    canvas, _pt(item.x, item.y), radius, _bgr(item.color), max(1, int(round(item.width))), cv2.LINE_AA
+                )
         elif isinstance(item, Text):
             draw_text(canvas, item.x, item.y, item.text, item.size, item.color, item.anchor, item.bold)
     return canvas
@@ -158,7 +180,7 @@ def render_png(data, width: int = 1200) -> np.ndarray:
     for i, (fig, image) in enumerate(zip(figures_, figures)):
         r, c = divmod(i, 2)
         x0, y0 = PAD + c * (fig_w + PAD), top + r * (cell_h + PAD // 2)
-        page[y0:y0 + image.shape[0], x0:x0 + image.shape[1]] = image
+        page[y0 : y0 + image.shape[0], x0 : x0 + image.shape[1]] = image
         cv2.rectangle(page, (x0, y0), (x0 + image.shape[1] - 1, y0 + image.shape[0] - 1), _bgr("#dddddd"), 1)
         for k, line in enumerate(wrap(fig.caption, fig_w, CAPTION_PX)[:CAPTION_LINES]):
             draw_text(page, x0 + 4, y0 + image.shape[0] + (k + 1) * (CAPTION_PX + 5), line, CAPTION_PX, "#555555")
@@ -166,8 +188,10 @@ def render_png(data, width: int = 1200) -> np.ndarray:
     # parameter table: fixed-width columns from the longest cell
     y = top + grid_h + PAD + LINE_PX
     scale = _scale(15)
-    widths = [max(cv2.getTextSize(ascii_text(str(cell)), _FONT, scale, 1)[0][0] for cell in column) + 28
-              for column in zip(header, *rows)]
+    widths = [
+        max(cv2.getTextSize(ascii_text(str(cell)), _FONT, scale, 1)[0][0] for cell in column) + 28
+        for column in zip(header, *rows)
+    ]
     x = PAD
     for cell, w in zip(header, widths):
         draw_text(page, x, y, cell, 15, bold=True)

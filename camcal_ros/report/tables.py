@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 
-def fmt(value: Optional[float], digits: int = 6) -> str:
+def fmt(value: float | None, digits: int = 6) -> str:
     if value is None or not isinstance(value, (int, float)) or not math.isfinite(value):
         return "-"
     return f"{value:.{digits}g}"
 
 
-def fmt_signed(value: Optional[float], digits: int = 3) -> str:
+def fmt_signed(value: float | None, digits: int = 3) -> str:
     if value is None or not math.isfinite(value):
         return "-"
     return f"{value:+.{digits}g}"
@@ -41,7 +40,11 @@ def summary_lines(data) -> list[str]:
         f"{doc.get('mode', 'calibration')} calibration of a {w}x{h} camera, {data.distortion.model} model",
         f"RMS reprojection error {data.rms_px:.4f} px per 2-D point over {data.residuals.shape[0]} corners "
         f"in {len(data.views_used)} views"
-        + (f"; {len(doc.get('views_rejected') or [])} views rejected by the solver" if doc.get("views_rejected") else ""),
+        + (
+            f"; {len(doc.get('views_rejected') or [])} views rejected by the solver"
+            if doc.get("views_rejected")
+            else ""
+        ),
     ]
     T = doc.get("T_camera_world")
     if T is not None:
@@ -57,16 +60,23 @@ def summary_lines(data) -> list[str]:
         maha = ext.get("mahalanobis")
         lines.append(
             f"extrinsic vs ground truth: translation {ext['translation_error_mm']:.2f} mm, rotation "
-            f"{ext['rotation_error_deg']:.4f} deg" + ("" if maha is None else f" ({maha:.2f}σ, 6 dof)"))
+            f"{ext['rotation_error_deg']:.4f} deg" + ("" if maha is None else f" ({maha:.2f}σ, 6 dof)")
+        )
     recording = doc.get("recording")
     if isinstance(recording, dict):
-        line = (f"recording {recording.get('path', '?')}: {recording.get('images', '?')} images, "
-                f"{recording.get('poses', 0)} poses")
+        line = (
+            f"recording {recording.get('path', '?')}: {recording.get('images', '?')} images, "
+            f"{recording.get('poses', 0)} poses"
+        )
         if recording.get("damaged"):
             line += " - DAMAGED, calibrated on the part that survives"
         lines.append(line)
     views = doc.get("views")
     if isinstance(views, dict) and isinstance(views.get("frames_rejected"), dict) and views["frames_rejected"]:
-        lines.append("frames rejected: " + ", ".join(
-            f"{reason} {count}" for reason, count in sorted(views["frames_rejected"].items(), key=lambda kv: -kv[1])))
+        lines.append(
+            "frames rejected: "
+            + ", ".join(
+                f"{reason} {count}" for reason, count in sorted(views["frames_rejected"].items(), key=lambda kv: -kv[1])
+            )
+        )
     return lines

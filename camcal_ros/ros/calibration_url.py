@@ -14,13 +14,13 @@ An empty URL means "no stored calibration".
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping, Optional
 
 from ..core.errors import ConfigurationError
 
 
-def ros_home(environ: Optional[Mapping[str, str]] = None) -> Path:
+def ros_home(environ: Mapping[str, str] | None = None) -> Path:
     """``$ROS_HOME``, or ``~/.ros`` when unset (as rcl and camera_info_manager use)."""
     env = os.environ if environ is None else environ
     value = env.get("ROS_HOME", "")
@@ -28,8 +28,8 @@ def ros_home(environ: Optional[Mapping[str, str]] = None) -> Path:
 
 
 def resolve_calibration_url(
-    url: str, camera_name: str = "camera", environ: Optional[Mapping[str, str]] = None
-) -> Optional[Path]:
+    url: str, camera_name: str = "camera", environ: Mapping[str, str] | None = None
+) -> Path | None:
     """The file a calibration URL names, or ``None`` for an empty URL.
 
     Parameters
@@ -53,18 +53,16 @@ def resolve_calibration_url(
         return None
     text = url.replace("${NAME}", camera_name).replace("${ROS_HOME}", str(ros_home(environ)))
     if "${" in text:
-        raise ConfigurationError(
-            f"calibration_url {url!r}: unknown substitution (supported: ${{NAME}}, ${{ROS_HOME}})"
-        )
+        raise ConfigurationError(f"calibration_url {url!r}: unknown substitution (supported: ${{NAME}}, ${{ROS_HOME}})")
     if text.startswith("file://"):
-        path = Path(text[len("file://"):]).expanduser()
+        path = Path(text[len("file://") :]).expanduser()
         if not path.is_absolute():
             raise ConfigurationError(
                 f"calibration_url {url!r}: file:// needs an absolute path, e.g. file:///home/me/camera.yaml"
             )
         return path
     if text.startswith("package://"):
-        package, _, relative = text[len("package://"):].partition("/")
+        package, _, relative = text[len("package://") :].partition("/")
         if not package or not relative:
             raise ConfigurationError(f"calibration_url {url!r}: expected package://PACKAGE/path/to/file.yaml")
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory

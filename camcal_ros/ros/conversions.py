@@ -21,8 +21,6 @@ byte-layout rules shared with the recording reader).
 
 from __future__ import annotations
 
-from typing import Optional, Union
-
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped, Transform, TransformStamped
@@ -89,8 +87,7 @@ def image_to_numpy(msg: Image) -> np.ndarray:
     if msg.encoding not in image_encoding.ENCODINGS:
         raise RejectedMessage(
             "encoding",
-            f"unsupported image encoding {msg.encoding!r}; supported: "
-            f"{', '.join(sorted(image_encoding.ENCODINGS))}",
+            f"unsupported image encoding {msg.encoding!r}; supported: {', '.join(sorted(image_encoding.ENCODINGS))}",
         )
     if msg.width == 0 or msg.height == 0:
         raise RejectedMessage("size", f"image has zero size ({msg.width}x{msg.height})")
@@ -123,7 +120,7 @@ def numpy_to_image(
     image: np.ndarray,
     encoding: str,
     frame_id: str = "",
-    stamp: Optional[Time] = None,
+    stamp: Time | None = None,
 ) -> Image:
     """Array -> ``sensor_msgs/Image`` (little-endian, unpadded rows).
 
@@ -187,7 +184,7 @@ def compressed_image_to_gray(msg: CompressedImage, *, eight_bit: bool = True) ->
 def calibration_to_camera_info(
     calibration: CameraCalibration,
     frame_id: str,
-    stamp: Optional[Time] = None,
+    stamp: Time | None = None,
 ) -> CameraInfo:
     """:class:`~camcal_ros.core.camera_yaml.CameraCalibration` -> ``sensor_msgs/CameraInfo``.
 
@@ -234,9 +231,7 @@ def camera_info_to_calibration(msg: CameraInfo, camera_name: str = "camera") -> 
         raise RejectedMessage("camera_info", f"camera_info has zero size ({msg.width}x{msg.height})")
     K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise RejectedMessage(
-            "camera_info", "camera_info is uncalibrated (K has no positive focal lengths)"
-        )
+        raise RejectedMessage("camera_info", "camera_info is uncalibrated (K has no positive focal lengths)")
     model = msg.distortion_model
     if model == "" and len(msg.d) == 0:
         model = "none"
@@ -268,9 +263,7 @@ def _matrix(translation: tuple, quaternion: tuple, tolerance: float) -> np.ndarr
         raise RejectedMessage(exc.reason, str(exc)) from None
 
 
-def pose_to_matrix(
-    msg: Union[PoseStamped, Pose], quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
-) -> np.ndarray:
+def pose_to_matrix(msg: PoseStamped | Pose, quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE) -> np.ndarray:
     """``PoseStamped``/``Pose`` -> (4, 4) ``T_world_tracked`` (metres).
 
     ``world`` is ``msg.header.frame_id``; the tracked body is the frame whose
@@ -289,7 +282,7 @@ def pose_to_matrix(
 
 
 def transform_to_matrix(
-    msg: Union[TransformStamped, Transform], quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
+    msg: TransformStamped | Transform, quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
 ) -> np.ndarray:
     """``TransformStamped``/``Transform`` -> (4, 4) ``T_parent_child``.
 
@@ -310,7 +303,7 @@ def matrix_to_transform_stamped(
     T_parent_child: np.ndarray,
     parent_frame: str,
     child_frame: str,
-    stamp: Optional[Time] = None,
+    stamp: Time | None = None,
 ) -> TransformStamped:
     """(4, 4) ``T_parent_child`` -> ``TransformStamped`` (``header.frame_id = parent_frame``).
 
@@ -324,20 +317,14 @@ def matrix_to_transform_stamped(
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise InvalidInputError(f"T_parent_child must be a finite (4, 4) array, got shape {T.shape}")
     R = T[:3, :3]
-    if (
-        np.max(np.abs(R @ R.T - np.eye(3))) > 1e-6
-        or np.linalg.det(R) <= 0
-        or np.max(np.abs(T[3] - [0, 0, 0, 1])) > 0
-    ):
+    if np.max(np.abs(R @ R.T - np.eye(3))) > 1e-6 or np.linalg.det(R) <= 0 or np.max(np.abs(T[3] - [0, 0, 0, 1])) > 0:
         raise InvalidInputError(f"T_parent_child is not a rigid transform: {T.tolist()}")
     msg = TransformStamped()
     msg.header.frame_id = parent_frame
     if stamp is not None:
         msg.header.stamp = stamp
     msg.child_frame_id = child_frame
-    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (
-        float(v) for v in T[:3, 3]
-    )
+    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (float(v) for v in T[:3, 3])
     q = msg.transform.rotation
     q.x, q.y, q.z, q.w = (float(v) for v in transforms.matrix_to_quaternion(R))
     return msg

@@ -22,11 +22,17 @@ from __future__ import annotations
 
 import concurrent.futures
 import threading
-from typing import Any, Callable, Optional
+from collections.abc import Callable
+from typing import Any
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException, ShutdownException,
-                             TimeoutException)
+from rclpy.executors import (
+    ConditionReachedException,
+    Executor,
+    ExternalShutdownException,
+    ShutdownException,
+    TimeoutException,
+)
 
 __all__ = ["InlineCallbackGroup", "NodeExecutor"]
 
@@ -64,14 +70,16 @@ class NodeExecutor(Executor):
 
     def __init__(self, num_threads: int = 4, *, context: Any = None) -> None:
         super().__init__(context=context)
-        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=num_threads,
-                                                           thread_name_prefix="camcal-executor")
+        self._pool = concurrent.futures.ThreadPoolExecutor(
+            max_workers=num_threads, thread_name_prefix="camcal-executor"
+        )
         self._pool_lock = threading.Lock()
         self._in_pool: list = []  # (handler Task, concurrent future)
         self._stopping = False
 
-    def _spin_once_impl(self, timeout_sec: Optional[float] = None,
-                        wait_condition: Callable[[], bool] = lambda: False) -> None:
+    def _spin_once_impl(
+        self, timeout_sec: float | None = None, wait_condition: Callable[[], bool] = lambda: False
+    ) -> None:
         try:
             handler, entity, _ = self.wait_for_ready_callbacks(timeout_sec, None, wait_condition)
         except (ShutdownException, ExternalShutdownException, TimeoutException, ConditionReachedException):
@@ -89,17 +97,17 @@ class NodeExecutor(Executor):
         for finished, _ in done:
             finished.result()
 
-    def spin_once(self, timeout_sec: Optional[float] = None) -> None:
+    def spin_once(self, timeout_sec: float | None = None) -> None:
         self._spin_once_impl(timeout_sec)
 
-    def _spin_once_until_future_complete(self, future: Any, timeout_sec: Optional[float] = None) -> None:
+    def _spin_once_until_future_complete(self, future: Any, timeout_sec: float | None = None) -> None:
         self._spin_once_impl(timeout_sec, future.done)
 
-    def spin_once_until_future_complete(self, future: Any, timeout_sec: Optional[float] = None) -> None:
+    def spin_once_until_future_complete(self, future: Any, timeout_sec: float | None = None) -> None:
         future.add_done_callback(lambda _future: self.wake())
         self._spin_once_until_future_complete(future, timeout_sec)
 
-    def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
         """Stop taking work, wait for the callbacks in the pool, then shut down (True: all finished)."""
         with self._pool_lock:
             self._stopping = True

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import collections
 import threading
-from typing import Any, Optional
+from typing import Any
 
 
 class LatestFrameQueue:
@@ -47,7 +47,7 @@ class LatestFrameQueue:
             self._condition.notify()
             return dropped
 
-    def get(self, timeout_s: Optional[float] = None) -> Optional[Any]:
+    def get(self, timeout_s: float | None = None) -> Any | None:
         """Oldest item, blocking up to ``timeout_s``; ``None`` on timeout or once closed and empty."""
         with self._condition:
             if not self._condition.wait_for(lambda: self._items or self._closed, timeout=timeout_s):

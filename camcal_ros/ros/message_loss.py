@@ -26,7 +26,6 @@ that never reached the node.
 from __future__ import annotations
 
 import threading
-from typing import Optional
 
 from rclpy.subscription import Subscription
 
@@ -73,9 +72,9 @@ class MessageLossCounter:
         self._max_publishers = int(max_publishers)
         self.received = 0
         self.lost = 0
-        self.supported: Optional[bool] = None
+        self.supported: bool | None = None
 
-    def count(self, info: Optional[dict]) -> int:
+    def count(self, info: dict | None) -> int:
         """Count one received message; returns how many of its publisher's samples it shows were lost."""
         sequence = info.get("publication_sequence_number") if info else None
         gid = info.get("publisher_gid") if info else None
@@ -103,7 +102,7 @@ class MessageLossCounter:
             self.received = 0
             self.lost = 0
 
-    def summary(self) -> tuple[int, Optional[int]]:
+    def summary(self) -> tuple[int, int | None]:
         """``(received, lost)``; ``lost`` is None when the messages carry no sequence numbers."""
         with self._lock:
             return self.received, (None if self.supported is False else self.lost)

@@ -90,19 +90,20 @@ import json
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from sensor_msgs.srv import SetCameraInfo
@@ -117,15 +118,28 @@ from ..core.session import FrameDecision
 from ..core.transforms import invert_transform
 from . import conversions as conv
 from .calibration_url import resolve_calibration_url
+
 # NodeExecutor, InlineCallbackGroup, MessageLossCounter, MESSAGE_INFO_SUPPORTED and
 # MAX_TRACKED_PUBLISHERS lived here first and are still importable from this module.
 from .executor import InlineCallbackGroup, NodeExecutor
 from .frame_queue import LatestFrameQueue
 from .message_loss import MAX_TRACKED_PUBLISHERS, MESSAGE_INFO_SUPPORTED, MessageLossCounter  # noqa: F401
-from .parameter_descriptors import (SESSION_DESCRIPTIONS, SESSION_RANGES, TYPE_NAMES, coerce_override,
-                                    parameter_descriptor)
-from .qos import (CAMERA_INFO_INPUT_QOS, IMAGE_HISTORY_DEPTH, LATCHED_QOS, STATUS_QOS, image_qos, pose_qos,
-                  reliability_for_offers)
+from .parameter_descriptors import (
+    SESSION_DESCRIPTIONS,
+    SESSION_RANGES,
+    TYPE_NAMES,
+    coerce_override,
+    parameter_descriptor,
+)
+from .qos import (
+    CAMERA_INFO_INPUT_QOS,
+    IMAGE_HISTORY_DEPTH,
+    LATCHED_QOS,
+    STATUS_QOS,
+    image_qos,
+    pose_qos,
+    reliability_for_offers,
+)
 from .tf_publisher import StaticTransformPublisher, tf_message_type
 
 NODE_NAME = "camcal"
@@ -216,8 +230,12 @@ class _Input:
     loss: MessageLossCounter = dataclasses.field(default_factory=MessageLossCounter)  # across re-subscriptions
 
     def summary(self) -> dict:
-        return {"topic": self.resolved_topic, "requested": self.requested,
-                "reliability": self.reliability or "waiting for a publisher", "reason": self.reason}
+        return {
+            "topic": self.resolved_topic,
+            "requested": self.requested,
+            "reliability": self.reliability or "waiting for a publisher",
+            "reason": self.reason,
+        }
 
 
 # ----------------------------------------------------------------------------- node
@@ -267,9 +285,9 @@ class CalibrationNode(Node):
     def _setup(self) -> None:
         from ..core.session import IMAGE_REORDER_TOLERANCE_S, CalibrationSession  # the node's one heavy dependency
 
-        self._worker: Optional[threading.Thread] = None
-        self._frames: Optional[LatestFrameQueue] = None
-        self._output: Optional[threading.Thread] = None
+        self._worker: threading.Thread | None = None
+        self._frames: LatestFrameQueue | None = None
+        self._output: threading.Thread | None = None
         # Frame decisions waiting for the output thread (journal, ~/coverage, ~/status).
         self._decisions: deque = deque()
         self._decisions_ready = threading.Condition()
@@ -281,10 +299,14 @@ class CalibrationNode(Node):
 
         self._lock = threading.Lock()  # guards the fields below
         self._node_warnings: deque[str] = deque(maxlen=MAX_NODE_WARNINGS)
-        self._resumed: Optional[dict] = None
-        self._journal_info: dict[str, Any] = {"enabled": self.options.journal, "path": "", "error": "",
-                                              "last_stamp_ns": None}
-        self._last_calibration: Optional[dict] = None
+        self._resumed: dict | None = None
+        self._journal_info: dict[str, Any] = {
+            "enabled": self.options.journal,
+            "path": "",
+            "error": "",
+            "last_stamp_ns": None,
+        }
+        self._last_calibration: dict | None = None
         self._time_jumps = 0
         # Held while a view is journaled and while the session and journal are reset,
         # so a view accepted just before a reset never reaches the journal after it.
@@ -300,14 +322,14 @@ class CalibrationNode(Node):
         self._report_resume(resumed_from)
         if self.options.journal:
             self._open_journal(resumed=resumed_from is not None and resumed_from["source"] == "journal")
-        self._published: Optional[PublishedCalibration] = None
+        self._published: PublishedCalibration | None = None
         self._rejected: Counter = Counter()
         self._dropped = 0
-        self._last_image_stamp_ns: Optional[int] = None
+        self._last_image_stamp_ns: int | None = None
         self._image_frame = ""
         self._pose_frame = ""
         self._tracked_child_frame = ""
-        self._driver_camera_info: Optional[CameraInfo] = None
+        self._driver_camera_info: CameraInfo | None = None
         self._last_warning: dict[str, float] = {}
         self._suppressed: Counter = Counter()
         self._calibrating = False
@@ -329,7 +351,7 @@ class CalibrationNode(Node):
         self._extrinsic_pub = self.create_publisher(TransformStamped, "~/extrinsic", LATCHED_QOS)
         self._status_pub = self.create_publisher(String, "~/status", STATUS_QOS)
         self._coverage_pub = self.create_publisher(Image, "~/coverage", LATCHED_QOS)
-        self._tf: Optional[StaticTransformPublisher] = None
+        self._tf: StaticTransformPublisher | None = None
         if tf_message_type() is not None:
             self._tf = StaticTransformPublisher(self)
         else:
@@ -349,17 +371,24 @@ class CalibrationNode(Node):
 
         self._load_stored_calibration()
         self._create_subscriptions()
-        self.create_service(Trigger, SERVICE_CALIBRATE, self._guarded_service(self._on_calibrate),
-                            callback_group=self._calibrate_group)
-        self.create_service(Trigger, SERVICE_RESET, self._guarded_service(self._on_reset),
-                            callback_group=self._service_group)
-        self.create_service(Trigger, SERVICE_SAVE, self._guarded_service(self._on_save),
-                            callback_group=self._service_group)
-        self.create_service(Trigger, SERVICE_COMMIT, self._guarded_service(self._on_commit),
-                            callback_group=self._service_group)
+        self.create_service(
+            Trigger, SERVICE_CALIBRATE, self._guarded_service(self._on_calibrate), callback_group=self._calibrate_group
+        )
+        self.create_service(
+            Trigger, SERVICE_RESET, self._guarded_service(self._on_reset), callback_group=self._service_group
+        )
+        self.create_service(
+            Trigger, SERVICE_SAVE, self._guarded_service(self._on_save), callback_group=self._service_group
+        )
+        self.create_service(
+            Trigger, SERVICE_COMMIT, self._guarded_service(self._on_commit), callback_group=self._service_group
+        )
         # Steady clock: ~/status keeps its period when sim time (/clock) jumps back or stops.
-        self._status_timer = self.create_timer(self.options.status_period_s, self._guarded(self._on_status_timer),
-                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._status_timer = self.create_timer(
+            self.options.status_period_s,
+            self._guarded(self._on_status_timer),
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
         self._publish_coverage()
         self._publish_status(force=True)
         self.get_logger().info(
@@ -377,17 +406,20 @@ class CalibrationNode(Node):
         with self._lock:
             self._rejected[f"internal.{where}"] += 1
         text = f"internal error in {where}: {type(exc).__name__}: {exc}"
-        self.get_logger().error(f"{text}\n{''.join(traceback.format_exception(exc))}",
-                                throttle_duration_sec=WARNING_THROTTLE_S)
+        self.get_logger().error(
+            f"{text}\n{''.join(traceback.format_exception(exc))}", throttle_duration_sec=WARNING_THROTTLE_S
+        )
         return text
 
     def _guarded(self, callback):
         """``callback`` for a subscription or timer, with any exception logged and counted."""
+
         def guarded(*args):
             try:
                 callback(*args)
-            except Exception as exc:  # noqa: BLE001 - see above
+            except Exception as exc:
                 self._internal_error(callback.__name__.lstrip("_"), exc)
+
         return guarded
 
     def _guarded_input(self, callback, loss: MessageLossCounter):
@@ -400,31 +432,38 @@ class CalibrationNode(Node):
         """
         where = callback.__name__.lstrip("_")
         if MESSAGE_INFO_SUPPORTED:
+
             def guarded(msg, info):
                 try:
                     loss.count(info)
                     callback(msg)
-                except Exception as exc:  # noqa: BLE001 - see above
+                except Exception as exc:
                     self._internal_error(where, exc)
         else:
+
             def guarded(msg):
                 try:
                     loss.count(None)
                     callback(msg)
-                except Exception as exc:  # noqa: BLE001 - see above
+                except Exception as exc:
                     self._internal_error(where, exc)
+
         return guarded
 
     def _guarded_service(self, handler):
         """A Trigger service handler that answers ``success=False`` on an unexpected exception."""
+
         def guarded(request, response):
             try:
                 return handler(request, response)
-            except Exception as exc:  # noqa: BLE001 - see above
+            except Exception as exc:
                 response.success = False
-                response.message = (f"{self._internal_error(handler.__name__.lstrip('_'), exc)} "
-                                    "(please report it; the node goes on with its views)")
+                response.message = (
+                    f"{self._internal_error(handler.__name__.lstrip('_'), exc)} "
+                    "(please report it; the node goes on with its views)"
+                )
                 return response
+
         return guarded
 
     def _warn_node(self, text: str) -> None:
@@ -433,7 +472,7 @@ class CalibrationNode(Node):
             self._node_warnings.append(text)
         self.get_logger().warning(text)
 
-    def _resume_observations(self) -> tuple[Any, Optional[dict]]:
+    def _resume_observations(self) -> tuple[Any, dict | None]:
         """With ``resume``: the journaled views of ``output_dir`` (None: let the session read
         ``observations.npz``), and where they came from.
 
@@ -459,14 +498,17 @@ class CalibrationNode(Node):
                 # the expected end of a killed session: a record cut short
                 self._warn_node(f"resume: {damaged.summary}")
             observations = ObservationSet(journals.views, metadata=journals.metadata)
-            return observations, {"source": "journal", "files": [Path(f).name for f in journals.used],
-                                  "views_in_files": len(journals.views),
-                                  "damaged": [d.summary for d in journals.damaged]}
+            return observations, {
+                "source": "journal",
+                "files": [Path(f).name for f in journals.used],
+                "views_in_files": len(journals.views),
+                "damaged": [d.summary for d in journals.damaged],
+            }
         if npz.is_file():
             return None, {"source": OBSERVATIONS_FILE, "files": [OBSERVATIONS_FILE], "damaged": []}
         return None, {"source": "", "files": [], "damaged": []}
 
-    def _report_resume(self, resumed_from: Optional[dict]) -> None:
+    def _report_resume(self, resumed_from: dict | None) -> None:
         if resumed_from is None:
             return
         n_views = len(self._session.observations())
@@ -478,7 +520,8 @@ class CalibrationNode(Node):
         sizes = ", ".join(f"{n} at {w}x{h}" for (w, h), n in self._session.observations().image_sizes().items())
         self.get_logger().info(
             f"resumed {n_views} views ({sizes or 'none'}) from {', '.join(resumed_from['files'])} "
-            f"in {self.config.output_path}")
+            f"in {self.config.output_path}"
+        )
 
     def _open_journal(self, resumed: bool) -> None:
         """Start ``output_dir/journal_NNNN.mcap``; without it the node still collects (and says so)."""
@@ -494,8 +537,10 @@ class CalibrationNode(Node):
         except (OSError, CalibrationError) as exc:
             with self._lock:
                 self._journal_info["error"] = str(exc)
-            self._warn_node(f"journal disabled: {exc}; views are collected, but a crash loses them "
-                            f"(call {self.resolve_service_name(SERVICE_SAVE)} to keep them)")
+            self._warn_node(
+                f"journal disabled: {exc}; views are collected, but a crash loses them "
+                f"(call {self.resolve_service_name(SERVICE_SAVE)} to keep them)"
+            )
             return
         self._journal = journal
         with self._lock:
@@ -521,8 +566,10 @@ class CalibrationNode(Node):
                 pass
         with self._lock:
             self._journal_info["error"] = str(error)
-        self._warn_node(f"journal stopped: {error}; views are still collected, but a crash now loses "
-                        f"them (call {self.resolve_service_name(SERVICE_SAVE)} to keep them)")
+        self._warn_node(
+            f"journal stopped: {error}; views are still collected, but a crash now loses "
+            f"them (call {self.resolve_service_name(SERVICE_SAVE)} to keep them)"
+        )
 
     def _declare_parameters(self) -> tuple[SessionConfig, NodeOptions]:
         """Declare every parameter with a descriptor; validate all of them at once."""
@@ -556,12 +603,23 @@ class CalibrationNode(Node):
 
         # The session is built once from these: all read-only.
         for name, default in session_defaults.items():
-            declare(name, default, parameter_descriptor(
-                name, default, SESSION_DESCRIPTIONS.get(name, "see config/camcal.yaml"),
-                True, SESSION_RANGES.get(name)))
+            declare(
+                name,
+                default,
+                parameter_descriptor(
+                    name,
+                    default,
+                    SESSION_DESCRIPTIONS.get(name, "see config/camcal.yaml"),
+                    True,
+                    SESSION_RANGES.get(name),
+                ),
+            )
         for name, spec in NODE_PARAMETERS.items():
-            declare(name, spec.default, parameter_descriptor(name, spec.default, spec.description,
-                                                             spec.read_only, spec.value_range))
+            declare(
+                name,
+                spec.default,
+                parameter_descriptor(name, spec.default, spec.description, spec.read_only, spec.value_range),
+            )
             if spec.choices and values[name] not in spec.choices:
                 problems.append(f"{name}: {values[name]!r} is not one of {', '.join(spec.choices)}")
 
@@ -594,31 +652,58 @@ class CalibrationNode(Node):
             self._image_topic = self.config.image_topic
             image_type = Image
         image_loss = MessageLossCounter()
-        self._inputs.append(_Input(
-            "image", image_type, self._image_topic, self.options.image_reliability,
-            lambda reliability: image_qos(reliability, image_depth), self._guarded_input(self._on_image, image_loss),
-            self._image_group, loss=image_loss))
+        self._inputs.append(
+            _Input(
+                "image",
+                image_type,
+                self._image_topic,
+                self.options.image_reliability,
+                lambda reliability: image_qos(reliability, image_depth),
+                self._guarded_input(self._on_image, image_loss),
+                self._image_group,
+                loss=image_loss,
+            )
+        )
         if self.config.mode == "known_pose":
             pose_type = TransformStamped if self.options.pose_type == "TransformStamped" else PoseStamped
             pose_loss = MessageLossCounter()
-            self._inputs.append(_Input(
-                "pose", pose_type, self.config.pose_topic, self.options.pose_reliability,
-                pose_qos, self._guarded_input(self._on_pose, pose_loss), self._pose_group, loss=pose_loss))
+            self._inputs.append(
+                _Input(
+                    "pose",
+                    pose_type,
+                    self.config.pose_topic,
+                    self.options.pose_reliability,
+                    pose_qos,
+                    self._guarded_input(self._on_pose, pose_loss),
+                    self._pose_group,
+                    loss=pose_loss,
+                )
+            )
         for put in self._inputs:
             put.resolved_topic = self.resolve_topic_name(put.topic)
             if put.requested != "auto":
                 self._subscribe(put, put.requested, "as set")
             self._follow_publishers(put)
             if put.subscription is None:
-                self.get_logger().info(f"{put.name} QoS on {put.resolved_topic}: auto, subscribing once a "
-                                       "publisher is seen (reliable if every publisher is, else best effort)")
+                self.get_logger().info(
+                    f"{put.name} QoS on {put.resolved_topic}: auto, subscribing once a "
+                    "publisher is seen (reliable if every publisher is, else best effort)"
+                )
         # publishers that appear, leave or change later: auto follows them, reliable reports misfits
-        self._qos_timer = self.create_timer(QOS_CHECK_PERIOD_S, self._guarded(self._check_publishers),
-                                            callback_group=self._aux_group,
-                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._qos_timer = self.create_timer(
+            QOS_CHECK_PERIOD_S,
+            self._guarded(self._check_publishers),
+            callback_group=self._aux_group,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
         if self.options.camera_info_topic:
-            self.create_subscription(CameraInfo, self.options.camera_info_topic, self._guarded(self._on_camera_info),
-                                     CAMERA_INFO_INPUT_QOS, callback_group=self._aux_group)
+            self.create_subscription(
+                CameraInfo,
+                self.options.camera_info_topic,
+                self._guarded(self._on_camera_info),
+                CAMERA_INFO_INPUT_QOS,
+                callback_group=self._aux_group,
+            )
 
     def _subscribe(self, put: _Input, reliability: str, reason: str) -> None:
         """(Re)create ``put``'s subscription with ``reliability`` and say so."""
@@ -628,8 +713,13 @@ class CalibrationNode(Node):
         # the node into saturation (bench/node_throughput.py). Incompatible publishers
         # are found by the publisher check instead (_check_publishers).
         subscription = self.create_subscription(
-            put.msg_type, put.topic, put.callback, put.make_qos(reliability), callback_group=put.callback_group,
-            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+            put.msg_type,
+            put.topic,
+            put.callback,
+            put.make_qos(reliability),
+            callback_group=put.callback_group,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
+        )
         with self._lock:
             put.subscription, put.reliability, put.reason = subscription, reliability, reason
         if previous is not None:
@@ -650,21 +740,29 @@ class CalibrationNode(Node):
         if reliability is None or reliability == put.reliability:
             return  # no publisher (yet, or any more): keep what is there
         if reliability == "reliable":
-            reason = ("auto: the publisher offers reliable" if len(offers) == 1
-                      else f"auto: all {len(offers)} publishers offer reliable")
+            reason = (
+                "auto: the publisher offers reliable"
+                if len(offers) == 1
+                else f"auto: all {len(offers)} publishers offer reliable"
+            )
         else:
             weaker = [info for info in offers if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE]
             names = ", ".join(sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in weaker}))
-            reason = (f"auto: {len(weaker)} of {len(offers)} publishers offer best effort ({names}); "
-                      "a reliable subscription would not match them")
+            reason = (
+                f"auto: {len(weaker)} of {len(offers)} publishers offer best effort ({names}); "
+                "a reliable subscription would not match them"
+            )
         self._subscribe(put, reliability, reason)
 
     def _report_unmatched(self, put: _Input, offers: list) -> None:
         """Warn (once per set of such publishers) about publishers a reliable subscription cannot match."""
         unmatched = set()
         if put.reliability == "reliable":
-            unmatched = {f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in offers
-                         if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE}
+            unmatched = {
+                f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                for info in offers
+                if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE
+            }
         if unmatched == put.unmatched:
             return
         put.unmatched = unmatched
@@ -673,7 +771,8 @@ class CalibrationNode(Node):
                 f"{', '.join(sorted(unmatched))} publish{'es' if len(unmatched) == 1 else ''} {put.resolved_topic} "
                 f"best effort, which the reliable {put.name} subscription cannot match: nothing from "
                 f"{'it' if len(unmatched) == 1 else 'them'} reaches the node; set {put.name}_reliability: auto "
-                "(or best_effort)")
+                "(or best_effort)"
+            )
 
     def _check_publishers(self) -> None:
         for put in self._inputs:
@@ -699,9 +798,10 @@ class CalibrationNode(Node):
             return
         try:
             calibration = read_camera_yaml(path)
-        except Exception as exc:  # noqa: BLE001 - whatever is in the file, the node starts without it
-            self._warn_node(f"ignoring the stored calibration {path} (calibration_url): {exc}; "
-                            "starting without a calibration")
+        except Exception as exc:
+            self._warn_node(
+                f"ignoring the stored calibration {path} (calibration_url): {exc}; starting without a calibration"
+            )
             return
         self._publish_calibration(calibration, result=None, source=str(path))
         self.get_logger().info(f"published the stored calibration {path}")
@@ -738,9 +838,11 @@ class CalibrationNode(Node):
         if previous is not None and stamp_ns <= previous:
             if previous - stamp_ns <= self._reorder_tolerance_ns:
                 # a repeated or slightly reordered frame: not a new view of anything
-                self._reject("image", "time_backwards",
-                             f"image stamp {stamp_ns * 1e-9:.6f} s is not after the previous image's "
-                             f"{previous * 1e-9:.6f} s")
+                self._reject(
+                    "image",
+                    "time_backwards",
+                    f"image stamp {stamp_ns * 1e-9:.6f} s is not after the previous image's {previous * 1e-9:.6f} s",
+                )
                 return
             # A jump back (a bag replayed in a loop, a simulator reset): the stream goes
             # on from here; the session clears its pose buffer and waiting frames (and
@@ -750,7 +852,8 @@ class CalibrationNode(Node):
             self.get_logger().warning(
                 f"image time jumped back by {(previous - stamp_ns) * 1e-9:.3f} s (bag loop or simulator reset?): "
                 "pose buffer and waiting frames cleared; the views collected so far are kept",
-                throttle_duration_sec=WARNING_THROTTLE_S)
+                throttle_duration_sec=WARNING_THROTTLE_S,
+            )
         dropped = self._frames.put((msg, stamp_ns))
         if dropped:
             with self._lock:
@@ -775,8 +878,7 @@ class CalibrationNode(Node):
         # The session never raises on a bad pose: it rejects it with a reason. Under its
         # lock: the rigidity check, the append, and deciding images that waited for it.
         with self._accept_lock:
-            decision = self._session.add_pose(T_world_tracked, conv.stamp_to_ns(msg.header.stamp),
-                                              msg.header.frame_id)
+            decision = self._session.add_pose(T_world_tracked, conv.stamp_to_ns(msg.header.stamp), msg.header.frame_id)
             # What those decisions change is published by the output thread, not here.
             self._post(self._session.poll())
         if decision.warning:  # accepted after clearing the buffer (time went backwards)
@@ -807,10 +909,11 @@ class CalibrationNode(Node):
             except CalibrationError as exc:
                 self._reject("image", "invalid", str(exc))
                 continue
-            except Exception as exc:  # noqa: BLE001 - one bad frame must never stop the worker
+            except Exception as exc:
                 self._reject("image", "internal_error", f"{type(exc).__name__}: {exc}")
-                self.get_logger().error(f"unexpected error while processing a frame: {exc!r}",
-                                        throttle_duration_sec=WARNING_THROTTLE_S)
+                self.get_logger().error(
+                    f"unexpected error while processing a frame: {exc!r}", throttle_duration_sec=WARNING_THROTTLE_S
+                )
                 continue
             with self._accept_lock:
                 frame = found if isinstance(found, FrameDecision) else self._session.add_detection(found, stamp_ns)
@@ -842,7 +945,7 @@ class CalibrationNode(Node):
                 self._decisions.clear()
             try:
                 self._after_frames(decisions)
-            except Exception as exc:  # noqa: BLE001 - the outputs must outlive one bad decision
+            except Exception as exc:
                 self._internal_error("publish_decisions", exc)
 
     def _after_frames(self, decisions: list) -> None:
@@ -876,12 +979,16 @@ class CalibrationNode(Node):
         transforms: list[TransformStamped] = []
         T_camera_world = getattr(result, "T_camera_world", None)
         if T_camera_world is not None:
-            transforms.append(conv.matrix_to_transform_stamped(
-                invert_transform(T_camera_world), self.world_frame, self.optical_frame, stamp))
+            transforms.append(
+                conv.matrix_to_transform_stamped(
+                    invert_transform(T_camera_world), self.world_frame, self.optical_frame, stamp
+                )
+            )
         T_tracked_target = getattr(result, "T_tracked_target", None)
         if T_tracked_target is not None and self.config.estimate_target_offset:
-            transforms.append(conv.matrix_to_transform_stamped(
-                T_tracked_target, self.tracked_frame, self.options.target_frame, stamp))
+            transforms.append(
+                conv.matrix_to_transform_stamped(T_tracked_target, self.tracked_frame, self.options.target_frame, stamp)
+            )
         published = PublishedCalibration(calibration, camera_info, result, source, tuple(transforms))
         with self._publish_lock:
             self._camera_info_pub.publish(camera_info)
@@ -901,8 +1008,9 @@ class CalibrationNode(Node):
             return
         if coverage_rgb is None:
             return
-        msg = conv.numpy_to_image(coverage_rgb, "rgb8", frame_id=self.optical_frame,
-                                  stamp=self.get_clock().now().to_msg())
+        msg = conv.numpy_to_image(
+            coverage_rgb, "rgb8", frame_id=self.optical_frame, stamp=self.get_clock().now().to_msg()
+        )
         with self._publish_lock:
             self._coverage_pub.publish(msg)
 
@@ -938,9 +1046,13 @@ class CalibrationNode(Node):
             if self._driver_camera_info is not None:
                 info = self._driver_camera_info
                 status["driver_camera_info"] = {
-                    "width": int(info.width), "height": int(info.height),
+                    "width": int(info.width),
+                    "height": int(info.height),
                     "distortion_model": info.distortion_model,
-                    "fx": float(info.k[0]), "fy": float(info.k[4]), "cx": float(info.k[2]), "cy": float(info.k[5]),
+                    "fx": float(info.k[0]),
+                    "fy": float(info.k[4]),
+                    "cx": float(info.k[2]),
+                    "cy": float(info.k[5]),
                 }
         return status
 
@@ -1000,13 +1112,18 @@ class CalibrationNode(Node):
             result = self._session.calibrate()
             failed = list(self._session.check_gates(result))
             if failed:
-                return self._calibration_done(False, (
-                    f"calibration rejected by gate{'s' if len(failed) > 1 else ''} "
-                    f"{'; '.join(str(g) for g in failed)}: {_result_line(result)}"
-                    f"{self._rejected_text(result)}{not_used}{kept}"), result)
+                return self._calibration_done(
+                    False,
+                    (
+                        f"calibration rejected by gate{'s' if len(failed) > 1 else ''} "
+                        f"{'; '.join(str(g) for g in failed)}: {_result_line(result)}"
+                        f"{self._rejected_text(result)}{not_used}{kept}"
+                    ),
+                    result,
+                )
             calibration = CameraCalibration.from_result(
-                result, camera_name=self.config.camera_name,
-                alpha=float(self.get_parameter("rectify_alpha").value))
+                result, camera_name=self.config.camera_name, alpha=float(self.get_parameter("rectify_alpha").value)
+            )
         except CalibrationError as exc:
             return self._calibration_done(False, f"calibration failed: {exc}{not_used}{kept}", result)
         self._publish_calibration(calibration, result, source="calibrate")
@@ -1017,8 +1134,9 @@ class CalibrationNode(Node):
         rejected = self._session.rejected_views(result)
         if not rejected:
             return ""
-        named = ", ".join(f"image at {view.stamp_ns * 1e-9:.6f} s ({reason})"
-                          for view, reason in rejected[:MAX_NAMED_VIEWS])
+        named = ", ".join(
+            f"image at {view.stamp_ns * 1e-9:.6f} s ({reason})" for view, reason in rejected[:MAX_NAMED_VIEWS]
+        )
         more = f" and {len(rejected) - MAX_NAMED_VIEWS} more" if len(rejected) > MAX_NAMED_VIEWS else ""
         return f"; left out {len(rejected)} view{'s' if len(rejected) > 1 else ''}: {named}{more}"
 
@@ -1049,8 +1167,9 @@ class CalibrationNode(Node):
                 try:
                     journal.append_reset()  # a later resume starts after this point
                 except (OSError, CalibrationError) as exc:
-                    self._warn_node(f"journal: could not record the reset ({exc}); a resume would restore "
-                                    "the views cleared now")
+                    self._warn_node(
+                        f"journal: could not record the reset ({exc}); a resume would restore the views cleared now"
+                    )
         for put in self._inputs:
             put.loss.reset()
         with self._lock:
@@ -1089,9 +1208,11 @@ class CalibrationNode(Node):
             return response
         if published is None:
             response.success = False
-            response.message = (f"no calibration to save yet (call {self.resolve_service_name(SERVICE_CALIBRATE)} first); "
-                                f"wrote {', '.join(written)} ({len(self._session.observations())} views) "
-                                f"to {output_dir}")
+            response.message = (
+                f"no calibration to save yet (call {self.resolve_service_name(SERVICE_CALIBRATE)} first); "
+                f"wrote {', '.join(written)} ({len(self._session.observations())} views) "
+                f"to {output_dir}"
+            )
         else:
             response.success = True
             response.message = f"wrote {', '.join(written)} to {output_dir}"
@@ -1106,12 +1227,17 @@ class CalibrationNode(Node):
         with self._lock:
             published = self._published
         if published is None:
-            return False, f"nothing to commit: no calibration yet (call {self.resolve_service_name(SERVICE_CALIBRATE)} first)"
+            return (
+                False,
+                f"nothing to commit: no calibration yet (call {self.resolve_service_name(SERVICE_CALIBRATE)} first)",
+            )
         service = self._set_camera_info.srv_name
         timeout_s = float(self.get_parameter("commit_timeout_s").value)
         if not self._set_camera_info.wait_for_service(timeout_sec=timeout_s):
-            return False, (f"commit failed: no sensor_msgs/SetCameraInfo service {service} after {timeout_s:g} s "
-                           "(is the camera driver running? set the set_camera_info_service parameter)")
+            return False, (
+                f"commit failed: no sensor_msgs/SetCameraInfo service {service} after {timeout_s:g} s "
+                "(is the camera driver running? set the set_camera_info_service parameter)"
+            )
         future = self._set_camera_info.call_async(SetCameraInfo.Request(camera_info=published.camera_info))
         answered = threading.Event()
         future.add_done_callback(lambda _future: answered.set())
@@ -1193,12 +1319,14 @@ def _result_line(result: Any) -> str:
     """One line: RMS, fx, fy, cx, cy with 1-sigma, and the views used."""
     i = result.intrinsics
     views = len(result.views_used) if getattr(result, "views_used", None) else len(result.T_camera_target)
-    return (f"RMS {result.rms_px:.3f} px, "
-            + ", ".join(_with_std(result, n, getattr(i, n)) for n in ("fx", "fy", "cx", "cy"))
-            + f" px, {views} views used")
+    return (
+        f"RMS {result.rms_px:.3f} px, "
+        + ", ".join(_with_std(result, n, getattr(i, n)) for n in ("fx", "fy", "cx", "cy"))
+        + f" px, {views} views used"
+    )
 
 
-def _calibration_summary(published: Optional[PublishedCalibration]) -> Optional[dict]:
+def _calibration_summary(published: PublishedCalibration | None) -> dict | None:
     if published is None:
         return None
     intrinsics = published.calibration.intrinsics
@@ -1207,7 +1335,10 @@ def _calibration_summary(published: Optional[PublishedCalibration]) -> Optional[
         "stamp_ns": conv.stamp_to_ns(published.camera_info.header.stamp),
         "image_size": list(published.calibration.image_size),
         "distortion_model": published.calibration.distortion.model,
-        "fx": intrinsics.fx, "fy": intrinsics.fy, "cx": intrinsics.cx, "cy": intrinsics.cy,
+        "fx": intrinsics.fx,
+        "fy": intrinsics.fy,
+        "cx": intrinsics.cx,
+        "cy": intrinsics.cy,
         "transforms": [f"{t.header.frame_id} -> {t.child_frame_id}" for t in published.transforms],
     }
     if published.result is not None:
@@ -1216,7 +1347,7 @@ def _calibration_summary(published: Optional[PublishedCalibration]) -> Optional[
     return summary
 
 
-def main(args: Optional[list[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Entry point of ``camcal_node``: spin a :class:`CalibrationNode` until shutdown."""
     rclpy.init(args=args)
     try:

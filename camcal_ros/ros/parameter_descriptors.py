@@ -14,12 +14,18 @@ name in one ConfigurationError.
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
-__all__ = ["SESSION_DESCRIPTIONS", "SESSION_RANGES", "TYPE_NAMES", "coerce_override", "parameter_descriptor",
-           "parameter_type"]
+__all__ = [
+    "SESSION_DESCRIPTIONS",
+    "SESSION_RANGES",
+    "TYPE_NAMES",
+    "coerce_override",
+    "parameter_descriptor",
+    "parameter_type",
+]
 
 # Ranges of session parameters that rclpy enforces on top of the core's checks
 # (which give the messages); only bounds that are simple facts.
@@ -62,7 +68,7 @@ SESSION_DESCRIPTIONS: dict[str, str] = {
     "robust_loss": "solver loss per point: none | huber | cauchy",
     "robust_scale_px": "scale of the robust loss, pixels",
     "outlier_k_sigma": "reject points beyond k times the robust noise estimate (a view losing half its "
-                       "points is left out and reported); 0: no rejection",
+    "points is left out and reported); 0: no rejection",
     "resume": "start from the views journaled in output_dir (journal_NNNN.mcap; else observations.npz)",
 }
 
@@ -82,8 +88,9 @@ def parameter_type(value: Any) -> int:
     raise TypeError(f"no ROS parameter type for {value!r}")  # programming error
 
 
-def parameter_descriptor(name: str, default: Any, description: str, read_only: bool,
-                         value_range: Optional[tuple]) -> ParameterDescriptor:
+def parameter_descriptor(
+    name: str, default: Any, description: str, read_only: bool, value_range: tuple | None
+) -> ParameterDescriptor:
     """The descriptor of parameter ``name``, typed by ``default``; ``value_range`` is ``(low, high)`` or None."""
     kind = parameter_type(default)
     descriptor = ParameterDescriptor(name=name, type=kind, description=description, read_only=read_only)
@@ -92,7 +99,9 @@ def parameter_descriptor(name: str, default: Any, description: str, read_only: b
         if kind == ParameterType.PARAMETER_INTEGER:
             descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
         else:
-            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+            descriptor.floating_point_range = [
+                FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)
+            ]
     return descriptor
 
 

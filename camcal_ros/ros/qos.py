@@ -21,7 +21,7 @@ decides what is dropped, oldest first, and counts it.
 
 from __future__ import annotations
 
-from typing import Iterable, Optional
+from collections.abc import Iterable
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -102,7 +102,7 @@ def pose_qos(reliability: str, depth: int = POSE_HISTORY_DEPTH) -> QoSProfile:
     )
 
 
-def reliability_for_offers(offered: Iterable[ReliabilityPolicy]) -> Optional[str]:
+def reliability_for_offers(offered: Iterable[ReliabilityPolicy]) -> str | None:
     """The reliability ``auto`` subscribes with, given the publishers' offered reliabilities.
 
     rosbag2's rule: ``"reliable"`` if every publisher offers RELIABLE (no sample

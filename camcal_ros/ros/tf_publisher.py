@@ -14,7 +14,7 @@ and the node then publishes ``~/extrinsic`` only.
 
 from __future__ import annotations
 
-from typing import Iterable, Optional
+from collections.abc import Iterable
 
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
@@ -24,7 +24,7 @@ from .qos import STATIC_TF_QOS
 TF_STATIC_TOPIC = "/tf_static"
 
 
-def tf_message_type() -> Optional[type]:
+def tf_message_type() -> type | None:
     """``tf2_msgs.msg.TFMessage`` if it is importable, else ``None``."""
     try:
         from tf2_msgs.msg import TFMessage

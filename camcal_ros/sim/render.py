@@ -29,7 +29,6 @@ then optional vignetting, Gaussian blur and Gaussian noise; output uint8.
 from __future__ import annotations
 
 import functools
-from typing import Optional, Tuple, Union
 
 import numpy as np
 
@@ -43,7 +42,7 @@ __all__ = ["render_target", "clutter_background", "pixel_rays"]
 _MAX_SIDE = 8192
 
 
-def _check_size(image_size) -> Tuple[int, int]:
+def _check_size(image_size) -> tuple[int, int]:
     try:
         width, height = (int(v) for v in image_size)
     except (TypeError, ValueError):
@@ -54,7 +53,9 @@ def _check_size(image_size) -> Tuple[int, int]:
 
 
 @functools.lru_cache(maxsize=4)
-def _center_rays(intrinsics: Intrinsics, distortion: Distortion, width: int, height: int) -> Tuple[np.ndarray, np.ndarray]:
+def _center_rays(
+    intrinsics: Intrinsics, distortion: Distortion, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
     u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
     xy = undistort_points(np.stack([u.ravel(), v.ravel()], axis=1), intrinsics, distortion)
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
@@ -63,7 +64,7 @@ def _center_rays(intrinsics: Intrinsics, distortion: Distortion, width: int, hei
     return x, y
 
 
-def pixel_rays(intrinsics: Intrinsics, distortion: Distortion, image_size: Tuple[int, int]) -> np.ndarray:
+def pixel_rays(intrinsics: Intrinsics, distortion: Distortion, image_size: tuple[int, int]) -> np.ndarray:
     """Undistorted normalised coordinates of every pixel centre (cached).
 
     Returns
@@ -76,7 +77,7 @@ def pixel_rays(intrinsics: Intrinsics, distortion: Distortion, image_size: Tuple
     return np.stack([x, y], axis=1)
 
 
-def clutter_background(image_size: Tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+def clutter_background(image_size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
     """A deterministic cluttered scene: flat-shaded overlapping shapes, values in [0.2, 0.8].
 
     Flat regions keep recordings small (they compress well) while giving the
@@ -110,7 +111,7 @@ def clutter_background(image_size: Tuple[int, int], rng: np.random.Generator) ->
     return scene.astype(np.float64)
 
 
-def _sample_offsets(s: int) -> Tuple[np.ndarray, np.ndarray]:
+def _sample_offsets(s: int) -> tuple[np.ndarray, np.ndarray]:
     """``s*s`` sample offsets in a pixel, an "n-rooks" sheared grid.
 
     Sample ``(i, j)`` sits at ``((i + (j + 0.5)/s)/s, (j + (i + 0.5)/s)/s) - 0.5``:
@@ -161,13 +162,13 @@ def render_target(
     intrinsics: Intrinsics,
     distortion: Distortion,
     T_camera_target: np.ndarray,
-    image_size: Tuple[int, int],
+    image_size: tuple[int, int],
     supersample: int = 3,
     blur_sigma_px: float = 0.0,
     noise_sigma: float = 0.0,
     vignetting: float = 0.0,
-    background: Union[str, np.ndarray] = "clutter",
-    rng: Optional[np.random.Generator] = None,
+    background: str | np.ndarray = "clutter",
+    rng: np.random.Generator | None = None,
     black_level: float = 0.08,
     white_level: float = 0.92,
 ) -> np.ndarray:
@@ -216,7 +217,9 @@ def render_target(
         if not (np.isfinite(value) and value >= 0.0):
             raise ConfigurationError(f"{name} must be finite and >= 0, got {value!r}")
     if vignetting >= 1.0:
-        raise ConfigurationError(f"vignetting must be < 1 (fraction of brightness lost at the corners), got {vignetting}")
+        raise ConfigurationError(
+            f"vignetting must be < 1 (fraction of brightness lost at the corners), got {vignetting}"
+        )
     if not (0.0 <= black_level < white_level <= 1.0):
         raise ConfigurationError(f"need 0 <= black_level < white_level <= 1, got {black_level}, {white_level}")
     if (noise_sigma > 0 or (isinstance(background, str) and background == "clutter")) and rng is None:

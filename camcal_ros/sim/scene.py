@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 #: Distortion of a typical small industrial lens, per model (CameraInfo D order).
-DEFAULT_DISTORTION: dict[str, Tuple[float, ...]] = {
+DEFAULT_DISTORTION: dict[str, tuple[float, ...]] = {
     "none": (),
     "plumb_bob": (-0.12, 0.05, 0.001, -0.0005, 0.0),
     "rational_polynomial": (-0.12, 0.05, 0.001, -0.0005, 0.0, 0.02, 0.01, 0.0),
@@ -43,13 +43,15 @@ DEFAULT_DISTORTION: dict[str, Tuple[float, ...]] = {
 }
 
 
-def default_intrinsics(image_size: Tuple[int, int], skew: float = 0.0) -> Intrinsics:
+def default_intrinsics(image_size: tuple[int, int], skew: float = 0.0) -> Intrinsics:
     """A plausible camera for ``image_size``: fx = 0.9375 * width (600 px at 640x480,
     a ~56 deg horizontal field of view), slightly non-square pixels, and a principal
     point a little off centre so that a calibration has something to find."""
     width, height = image_size
     fx = 0.9375 * width
-    return Intrinsics(fx=fx, fy=1.003 * fx, cx=(width - 1) / 2 + 0.004 * width, cy=(height - 1) / 2 - 0.003 * height, skew=skew)
+    return Intrinsics(
+        fx=fx, fy=1.003 * fx, cx=(width - 1) / 2 + 0.004 * width, cy=(height - 1) / 2 - 0.003 * height, skew=skew
+    )
 
 
 def look_at(eye_world, target_world, up_world=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -100,7 +102,7 @@ class Scene:
     target: Any
     intrinsics: Intrinsics
     distortion: Distortion
-    image_size: Tuple[int, int]
+    image_size: tuple[int, int]
     T_world_camera: np.ndarray = field(default_factory=default_T_world_camera)
     T_tracked_target: np.ndarray = field(default_factory=lambda: np.eye(4))
     world_frame: str = "world"
@@ -134,7 +136,7 @@ class Scene:
         self,
         pose_noise_position_m: float = 0.0,
         pose_noise_angle_rad: float = 0.0,
-        extra: Optional[dict] = None,
+        extra: dict | None = None,
     ) -> dict:
         """The ``camcal.ground_truth`` JSON object.
 
@@ -172,7 +174,7 @@ class Scene:
         return out
 
 
-def distortion_for(model: str, coefficients: Optional[Tuple[float, ...]] = None) -> Distortion:
+def distortion_for(model: str, coefficients: tuple[float, ...] | None = None) -> Distortion:
     """``Distortion(model, coefficients)``, with :data:`DEFAULT_DISTORTION` when none are given."""
     if model not in DISTORTION_COEFFICIENTS:
         raise ConfigurationError(f"unknown distortion model {model!r}; use one of {sorted(DISTORTION_COEFFICIENTS)}")

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional, Tuple
 
 import numpy as np
 
@@ -116,10 +115,10 @@ class Trajectory:
         vector (rad, tracked frame).
     """
 
-    key_poses: Tuple[KeyPose, ...]
-    frames: Tuple[FrameTime, ...]
-    poses: Tuple[PoseSample, ...]
-    dwell_intervals_ns: Tuple[Tuple[int, int], ...]
+    key_poses: tuple[KeyPose, ...]
+    frames: tuple[FrameTime, ...]
+    poses: tuple[PoseSample, ...]
+    dwell_intervals_ns: tuple[tuple[int, int], ...]
     key_pose_errors: np.ndarray
 
 
@@ -156,12 +155,14 @@ class _Visibility:
         width, height = scene.image_size
         # Largest normalised radius the image reaches (rays through its border);
         # a point beyond it is outside even if the polynomial maps it back inside.
-        border = np.concatenate([
-            np.stack([np.linspace(0, width - 1, 50), np.zeros(50)], 1),
-            np.stack([np.linspace(0, width - 1, 50), np.full(50, height - 1.0)], 1),
-            np.stack([np.zeros(50), np.linspace(0, height - 1, 50)], 1),
-            np.stack([np.full(50, width - 1.0), np.linspace(0, height - 1, 50)], 1),
-        ])
+        border = np.concatenate(
+            [
+                np.stack([np.linspace(0, width - 1, 50), np.zeros(50)], 1),
+                np.stack([np.linspace(0, width - 1, 50), np.full(50, height - 1.0)], 1),
+                np.stack([np.zeros(50), np.linspace(0, height - 1, 50)], 1),
+                np.stack([np.full(50, width - 1.0), np.linspace(0, height - 1, 50)], 1),
+            ]
+        )
         xy = undistort_points(border, scene.intrinsics, scene.distortion)
         r = np.hypot(xy[:, 0], xy[:, 1])
         self.max_radius = float(np.nanmax(r)) if np.isfinite(r).any() else np.inf
@@ -215,7 +216,7 @@ def _required_spacing_px(scene: Scene) -> float:
     return required * max(1.0, max(scene.image_size) / 640.0)
 
 
-def _distance_range(scene: Scene) -> Tuple[float, float]:
+def _distance_range(scene: Scene) -> tuple[float, float]:
     x0, y0, x1, y1 = scene.target.extent_m
     board_width = x1 - x0
     width_px = scene.image_size[0]
@@ -231,8 +232,12 @@ def _board_pose(scene: Scene, centre_px, distance_m: float, R_camera_target: np.
     """T_camera_target with the board centre on pixel ``centre_px`` at ``distance_m``."""
     xy = undistort_points(np.asarray(centre_px, dtype=float)[None, :], scene.intrinsics, scene.distortion)[0]
     if not np.all(np.isfinite(xy)):
-        xy = np.array([(centre_px[0] - scene.intrinsics.cx) / scene.intrinsics.fx,
-                       (centre_px[1] - scene.intrinsics.cy) / scene.intrinsics.fy])
+        xy = np.array(
+            [
+                (centre_px[0] - scene.intrinsics.cx) / scene.intrinsics.fx,
+                (centre_px[1] - scene.intrinsics.cy) / scene.intrinsics.fy,
+            ]
+        )
     centre_camera = distance_m * np.array([xy[0], xy[1], 1.0]) / math.sqrt(1.0 + xy @ xy)
     x0, y0, x1, y1 = scene.target.extent_m
     centre_target = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
@@ -254,10 +259,10 @@ def plan_views(
     rng: np.random.Generator,
     max_tilt_deg: float = 45.0,
     max_roll_deg: float = 20.0,
-    distance_range_m: Optional[Tuple[float, float]] = None,
+    distance_range_m: tuple[float, float] | None = None,
     out_of_view_every: int = 8,
     margin_px: float = 4.0,
-) -> Tuple[KeyPose, ...]:
+) -> tuple[KeyPose, ...]:
     """Key poses covering the image, distances and tilts.
 
     Parameters
@@ -389,7 +394,7 @@ def _apply_error(T: np.ndarray, error: np.ndarray) -> np.ndarray:
 
 def build_trajectory(
     scene: Scene,
-    key_poses: Tuple[KeyPose, ...],
+    key_poses: tuple[KeyPose, ...],
     rng: np.random.Generator,
     fps: float = 10.0,
     dwell_frames: int = 3,
@@ -455,7 +460,7 @@ def build_trajectory(
         slot += dwell_frames
     total_ns = slot * period_ns
 
-    def state_at(t_ns: float) -> Tuple[np.ndarray, np.ndarray, int, bool]:
+    def state_at(t_ns: float) -> tuple[np.ndarray, np.ndarray, int, bool]:
         """(true pose, published-pose error, key index, dwelling) at time t."""
         slot_time = (t_ns - start_ns) / period_ns
         for kind, index, first, count in segments:
