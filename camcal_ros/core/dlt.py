@@ -256,8 +256,15 @@ class ProjectionDecomposition(NamedTuple):
     R: np.ndarray
     t: np.ndarray
 
-    intrinsics = property(_intrinsics_of)
-    T_camera_world = property(_T_camera_world_of)
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """:class:`Intrinsics` of ``K`` (skew included)."""
+        return _intrinsics_of(self)
+
+    @property
+    def T_camera_world(self) -> np.ndarray:
+        """(4, 4) rigid transform mapping world points into the camera frame."""
+        return _T_camera_world_of(self)
 
     @property
     def seed_parameters(self) -> tuple[float, float, float, float, float]:

@@ -458,6 +458,7 @@ def compose(*transforms) -> np.ndarray:
             raise InvalidInputError(
                 f"transforms[{i}] has batch shape {Ts.shape} incompatible with {result.shape}"
             ) from exc
+    assert result is not None  # the loop ran at least once
     return result
 
 
