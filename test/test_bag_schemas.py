@@ -114,11 +114,13 @@ def test_shared_dependencies_are_listed_once_depth_first():
 
 
 def test_mcap_ros2_parses_every_definition():
-    from mcap_ros2._dynamic import generate_dynamic
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
 
     for type_name in TYPES:
-        decoders = generate_dynamic(type_name, schemas.message_definition(type_name, "shipped"))
-        assert type_name in decoders
+        text = schemas.message_definition(type_name, "shipped")
+        schema = Schema(id=1, name=type_name, encoding="ros2msg", data=text.encode())
+        assert callable(DecoderFactory().decoder_for("cdr", schema))
 
 
 def test_unknown_type_raises_configuration_error():

@@ -470,10 +470,23 @@ class _Decoders:
                     f"schema of {schema.name} is encoded as {schema.encoding!r}; the pure-Python "
                     "decoder reads only 'ros2msg' (use decoder='rclpy' with the type installed)"
                 )
-            from mcap_ros2._dynamic import generate_dynamic
-
-            decoder = generate_dynamic(schema.name, schema.data.decode("utf-8"))[schema.name]
+            decoder = self._mcap_ros2_decoder(schema)
         self._cache[key] = decoder
+        return decoder
+
+    @staticmethod
+    def _mcap_ros2_decoder(schema: Any) -> Callable[[bytes], Any]:
+        """mcap_ros2's public decoder for ``schema``.
+
+        ``DecoderFactory`` caches by schema id, and ids repeat across the files
+        of a rosbag2 folder with other meanings: one factory per definition
+        (our cache key is the schema's name and text).
+        """
+        from mcap_ros2.decoder import DecoderFactory
+
+        decoder = DecoderFactory().decoder_for("cdr", schema)
+        if decoder is None:  # only for a non-cdr/ros2msg pair, excluded above
+            raise ConfigurationError(f"mcap_ros2 cannot decode {schema.name} ({schema.encoding})")
         return decoder
 
     @staticmethod

@@ -327,9 +327,9 @@ class BagWriter:
         type_name = self._types[topic]
         encoder = self._encoders.get(type_name)
         if encoder is None:
-            from mcap_ros2._dynamic import serialize_dynamic
+            from .cdr import message_encoder
 
-            encoder = serialize_dynamic(type_name, message_definition(type_name))[type_name]
+            encoder = message_encoder(type_name, message_definition(type_name))
             self._encoders[type_name] = encoder
         try:
             return encoder(message)
