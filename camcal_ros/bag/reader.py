@@ -37,6 +37,17 @@ from pathlib import Path
 from typing import IO, Any, NamedTuple, Union
 
 from ..core.errors import ConfigurationError, FileFormatError
+from .records import (
+    FOOTER_RECORD_SIZE,
+    MAGIC,
+    RECORD_PREFIX,
+    RecordDamage,
+    chunk_records,
+    describe,
+    iter_records,
+    magic_status,
+    parse_record,
+)
 
 __all__ = [
     "GROUND_TRUTH_METADATA",
@@ -51,9 +62,15 @@ __all__ = [
 #: Name of the MCAP metadata record ``camcal synth`` writes; key ``"json"``.
 GROUND_TRUTH_METADATA = "camcal.ground_truth"
 
-_MAGIC = b"\x89MCAP0\r\n"
-_FOOTER_RECORD_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
-_RECORD_PREFIX = struct.Struct("<BQ")
+
+#: Messages read outside an indexed chunk are re-ordered by log time within a
+#: window of this many messages / bytes (a file written by rosbag2 is in receive
+#: order already; the window absorbs the small disorder of multi-threaded writers).
+REORDER_WINDOW_MESSAGES = 4096
+REORDER_WINDOW_BYTES = 32 * 2**20
+#: Largest message a per-message-compressed rosbag2 bag may hold decompressed.
+_MAX_MESSAGE_BYTES = 2**31
+_ZSTD_FRAME_MAGIC = b"\x28\xb5\x2f\xfd"
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -153,64 +170,14 @@ class TopicInfo(NamedTuple):
 
 # ---------------------------------------------------------------------- records
 
-
-def _parse_record(opcode: int, body: bytes):
-    """One MCAP record from its body bytes (None for records we do not use)."""
-    from mcap import records as r
-    from mcap.data_stream import ReadDataStream
-    from mcap.opcode import Opcode
-
-    parsers = {
-        Opcode.SCHEMA: r.Schema.read,
-        Opcode.CHANNEL: r.Channel.read,
-        Opcode.CHUNK: r.Chunk.read,
-        Opcode.CHUNK_INDEX: r.ChunkIndex.read,
-        Opcode.METADATA: r.Metadata.read,
-        Opcode.METADATA_INDEX: r.MetadataIndex.read,
-        Opcode.STATISTICS: r.Statistics.read,
-        Opcode.HEADER: r.Header.read,
-        Opcode.FOOTER: r.Footer.read,
-        Opcode.DATA_END: r.DataEnd.read,
-    }
-    stream = ReadDataStream(io.BytesIO(body))
-    if opcode == Opcode.MESSAGE:
-        return r.Message.read(stream, len(body))
-    parser = parsers.get(opcode)
-    return parser(stream) if parser is not None else None
-
-
-def _chunk_records(chunk) -> list:
-    """Records inside a chunk, decompressed and CRC-checked (raises on damage)."""
-    from mcap.stream_reader import breakup_chunk
-
-    if chunk.compression not in ("", "zstd", "lz4"):
-        raise _Damage(f"chunk compressed with unsupported {chunk.compression!r}")
-    return breakup_chunk(chunk, validate_crc=True)
-
-
-class _Damage(Exception):
-    """Internal: damage found at the current position."""
-
-    def __init__(self, reason: str, offset: int | None = None):
-        super().__init__(reason)
-        self.reason = reason
-        self.offset = offset
+# Record framing, parsing and chunk expansion live in .records (shared with the
+# journal); _Damage is its RecordDamage.
+_Damage = RecordDamage
+_describe = describe
 
 
 def _clip(text: str, limit: int) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _describe(exc: BaseException) -> str:
-    """A short human description of why a record could not be read."""
-    text = str(exc).strip()
-    name = type(exc).__name__
-    if name == "CRCValidationError":
-        return "chunk CRC mismatch: the bytes were altered"
-    # zstandard raises ZstdError, lz4 a RuntimeError naming LZ4F
-    if name == "ZstdError" or "LZ4" in text.upper():
-        return f"chunk does not decompress ({text or name})"
-    return f"{name}: {text}" if text else name
 
 
 # ---------------------------------------------------------------------- one file
@@ -252,10 +219,11 @@ class _McapFile:
         return zstandard.ZstdDecompressor().stream_reader(raw), raw
 
     def _check_magic(self, stream: IO[bytes]) -> None:
-        magic = stream.read(8)
-        if len(magic) < 8 and _MAGIC.startswith(magic):
+        magic = stream.read(len(MAGIC))
+        status = magic_status(magic)
+        if status == "cut":
             raise _Damage("file ends before its MCAP header (truncated)", 0)
-        if magic != _MAGIC:
+        if status == "foreign":
             raise FileFormatError(
                 f"{self.path} is not an MCAP file (starts with {magic[:8]!r}); "
                 "record with rosbag2's mcap storage (ros2 bag record -s mcap) or camcal synth"
@@ -282,20 +250,20 @@ class _McapFile:
 
         with open(self.path, "rb") as f:
             self._check_magic(f)
-            if self.size < 8 + _FOOTER_RECORD_SIZE + 8:
+            if self.size < 8 + FOOTER_RECORD_SIZE + 8:
                 raise _Damage("file too short for a footer")
             f.seek(self.size - 8)
-            if f.read(8) != _MAGIC:
+            if f.read(8) != MAGIC:
                 raise _Damage("no closing magic: the file was not finished")
-            f.seek(self.size - 8 - _FOOTER_RECORD_SIZE)
-            opcode, length = _RECORD_PREFIX.unpack(f.read(9))
+            f.seek(self.size - 8 - FOOTER_RECORD_SIZE)
+            opcode, length = RECORD_PREFIX.unpack(f.read(9))
             if opcode != Opcode.FOOTER:
                 raise _Damage("no footer record")
-            footer = _parse_record(opcode, f.read(length))
+            footer = parse_record(opcode, f.read(length))
             if footer.summary_start == 0:
                 return None
             f.seek(footer.summary_start)
-            summary_bytes = f.read(self.size - 8 - _FOOTER_RECORD_SIZE - footer.summary_start)
+            summary_bytes = f.read(self.size - 8 - FOOTER_RECORD_SIZE - footer.summary_start)
             if footer.summary_crc:
                 crc = zlib.crc32(summary_bytes)
                 crc = zlib.crc32(
@@ -305,14 +273,11 @@ class _McapFile:
                 if crc != footer.summary_crc:
                     raise _Damage("summary CRC mismatch")
         summary = _Summary({}, {}, [], [], None)
-        position = 0
-        while position < len(summary_bytes):
-            opcode, length = _RECORD_PREFIX.unpack_from(summary_bytes, position)
-            body = summary_bytes[position + 9 : position + 9 + length]
-            if len(body) != length:
-                raise _Damage("summary record cut short")
-            position += 9 + length
-            record = _parse_record(opcode, body)
+        start = footer.summary_start
+        for offset, opcode, body in iter_records(
+            io.BytesIO(summary_bytes), start=start, size=start + len(summary_bytes), to_end=True
+        ):
+            record = parse_record(opcode, body, offset)
             if isinstance(record, r.Schema):
                 summary.schemas[record.id] = record
             elif isinstance(record, r.Channel):
@@ -338,52 +303,20 @@ class _McapFile:
         from mcap.opcode import Opcode
 
         stream, raw = self._open()
-
-        def read(n: int, offset: int) -> bytes:
-            try:
-                return stream.read(n)
-            except Exception as exc:  # a damaged compressed file fails inside the decompressor
-                raise _Damage(f"file does not decompress ({_describe(exc)})", offset) from None
-
+        skip = (Opcode.CHUNK, Opcode.MESSAGE_INDEX) if skip_chunk_contents else ()
         try:
-            self._check_magic(stream)
-            next_offset = 8
-            while True:
-                offset = next_offset
-                prefix = read(9, offset)
-                if len(prefix) == 0:
-                    raise _Damage("file ends without a footer (truncated)", offset)
-                if len(prefix) < 9:
-                    raise _Damage("file ends inside a record header (truncated)", offset)
-                opcode, length = _RECORD_PREFIX.unpack(prefix)
-                if not self.compressed and offset + 9 + length > self.size:
-                    raise _Damage("file ends inside a record (truncated)", offset)
-                next_offset = offset + 9 + length
-                if skip_chunk_contents and opcode in (Opcode.CHUNK, Opcode.MESSAGE_INDEX) and not self.compressed:
-                    stream.seek(length, io.SEEK_CUR)
-                    continue
-                body = read(length, offset)
-                if len(body) < length:
-                    raise _Damage("file ends inside a record (truncated)", offset)
-                if opcode == Opcode.FOOTER:
-                    return
-                if opcode == Opcode.DATA_END:
-                    return  # the summary follows; the data section is complete
-                try:
-                    record = _parse_record(opcode, body)
-                except Exception as exc:
-                    raise _Damage(f"unreadable record ({_describe(exc)})", offset) from None
+            try:
+                self._check_magic(stream)
+            except (FileFormatError, _Damage):
+                raise
+            except Exception as exc:  # a zstd-compressed file that fails at its first bytes
+                raise _Damage(f"file does not decompress ({_describe(exc)})", 0) from None
+            size = None if self.compressed else self.size
+            for offset, opcode, body in iter_records(stream, size=size, skip=skip):
+                record = parse_record(opcode, body, offset)
                 if isinstance(record, r.Chunk):
-                    if skip_chunk_contents:
-                        continue
                     yield offset, record
-                    try:
-                        contents = _chunk_records(record)
-                    except _Damage as exc:
-                        raise _Damage(exc.reason, offset) from None
-                    except Exception as exc:
-                        raise _Damage(_describe(exc), offset) from None
-                    for inner in contents:
+                    for inner in chunk_records(record, offset):
                         yield offset, inner
                 elif record is not None:
                     yield offset, record
@@ -401,21 +334,16 @@ class _McapFile:
         prefix = f.read(9)
         if len(prefix) < 9:
             raise _Damage("chunk cut short", offset)
-        opcode, length = _RECORD_PREFIX.unpack(prefix)
+        opcode, length = RECORD_PREFIX.unpack(prefix)
         if 9 + length != chunk_index.chunk_length or offset + 9 + length > self.size:
             raise _Damage("chunk record header does not match the chunk index", offset)
         body = f.read(length)
         if len(body) < length:
             raise _Damage("chunk cut short", offset)
-        try:
-            chunk = _parse_record(opcode, body)
-            if not isinstance(chunk, r.Chunk):
-                raise _Damage("chunk index points at something that is not a chunk", offset)
-            return _chunk_records(chunk)
-        except _Damage as exc:
-            raise _Damage(exc.reason, offset) from None
-        except Exception as exc:
-            raise _Damage(_describe(exc), offset) from None
+        chunk = parse_record(opcode, body, offset)
+        if not isinstance(chunk, r.Chunk):
+            raise _Damage("chunk index points at something that is not a chunk", offset)
+        return chunk_records(chunk, offset)
 
     def read_record_at(self, offset: int, expected: type):
         """The ``expected`` record (e.g. ``mcap.records.Metadata``) at ``offset``, from a summary index.
@@ -428,14 +356,16 @@ class _McapFile:
             raise _Damage(f"summary index points outside the file (offset {offset}, size {self.size})", offset)
         with open(self.path, "rb") as f:
             f.seek(offset)
-            opcode, length = _RECORD_PREFIX.unpack(f.read(9))
+            opcode, length = RECORD_PREFIX.unpack(f.read(9))
             if offset + 9 + length > self.size:  # checked before reading: a damaged length can claim exabytes
                 raise _Damage(f"indexed {expected.__name__} record runs past the end of the file", offset)
             body = f.read(length)
         try:
-            record = _parse_record(opcode, body)
-        except Exception as exc:  # mcap raises EndOfFile, UnicodeDecodeError, struct.error ... on damage
-            raise _Damage(f"unreadable {expected.__name__} record ({_describe(exc)})", offset) from None
+            record = parse_record(opcode, body, offset)
+        except _Damage as damage:
+            raise _Damage(
+                damage.reason.replace("unreadable record", f"unreadable {expected.__name__} record"), offset
+            ) from None
         if not isinstance(record, expected):
             raise _Damage(f"summary index points at a record that is not a {expected.__name__}", offset)
         return record
@@ -484,9 +414,23 @@ class _Decoders:
         """
         from mcap_ros2.decoder import DecoderFactory
 
-        decoder = DecoderFactory().decoder_for("cdr", schema)
+        def unusable(why: str) -> ConfigurationError:
+            return ConfigurationError(
+                f"the schema stored for {_clip(schema.name, 120)} cannot be decoded ({why}); "
+                "leave its topic out (topics=[...]) or read it with decoder='raw'"
+            )
+
+        text = bytes(schema.data).decode("utf-8", errors="replace")
+        if any(line.strip() == "---" for line in text.splitlines()):
+            # Some rosbag2 versions stored a service's .srv text as the schema of its
+            # _Event message: request and response, not the event's own fields.
+            raise unusable("it is .srv text (request --- response), not a message definition")
+        try:
+            decoder = DecoderFactory().decoder_for("cdr", schema)
+        except Exception as exc:  # the vendored rosidl parser raises its own types
+            raise unusable(_describe(exc)) from None
         if decoder is None:  # only for a non-cdr/ros2msg pair, excluded above
-            raise ConfigurationError(f"mcap_ros2 cannot decode {schema.name} ({schema.encoding})")
+            raise unusable(f"encoding {schema.encoding!r}")
         return decoder
 
     @staticmethod
@@ -536,6 +480,7 @@ class BagReader:
         self.path = Path(path)
         self._decoders = _Decoders(decoder)
         self.bag_metadata: dict | None = None
+        self._per_message_compression = False
         self.files: list[Path] = self._resolve_files()
         self._files = [_McapFile(p) for p in self.files]
         self.size = sum(f.size for f in self._files)
@@ -586,6 +531,7 @@ class BagReader:
                 f"{self.path} is stored as {_clip(repr(storage), 80)}; only mcap recordings can be read "
                 "(convert with: ros2 bag convert)"
             )
+        self._per_message_compression = self._compression_mode(info, bad)
         entries: list[tuple[int, int, str]] = []
         files_info = info.get("files") or []
         if files_info:
@@ -595,10 +541,10 @@ class BagReader:
                 start_ns, relative = self._file_entry(entry, index, bad)
                 entries.append((start_ns, index, relative))
         else:
-            relative = info.get("relative_file_paths") or []
-            if not isinstance(relative, list) or not all(isinstance(p, str) and p for p in relative):
+            relative_paths = info.get("relative_file_paths") or []
+            if not isinstance(relative_paths, list) or not all(isinstance(p, str) and p for p in relative_paths):
                 raise bad("'relative_file_paths' must be a list of file names")
-            entries = [(0, index, p) for index, p in enumerate(relative)]
+            entries = [(0, index, p) for index, p in enumerate(relative_paths)]
         if not entries:
             raise FileFormatError(f"{metadata_path} lists no files")
         paths = []
@@ -609,6 +555,25 @@ class BagReader:
                 raise FileFormatError(f"{metadata_path} lists {relative}, which is not in {self.path}")
             paths.append(existing)
         return paths
+
+    @staticmethod
+    def _compression_mode(info: dict, bad: Callable[[str], FileFormatError]) -> bool:
+        """True for rosbag2's ``compression_mode: message`` (each message zstd-compressed).
+
+        ``file`` mode needs nothing here: its files are ``.mcap.zstd``, read as such.
+        """
+        mode = info.get("compression_mode", "")
+        fmt = info.get("compression_format", "")
+        if not isinstance(mode, str) or not isinstance(fmt, str):
+            raise bad("'compression_mode' and 'compression_format' must be strings")
+        if mode.lower() != "message":
+            return False
+        if fmt.lower() != "zstd":
+            raise FileFormatError(
+                f"messages are compressed with {_clip(repr(fmt), 40)}; only rosbag2's zstd can be read "
+                "(decompress with: ros2 bag convert)"
+            )
+        return True
 
     @staticmethod
     def _file_entry(entry: Any, index: int, bad: Callable[[str], FileFormatError]) -> tuple[int, str]:
@@ -764,9 +729,10 @@ class BagReader:
         count = 0
         bytes_before = 0
         for mcap_file in self._files:
+            summary = mcap_file.summary()
             generator = (
-                self._indexed_messages(mcap_file, wanted)
-                if mcap_file.summary() is not None and mcap_file.summary().chunk_indexes
+                self._indexed_messages(mcap_file, summary, wanted)
+                if summary is not None and summary.chunk_indexes
                 else self._linear_messages(mcap_file, wanted)
             )
             try:
@@ -785,9 +751,32 @@ class BagReader:
                 return
             bytes_before += mcap_file.size
 
-    def _make(self, schema, channel, message, offset: int | None = None) -> RecordedMessage:
+    def _payload(self, channel: Any, message: Any, offset: int | None) -> bytes:
+        """The message's CDR bytes, decompressed if rosbag2 compressed it on its own.
+
+        rosbag2's ``compression_mode: message`` stores each message's data as a
+        zstd frame. CDR data starts with its encapsulation header (first byte 0),
+        a zstd frame with its magic, so the frame is recognised even without the
+        ``metadata.yaml`` that declares the mode.
+        """
+        data = message.data
+        if not (self._per_message_compression or bytes(data[:4]) == _ZSTD_FRAME_MAGIC):
+            return data
+        import zstandard
+
         try:
-            decoded = self._decoders.decoder_for(schema)(message.data)
+            # max_output_size: frames written in streaming mode do not state their size
+            return zstandard.ZstdDecompressor().decompress(data, max_output_size=_MAX_MESSAGE_BYTES)
+        except zstandard.ZstdError as exc:
+            raise _Damage(
+                f"message on {channel.topic} does not decompress (rosbag2 per-message zstd: {_clip(str(exc), 120)})",
+                offset,
+            ) from None
+
+    def _make(self, schema, channel, message, offset: int | None = None) -> RecordedMessage:
+        data = self._payload(channel, message, offset)
+        try:
+            decoded = self._decoders.decoder_for(schema)(data)
         except ConfigurationError:
             raise
         except Exception as exc:
@@ -801,10 +790,9 @@ class BagReader:
             sequence=int(message.sequence),
         )
 
-    def _indexed_messages(self, mcap_file: _McapFile, wanted) -> Iterator[RecordedMessage]:
+    def _indexed_messages(self, mcap_file: _McapFile, summary: _Summary, wanted) -> Iterator[RecordedMessage]:
         from mcap import records as r
 
-        summary = mcap_file.summary()
         chunk_indexes = []
         for index in summary.chunk_indexes:
             if wanted is not None and index.message_index_offsets:
@@ -852,7 +840,11 @@ class BagReader:
 
         schemas: dict = {}
         channels: dict = {}
+        # A bounded reorder window: chunks flush it at their start time; messages
+        # outside chunks (rosbag2's fastwrite preset writes no chunks) are held
+        # only until the window is full, so the file is never held in memory.
         queue: list = []
+        queued_bytes = 0
         serial = 0
         try:
             for offset, record in mcap_file.records():
@@ -860,7 +852,9 @@ class BagReader:
                     # Chunks are written in time order: nothing later in the file is
                     # older than this chunk's first message.
                     while queue and queue[0][0] <= record.message_start_time:
-                        yield self._make(*heapq.heappop(queue)[2:])
+                        item = heapq.heappop(queue)
+                        queued_bytes -= len(item[4].data)
+                        yield self._make(*item[2:])
                 elif isinstance(record, r.Schema):
                     schemas[record.id] = record
                 elif isinstance(record, r.Channel):
@@ -875,6 +869,11 @@ class BagReader:
                     heapq.heappush(
                         queue, (record.log_time, serial, schemas.get(channel.schema_id), channel, record, offset)
                     )
+                    queued_bytes += len(record.data)
+                    while len(queue) > REORDER_WINDOW_MESSAGES or queued_bytes > REORDER_WINDOW_BYTES:
+                        item = heapq.heappop(queue)
+                        queued_bytes -= len(item[4].data)
+                        yield self._make(*item[2:])
         except _Damage:
             while queue:
                 yield self._make(*heapq.heappop(queue)[2:])
