@@ -510,48 +510,36 @@ class _Stop(Exception):
 def _records(data: bytes):
     """``(offset, opcode, body)`` of each data-section record; stops at DataEnd.
 
-    Raises :class:`_Stop` where the framing is damaged. Record bodies are sliced
-    out exactly, so a damaged length inside a record can never read into the
-    next one.
+    Raises :class:`_Stop` where the framing is damaged (the framing is
+    :func:`camcal_ros.bag.records.iter_records`, shared with the recording reader).
     """
-    from mcap.opcode import Opcode
+    from .records import RecordDamage, iter_records
 
-    valid = {int(op) for op in Opcode}
-    offset = len(_MAGIC)
-    while True:
-        if offset == len(data):
-            raise _Stop("file ends without a footer (the writer was killed or is still running)", offset)
-        if offset + _RECORD_PREFIX.size > len(data):
-            raise _Stop("file ends inside a record header (cut short)", offset)
-        opcode, length = _RECORD_PREFIX.unpack_from(data, offset)
-        if opcode not in valid:
-            raise _Stop(f"invalid record opcode 0x{opcode:02x} (damaged bytes)", offset)
-        end = offset + _RECORD_PREFIX.size + length
-        if end > len(data):
-            raise _Stop("file ends inside a record (cut short)", offset)
-        if opcode == Opcode.DATA_END:
-            return
-        yield offset, opcode, data[offset + _RECORD_PREFIX.size : end]
-        offset = end
+    stream = io.BytesIO(data)
+    stream.seek(len(_MAGIC))
+    try:
+        yield from iter_records(stream, start=len(_MAGIC), size=len(data))
+    except RecordDamage as damage:
+        raise _Stop(damage.reason, damage.offset) from None
 
 
 def _chunk_messages(body: bytes, offset: int, schemas: dict, channels: dict) -> list:
     """Messages of one chunk record, CRC-checked; schemas and channels update the maps."""
     from mcap import records as r
-    from mcap.data_stream import ReadDataStream
-    from mcap.stream_reader import breakup_chunk
+    from mcap.opcode import Opcode
+
+    from .records import RecordDamage, chunk_records, parse_record
 
     try:
-        chunk = r.Chunk.read(ReadDataStream(io.BytesIO(body)))
-        if chunk.compression not in ("", "zstd", "lz4"):
-            raise _Stop(f"chunk compressed with unknown {chunk.compression[:20]!r}", offset)
-        if chunk.uncompressed_crc == 0:
-            raise _Stop("chunk has no CRC (not written by a camcal journal)", offset)
-        records = breakup_chunk(chunk, validate_crc=True)
-    except _Stop:
-        raise
-    except Exception as exc:  # a damaged chunk can make the mcap parsers raise anything
-        raise _Stop(f"chunk unreadable ({type(exc).__name__}: {str(exc)[:120]})", offset) from None
+        chunk = parse_record(Opcode.CHUNK, body, offset)
+    except RecordDamage as damage:
+        raise _Stop(f"chunk unreadable ({damage.reason})", offset) from None
+    if chunk.uncompressed_crc == 0:
+        raise _Stop("chunk has no CRC (not written by a camcal journal)", offset)
+    try:
+        records = chunk_records(chunk, offset)
+    except RecordDamage as damage:
+        raise _Stop(f"chunk unreadable ({damage.reason})", offset) from None
     messages = []
     for record in records:
         if isinstance(record, r.Schema):
