@@ -11,8 +11,14 @@ order, one chunk in memory at a time:
 
 * a file with an intact summary is read through its chunk index (chunks without
   the wanted topics are skipped; overlapping chunks are merged by log time);
-* a file without one (cut short: the recorder died before writing the footer)
-  is scanned record by record.
+* a file without one (cut short: the recorder died before writing the footer),
+  or without chunks (rosbag2's ``fastwrite`` preset), is scanned record by
+  record, re-ordered by log time within a bounded window
+  (:data:`REORDER_WINDOW_BYTES`), so memory does not grow with the file.
+
+rosbag2's ``compression_mode: message`` (each message's data a zstd frame) is
+decompressed per message; ``compression_mode: file`` gives ``.mcap.zstd`` files.
+Record framing is :mod:`.records`, shared with the journal.
 
 Damage (a truncated record, a chunk whose CRC or decompression fails, a
 message that does not decode) ends the stream: every message read before it is
