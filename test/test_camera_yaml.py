@@ -15,7 +15,9 @@ from camcal_ros.core.camera_yaml import (
     format_camera_yaml,
     new_camera_matrix,
     parse_camera_yaml,
+    parse_camera_yaml_with_warnings,
     read_camera_yaml,
+    read_camera_yaml_with_warnings,
     sanitize_camera_name,
     write_camera_yaml,
 )
@@ -46,10 +48,13 @@ def test_write_read_round_trip_is_exact(tmp_path, model):
     rng = np.random.default_rng(7)
     for trial in range(5):
         calib = _random_calibration(rng, model)
+        if model == "none":  # written as plumb_bob with zeros (test_no_distortion_is_written_as_plumb_bob_with_zeros)
+            calib = CameraCalibration(SIZE, calib.camera_name, calib.K, Distortion("plumb_bob", (0.0,) * 5),
+                                      calib.R, calib.P)
         path = tmp_path / f"{model}_{trial}.yaml"
         write_camera_yaml(path, calib)
-        back = read_camera_yaml(path)
-        assert back == calib  # bit-identical floats, not approximately equal
+        back, warnings = read_camera_yaml_with_warnings(path)
+        assert back == calib and warnings == []  # bit-identical floats, not approximately equal
         np.testing.assert_array_equal(back.K, calib.K)
         assert back.distortion.coefficients == calib.distortion.coefficients
 
@@ -198,7 +203,8 @@ def _edit(mutate) -> str:
         (_edit(lambda d: d["camera_matrix"]["data"].__setitem__(2, float("nan"))), "camera_matrix.data[2]"),
         (_edit(lambda d: d["camera_matrix"]["data"].__setitem__(8, 0.0)), "camera_matrix"),
         (_edit(lambda d: d["camera_matrix"]["data"].__setitem__(0, 0.0)), "camera_matrix"),
-        (_edit(lambda d: d.pop("distortion_model")), "distortion_model"),
+        (_edit(lambda d: d.pop("distortion_model") and d["distortion_coefficients"].update(cols=8, data=[0.1] * 8)),
+         "do not fit plumb_bob"),
         (_edit(lambda d: d.update(distortion_model="fisheye")), "distortion_model"),
         (_edit(lambda d: d["distortion_coefficients"].update(rows=1, cols=7, data=[0.1] * 7)), "distortion_coefficients"),
         (_edit(lambda d: d["distortion_coefficients"]["data"].__setitem__(1, True)), "distortion_coefficients.data[1]"),
@@ -217,6 +223,41 @@ def test_malformed_files_name_the_key(text, key):
     message = str(info.value)
     assert key in message
     assert message.startswith("bad.yaml")
+
+
+def test_no_distortion_is_written_as_plumb_bob_with_zeros():
+    """image_geometry and camera_calibration_parsers know no 'none': an undistorted camera is plumb_bob, D = 0."""
+    calib = CameraCalibration.from_intrinsics(Intrinsics(500, 501, 320, 240), Distortion("none"), SIZE, "cam")
+    doc = yaml.safe_load(format_camera_yaml(calib))
+    assert doc["distortion_model"] == "plumb_bob"
+    assert doc["distortion_coefficients"] == {"rows": 1, "cols": 5, "data": [0.0] * 5}
+    np.testing.assert_array_equal(calib.P[:, :3], calib.K)  # nothing to undistort: K' = K
+    back = parse_camera_yaml(format_camera_yaml(calib))
+    assert back.distortion == Distortion("plumb_bob", (0.0,) * 5)
+    np.testing.assert_array_equal(back.K, calib.K)
+    np.testing.assert_array_equal(back.P, calib.P)
+
+
+def test_missing_distortion_model_is_plumb_bob_with_a_warning():
+    """Files of old tools lack distortion_model; camera_calibration_parsers assumes plumb_bob."""
+    text = _edit(lambda d: d.pop("distortion_model"))
+    calib, warnings = parse_camera_yaml_with_warnings(text, source="old.yaml")
+    assert calib.distortion == Distortion("plumb_bob", (-0.1, 0.01, 0.0, 0.0, 0.0))
+    assert len(warnings) == 1 and warnings[0].startswith("old.yaml: no 'distortion_model'; read as plumb_bob")
+    assert parse_camera_yaml(text) == calib  # the plain reader accepts it too
+
+
+def test_binning_and_roi_are_ignored_with_a_warning():
+    full = {"x_offset": 0, "y_offset": 0, "width": 0, "height": 0, "do_rectify": False}
+    harmless = _edit(lambda d: d.update(binning_x=0, binning_y=1, roi=full))
+    assert parse_camera_yaml_with_warnings(harmless)[1] == []  # full resolution, as camera_info_manager loads
+    binned = _edit(lambda d: d.update(binning_x=2, binning_y=2))
+    calib, warnings = parse_camera_yaml_with_warnings(binned, source="b.yaml")
+    assert [w.split("'")[1] for w in warnings] == ["binning_x", "binning_y"]
+    assert "is ignored" in warnings[0] and calib == parse_camera_yaml(GOOD)
+    cropped = _edit(lambda d: d.update(roi={**full, "x_offset": 10, "width": 320, "height": 240}))
+    (warning,) = parse_camera_yaml_with_warnings(cropped, source="r.yaml")[1]
+    assert warning.startswith("r.yaml: 'roi'") and "full image" in warning
 
 
 def test_read_reports_path(tmp_path):

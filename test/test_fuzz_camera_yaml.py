@@ -182,12 +182,18 @@ def test_binary_garbage_is_a_file_format_error(data):
     st.integers(0, 2**32 - 1),
 )
 def test_written_files_read_back_identically(model, k, seed):
-    """write -> read is the identity, to the last bit, for any camera (the node's save path)."""
+    """write -> read is the identity, to the last bit, for any camera (the node's save path).
+
+    ``none`` is written as ROS expects it, ``plumb_bob`` with zeros, and reads back as that.
+    """
     fx, fy, cx, cy, skew = k
     n = len(DISTORTION_COEFFICIENTS[model])
     coefficients = tuple(np.random.default_rng(seed).normal(scale=1e-2, size=n))
     calib = CameraCalibration((640, 480), "cam", Intrinsics(fx, fy, cx, cy, skew).K, Distortion(model, coefficients),
                               np.eye(3), np.hstack([Intrinsics(fx, fy, cx, cy, skew).K, np.zeros((3, 1))]))
+    if model == "none":
+        calib = CameraCalibration(calib.image_size, calib.camera_name, calib.K, Distortion("plumb_bob", (0.0,) * 5),
+                                  calib.R, calib.P)
     assert parse_camera_yaml(format_camera_yaml(calib)) == calib
 
 
@@ -227,8 +233,13 @@ def test_alias_bomb_is_rejected_with_a_short_message(key):
 )
 def test_numbers_and_nesting_beyond_limits_are_file_format_errors(replace, by):
     assert replace in VALID_TEXT
-    with pytest.raises(FileFormatError):
-        parse_camera_yaml(VALID_TEXT.replace(replace, by, 1))
+    with pytest.raises(FileFormatError) as info:
+        parse_camera_yaml(VALID_TEXT.replace(replace, by, 1), source="huge.yaml")
+    message = str(info.value)
+    key = replace.split(":")[0]
+    # short, starts with the file, names the key (camera_matrix for its data entry)
+    assert message.startswith("huge.yaml: ") and len(message) <= 300, message[:400]
+    assert (key if key != "data" else "camera_matrix.data[0]") in message
 
 
 # ----------------------------------------------------------------------------- the params file (core/config.py)

@@ -365,8 +365,9 @@ def test_a_damaged_metadata_record_in_an_intact_file_is_a_file_format_error(how)
     try:
         reader = BagReader(path, decoder="raw")
         assert len(list(reader.messages())) == 2 * N_FRAMES  # the messages themselves are fine
-        with pytest.raises(FileFormatError):
+        with pytest.raises(FileFormatError) as info:
             reader.ground_truth()
+        assert "metadata record 'camcal.ground_truth' is lost" in str(info.value) and len(str(info.value)) < 600
     finally:
         path.unlink()
 
@@ -381,5 +382,5 @@ def test_malformed_file_entries_in_metadata_yaml_are_file_format_errors(tmp_path
     doc = yaml.safe_load(yaml.safe_dump(_METADATA))
     doc["rosbag2_bagfile_information"]["files"] = files
     (tmp_path / "metadata.yaml").write_text(yaml.safe_dump(doc))
-    with pytest.raises(FileFormatError):
+    with pytest.raises(FileFormatError, match=r"is not a rosbag2 metadata file: 'files\[0\]"):
         BagReader(tmp_path)

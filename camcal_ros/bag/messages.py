@@ -1,7 +1,7 @@
 """Plain-Python ROS messages for recordings, and conversions of decoded ones.
 
 Builders return nested ``dict`` messages that :class:`~camcal_ros.bag.writer.BagWriter`
-encodes with the pure-Python CDR encoder of ``mcap_ros2`` (no ROS needed).
+encodes with our pure-Python CDR encoder (:mod:`.cdr`; no ROS needed).
 Converters accept any message-like object with the ROS field names: the objects
 ``mcap_ros2`` decodes, real rclpy messages, or these dicts.
 
@@ -81,6 +81,12 @@ def camera_info_message(
     frame_id: str,
 ) -> dict:
     """``sensor_msgs/msg/CameraInfo`` of a monocular camera (R = I, P = [K | 0]).
+
+    ``Distortion("none")`` gives ``distortion_model: ""`` and ``d: []``, what
+    ``camera_info_manager`` publishes for a camera it has no calibration for (the
+    nominal camera_info of ``camcal synth``). A calibrated camera without
+    distortion is ``plumb_bob`` with zeros, as the node publishes it
+    (:func:`~camcal_ros.core.camera_yaml.camera_info_distortion`).
 
     Parameters
     ----------

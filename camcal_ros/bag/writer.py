@@ -13,9 +13,9 @@ What a rosbag2 (Jazzy/Kilted) reader and Foxglove expect, and what
 * chunks compressed with zstd (default) or lz4, message indexes, and a summary
   with Statistics, so readers can seek.
 
-Messages may be plain dicts (encoded by ``mcap_ros2``'s pure-Python CDR encoder:
-no ROS needed, deterministic bytes, ~8x faster than building and serializing an
-rclpy message for a 1280x720 image), rclpy message objects (serialized with
+Messages may be plain dicts (encoded by our pure-Python CDR encoder, :mod:`.cdr`:
+no ROS needed, deterministic bytes; about 1 ms for a 1280x720 mono8 image, less
+than building and serializing the rclpy message takes), rclpy message objects (serialized with
 ``rclpy.serialization.serialize_message``), or already serialized CDR bytes.
 
 Example
@@ -249,7 +249,7 @@ class BagWriter:
         self._schemas: dict[str, int] = {}  # type name -> schema id
         self._channels: dict[str, int] = {}  # topic -> channel id
         self._types: dict[str, str] = {}  # topic -> type name
-        self._encoders: dict[str, Any] = {}  # type name -> mcap_ros2 encoder
+        self._encoders: dict[str, Any] = {}  # type name -> CDR encoder (.cdr)
         self._sequence: dict[str, int] = {}
         self.message_count = 0
         self._closed = False

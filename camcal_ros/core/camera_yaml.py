@@ -23,7 +23,12 @@ is the camera matrix of the *undistorted* (rectified) image, as
   with ``alpha`` (0 = only valid pixels, no black border; ROS' default);
 * ``equidistant``: ``cv2.fisheye.estimateNewCameraMatrixForUndistortRectify``
   with ``balance = alpha``;
-* ``none``: ``K' = K`` exactly (nothing to undistort).
+* ``none``: ``K' = K`` exactly (nothing to undistort); written as ``plumb_bob``
+  with five zeros, which is what ROS tools expect for an undistorted camera.
+
+A file without ``distortion_model`` (old tools) is read as ``plumb_bob``, as
+``camera_calibration_parsers`` does; :func:`parse_camera_yaml_with_warnings`
+says so, and names ``binning_*`` / ``roi`` values it ignores.
 """
 
 from __future__ import annotations
@@ -234,16 +239,33 @@ def _format_name(name: str) -> str:
     return name if yaml.safe_load(name) == name else f"'{name}'"
 
 
+def camera_info_distortion(distortion: Distortion) -> tuple[str, tuple[float, ...]]:
+    """``(distortion_model, D)`` as a ``CameraInfo`` or camera YAML carries ``distortion``.
+
+    ``none`` is not a model ROS knows: ``image_geometry`` and
+    ``camera_calibration_parsers`` expect ``plumb_bob`` with five zeros for an
+    undistorted camera, so that is what ``none`` becomes. Other models pass through.
+    """
+    if distortion.model == "none":
+        return "plumb_bob", (0.0,) * len(DISTORTION_COEFFICIENTS["plumb_bob"])
+    return distortion.model, tuple(float(c) for c in distortion.coefficients)
+
+
 def format_camera_yaml(calib: CameraCalibration) -> str:
-    """The YAML text of ``calib``, laid out as ``camera_calibration_parsers`` writes it."""
+    """The YAML text of ``calib``, laid out as ``camera_calibration_parsers`` writes it.
+
+    A distortion-free camera is written ``plumb_bob`` with zeros (see
+    :func:`camera_info_distortion`); it reads back as that.
+    """
     width, height = calib.image_size
-    coefficients = np.asarray(calib.distortion.coefficients, dtype=np.float64).reshape(1, -1)
+    model, values = camera_info_distortion(calib.distortion)
+    coefficients = np.asarray(values, dtype=np.float64).reshape(1, -1)
     return (
         f"image_width: {width}\n"
         f"image_height: {height}\n"
         f"camera_name: {_format_name(calib.camera_name)}\n"
         + _format_matrix("camera_matrix", calib.K)
-        + f"distortion_model: {calib.distortion.model}\n"
+        + f"distortion_model: {model}\n"
         + _format_matrix("distortion_coefficients", coefficients)
         + _format_matrix("rectification_matrix", calib.R)
         + _format_matrix("projection_matrix", calib.P)
@@ -412,7 +434,18 @@ def _matrix(doc: dict, key: str, rows: int, cols: int | None, source: str) -> np
 
 
 def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibration:
-    """Parse and validate camera YAML text.
+    """Parse and validate camera YAML text (:func:`parse_camera_yaml_with_warnings` without the warnings).
+
+    Raises
+    ------
+    FileFormatError
+        Naming the key and what is wrong with it.
+    """
+    return parse_camera_yaml_with_warnings(text, source)[0]
+
+
+def parse_camera_yaml_with_warnings(text: str, source: str = "<camera yaml>") -> tuple[CameraCalibration, list[str]]:
+    """Parse and validate camera YAML text; also say what was assumed or ignored.
 
     Parameters
     ----------
@@ -421,12 +454,23 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
     source : str
         Name used in error messages (usually the path).
 
+    Returns
+    -------
+    calibration : CameraCalibration
+    warnings : list of str
+        One sentence each, starting with ``source``: a missing
+        ``distortion_model`` read as ``plumb_bob`` (as ``camera_calibration_parsers``
+        assumes for files of old tools); ``binning_x``/``binning_y``/``roi`` with
+        values that change the geometry, which this reader ignores. The library
+        never prints: the caller logs them.
+
     Raises
     ------
     FileFormatError
-        Naming the key and what is wrong with it. Unknown extra keys are ignored,
-        as ``camera_calibration_parsers`` ignores them.
+        Naming the key and what is wrong with it. Other unknown keys are ignored
+        silently, as ``camera_calibration_parsers`` ignores them.
     """
+    warnings: list[str] = []
     import yaml  # PyYAML; a SafeLoader only: a calibration file must never run code
 
     try:
@@ -456,12 +500,13 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
             "the camera is not calibrated"
         )
 
-    if "distortion_model" not in doc:
-        raise FileFormatError(
-            f"{source}: missing key 'distortion_model' (files from old tools lack it; "
-            "add 'distortion_model: plumb_bob' if its 5 coefficients are k1 k2 p1 p2 k3)"
+    if "distortion_model" in doc:
+        model = doc["distortion_model"]
+    else:
+        model = "plumb_bob"  # camera_calibration_parsers' assumption for files without the key
+        warnings.append(
+            f"{source}: no 'distortion_model'; read as plumb_bob (k1 k2 p1 p2 k3), as camera_calibration_parsers does"
         )
-    model = doc["distortion_model"]
     if not isinstance(model, str) or model not in DISTORTION_COEFFICIENTS:
         raise FileFormatError(
             f"{source}: 'distortion_model' {_shown(model)} is not one of {sorted(DISTORTION_COEFFICIENTS)}"
@@ -487,11 +532,47 @@ def parse_camera_yaml(text: str, source: str = "<camera yaml>") -> CameraCalibra
     if P[0, 0] <= 0 or P[1, 1] <= 0:
         raise FileFormatError(f"{source}: 'projection_matrix' has non-positive focal lengths {P[0, 0]}, {P[1, 1]}")
 
-    return CameraCalibration((width, height), str(name), K, distortion, R, P)
+    warnings.extend(_ignored_geometry(doc, source))
+    return CameraCalibration((width, height), str(name), K, distortion, R, P), warnings
+
+
+def _ignored_geometry(doc: dict, source: str) -> list[str]:
+    """Warnings for ``binning_*`` / ``roi`` values that would change the geometry (ignored here).
+
+    Binning 0 or 1 and an all-zero ROI (or the full image) mean "full
+    resolution", as camera_info_manager publishes a loaded file: nothing is lost.
+    """
+    out = []
+    for key in ("binning_x", "binning_y"):
+        value = doc.get(key)
+        if value is not None and value not in (0, 1):
+            out.append(f"{source}: '{key}' {_shown(value)} is ignored: the calibration is read at full resolution")
+    roi = doc.get("roi")
+    if roi is not None:
+        fields = roi if isinstance(roi, dict) else {}
+        offsets_and_size = [fields.get(k, 0) for k in ("x_offset", "y_offset", "width", "height")]
+        full = offsets_and_size[:2] == [0, 0] and offsets_and_size[2:] in (
+            [0, 0],
+            [doc.get("image_width"), doc.get("image_height")],
+        )
+        if not isinstance(roi, dict) or not full or fields.get("do_rectify", False):
+            out.append(f"{source}: 'roi' {_shown(roi)} is ignored: the calibration is read for the full image")
+    return out
 
 
 def read_camera_yaml(path: str | Path) -> CameraCalibration:
-    """Read a ``camera_calibration_parsers`` YAML file.
+    """Read a ``camera_calibration_parsers`` YAML file (:func:`read_camera_yaml_with_warnings` without the warnings).
+
+    Raises
+    ------
+    FileFormatError
+        If the file is malformed (message names the key); ``OSError`` if it cannot be read.
+    """
+    return read_camera_yaml_with_warnings(path)[0]
+
+
+def read_camera_yaml_with_warnings(path: str | Path) -> tuple[CameraCalibration, list[str]]:
+    """Read a camera YAML file; ``(calibration, warnings)`` as :func:`parse_camera_yaml_with_warnings`.
 
     Raises
     ------
@@ -503,4 +584,4 @@ def read_camera_yaml(path: str | Path) -> CameraCalibration:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
         raise FileFormatError(f"{path}: not UTF-8 text ({exc})") from None
-    return parse_camera_yaml(text, source=str(path))
+    return parse_camera_yaml_with_warnings(text, source=str(path))

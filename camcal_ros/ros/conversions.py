@@ -27,7 +27,7 @@ from geometry_msgs.msg import Pose, PoseStamped, Transform, TransformStamped
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from ..core import image_encoding, pose_validation, transforms
-from ..core.camera_yaml import CameraCalibration
+from ..core.camera_yaml import CameraCalibration, camera_info_distortion
 from ..core.errors import InvalidInputError
 from ..core.intrinsics import DISTORTION_COEFFICIENTS, Distortion
 
@@ -200,11 +200,12 @@ def calibration_to_camera_info(
         Time of the calibration.
     """
     width, height = calibration.image_size
+    model, coefficients = camera_info_distortion(calibration.distortion)  # never "none": plumb_bob, zeros
     msg = CameraInfo(
         width=int(width),
         height=int(height),
-        distortion_model=calibration.distortion.model,
-        d=[float(c) for c in calibration.distortion.coefficients],
+        distortion_model=model,
+        d=list(coefficients),
         k=np.asarray(calibration.K, dtype=np.float64).ravel(),
         r=np.asarray(calibration.R, dtype=np.float64).ravel(),
         p=np.asarray(calibration.P, dtype=np.float64).ravel(),

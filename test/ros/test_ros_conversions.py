@@ -188,14 +188,18 @@ def test_camera_info_roundtrip_keeps_every_value(model, coefficients):
 
     msg = _roundtrip(conv.calibration_to_camera_info(calibration, "front_optical", stamp))
 
-    assert (msg.width, msg.height, msg.distortion_model) == (640, 480, model)
+    # ROS knows no "none": an undistorted camera goes out as plumb_bob with zeros (issue 13)
+    published = ("plumb_bob", [0.0] * 5) if model == "none" else (model, list(coefficients))
+    assert (msg.width, msg.height, msg.distortion_model, list(msg.d)) == (640, 480, *published)
     assert msg.header.frame_id == "front_optical"
     assert conv.stamp_to_ns(msg.header.stamp) == 1_700_000_000_123_456_789
     assert (msg.binning_x, msg.binning_y) == (0, 0)
     np.testing.assert_array_equal(np.reshape(msg.r, (3, 3)), np.eye(3))
     np.testing.assert_array_equal(np.reshape(msg.p, (3, 4))[:, 3], 0.0)
     back = conv.camera_info_to_calibration(msg, camera_name="front")
-    assert back == calibration
+    assert back.distortion == Distortion(*published) and np.array_equal(back.K, calibration.K)
+    assert back == (calibration if model != "none" else CameraCalibration(
+        calibration.image_size, "front", calibration.K, back.distortion, calibration.R, calibration.P))
 
 
 def test_uncalibrated_camera_info_is_rejected():
