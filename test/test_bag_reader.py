@@ -85,7 +85,7 @@ def _count_in_chunk(data: bytes, chunk_index) -> int:
     from mcap.stream_reader import breakup_chunk
 
     start = chunk_index.chunk_start_offset + 9
-    chunk = Chunk.read(ReadDataStream(io.BytesIO(data[start:start + chunk_index.chunk_length])))
+    chunk = Chunk.read(ReadDataStream(io.BytesIO(data[start : start + chunk_index.chunk_length])))
     return sum(isinstance(r, Message) for r in breakup_chunk(chunk))
 
 
@@ -109,9 +109,9 @@ def test_corrupt_bytes_mid_file_stop_at_the_damaged_chunk(tmp_path, damage):
     victim = chunks[len(chunks) // 2]
     if damage == "chunk data":
         middle = victim.chunk_start_offset + victim.chunk_length // 2
-        data[middle:middle + 16] = bytes(b ^ 0x5A for b in data[middle:middle + 16])
+        data[middle : middle + 16] = bytes(b ^ 0x5A for b in data[middle : middle + 16])
     else:  # an absurd record length in the chunk's header
-        data[victim.chunk_start_offset + 1:victim.chunk_start_offset + 9] = (2**40).to_bytes(8, "little")
+        data[victim.chunk_start_offset + 1 : victim.chunk_start_offset + 9] = (2**40).to_bytes(8, "little")
     path.write_bytes(bytes(data))
     before = sum(_count_in_chunk(bytes(data), c) for c in chunks if c.chunk_start_offset < victim.chunk_start_offset)
     got = []
@@ -150,8 +150,12 @@ def _metadata_yaml(folder, files, reverse_paths=False):
             "compression_mode": "",
             # listed out of order on purpose: the reader must sort by starting_time
             "files": [
-                {"path": name, "starting_time": {"nanoseconds_since_epoch": start},
-                 "duration": {"nanoseconds": 1}, "message_count": count}
+                {
+                    "path": name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": 1},
+                    "message_count": count,
+                }
                 for name, start, count in (files[::-1] if reverse_paths else files)
             ],
             "custom_data": None,
@@ -166,12 +170,19 @@ def test_rosbag2_folder_with_two_files_reads_as_one_recording(tmp_path):
     folder.mkdir()
     first = _write_recording(folder / "rosbag2_2024_01_01-00_00_00_0.mcap", n_frames=10, first_frame=0, seed=1)
     second = _write_recording(folder / "rosbag2_2024_01_01-00_00_00_1.mcap", n_frames=10, first_frame=10, seed=2)
-    _metadata_yaml(folder, [
-        ("rosbag2_2024_01_01-00_00_00_0.mcap", first[0][1], len(first)),
-        ("rosbag2_2024_01_01-00_00_00_1.mcap", second[0][1], len(second)),
-    ], reverse_paths=True)
+    _metadata_yaml(
+        folder,
+        [
+            ("rosbag2_2024_01_01-00_00_00_0.mcap", first[0][1], len(first)),
+            ("rosbag2_2024_01_01-00_00_00_1.mcap", second[0][1], len(second)),
+        ],
+        reverse_paths=True,
+    )
     reader = BagReader(folder)
-    assert [p.name for p in reader.files] == ["rosbag2_2024_01_01-00_00_00_0.mcap", "rosbag2_2024_01_01-00_00_00_1.mcap"]
+    assert [p.name for p in reader.files] == [
+        "rosbag2_2024_01_01-00_00_00_0.mcap",
+        "rosbag2_2024_01_01-00_00_00_1.mcap",
+    ]
     assert [(m.topic, m.log_time_ns) for m in reader.messages()] == first + second
     assert reader.topics()["/camera/image_raw"].message_count == 20
 

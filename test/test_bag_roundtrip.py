@@ -60,7 +60,9 @@ def _scene_messages(rng, n=6, size=(64, 48)):
         out.append(("/target_pose", M.pose_stamped_message(pose, stamp - 7_000_000, "world")))
         image = rng.integers(0, 256, size=(size[1], size[0]), dtype=np.uint8)
         out.append(("/camera/image_raw", M.image_message(image, stamp, "camera_optical_frame")))
-        out.append(("/camera/camera_info", M.camera_info_message(intrinsics, distortion, size, stamp, "camera_optical_frame")))
+        out.append(
+            ("/camera/camera_info", M.camera_info_message(intrinsics, distortion, size, stamp, "camera_optical_frame"))
+        )
     return out
 
 
@@ -88,13 +90,19 @@ def test_conversions_of_decoded_messages_restore_the_values(tmp_path):
     rng = np.random.default_rng(1)
     image = rng.integers(0, 256, size=(48, 64), dtype=np.uint8)
     T_world_tracked = make_transform(rodrigues_to_matrix([0.3, -1.2, 2.0]), [0.5, -0.25, 1.5])
-    intrinsics, distortion = Intrinsics(500.0, 502.0, 33.0, 22.0, 0.5), Distortion("equidistant", (0.1, -0.02, 0.003, 0.0))
+    intrinsics, distortion = (
+        Intrinsics(500.0, 502.0, 33.0, 22.0, 0.5),
+        Distortion("equidistant", (0.1, -0.02, 0.003, 0.0)),
+    )
     path = tmp_path / "c.mcap"
-    _write(path, [
-        ("/target_pose", M.pose_stamped_message(T_world_tracked, START_NS, "world")),
-        ("/camera/image_raw", M.image_message(image, START_NS, "cam")),
-        ("/camera/camera_info", M.camera_info_message(intrinsics, distortion, (64, 48), START_NS, "cam")),
-    ])
+    _write(
+        path,
+        [
+            ("/target_pose", M.pose_stamped_message(T_world_tracked, START_NS, "world")),
+            ("/camera/image_raw", M.image_message(image, START_NS, "cam")),
+            ("/camera/camera_info", M.camera_info_message(intrinsics, distortion, (64, 48), START_NS, "cam")),
+        ],
+    )
     by_topic = {m.topic: m.message for m in BagReader(path).messages()}
     np.testing.assert_array_equal(M.image_to_array(by_topic["/camera/image_raw"]), image)
     np.testing.assert_allclose(M.pose_to_matrix(by_topic["/target_pose"]), T_world_tracked, atol=1e-12)
@@ -173,8 +181,11 @@ def test_rclpy_and_pure_python_serializations_decode_to_the_same_messages(tmp_pa
     from_dicts_pure = [plain(m.message) for m in BagReader(dict_path).messages()]
     assert from_dicts_rclpy == from_dicts_pure == [plain(msg) for _, msg in items]
 
-    classes = {"sensor_msgs/msg/Image": Image, "sensor_msgs/msg/CameraInfo": CameraInfo,
-               "geometry_msgs/msg/PoseStamped": PoseStamped}
+    classes = {
+        "sensor_msgs/msg/Image": Image,
+        "sensor_msgs/msg/CameraInfo": CameraInfo,
+        "geometry_msgs/msg/PoseStamped": PoseStamped,
+    }
     rclpy_items = []
     for topic, msg in items:
         message = _to_rclpy(classes[TOPICS[topic]](), msg)

@@ -29,8 +29,23 @@ TYPES = [
     "tf2_msgs/msg/TFMessage",
     "std_msgs/msg/String",
 ]
-PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-              "int32", "uint32", "int64", "uint64", "string", "wstring"}
+PRIMITIVES = {
+    "bool",
+    "byte",
+    "char",
+    "float32",
+    "float64",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "string",
+    "wstring",
+}
 
 
 def _field_types(text: str, package: str) -> list[str]:
@@ -109,8 +124,13 @@ def test_shared_dependencies_are_listed_once_depth_first():
     """PoseStamped: Pose (then its Point, Quaternion) before std_msgs/Header (then Time)."""
     text = schemas.message_definition("geometry_msgs/msg/PoseStamped", "shipped")
     names = [line[5:] for line in text.splitlines() if line.startswith("MSG: ")]
-    assert names == ["geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion",
-                     "std_msgs/Header", "builtin_interfaces/Time"]
+    assert names == [
+        "geometry_msgs/Pose",
+        "geometry_msgs/Point",
+        "geometry_msgs/Quaternion",
+        "std_msgs/Header",
+        "builtin_interfaces/Time",
+    ]
 
 
 def test_mcap_ros2_parses_every_definition():
@@ -162,44 +182,71 @@ def test_tf_message_hash_is_derived_from_transform_stamped():
         pytest.skip("geometry_msgs type descriptions not installed")
     stamped = json.loads(path.with_suffix(".json").read_text())["type_description_msg"]
     unbounded_sequence_of_nested = 1 + 144  # FieldType.NESTED_TYPE + UNBOUNDED_SEQUENCE offset
-    top = {"type_name": "tf2_msgs/msg/TFMessage", "fields": [{
-        "name": "transforms",
-        "type": {"type_id": unbounded_sequence_of_nested, "capacity": 0, "string_capacity": 0,
-                 "nested_type_name": "geometry_msgs/msg/TransformStamped"},
-        "default_value": ""}]}
-    referenced = sorted([stamped["type_description"], *stamped["referenced_type_descriptions"]],
-                        key=lambda d: d["type_name"])
+    top = {
+        "type_name": "tf2_msgs/msg/TFMessage",
+        "fields": [
+            {
+                "name": "transforms",
+                "type": {
+                    "type_id": unbounded_sequence_of_nested,
+                    "capacity": 0,
+                    "string_capacity": 0,
+                    "nested_type_name": "geometry_msgs/msg/TransformStamped",
+                },
+                "default_value": "",
+            }
+        ],
+    }
+    referenced = sorted(
+        [stamped["type_description"], *stamped["referenced_type_descriptions"]], key=lambda d: d["type_name"]
+    )
     expected = _rihs01({"type_description": top, "referenced_type_descriptions": referenced})
     assert schemas._SHIPPED_TYPE_HASHES["tf2_msgs/msg/TFMessage"] == expected
 
 
 def test_offered_qos_yaml_is_rosbag2s_layout():
     """yaml-cpp's dump of rosbag2's encoder (metadata version 9): names, sec/nsec, no final newline."""
-    text = offered_qos_yaml([QosProfile(reliability="best_effort", durability="transient_local", depth=1,
-                                        history="keep_last", deadline_ns=1_500_000_000)])
+    text = offered_qos_yaml(
+        [
+            QosProfile(
+                reliability="best_effort",
+                durability="transient_local",
+                depth=1,
+                history="keep_last",
+                deadline_ns=1_500_000_000,
+            )
+        ]
+    )
     lines = text.split("\n")
     assert lines[0] == "- history: keep_last"
     assert all(line.startswith("  ") for line in lines[1:])
     assert not text.endswith("\n")
     loaded = yaml.safe_load(text)
-    assert loaded == [{
-        "history": "keep_last", "depth": 1, "reliability": "best_effort", "durability": "transient_local",
-        "deadline": {"sec": 1, "nsec": 500_000_000},
-        "lifespan": {"sec": 9223372036, "nsec": 854775807},
-        "liveliness": "automatic",
-        "liveliness_lease_duration": {"sec": 9223372036, "nsec": 854775807},
-        "avoid_ros_namespace_conventions": False,
-    }]
+    assert loaded == [
+        {
+            "history": "keep_last",
+            "depth": 1,
+            "reliability": "best_effort",
+            "durability": "transient_local",
+            "deadline": {"sec": 1, "nsec": 500_000_000},
+            "lifespan": {"sec": 9223372036, "nsec": 854775807},
+            "liveliness": "automatic",
+            "liveliness_lease_duration": {"sec": 9223372036, "nsec": 854775807},
+            "avoid_ros_namespace_conventions": False,
+        }
+    ]
     assert offered_qos_yaml([]) == "[]"
 
 
 def test_offered_qos_of_older_rosbag2_versions_is_understood():
     """Humble/Iron wrote policies as integers (metadata version <= 8)."""
-    legacy = ("- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n"
-              "  deadline:\n    sec: 2147483647\n    nsec: 4294967295\n"
-              "  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n"
-              "  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n"
-              "  avoid_ros_namespace_conventions: false")
+    legacy = (
+        "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n"
+        "  deadline:\n    sec: 2147483647\n    nsec: 4294967295\n"
+        "  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n"
+        "  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n"
+        "  avoid_ros_namespace_conventions: false"
+    )
     (profile,) = parse_offered_qos(legacy)
     assert profile["history"] == "unknown"
     assert profile["reliability"] == "reliable"

@@ -31,7 +31,10 @@ def _random_calibration(rng, model: str) -> CameraCalibration:
     # Values with full 17-digit mantissas and awkward magnitudes (1e-5, 1e-20) that a
     # "%.6f" writer would mangle or a bare "1e-05" would turn into a YAML string.
     intrinsics = Intrinsics(
-        fx=rng.uniform(400, 900), fy=rng.uniform(400, 900), cx=rng.uniform(300, 340), cy=rng.uniform(220, 260),
+        fx=rng.uniform(400, 900),
+        fy=rng.uniform(400, 900),
+        cx=rng.uniform(300, 340),
+        cy=rng.uniform(220, 260),
         skew=rng.uniform(-1e-3, 1e-3),
     )
     n = len(DISTORTION_COEFFICIENTS[model])
@@ -49,8 +52,9 @@ def test_write_read_round_trip_is_exact(tmp_path, model):
     for trial in range(5):
         calib = _random_calibration(rng, model)
         if model == "none":  # written as plumb_bob with zeros (test_no_distortion_is_written_as_plumb_bob_with_zeros)
-            calib = CameraCalibration(SIZE, calib.camera_name, calib.K, Distortion("plumb_bob", (0.0,) * 5),
-                                      calib.R, calib.P)
+            calib = CameraCalibration(
+                SIZE, calib.camera_name, calib.K, Distortion("plumb_bob", (0.0,) * 5), calib.R, calib.P
+            )
         path = tmp_path / f"{model}_{trial}.yaml"
         write_camera_yaml(path, calib)
         back, warnings = read_camera_yaml_with_warnings(path)
@@ -64,8 +68,14 @@ def test_layout_is_camera_calibration_parsers():
     text = format_camera_yaml(calib)
     doc = yaml.safe_load(text)
     assert list(doc) == [
-        "image_width", "image_height", "camera_name", "camera_matrix", "distortion_model",
-        "distortion_coefficients", "rectification_matrix", "projection_matrix",
+        "image_width",
+        "image_height",
+        "camera_name",
+        "camera_matrix",
+        "distortion_model",
+        "distortion_coefficients",
+        "rectification_matrix",
+        "projection_matrix",
     ]
     assert doc["camera_matrix"]["rows"] == 3 and doc["camera_matrix"]["cols"] == 3
     assert doc["distortion_coefficients"]["rows"] == 1 and doc["distortion_coefficients"]["cols"] == 5
@@ -136,8 +146,9 @@ def test_projection_is_new_camera_matrix_of_undistorted_image():
     map_x, map_y = cv2.initUndistortRectifyMap(
         intrinsics.K, distortion.as_array(), np.eye(3), calib.P[:, :3], SIZE, cv2.CV_32FC1
     )
-    border = np.concatenate([map_x[0], map_x[-1], map_x[:, 0], map_x[:, -1]]), np.concatenate(
-        [map_y[0], map_y[-1], map_y[:, 0], map_y[:, -1]]
+    border = (
+        np.concatenate([map_x[0], map_x[-1], map_x[:, 0], map_x[:, -1]]),
+        np.concatenate([map_y[0], map_y[-1], map_y[:, 0], map_y[:, -1]]),
     )
     # 1 px slack: cv2 finds the inscribed rectangle on a coarse grid of the image
     assert border[0].min() >= -1.0 and border[0].max() <= SIZE[0]
@@ -203,10 +214,15 @@ def _edit(mutate) -> str:
         (_edit(lambda d: d["camera_matrix"]["data"].__setitem__(2, float("nan"))), "camera_matrix.data[2]"),
         (_edit(lambda d: d["camera_matrix"]["data"].__setitem__(8, 0.0)), "camera_matrix"),
         (_edit(lambda d: d["camera_matrix"]["data"].__setitem__(0, 0.0)), "camera_matrix"),
-        (_edit(lambda d: d.pop("distortion_model") and d["distortion_coefficients"].update(cols=8, data=[0.1] * 8)),
-         "do not fit plumb_bob"),
+        (
+            _edit(lambda d: d.pop("distortion_model") and d["distortion_coefficients"].update(cols=8, data=[0.1] * 8)),
+            "do not fit plumb_bob",
+        ),
         (_edit(lambda d: d.update(distortion_model="fisheye")), "distortion_model"),
-        (_edit(lambda d: d["distortion_coefficients"].update(rows=1, cols=7, data=[0.1] * 7)), "distortion_coefficients"),
+        (
+            _edit(lambda d: d["distortion_coefficients"].update(rows=1, cols=7, data=[0.1] * 7)),
+            "distortion_coefficients",
+        ),
         (_edit(lambda d: d["distortion_coefficients"]["data"].__setitem__(1, True)), "distortion_coefficients.data[1]"),
         (_edit(lambda d: d["rectification_matrix"].update(data=[2.0, 0, 0, 0, 1, 0, 0, 0, 1])), "rectification_matrix"),
         (_edit(lambda d: d.pop("projection_matrix")), "projection_matrix"),

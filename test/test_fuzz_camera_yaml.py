@@ -40,9 +40,12 @@ atexit.register(shutil.rmtree, _SCRATCH, ignore_errors=True)
 
 
 def _calibration(model: str = "plumb_bob") -> CameraCalibration:
-    coefficients = {"none": (), "plumb_bob": (-0.21, 0.05, 1e-3, -5e-4, 0.01),
-                    "rational_polynomial": (-0.2, 0.04, 1e-3, -5e-4, 0.01, 0.1, -0.02, 0.003),
-                    "equidistant": (0.05, -0.01, 0.002, -0.0003)}[model]
+    coefficients = {
+        "none": (),
+        "plumb_bob": (-0.21, 0.05, 1e-3, -5e-4, 0.01),
+        "rational_polynomial": (-0.2, 0.04, 1e-3, -5e-4, 0.01, 0.1, -0.02, 0.003),
+        "equidistant": (0.05, -0.01, 0.002, -0.0003),
+    }[model]
     return CameraCalibration.from_intrinsics(
         Intrinsics(612.3, 611.9, 319.6, 241.2, 0.0), Distortion(model, coefficients), (640, 480), "narrow_stereo"
     )
@@ -56,7 +59,7 @@ def parse_outcome(text: str):
     """Parse; return the calibration or the FileFormatError. Anything else fails the test."""
     try:
         return parse_camera_yaml(text, source="fuzz.yaml")
-    except Exception as exc:  # noqa: BLE001 - which exceptions escape is the property
+    except Exception as exc:
         assert isinstance(exc, FileFormatError), f"undocumented {type(exc).__name__}: {str(exc)[:300]}"
         message = str(exc)
         assert message.startswith("fuzz.yaml"), message[:200]
@@ -77,14 +80,31 @@ def assert_usable(calib: CameraCalibration) -> None:
 # ----------------------------------------------------------------------------- strategies
 
 scalars = (
-    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True)
-    | st.text(max_size=10) | st.sampled_from([10**400, -(10**30), 2**64, math.nan, math.inf, "", "plumb_bob", 3, 0, -1])
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=10)
+    | st.sampled_from([10**400, -(10**30), 2**64, math.nan, math.inf, "", "plumb_bob", 3, 0, -1])
 )
-yaml_values = st.recursive(scalars, lambda children: st.lists(children, max_size=5)
-                           | st.dictionaries(st.text(max_size=8) | st.integers(), children, max_size=5), max_leaves=20)
+yaml_values = st.recursive(
+    scalars,
+    lambda children: (
+        st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=8) | st.integers(), children, max_size=5)
+    ),
+    max_leaves=20,
+)
 
-KEYS = ["image_width", "image_height", "camera_name", "camera_matrix", "distortion_model",
-        "distortion_coefficients", "rectification_matrix", "projection_matrix"]
+KEYS = [
+    "image_width",
+    "image_height",
+    "camera_name",
+    "camera_matrix",
+    "distortion_model",
+    "distortion_coefficients",
+    "rectification_matrix",
+    "projection_matrix",
+]
 MATRIX_KEYS = ["camera_matrix", "distortion_coefficients", "rectification_matrix", "projection_matrix"]
 
 
@@ -102,11 +122,21 @@ def mutated_documents(draw):
         elif kind == 2 and key in MATRIX_KEYS and isinstance(doc.get(key), dict):
             field = draw(st.sampled_from(["rows", "cols", "data"]))
             doc[key].pop(field, None) if draw(st.booleans()) else doc[key].__setitem__(field, draw(yaml_values))
-        elif kind == 3 and key in MATRIX_KEYS and isinstance(doc.get(key), dict) and isinstance(doc[key].get("data"), list):
+        elif (
+            kind == 3
+            and key in MATRIX_KEYS
+            and isinstance(doc.get(key), dict)
+            and isinstance(doc[key].get("data"), list)
+        ):
             data = doc[key]["data"]
             if data:
                 data[draw(st.integers(0, len(data) - 1))] = draw(scalars)  # non-finite, string, bool, huge
-        elif kind == 4 and key in MATRIX_KEYS and isinstance(doc.get(key), dict) and isinstance(doc[key].get("data"), list):
+        elif (
+            kind == 4
+            and key in MATRIX_KEYS
+            and isinstance(doc.get(key), dict)
+            and isinstance(doc[key].get("data"), list)
+        ):
             n = draw(st.integers(0, 20))  # wrong matrix size, rows/cols consistent or not
             doc[key]["data"] = [draw(st.floats(-1e3, 1e3)) for _ in range(n)]
             if draw(st.booleans()):
@@ -128,11 +158,42 @@ def text_mutations(draw):
         if kind == 0:
             text = text[:i]
         elif kind == 1:
-            text = text[:i] + draw(st.text(max_size=8) | st.sampled_from([": ", "- ", "&a ", "*a", "!!python/object:os.system ", "\t", "{", "]", "\x00", "\ufeff"])) + text[i:]
+            text = (
+                text[:i]
+                + draw(
+                    st.text(max_size=8)
+                    | st.sampled_from(
+                        [": ", "- ", "&a ", "*a", "!!python/object:os.system ", "\t", "{", "]", "\x00", "\ufeff"]
+                    )
+                )
+                + text[i:]
+            )
         elif kind == 2:
-            text = text[:i] + text[i + draw(st.integers(1, 20)):]
+            text = text[:i] + text[i + draw(st.integers(1, 20)) :]
         else:
-            text = text[:i] + draw(st.sampled_from(["nan", ".inf", "-.inf", "1e400", "0x1F", "0o17", "true", "~", "1_000", "12:30:00", "2001-12-14", "[]", "{}"])) + text[i + draw(st.integers(1, 6)):]
+            text = (
+                text[:i]
+                + draw(
+                    st.sampled_from(
+                        [
+                            "nan",
+                            ".inf",
+                            "-.inf",
+                            "1e400",
+                            "0x1F",
+                            "0o17",
+                            "true",
+                            "~",
+                            "1_000",
+                            "12:30:00",
+                            "2001-12-14",
+                            "[]",
+                            "{}",
+                        ]
+                    )
+                )
+                + text[i + draw(st.integers(1, 6)) :]
+            )
     return text
 
 
@@ -169,7 +230,7 @@ def test_binary_garbage_is_a_file_format_error(data):
     path.write_bytes(data)
     try:
         read_camera_yaml(path)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         assert isinstance(exc, FileFormatError), f"undocumented {type(exc).__name__}: {exc}"
     else:
         pytest.fail(f"{data!r} was read as a calibration")
@@ -189,11 +250,18 @@ def test_written_files_read_back_identically(model, k, seed):
     fx, fy, cx, cy, skew = k
     n = len(DISTORTION_COEFFICIENTS[model])
     coefficients = tuple(np.random.default_rng(seed).normal(scale=1e-2, size=n))
-    calib = CameraCalibration((640, 480), "cam", Intrinsics(fx, fy, cx, cy, skew).K, Distortion(model, coefficients),
-                              np.eye(3), np.hstack([Intrinsics(fx, fy, cx, cy, skew).K, np.zeros((3, 1))]))
+    calib = CameraCalibration(
+        (640, 480),
+        "cam",
+        Intrinsics(fx, fy, cx, cy, skew).K,
+        Distortion(model, coefficients),
+        np.eye(3),
+        np.hstack([Intrinsics(fx, fy, cx, cy, skew).K, np.zeros((3, 1))]),
+    )
     if model == "none":
-        calib = CameraCalibration(calib.image_size, calib.camera_name, calib.K, Distortion("plumb_bob", (0.0,) * 5),
-                                  calib.R, calib.P)
+        calib = CameraCalibration(
+            calib.image_size, calib.camera_name, calib.K, Distortion("plumb_bob", (0.0,) * 5), calib.R, calib.P
+        )
     assert parse_camera_yaml(format_camera_yaml(calib)) == calib
 
 
@@ -254,14 +322,32 @@ def _load_params(tmp_path, text):
 
 
 @fuzz(200)
-@given(st.dictionaries(st.sampled_from(["mode", "target", "model", "fix", "gates", "selection", "output_dir",
-                                        "pose_sync_tolerance_s", "targt", "image_topic", "resume"]),
-                       yaml_values, max_size=4))
+@given(
+    st.dictionaries(
+        st.sampled_from(
+            [
+                "mode",
+                "target",
+                "model",
+                "fix",
+                "gates",
+                "selection",
+                "output_dir",
+                "pose_sync_tolerance_s",
+                "targt",
+                "image_topic",
+                "resume",
+            ]
+        ),
+        yaml_values,
+        max_size=4,
+    )
+)
 def test_params_files_with_wrong_values_give_a_configuration_error(params):
     text = yaml.safe_dump({"camcal": {"ros__parameters": params}})
     try:
         _load_params(_SCRATCH, text)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         assert isinstance(exc, (ConfigurationError, FileFormatError)), f"undocumented {type(exc).__name__}: {exc}"
         assert str(exc).strip()
         assert len(str(exc)) <= 20 * MAX_MESSAGE_CHARS  # one line per problem

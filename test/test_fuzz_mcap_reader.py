@@ -45,6 +45,7 @@ class ReadHung(Exception):
 @contextlib.contextmanager
 def bounded(seconds: float = READ_BOUND_S):
     """Fail (rather than hang the suite) if the body runs longer than ``seconds``."""
+
     def expire(signum, frame):
         raise ReadHung(f"read took more than {seconds} s")
 
@@ -88,8 +89,10 @@ for _compression in ("none", "zstd", "lz4"):
 def _messages(path: Path, decoder: str = "raw"):
     """(topic, log_time_ns, payload) of every message, in delivery order (raises what the reader raises)."""
     with bounded():
-        return [(m.topic, m.log_time_ns, bytes(m.message) if decoder == "raw" else m.message)
-                for m in BagReader(path, decoder=decoder).messages()]
+        return [
+            (m.topic, m.log_time_ns, bytes(m.message) if decoder == "raw" else m.message)
+            for m in BagReader(path, decoder=decoder).messages()
+        ]
 
 
 ORIGINAL = {name: _messages(_DIR / f"{name}.mcap") for name in RECORDINGS}
@@ -138,8 +141,13 @@ def mutations(draw, max_edits: int = 3):
     for _ in range(draw(st.integers(1, max_edits))):
         kind = draw(st.sampled_from(["flip", "byte", "insert", "delete", "truncate"]))
         offset = draw(st.integers(0, size - 1))
-        value = {"flip": st.integers(0, 7), "byte": st.integers(0, 255), "insert": st.binary(min_size=1, max_size=16),
-                 "delete": st.integers(1, 16), "truncate": st.just(None)}[kind]
+        value = {
+            "flip": st.integers(0, 7),
+            "byte": st.integers(0, 255),
+            "insert": st.binary(min_size=1, max_size=16),
+            "delete": st.integers(1, 16),
+            "truncate": st.just(None),
+        }[kind]
         edits.append((kind, offset, draw(value)))
     return name, edits
 
@@ -207,7 +215,7 @@ def test_a_damaged_recording_raises_only_recording_errors_and_never_hangs(mutati
         for decoder in ("raw", "mcap_ros2"):
             try:
                 _read_everything(path, decoder)
-            except Exception as exc:  # noqa: BLE001 - which exceptions escape is the property
+            except Exception as exc:
                 _assert_documented(exc)
     finally:
         path.unlink()
@@ -224,7 +232,7 @@ def test_no_damaged_message_is_ever_delivered(mutation):
             delivered = _messages(path)
         except RecordingError:
             return  # the partial list is checked by the next properties
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             _assert_documented(exc)
             return
         assert not (Counter(delivered) - Counter(ORIGINAL[name])), "a message that was never recorded"
@@ -296,14 +304,21 @@ _METADATA = {
         "compression_format": "",
         "compression_mode": "",
         "relative_file_paths": ["bag_0.mcap"],
-        "files": [{"path": "bag_0.mcap", "starting_time": {"nanoseconds_since_epoch": 1_000_000_000},
-                   "duration": {"nanoseconds": 1_000_000_000}, "message_count": 2 * N_FRAMES}],
+        "files": [
+            {
+                "path": "bag_0.mcap",
+                "starting_time": {"nanoseconds_since_epoch": 1_000_000_000},
+                "duration": {"nanoseconds": 1_000_000_000},
+                "message_count": 2 * N_FRAMES,
+            }
+        ],
     }
 }
 
 scalars = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8)
-values = st.recursive(scalars, lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=6), c, max_size=3),
-                      max_leaves=8)
+values = st.recursive(
+    scalars, lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=6), c, max_size=3), max_leaves=8
+)
 
 
 @st.composite
@@ -337,7 +352,7 @@ def test_a_damaged_metadata_yaml_is_a_file_format_error(text):
         with bounded():
             reader = BagReader(folder, decoder="raw")
             assert sum(1 for _ in reader.messages()) == 2 * N_FRAMES
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         _assert_documented(exc)
 
 
@@ -374,7 +389,11 @@ def test_a_damaged_metadata_record_in_an_intact_file_is_a_file_format_error(how)
 
 @pytest.mark.parametrize(
     "files",
-    [[["bag_0.mcap"]], [{"starting_time": {"nanoseconds_since_epoch": 1}}], [{"path": "bag_0.mcap", "starting_time": 5}]],
+    [
+        [["bag_0.mcap"]],
+        [{"starting_time": {"nanoseconds_since_epoch": 1}}],
+        [{"path": "bag_0.mcap", "starting_time": 5}],
+    ],
     ids=["entry_is_a_list", "entry_without_path", "starting_time_not_a_mapping"],
 )
 def test_malformed_file_entries_in_metadata_yaml_are_file_format_errors(tmp_path, files):

@@ -10,7 +10,7 @@ from scipy.optimize import least_squares
 
 from camcal_ros.core import InvalidInputError, OptimizeResult, gauss_newton, levenberg_marquardt
 
-TIGHT = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
+TIGHT = {"ftol": 1e-15, "xtol": 1e-15, "gtol": 1e-15}
 SOLVERS = [gauss_newton, levenberg_marquardt]
 
 
@@ -154,7 +154,9 @@ def test_iteration_cap_reports_failure(solver):
 
 def test_cost_tolerance_stops_before_the_step_tolerance():
     t, y, _ = _decay_data()
-    loose = levenberg_marquardt(decay_residuals, [1.0, 0.5, 0.0], decay_jacobian, args=(t, y), ftol=1e-3, xtol=0.0, gtol=0.0)
+    loose = levenberg_marquardt(
+        decay_residuals, [1.0, 0.5, 0.0], decay_jacobian, args=(t, y), ftol=1e-3, xtol=0.0, gtol=0.0
+    )
     assert loose.status == 2
     tight = levenberg_marquardt(decay_residuals, [1.0, 0.5, 0.0], decay_jacobian, args=(t, y), **TIGHT)
     assert loose.iterations < tight.iterations
@@ -181,17 +183,17 @@ def test_plain_callables_and_lists_are_accepted():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(residual_fn=None), "residual_fn"),
-        (dict(x0=[[1.0, 2.0]]), "x0"),
-        (dict(x0=[np.nan, 1.0]), "x0"),
-        (dict(jacobian_fn=lambda x: np.zeros((3, 2))), "jacobian_fn"),
-        (dict(ftol=-1.0), "ftol"),
-        (dict(max_iterations=-1), "max_iterations"),
+        ({"residual_fn": None}, "residual_fn"),
+        ({"x0": [[1.0, 2.0]]}, "x0"),
+        ({"x0": [np.nan, 1.0]}, "x0"),
+        ({"jacobian_fn": lambda x: np.zeros((3, 2))}, "jacobian_fn"),
+        ({"ftol": -1.0}, "ftol"),
+        ({"max_iterations": -1}, "max_iterations"),
     ],
 )
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_invalid_arguments_are_named(solver, kwargs, match):
-    arguments = dict(residual_fn=rosenbrock, x0=[-1.2, 1.0], jacobian_fn=rosenbrock_jacobian)
+    arguments = {"residual_fn": rosenbrock, "x0": [-1.2, 1.0], "jacobian_fn": rosenbrock_jacobian}
     arguments.update(kwargs)
     with pytest.raises(InvalidInputError, match=match):
         solver(**arguments)
