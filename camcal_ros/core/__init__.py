@@ -1,8 +1,10 @@
 """camcal_ros.core: the pure calibration library (numpy, scipy, cv2; never rclpy).
 
 Every public name below is importable as ``from camcal_ros.core import NAME``.
-Submodules load lazily on first use, so importing the package is cheap and a
-caller that needs only the camera model never pays for cv2's detector setup.
+Type checkers and IDEs see them through the ``TYPE_CHECKING`` imports; at run
+time submodules load lazily on first use, so importing the package is cheap
+(no scipy, no cv2) and a caller that needs only the camera model never pays for
+cv2's detector setup.
 
 Glossary (see also :mod:`camcal_ros.core.intrinsics`):
     ``T_a_b``    4x4 rigid transform mapping points in frame ``b`` into frame ``a``,
@@ -15,8 +17,92 @@ Glossary (see also :mod:`camcal_ros.core.intrinsics`):
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
-# public name -> submodule that defines it
+if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the same names load lazily
+    from .calibrate import calibrate_known_poses as calibrate_known_poses
+    from .calibrate import calibrate_planar as calibrate_planar
+    from .camera_yaml import CameraCalibration as CameraCalibration
+    from .camera_yaml import read_camera_yaml as read_camera_yaml
+    from .camera_yaml import read_camera_yaml_with_warnings as read_camera_yaml_with_warnings
+    from .camera_yaml import write_camera_yaml as write_camera_yaml
+    from .config import SessionConfig as SessionConfig
+    from .config import load_config as load_config
+    from .detection import Detection as Detection
+    from .detection import detect as detect
+    from .detection import draw_detection as draw_detection
+    from .dlt import decompose_projection_matrix as decompose_projection_matrix
+    from .dlt import estimate_projection_matrix as estimate_projection_matrix
+    from .dlt import rq_decomposition as rq_decomposition
+    from .errors import CalibrationError as CalibrationError
+    from .errors import ConfigurationError as ConfigurationError
+    from .errors import ConvergenceError as ConvergenceError
+    from .errors import DegenerateGeometryError as DegenerateGeometryError
+    from .errors import DetectionError as DetectionError
+    from .errors import FileFormatError as FileFormatError
+    from .errors import InsufficientDataError as InsufficientDataError
+    from .errors import InvalidInputError as InvalidInputError
+    from .fileio import (
+        atomic_write as atomic_write,
+    )
+    from .image_encoding import (
+        image_from_buffer as image_from_buffer,
+    )
+    from .intrinsics import DISTORTION_COEFFICIENTS as DISTORTION_COEFFICIENTS
+    from .intrinsics import Distortion as Distortion
+    from .intrinsics import Intrinsics as Intrinsics
+    from .linalg import fit_line_tls as fit_line_tls
+    from .linalg import solve_homogeneous_least_squares as solve_homogeneous_least_squares
+    from .linalg import solve_linear_least_squares as solve_linear_least_squares
+    from .optimize import OptimizeResult as OptimizeResult
+    from .optimize import gauss_newton as gauss_newton
+    from .optimize import levenberg_marquardt as levenberg_marquardt
+    from .optimize import newton_least_squares as newton_least_squares
+    from .optimize import newton_system as newton_system
+    from .pose_validation import (
+        pose_to_transform as pose_to_transform,
+    )
+    from .projection import ProjectionJacobians as ProjectionJacobians
+    from .projection import distort_normalized as distort_normalized
+    from .projection import project as project
+    from .projection import project_affine as project_affine
+    from .projection import project_orthographic as project_orthographic
+    from .projection import project_points as project_points
+    from .projection import project_weak_perspective as project_weak_perspective
+    from .projection import undistort_points as undistort_points
+    from .radial import (
+        calibrate_radial_alignment as calibrate_radial_alignment,
+    )
+    from .result import (
+        CalibrationResult as CalibrationResult,
+    )
+    from .session import (
+        CalibrationSession as CalibrationSession,
+    )
+    from .targets import Charuco as Charuco
+    from .targets import Chessboard as Chessboard
+    from .targets import CircleGrid as CircleGrid
+    from .targets import target_from_config as target_from_config
+    from .transforms import compose as compose
+    from .transforms import interpolate_transform as interpolate_transform
+    from .transforms import invert_transform as invert_transform
+    from .transforms import make_transform as make_transform
+    from .transforms import matrix_to_quaternion as matrix_to_quaternion
+    from .transforms import matrix_to_rodrigues as matrix_to_rodrigues
+    from .transforms import quaternion_to_matrix as quaternion_to_matrix
+    from .transforms import rodrigues_to_matrix as rodrigues_to_matrix
+    from .transforms import rodrigues_to_matrix_with_jacobian as rodrigues_to_matrix_with_jacobian
+    from .transforms import rotate_points_with_jacobian as rotate_points_with_jacobian
+    from .transforms import slerp as slerp
+    from .transforms import transform_points as transform_points
+    from .tsai import TsaiResult as TsaiResult
+    from .tsai import tsai_calibrate as tsai_calibrate
+    from .zhang import estimate_homography as estimate_homography
+    from .zhang import zhang_initialize as zhang_initialize
+
+# Public name -> submodule that defines it: the run-time twin of the block above
+# (test_core_api.py keeps the two equal). Importing every submodule eagerly costs
+# about 1 s (scipy, cv2); `from camcal_ros.core.errors import ...` must not.
 _EXPORTS: dict[str, str] = {
     # errors
     "CalibrationError": "errors",
@@ -65,6 +151,8 @@ _EXPORTS: dict[str, str] = {
     "TsaiResult": "tsai",
     "gauss_newton": "optimize",
     "levenberg_marquardt": "optimize",
+    "newton_system": "optimize",
+    "newton_least_squares": "optimize",
     "OptimizeResult": "optimize",
     # calibration problems
     "CalibrationResult": "result",
@@ -82,6 +170,7 @@ _EXPORTS: dict[str, str] = {
     "Detection": "detection",
     # files
     "read_camera_yaml": "camera_yaml",
+    "read_camera_yaml_with_warnings": "camera_yaml",
     "write_camera_yaml": "camera_yaml",
     "CameraCalibration": "camera_yaml",
     "atomic_write": "fileio",

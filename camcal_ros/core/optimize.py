@@ -1,7 +1,19 @@
-"""Dense non-linear least squares: Gauss-Newton and Levenberg-Marquardt.
+"""Dense non-linear systems and least squares: Newton, Gauss-Newton, Levenberg-Marquardt.
 
-Both minimise ``F(x) = 1/2 |f(x)|^2`` over the residual vector ``f`` (m,) of the
-parameters ``x`` (n,), linearising ``f(x + dx) ~ f(x) + J dx`` (seed eq. 1.84).
+All linearise ``f(x + dx) ~ f(x) + J dx`` (seed eq. 1.84) for the residual vector
+``f`` (m,) of the parameters ``x`` (n,).
+
+* Newton for square systems (seed eq. 1.85), :func:`newton_system`: ``m = n``,
+  solve ``J dx = -f`` for ``f(x) = 0``. Quadratic convergence near a root with a
+  nonsingular ``J``; a singular ``J`` gives no step.
+* Newton on the gradient (seed eqs. 1.86-1.95), :func:`newton_least_squares`:
+  ``m >= n`` is allowed; a minimum of ``1/2 |f|^2`` is a zero of its gradient
+  ``J^T f``, whose Jacobian is the full Hessian ``J^T J + sum_i f_i H_i`` (1.94)
+  with ``H_i`` the Hessian of ``f_i``. Quadratic convergence even for large
+  residuals, where Gauss-Newton is only linear; it finds any stationary point,
+  so the result says whether it is a minimum.
+
+The least-squares solvers below minimise ``F(x) = 1/2 |f(x)|^2``:
 
 * Gauss-Newton (seed eq. 1.97) takes the full step ``J^T J dx = -J^T f``. It is
   Newton's method on the gradient (1.95) with the second-order term dropped, so
@@ -40,7 +52,14 @@ from ._arrays import frozen_copy
 from .errors import DegenerateGeometryError, InvalidInputError
 from .linalg import solve_linear_least_squares
 
-__all__ = ["OptimizeResult", "gauss_newton", "levenberg_marquardt", "finite_difference_jacobian"]
+__all__ = [
+    "OptimizeResult",
+    "newton_system",
+    "newton_least_squares",
+    "gauss_newton",
+    "levenberg_marquardt",
+    "finite_difference_jacobian",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -53,12 +72,17 @@ STATUS_MESSAGES = {
     1: "gradient tolerance gtol satisfied",
     2: "cost-change tolerance ftol satisfied",
     3: "step tolerance xtol satisfied",
+    4: "residual tolerance ftol satisfied (max |f| <= ftol)",
+    -4: "the Jacobian is singular; Newton's method for a square system cannot take a step",
+    -5: "the Hessian J^T J + sum f_i H_i is singular; Newton's method cannot take a step",
+    -6: "converged to a stationary point that is not a minimum (the Hessian is not positive definite)",
 }
 
 
 @dataclass(frozen=True)
 class OptimizeResult:
-    """Outcome of :func:`gauss_newton` or :func:`levenberg_marquardt`.
+    """Outcome of :func:`newton_system`, :func:`newton_least_squares`, :func:`gauss_newton`
+    or :func:`levenberg_marquardt`.
 
     Attributes
     ----------
@@ -84,7 +108,8 @@ class OptimizeResult:
         See :data:`STATUS_MESSAGES`.
     message : str
     method : str
-        ``"gauss_newton"`` or ``"levenberg_marquardt"``.
+        ``"newton_system"``, ``"newton_least_squares"``, ``"gauss_newton"`` or
+        ``"levenberg_marquardt"``.
     damping : float or None
         Final ``mu`` (Levenberg-Marquardt only).
     """
@@ -217,6 +242,232 @@ def _final_result(problem, x, f, J, iterations, gtol, method, damping=None):
 
 def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
+
+
+# --------------------------------------------------------------------------- Newton
+
+
+def _solve_nonsingular(A: np.ndarray, b: np.ndarray, what: str) -> np.ndarray:
+    """``A^-1 b`` for a square ``A``; DegenerateGeometryError when ``A`` is singular to working precision.
+
+    Singular means ``sigma_min <= n * eps * sigma_max``: below that the solve
+    returns rounding noise (LAPACK raises only for an exact zero pivot).
+    """
+    singular_values = np.linalg.svd(A, compute_uv=False)
+    if singular_values[0] == 0.0 or singular_values[-1] <= A.shape[0] * np.finfo(float).eps * singular_values[0]:
+        condition = math.inf if singular_values[-1] == 0.0 else singular_values[0] / singular_values[-1]
+        raise DegenerateGeometryError(f"{what} has condition number {condition:.3g}")
+    return scipy.linalg.solve(A, b)
+
+
+def newton_system(
+    residual_fn: Callable,
+    x0,
+    jacobian_fn: Callable | None = None,
+    *,
+    args=(),
+    ftol: float = 1e-12,
+    xtol: float = 1e-12,
+    max_iterations: int = 50,
+) -> OptimizeResult:
+    """Solve the square system ``f(x) = 0`` by Newton's method (seed eq. 1.85).
+
+    Each iteration solves ``J dx = -f`` and sets ``x <- x + dx`` (no line
+    search, as the seed states it). Near a root with a nonsingular Jacobian the
+    error is squared at every step (quadratic convergence); far from it the
+    method may wander, which the seed warns of. It stops when
+
+    * ``max |f| <= ftol`` (status 4),
+    * ``|dx| <= xtol * (|x| + xtol)`` (status 3),
+    * ``max_iterations`` steps were taken (status 0, failure), or
+    * ``J`` is singular (status -4, failure: no unique step) or ``f`` became
+      non-finite (-2).
+
+    Parameters
+    ----------
+    residual_fn : callable
+        ``residual_fn(x, *args) -> (n,)``: as many equations as unknowns.
+    x0 : array_like, shape (n,)
+        Starting point.
+    jacobian_fn : callable, optional
+        ``jacobian_fn(x, *args) -> (n, n)``; forward differences if ``None``.
+    args : tuple
+        Extra arguments for both callables.
+    ftol : float
+        Residual tolerance (units of ``f``).
+    xtol : float
+        Relative step tolerance.
+    max_iterations : int
+
+    Returns
+    -------
+    OptimizeResult
+        ``method = "newton_system"``; ``cost`` is ``1/2 |f|^2``.
+
+    Raises
+    ------
+    InvalidInputError
+        If the system is not square (use :func:`newton_least_squares` for ``m > n``).
+    """
+    _check_tolerances(ftol, xtol, 0.0, max_iterations)
+    method = "newton_system"
+    problem = _Problem(residual_fn, jacobian_fn, x0, args)
+    x, f, J = problem.start()
+    if f.size != x.size:
+        raise InvalidInputError(
+            f"newton_system solves square systems, but residual_fn returned {f.size} values for {x.size} unknowns; "
+            "use newton_least_squares, gauss_newton or levenberg_marquardt for more equations than unknowns"
+        )
+    if not _finite(f, J):
+        return _result(problem, x, f, J, 0, -2, method, detail="at x0")
+    for iteration in range(1, max_iterations + 1):
+        if np.max(np.abs(f)) <= ftol:
+            return _result(problem, x, f, J, iteration - 1, 4, method)
+        try:
+            dx = _solve_nonsingular(J, -f, "J")  # seed eq. 1.85: J dx = -f
+        except DegenerateGeometryError as error:
+            return _result(problem, x, f, J, iteration - 1, -4, method, detail=str(error))
+        x = x + dx
+        f = problem.residuals(x)
+        if not _finite(f):
+            return _result(problem, x, f, J, iteration, -2, method)
+        J = problem.jacobian(x, f)
+        if not _finite(J):
+            return _result(problem, x, f, J, iteration, -2, method)
+        if np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol):
+            return _result(problem, x, f, J, iteration, 3 if np.max(np.abs(f)) > ftol else 4, method)
+    status = 4 if np.max(np.abs(f)) <= ftol else 0
+    return _result(problem, x, f, J, max_iterations, status, method)
+
+
+def _finite_difference_hessians(problem: _Problem, x: np.ndarray, m: int) -> np.ndarray:
+    """Hessians ``H_i`` (m, n, n) of every residual, central differences of the Jacobian.
+
+    The step ``eps^(1/3) * max(1, |x_j|)`` balances truncation and rounding for
+    central differences (error ~ eps^(2/3) relative); the result is symmetrised.
+    """
+    n = x.size
+    H = np.empty((m, n, n))
+    for j in range(n):
+        h = np.finfo(float).eps ** (1.0 / 3.0) * max(1.0, abs(x[j]))
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        Jp = problem.jacobian(xp, problem.residuals(xp))
+        Jm = problem.jacobian(xm, problem.residuals(xm))
+        H[:, :, j] = (Jp - Jm) / (xp[j] - xm[j])  # d J[i, k] / d x_j = H_i[k, j]
+    return 0.5 * (H + H.transpose(0, 2, 1))
+
+
+def newton_least_squares(
+    residual_fn: Callable,
+    x0,
+    jacobian_fn: Callable | None = None,
+    residual_hessians_fn: Callable | None = None,
+    *,
+    args=(),
+    ftol: float = 1e-12,
+    xtol: float = 1e-12,
+    gtol: float = 1e-12,
+    max_iterations: int = 50,
+) -> OptimizeResult:
+    """Minimise ``1/2 |f(x)|^2`` by Newton's method on its gradient, full Hessian (seed eq. 1.95).
+
+    A minimum is a zero of the gradient ``g = J^T f`` (seed eqs. 1.86-1.90);
+    Newton's method on ``g = 0`` needs its Jacobian, the Hessian of the cost
+    (seed eq. 1.94)::
+
+        H = J^T J + sum_i f_i H_i,      H dx = -J^T f      (1.95)
+
+    with ``H_i`` (n, n) the Hessian of residual ``f_i``. Gauss-Newton drops the
+    second term (exact only when the residuals vanish at the minimum); keeping
+    it restores quadratic convergence for problems with large residuals. Newton
+    converges to any stationary point: when the Hessian there is not positive
+    definite the result is a failure (status -6) saying so. Stops as
+    :func:`gauss_newton` (statuses 1, 2, 3, 0, -2) and with status -5 when
+    ``H`` is singular.
+
+    Parameters
+    ----------
+    residual_fn : callable
+        ``residual_fn(x, *args) -> (m,)`` array.
+    x0 : array_like, shape (n,)
+    jacobian_fn : callable, optional
+        ``jacobian_fn(x, *args) -> (m, n)``; forward differences if ``None``.
+    residual_hessians_fn : callable, optional
+        ``residual_hessians_fn(x, *args) -> (m, n, n)``, the Hessian of every
+        residual; central differences of ``jacobian_fn`` if ``None`` (2 n extra
+        Jacobians per iteration; give ``jacobian_fn`` analytically then, or the
+        second derivatives are only good to ~1e-5).
+    args : tuple
+    ftol, xtol, gtol : float
+        As :func:`gauss_newton`.
+    max_iterations : int
+
+    Returns
+    -------
+    OptimizeResult
+        ``method = "newton_least_squares"``.
+    """
+    _check_tolerances(ftol, xtol, gtol, max_iterations)
+    if residual_hessians_fn is not None and not callable(residual_hessians_fn):
+        raise InvalidInputError("residual_hessians_fn must be callable (x, *args) -> (m, n, n) or None")
+    method = "newton_least_squares"
+    problem = _Problem(residual_fn, jacobian_fn, x0, args)
+    x, f, J = problem.start()
+    if not _finite(f, J):
+        return _result(problem, x, f, J, 0, -2, method, detail="at x0")
+
+    def hessian(x: np.ndarray, f: np.ndarray, J: np.ndarray) -> np.ndarray:
+        if residual_hessians_fn is None:
+            Hs = _finite_difference_hessians(problem, x, f.size)
+        else:
+            Hs = np.asarray(residual_hessians_fn(x, *problem.args), dtype=float)
+            if Hs.shape != (f.size, x.size, x.size):
+                raise InvalidInputError(
+                    f"residual_hessians_fn must return shape (m, n, n) = ({f.size}, {x.size}, {x.size}), got {Hs.shape}"
+                )
+        H = J.T @ J + np.einsum("i,ijk->jk", f, Hs)  # seed eq. 1.94
+        return 0.5 * (H + H.T)
+
+    def stationary(status: int, iterations: int) -> OptimizeResult:
+        # Newton's step zeroes the gradient whatever its curvature: say whether this is a minimum.
+        if status > 0:
+            H = hessian(x, f, J)
+            if not (_finite(H) and np.min(np.linalg.eigvalsh(H)) > 0.0):
+                smallest = float(np.min(np.linalg.eigvalsh(H))) if _finite(H) else math.nan
+                return _result(problem, x, f, J, iterations, -6, method, detail=f"smallest eigenvalue {smallest:.3g}")
+        return _result(problem, x, f, J, iterations, status, method)
+
+    cost = 0.5 * f @ f
+    for iteration in range(1, max_iterations + 1):
+        g = J.T @ f  # seed eq. 1.90: F(x) = J^T f
+        if np.max(np.abs(g)) <= gtol:
+            return stationary(1, iteration - 1)
+        H = hessian(x, f, J)
+        if not _finite(H):
+            return _result(problem, x, f, J, iteration - 1, -2, method, detail="in the Hessian")
+        try:
+            dx = _solve_nonsingular(H, -g, "the Hessian")  # seed eq. 1.95
+        except DegenerateGeometryError as error:
+            return _result(problem, x, f, J, iteration - 1, -5, method, detail=str(error))
+        x_new = x + dx
+        f_new = problem.residuals(x_new)
+        if not _finite(f_new):
+            return _result(problem, x, f, J, iteration - 1, -2, method)
+        cost_new = 0.5 * f_new @ f_new
+        step_small = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
+        cost_flat = abs(cost - cost_new) <= ftol * cost
+        x, f, cost = x_new, f_new, cost_new
+        J = problem.jacobian(x, f)
+        if not _finite(J):
+            return _result(problem, x, f, J, iteration, -2, method)
+        if step_small:
+            return stationary(3, iteration)
+        if cost_flat:
+            return stationary(2, iteration)
+    status = 1 if np.max(np.abs(J.T @ f)) <= gtol else 0
+    return stationary(status, max_iterations)
 
 
 # --------------------------------------------------------------------------- Gauss-Newton
