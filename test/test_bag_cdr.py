@@ -12,6 +12,7 @@ import struct
 
 import numpy as np
 import pytest
+from availability import require_module
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
@@ -107,7 +108,7 @@ def test_every_recorded_type_decodes_with_mcap_ros2s_public_decoder(type_name):
 
 
 def test_rclpy_deserializes_our_bytes_to_the_same_message():
-    pytest.importorskip("rclpy")
+    require_module("rclpy")  # fails under CAMCAL_REQUIRE_ROS=1
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import CameraInfo
 

@@ -14,6 +14,7 @@ import tracemalloc
 
 import pytest
 import yaml
+from availability import REQUIRE_SHARED_DATA, skip_or_fail
 
 from camcal_ros.bag.reader import REORDER_WINDOW_BYTES, BagReader
 from camcal_ros.bag.schemas import message_definition
@@ -25,7 +26,7 @@ from camcal_ros.core.errors import ConfigurationError, FileFormatError
 def rosbag2_dir(shared_data):
     path = shared_data / "rosbag2"
     if not path.is_dir():
-        pytest.skip(f"{path} does not exist")  # turned into a failure by CAMCAL_REQUIRE_SHARED_DATA=1 (conftest)
+        skip_or_fail(f"{path} does not exist", REQUIRE_SHARED_DATA)
     return path
 
 

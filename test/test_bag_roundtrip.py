@@ -11,6 +11,7 @@ import io
 
 import numpy as np
 import pytest
+from availability import require_module
 
 from camcal_ros.bag import messages as M
 from camcal_ros.bag.reader import BagReader
@@ -169,7 +170,7 @@ def test_writer_rejects_misuse_before_writing_anything(tmp_path):
 def test_rclpy_and_pure_python_serializations_decode_to_the_same_messages(tmp_path):
     """Bags of dict messages (mcap_ros2 encoder) read with rclpy's deserializer, and bags of
     rclpy messages read with mcap_ros2's decoder, give the same field values."""
-    pytest.importorskip("rclpy")
+    require_module("rclpy")  # fails under CAMCAL_REQUIRE_ROS=1
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import CameraInfo, Image

@@ -16,6 +16,7 @@ import json
 
 import pytest
 import yaml
+from availability import REQUIRE_ROS, skip_or_fail
 
 from camcal_ros.bag import schemas
 from camcal_ros.bag.writer import QosProfile, offered_qos_yaml, parse_offered_qos
@@ -96,7 +97,7 @@ def _installed(type_name: str) -> bool:
 @pytest.mark.parametrize("source", ["shipped", "installed"])
 def test_definition_follows_rosbag2_rules(type_name, source):
     if source == "installed" and not _installed(type_name):
-        pytest.skip(f"{type_name} is not installed in this environment")
+        skip_or_fail(f"{type_name} is not installed in this environment", REQUIRE_ROS)
     text = schemas.message_definition(type_name, source)
     assert text == _assemble(_expected_blocks(type_name, source))
     names = [line[5:] for line in text.splitlines() if line.startswith("MSG: ")]
@@ -116,7 +117,7 @@ def test_image_definition_is_the_2232_bytes_rosbag2_writes():
 def test_shipped_texts_equal_the_installed_ros_definitions(type_name):
     """The copies for pip users are the ROS files byte for byte (Kilted; same in Jazzy)."""
     if not _installed(type_name):
-        pytest.skip(f"{type_name} is not installed in this environment")
+        skip_or_fail(f"{type_name} is not installed in this environment", REQUIRE_ROS)
     assert schemas.message_definition(type_name, "shipped") == schemas.message_definition(type_name, "installed")
 
 
@@ -167,7 +168,7 @@ def _rihs01(description: dict) -> str:
 def test_shipped_type_hashes_equal_the_ros_type_support(type_name):
     path = schemas.installed_msg_path(type_name)
     if path is None or not path.with_suffix(".json").is_file():
-        pytest.skip(f"{type_name} type description not installed")
+        skip_or_fail(f"{type_name} type description not installed", REQUIRE_ROS)
     description = json.loads(path.with_suffix(".json").read_text())
     installed = next(h["hash_string"] for h in description["type_hashes"] if h["type_name"] == type_name)
     assert schemas._SHIPPED_TYPE_HASHES[type_name] == installed
@@ -179,7 +180,7 @@ def test_tf_message_hash_is_derived_from_transform_stamped():
     """tf2_msgs may be absent; its hash follows from TransformStamped's description."""
     path = schemas.installed_msg_path("geometry_msgs/msg/TransformStamped")
     if path is None:
-        pytest.skip("geometry_msgs type descriptions not installed")
+        skip_or_fail("geometry_msgs type descriptions not installed", REQUIRE_ROS)
     stamped = json.loads(path.with_suffix(".json").read_text())["type_description_msg"]
     unbounded_sequence_of_nested = 1 + 144  # FieldType.NESTED_TYPE + UNBOUNDED_SEQUENCE offset
     top = {

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 import ros_harness
+from availability import REQUIRE_ROS, skip_or_fail
 
 _HERE = Path(__file__).resolve().parent
 REPO_ROOT = _HERE.parents[1]  # also in test/conftest.py: `from conftest import REPO_ROOT` may get either
@@ -26,7 +27,7 @@ def pytest_collection_modifyitems(config, items):
 def ros():
     """A fresh rclpy context with a spinning multi-threaded executor (NodeExecutor); closed after the test."""
     if ros_harness.ROS_UNAVAILABLE:
-        pytest.skip(ros_harness.ROS_UNAVAILABLE)
+        skip_or_fail(ros_harness.ROS_UNAVAILABLE, REQUIRE_ROS)  # a failure under CAMCAL_REQUIRE_ROS=1
     harness = ros_harness.RosHarness()
     try:
         yield harness

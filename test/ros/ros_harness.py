@@ -71,7 +71,9 @@ ROS_UNAVAILABLE: Optional[str] = _probe_rclpy()
 def require_ros() -> None:
     """Skip the calling test module unless rclpy works (call at module level)."""
     if ROS_UNAVAILABLE:
-        pytest.skip(ROS_UNAVAILABLE, allow_module_level=True)
+        from availability import REQUIRE_ROS, skip_or_fail
+
+        skip_or_fail(ROS_UNAVAILABLE, REQUIRE_ROS, module_level=True)  # a failure under CAMCAL_REQUIRE_ROS=1
 
 
 def wait_for(predicate: Callable[[], Any], timeout_s: float = DEFAULT_TIMEOUT_S, what: str = "condition",
