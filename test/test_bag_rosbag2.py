@@ -1,6 +1,6 @@
 """Recordings as rosbag2 writes them: its own fixtures, the fastwrite preset, per-message compression.
 
-``../shared/data/rosbag2/`` holds bags from ros2/rosbag2's test suite, written by
+``rosbag2/`` of the shared data folder (the ``shared_data`` fixture) holds bags from ros2/rosbag2's test suite, written by
 its C++ storage plugin (libmcap) and by the Go mcap writer (see its README).
 The fastwrite preset writes no chunks, and ``compression_mode: message`` zstd-
 compresses each message's data; both must be read, streaming, not reported as

@@ -7,10 +7,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterable, Iterator
-from typing import IO, TypeVar
-
-T = TypeVar("T")
+from typing import IO
 
 
 class Progress:
@@ -74,14 +71,6 @@ class Progress:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def track(items: Iterable[T], total: int | None, label: str) -> Iterator[T]:
-    """Iterate over ``items`` while drawing a progress bar."""
-    with Progress(total, label) as bar:
-        for item in items:
-            yield item
-            bar.update()
 
 
 def format_table(rows: list[list[str]], header: list[str]) -> str:
