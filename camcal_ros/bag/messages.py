@@ -228,6 +228,6 @@ def camera_info_to_model(message: Any) -> tuple[Intrinsics, Distortion, tuple[in
         raise InvalidInputError("CameraInfo has distortion coefficients but no distortion_model")
     return (
         Intrinsics.from_K(K),
-        Distortion(model, coefficients if model != "none" else ()),
+        Distortion(model, tuple(coefficients) if model != "none" else ()),
         (int(field(message, "width")), int(field(message, "height"))),
     )
