@@ -200,6 +200,7 @@ def text_mutations(draw):
 # ----------------------------------------------------------------------------- properties
 
 
+@pytest.mark.slow  # 9 s on the 2-core machine (full suite, --durations)
 @fuzz(400)
 @given(mutated_documents())
 def test_mutated_files_give_a_usable_calibration_or_a_file_format_error(text):

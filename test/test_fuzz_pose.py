@@ -187,6 +187,7 @@ def pose_streams(draw):
     return events
 
 
+@pytest.mark.slow  # 6 s on the 2-core machine (full suite, --durations)
 @fuzz(150)
 @given(pose_streams())
 def test_session_survives_any_pose_stream(events):

@@ -178,6 +178,7 @@ def test_round_trip_of_arbitrary_views_is_exact(written):
 # ----------------------------------------------------------------------------- cut files
 
 
+@pytest.mark.slow  # 7 s on the 2-core machine (full suite, --durations)
 def test_cut_at_every_byte_of_the_last_records_recovers_exactly_the_complete_ones(tmp_path):
     rng = np.random.default_rng(2)
     written = [make_view(rng, i, n_points=4) for i in range(6)]

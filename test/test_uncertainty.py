@@ -255,6 +255,7 @@ def known_pose_errors(result):
     return {n: (values[n] - truth[n], result.std[n]) for n in truth}
 
 
+@pytest.mark.slow  # 32 s on the 2-core machine (full suite, --durations)
 def test_known_pose_std_is_honest_under_pose_noise():
     """Tracked poses with 0.5 mm / 0.05 deg of noise per axis (redrawn each trial, like
     the pixel noise): with that noise stated, and with it estimated ("auto"), the

@@ -50,6 +50,7 @@ def coverage(errors, covariances, index):
     return np.mean(z < 1, axis=0), np.mean(z < 3, axis=0), np.mean(np.array(maha2) < CHI2_6_997)
 
 
+@pytest.mark.slow  # 25 s on the 2-core machine (full suite, --durations)
 def test_five_views_std_is_honest_with_estimated_pose_noise():
     """300 scenes of 5 views (new geometry, pixel and pose noise each time), 0.3 px,
     0.5 mm / 0.05 deg. An honest std puts 99.7 % within 3 sigma, 68.3 % within 1

@@ -202,6 +202,7 @@ def test_time_jumping_back_resets_buffers_with_a_warning_and_keeps_views(ros, tm
     assert status["session"]["views_accepted"] >= before + len(frames[7:]) - 2
 
 
+@pytest.mark.slow  # 16 s on the 2-core machine (full suite, --durations)
 def test_a_burst_at_ten_times_the_frame_rate_is_bounded(ros, tmp_path, frames):
     """300 Hz of 640x480 for 10 s at a node that detects at about 60 Hz: its queue stays
     at queue_size, drops are counted, memory stays flat, and it still answers."""

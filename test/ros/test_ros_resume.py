@@ -43,6 +43,7 @@ def _params(tmp_path: Path) -> Path:
     })
 
 
+@pytest.mark.slow  # 7 s on the 2-core machine (full suite, --durations)
 def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_path, frames):
     out = tmp_path / "out"
     params = _params(tmp_path)
