@@ -20,6 +20,7 @@ cannot seek) and :mod:`.journal` (the observation journal).
 
 from __future__ import annotations
 
+import functools
 import io
 import struct
 from collections.abc import Container, Iterator
@@ -91,10 +92,31 @@ def magic_status(head: bytes) -> str:
     return "cut" if len(head) < len(MAGIC) and MAGIC.startswith(head) else "foreign"
 
 
+@functools.cache
 def _valid_opcodes() -> frozenset[int]:
     from mcap.opcode import Opcode
 
     return frozenset(int(op) for op in Opcode)
+
+
+@functools.cache
+def _parsers() -> dict[int, Any]:
+    """Opcode -> ``mcap.records`` parser of the records we use (Message is read apart: it needs the length)."""
+    from mcap import records as r
+    from mcap.opcode import Opcode
+
+    return {
+        Opcode.SCHEMA: r.Schema.read,
+        Opcode.CHANNEL: r.Channel.read,
+        Opcode.CHUNK: r.Chunk.read,
+        Opcode.CHUNK_INDEX: r.ChunkIndex.read,
+        Opcode.METADATA: r.Metadata.read,
+        Opcode.METADATA_INDEX: r.MetadataIndex.read,
+        Opcode.STATISTICS: r.Statistics.read,
+        Opcode.HEADER: r.Header.read,
+        Opcode.FOOTER: r.Footer.read,
+        Opcode.DATA_END: r.DataEnd.read,
+    }
 
 
 def iter_records(
@@ -201,23 +223,11 @@ def parse_record(opcode: int, body: bytes, offset: int | None = None) -> Any:
     from mcap.data_stream import ReadDataStream
     from mcap.opcode import Opcode
 
-    parsers = {
-        Opcode.SCHEMA: r.Schema.read,
-        Opcode.CHANNEL: r.Channel.read,
-        Opcode.CHUNK: r.Chunk.read,
-        Opcode.CHUNK_INDEX: r.ChunkIndex.read,
-        Opcode.METADATA: r.Metadata.read,
-        Opcode.METADATA_INDEX: r.MetadataIndex.read,
-        Opcode.STATISTICS: r.Statistics.read,
-        Opcode.HEADER: r.Header.read,
-        Opcode.FOOTER: r.Footer.read,
-        Opcode.DATA_END: r.DataEnd.read,
-    }
     stream = ReadDataStream(io.BytesIO(body))
     try:
         if opcode == Opcode.MESSAGE:
             return r.Message.read(stream, len(body))
-        parser = parsers.get(Opcode(opcode)) if opcode in _valid_opcodes() else None
+        parser = _parsers().get(opcode)
         return parser(stream) if parser is not None else None
     except Exception as exc:  # mcap raises EndOfFile, struct.error, UnicodeDecodeError, ... on damage
         raise RecordDamage(f"unreadable record ({describe(exc)})", offset) from None
