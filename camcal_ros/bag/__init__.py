@@ -5,6 +5,8 @@
 - :mod:`.reader`   :class:`BagReader`: log-time-ordered streaming of files and rosbag2 folders,
   damage-tolerant (:class:`RecordingError`), ground-truth metadata
 - :mod:`.messages` plain-dict message builders and decoded-message -> numpy conversions
+- :mod:`.cdr`      CDR encoding of plain-dict messages from their ``ros2msg`` schema text
+- :mod:`.records`  damage-tolerant MCAP record framing, shared by the reader and :mod:`.journal`
 """
 
 from .reader import (
