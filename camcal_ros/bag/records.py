@@ -181,7 +181,10 @@ def iter_records(
             raise RecordDamage("file ends inside a record header (truncated)", offset)
         opcode, length = RECORD_PREFIX.unpack(prefix)
         if opcode not in valid and opcode < _FIRST_PRIVATE_OPCODE:
-            raise RecordDamage(f"invalid record opcode 0x{opcode:02x} (damaged bytes)", offset)
+            # Strict on purpose: skipping it would skip whatever the damaged bytes were, and
+            # deliver later records as if nothing were missing.
+            what = "damaged bytes" if opcode == 0 else "damaged bytes, or a record type newer than the mcap package"
+            raise RecordDamage(f"invalid record opcode 0x{opcode:02x} ({what})", offset)
         end = offset + RECORD_PREFIX.size + length
         if size is not None and end > size:  # checked first: a damaged length can claim exabytes
             raise RecordDamage("file ends inside a record (truncated)", offset)
