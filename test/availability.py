@@ -28,6 +28,7 @@ def required(variable: str) -> bool:
 
 def skip_or_fail(reason: str, variable: str, module_level: bool = False) -> NoReturn:
     """``pytest.skip(reason)``, or ``pytest.fail`` when ``variable`` says this environment is required."""
+    __tracebackhide__ = True  # report the caller's line, not this one
     if required(variable):
         pytest.fail(f"{reason} ({variable}={os.environ[variable]}: this environment is required)", pytrace=False)
     pytest.skip(reason, allow_module_level=module_level)
@@ -35,6 +36,7 @@ def skip_or_fail(reason: str, variable: str, module_level: bool = False) -> NoRe
 
 def require_module(name: str, variable: str = REQUIRE_ROS):
     """``pytest.importorskip(name)`` that fails instead when ``variable`` is set."""
+    __tracebackhide__ = True
     import importlib
 
     try:
