@@ -13,6 +13,9 @@ import struct
 import numpy as np
 import pytest
 from availability import require_module
+from fuzz_settings import fuzz
+from hypothesis import given
+from hypothesis import strategies as st
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
@@ -140,3 +143,51 @@ def test_values_that_do_not_fit_name_the_field():
         message_encoder("pkg/msg/W", "wstring w\n")
     with pytest.raises(ConfigurationError, match="MSG: pkg/Missing"):
         message_encoder("pkg/msg/N", "pkg/Missing m\n")({})
+
+
+# ----------------------------------------------------------------------------- every primitive, any order
+
+_RANGES = {
+    "int8": (-(2**7), 2**7 - 1),
+    "uint8": (0, 2**8 - 1),
+    "int16": (-(2**15), 2**15 - 1),
+    "uint16": (0, 2**16 - 1),
+    "int32": (-(2**31), 2**31 - 1),
+    "uint32": (0, 2**32 - 1),
+    "int64": (-(2**63), 2**63 - 1),
+    "uint64": (0, 2**64 - 1),
+}
+_VALUES = {
+    **{base: st.integers(*bounds) for base, bounds in _RANGES.items()},
+    "bool": st.booleans(),
+    "float32": st.floats(width=32, allow_nan=False),
+    "float64": st.floats(allow_nan=False),
+    "string": st.text(alphabet=st.characters(blacklist_categories=["Cs"], blacklist_characters="\x00"), max_size=6),
+}
+
+
+@st.composite
+def definitions_and_messages(draw):
+    """A random flat definition (every primitive as scalar, sequence or fixed array, in any order) and a message."""
+    fields = draw(st.lists(st.tuples(st.sampled_from(sorted(_VALUES)), st.sampled_from(["", "[]", "[3]"])),
+                           min_size=1, max_size=8))  # fmt: skip
+    lines, message = [], {}
+    for i, (base, suffix) in enumerate(fields):
+        lines.append(f"{base}{suffix} f{i}")
+        if suffix == "":
+            message[f"f{i}"] = draw(_VALUES[base])
+        else:
+            size = 3 if suffix == "[3]" else draw(st.integers(0, 4))
+            message[f"f{i}"] = draw(st.lists(_VALUES[base], min_size=size, max_size=size))
+    return "\n".join(lines) + "\n", message
+
+
+@fuzz(200)
+@given(definitions_and_messages())
+def test_random_definitions_round_trip_through_the_public_decoder(case):
+    """Alignment of every primitive after every other one, exact values (float32 values representable)."""
+    definition, message = case
+    decoded = _decode("pkg/msg/R", definition, message_encoder("pkg/msg/R", definition)(message))
+    for name, value in message.items():
+        got = getattr(decoded, name)
+        assert (list(got) if isinstance(value, list) else got) == value, (definition, name)
