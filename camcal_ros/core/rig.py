@@ -1,0 +1,986 @@
+"""Camera rigs: N >= 2 cameras calibrated jointly, their relative poses with uncertainty.
+
+:func:`calibrate_rig_planar`
+    A planar target at unknown poses, seen by several cameras at once. Each rig
+    view ``i`` is one instant; camera ``k`` may or may not see the board then.
+    One bundle adjustment (:class:`~camcal_ros.core.rig_bundle.RigPlanarBundle`)
+    over every camera's intrinsics and distortion, one ``T_camk_cam0`` per camera
+    and one ``T_cam0_target`` per view.
+:func:`calibrate_rig_known_poses`
+    The target rides on a tracked frame (eye-to-hand: static cameras) or the
+    cameras ride on it (eye-in-hand), and every observation carries its tracked
+    pose. Observations of different cameras need not be simultaneous: cameras
+    that never see the board at the same time (non-overlapping) are still put
+    into one frame through the tracked poses and the shared target offset
+    (:class:`~camcal_ros.core.rig_bundle.RigChainBundle`).
+
+Frames: camera 0's optical frame is the rig frame. ``T_cam0_camk`` maps points
+of camera ``k``'s optical frame into camera 0's, so the position of camera
+``k``'s centre in camera 0's frame (the baseline vector) is its translation.
+
+Initialisation: every camera is first calibrated on its own
+(:func:`~camcal_ros.core.calibrate.calibrate_planar` or
+:func:`~camcal_ros.core.calibrate.calibrate_known_poses`); planar: the per-view
+relative poses ``T_cama_target_i inv(T_camb_target_i)`` of every pair of
+cameras that saw view ``i`` are robustly averaged (chordal geometric median,
+:func:`~camcal_ros.core.hand_eye.robust_average_pose`) and chained from camera 0
+along the pairs with the most shared views; known poses: the per-camera target
+offsets are averaged.
+
+Uncertainty of a relative pose
+------------------------------
+Formal: the covariance of the shared parameters (poses marginalised, sigma
+estimated from the residuals; :func:`~camcal_ros.core.uncertainty.estimate_uncertainty`)
+propagated to ``T_cam0_camk`` through the exact first-order jacobian of
+``T_cam0_camk = A_0 inv(A_k)`` (planar: ``A_0 = I``, ``A_k = T_camk_cam0``).
+Rotation errors are left perturbations about camera 0's axes.
+
+Cross-validated: the grouped jackknife (Efron & Tibshirani, "An Introduction
+to the Bootstrap", 1993, eq. 11.5 with groups): the views are split into ``G``
+groups, the problem is solved ``G`` times leaving one group out, and
+``sigma^2 = (G - 1) / G sum_g (theta_g - mean theta)^2``. It needs no noise
+model, so it also catches what the formal sigma cannot: corner bias that
+differs between views, a board that is not flat, unsynchronised captures.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import bundle
+from .calibrate import calibrate_known_poses, calibrate_planar
+from .errors import (
+    CalibrationError,
+    ConfigurationError,
+    ConvergenceError,
+    DegenerateGeometryError,
+    InsufficientDataError,
+    InvalidInputError,
+)
+from .hand_eye import robust_average_pose
+from .intrinsics import DISTORTION_COEFFICIENTS, INTRINSIC_NAMES, Distortion, Intrinsics
+from .result import CalibrationResult, _frozen, _jsonable
+from .rig_bundle import RigChainBundle, RigChainState, RigPlanarBundle, RigPlanarState, camera_offsets
+from .transforms import invert_transform, make_transform, matrix_to_rodrigues
+from .uncertainty import estimate_uncertainty
+
+__all__ = [
+    "TransformStd",
+    "RigCalibrationResult",
+    "calibrate_rig_planar",
+    "calibrate_rig_known_poses",
+    "relative_pose_jacobian",
+]
+
+#: Jackknife groups at most: each costs one (warm-started) solve.
+DEFAULT_CV_GROUPS = 20
+#: Fewer groups than this give no usable spread estimate.
+_MIN_CV_GROUPS = 3
+#: Iterations of each warm-started jackknife solve (they start at the optimum
+#: of the full problem, a few steps away).
+_CV_MAX_ITERATIONS = 30
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class TransformStd:
+    """1-sigma uncertainty of one relative transform ``T_cam0_camk``.
+
+    Attributes
+    ----------
+    translation_mm : (3,) tuple
+        Of the baseline vector (camera k's centre in camera 0's frame), per axis, mm.
+    baseline_mm : float
+        Of the baseline length ``|t|``, mm.
+    rotation_deg : (3,) tuple
+        Of the rotation, per axis of camera 0's frame (left perturbation), degrees.
+    angle_deg : float
+        Root of the trace of the rotation covariance: the expected rotation error, degrees.
+    """
+
+    translation_mm: tuple[float, float, float]
+    baseline_mm: float
+    rotation_deg: tuple[float, float, float]
+    angle_deg: float
+
+    @classmethod
+    def from_covariance(cls, cov: np.ndarray, t_m: np.ndarray) -> TransformStd:
+        """From the (6, 6) covariance of ``(rotation rad, translation m)`` and the translation."""
+        var = np.maximum(np.diag(cov), 0.0)
+        u = t_m / max(float(np.linalg.norm(t_m)), 1e-300)
+        var_b = max(float(u @ cov[3:, 3:] @ u), 0.0)
+        return cls(
+            tuple(float(v) for v in 1e3 * np.sqrt(var[3:])),  # type: ignore[arg-type]
+            1e3 * math.sqrt(var_b),
+            tuple(float(v) for v in np.degrees(np.sqrt(var[:3]))),  # type: ignore[arg-type]
+            math.degrees(math.sqrt(float(var[:3].sum()))),
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "translation_mm": list(self.translation_mm),
+            "baseline_mm": self.baseline_mm,
+            "rotation_deg": list(self.rotation_deg),
+            "angle_deg": self.angle_deg,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class RigCalibrationResult:
+    """A solved rig.
+
+    Attributes
+    ----------
+    mode : str
+        ``"planar"``, ``"known_poses"`` (static cameras, tracked target) or
+        ``"camera_on_tracked"`` (cameras on the tracked frame, static target).
+    camera_names : tuple of str
+    cameras : tuple of CalibrationResult
+        Per camera, from the joint solve: intrinsics, distortion, the camera's
+        residuals (``residual_view`` are input view indices: rig views in planar
+        mode, the camera's own observations otherwise), ``std`` and ``covariance``
+        of its free parameters (others' marginalised), ``T_camera_target`` per
+        view it saw (``views_used`` order).
+    T_cam0_camk : tuple of (4, 4) arrays
+        Camera k's optical frame in camera 0's (index 0 the identity), metres.
+    relative_std : tuple of TransformStd or None
+        Formal 1-sigma of each ``T_cam0_camk`` (None for camera 0).
+    cross_validated_std : tuple of TransformStd or None
+        Jackknife 1-sigma (module notes); None for camera 0 or when not computed.
+    cv_groups : int
+        Jackknife groups used (0: not computed).
+    parameter_names : tuple of str
+        Names of the shared free parameters, the order of ``covariance``.
+    covariance : (P, P) array
+        Of those parameters, board poses marginalised (units as :mod:`result`).
+    rms_px : float
+        Per 2-D point RMS over every camera.
+    rms_px_per_camera : tuple of float
+    sigma_px : float
+        Noise per coordinate estimated from the residuals.
+    n_points, degrees_of_freedom : int
+    T_cam0_target : tuple of (4, 4) arrays
+        Planar: the board in camera 0's frame per view in ``views_used``.
+    views_used : tuple of int
+        Planar: input rig views in the solve (seen by at least one camera).
+    T_camera_world : tuple of (4, 4) arrays or None
+        ``known_poses``: each camera's ``T_camk_world``.
+    T_camera_tracked : tuple of (4, 4) arrays or None
+        ``camera_on_tracked``: each camera's ``T_camk_tracked``.
+    T_tracked_target, T_world_target : (4, 4) array or None
+        The shared target offset of the known-pose modes.
+    iterations, status, success, message
+        As :class:`CalibrationResult`.
+    problem, solution : object
+        The solved problem and :class:`~camcal_ros.core.bundle.BundleSolution`
+        (not serialised, not compared).
+    """
+
+    mode: str
+    camera_names: tuple[str, ...]
+    cameras: tuple[CalibrationResult, ...]
+    T_cam0_camk: tuple[np.ndarray, ...]
+    relative_std: tuple[TransformStd | None, ...]
+    cross_validated_std: tuple[TransformStd | None, ...]
+    cv_groups: int
+    parameter_names: tuple[str, ...]
+    covariance: np.ndarray
+    rms_px: float
+    rms_px_per_camera: tuple[float, ...]
+    sigma_px: float
+    n_points: int
+    degrees_of_freedom: int
+    T_cam0_target: tuple[np.ndarray, ...] = ()
+    views_used: tuple[int, ...] = ()
+    T_camera_world: tuple[np.ndarray, ...] | None = None
+    T_camera_tracked: tuple[np.ndarray, ...] | None = None
+    T_tracked_target: np.ndarray | None = None
+    T_world_target: np.ndarray | None = None
+    iterations: int = 0
+    status: str = ""
+    success: bool = True
+    message: str = ""
+    problem: Any = field(default=None, repr=False, compare=False)
+    solution: Any = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("T_cam0_camk", "T_cam0_target", "T_camera_world", "T_camera_tracked"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(_frozen(T) for T in value))
+        for name in ("covariance", "T_tracked_target", "T_world_target"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+
+    @property
+    def n_cameras(self) -> int:
+        return len(self.camera_names)
+
+    def camera(self, name: str) -> CalibrationResult:
+        """The per-camera result of camera ``name``."""
+        return self.cameras[self._index(name)]
+
+    def _index(self, name: str) -> int:
+        try:
+            return self.camera_names.index(name)
+        except ValueError:
+            raise ConfigurationError(f"no camera {name!r} in the rig; cameras are {list(self.camera_names)}") from None
+
+    def T_cama_camb(self, a: str, b: str) -> np.ndarray:
+        """``T_a_b``: camera b's optical frame in camera a's (4, 4)."""
+        return invert_transform(self.T_cam0_camk[self._index(a)]) @ self.T_cam0_camk[self._index(b)]
+
+    def baseline_m(self, k: int = 1) -> float:
+        """Distance of camera k's centre from camera 0's, metres."""
+        return float(np.linalg.norm(self.T_cam0_camk[k][:3, 3]))
+
+    def to_dict(self) -> dict:
+        """JSON-able dict: every camera, every camera-0-to-camera-k transform and its sigmas."""
+        names = self.camera_names
+        transforms = []
+        for k in range(1, self.n_cameras):
+            T = self.T_cam0_camk[k]
+            std, cv = self.relative_std[k], self.cross_validated_std[k]
+            transforms.append(
+                {
+                    "parent": names[0],
+                    "child": names[k],
+                    "name": f"T_{names[0]}_{names[k]}",
+                    "T": T,
+                    "translation_mm": 1e3 * T[:3, 3],
+                    "baseline_mm": 1e3 * float(np.linalg.norm(T[:3, 3])),
+                    "rotation_vector_deg": np.degrees(matrix_to_rodrigues(T[:3, :3])),
+                    "std": std.to_dict() if std is not None else None,
+                    "cross_validated_std": cv.to_dict() if cv is not None else None,
+                }
+            )
+        out = {
+            "mode": self.mode,
+            "camera_names": list(names),
+            "cameras": {n: c.to_dict() for n, c in zip(names, self.cameras)},
+            "transforms": transforms,
+            "cv_groups": self.cv_groups,
+            "parameter_names": list(self.parameter_names),
+            "covariance": self.covariance,
+            "rms_px": self.rms_px,
+            "rms_px_per_camera": dict(zip(names, self.rms_px_per_camera)),
+            "sigma_px": self.sigma_px,
+            "n_points": self.n_points,
+            "degrees_of_freedom": self.degrees_of_freedom,
+            "T_cam0_target": list(self.T_cam0_target),
+            "views_used": list(self.views_used),
+            "T_camera_world": dict(zip(names, self.T_camera_world)) if self.T_camera_world else None,
+            "T_camera_tracked": dict(zip(names, self.T_camera_tracked)) if self.T_camera_tracked else None,
+            "T_tracked_target": self.T_tracked_target,
+            "T_world_target": self.T_world_target,
+            "iterations": self.iterations,
+            "status": self.status,
+            "success": self.success,
+            "message": self.message,
+        }
+        return _jsonable(out)
+
+
+# --------------------------------------------------------------------------- relative-pose algebra
+
+
+def relative_pose_jacobian(T_A0: np.ndarray, T_Ak: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First-order jacobians of ``T_cam0_camk = A_0 inv(A_k)``.
+
+    With left perturbations ``A <- (exp([w]x) R, t + dt)`` of both and the error
+    of ``T_cam0_camk`` written as ``(w', dc)`` (rotation about camera 0's axes,
+    translation in metres), ``R = R_0 R_k^T``, ``m = R t_k``:
+    ``d(w', dc)/d(w_0, dt_0) = [[I, 0], [[m]x, I]]`` and
+    ``d(w', dc)/d(w_k, dt_k) = [[-R, 0], [-R [t_k]x, -R]]``.
+
+    Returns
+    -------
+    J_0, J_k : (6, 6) arrays
+    """
+    R = T_A0[:3, :3] @ T_Ak[:3, :3].T
+    t_k = T_Ak[:3, 3]
+    J_0 = np.eye(6)
+    J_0[3:, :3] = _skew(R @ t_k)
+    J_k = np.zeros((6, 6))
+    J_k[:3, :3] = -R
+    J_k[3:, :3] = -R @ _skew(t_k)
+    J_k[3:, 3:] = -R
+    return J_0, J_k
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _relative_error(T: np.ndarray, T_ref: np.ndarray) -> np.ndarray:
+    """``(rotation deg about camera 0's axes, translation mm)`` of ``T`` relative to ``T_ref``."""
+    w = matrix_to_rodrigues(T[:3, :3] @ T_ref[:3, :3].T)
+    return np.concatenate([np.degrees(w), 1e3 * (T[:3, 3] - T_ref[:3, 3])])
+
+
+# --------------------------------------------------------------------------- input checks
+
+
+def _per_camera(value, n: int, name: str, default) -> list:
+    """A scalar (or None) for every camera, or one per camera."""
+    if value is None:
+        return [default] * n
+    if isinstance(value, str) or not isinstance(value, Sequence):
+        return [value] * n
+    if len(value) != n:
+        raise ConfigurationError(f"{name} has {len(value)} entries for {n} cameras; give one per camera or one for all")
+    return list(value)
+
+
+def _per_camera_fix(fix, n: int) -> list:
+    """``fix`` as one list per camera: a string or a flat list of names applies to all."""
+    if fix is None or isinstance(fix, str):
+        return [fix or ()] * n
+    items = list(fix)
+    if all(isinstance(f, str) for f in items):  # also the empty list
+        return [tuple(items)] * n
+    if len(items) != n:
+        raise ConfigurationError(f"fix has {len(items)} entries for {n} cameras; give one per camera or one for all")
+    return [f or () for f in items]
+
+
+def _check_rig_lists(object_points, image_points, name: str) -> tuple[int, int]:
+    try:
+        K = len(object_points)
+        if len(image_points) != K:
+            raise InvalidInputError(
+                f"object_points has {K} cameras but image_points has {len(image_points)}; pass one list per camera"
+            )
+        lengths = [len(o) for o in object_points]
+        lengths_img = [len(o) for o in image_points]
+    except TypeError:
+        raise InvalidInputError(
+            f"{name}: object_points and image_points must be lists (one per camera) of per-view arrays or None"
+        ) from None
+    if K < 2:
+        raise InsufficientDataError(f"{name} needs at least 2 cameras, got {K}; calibrate one camera on its own")
+    for k in range(K):
+        if lengths[k] != lengths_img[k]:
+            raise InvalidInputError(
+                f"camera {k}: object_points has {lengths[k]} views but image_points has {lengths_img[k]}"
+            )
+    return K, max(lengths)
+
+
+def _names(camera_names, K: int) -> tuple[str, ...]:
+    names = tuple(str(n) for n in camera_names) if camera_names is not None else tuple(f"cam{k}" for k in range(K))
+    if len(names) != K:
+        raise ConfigurationError(f"camera_names has {len(names)} names for {K} cameras")
+    if len(set(names)) != K:
+        raise ConfigurationError(f"camera_names must be distinct, got {list(names)}")
+    return names
+
+
+def _known_camera_options(known_cameras, k: int, model: str, fix) -> tuple[str, Any, dict]:
+    """``model, fix, initial`` keyword arguments for camera ``k`` (all fixed if known)."""
+    if not known_cameras or k not in known_cameras:
+        return model, fix, {}
+    intrinsics, distortion = known_cameras[k]
+    if not isinstance(intrinsics, Intrinsics) or not isinstance(distortion, Distortion):
+        raise InvalidInputError(f"known_cameras[{k}] must be (Intrinsics, Distortion)")
+    every = INTRINSIC_NAMES + DISTORTION_COEFFICIENTS[distortion.model]
+    return distortion.model, every, {"initial_intrinsics": intrinsics, "initial_distortion": distortion}
+
+
+def _reraise(exc: CalibrationError, camera: str):
+    """The same error type, its message naming the camera."""
+    return type(exc)(f"camera {camera!r}: {exc}")
+
+
+# --------------------------------------------------------------------------- shared helpers
+
+
+def _pad(points: np.ndarray, N: int, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    out = np.zeros((N, dim))
+    mask = np.zeros(N, dtype=bool)
+    for_view = np.asarray(points, dtype=float)
+    out[: len(for_view)] = for_view
+    mask[: len(for_view)] = True
+    return out, mask
+
+
+def _solve(problem, state, robust_loss, robust_scale_px, max_iterations):
+    sol = bundle.solve(problem, state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=max_iterations)
+    if sol.status == "diverged" or not math.isfinite(sol.cost):
+        raise ConvergenceError(
+            "the rig solve diverged (points behind a camera); check that the cameras' views are "
+            "paired correctly (the same instant in every folder or topic) and that the calibration target is rigid"
+        )
+    return sol
+
+
+def _camera_result(
+    problem, sol, unc, k: int, mode: str, image_size, view_indices, T_camera_target, transforms: dict
+) -> CalibrationResult:
+    """The :class:`CalibrationResult` of camera ``k`` from the joint solve."""
+    param = problem.cameras[k]
+    mask = problem.camera_mask(k)
+    rows = np.flatnonzero(mask.any(axis=1))
+    v_idx, n_idx = np.nonzero(mask)
+    sq = np.where(mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0)
+    counts = mask.sum(axis=1)
+    per_view = np.sqrt(sq[rows].sum(axis=1) / counts[rows])
+    rms = math.sqrt(sq.sum() / max(int(counts.sum()), 1))
+    o = camera_offsets(problem.cameras)[k]
+    cov = unc.covariance[o : o + param.n_free, o : o + param.n_free]
+    intrinsics, distortion = param.split(sol.state.cameras[k])
+    slot0 = k * problem.points_per_camera if isinstance(problem, RigPlanarBundle) else 0
+    converged = sol.status in ("cost", "gradient", "step")
+    return CalibrationResult(
+        intrinsics=intrinsics,
+        distortion=distortion,
+        image_size=image_size,
+        mode=mode,
+        rms_px=rms,
+        per_view_rms_px=per_view,
+        residuals=sol.residuals[v_idx, n_idx],
+        residual_view=np.asarray(view_indices)[v_idx],
+        residual_point=n_idx - slot0,
+        parameter_names=param.free_names,
+        covariance=cov,
+        std={n: float(math.sqrt(max(cov[i, i], 0.0))) for i, n in enumerate(param.free_names)},
+        pose_std={},
+        sigma_px=unc.sigma_px,
+        n_points=int(mask.sum()),
+        n_parameters=param.n_free,
+        degrees_of_freedom=unc.degrees_of_freedom,
+        T_camera_target=[T_camera_target[r] for r in rows],
+        iterations=sol.iterations,
+        status=sol.status,
+        success=converged,
+        message=f"joint rig solve: RMS {rms:.4f} px over {len(rows)} views",
+        views_used=tuple(int(view_indices[r]) for r in rows),
+        **transforms,
+    )
+
+
+def _jackknife(problem, state, groups: list[np.ndarray], relative, robust_loss, robust_scale_px):
+    """Grouped jackknife sigma of each relative pose (module notes); ``relative(state)``
+    gives the list of ``T_cam0_camk``. Returns (tuple of TransformStd or None, groups used)."""
+    T_full = relative(state)
+    K = len(T_full)
+    samples = []
+    for leave in groups:
+        keep = np.setdiff1d(np.arange(problem.mask.shape[0]), leave)
+        sub = problem.select_views(keep)
+        sub_state = _select_state(state, keep)
+        try:
+            sol = bundle.solve(
+                sub, sub_state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=_CV_MAX_ITERATIONS
+            )
+        except np.linalg.LinAlgError:
+            continue
+        if not math.isfinite(sol.cost):
+            continue
+        T_sub = relative(sol.state)
+        samples.append(np.stack([_relative_error(T_sub[k], T_full[k]) for k in range(K)]))
+    G = len(samples)
+    if G < _MIN_CV_GROUPS:
+        return (None,) * K, 0
+    theta = np.stack(samples)  # (G, K, 6): rotation deg, translation mm
+    var = (G - 1) / G * ((theta - theta.mean(axis=0)) ** 2).sum(axis=0)  # (K, 6)
+    out: list[TransformStd | None] = [None]
+    for k in range(1, K):
+        t = T_full[k][:3, 3]
+        u = t / max(float(np.linalg.norm(t)), 1e-300)
+        d = theta[:, k, 3:] - theta[:, k, 3:].mean(axis=0)
+        var_b = (G - 1) / G * float(((d @ u) ** 2).sum())
+        out.append(
+            TransformStd(
+                tuple(float(v) for v in np.sqrt(var[k, 3:])),  # type: ignore[arg-type]
+                math.sqrt(var_b),
+                tuple(float(v) for v in np.sqrt(var[k, :3])),  # type: ignore[arg-type]
+                math.sqrt(float(var[k, :3].sum())),
+            )
+        )
+    return tuple(out), G
+
+
+def _select_state(state, keep: np.ndarray):
+    if isinstance(state, RigPlanarState):
+        return RigPlanarState(
+            state.cameras, state.R_cam_cam0, state.t_cam_cam0, state.R_cam0_target[keep], state.t_cam0_target[keep]
+        )
+    return state
+
+
+def _cv_groups(owner: np.ndarray, n_groups: int) -> list[np.ndarray]:
+    """Split rows into ``n_groups`` groups, each taking ~1/G of every camera's rows.
+
+    ``owner`` (M,) is the camera of each row (planar: any constant)."""
+    rank = np.zeros(len(owner), dtype=int)
+    for c in np.unique(owner):
+        rows = np.flatnonzero(owner == c)
+        rank[rows] = np.arange(len(rows))
+    return [np.flatnonzero(rank % n_groups == g) for g in range(n_groups)]
+
+
+def _relative_stds(cov: np.ndarray, T_A: list[np.ndarray], A_offsets: list[int | None]) -> tuple:
+    """Formal :class:`TransformStd` of every ``T_cam0_camk = A_0 inv(A_k)``.
+
+    ``A_offsets[k]``: start of ``A_k``'s 6 parameters in ``cov``, None when ``A_k`` is fixed."""
+    out: list[TransformStd | None] = [None]
+    for k in range(1, len(T_A)):
+        J_0, J_k = relative_pose_jacobian(T_A[0], T_A[k])
+        J = np.zeros((6, cov.shape[0]))
+        for Jb, off in ((J_0, A_offsets[0]), (J_k, A_offsets[k])):
+            if off is not None:
+                J[:, off : off + 6] += Jb
+        T = T_A[0] @ invert_transform(T_A[k])
+        out.append(TransformStd.from_covariance(J @ cov @ J.T, T[:3, 3]))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- planar rig
+
+
+def _initial_relative_poses(names, T_camera_target: list[dict[int, np.ndarray]]) -> list[np.ndarray]:
+    """``T_cam0_camk`` from the per-view poses, chained from camera 0 along the
+    pairs that share the most views (module notes)."""
+    K = len(T_camera_target)
+    T_cam0: list[np.ndarray | None] = [np.eye(4)] + [None] * (K - 1)
+    while any(T is None for T in T_cam0):
+        best = None
+        for a in range(K):
+            if T_cam0[a] is None:
+                continue
+            for b in range(K):
+                if T_cam0[b] is not None:
+                    continue
+                common = sorted(set(T_camera_target[a]) & set(T_camera_target[b]))
+                if common and (best is None or len(common) > len(best[2])):
+                    best = (a, b, common)
+        if best is None:
+            missing = [names[k] for k in range(K) if T_cam0[k] is None]
+            raise DegenerateGeometryError(
+                f"camera(s) {missing} never see the board in the same view as camera {names[0]!r} "
+                "(directly or through another camera), so the planar rig cannot relate them; capture views "
+                "where both see the board, or use calibrate_rig_known_poses with tracked poses"
+            )
+        a, b, common = best
+        T_a_b = [T_camera_target[a][i] @ invert_transform(T_camera_target[b][i]) for i in common]
+        R_mean, t_mean, _ = robust_average_pose(
+            np.stack([T[:3, :3] for T in T_a_b]), np.stack([T[:3, 3] for T in T_a_b])
+        )
+        T_prev = T_cam0[a]
+        assert T_prev is not None
+        T_cam0[b] = T_prev @ make_transform(R_mean, t_mean)
+    return [T for T in T_cam0 if T is not None]
+
+
+def calibrate_rig_planar(
+    object_points,
+    image_points,
+    image_sizes,
+    *,
+    camera_names=None,
+    model="plumb_bob",
+    fix=(),
+    known_cameras: Mapping[int, tuple[Intrinsics, Distortion]] | None = None,
+    robust_loss: str | None = None,
+    robust_scale_px: float = 1.0,
+    max_iterations: int = 100,
+    cross_validation_groups: int = DEFAULT_CV_GROUPS,
+) -> RigCalibrationResult:
+    """Calibrate N >= 2 cameras that see a planar target at unknown poses.
+
+    Parameters
+    ----------
+    object_points : list (one per camera) of lists (one per rig view) of (N, 3) arrays or None
+        Target points (metres, target frame) camera k saw in view i; None when
+        it did not see the board then. Every camera's list has the same length
+        (one entry per rig view, i.e. per capture instant).
+    image_points : same layout, (N, 2) arrays or None
+        Pixels, ``(0, 0)`` the centre of the top-left pixel.
+    image_sizes : (width, height) or one per camera
+    camera_names : sequence of str, optional
+        Default ``cam0, cam1, ...``; camera 0 is the rig frame.
+    model : str or one per camera
+        Distortion model (``calibrate_planar``'s).
+    fix : names, or one list of names per camera
+        Parameters held fixed (``calibrate_planar``'s ``fix``).
+    known_cameras : {camera index: (Intrinsics, Distortion)}, optional
+        Already calibrated cameras: their intrinsics and distortion are held.
+    robust_loss, robust_scale_px, max_iterations
+        As :func:`~camcal_ros.core.calibrate.calibrate_planar`.
+    cross_validation_groups : int
+        Jackknife groups (module notes); 0 skips the cross-validated sigma.
+
+    Returns
+    -------
+    RigCalibrationResult
+        ``mode == "planar"``.
+
+    Raises
+    ------
+    InvalidInputError, InsufficientDataError, ConfigurationError
+        Malformed lists, a camera with too few views (the message names it).
+    DegenerateGeometryError
+        A camera shares no view (directly or through others) with camera 0.
+    ConvergenceError
+        The joint solve diverged.
+    """
+    K, V = _check_rig_lists(object_points, image_points, "calibrate_rig_planar")
+    names = _names(camera_names, K)
+    sizes = _image_sizes(image_sizes, K)
+    models = _per_camera(model, K, "model", "plumb_bob")
+    fixes = _per_camera_fix(fix, K)
+    for k in range(K):
+        if len(object_points[k]) != V:
+            raise InvalidInputError(
+                f"camera {names[k]!r} has {len(object_points[k])} views, camera {names[0]!r} {V}: every camera "
+                "needs one entry per rig view (None where it did not see the board)"
+            )
+
+    # 1. every camera on its own
+    singles: list[CalibrationResult] = []
+    poses: list[dict[int, np.ndarray]] = []
+    for k in range(K):
+        seen = [i for i in range(V) if object_points[k][i] is not None and image_points[k][i] is not None]
+        if not seen:
+            raise InsufficientDataError(f"camera {names[k]!r} saw the target in none of the {V} views")
+        m, f, initial = _known_camera_options(known_cameras, k, models[k], fixes[k])
+        try:
+            single = calibrate_planar(
+                [object_points[k][i] for i in seen],
+                [image_points[k][i] for i in seen],
+                sizes[k],
+                model=m,
+                fix=f,
+                robust_loss=robust_loss,
+                robust_scale_px=robust_scale_px,
+                max_iterations=max_iterations,
+                **initial,
+            )
+        except CalibrationError as exc:
+            raise _reraise(exc, names[k]) from exc
+        singles.append(single)
+        poses.append({seen[j]: T for j, T in zip(single.views_used, single.T_camera_target)})
+
+    # 2. relative poses and board poses
+    T_cam0_camk = _initial_relative_poses(names, poses)
+    views = sorted(set().union(*[set(p) for p in poses]))
+    T_cam0_target = []
+    for i in views:
+        k = min(c for c in range(K) if i in poses[c])
+        T_cam0_target.append(T_cam0_camk[k] @ poses[k][i])
+
+    # 3. pack: camera k in slots [k N, (k + 1) N) of every view
+    N = max(len(np.asarray(object_points[k][i])) for k in range(K) for i in poses[k])
+    obj = np.zeros((len(views), K * N, 3))
+    img = np.zeros((len(views), K * N, 2))
+    mask = np.zeros((len(views), K * N), dtype=bool)
+    for row, i in enumerate(views):
+        for k in range(K):
+            if i not in poses[k]:
+                continue
+            o = np.asarray(object_points[k][i], dtype=float)
+            if o.shape[-1] == 2:
+                o = np.column_stack([o, np.zeros(len(o))])
+            sl = slice(k * N, k * N + len(o))
+            obj[row, sl] = o.reshape(-1, 3)
+            img[row, sl] = np.asarray(image_points[k][i], dtype=float).reshape(-1, 2)
+            mask[row, sl] = True
+    params = tuple(s.problem.bundle.camera for s in singles)
+    problem = RigPlanarBundle(obj, img, mask, params, names)
+    T_k0 = [invert_transform(T) for T in T_cam0_camk]
+    state = RigPlanarState(
+        tuple(np.concatenate([s.intrinsics.as_array(), s.distortion.as_array()]) for s in singles),
+        np.stack([T[:3, :3] for T in T_k0]),
+        np.stack([T[:3, 3] for T in T_k0]),
+        np.stack([T[:3, :3] for T in T_cam0_target]),
+        np.stack([T[:3, 3] for T in T_cam0_target]),
+    )
+
+    # 4. the joint solve and its uncertainty
+    sol = _solve(problem, state, robust_loss, robust_scale_px, max_iterations)
+    final = sol.state
+    unc = estimate_uncertainty(problem, sol)
+
+    def relative(st: RigPlanarState) -> list[np.ndarray]:
+        return [invert_transform(make_transform(st.R_cam_cam0[k], st.t_cam_cam0[k])) for k in range(K)]
+
+    T_A = [make_transform(final.R_cam_cam0[k], final.t_cam_cam0[k]) for k in range(K)]
+    offsets: list[int | None] = [None] + [problem.extrinsic_offset(k) for k in range(1, K)]
+    relative_std = _relative_stds(unc.covariance, T_A, offsets)
+    cv_std: tuple = (None,) * K
+    G = 0
+    n_groups = min(cross_validation_groups, len(views))
+    if n_groups >= _MIN_CV_GROUPS:
+        groups = _cv_groups(np.zeros(len(views), dtype=int), n_groups)
+        cv_std, G = _jackknife(problem, final, groups, relative, robust_loss, robust_scale_px)
+
+    T_board = list(make_transform(final.R_cam0_target, final.t_cam0_target))
+    cameras = tuple(
+        _camera_result(problem, sol, unc, k, "planar", sizes[k], views, [T_A[k] @ T for T in T_board], transforms={})
+        for k in range(K)
+    )
+    return _rig_result(
+        "planar",
+        names,
+        cameras,
+        problem,
+        sol,
+        unc,
+        relative(final),
+        relative_std,
+        cv_std,
+        G,
+        T_cam0_target=tuple(T_board),
+        views_used=tuple(views),
+    )
+
+
+def _image_sizes(image_sizes, K: int) -> list[tuple[int, int]]:
+    sizes = np.asarray(image_sizes, dtype=float)
+    if sizes.shape == (2,):
+        sizes = np.tile(sizes, (K, 1))
+    if sizes.shape != (K, 2) or not np.all(sizes > 0):
+        raise InvalidInputError(f"image_sizes must be (width, height) or one per camera ({K}), got {image_sizes!r}")
+    return [(int(w), int(h)) for w, h in sizes]
+
+
+def _rig_result(mode, names, cameras, problem, sol, unc, T_cam0_camk, relative_std, cv_std, G, **extra):
+    mask = problem.mask
+    sq = np.where(mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0)
+    rms = math.sqrt(sq.sum() / max(int(mask.sum()), 1))
+    converged = sol.status in ("cost", "gradient", "step")
+    baselines = ", ".join(
+        f"{names[k]} {1e3 * np.linalg.norm(T_cam0_camk[k][:3, 3]):.2f} ± {relative_std[k].baseline_mm:.2f} mm"
+        for k in range(1, len(names))
+    )
+    message = (
+        f"rig of {len(names)} cameras {'converged' if converged else 'NOT converged (' + sol.status + ')'} after "
+        f"{sol.iterations} iterations; RMS {rms:.4f} px; baselines from {names[0]}: {baselines}."
+    )
+    if unc.singular:
+        message += " Some parameters are not determined by the data (singular information matrix)."
+    return RigCalibrationResult(
+        mode=mode,
+        camera_names=tuple(names),
+        cameras=cameras,
+        T_cam0_camk=tuple(T_cam0_camk),
+        relative_std=relative_std,
+        cross_validated_std=cv_std,
+        cv_groups=G,
+        parameter_names=problem.shared_names,
+        covariance=unc.covariance,
+        rms_px=rms,
+        rms_px_per_camera=tuple(c.rms_px for c in cameras),
+        sigma_px=unc.sigma_px,
+        n_points=unc.n_points,
+        degrees_of_freedom=unc.degrees_of_freedom,
+        iterations=sol.iterations,
+        status=sol.status,
+        success=converged,
+        message=message,
+        problem=problem,
+        solution=sol,
+        **extra,
+    )
+
+
+# --------------------------------------------------------------------------- known-pose rig
+
+
+def calibrate_rig_known_poses(
+    object_points,
+    image_points,
+    T_world_tracked,
+    image_sizes,
+    *,
+    camera_on_tracked: bool = False,
+    estimate_target_offset: bool = True,
+    T_tracked_target=None,
+    T_world_target=None,
+    camera_names=None,
+    model="plumb_bob",
+    fix=(),
+    known_cameras: Mapping[int, tuple[Intrinsics, Distortion]] | None = None,
+    robust_loss: str | None = None,
+    robust_scale_px: float = 1.0,
+    max_iterations: int = 100,
+    cross_validation_groups: int = DEFAULT_CV_GROUPS,
+) -> RigCalibrationResult:
+    """Calibrate N >= 2 cameras into one frame through tracked poses.
+
+    Eye-to-hand (default): static cameras, the target on the tracked frame;
+    camera k sees ``p = T_camk_world T_world_tracked_j T_tracked_target p_target``.
+    Eye-in-hand (``camera_on_tracked``): the cameras ride on the tracked frame
+    and the target is fixed; ``p = T_camk_tracked inv(T_world_tracked_j)
+    T_world_target p_target``. The target offset is shared by all cameras, so
+    each camera's observations may come at any time: the cameras need not see
+    the board together (non-overlapping rigs).
+
+    Parameters
+    ----------
+    object_points, image_points : list (one per camera) of lists of arrays
+        Each camera's own observations: (N, 3) target points (metres) and their
+        (N, 2) pixels; the lists of different cameras need not align.
+    T_world_tracked : list (one per camera) of lists of (4, 4) arrays
+        The tracked frame's pose at each of that camera's observations (metres).
+    image_sizes : (width, height) or one per camera
+    camera_on_tracked : bool
+        Eye-in-hand geometry.
+    estimate_target_offset : bool
+        Estimate the shared target offset (``T_tracked_target``, or
+        ``T_world_target`` eye-in-hand); its start is the robust average of every
+        camera's own hand-eye estimate, so each camera needs tracked rotations
+        about two axes. False: the offset is the given one (identity by default).
+    T_tracked_target, T_world_target : (4, 4) array, optional
+        The known offset, or the start value when estimated.
+    camera_names, model, fix, known_cameras, robust_loss, robust_scale_px, max_iterations,
+    cross_validation_groups
+        As :func:`calibrate_rig_planar`.
+
+    Returns
+    -------
+    RigCalibrationResult
+        ``mode`` ``"known_poses"`` (``T_camera_world`` per camera,
+        ``T_tracked_target``) or ``"camera_on_tracked"`` (``T_camera_tracked``,
+        ``T_world_target``).
+    """
+    K, _ = _check_rig_lists(object_points, image_points, "calibrate_rig_known_poses")
+    names = _names(camera_names, K)
+    sizes = _image_sizes(image_sizes, K)
+    models = _per_camera(model, K, "model", "plumb_bob")
+    fixes = _per_camera_fix(fix, K)
+    if len(T_world_tracked) != K:
+        raise InvalidInputError(f"T_world_tracked has {len(T_world_tracked)} cameras, object_points {K}")
+    mode = "camera_on_tracked" if camera_on_tracked else "known_poses"
+    offset_name = "T_world_target" if camera_on_tracked else "T_tracked_target"
+    given = T_world_target if camera_on_tracked else T_tracked_target
+    other = T_tracked_target if camera_on_tracked else T_world_target
+    if other is not None:
+        raise ConfigurationError(f"in {mode} mode the target offset is {offset_name}")
+
+    singles: list[CalibrationResult] = []
+    for k in range(K):
+        if len(T_world_tracked[k]) != len(object_points[k]):
+            raise InvalidInputError(
+                f"camera {names[k]!r}: {len(object_points[k])} observations but {len(T_world_tracked[k])} tracked poses"
+            )
+        m, f, initial = _known_camera_options(known_cameras, k, models[k], fixes[k])
+        try:
+            single = calibrate_known_poses(
+                object_points[k],
+                image_points[k],
+                T_world_tracked[k],
+                sizes[k],
+                model=m,
+                fix=f,
+                estimate_target_offset=estimate_target_offset,
+                camera_on_tracked=camera_on_tracked,
+                robust_loss=robust_loss,
+                robust_scale_px=robust_scale_px,
+                max_iterations=max_iterations,
+                **{offset_name: given},
+                **initial,
+            )
+        except CalibrationError as exc:
+            raise _reraise(exc, names[k]) from exc
+        singles.append(single)
+
+    A_of = (lambda s: s.T_camera_tracked) if camera_on_tracked else (lambda s: s.T_camera_world)
+    B_of = (lambda s: s.T_world_target) if camera_on_tracked else (lambda s: s.T_tracked_target)
+    B_all = [B_of(s) for s in singles]
+    R_B, t_B, _ = robust_average_pose(np.stack([B[:3, :3] for B in B_all]), np.stack([B[:3, 3] for B in B_all]))
+
+    # pack every camera's used observations as rows
+    rows = [(k, j) for k in range(K) for j in singles[k].views_used]
+    N = max(len(np.asarray(object_points[k][j])) for k, j in rows)
+    M = len(rows)
+    obj, img = np.zeros((M, N, 3)), np.zeros((M, N, 2))
+    mask = np.zeros((M, N), dtype=bool)
+    X = np.zeros((M, 4, 4))
+    for r, (k, j) in enumerate(rows):
+        o = np.asarray(object_points[k][j], dtype=float)
+        if o.shape[-1] == 2:
+            o = np.column_stack([o, np.zeros(len(o))])
+        obj[r], mask[r] = _pad(o.reshape(-1, 3), N, 3)
+        img[r], _ = _pad(np.asarray(image_points[k][j], dtype=float).reshape(-1, 2), N, 2)
+        T = np.asarray(T_world_tracked[k][j], dtype=float)
+        X[r] = invert_transform(T) if camera_on_tracked else T
+    camera_index = np.array([k for k, _ in rows])
+    params = tuple(s.problem.bundle.camera for s in singles)
+    problem = RigChainBundle(
+        obj,
+        img,
+        mask,
+        camera_index,
+        X[:, :3, :3],
+        X[:, :3, 3],
+        params,
+        names,
+        estimate_B=estimate_target_offset,
+        A_name="tracked" if camera_on_tracked else "world",
+        B_name=offset_name,
+    )
+    A0 = [A_of(s) for s in singles]
+    state = RigChainState(
+        tuple(np.concatenate([s.intrinsics.as_array(), s.distortion.as_array()]) for s in singles),
+        np.stack([A[:3, :3] for A in A0]),
+        np.stack([A[:3, 3] for A in A0]),
+        R_B,
+        t_B,
+    )
+    sol = _solve(problem, state, robust_loss, robust_scale_px, max_iterations)
+    final = sol.state
+    unc = estimate_uncertainty(problem, sol)
+
+    def relative(st: RigChainState) -> list[np.ndarray]:
+        A = [make_transform(st.R_A[k], st.t_A[k]) for k in range(K)]
+        return [A[0] @ invert_transform(A[k]) for k in range(K)]
+
+    T_A = [make_transform(final.R_A[k], final.t_A[k]) for k in range(K)]
+    relative_std = _relative_stds(unc.covariance, T_A, [problem.A_offset(k) for k in range(K)])
+    cv_std: tuple = (None,) * K
+    G = 0
+    n_groups = min(cross_validation_groups, min(int(np.sum(camera_index == k)) for k in range(K)))
+    if n_groups >= _MIN_CV_GROUPS:
+        cv_std, G = _jackknife(
+            problem, final, _cv_groups(camera_index, n_groups), relative, robust_loss, robust_scale_px
+        )
+    T_B = make_transform(final.R_B, final.t_B)
+    cameras = []
+    for k in range(K):
+        own = np.flatnonzero(camera_index == k)
+        T_target = {int(r): T_A[k] @ X[r] @ T_B for r in own}
+        sub_views = np.array([j for _, j in rows])
+        transforms = (
+            {"T_camera_tracked": T_A[k], "T_world_target": T_B}
+            if camera_on_tracked
+            else {"T_camera_world": T_A[k], "T_tracked_target": T_B}
+        )
+        cameras.append(
+            _camera_result(
+                problem,
+                sol,
+                unc,
+                k,
+                mode,
+                sizes[k],
+                sub_views,
+                [T_target.get(r, np.eye(4)) for r in range(M)],
+                transforms,
+            )
+        )
+    extra: dict = (
+        {"T_camera_tracked": tuple(T_A), "T_world_target": T_B}
+        if camera_on_tracked
+        else {"T_camera_world": tuple(T_A), "T_tracked_target": T_B}
+    )
+    return _rig_result(
+        mode, names, tuple(cameras), problem, sol, unc, relative(final), relative_std, cv_std, G, **extra
+    )
