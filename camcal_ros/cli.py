@@ -17,6 +17,7 @@ from . import __version__
 #: Subcommand modules under camcal_ros.commands, in the order ``--help`` lists them.
 SUBCOMMANDS = (
     "calibrate_images",
+    "calibrate_rig",
     "calibrate_bag",
     "synth",
     "replay",

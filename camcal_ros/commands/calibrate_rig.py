@@ -1,0 +1,341 @@
+"""``camcal calibrate-rig DIR DIR [DIR ...]``: calibrate a camera rig from one folder of images per camera.
+
+The images of different folders are paired into rig views (one capture instant):
+
+* ``number``: by the last number in each file name (``left07.png`` with
+  ``right07.png``); a frame missing from one folder is a view that camera did
+  not see;
+* ``order``: by position in the natural sort of the file names (``img2`` before
+  ``img10``); every folder must hold the same number of images;
+* ``auto`` (default): ``number`` when every file name carries a number, unique
+  within its folder, and all folders hold the same numbers (then both rules
+  agree); ``order`` when the names carry no usable numbers and the counts
+  agree. Anything else is ambiguous and refused, naming the rule to choose.
+
+Writes ``OUT/<camera_name>.yaml`` per camera (camera_calibration_parsers
+format); with exactly two cameras these are a rectified stereo pair as
+``stereo_image_proc`` expects (``rectification_matrix`` R_i,
+``projection_matrix`` P_i with ``P_1[0, 3] = -f' B``). ``--report`` writes a
+JSON with every camera, every camera-to-camera transform and its uncertainty.
+
+:func:`run_rig` is what ``calibrate-images`` calls when it is given two or more
+folders; it takes the same namespace.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from .calibrate_images import (
+    IMAGE_SUFFIXES,
+    add_model_arguments,
+    add_target_arguments,
+    parse_fix,
+    target_config_from_args,
+)
+
+PAIRING_RULES = ("auto", "number", "order")
+_NUMBER = re.compile(r"(\d+)")
+
+
+def natural_key(name: str) -> list:
+    """Sort key that orders embedded numbers by value (``img2`` before ``img10``)."""
+    return [int(part) if part.isdigit() else part.lower() for part in _NUMBER.split(name)]
+
+
+def _frame_number(path: Path) -> int | None:
+    numbers = _NUMBER.findall(path.stem)
+    return int(numbers[-1]) if numbers else None
+
+
+@dataclass(frozen=True)
+class Pairing:
+    """How the folders' images were paired into rig views.
+
+    rule : ``"number"`` or ``"order"``; views : list of rig views, each a tuple
+    with one ``Path`` or None per camera; reason : one sentence for the report.
+    """
+
+    rule: str
+    views: list[tuple[Path | None, ...]]
+    reason: str
+
+
+def pair_images(folders: list[list[Path]], rule: str = "auto") -> Pairing:
+    """Pair the images of several folders into rig views (module docstring).
+
+    Raises
+    ------
+    InvalidInputError
+        Ambiguous or impossible pairing; the message says which ``--pairing`` to pass.
+    """
+    from ..core.errors import InvalidInputError
+
+    if rule not in PAIRING_RULES:
+        raise InvalidInputError(f"pairing must be one of {PAIRING_RULES}, got {rule!r}")
+    folders = [sorted(files, key=lambda p: natural_key(p.name)) for files in folders]
+    counts = [len(f) for f in folders]
+    numbers = [[_frame_number(p) for p in files] for files in folders]
+    numbered = all(n is not None for ns in numbers for n in ns) and all(len(set(ns)) == len(ns) for ns in numbers)
+    same_numbers = numbered and all(set(ns) == set(numbers[0]) for ns in numbers)
+    if rule == "auto":
+        if same_numbers:
+            rule, reason = "number", "every file name carries a frame number and all folders hold the same numbers"
+        elif not numbered and len(set(counts)) == 1:
+            rule, reason = "order", "the file names carry no unique frame numbers; paired by natural-sort order"
+        else:
+            detail = (
+                f"the folders hold different frame numbers (counts {counts})"
+                if numbered
+                else f"the folders hold {counts} images and their names carry no unique frame numbers"
+            )
+            raise InvalidInputError(
+                f"cannot tell which images belong together: {detail}; pass --pairing number (pair by the number "
+                "in the name; missing frames are views a camera did not see) or --pairing order (by position "
+                "in natural sort; needs equal counts), or fix the folders"
+            )
+    else:
+        reason = f"--pairing {rule}"
+    if rule == "order":
+        if len(set(counts)) != 1:
+            raise InvalidInputError(
+                f"--pairing order needs the same number of images in every folder, got {counts}; "
+                "remove the unpaired images or use --pairing number"
+            )
+        return Pairing("order", [tuple(v) for v in zip(*folders)], reason)
+    if not numbered:
+        bad = next(p for files, ns in zip(folders, numbers) for p, n in zip(files, ns) if n is None or ns.count(n) > 1)
+        raise InvalidInputError(
+            f"--pairing number needs one unique number in every file name; {bad} has none or shares it"
+        )
+    by_number = [dict(zip(ns, files)) for ns, files in zip(numbers, folders)]
+    union = sorted({n for ns in numbers for n in ns if n is not None})
+    return Pairing("number", [tuple(d.get(n) for d in by_number) for n in union], reason)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate-rig",
+        help="calibrate a camera rig from one folder of images per camera",
+        description="Detect the target in every folder's images, pair them into rig views and calibrate all "
+        "cameras and their relative poses jointly (two cameras: a rectified stereo pair).",
+    )
+    p.add_argument("directories", type=Path, nargs="+", metavar="DIR", help="one folder of images per camera")
+    add_target_arguments(p)
+    add_model_arguments(p)
+    add_rig_arguments(p)
+    p.add_argument("--report", type=Path, help="JSON report to write")
+    p.set_defaults(func=run_rig)
+
+
+def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
+    """The rig options (for ``calibrate-images`` too once it takes several folders)."""
+    g = parser.add_argument_group("rig")
+    g.add_argument("--camera-names", help="comma-separated camera names, one per folder (default: the folder names)")
+    g.add_argument("--output-dir", type=Path, required=True, help="writes OUT/<camera_name>.yaml per camera")
+    g.add_argument("--pairing", choices=PAIRING_RULES, default="auto", help="how images of the folders are paired")
+    g.add_argument(
+        "--rectify-alpha",
+        type=float,
+        default=0.0,
+        help="stereo rectification scaling: 0 only valid pixels (default), 1 every source pixel",
+    )
+    g.add_argument(
+        "--max-baseline-std-mm",
+        type=float,
+        default=1.0,
+        help="gate: refuse the rig if a baseline's 1-sigma (formal or cross-validated, the larger) exceeds this",
+    )
+
+
+def _camera_names(args: argparse.Namespace, directories: list[Path]) -> list[str]:
+    from ..core.camera_yaml import sanitize_camera_name
+    from ..core.errors import ConfigurationError
+
+    if args.camera_names:
+        names = [n.strip() for n in args.camera_names.split(",")]
+        if len(names) != len(directories):
+            raise ConfigurationError(f"--camera-names lists {len(names)} names for {len(directories)} folders")
+    else:
+        names = [d.resolve().name for d in directories]
+    cleaned = [sanitize_camera_name(n) for n in names]
+    if len(set(cleaned)) != len(cleaned):
+        raise ConfigurationError(f"camera names must be distinct, got {cleaned}; pass --camera-names")
+    return cleaned
+
+
+def detect_rig_views(pairing: Pairing, target, names: list[str]):
+    """Detect the target in every paired image.
+
+    Returns
+    -------
+    object_points, image_points : ``[camera][view]`` lists of arrays or None
+    image_sizes : list of (width, height) per camera
+    rejected : list of {"camera", "image", "reason"}
+    """
+    import cv2
+
+    from ..core import detect
+    from ..core.errors import InsufficientDataError
+    from ._console import Progress
+
+    K = len(names)
+    obj: list[list] = [[] for _ in range(K)]
+    img: list[list] = [[] for _ in range(K)]
+    sizes: list = [None] * K
+    rejected = []
+    with Progress(len(pairing.views) * K, "detecting") as bar:
+        for view in pairing.views:
+            for k, path in enumerate(view):
+                found = None
+                if path is not None:
+                    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+                    if image is None:
+                        rejected.append({"camera": names[k], "image": path.name, "reason": "unreadable image file"})
+                    else:
+                        size = (image.shape[1], image.shape[0])
+                        sizes[k] = sizes[k] or size
+                        if size != sizes[k]:
+                            rejected.append(
+                                {
+                                    "camera": names[k],
+                                    "image": path.name,
+                                    "reason": f"size {size} differs from {sizes[k]}",
+                                }
+                            )
+                        else:
+                            found = detect(image, target)
+                            if found is None:
+                                rejected.append(
+                                    {"camera": names[k], "image": path.name, "reason": "target not detected"}
+                                )
+                obj[k].append(found.object_points if found is not None else None)
+                img[k].append(found.image_points if found is not None else None)
+                bar.update()
+    for k in range(K):
+        if sizes[k] is None or all(o is None for o in obj[k]):
+            raise InsufficientDataError(
+                f"the target was not found in any image of camera {names[k]!r}; check --pattern/--cols/--rows"
+            )
+    return obj, img, sizes, rejected
+
+
+def run_rig(args: argparse.Namespace) -> int:
+    from ..core import target_from_config
+    from ..core.camera_yaml import CameraCalibration, write_camera_yaml
+    from ..core.errors import InsufficientDataError, InvalidInputError
+    from ..core.fileio import atomic_write
+    from ..core.rig import calibrate_rig_planar, rig_gate_failures
+    from ..core.stereo import rectified_row_errors, stereo_rectify
+
+    directories: list[Path] = list(args.directories)
+    if len(directories) < 2:
+        raise InvalidInputError("a rig needs at least two folders of images, one per camera")
+    files = []
+    for d in directories:
+        if not d.is_dir():
+            raise InvalidInputError(f"{d} is not a directory of images")
+        found = [p for p in d.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+        if not found:
+            raise InsufficientDataError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {d}")
+        files.append(found)
+    names = _camera_names(args, directories)
+    pairing = pair_images(files, args.pairing)
+    target = target_from_config(target_config_from_args(args))
+    obj, img, sizes, rejected = detect_rig_views(pairing, target, names)
+    result = calibrate_rig_planar(
+        obj, img, sizes, camera_names=names, model=args.model or "plumb_bob", fix=parse_fix(args.fix)
+    )
+
+    calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
+    rectification = None
+    row_rms = None
+    if len(names) == 2 and sizes[0] == sizes[1]:
+        c0, c1 = result.cameras
+        rectification = stereo_rectify(
+            c0.intrinsics,
+            c0.distortion,
+            c1.intrinsics,
+            c1.distortion,
+            sizes[0],
+            result.T_cam0_camk[1],
+            args.rectify_alpha,
+        )
+        calibrations = [
+            CameraCalibration(sizes[0], names[0], c0.intrinsics.K, c0.distortion, rectification.R0, rectification.P0),
+            CameraCalibration(sizes[1], names[1], c1.intrinsics.K, c1.distortion, rectification.R1, rectification.P1),
+        ]
+        rows = rectified_row_errors(rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, obj, img)
+        row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
+    failed = rig_gate_failures(result, args.max_baseline_std_mm)
+
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    if args.report:
+        report = result.to_dict()
+        report["pairing"] = {
+            "rule": pairing.rule,
+            "reason": pairing.reason,
+            "views": [[p.name if p is not None else None for p in v] for v in pairing.views],
+        }
+        report["images_directories"] = dict(zip(names, (str(d) for d in directories)))
+        report["rejected"] = rejected
+        report["gates"] = {"max_baseline_std_mm": args.max_baseline_std_mm, "failed": failed}
+        if rectification is not None:
+            report["stereo"] = {
+                "rectify_alpha": rectification.alpha,
+                "baseline_m": rectification.baseline_m,
+                "R": dict(zip(names, (rectification.R0.tolist(), rectification.R1.tolist()))),
+                "P": dict(zip(names, (rectification.P0.tolist(), rectification.P1.tolist()))),
+                "rectified_row_rms_px": row_rms,
+            }
+        atomic_write(args.report, json.dumps(report, indent=1))
+    print(summarize_rig(result, pairing, rejected, row_rms))
+    if failed:
+        raise InsufficientDataError(
+            "rig rejected: " + "; ".join(failed) + (f" (report in {args.report})" if args.report else "")
+        )
+    written = [write_camera_yaml(args.output_dir / f"{c.camera_name}.yaml", c) for c in calibrations]
+    print("wrote " + ", ".join(str(p) for p in written) + (f" and {args.report}" if args.report else ""))
+    return 0
+
+
+def summarize_rig(result, pairing: Pairing, rejected: list[dict], row_rms: float | None) -> str:
+    """Per-camera intrinsics, every transform from camera 0 with its sigmas, RMS."""
+    from ._console import format_table
+
+    rows = []
+    for name, cam, rms in zip(result.camera_names, result.cameras, result.rms_px_per_camera):
+        i = cam.intrinsics
+        rows.append(
+            [name, f"{i.fx:.2f}", f"{i.fy:.2f}", f"{i.cx:.2f}", f"{i.cy:.2f}", f"{rms:.4f}", len(cam.views_used)]
+        )
+    text = format_table(rows, ["camera", "fx", "fy", "cx", "cy", "RMS px", "views"])
+    rows = []
+    for k in range(1, result.n_cameras):
+        t = 1e3 * result.T_cam0_camk[k][:3, 3]
+        std, cv = result.relative_std[k], result.cross_validated_std[k]
+        rows.append(
+            [
+                f"{result.camera_names[0]} -> {result.camera_names[k]}",
+                f"({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f})",
+                f"{result.baseline_m(k) * 1e3:.3f}",
+                f"{std.baseline_mm:.3f}",
+                "-" if cv is None else f"{cv.baseline_mm:.3f}",
+                f"{std.angle_deg:.3f}",
+                "-" if cv is None else f"{cv.angle_deg:.3f}",
+            ]
+        )
+    text += "\n" + format_table(
+        rows, ["transform", "t mm", "baseline mm", "σ mm", "σ_cv mm", "σ rot deg", "σ_cv rot deg"]
+    )
+    text += f"\nimages paired by {pairing.rule} ({pairing.reason}); {len(pairing.views)} rig views"
+    text += f"\nRMS reprojection error {result.rms_px:.4f} px (per 2-D point, all cameras)"
+    if row_rms is not None:
+        text += f"\nrectified rows agree to {row_rms:.3f} px RMS"
+    for r in rejected:
+        text += f"\n  rejected {r['camera']}/{r['image']}: {r['reason']}"
+    return text
