@@ -1,0 +1,205 @@
+"""Joint rig calibration on synthetic rigs with ground truth (camcal_ros.sim.rig).
+
+Corner noise is Gaussian, 0.2 px per coordinate, seeded. The tests check what a
+user relies on: the relative poses come back within their reported sigma as
+often as a Gaussian sigma promises, non-overlapping cameras are related through
+the tracked poses, a known camera stays fixed, and bad input is refused with
+a typed error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from camcal_ros.core.errors import DegenerateGeometryError, InsufficientDataError, InvalidInputError
+from camcal_ros.core.rig import calibrate_rig_known_poses, calibrate_rig_planar, rig_gate_failures
+from camcal_ros.core.transforms import matrix_to_rodrigues
+from camcal_ros.sim import rig as simrig
+
+NOISE_PX = 0.2
+
+
+def _z_scores(result, scene, k: int) -> np.ndarray:
+    """Error of T_cam0_camk over its formal sigma: (rotation x y z, translation x y z)."""
+    T, T_true = result.T_cam0_camk[k], scene.T_cam0_camk(k)
+    rot = np.degrees(matrix_to_rodrigues(T[:3, :3] @ T_true[:3, :3].T))
+    trans = 1e3 * (T[:3, 3] - T_true[:3, 3])
+    std = result.relative_std[k]
+    return np.concatenate([rot / np.array(std.rotation_deg), trans / np.array(std.translation_mm)])
+
+
+def test_stereo_rig_recovers_truth_and_reports_every_camera():
+    rng = np.random.default_rng(11)
+    scene = simrig.stereo_rig()
+    views = simrig.planar_observations(scene, 15, rng, noise_px=NOISE_PX)
+    result = calibrate_rig_planar(views.object_points, views.image_points, (640, 480), camera_names=scene.names)
+    assert result.success and result.camera_names == ("left", "right")
+    # 4.5 sigma per component: a miss at this level is a bug, not noise (p ~ 1e-5 per component)
+    assert np.all(np.abs(_z_scores(result, scene, 1)) < 4.5)
+    assert abs(result.baseline_m() - 0.1) < 1e-3
+    for cam, truth in zip(result.cameras, scene.cameras):
+        assert abs(cam.intrinsics.fx - truth.intrinsics.fx) < 5 * cam.std["fx"]
+        assert cam.rms_px == pytest.approx(NOISE_PX * math.sqrt(2), rel=0.15)
+        assert len(cam.views_used) == 15
+    assert result.sigma_px == pytest.approx(NOISE_PX, rel=0.15)
+    # the cross-validated sigma sees the same noise as the formal one (jackknife, 15 groups: +-40 %)
+    ratio = result.cross_validated_std[1].baseline_mm / result.relative_std[1].baseline_mm
+    assert 0.4 < ratio < 2.5
+    report = json.loads(json.dumps(result.to_dict()))
+    assert report["transforms"][0]["name"] == "T_left_right"
+    assert report["transforms"][0]["std"]["baseline_mm"] > 0
+    assert set(report["cameras"]) == {"left", "right"}
+
+
+def test_reported_sigma_covers_the_error_as_often_as_it_promises():
+    """Monte Carlo over 20 seeded stereo rigs: |error| < 1 sigma for 68 % and
+    < 2 sigma for 95 % of the 120 normalised components, if sigma is right.
+    Bounds: binomial with n = 120 (components of one trial are correlated, so
+    wider than 3 binomial sigmas): 1 sigma in [0.54, 0.82], 2 sigma >= 0.88."""
+    scene = simrig.stereo_rig()
+    z = []
+    for seed in range(20):
+        rng = np.random.default_rng(100 + seed)
+        views = simrig.planar_observations(scene, 10, rng, noise_px=NOISE_PX)
+        result = calibrate_rig_planar(views.object_points, views.image_points, (640, 480), cross_validation_groups=0)
+        z.append(_z_scores(result, scene, 1))
+    z = np.abs(np.concatenate(z))
+    assert 0.54 <= np.mean(z < 1.0) <= 0.82
+    assert np.mean(z < 2.0) >= 0.88
+
+
+@pytest.mark.parametrize("overlapping", [True, False])
+def test_three_camera_rig_recovers_both_relative_poses(overlapping):
+    """Not overlapping: the outer cameras never see a board together; the middle
+    camera links them, and the planar rig still relates all three."""
+    rng = np.random.default_rng(21)
+    scene = simrig.three_camera_rig(overlapping)
+    views = simrig.planar_observations(scene, 24, rng, noise_px=NOISE_PX, require_all=overlapping)
+    if not overlapping:
+        both = [o1 is not None and o2 is not None for o1, o2 in zip(views.object_points[1], views.object_points[2])]
+        assert not any(both)
+    result = calibrate_rig_planar(views.object_points, views.image_points, (640, 480), camera_names=scene.names)
+    for k in (1, 2):
+        assert np.all(np.abs(_z_scores(result, scene, k)) < 4.5)
+    T_left_right = result.T_cama_camb("left", "right")
+    T_true = np.linalg.inv(scene.T_cam0_camk(1)) @ scene.T_cam0_camk(2)
+    assert np.linalg.norm(T_left_right[:3, 3] - T_true[:3, 3]) < 2e-3
+
+
+@pytest.mark.parametrize("camera_on_tracked", [False, True])
+def test_non_overlapping_pair_is_calibrated_into_one_frame_through_tracked_poses(camera_on_tracked):
+    """Two cameras back to back never see the board together; with tracked poses
+    the relative pose comes back within its reported sigma (4.5 sigma per
+    component) and the frames of the mode are reported."""
+    rng = np.random.default_rng(31)
+    scene = simrig.non_overlapping_pair()
+    views = simrig.known_pose_observations(scene, 12, rng, noise_px=NOISE_PX, camera_on_tracked=camera_on_tracked)
+    result = calibrate_rig_known_poses(
+        views.object_points,
+        views.image_points,
+        views.T_world_tracked,
+        (640, 480),
+        camera_on_tracked=camera_on_tracked,
+        camera_names=scene.names,
+    )
+    assert result.mode == ("camera_on_tracked" if camera_on_tracked else "known_poses")
+    assert np.all(np.abs(_z_scores(result, scene, 1)) < 4.5)
+    offset = result.T_world_target if camera_on_tracked else result.T_tracked_target
+    assert np.linalg.norm(offset[:3, 3] - views.T_offset[:3, 3]) < 2e-3
+    per_camera = result.T_camera_tracked if camera_on_tracked else result.T_camera_world
+    for T, cam in zip(per_camera, scene.cameras):
+        assert np.linalg.norm(np.linalg.inv(T)[:3, 3] - cam.T_base_camera[:3, 3]) < 3e-3
+    assert result.cross_validated_std[1] is not None
+
+
+def test_known_pose_sigma_covers_the_error_as_often_as_it_promises():
+    """8 seeded non-overlapping pairs (48 normalised components): 1 sigma holds
+    50-86 % of them and 2 sigma at least 85 % (Gaussian: 68 %, 95 %; the bounds
+    are ~3 binomial sigmas at n = 48). Too small a sigma fails the first bound
+    and the second, too large a sigma the first."""
+    scene = simrig.non_overlapping_pair()
+    z = []
+    for seed in range(8):
+        rng = np.random.default_rng(200 + seed)
+        views = simrig.known_pose_observations(scene, 8, rng, noise_px=NOISE_PX)
+        result = calibrate_rig_known_poses(
+            views.object_points, views.image_points, views.T_world_tracked, (640, 480), cross_validation_groups=0
+        )
+        z.append(_z_scores(result, scene, 1))
+    z = np.abs(np.concatenate(z))
+    assert 0.5 <= np.mean(z < 1.0) <= 0.86
+    assert np.mean(z < 2.0) >= 0.85
+
+
+def test_a_known_camera_stays_fixed_and_the_other_is_calibrated_against_it():
+    rng = np.random.default_rng(41)
+    scene = simrig.stereo_rig()
+    views = simrig.planar_observations(scene, 12, rng, noise_px=NOISE_PX)
+    left = scene.cameras[0]
+    result = calibrate_rig_planar(
+        views.object_points, views.image_points, (640, 480), known_cameras={0: (left.intrinsics, left.distortion)}
+    )
+    assert result.cameras[0].intrinsics == left.intrinsics
+    assert result.cameras[0].distortion == left.distortion
+    assert result.cameras[0].std == {}
+    assert "fx" in result.cameras[1].std
+    assert np.all(np.abs(_z_scores(result, scene, 1)) < 4.5)
+
+
+def test_views_seen_by_one_camera_only_still_help_its_intrinsics():
+    """A view only the right camera saw enters the joint solve (its pose is a
+    view block of its own), so the right camera's sigma shrinks."""
+    rng = np.random.default_rng(51)
+    scene = simrig.stereo_rig()
+    shared = simrig.planar_observations(scene, 8, rng, noise_px=NOISE_PX)
+    base = calibrate_rig_planar(shared.object_points, shared.image_points, (640, 480), cross_validation_groups=0)
+    extra = simrig.planar_observations(scene, 10, rng, noise_px=NOISE_PX)
+    obj = [shared.object_points[0] + [None] * 10, shared.object_points[1] + extra.object_points[1]]
+    img = [shared.image_points[0] + [None] * 10, shared.image_points[1] + extra.image_points[1]]
+    more = calibrate_rig_planar(obj, img, (640, 480), cross_validation_groups=0)
+    assert more.cameras[1].views_used == tuple(range(18))
+    assert more.cameras[0].views_used == tuple(range(8))
+    assert more.cameras[1].std["fx"] < 0.8 * base.cameras[1].std["fx"]
+
+
+def test_cameras_that_share_no_view_are_refused_with_the_way_out():
+    rng = np.random.default_rng(61)
+    scene = simrig.stereo_rig()
+    views = simrig.planar_observations(scene, 8, rng, noise_px=NOISE_PX)
+    obj = [views.object_points[0][:4] + [None] * 4, [None] * 4 + views.object_points[1][4:]]
+    img = [views.image_points[0][:4] + [None] * 4, [None] * 4 + views.image_points[1][4:]]
+    with pytest.raises(DegenerateGeometryError, match="calibrate_rig_known_poses"):
+        calibrate_rig_planar(obj, img, (640, 480))
+
+
+def test_malformed_rig_input_is_a_typed_error():
+    rng = np.random.default_rng(71)
+    views = simrig.planar_observations(simrig.stereo_rig(), 4, rng)
+    with pytest.raises(InsufficientDataError, match="at least 2 cameras"):
+        calibrate_rig_planar(views.object_points[:1], views.image_points[:1], (640, 480))
+    with pytest.raises(InvalidInputError, match="one entry per rig view"):
+        calibrate_rig_planar(
+            [views.object_points[0], views.object_points[1][:3]],
+            [views.image_points[0], views.image_points[1][:3]],
+            (640, 480),
+        )
+    with pytest.raises(InsufficientDataError, match="'right' saw the target in none"):
+        calibrate_rig_planar(
+            views.object_points[:1] + [[None] * 4],
+            views.image_points[:1] + [[None] * 4],
+            (640, 480),
+            camera_names=("left", "right"),
+        )
+
+
+def test_baseline_gate_names_the_pair_and_what_to_do():
+    rng = np.random.default_rng(81)
+    views = simrig.planar_observations(simrig.stereo_rig(), 6, rng, noise_px=NOISE_PX)
+    result = calibrate_rig_planar(views.object_points, views.image_points, (640, 480), camera_names=("l", "r"))
+    assert rig_gate_failures(result, 10.0) == []
+    failed = rig_gate_failures(result, 1e-4)
+    assert len(failed) == 1 and "l->r" in failed[0] and "add views" in failed[0]
