@@ -119,7 +119,8 @@ def stereo_rectify(
     if not 0.0 <= float(alpha) <= 1.0:
         raise InvalidInputError(f"rectify alpha must be in [0, 1], got {alpha}")
     T_cam1_cam0 = invert_transform(np.asarray(T_cam0_cam1, dtype=float))
-    R, T = T_cam1_cam0[:3, :3], T_cam1_cam0[:3, 3]
+    # contiguous copies: OpenCV refuses strided views
+    R, T = np.ascontiguousarray(T_cam1_cam0[:3, :3]), np.ascontiguousarray(T_cam1_cam0[:3, 3])
     baseline = float(np.linalg.norm(T))
     if baseline < 1e-9:
         raise InvalidInputError("the two cameras share one optical centre (zero baseline); they cannot be rectified")
