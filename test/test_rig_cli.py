@@ -1,0 +1,138 @@
+"""``camcal calibrate-rig``: pairing of the folders' images, and a rendered rig end to end.
+
+Pairing is checked on empty files (no detection needed); the end-to-end tests
+render a synthetic rig (camcal_ros.sim.rig) whose truth is known.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from camcal_ros.cli import main
+from camcal_ros.commands.calibrate_rig import natural_key, pair_images
+from camcal_ros.core.camera_yaml import read_camera_yaml
+from camcal_ros.core.errors import InvalidInputError
+from camcal_ros.sim import rig as simrig
+
+TARGET_ARGS = ["--pattern", "chessboard", "--cols", "9", "--rows", "6", "--square-size", "0.03"]
+
+
+def _files(folder: Path, names: list[str]) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        (folder / n).touch()
+    return [folder / n for n in names]
+
+
+def test_natural_sort_orders_numbers_by_value():
+    assert sorted(["img10.png", "img2.png", "img1.png"], key=natural_key) == ["img1.png", "img2.png", "img10.png"]
+
+
+def test_pairing_by_number_matches_frames_and_keeps_a_missing_frame_as_unseen(tmp_path):
+    left = _files(tmp_path / "l", ["left1.png", "left2.png", "left10.png"])
+    right = _files(tmp_path / "r", ["right_1.png", "right_10.png", "right_2.png"])
+    p = pair_images([left, right])
+    assert p.rule == "number"
+    assert [(a.name, b.name) for a, b in p.views] == [
+        ("left1.png", "right_1.png"),
+        ("left2.png", "right_2.png"),
+        ("left10.png", "right_10.png"),
+    ]
+    # a frame only one camera has: a view the other did not see (explicit --pairing number)
+    right_missing = _files(tmp_path / "r2", ["right_1.png", "right_10.png"])
+    p = pair_images([left, right_missing], "number")
+    assert [v[1].name if v[1] else None for v in p.views] == ["right_1.png", None, "right_10.png"]
+
+
+def test_pairing_by_order_when_names_carry_no_numbers(tmp_path):
+    a = _files(tmp_path / "a", ["first.png", "second.png"])
+    b = _files(tmp_path / "b", ["x.png", "y.png"])
+    p = pair_images([a, b])
+    assert p.rule == "order" and [(x.name, y.name) for x, y in p.views] == [
+        ("first.png", "x.png"),
+        ("second.png", "y.png"),
+    ]
+
+
+def test_ambiguous_sets_are_refused_with_the_choice_to_make(tmp_path):
+    left = _files(tmp_path / "l", ["l1.png", "l2.png", "l3.png"])
+    shifted = _files(tmp_path / "r", ["r2.png", "r3.png", "r4.png"])
+    # same counts, different numbers: order would pair l1 with r2, number would not
+    with pytest.raises(InvalidInputError, match="--pairing number.*--pairing order"):
+        pair_images([left, shifted])
+    unnumbered = _files(tmp_path / "u", ["a.png", "b.png"])
+    with pytest.raises(InvalidInputError, match="different|no unique"):
+        pair_images([left, unnumbered])
+    with pytest.raises(InvalidInputError, match="same number of images"):
+        pair_images([left, unnumbered], "order")
+    with pytest.raises(InvalidInputError, match="unique number"):
+        pair_images([left, unnumbered], "number")
+
+
+def _write_rendered_rig(scene, n_views: int, seed: int, root: Path, names) -> list[Path]:
+    rng = np.random.default_rng(seed)
+    views = simrig.planar_observations(scene, n_views, rng, noise_px=0.0, require_all=False)
+    images = simrig.render_views(scene, views.T_cam0_target, rng)
+    folders = []
+    for k, name in enumerate(names):
+        folder = root / name
+        folder.mkdir(parents=True)
+        for i, image in enumerate(images[k]):
+            # a camera that did not see the board whole still records a frame (board cut off)
+            cv2.imwrite(str(folder / f"{name}_{i:03d}.png"), image)
+        folders.append(folder)
+    return folders
+
+
+def test_rendered_three_camera_rig_through_the_cli(tmp_path, capsys):
+    """Three rendered cameras (the outer ones share no view): every camera's YAML
+    is written (monocular: R = I), and the report's transforms match the truth
+    within 4.5 of their reported sigma (renders: detector error, not Gaussian noise)."""
+    scene = simrig.three_camera_rig(overlapping=False)
+    folders = _write_rendered_rig(scene, 18, 5, tmp_path / "images", scene.names)
+    out, report_path = tmp_path / "out", tmp_path / "rig.json"
+    code = main(
+        ["calibrate-rig", *map(str, folders), *TARGET_ARGS, "--output-dir", str(out), "--report", str(report_path)]
+    )
+    assert code == 0
+    report = json.loads(report_path.read_text())
+    assert report["camera_names"] == ["mid", "left", "right"]
+    assert "stereo" not in report
+    for k, transform in enumerate(report["transforms"], start=1):
+        T = np.array(transform["T"])
+        err_mm = 1e3 * np.abs(T[:3, 3] - scene.T_cam0_camk(k)[:3, 3])
+        assert np.all(
+            err_mm
+            < 4.5 * np.maximum(transform["std"]["translation_mm"], transform["cross_validated_std"]["translation_mm"])
+        )
+    for name in scene.names:
+        calib = read_camera_yaml(out / f"{name}.yaml")
+        np.testing.assert_array_equal(calib.R, np.eye(3))
+    assert "rejected" in capsys.readouterr().out  # frames where a camera missed the board are listed
+
+
+def test_camera_names_option_and_default_folder_names(tmp_path):
+    scene = simrig.stereo_rig()
+    folders = _write_rendered_rig(scene, 8, 9, tmp_path / "images", ["cam_a", "cam_b"])
+    out = tmp_path / "out"
+    assert main(["calibrate-rig", *map(str, folders), *TARGET_ARGS, "--output-dir", str(out)]) == 0
+    assert sorted(p.name for p in out.glob("*.yaml")) == ["cam_a.yaml", "cam_b.yaml"]
+    out2 = tmp_path / "out2"
+    args = [
+        "calibrate-rig",
+        *map(str, folders),
+        *TARGET_ARGS,
+        "--output-dir",
+        str(out2),
+        "--camera-names",
+        "left,right",
+    ]
+    assert main(args) == 0
+    right = read_camera_yaml(out2 / "right.yaml")
+    assert right.P[0, 3] < 0  # the right camera of a rectified pair: P[0, 3] = -f' B
+    assert main([*args[:-1], "left"]) == 1  # one name for two folders: a clear error, exit 1
