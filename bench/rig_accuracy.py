@@ -1,0 +1,430 @@
+"""Camera rigs: relative-pose accuracy vs the Cramér–Rao bound and vs cv2.stereoCalibrate.
+
+Synthetic stereo pair (:func:`camcal_ros.sim.rig.stereo_rig`: 0.1 m baseline,
+1.5 deg toe-in, two different 640x480 lenses, plumb_bob truth with k3 = 0), 20
+fixed board poses both cameras see whole (seeded), fresh Gaussian corner noise
+of sigma px per coordinate in every trial; ours
+(:func:`camcal_ros.core.rig.calibrate_rig_planar`) and OpenCV (per-camera
+``calibrateCamera``, then ``stereoCalibrate`` with ``CALIB_USE_INTRINSIC_GUESS``:
+the joint refinement of everything, the same maximum-likelihood problem) see
+the same noisy corners; model plumb_bob with k3 fixed for both.
+
+The bound: ``sigma^2 (J^T J)^-1`` at the truth over every unknown (both
+cameras' intrinsics and distortion, ``T_cam1_cam0``, 20 board poses), ``J`` by
+central differences of the rig residuals (not the solver's analytic columns),
+propagated to ``T_cam0_cam1``'s translation (mm) and rotation (deg, camera 0's
+axes) by the exact first-order jacobian of the inversion.
+
+Known-pose rig: two cameras back to back (:func:`non_overlapping_pair`) that
+never see the board together, 12 tracked views each, exact poses: the error of
+their relative pose against the bound of that problem and its reported sigma
+(no peer solves this).
+
+Real pair: the shared left/right set, ours vs ``stereoCalibrate`` on the same
+corners (ours' detector), and Bouguet's stereo result from the set's README.
+
+Run: ``python -m bench.rig_accuracy [--quick|--smoke]`` (writes
+``bench/results/rig_accuracy.json`` for a full run).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from camcal_ros.core.bundle import CameraParameterization
+from camcal_ros.core.rig import calibrate_rig_known_poses, calibrate_rig_planar, relative_pose_jacobian
+from camcal_ros.core.rig_bundle import RigChainBundle, RigChainState, RigPlanarBundle, RigPlanarState
+from camcal_ros.core.transforms import invert_transform, matrix_to_rodrigues
+from camcal_ros.sim import rig as simrig
+
+from .common import BenchConfig, Result, fmt, median, ratio, shared_data_dir
+
+NAME = "rig_accuracy"
+N_VIEWS = 20
+SIGMAS = (0.1, 0.3)
+#: k3 fixed, skew fixed: plumb_bob with 4 coefficients, as OpenCV's CALIB_FIX_K3.
+FIXED = frozenset({"skew", "k3"})
+COMPONENTS = ("tx", "ty", "tz", "rx", "ry", "rz")
+BOUGUET_T_MM = (-99.80, 1.12, 0.05)
+
+
+def _pack_planar(views, K: int):
+    N = max(len(o) for ob in views.object_points for o in ob if o is not None)
+    V = len(views.T_cam0_target)
+    obj, img = np.zeros((V, K * N, 3)), np.zeros((V, K * N, 2))
+    mask = np.zeros((V, K * N), dtype=bool)
+    for k in range(K):
+        for i in range(V):
+            o = views.object_points[k][i]
+            if o is not None:
+                obj[i, k * N : k * N + len(o)] = o
+                img[i, k * N : k * N + len(o)] = views.image_points[k][i]
+                mask[i, k * N : k * N + len(o)] = True
+    return obj, img, mask
+
+
+def _numeric_jacobian(problem, state, n_view: int, step: float = 1e-6) -> np.ndarray:
+    """Dense d residuals / d all unknowns (rows masked), central differences of ``retract``."""
+    r0, _ = problem.evaluate(state, jacobians=False)
+    V = r0.shape[0]
+    P = problem.n_shared
+    cols = []
+    for j in range(P + V * n_view):
+        out = []
+        for sign in (1.0, -1.0):
+            d_shared = np.zeros(P)
+            d_views = np.zeros((V, n_view))
+            if j < P:
+                d_shared[j] = sign * step
+            else:
+                d_views[(j - P) // n_view, (j - P) % n_view] = sign * step
+            r, _ = problem.evaluate(problem.retract(state, d_shared, d_views if n_view else None), jacobians=False)
+            out.append(r[problem.mask].ravel())
+        cols.append((out[0] - out[1]) / (2 * step))
+    return np.stack(cols, axis=1)
+
+
+def _bound(J: np.ndarray, sigma_px: float, J_rel: np.ndarray) -> np.ndarray:
+    """CRLB std of ``J_rel @ theta`` (6,: rotation rad, translation m)."""
+    scale = np.linalg.norm(J, axis=0)
+    scale[scale == 0] = 1.0
+    Js = J / scale
+    cov = np.linalg.inv(Js.T @ Js) / np.outer(scale, scale) * sigma_px**2
+    return np.sqrt(np.diag(J_rel @ cov @ J_rel.T))
+
+
+def planar_crlb(scene, views, sigma_px: float) -> dict:
+    """CRLB std of ``T_cam0_cam1`` (mm, deg per component) for the planar stereo problem."""
+    K = len(scene.cameras)
+    obj, img, mask = _pack_planar(views, K)
+    params = tuple(CameraParameterization.build("plumb_bob", FIXED) for _ in range(K))
+    problem = RigPlanarBundle(obj, img, mask, params, scene.names)
+    T_k0 = [invert_transform(scene.T_cam0_camk(k)) for k in range(K)]
+    state = RigPlanarState(
+        tuple(np.concatenate([c.intrinsics.as_array(), c.distortion.as_array()]) for c in scene.cameras),
+        np.stack([T[:3, :3] for T in T_k0]),
+        np.stack([T[:3, 3] for T in T_k0]),
+        np.stack([T[:3, :3] for T in views.T_cam0_target]),
+        np.stack([T[:3, 3] for T in views.T_cam0_target]),
+    )
+    J = _numeric_jacobian(problem, state, 6)
+    _, J_k = relative_pose_jacobian(np.eye(4), T_k0[1])
+    J_rel = np.zeros((6, J.shape[1]))
+    e = problem.extrinsic_offset(1)
+    J_rel[:, e : e + 6] = J_k
+    std = _bound(J, sigma_px, J_rel)
+    return _as_components(std)
+
+
+def known_pose_crlb(scene, views, sigma_px: float) -> dict:
+    """CRLB std of ``T_cam0_cam1`` for the known-pose (static cameras, tracked board) rig."""
+    K = len(scene.cameras)
+    rows = [(k, j) for k in range(K) for j in range(len(views.object_points[k]))]
+    obj = np.stack([views.object_points[k][j] for k, j in rows])
+    img = np.stack([views.image_points[k][j] for k, j in rows])
+    X = np.stack([views.T_world_tracked[k][j] for k, j in rows])
+    params = tuple(CameraParameterization.build("plumb_bob", FIXED) for _ in range(K))
+    problem = RigChainBundle(
+        obj,
+        img,
+        np.ones(obj.shape[:2], dtype=bool),
+        np.array([k for k, _ in rows]),
+        X[:, :3, :3],
+        X[:, :3, 3],
+        params,
+        scene.names,
+    )
+    A = [invert_transform(c.T_base_camera) for c in scene.cameras]
+    state = RigChainState(
+        tuple(np.concatenate([c.intrinsics.as_array(), c.distortion.as_array()]) for c in scene.cameras),
+        np.stack([T[:3, :3] for T in A]),
+        np.stack([T[:3, 3] for T in A]),
+        views.T_offset[:3, :3],
+        views.T_offset[:3, 3],
+    )
+    J = _numeric_jacobian(problem, state, 0)
+    J_0, J_k = relative_pose_jacobian(A[0], A[1])
+    J_rel = np.zeros((6, J.shape[1]))
+    J_rel[:, problem.A_offset(0) : problem.A_offset(0) + 6] = J_0
+    J_rel[:, problem.A_offset(1) : problem.A_offset(1) + 6] = J_k
+    return _as_components(_bound(J, sigma_px, J_rel))
+
+
+def _as_components(std6: np.ndarray) -> dict:
+    """(rotation rad, translation m) -> {tx ty tz: mm, rx ry rz: deg}."""
+    return {
+        "tx": 1e3 * std6[3],
+        "ty": 1e3 * std6[4],
+        "tz": 1e3 * std6[5],
+        "rx": math.degrees(std6[0]),
+        "ry": math.degrees(std6[1]),
+        "rz": math.degrees(std6[2]),
+    }
+
+
+def _error(T: np.ndarray, T_true: np.ndarray) -> dict:
+    rot = np.degrees(matrix_to_rodrigues(T[:3, :3] @ T_true[:3, :3].T))
+    t = 1e3 * (T[:3, 3] - T_true[:3, 3])
+    return dict(zip(COMPONENTS, (*t, *rot)))
+
+
+def _opencv_stereo(obj, img, size=(640, 480)):
+    """Per-camera calibrateCamera, then stereoCalibrate refining everything (k3 fixed).
+    Returns T_cam0_cam1 (4, 4) and the stereo RMS (per 2-D point)."""
+    both = [i for i in range(len(obj[0])) if obj[0][i] is not None and obj[1][i] is not None]
+    pts = [np.asarray(obj[0][i], np.float32) for i in both]
+    uv0 = [np.asarray(img[0][i], np.float32) for i in both]
+    uv1 = [np.asarray(img[1][i], np.float32) for i in both]
+    _, K0, D0, _, _ = cv2.calibrateCamera(pts, uv0, size, None, None, flags=cv2.CALIB_FIX_K3)
+    _, K1, D1, _, _ = cv2.calibrateCamera(pts, uv1, size, None, None, flags=cv2.CALIB_FIX_K3)
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+    out = cv2.stereoCalibrate(
+        pts, uv0, uv1, K0, D0, K1, D1, size, flags=cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3, criteria=criteria
+    )
+    T_cam1_cam0 = np.eye(4)
+    T_cam1_cam0[:3, :3], T_cam1_cam0[:3, 3] = out[5], out[6].ravel()
+    return invert_transform(T_cam1_cam0), float(out[0])
+
+
+def _ours(obj, img, names):
+    return calibrate_rig_planar(obj, img, (640, 480), camera_names=names, fix="k3", cross_validation_groups=0)
+
+
+def _stereo_monte_carlo(res: Result, config: BenchConfig) -> dict:
+    trials = config.pick(3, 40, 200)
+    scene = simrig.stereo_rig()
+    rng = np.random.default_rng(config.seed)
+    base = simrig.planar_observations(scene, N_VIEWS, rng, noise_px=0.0)
+    T_true = scene.T_cam0_camk(1)
+    out = {}
+    rows, goal_ratios, speed = [], [], []
+    for s_i, sigma in enumerate(SIGMAS):
+        bound = planar_crlb(scene, base, sigma)
+        err = {"ours": [], "opencv": []}
+        z = []
+        t_ours, t_cv = [], []
+        noise_rng = np.random.default_rng(config.seed + 1000 * (s_i + 1))
+        for _ in range(trials):
+            img = [[uv + noise_rng.normal(0.0, sigma, uv.shape) for uv in cam] for cam in base.image_points]
+            t0 = time.perf_counter()
+            result = _ours(base.object_points, img, scene.names)
+            t_ours.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            T_cv, _ = _opencv_stereo(base.object_points, img)
+            t_cv.append(time.perf_counter() - t0)
+            e = _error(result.T_cam0_camk[1], T_true)
+            err["ours"].append(e)
+            err["opencv"].append(_error(T_cv, T_true))
+            std = result.relative_std[1]
+            sig = dict(zip(COMPONENTS, (*std.translation_mm, *std.rotation_deg)))
+            z.extend(abs(e[c]) / sig[c] for c in COMPONENTS)
+        z_arr = np.array(z)
+        stats = {}
+        for c in COMPONENTS:
+            rms_ours = math.sqrt(np.mean([e[c] ** 2 for e in err["ours"]]))
+            rms_cv = math.sqrt(np.mean([e[c] ** 2 for e in err["opencv"]]))
+            stats[c] = {"crlb": bound[c], "ours": rms_ours, "opencv": rms_cv}
+            rows.append(
+                [
+                    fmt(sigma),
+                    c,
+                    fmt(bound[c]),
+                    fmt(ratio(rms_ours, bound[c])),
+                    fmt(ratio(rms_cv, bound[c])),
+                    fmt(ratio(rms_ours, rms_cv)),
+                ]
+            )
+            goal_ratios.append((ratio(rms_ours, bound[c]), sigma, c))
+        within1, within3 = float(np.mean(z_arr < 1.0)), float(np.mean(z_arr < 3.0))
+        speed.append(
+            [fmt(sigma), fmt(1e3 * median(t_ours)), fmt(1e3 * median(t_cv)), fmt(ratio(median(t_ours), median(t_cv)))]
+        )
+        out[str(sigma)] = {
+            "stats": stats,
+            "within_1sigma": within1,
+            "within_3sigma": within3,
+            "time_ours_s": median(t_ours),
+            "time_opencv_s": median(t_cv),
+        }
+        res.goal(
+            f"stereo: truth within reported ±1σ / ±3σ (σ {sigma} px, 6 components × {trials} trials)",
+            "≈ 68 % (63–73 %) / ≥ 99 %",
+            f"{100 * within1:.1f} % / {100 * within3:.1f} %",
+            0.63 <= within1 <= 0.73 and within3 >= 0.99 if trials >= 40 else None,
+        )
+    res.table(
+        f"Stereo pair, {N_VIEWS} views: RMS error of T_left_right over {trials} trials / CRLB std",
+        ["σ px", "component", "CRLB std (mm or deg)", "ours / CRLB", "OpenCV / CRLB", "ours / OpenCV"],
+        rows,
+        note="t in mm (camera 1's centre in camera 0's frame), r in degrees about camera 0's axes. Monte-Carlo "
+        f"standard error of an RMS ratio ~1/sqrt(2n) = {100 / math.sqrt(2 * trials):.0f} %.",
+    )
+    res.table(
+        "Stereo pair: time per calibration (median; both include the per-camera initialisation)",
+        ["σ px", "ours ms", "OpenCV ms", "ours / OpenCV"],
+        speed,
+    )
+    worst = max(goal_ratios)
+    res.goal(
+        "stereo: RMS error of every baseline and rotation component / CRLB, σ ≤ 0.3 px",
+        "≤ 1.1",
+        f"worst {fmt(worst[0])} ({worst[2]}, σ {worst[1]})",
+        worst[0] <= 1.1 if trials >= 40 else None,
+    )
+    return out
+
+
+def _known_pose_monte_carlo(res: Result, config: BenchConfig) -> dict:
+    trials = config.pick(2, 20, 100)
+    sigma = 0.3
+    scene = simrig.non_overlapping_pair()
+    rng = np.random.default_rng(config.seed + 7)
+    base = simrig.known_pose_observations(scene, 12, rng, noise_px=0.0)
+    bound = known_pose_crlb(scene, base, sigma)
+    T_true = scene.T_cam0_camk(1)
+    noise_rng = np.random.default_rng(config.seed + 8)
+    errors, z = [], []
+    for _ in range(trials):
+        img = [[uv + noise_rng.normal(0.0, sigma, uv.shape) for uv in cam] for cam in base.image_points]
+        result = calibrate_rig_known_poses(
+            base.object_points, img, base.T_world_tracked, (640, 480), fix="k3", cross_validation_groups=0
+        )
+        e = _error(result.T_cam0_camk[1], T_true)
+        errors.append(e)
+        std = result.relative_std[1]
+        sig = dict(zip(COMPONENTS, (*std.translation_mm, *std.rotation_deg)))
+        z.extend(abs(e[c]) / sig[c] for c in COMPONENTS)
+    rows = []
+    ratios = []
+    for c in COMPONENTS:
+        rms = math.sqrt(np.mean([e[c] ** 2 for e in errors]))
+        ratios.append(ratio(rms, bound[c]))
+        rows.append([c, fmt(bound[c]), fmt(rms), fmt(ratio(rms, bound[c]))])
+    within1 = float(np.mean(np.array(z) < 1.0))
+    res.table(
+        f"Non-overlapping pair, known poses (12 tracked views per camera, σ {sigma} px): RMS error over {trials} trials / CRLB",
+        ["component", "CRLB std (mm or deg)", "ours RMS error", "ours / CRLB"],
+        rows,
+        note=f"truth within reported ±1σ in {100 * within1:.1f} % of the {len(z)} normalised components.",
+    )
+    res.goal(
+        "non-overlapping known-pose pair: RMS error of every component / CRLB (σ 0.3 px)",
+        "≤ 1.1",
+        f"worst {fmt(max(ratios))}",
+        max(ratios) <= 1.1 if trials >= 20 else None,
+    )
+    return {"bound": bound, "ratios": dict(zip(COMPONENTS, ratios)), "within_1sigma": within1}
+
+
+def _real_pair(res: Result) -> dict:
+    from camcal_ros.core import detect, target_from_config
+
+    root = shared_data_dir() / "opencv_left_right"
+    if not root.is_dir():
+        res.skip("real pair", f"{root} does not exist")
+        return {}
+    target = target_from_config({"pattern": "chessboard", "cols": 9, "rows": 6, "square_size": 0.03})
+    obj: list[list] = [[], []]
+    img: list[list] = [[], []]
+    for i in range(1, 15):
+        for k, side in enumerate(("left", "right")):
+            d = detect(cv2.imread(str(root / side / f"{side}{i:02d}.jpg")), target)
+            obj[k].append(None if d is None else d.object_points)
+            img[k].append(None if d is None else d.image_points)
+    t0 = time.perf_counter()
+    _ours(obj, img, ("left", "right"))
+    t_ours = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ours = calibrate_rig_planar(obj, img, (640, 480), camera_names=("left", "right"), fix="k3")
+    t_ours_cv = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    T_cv, rms_cv = _opencv_stereo(obj, img)
+    t_cv = time.perf_counter() - t0
+    T_ours_cv = 1e3 * invert_transform(ours.T_cam0_camk[1])[:3, 3]  # OpenCV's T (p_right = R p_left + T)
+    T_cv_cv = 1e3 * invert_transform(T_cv)[:3, 3]
+    std, cv = ours.relative_std[1], ours.cross_validated_std[1]
+    rows = [
+        [
+            "ours (joint)",
+            *(fmt(v, 4) for v in T_ours_cv),
+            fmt(1e3 * ours.baseline_m(), 5),
+            fmt(ours.rms_px, 4),
+            f"{fmt(1e3 * t_ours)} ({fmt(1e3 * t_ours_cv)} with the jackknife)",
+        ],
+        [
+            "cv2.stereoCalibrate",
+            *(fmt(v, 4) for v in T_cv_cv),
+            fmt(1e3 * np.linalg.norm(T_cv[:3, 3]), 5),
+            fmt(rms_cv, 4),
+            fmt(1e3 * t_cv),
+        ],
+        ["Bouguet (README)", *(fmt(v, 4) for v in BOUGUET_T_MM), fmt(float(np.linalg.norm(BOUGUET_T_MM)), 5), "—", "—"],
+    ]
+    res.table(
+        "Real left/right pair (14 views, same corners for ours and OpenCV, plumb_bob k3 = 0): T in OpenCV's convention",
+        ["solver", "Tx mm", "Ty mm", "Tz mm", "baseline mm", "RMS px", "time ms"],
+        rows,
+        note=f"ours' 1σ: baseline {fmt(std.baseline_mm)} mm formal, {fmt(cv.baseline_mm)} mm jackknife "
+        f"({ours.cv_groups} groups); rotation {fmt(std.angle_deg)} / {fmt(cv.angle_deg)} deg. "
+        "OpenCV's time is calibrateCamera ×2 + stereoCalibrate; ours includes the per-camera solves (and, in "
+        "brackets, the 14 jackknife re-solves of the cross-validated σ).",
+    )
+    diff = abs(1e3 * ours.baseline_m() - 1e3 * np.linalg.norm(T_cv[:3, 3]))
+    res.goal("real pair: |baseline ours − stereoCalibrate| (same corners)", "≤ 0.3 mm", f"{diff:.4f} mm", diff <= 0.3)
+    return {
+        "T_ours_mm": T_ours_cv,
+        "T_opencv_mm": T_cv_cv,
+        "rms_ours": ours.rms_px,
+        "rms_opencv": rms_cv,
+        "time_ours_s": t_ours,
+        "time_ours_with_jackknife_s": t_ours_cv,
+        "time_opencv_s": t_cv,
+        "baseline_std_mm": std.baseline_mm,
+        "baseline_cv_std_mm": cv.baseline_mm,
+    }
+
+
+def run(config: BenchConfig) -> dict:
+    res = Result(NAME, "Camera rigs: relative pose vs the Cramér–Rao bound and cv2.stereoCalibrate", config)
+    res.note(__doc__.split("\n\n")[1].replace("\n", " "))
+    res.note(
+        "Rig parameters: camera 1 at (100, 2, 1) mm from camera 0, rotated (0.23, −1.5, 0.34) deg; lenses fx 560 "
+        "and 580 px, k1 −0.12. Every component's error is the estimate minus the truth of T_cam0_cam1."
+    )
+    res.note(
+        "Until `rig_accuracy` is listed in `bench.BENCHMARKS`, run it with "
+        "`OPENBLAS_NUM_THREADS=1 python -m bench.rig_accuracy` (prints this section; `--quick`, `--smoke`)."
+    )
+    res.data["stereo"] = _stereo_monte_carlo(res, config)
+    res.data["known_pose"] = _known_pose_monte_carlo(res, config)
+    res.data["real"] = _real_pair(res)
+    return res.finish()
+
+
+def main(argv=None) -> int:
+    """Run at the level given (``--smoke``, ``--quick``, default full), store the record
+    and print its BENCHMARKS.md section and goal rows. Timings need
+    ``OPENBLAS_NUM_THREADS=1`` set before Python starts (``bench.run_all`` does it)."""
+    from .common import REPO_ROOT, save_json
+    from .report import MET, _cell, render
+    from .run_all import run_one
+
+    argv = sys.argv[1:] if argv is None else argv
+    level = "smoke" if "--smoke" in argv else "quick" if "--quick" in argv else "full"
+    out = REPO_ROOT / "bench" if level == "full" else REPO_ROOT / "out" / f"bench-{level}"
+    record = run_one(NAME, BenchConfig(level=level, out_dir=out, install_peers=False))
+    save_json(out / "results" / f"{NAME}.json", record)
+    for g in record["goals"]:
+        print(f"| {NAME} | {g['goal']} | {g['target']} | {_cell(g['measured'])} | {MET[g['met']]} |")
+    text = render([record], {}, "bench/figures")
+    print(text[text.index("## " + record["title"]) :])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
