@@ -173,6 +173,18 @@ def _error(T: np.ndarray, T_true: np.ndarray) -> dict:
     return dict(zip(COMPONENTS, (*t, *rot)))
 
 
+def _sigmas(result) -> dict:
+    """The reported formal 1-sigma of T_cam0_cam1 per component (mm, deg)."""
+    std = result.relative_std[1]
+    assert std is not None
+    return dict(zip(COMPONENTS, (*std.translation_mm, *std.rotation_deg)))
+
+
+def _noisy(image_points, sigma: float, rng: np.random.Generator) -> list[list[np.ndarray | None]]:
+    """``[camera][view]`` pixels plus fresh Gaussian noise (None stays None)."""
+    return [[None if uv is None else uv + rng.normal(0.0, sigma, uv.shape) for uv in cam] for cam in image_points]
+
+
 def _opencv_stereo(obj, img, size=(640, 480)):
     """Per-camera calibrateCamera, then stereoCalibrate refining everything (k3 fixed).
     Returns T_cam0_cam1 (4, 4) and the stereo RMS (per 2-D point)."""
@@ -205,12 +217,12 @@ def _stereo_monte_carlo(res: Result, config: BenchConfig) -> dict:
     rows, goal_ratios, speed = [], [], []
     for s_i, sigma in enumerate(SIGMAS):
         bound = planar_crlb(scene, base, sigma)
-        err = {"ours": [], "opencv": []}
-        z = []
+        err: dict[str, list[dict]] = {"ours": [], "opencv": []}
+        z: list[float] = []
         t_ours, t_cv = [], []
         noise_rng = np.random.default_rng(config.seed + 1000 * (s_i + 1))
         for _ in range(trials):
-            img = [[uv + noise_rng.normal(0.0, sigma, uv.shape) for uv in cam] for cam in base.image_points]
+            img = _noisy(base.image_points, sigma, noise_rng)
             t0 = time.perf_counter()
             result = _ours(base.object_points, img, scene.names)
             t_ours.append(time.perf_counter() - t0)
@@ -220,8 +232,7 @@ def _stereo_monte_carlo(res: Result, config: BenchConfig) -> dict:
             e = _error(result.T_cam0_camk[1], T_true)
             err["ours"].append(e)
             err["opencv"].append(_error(T_cv, T_true))
-            std = result.relative_std[1]
-            sig = dict(zip(COMPONENTS, (*std.translation_mm, *std.rotation_deg)))
+            sig = _sigmas(result)
             z.extend(abs(e[c]) / sig[c] for c in COMPONENTS)
         z_arr = np.array(z)
         stats = {}
@@ -288,16 +299,16 @@ def _known_pose_monte_carlo(res: Result, config: BenchConfig) -> dict:
     bound = known_pose_crlb(scene, base, sigma)
     T_true = scene.T_cam0_camk(1)
     noise_rng = np.random.default_rng(config.seed + 8)
-    errors, z = [], []
+    errors: list[dict] = []
+    z: list[float] = []
     for _ in range(trials):
-        img = [[uv + noise_rng.normal(0.0, sigma, uv.shape) for uv in cam] for cam in base.image_points]
+        img = _noisy(base.image_points, sigma, noise_rng)
         result = calibrate_rig_known_poses(
             base.object_points, img, base.T_world_tracked, (640, 480), fix="k3", cross_validation_groups=0
         )
         e = _error(result.T_cam0_camk[1], T_true)
         errors.append(e)
-        std = result.relative_std[1]
-        sig = dict(zip(COMPONENTS, (*std.translation_mm, *std.rotation_deg)))
+        sig = _sigmas(result)
         z.extend(abs(e[c]) / sig[c] for c in COMPONENTS)
     rows = []
     ratios = []
@@ -348,6 +359,7 @@ def _real_pair(res: Result) -> dict:
     T_ours_cv = 1e3 * invert_transform(ours.T_cam0_camk[1])[:3, 3]  # OpenCV's T (p_right = R p_left + T)
     T_cv_cv = 1e3 * invert_transform(T_cv)[:3, 3]
     std, cv = ours.relative_std[1], ours.cross_validated_std[1]
+    assert std is not None and cv is not None
     rows = [
         [
             "ours (joint)",
