@@ -85,9 +85,18 @@ def test_three_camera_rig_recovers_both_relative_poses(overlapping):
     result = calibrate_rig_planar(views.object_points, views.image_points, (640, 480), camera_names=scene.names)
     for k in (1, 2):
         assert np.all(np.abs(_z_scores(result, scene, k)) < 4.5)
-    T_left_right = result.T_cama_camb("left", "right")
+    # the pair neither is camera 0: its own transform and sigma (cross-covariance included)
+    assert [t.name for t in result.transforms] == ["T_mid_left", "T_mid_right", "T_left_right"]
+    left_right = result.transform("left", "right")
     T_true = np.linalg.inv(scene.T_cam0_camk(1)) @ scene.T_cam0_camk(2)
-    assert np.linalg.norm(T_left_right[:3, 3] - T_true[:3, 3]) < 2e-3
+    err_mm = 1e3 * (left_right.T_parent_child[:3, 3] - T_true[:3, 3])
+    assert np.all(np.abs(err_mm) < 4.5 * np.array(left_right.std.translation_mm))
+    np.testing.assert_allclose(left_right.T_parent_child, result.T_cama_camb("left", "right"), atol=1e-12)
+    # the reverse direction: the same baseline and baseline sigma
+    right_left = result.transform("right", "left")
+    np.testing.assert_allclose(right_left.T_parent_child, np.linalg.inv(left_right.T_parent_child), atol=1e-12)
+    assert right_left.std.baseline_mm == pytest.approx(left_right.std.baseline_mm, rel=1e-9)
+    assert right_left.std.angle_deg == pytest.approx(left_right.std.angle_deg, rel=1e-9)
 
 
 @pytest.mark.parametrize("camera_on_tracked", [False, True])

@@ -103,13 +103,13 @@ def test_rendered_three_camera_rig_through_the_cli(tmp_path, capsys):
     report = json.loads(report_path.read_text())
     assert report["camera_names"] == ["mid", "left", "right"]
     assert "stereo" not in report
-    for k, transform in enumerate(report["transforms"], start=1):
-        T = np.array(transform["T"])
-        err_mm = 1e3 * np.abs(T[:3, 3] - scene.T_cam0_camk(k)[:3, 3])
-        assert np.all(
-            err_mm
-            < 4.5 * np.maximum(transform["std"]["translation_mm"], transform["cross_validated_std"]["translation_mm"])
-        )
+    assert [t["name"] for t in report["transforms"]] == ["T_mid_left", "T_mid_right", "T_left_right"]
+    for transform in report["transforms"]:
+        a, b = scene.names.index(transform["parent"]), scene.names.index(transform["child"])
+        T_true = np.linalg.inv(scene.T_cam0_camk(a)) @ scene.T_cam0_camk(b)
+        err_mm = 1e3 * np.abs(np.array(transform["T"])[:3, 3] - T_true[:3, 3])
+        sigma_mm = np.maximum(transform["std"]["translation_mm"], transform["cross_validated_std"]["translation_mm"])
+        assert np.all(err_mm < 4.5 * sigma_mm), (transform["name"], err_mm, sigma_mm)
     for name in scene.names:
         calib = read_camera_yaml(out / f"{name}.yaml")
         np.testing.assert_array_equal(calib.R, np.eye(3))

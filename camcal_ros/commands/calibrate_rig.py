@@ -304,7 +304,9 @@ def run_rig(args: argparse.Namespace) -> int:
 
 
 def summarize_rig(result, pairing: Pairing, rejected: list[dict], row_rms: float | None) -> str:
-    """Per-camera intrinsics, every transform from camera 0 with its sigmas, RMS."""
+    """Per-camera intrinsics, every camera-to-camera transform with its sigmas, RMS."""
+    import numpy as np
+
     from ._console import format_table
 
     rows = []
@@ -315,14 +317,14 @@ def summarize_rig(result, pairing: Pairing, rejected: list[dict], row_rms: float
         )
     text = format_table(rows, ["camera", "fx", "fy", "cx", "cy", "RMS px", "views"])
     rows = []
-    for k in range(1, result.n_cameras):
-        t = 1e3 * result.T_cam0_camk[k][:3, 3]
-        std, cv = result.relative_std[k], result.cross_validated_std[k]
+    for tr in result.transforms:
+        t = 1e3 * tr.T_parent_child[:3, 3]
+        std, cv = tr.std, tr.cross_validated_std
         rows.append(
             [
-                f"{result.camera_names[0]} -> {result.camera_names[k]}",
+                f"{tr.parent} -> {tr.child}",
                 f"({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f})",
-                f"{result.baseline_m(k) * 1e3:.3f}",
+                f"{np.linalg.norm(t):.3f}",
                 f"{std.baseline_mm:.3f}",
                 "-" if cv is None else f"{cv.baseline_mm:.3f}",
                 f"{std.angle_deg:.3f}",

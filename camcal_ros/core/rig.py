@@ -71,6 +71,7 @@ from .uncertainty import estimate_uncertainty
 
 __all__ = [
     "TransformStd",
+    "RigTransform",
     "RigCalibrationResult",
     "calibrate_rig_planar",
     "calibrate_rig_known_poses",
@@ -134,6 +135,56 @@ class TransformStd:
 
 
 @dataclass(frozen=True, eq=False)
+class RigTransform:
+    """One camera-to-camera transform of a rig with its uncertainty.
+
+    Attributes
+    ----------
+    parent, child : str
+        Camera names; ``T_parent_child`` maps points of the child's optical
+        frame into the parent's (its translation: the child's centre, metres).
+    T_parent_child : (4, 4) array
+    std : TransformStd
+        Formal 1-sigma (rotation about the parent's axes).
+    cross_validated_std : TransformStd or None
+        Jackknife 1-sigma; None when not computed.
+    covariance : (6, 6) array
+        Formal covariance of ``(rotation rad about the parent's axes, translation m)``
+        (left perturbation ``T <- (exp([w]x) R, t + dt)``).
+    """
+
+    parent: str
+    child: str
+    T_parent_child: np.ndarray
+    std: TransformStd
+    cross_validated_std: TransformStd | None = None
+    covariance: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "T_parent_child", _frozen(self.T_parent_child))
+        object.__setattr__(self, "covariance", _frozen(self.covariance))
+
+    @property
+    def name(self) -> str:
+        return f"T_{self.parent}_{self.child}"
+
+    def to_dict(self) -> dict:
+        T = self.T_parent_child
+        return {
+            "parent": self.parent,
+            "child": self.child,
+            "name": self.name,
+            "T": T,
+            "translation_mm": 1e3 * T[:3, 3],
+            "baseline_mm": 1e3 * float(np.linalg.norm(T[:3, 3])),
+            "rotation_vector_deg": np.degrees(matrix_to_rodrigues(T[:3, :3])),
+            "std": self.std.to_dict(),
+            "cross_validated_std": self.cross_validated_std.to_dict() if self.cross_validated_std else None,
+            "covariance": self.covariance,
+        }
+
+
+@dataclass(frozen=True, eq=False)
 class RigCalibrationResult:
     """A solved rig.
 
@@ -155,6 +206,9 @@ class RigCalibrationResult:
         Formal 1-sigma of each ``T_cam0_camk`` (None for camera 0).
     cross_validated_std : tuple of TransformStd or None
         Jackknife 1-sigma (module notes); None for camera 0 or when not computed.
+    transforms : tuple of RigTransform
+        Every camera pair ``(a, b)``, ``a < b`` in camera order, with both sigmas
+        (the formal one includes the cross-covariance of the two cameras).
     cv_groups : int
         Jackknife groups used (0: not computed).
     parameter_names : tuple of str
@@ -190,6 +244,7 @@ class RigCalibrationResult:
     T_cam0_camk: tuple[np.ndarray, ...]
     relative_std: tuple[TransformStd | None, ...]
     cross_validated_std: tuple[TransformStd | None, ...]
+    transforms: tuple[RigTransform, ...]
     cv_groups: int
     parameter_names: tuple[str, ...]
     covariance: np.ndarray
@@ -233,6 +288,16 @@ class RigCalibrationResult:
         except ValueError:
             raise ConfigurationError(f"no camera {name!r} in the rig; cameras are {list(self.camera_names)}") from None
 
+    def transform(self, parent: str, child: str) -> RigTransform:
+        """The :class:`RigTransform` ``T_parent_child`` (either order of a pair)."""
+        a, b = self._index(parent), self._index(child)
+        for t in self.transforms:
+            if (t.parent, t.child) == (self.camera_names[a], self.camera_names[b]):
+                return t
+            if (t.parent, t.child) == (self.camera_names[b], self.camera_names[a]):
+                return _inverted(t)
+        raise ConfigurationError(f"no transform between {parent!r} and {child!r}")
+
     def T_cama_camb(self, a: str, b: str) -> np.ndarray:
         """``T_a_b``: camera b's optical frame in camera a's (4, 4)."""
         return invert_transform(self.T_cam0_camk[self._index(a)]) @ self.T_cam0_camk[self._index(b)]
@@ -242,25 +307,9 @@ class RigCalibrationResult:
         return float(np.linalg.norm(self.T_cam0_camk[k][:3, 3]))
 
     def to_dict(self) -> dict:
-        """JSON-able dict: every camera, every camera-0-to-camera-k transform and its sigmas."""
+        """JSON-able dict: every camera, every camera-to-camera transform and its sigmas."""
         names = self.camera_names
-        transforms = []
-        for k in range(1, self.n_cameras):
-            T = self.T_cam0_camk[k]
-            std, cv = self.relative_std[k], self.cross_validated_std[k]
-            transforms.append(
-                {
-                    "parent": names[0],
-                    "child": names[k],
-                    "name": f"T_{names[0]}_{names[k]}",
-                    "T": T,
-                    "translation_mm": 1e3 * T[:3, 3],
-                    "baseline_mm": 1e3 * float(np.linalg.norm(T[:3, 3])),
-                    "rotation_vector_deg": np.degrees(matrix_to_rodrigues(T[:3, :3])),
-                    "std": std.to_dict() if std is not None else None,
-                    "cross_validated_std": cv.to_dict() if cv is not None else None,
-                }
-            )
+        transforms = [t.to_dict() for t in self.transforms]
         out = {
             "mode": self.mode,
             "camera_names": list(names),
@@ -289,6 +338,15 @@ class RigCalibrationResult:
 
 
 # --------------------------------------------------------------------------- relative-pose algebra
+
+
+def _inverted(t: RigTransform) -> RigTransform:
+    """``T_child_parent`` with its sigmas: the rotation covariance rotates into the
+    child's axes, the translation's is that of ``-R^T t`` (first order, formal only)."""
+    T = invert_transform(t.T_parent_child)
+    _, J = relative_pose_jacobian(np.eye(4), t.T_parent_child)  # inv(T) = I inv(T)
+    cov = J @ t.covariance @ J.T
+    return RigTransform(t.child, t.parent, T, TransformStd.from_covariance(cov, T[:3, 3]), None, cov)
 
 
 def relative_pose_jacobian(T_A0: np.ndarray, T_Ak: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -466,11 +524,19 @@ def _camera_result(
     )
 
 
+def _pairs(K: int) -> list[tuple[int, int]]:
+    """Every camera pair ``(a, b)``, ``a < b``."""
+    return [(a, b) for a in range(K) for b in range(a + 1, K)]
+
+
 def _jackknife(problem, state, groups: list[np.ndarray], relative, robust_loss, robust_scale_px):
-    """Grouped jackknife sigma of each relative pose (module notes); ``relative(state)``
-    gives the list of ``T_cam0_camk``. Returns (tuple of TransformStd or None, groups used)."""
+    """Grouped jackknife sigma of every pair's relative pose (module notes).
+
+    ``relative(state)`` gives the list of ``T_cam0_camk``. Returns
+    ``({(a, b): TransformStd}, groups used)``; empty when too few groups solved.
+    """
     T_full = relative(state)
-    K = len(T_full)
+    pairs = _pairs(len(T_full))
     samples = []
     for leave in groups:
         keep = np.setdiff1d(np.arange(problem.mask.shape[0]), leave)
@@ -485,27 +551,30 @@ def _jackknife(problem, state, groups: list[np.ndarray], relative, robust_loss, 
         if not math.isfinite(sol.cost):
             continue
         T_sub = relative(sol.state)
-        samples.append(np.stack([_relative_error(T_sub[k], T_full[k]) for k in range(K)]))
+        samples.append(np.stack([_relative_error(_between(T_sub, a, b), _between(T_full, a, b)) for a, b in pairs]))
     G = len(samples)
     if G < _MIN_CV_GROUPS:
-        return (None,) * K, 0
-    theta = np.stack(samples)  # (G, K, 6): rotation deg, translation mm
-    var = (G - 1) / G * ((theta - theta.mean(axis=0)) ** 2).sum(axis=0)  # (K, 6)
-    out: list[TransformStd | None] = [None]
-    for k in range(1, K):
-        t = T_full[k][:3, 3]
+        return {}, 0
+    theta = np.stack(samples)  # (G, pairs, 6): rotation deg, translation mm
+    d = theta - theta.mean(axis=0)
+    var = (G - 1) / G * (d**2).sum(axis=0)  # (pairs, 6)
+    out = {}
+    for p, (a, b) in enumerate(pairs):
+        t = _between(T_full, a, b)[:3, 3]
         u = t / max(float(np.linalg.norm(t)), 1e-300)
-        d = theta[:, k, 3:] - theta[:, k, 3:].mean(axis=0)
-        var_b = (G - 1) / G * float(((d @ u) ** 2).sum())
-        out.append(
-            TransformStd(
-                tuple(float(v) for v in np.sqrt(var[k, 3:])),  # type: ignore[arg-type]
-                math.sqrt(var_b),
-                tuple(float(v) for v in np.sqrt(var[k, :3])),  # type: ignore[arg-type]
-                math.sqrt(float(var[k, :3].sum())),
-            )
+        var_b = (G - 1) / G * float(((d[:, p, 3:] @ u) ** 2).sum())
+        out[(a, b)] = TransformStd(
+            tuple(float(v) for v in np.sqrt(var[p, 3:])),  # type: ignore[arg-type]
+            math.sqrt(var_b),
+            tuple(float(v) for v in np.sqrt(var[p, :3])),  # type: ignore[arg-type]
+            math.sqrt(float(var[p, :3].sum())),
         )
-    return tuple(out), G
+    return out, G
+
+
+def _between(T_cam0: list[np.ndarray], a: int, b: int) -> np.ndarray:
+    """``T_cama_camb`` from the ``T_cam0_camk``."""
+    return invert_transform(T_cam0[a]) @ T_cam0[b]
 
 
 def _select_state(state, keep: np.ndarray):
@@ -527,20 +596,23 @@ def _cv_groups(owner: np.ndarray, n_groups: int) -> list[np.ndarray]:
     return [np.flatnonzero(rank % n_groups == g) for g in range(n_groups)]
 
 
-def _relative_stds(cov: np.ndarray, T_A: list[np.ndarray], A_offsets: list[int | None]) -> tuple:
-    """Formal :class:`TransformStd` of every ``T_cam0_camk = A_0 inv(A_k)``.
+def _relative_stds(cov: np.ndarray, T_A: list[np.ndarray], A_offsets: list[int | None]) -> dict:
+    """Formal ``(TransformStd, (6, 6) covariance)`` of every pair's ``T_cama_camb = A_a inv(A_b)``.
 
-    ``A_offsets[k]``: start of ``A_k``'s 6 parameters in ``cov``, None when ``A_k`` is fixed."""
-    out: list[TransformStd | None] = [None]
-    for k in range(1, len(T_A)):
-        J_0, J_k = relative_pose_jacobian(T_A[0], T_A[k])
+    ``A_offsets[k]``: start of ``A_k``'s 6 parameters in ``cov``, None when ``A_k``
+    is fixed (camera 0 of a planar rig). Cross-covariances between the two
+    cameras' parameters are included."""
+    out = {}
+    for a, b in _pairs(len(T_A)):
+        J_a, J_b = relative_pose_jacobian(T_A[a], T_A[b])
         J = np.zeros((6, cov.shape[0]))
-        for Jb, off in ((J_0, A_offsets[0]), (J_k, A_offsets[k])):
+        for Jx, off in ((J_a, A_offsets[a]), (J_b, A_offsets[b])):
             if off is not None:
-                J[:, off : off + 6] += Jb
-        T = T_A[0] @ invert_transform(T_A[k])
-        out.append(TransformStd.from_covariance(J @ cov @ J.T, T[:3, 3]))
-    return tuple(out)
+                J[:, off : off + 6] += Jx
+        T = T_A[a] @ invert_transform(T_A[b])
+        cov_ab = J @ cov @ J.T
+        out[(a, b)] = (TransformStd.from_covariance(cov_ab, T[:3, 3]), cov_ab)
+    return out
 
 
 # --------------------------------------------------------------------------- planar rig
@@ -715,7 +787,7 @@ def calibrate_rig_planar(
     T_A = [make_transform(final.R_cam_cam0[k], final.t_cam_cam0[k]) for k in range(K)]
     offsets: list[int | None] = [None] + [problem.extrinsic_offset(k) for k in range(1, K)]
     relative_std = _relative_stds(unc.covariance, T_A, offsets)
-    cv_std: tuple = (None,) * K
+    cv_std: dict = {}
     G = 0
     n_groups = min(cross_validation_groups, len(views))
     if n_groups >= _MIN_CV_GROUPS:
@@ -752,7 +824,21 @@ def _image_sizes(image_sizes, K: int) -> list[tuple[int, int]]:
     return [(int(w), int(h)) for w, h in sizes]
 
 
-def _rig_result(mode, names, cameras, problem, sol, unc, T_cam0_camk, relative_std, cv_std, G, **extra):
+def _rig_result(mode, names, cameras, problem, sol, unc, T_cam0_camk, pair_std: dict, pair_cv: dict, G, **extra):
+    K = len(names)
+    relative_std = (None,) + tuple(pair_std[(0, k)][0] for k in range(1, K))
+    cv_std = (None,) + tuple(pair_cv.get((0, k)) for k in range(1, K))
+    transforms = tuple(
+        RigTransform(
+            names[a],
+            names[b],
+            _between(T_cam0_camk, a, b),
+            pair_std[(a, b)][0],
+            pair_cv.get((a, b)),
+            pair_std[(a, b)][1],
+        )
+        for a, b in _pairs(K)
+    )
     mask = problem.mask
     sq = np.where(mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0)
     rms = math.sqrt(sq.sum() / max(int(mask.sum()), 1))
@@ -774,6 +860,7 @@ def _rig_result(mode, names, cameras, problem, sol, unc, T_cam0_camk, relative_s
         T_cam0_camk=tuple(T_cam0_camk),
         relative_std=relative_std,
         cross_validated_std=cv_std,
+        transforms=transforms,
         cv_groups=G,
         parameter_names=problem.shared_names,
         covariance=unc.covariance,
@@ -946,7 +1033,7 @@ def calibrate_rig_known_poses(
 
     T_A = [make_transform(final.R_A[k], final.t_A[k]) for k in range(K)]
     relative_std = _relative_stds(unc.covariance, T_A, [problem.A_offset(k) for k in range(K)])
-    cv_std: tuple = (None,) * K
+    cv_std: dict = {}
     G = 0
     n_groups = min(cross_validation_groups, min(int(np.sum(camera_index == k)) for k in range(K)))
     if n_groups >= _MIN_CV_GROUPS:
