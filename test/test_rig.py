@@ -175,6 +175,27 @@ def test_views_seen_by_one_camera_only_still_help_its_intrinsics():
     assert more.cameras[1].std["fx"] < 0.8 * base.cameras[1].std["fx"]
 
 
+def test_gross_corner_outliers_are_rejected_per_camera_and_the_truth_recovered():
+    """Six corners moved by 8 px (40 sigma): with outlier_k_sigma = 4 exactly those
+    are rejected, each listed by the camera that saw it, and the baseline comes
+    back within 4.5 sigma; without rejection they bias it."""
+    rng = np.random.default_rng(91)
+    scene = simrig.stereo_rig()
+    views = simrig.planar_observations(scene, 12, rng, noise_px=NOISE_PX)
+    img = [[uv.copy() for uv in cam] for cam in views.image_points]
+    moved = {(0, 2, 5), (0, 7, 40), (1, 3, 0), (1, 3, 30), (1, 9, 12), (1, 11, 53)}
+    for k, i, n in moved:
+        img[k][i][n] += 8.0 / math.sqrt(2)
+    result = calibrate_rig_planar(views.object_points, img, (640, 480), outlier_k_sigma=4.0, cross_validation_groups=0)
+    found = {(k, v, p) for k, cam in enumerate(result.cameras) for v, p, _ in cam.outliers}
+    assert found == moved
+    assert "6 outlier corners rejected" in result.message
+    assert np.all(np.abs(_z_scores(result, scene, 1)) < 4.5)
+    assert result.sigma_px == pytest.approx(NOISE_PX, rel=0.15)
+    plain = calibrate_rig_planar(views.object_points, img, (640, 480), cross_validation_groups=0)
+    assert plain.sigma_px > 1.5 * NOISE_PX  # the outliers inflate the noise estimate when kept
+
+
 def test_cameras_that_share_no_view_are_refused_with_the_way_out():
     rng = np.random.default_rng(61)
     scene = simrig.stereo_rig()

@@ -145,6 +145,12 @@ def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
         help="stereo rectification scaling: 0 only valid pixels (default), 1 every source pixel",
     )
     g.add_argument(
+        "--outlier-k-sigma",
+        type=float,
+        default=None,
+        help="reject corners beyond k times the robust noise estimate (4 flags 0.03 %% of good corners); default off",
+    )
+    g.add_argument(
         "--max-baseline-std-mm",
         type=float,
         default=1.0,
@@ -248,12 +254,25 @@ def run_rig(args: argparse.Namespace) -> int:
     target = target_from_config(target_config_from_args(args))
     obj, img, sizes, rejected = detect_rig_views(pairing, target, names)
     result = calibrate_rig_planar(
-        obj, img, sizes, camera_names=names, model=args.model or "plumb_bob", fix=parse_fix(args.fix)
+        obj,
+        img,
+        sizes,
+        camera_names=names,
+        model=args.model or "plumb_bob",
+        fix=parse_fix(args.fix),
+        outlier_k_sigma=getattr(args, "outlier_k_sigma", None),
     )
 
     calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
     rectification = None
     row_rms = None
+    notes = []
+    if len(names) == 2 and sizes[0] != sizes[1]:
+        # stereo_image_proc (and cv2.stereoRectify) need one image size for the pair
+        notes.append(
+            f"not rectified as a stereo pair: the images are {sizes[0][0]}x{sizes[0][1]} and {sizes[1][0]}x{sizes[1][1]}; "
+            "the YAMLs are monocular (R = I)"
+        )
     if len(names) == 2 and sizes[0] == sizes[1]:
         c0, c1 = result.cameras
         rectification = stereo_rectify(
@@ -284,6 +303,7 @@ def run_rig(args: argparse.Namespace) -> int:
         report["images_directories"] = dict(zip(names, (str(d) for d in directories)))
         report["rejected"] = rejected
         report["gates"] = {"max_baseline_std_mm": args.max_baseline_std_mm, "failed": failed}
+        report["notes"] = notes
         if rectification is not None:
             report["stereo"] = {
                 "rectify_alpha": rectification.alpha,
@@ -294,6 +314,8 @@ def run_rig(args: argparse.Namespace) -> int:
             }
         atomic_write(args.report, json.dumps(report, indent=1))
     print(summarize_rig(result, pairing, rejected, row_rms))
+    for note in notes:
+        print(note)
     if failed:
         raise InsufficientDataError(
             "rig rejected: " + "; ".join(failed) + (f" (report in {args.report})" if args.report else "")

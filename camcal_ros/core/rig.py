@@ -79,6 +79,8 @@ __all__ = [
     "rig_gate_failures",
 ]
 
+#: Rounds of outlier rejection at most (as calibrate_planar).
+_MAX_OUTLIER_ROUNDS = 20
 #: Jackknife groups at most: each costs one (warm-started) solve.
 DEFAULT_CV_GROUPS = 20
 #: Fewer groups than this give no usable spread estimate.
@@ -469,18 +471,66 @@ def _pad(points: np.ndarray, N: int, dim: int) -> tuple[np.ndarray, np.ndarray]:
     return out, mask
 
 
-def _solve(problem, state, robust_loss, robust_scale_px, max_iterations):
+def _solve(problem, state, robust_loss, robust_scale_px, max_iterations, outlier_k_sigma=None, view_indices=None):
+    """Joint solve, with iterative outlier rejection when ``outlier_k_sigma`` is set.
+
+    The rule of :func:`~camcal_ros.core.calibrate.calibrate_planar`: a round
+    rejects the points whose residual norm exceeds ``k`` times the robust noise
+    (Rayleigh: the median norm is ``sigma sqrt(2 ln 2)``), but only those above
+    half the worst residual, so points dragged by a gross outlier stay. A
+    camera's observation of a view left with fewer than 4 points or half of its
+    points is dropped whole (that camera did not see that view, as far as the
+    solve is concerned).
+
+    Returns
+    -------
+    problem, solution, outliers
+        The problem with the final inlier mask, its solution, and
+        ``(camera, view, point, residual_px)`` of every rejected point
+        (``view`` from ``view_indices``; ``point`` within that camera's observation).
+    """
+    outliers: list[tuple[int, int, int, float]] = []
+    for _ in range(_MAX_OUTLIER_ROUNDS):
+        sol = bundle.solve(problem, state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=max_iterations)
+        if sol.status == "diverged" or not math.isfinite(sol.cost):
+            raise ConvergenceError(
+                "the rig solve diverged (points behind a camera); check that the cameras' views are "
+                "paired correctly (the same instant in every folder or topic) and that the calibration target is rigid"
+            )
+        state = sol.state
+        if outlier_k_sigma is None:
+            return problem, sol, outliers
+        mask = problem.mask
+        e = np.where(mask, np.linalg.norm(sol.residuals, axis=2), 0.0)
+        threshold = outlier_k_sigma * np.median(e[mask]) / math.sqrt(2.0 * math.log(2.0))
+        bad = mask & (e > threshold) & (e >= 0.5 * e.max())
+        if not bad.any():
+            return problem, sol, outliers
+        for v, n in zip(*np.nonzero(bad)):
+            k, point = _slot_owner(problem, int(v), int(n))
+            view = int(view_indices[v]) if view_indices is not None else int(v)
+            outliers.append((k, view, point, float(e[v, n])))
+        new_mask = mask & ~bad
+        for k in range(problem.n_cameras):
+            own = problem.camera_mask(k)
+            before, after = (own & mask).sum(axis=1), (own & new_mask).sum(axis=1)
+            drop = (after < 4) | (after < 0.5 * before)
+            new_mask[drop[:, None] & own] = False
+        problem = problem.with_mask(new_mask)
     sol = bundle.solve(problem, state, loss=robust_loss, loss_scale=robust_scale_px, max_iterations=max_iterations)
-    if sol.status == "diverged" or not math.isfinite(sol.cost):
-        raise ConvergenceError(
-            "the rig solve diverged (points behind a camera); check that the cameras' views are "
-            "paired correctly (the same instant in every folder or topic) and that the calibration target is rigid"
-        )
-    return sol
+    return problem, sol, outliers
+
+
+def _slot_owner(problem, v: int, n: int) -> tuple[int, int]:
+    """Camera and point index (within that camera's observation) of mask entry ``(v, n)``."""
+    if isinstance(problem, RigPlanarBundle):
+        N = problem.points_per_camera
+        return n // N, n % N
+    return int(problem.camera_index[v]), n
 
 
 def _camera_result(
-    problem, sol, unc, k: int, mode: str, image_size, view_indices, T_camera_target, transforms: dict
+    problem, sol, unc, k: int, mode: str, image_size, view_indices, T_camera_target, transforms: dict, outliers=()
 ) -> CalibrationResult:
     """The :class:`CalibrationResult` of camera ``k`` from the joint solve."""
     param = problem.cameras[k]
@@ -520,6 +570,7 @@ def _camera_result(
         success=converged,
         message=f"joint rig solve: RMS {rms:.4f} px over {len(rows)} views",
         views_used=tuple(int(view_indices[r]) for r in rows),
+        outliers=tuple((view, point, e) for cam, view, point, e in outliers if cam == k),
         **transforms,
     )
 
@@ -663,6 +714,7 @@ def calibrate_rig_planar(
     known_cameras: Mapping[int, tuple[Intrinsics, Distortion]] | None = None,
     robust_loss: str | None = None,
     robust_scale_px: float = 1.0,
+    outlier_k_sigma: float | None = None,
     max_iterations: int = 100,
     cross_validation_groups: int = DEFAULT_CV_GROUPS,
 ) -> RigCalibrationResult:
@@ -687,6 +739,10 @@ def calibrate_rig_planar(
         Already calibrated cameras: their intrinsics and distortion are held.
     robust_loss, robust_scale_px, max_iterations
         As :func:`~camcal_ros.core.calibrate.calibrate_planar`.
+    outlier_k_sigma : float, optional
+        Reject corners beyond ``k`` times the robust noise estimate, iteratively,
+        in each camera's own solve and in the joint one (``k = 4`` flags 0.03 %
+        of Gaussian inliers); each camera's ``outliers`` lists its rejections.
     cross_validation_groups : int
         Jackknife groups (module notes); 0 skips the cross-validated sigma.
 
@@ -733,6 +789,7 @@ def calibrate_rig_planar(
                 fix=f,
                 robust_loss=robust_loss,
                 robust_scale_px=robust_scale_px,
+                outlier_k_sigma=outlier_k_sigma,
                 max_iterations=max_iterations,
                 **initial,
             )
@@ -777,7 +834,9 @@ def calibrate_rig_planar(
     )
 
     # 4. the joint solve and its uncertainty
-    sol = _solve(problem, state, robust_loss, robust_scale_px, max_iterations)
+    problem, sol, outliers = _solve(
+        problem, state, robust_loss, robust_scale_px, max_iterations, outlier_k_sigma, np.asarray(views)
+    )
     final = sol.state
     unc = estimate_uncertainty(problem, sol)
 
@@ -796,7 +855,7 @@ def calibrate_rig_planar(
 
     T_board = list(make_transform(final.R_cam0_target, final.t_cam0_target))
     cameras = tuple(
-        _camera_result(problem, sol, unc, k, "planar", sizes[k], views, [T_A[k] @ T for T in T_board], transforms={})
+        _camera_result(problem, sol, unc, k, "planar", sizes[k], views, [T_A[k] @ T for T in T_board], {}, outliers)
         for k in range(K)
     )
     return _rig_result(
@@ -851,6 +910,9 @@ def _rig_result(mode, names, cameras, problem, sol, unc, T_cam0_camk, pair_std: 
         f"rig of {len(names)} cameras {'converged' if converged else 'NOT converged (' + sol.status + ')'} after "
         f"{sol.iterations} iterations; RMS {rms:.4f} px; baselines from {names[0]}: {baselines}."
     )
+    n_outliers = sum(len(c.outliers) for c in cameras)
+    if n_outliers:
+        message += f" {n_outliers} outlier corners rejected."
     if unc.singular:
         message += " Some parameters are not determined by the data (singular information matrix)."
     return RigCalibrationResult(
@@ -898,6 +960,7 @@ def calibrate_rig_known_poses(
     known_cameras: Mapping[int, tuple[Intrinsics, Distortion]] | None = None,
     robust_loss: str | None = None,
     robust_scale_px: float = 1.0,
+    outlier_k_sigma: float | None = None,
     max_iterations: int = 100,
     cross_validation_groups: int = DEFAULT_CV_GROUPS,
 ) -> RigCalibrationResult:
@@ -928,7 +991,7 @@ def calibrate_rig_known_poses(
         about two axes. False: the offset is the given one (identity by default).
     T_tracked_target, T_world_target : (4, 4) array, optional
         The known offset, or the start value when estimated.
-    camera_names, model, fix, known_cameras, robust_loss, robust_scale_px, max_iterations,
+    camera_names, model, fix, known_cameras, robust_loss, robust_scale_px, outlier_k_sigma, max_iterations,
     cross_validation_groups
         As :func:`calibrate_rig_planar`.
 
@@ -972,6 +1035,7 @@ def calibrate_rig_known_poses(
                 camera_on_tracked=camera_on_tracked,
                 robust_loss=robust_loss,
                 robust_scale_px=robust_scale_px,
+                outlier_k_sigma=outlier_k_sigma,
                 max_iterations=max_iterations,
                 **{offset_name: given},
                 **initial,
@@ -1023,7 +1087,10 @@ def calibrate_rig_known_poses(
         R_B,
         t_B,
     )
-    sol = _solve(problem, state, robust_loss, robust_scale_px, max_iterations)
+    obs_index = np.array([j for _, j in rows])
+    problem, sol, outliers = _solve(
+        problem, state, robust_loss, robust_scale_px, max_iterations, outlier_k_sigma, obs_index
+    )
     final = sol.state
     unc = estimate_uncertainty(problem, sol)
 
@@ -1045,7 +1112,6 @@ def calibrate_rig_known_poses(
     for k in range(K):
         own = np.flatnonzero(camera_index == k)
         T_target = {int(r): T_A[k] @ X[r] @ T_B for r in own}
-        sub_views = np.array([j for _, j in rows])
         transforms = (
             {"T_camera_tracked": T_A[k], "T_world_target": T_B}
             if camera_on_tracked
@@ -1059,9 +1125,10 @@ def calibrate_rig_known_poses(
                 k,
                 mode,
                 sizes[k],
-                sub_views,
+                obs_index,
                 [T_target.get(r, np.eye(4)) for r in range(M)],
                 transforms,
+                outliers,
             )
         )
     extra: dict = (
