@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 
+from camcal_ros.core import detect
 from camcal_ros.core.errors import DegenerateGeometryError, InsufficientDataError, InvalidInputError
 from camcal_ros.core.rig import calibrate_rig_known_poses, calibrate_rig_planar, rig_gate_failures
 from camcal_ros.core.transforms import matrix_to_rodrigues
@@ -123,6 +124,34 @@ def test_non_overlapping_pair_is_calibrated_into_one_frame_through_tracked_poses
     for T, cam in zip(per_camera, scene.cameras):
         assert np.linalg.norm(np.linalg.inv(T)[:3, 3] - cam.T_base_camera[:3, 3]) < 3e-3
     assert result.cross_validated_std[1] is not None
+
+
+def test_non_overlapping_pair_on_renders_is_within_its_reported_sigma():
+    """The same back-to-back pair, now from rendered images through the detector
+    (its errors are neither Gaussian nor independent): over 2 seeded scenes of 10
+    tracked views per camera every component is within 3.5 sigma and at least
+    9 of the 12 within 2 sigma."""
+    scene = simrig.non_overlapping_pair()
+    z = []
+    for seed in (1, 2):
+        rng = np.random.default_rng(seed)
+        views = simrig.known_pose_observations(scene, 10, rng, noise_px=0.0)
+        images = simrig.render_observations(scene, views.T_camera_target, rng)
+        obj: list[list] = [[], []]
+        img: list[list] = [[], []]
+        poses: list[list] = [[], []]
+        for k in range(2):
+            for j, image in enumerate(images[k]):
+                det = detect(image, scene.target)
+                assert det is not None  # the board is whole in every render
+                obj[k].append(det.object_points)
+                img[k].append(det.image_points)
+                poses[k].append(views.T_world_tracked[k][j])
+        result = calibrate_rig_known_poses(obj, img, poses, (640, 480), cross_validation_groups=0)
+        z.append(_z_scores(result, scene, 1))
+    z_all = np.abs(np.concatenate(z))
+    assert np.all(z_all < 3.5)
+    assert np.sum(z_all < 2.0) >= 9
 
 
 def test_known_pose_sigma_covers_the_error_as_often_as_it_promises():

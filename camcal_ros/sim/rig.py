@@ -42,6 +42,7 @@ __all__ = [
     "planar_observations",
     "known_pose_observations",
     "render_views",
+    "render_observations",
 ]
 
 #: Corners must project this far inside the image to count as seen (pixels):
@@ -233,13 +234,15 @@ class KnownPoseRigViews:
     """Each camera's own observations with tracked poses (calibrate_rig_known_poses' layout).
 
     object_points[k][j], image_points[k][j], T_world_tracked[k][j] (4, 4, metres, exact);
-    T_offset: the true target offset (``T_tracked_target`` or ``T_world_target``).
+    T_offset: the true target offset (``T_tracked_target`` or ``T_world_target``);
+    T_camera_target[k][j]: the true board pose in camera k (what :func:`render_observations` draws).
     """
 
     object_points: list[list[np.ndarray]]
     image_points: list[list[np.ndarray]]
     T_world_tracked: list[list[np.ndarray]]
     T_offset: np.ndarray
+    T_camera_target: list[list[np.ndarray]]
 
 
 def known_pose_observations(
@@ -269,6 +272,7 @@ def known_pose_observations(
     obj: list[list[np.ndarray]] = [[] for _ in range(K)]
     img: list[list[np.ndarray]] = [[] for _ in range(K)]
     poses: list[list[np.ndarray]] = [[] for _ in range(K)]
+    truth: list[list[np.ndarray]] = [[] for _ in range(K)]
     attempts = 0
     aim = 0
     while min(len(p) for p in poses) < n_per_camera:
@@ -294,32 +298,41 @@ def known_pose_observations(
                 obj[k].append(points.copy())
                 img[k].append(uv + rng.normal(0.0, noise_px, uv.shape))
                 poses[k].append(T_world_tracked)
+                truth[k].append(invert_transform(scene.cameras[k].T_base_camera) @ T_base_target)
         aim = (aim + 1) % K
-    return KnownPoseRigViews(obj, img, poses, T_offset)
+    return KnownPoseRigViews(obj, img, poses, T_offset, truth)
 
 
 def render_views(
     scene: RigScene, T_cam0_target: list[np.ndarray], rng: np.random.Generator, noise_sigma: float = 2.0
 ) -> list[list[np.ndarray]]:
-    """Rendered 8-bit images ``[camera][view]`` of boards at ``T_cam0_target`` (grey background)."""
+    """Rendered 8-bit images ``[camera][view]`` of boards at ``T_cam0_target`` (planar rig views)."""
     T_base_cam0 = scene.cameras[0].T_base_camera
-    out = []
-    for c in scene.cameras:
-        T_cam_cam0 = invert_transform(c.T_base_camera) @ T_base_cam0
-        out.append(
-            [
-                render_target(
-                    scene.target,
-                    c.intrinsics,
-                    c.distortion,
-                    T_cam_cam0 @ T,
-                    c.image_size,
-                    blur_sigma_px=0.6,
-                    noise_sigma=noise_sigma,
-                    background="gray",
-                    rng=rng,
-                )
-                for T in T_cam0_target
-            ]
-        )
-    return out
+    poses = [[invert_transform(c.T_base_camera) @ T_base_cam0 @ T for T in T_cam0_target] for c in scene.cameras]
+    return render_observations(scene, poses, rng, noise_sigma)
+
+
+def render_observations(
+    scene: RigScene, T_camera_target: list[list[np.ndarray]], rng: np.random.Generator, noise_sigma: float = 2.0
+) -> list[list[np.ndarray]]:
+    """Rendered 8-bit images ``[camera][j]`` of the board at ``T_camera_target[camera][j]``.
+
+    Grey background, 0.6 px blur, Gaussian noise of ``noise_sigma`` grey levels.
+    """
+    return [
+        [
+            render_target(
+                scene.target,
+                c.intrinsics,
+                c.distortion,
+                T,
+                c.image_size,
+                blur_sigma_px=0.6,
+                noise_sigma=noise_sigma,
+                background="gray",
+                rng=rng,
+            )
+            for T in poses
+        ]
+        for c, poses in zip(scene.cameras, T_camera_target)
+    ]
