@@ -341,6 +341,57 @@ def _known_pose_monte_carlo(res: Result, config: BenchConfig) -> dict:
     return {"bound": bound, "ratios": dict(zip(COMPONENTS, ratios)), "within_1sigma": within1}
 
 
+def _rendered_stereo(res: Result, config: BenchConfig) -> dict:
+    """Rendered stereo views through the detector: is the reported sigma honest there?"""
+    from camcal_ros.core import detect
+
+    trials = config.pick(1, 4, 20)
+    scene = simrig.stereo_rig()
+    T_true = scene.T_cam0_camk(1)
+    z: list[float] = []
+    errors: list[dict] = []
+    sigmas: list[dict] = []
+    sigma_px = []
+    for trial in range(trials):
+        rng = np.random.default_rng(config.seed + 500 + trial)
+        views = simrig.planar_observations(scene, 12, rng, noise_px=0.0)
+        images = simrig.render_views(scene, views.T_cam0_target, rng)
+        obj: list[list] = [[], []]
+        img: list[list] = [[], []]
+        for k in range(2):
+            for image in images[k]:
+                d = detect(image, scene.target)
+                obj[k].append(None if d is None else d.object_points)
+                img[k].append(None if d is None else d.image_points)
+        result = _ours(obj, img, scene.names)
+        e, sig = _error(result.T_cam0_camk[1], T_true), _sigmas(result)
+        errors.append(e)
+        sigmas.append(sig)
+        sigma_px.append(result.sigma_px)
+        z.extend(abs(e[c]) / sig[c] for c in COMPONENTS)
+    z_arr = np.array(z)
+    rows = []
+    for c in COMPONENTS:
+        rms_err = math.sqrt(np.mean([e[c] ** 2 for e in errors]))
+        rms_sig = math.sqrt(np.mean([s[c] ** 2 for s in sigmas]))
+        rows.append([c, fmt(rms_sig), fmt(rms_err), fmt(ratio(rms_err, rms_sig))])
+    within1, within2 = float(np.mean(z_arr < 1.0)), float(np.mean(z_arr < 2.0))
+    res.table(
+        f"Rendered stereo pair (12 views, detector corners, {trials} scenes): error vs reported σ",
+        ["component", "RMS reported σ (mm or deg)", "RMS error", "error / σ"],
+        rows,
+        note=f"estimated corner noise {fmt(median(sigma_px))} px per coordinate (median); truth within ±1σ in "
+        f"{100 * within1:.0f} %, ±2σ in {100 * within2:.0f} % of {len(z)} components.",
+    )
+    res.goal(
+        "rendered stereo: truth within reported ±2σ (detector corners)",
+        "≥ 90 %",
+        f"{100 * within2:.1f} % ({len(z)} components)",
+        within2 >= 0.9 if trials >= 10 else None,
+    )
+    return {"within_1sigma": within1, "within_2sigma": within2, "sigma_px": sigma_px}
+
+
 def _real_pair(res: Result) -> dict:
     from camcal_ros.core import detect, target_from_config
 
@@ -396,7 +447,12 @@ def _real_pair(res: Result) -> dict:
         "brackets, the 14 jackknife re-solves of the cross-validated σ).",
     )
     diff = abs(1e3 * ours.baseline_m() - 1e3 * np.linalg.norm(T_cv[:3, 3]))
-    res.goal("real pair: baseline difference ours − stereoCalibrate (same corners)", "≤ 0.3 mm", f"{diff:.4f} mm", diff <= 0.3)
+    res.goal(
+        "real pair: baseline difference ours − stereoCalibrate (same corners)",
+        "≤ 0.3 mm",
+        f"{diff:.4f} mm",
+        diff <= 0.3,
+    )
     return {
         "T_ours_mm": T_ours_cv,
         "T_opencv_mm": T_cv_cv,
@@ -423,6 +479,7 @@ def run(config: BenchConfig) -> dict:
     )
     res.data["stereo"] = _stereo_monte_carlo(res, config)
     res.data["known_pose"] = _known_pose_monte_carlo(res, config)
+    res.data["rendered"] = _rendered_stereo(res, config)
     res.data["real"] = _real_pair(res)
     return res.finish()
 
