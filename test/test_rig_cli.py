@@ -136,3 +136,27 @@ def test_camera_names_option_and_default_folder_names(tmp_path):
     right = read_camera_yaml(out2 / "right.yaml")
     assert right.P[0, 3] < 0  # the right camera of a rectified pair: P[0, 3] = -f' B
     assert main([*args[:-1], "left"]) == 1  # one name for two folders: a clear error, exit 1
+
+
+def test_run_rig_is_callable_from_a_calibrate_images_style_parser(tmp_path):
+    """What the integrator wires into ``calibrate-images DIR DIR``: its positional
+    ``directory`` (now nargs='+'), its target/model options and the rig options
+    with --output-dir optional; run_rig then refuses a rig without --output-dir."""
+    import argparse
+
+    from camcal_ros.commands.calibrate_images import add_model_arguments, add_target_arguments
+    from camcal_ros.commands.calibrate_rig import add_rig_arguments, run_rig
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("directory", type=Path, nargs="+")
+    add_target_arguments(parser)
+    add_model_arguments(parser)
+    add_rig_arguments(parser, output_dir_required=False)
+    parser.add_argument("--output", type=Path)
+    parser.add_argument("--report", type=Path)
+    folders = _write_rendered_rig(simrig.stereo_rig(), 8, 13, tmp_path / "images", ["left", "right"])
+    with pytest.raises(InvalidInputError, match="--output-dir"):
+        run_rig(parser.parse_args([*map(str, folders), *TARGET_ARGS, "--output", str(tmp_path / "x.yaml")]))
+    out = tmp_path / "out"
+    assert run_rig(parser.parse_args([*map(str, folders), *TARGET_ARGS, "--output-dir", str(out)])) == 0
+    assert sorted(p.name for p in out.glob("*.yaml")) == ["left.yaml", "right.yaml"]

@@ -132,11 +132,15 @@ def register(subparsers) -> None:
     p.set_defaults(func=run_rig)
 
 
-def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
-    """The rig options (for ``calibrate-images`` too once it takes several folders)."""
-    g = parser.add_argument_group("rig")
+def add_rig_arguments(parser: argparse.ArgumentParser, output_dir_required: bool = True) -> None:
+    """The rig options. ``calibrate-images`` adds them with ``output_dir_required=False``
+    (its single-camera ``--output`` stays) and hands two or more folders to :func:`run_rig`,
+    which then refuses a missing ``--output-dir``."""
+    g = parser.add_argument_group("rig (two or more folders)")
     g.add_argument("--camera-names", help="comma-separated camera names, one per folder (default: the folder names)")
-    g.add_argument("--output-dir", type=Path, required=True, help="writes OUT/<camera_name>.yaml per camera")
+    g.add_argument(
+        "--output-dir", type=Path, required=output_dir_required, help="writes OUT/<camera_name>.yaml per camera"
+    )
     g.add_argument("--pairing", choices=PAIRING_RULES, default="auto", help="how images of the folders are paired")
     g.add_argument(
         "--rectify-alpha",
@@ -238,9 +242,13 @@ def run_rig(args: argparse.Namespace) -> int:
     from ..core.rig import calibrate_rig_planar, rig_gate_failures
     from ..core.stereo import rectified_row_errors, stereo_rectify
 
-    directories: list[Path] = list(args.directories)
+    # calibrate-images names its positional folders "directory"
+    folders = getattr(args, "directories", None) or getattr(args, "directory", None) or []
+    directories: list[Path] = [Path(d) for d in (folders if isinstance(folders, (list, tuple)) else [folders])]
     if len(directories) < 2:
         raise InvalidInputError("a rig needs at least two folders of images, one per camera")
+    if getattr(args, "output_dir", None) is None:
+        raise InvalidInputError("a rig writes one YAML per camera: pass --output-dir OUT (not --output)")
     files = []
     for d in directories:
         if not d.is_dir():
