@@ -173,6 +173,32 @@ def test_known_pose_sigma_covers_the_error_as_often_as_it_promises():
     assert np.mean(z < 2.0) >= 0.85
 
 
+def test_a_camera_with_too_few_tracked_poses_for_its_own_hand_eye_joins_through_the_others():
+    """The back camera saw the board only twice: too few poses to fix the target
+    offset alone (3 needed), but the front camera's 12 fix it; the back camera
+    starts from that offset and the joint solve relates the two within 4.5 sigma."""
+    rng = np.random.default_rng(33)
+    scene = simrig.non_overlapping_pair()
+    views = simrig.known_pose_observations(scene, 12, rng, noise_px=NOISE_PX)
+    result = calibrate_rig_known_poses(
+        [views.object_points[0], views.object_points[1][:2]],
+        [views.image_points[0], views.image_points[1][:2]],
+        [views.T_world_tracked[0], views.T_world_tracked[1][:2]],
+        (640, 480),
+        camera_names=scene.names,
+        cross_validation_groups=0,
+    )
+    assert result.cameras[1].views_used == (0, 1)
+    assert np.all(np.abs(_z_scores(result, scene, 1)) < 4.5)
+    with pytest.raises(DegenerateGeometryError, match="no camera's tracked poses determine"):
+        calibrate_rig_known_poses(
+            [views.object_points[0][:2], views.object_points[1][:2]],
+            [views.image_points[0][:2], views.image_points[1][:2]],
+            [views.T_world_tracked[0][:2], views.T_world_tracked[1][:2]],
+            (640, 480),
+        )
+
+
 def test_a_known_camera_stays_fixed_and_the_other_is_calibrated_against_it():
     rng = np.random.default_rng(41)
     scene = simrig.stereo_rig()

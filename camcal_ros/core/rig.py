@@ -874,6 +874,13 @@ def calibrate_rig_planar(
     )
 
 
+def _offset(result: CalibrationResult, camera_on_tracked: bool) -> np.ndarray:
+    """The target offset a known-pose result holds (``T_world_target`` or ``T_tracked_target``)."""
+    T = result.T_world_target if camera_on_tracked else result.T_tracked_target
+    assert T is not None  # calibrate_known_poses always sets its mode's offset
+    return T
+
+
 def _image_sizes(image_sizes, K: int) -> list[tuple[int, int]]:
     sizes = np.asarray(image_sizes, dtype=float)
     if sizes.shape == (2,):
@@ -1016,38 +1023,60 @@ def calibrate_rig_known_poses(
     if other is not None:
         raise ConfigurationError(f"in {mode} mode the target offset is {offset_name}")
 
-    singles: list[CalibrationResult] = []
+    def single(k: int, offset, estimate: bool) -> CalibrationResult:
+        m, f, initial = _known_camera_options(known_cameras, k, models[k], fixes[k])
+        return calibrate_known_poses(
+            object_points[k],
+            image_points[k],
+            T_world_tracked[k],
+            sizes[k],
+            model=m,
+            fix=f,
+            estimate_target_offset=estimate,
+            camera_on_tracked=camera_on_tracked,
+            robust_loss=robust_loss,
+            robust_scale_px=robust_scale_px,
+            outlier_k_sigma=outlier_k_sigma,
+            max_iterations=max_iterations,
+            **{offset_name: offset},
+            **initial,
+        )
+
+    # every camera on its own; one whose poses cannot fix the target offset by
+    # themselves (too few, or one rotation axis) starts from the others' offset:
+    # the joint solve needs only that the rig as a whole determines it
+    found: dict[int, CalibrationResult] = {}
+    deferred: list[tuple[int, CalibrationError]] = []
     for k in range(K):
         if len(T_world_tracked[k]) != len(object_points[k]):
             raise InvalidInputError(
                 f"camera {names[k]!r}: {len(object_points[k])} observations but {len(T_world_tracked[k])} tracked poses"
             )
-        m, f, initial = _known_camera_options(known_cameras, k, models[k], fixes[k])
         try:
-            single = calibrate_known_poses(
-                object_points[k],
-                image_points[k],
-                T_world_tracked[k],
-                sizes[k],
-                model=m,
-                fix=f,
-                estimate_target_offset=estimate_target_offset,
-                camera_on_tracked=camera_on_tracked,
-                robust_loss=robust_loss,
-                robust_scale_px=robust_scale_px,
-                outlier_k_sigma=outlier_k_sigma,
-                max_iterations=max_iterations,
-                **{offset_name: given},
-                **initial,
-            )
+            found[k] = single(k, given, estimate_target_offset)
+        except (DegenerateGeometryError, InsufficientDataError) as exc:
+            if not estimate_target_offset:
+                raise _reraise(exc, names[k]) from exc
+            deferred.append((k, exc))
         except CalibrationError as exc:
             raise _reraise(exc, names[k]) from exc
-        singles.append(single)
+    if not found:
+        first, cause = deferred[0]
+        raise DegenerateGeometryError(
+            f"no camera's tracked poses determine the target offset {offset_name} on their own (camera "
+            f"{names[first]!r}: {cause}); rotate the tracked frame about two axes in front of at least one camera, "
+            "or pass the offset and estimate_target_offset=False"
+        ) from cause
+    B_own = [_offset(found[k], camera_on_tracked) for k in sorted(found)]
+    R_B, t_B, _ = robust_average_pose(np.stack([B[:3, :3] for B in B_own]), np.stack([B[:3, 3] for B in B_own]))
+    for k, _exc in deferred:
+        try:
+            found[k] = single(k, make_transform(R_B, t_B), False)
+        except CalibrationError as exc:
+            raise _reraise(exc, names[k]) from exc
+    singles = [found[k] for k in range(K)]
 
     A_of = (lambda s: s.T_camera_tracked) if camera_on_tracked else (lambda s: s.T_camera_world)
-    B_of = (lambda s: s.T_world_target) if camera_on_tracked else (lambda s: s.T_tracked_target)
-    B_all = [B_of(s) for s in singles]
-    R_B, t_B, _ = robust_average_pose(np.stack([B[:3, :3] for B in B_all]), np.stack([B[:3, 3] for B in B_all]))
 
     # pack every camera's used observations as rows
     rows = [(k, j) for k in range(K) for j in singles[k].views_used]
