@@ -6,10 +6,10 @@ render a synthetic rig (camcal_ros.sim.rig) whose truth is known.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
@@ -77,16 +77,11 @@ def test_ambiguous_sets_are_refused_with_the_choice_to_make(tmp_path):
 def _write_rendered_rig(scene, n_views: int, seed: int, root: Path, names) -> list[Path]:
     rng = np.random.default_rng(seed)
     views = simrig.planar_observations(scene, n_views, rng, noise_px=0.0, require_all=False)
-    images = simrig.render_views(scene, views.T_cam0_target, rng)
-    folders = []
-    for k, name in enumerate(names):
-        folder = root / name
-        folder.mkdir(parents=True)
-        for i, image in enumerate(images[k]):
-            # a camera that did not see the board whole still records a frame (board cut off)
-            cv2.imwrite(str(folder / f"{name}_{i:03d}.png"), image)
-        folders.append(folder)
-    return folders
+    if tuple(names) != scene.names:
+        scene = simrig.RigScene(
+            tuple(dataclasses.replace(c, name=n) for c, n in zip(scene.cameras, names)), scene.target
+        )
+    return simrig.write_image_folders(scene, views.T_cam0_target, root, rng)
 
 
 def test_rendered_three_camera_rig_through_the_cli(tmp_path, capsys):

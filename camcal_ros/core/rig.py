@@ -463,6 +463,7 @@ def _reraise(exc: CalibrationError, camera: str):
 
 
 def _pad(points: np.ndarray, N: int, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """``points`` (n, dim) zero-padded to (N, dim), and the (N,) mask of the real rows."""
     out = np.zeros((N, dim))
     mask = np.zeros(N, dtype=bool)
     for_view = np.asarray(points, dtype=float)

@@ -14,7 +14,8 @@ same way: overlapping), :func:`three_camera_rig` (overlapping or not) and
 :func:`planar_observations` places boards where the chosen cameras see them
 whole; :func:`known_pose_observations` moves a tracked board (or the tracked
 cameras) so one camera at a time sees it. :func:`render_views` renders the
-images of planar views (what ``camcal calibrate-rig`` reads).
+images of planar views and :func:`write_image_folders` writes them as the
+folders ``camcal calibrate-rig`` reads (the hook for ``camcal synth``).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ __all__ = [
     "known_pose_observations",
     "render_views",
     "render_observations",
+    "write_image_folders",
 ]
 
 #: Corners must project this far inside the image to count as seen (pixels):
@@ -336,3 +338,33 @@ def render_observations(
         ]
         for c, poses in zip(scene.cameras, T_camera_target)
     ]
+
+
+def write_image_folders(
+    scene: RigScene, T_cam0_target: list[np.ndarray], root, rng: np.random.Generator, noise_sigma: float = 2.0
+) -> list:
+    """Render planar rig views into ``root/<camera>/<camera>_<iii>.png`` plus ``root/ground_truth.json``.
+
+    What ``camcal calibrate-rig root/<camera> ...`` reads (paired by frame number);
+    a camera that does not see a board whole still records its frame. Returns the
+    camera folders (``pathlib.Path``), in camera order.
+    """
+    import json
+    from pathlib import Path
+
+    import cv2
+
+    root = Path(root)
+    images = render_views(scene, T_cam0_target, rng, noise_sigma)
+    folders = []
+    for camera, frames in zip(scene.cameras, images):
+        folder = root / camera.name
+        folder.mkdir(parents=True, exist_ok=True)
+        for i, image in enumerate(frames):
+            if not cv2.imwrite(str(folder / f"{camera.name}_{i:03d}.png"), image):
+                raise ConfigurationError(f"could not write images into {folder}")
+        folders.append(folder)
+    truth = scene.ground_truth()
+    truth["T_cam0_target"] = [np.asarray(T).tolist() for T in T_cam0_target]
+    (root / "ground_truth.json").write_text(json.dumps(truth, indent=1))
+    return folders
