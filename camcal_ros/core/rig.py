@@ -766,12 +766,12 @@ def calibrate_rig_planar(
     sizes = _image_sizes(image_sizes, K)
     models = _per_camera(model, K, "model", "plumb_bob")
     fixes = _per_camera_fix(fix, K)
-    for k in range(K):
-        if len(object_points[k]) != V:
-            raise InvalidInputError(
-                f"camera {names[k]!r} has {len(object_points[k])} views, camera {names[0]!r} {V}: every camera "
-                "needs one entry per rig view (None where it did not see the board)"
-            )
+    counts = [len(o) for o in object_points]
+    if len(set(counts)) != 1:
+        raise InvalidInputError(
+            f"the cameras {list(names)} have {counts} views: every camera needs one entry per rig view "
+            "(None where it did not see the board)"
+        )
 
     # 1. every camera on its own
     singles: list[CalibrationResult] = []
