@@ -24,6 +24,8 @@ from hypothesis import strategies as st
 
 from camcal_ros.core.errors import CalibrationError
 from camcal_ros.core.image_encoding import ENCODINGS, image_from_buffer, image_to_buffer, to_bgr, to_gray
+from camcal_ros.core.image_encoding import encoding_info as image_encoding_info
+
 
 def assert_documented_error(exc: BaseException) -> None:
     """Only the CalibrationError family may escape, and it must say something."""
@@ -34,8 +36,29 @@ def assert_documented_error(exc: BaseException) -> None:
 # ----------------------------------------------------------------------------- strategies
 
 near_misses = [
-    "MONO8", "mono8 ", " mono8", "mono", "mono32", "rgb", "bgr10", "bayer_rggb", "bayer_xyzw8", "bayer_rggb32",
-    "8UC0", "8UC5", "16SC1", "32FC1", "64FC3", "yuv422", "yuv422_yuy2", "nv21", "jpeg", "", "\x00", "mono8\x00",
+    "MONO8",
+    "mono8 ",
+    " mono8",
+    "mono",
+    "mono32",
+    "rgb",
+    "bgr10",
+    "bayer_rggb",
+    "bayer_xyzw8",
+    "bayer_rggb32",
+    "8UC0",
+    "8UC5",
+    "16SC1",
+    "32FC1",
+    "64FC3",
+    "yuv420",
+    "YUYV",
+    "nv24",
+    "i420",
+    "jpeg",
+    "",
+    "\x00",
+    "mono8\x00",
 ]
 
 
@@ -68,15 +91,19 @@ def image_fields(draw):
     consistent = info is not None and draw(st.integers(0, 3)) > 0
     if consistent:
         width, height = draw(st.integers(1, 24)), draw(st.integers(1, 24))
+        if info.yuv_order and draw(st.integers(0, 5)):  # mostly the even sizes chroma sharing needs
+            width, height = width + width % 2, height + height % 2
         row = width * info.channels * info.bytes_per_channel
         step = row + info.bytes_per_channel * draw(st.integers(0, 3))
-        length = step * height + draw(st.sampled_from([0, 0, 0, 0, 0, 1, 7, -1, -step]))
+        length = step * _buffer_rows(info, height) + draw(st.sampled_from([0, 0, 0, 0, 0, 1, 7, -1, -step]))
     else:
         width, height, step = draw(sizes), draw(sizes), draw(sizes | st.integers(0, 200))
         length = draw(st.integers(0, 4096))
     length = max(0, min(length, 1 << 16))
-    payload = draw(st.binary(min_size=length, max_size=length)) if length < 512 else bytes(
-        np.random.default_rng(draw(st.integers(0, 2**32 - 1))).integers(0, 256, size=length, dtype=np.uint8)
+    payload = (
+        draw(st.binary(min_size=length, max_size=length))
+        if length < 512
+        else bytes(np.random.default_rng(draw(st.integers(0, 2**32 - 1))).integers(0, 256, size=length, dtype=np.uint8))
     )
     container = draw(st.sampled_from(["bytes", "bytearray", "memoryview", "array", "ndarray", "ndarray_strided"]))
     if container == "bytearray":
@@ -96,11 +123,24 @@ def image_fields(draw):
     return encoding, _as_type(width, kind), _as_type(height, kind), _as_type(step, kind), data, is_bigendian, payload
 
 
+def _buffer_rows(info, height: int) -> int:
+    """Rows of ``step`` bytes the message holds: NV12/NV21 add height / 2 chroma rows after the luma."""
+    return height * 3 // 2 if info.layout == "yuv420sp" else height
+
+
 def reference_image(encoding: str, width: int, height: int, step: int, payload: bytes, big: bool) -> np.ndarray:
-    """Byte-by-byte construction from the sensor_msgs/Image definition (slow, obviously right)."""
+    """Byte-by-byte construction from the sensor_msgs/Image definition (slow, obviously right).
+
+    YUV: 4:2:2 is two bytes per pixel (U Y or V Y for UYVY, Y U or Y V for YUYV) and
+    comes out as (height, width, 2); NV12/NV21 are the luma rows then the chroma rows,
+    each ``width`` bytes of a ``step``-byte row, as one (height * 3 / 2, width) plane.
+    """
     info = ENCODINGS[encoding]
-    out = np.empty((height, width, info.channels), dtype=np.uint16 if info.bytes_per_channel == 2 else np.uint8)
-    for r in range(height):
+    if info.yuv_order:
+        assert width % 2 == 0 and (info.layout == "yuv422" or height % 2 == 0), "odd sizes must be rejected"
+    rows = _buffer_rows(info, height)
+    out = np.empty((rows, width, info.channels), dtype=np.uint16 if info.bytes_per_channel == 2 else np.uint8)
+    for r in range(rows):
         for c in range(width):
             for k in range(info.channels):
                 o = r * step + (c * info.channels + k) * info.bytes_per_channel
@@ -118,7 +158,7 @@ def test_any_image_fields_give_the_reference_array_or_a_typed_error(fields):
     encoding, width, height, step, data, is_bigendian, payload = fields
     try:
         image = image_from_buffer(encoding, width, height, step, data, is_bigendian)
-    except Exception as exc:  # noqa: BLE001 - the property is about which exceptions escape
+    except Exception as exc:
         assert_documented_error(exc)
         event(f"rejected: {str(exc)[:12]}")
         return
@@ -129,7 +169,8 @@ def test_any_image_fields_give_the_reference_array_or_a_typed_error(fields):
     assert image.shape == expected.shape
     assert image.dtype == expected.dtype and image.dtype.isnative
     np.testing.assert_array_equal(image, expected)
-    assert len(payload) >= s * h and s >= w * info.channels * info.bytes_per_channel  # accepted only if it fits
+    # accepted only if it fits
+    assert len(payload) >= s * _buffer_rows(info, h) and s >= w * info.channels * info.bytes_per_channel
 
 
 @fuzz(300)
@@ -141,13 +182,15 @@ def test_detection_conversions_accept_every_decodable_image(fields):
         image = image_from_buffer(encoding, width, height, step, data, is_bigendian)
     except CalibrationError:
         return
-    h, w = image.shape[:2]
+    h, w = int(height), int(width)
+    info = ENCODINGS[encoding]
     for convert, shape in ((to_gray, (h, w)), (to_bgr, (h, w, 3))):
         try:
             out = convert(image, encoding)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             assert_documented_error(exc)
-            assert ENCODINGS[encoding].channels == 2, f"{encoding} should convert: {exc}"
+            # only OpenCV-style 8UC2 / 16UC2, whose two channels mean nothing known, may refuse
+            assert info.layout == "generic" and info.channels == 2, f"{encoding} should convert: {exc}"
             continue
         assert out.shape == shape, f"{convert.__name__}({encoding}) gave {out.shape}"
         assert out.dtype in (np.uint8, np.uint16)
@@ -158,10 +201,15 @@ def test_detection_conversions_accept_every_decodable_image(fields):
 def test_packing_then_unpacking_gives_the_same_image(encoding, width, height, seed):
     info = ENCODINGS[encoding]
     rng = np.random.default_rng(seed)
+    if info.yuv_order:
+        width, height = width + width % 2, height + height % 2
     shape = (height, width) if info.channels == 1 else (height, width, info.channels)
+    if info.layout == "yuv420sp":
+        shape = (height * 3 // 2, width)
     image = rng.integers(0, np.iinfo(info.dtype).max, size=shape, endpoint=True, dtype=info.dtype)
     w, h, step, data = image_to_buffer(image, encoding)
-    assert (w, h, step, len(data)) == (width, height, width * info.channels * info.bytes_per_channel, step * height)
+    row = width * info.channels * info.bytes_per_channel
+    assert (w, h, step, len(data)) == (width, height, row, step * _buffer_rows(info, height))
     np.testing.assert_array_equal(image_from_buffer(encoding, w, h, step, data, False), image)
 
 
@@ -175,9 +223,13 @@ def _encoded(extension: str, shape: tuple, dtype, seed: int) -> bytes:
 
 
 #: Valid payloads to damage: 8-bit gray/BGR/BGRA PNG, 16-bit PNG, JPEG.
-COMPRESSED = [_encoded(".png", (5, 7), np.uint8, 1), _encoded(".png", (6, 4, 3), np.uint8, 2),
-              _encoded(".png", (3, 5, 4), np.uint8, 3), _encoded(".png", (4, 6), np.uint16, 4),
-              _encoded(".jpg", (16, 16, 3), np.uint8, 5)]
+COMPRESSED = [
+    _encoded(".png", (5, 7), np.uint8, 1),
+    _encoded(".png", (6, 4, 3), np.uint8, 2),
+    _encoded(".png", (3, 5, 4), np.uint8, 3),
+    _encoded(".png", (4, 6), np.uint16, 4),
+    _encoded(".jpg", (16, 16, 3), np.uint8, 5),
+]
 
 
 @st.composite
@@ -206,7 +258,7 @@ def test_compressed_payloads_give_a_gray_image_or_a_typed_error(data, format):
 
     try:
         gray = compressed_to_gray(data, format, eight_bit=False)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         assert isinstance(exc, CompressedImageError), f"undocumented {type(exc).__name__}: {exc}"
         assert exc.reason in ("data", "decode") and str(exc).strip()
         event(f"rejected: {exc.reason}")
@@ -249,14 +301,14 @@ def test_ros_image_messages_give_an_array_or_a_rejection(fields):
         return  # rclpy refused to build such a message: nothing can receive it
     try:
         image = conversions.image_to_numpy(msg)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         assert isinstance(exc, conversions.RejectedMessage), f"undocumented {type(exc).__name__}: {exc}"
         assert exc.reason and str(exc).strip()
         return
-    assert image.shape[:2] == (int(height), int(width))
+    assert image.shape[:2] == (_buffer_rows(image_encoding_info(encoding), int(height)), int(width))
     try:
         gray = conversions.image_to_gray(msg, eight_bit=False)  # what the node's worker calls
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         assert_documented_error(exc)  # the node catches the CalibrationError family per frame
         return
     assert gray.shape == (int(height), int(width)) and gray.dtype in (np.uint8, np.uint16)

@@ -13,6 +13,24 @@ forms OpenCV-based detection wants.
 
 Encoding names are those of ROS's ``sensor_msgs/image_encodings.hpp``.
 
+YUV encodings (what usb_cam, v4l2_camera and UVC cameras publish)
+-----------------------------------------------------------------
+* ``yuv422`` (alias ``uyvy``): packed 4:2:2, bytes ``U0 Y0 V0 Y1`` per pixel
+  pair; ``yuv422_yuy2`` (alias ``yuyv``): ``Y0 U0 Y1 V0``. The array is
+  ``(height, width, 2)`` uint8, OpenCV's layout for ``COLOR_YUV2*_UYVY`` /
+  ``*_YUY2``; the width must be even.
+* ``nv12`` / ``nv21``: semi-planar 4:2:0, a ``height x width`` Y plane then
+  ``height / 2`` rows of interleaved ``U V`` (``nv12``) or ``V U`` (``nv21``)
+  samples, every row ``step`` bytes. The array is ``(height * 3 // 2, width)``
+  uint8 -- OpenCV's layout for ``COLOR_YUV2*_NV12`` / ``*_NV21``, and the one
+  exception to "``shape[:2]`` is ``(height, width)``"; width and height must
+  be even.
+
+:func:`to_gray` of a YUV image is its Y (luma) plane exactly, as
+``COLOR_YUV2GRAY_*`` gives; :func:`to_bgr` is OpenCV's conversion (BT.601).
+An encoding that is not in :data:`ENCODINGS` raises
+:class:`UnsupportedEncodingError`, distinct from a damaged message.
+
 ``sensor_msgs/CompressedImage`` payloads (JPEG, PNG, ...) are decoded by
 :func:`decode_compressed` and :func:`compressed_to_gray`, for the node and for
 recordings alike.
@@ -27,6 +45,7 @@ import numpy as np
 from .errors import InvalidInputError
 
 __all__ = [
+    "UnsupportedEncodingError",
     "CompressedImageError",
     "compressed_to_gray",
     "decode_compressed",
@@ -37,6 +56,8 @@ __all__ = [
     "image_to_buffer",
     "to_gray",
     "to_bgr",
+    "yuv_from_bgr",
+    "yuv_from_gray",
 ]
 
 
@@ -51,18 +72,28 @@ class EncodingInfo:
     bytes_per_channel : int
         1 or 2 (8- or 16-bit unsigned).
     layout : str
-        ``"mono"``, ``"rgb"``, ``"bgr"``, ``"rgba"``, ``"bgra"``, ``"bayer"``, or
-        ``"generic"`` for OpenCV-style ``8UC3``-like names whose channel meaning
-        is unknown.
+        ``"mono"``, ``"rgb"``, ``"bgr"``, ``"rgba"``, ``"bgra"``, ``"bayer"``,
+        ``"yuv422"`` (packed, 2 bytes per pixel), ``"yuv420sp"`` (semi-planar
+        NV12/NV21: 1.5 bytes per pixel, ``channels`` is 1 and the array has
+        ``height * 3 // 2`` rows), or ``"generic"`` for OpenCV-style
+        ``8UC3``-like names whose channel meaning is unknown.
     bayer_pattern : str
         ``"rggb"``, ``"bggr"``, ``"gbrg"``, ``"grbg"`` (2x2 top-left block,
         row-major) for Bayer encodings, else ``""``.
+    yuv_order : str
+        ``"uyvy"``, ``"yuyv"``, ``"nv12"`` or ``"nv21"`` for YUV encodings, else ``""``.
     """
 
     channels: int
     bytes_per_channel: int
     layout: str
     bayer_pattern: str = ""
+    yuv_order: str = ""
+
+    @property
+    def rows_per_image_row(self) -> float:
+        """Buffer rows per image row: 1.5 for NV12/NV21 (the chroma plane follows the luma), else 1."""
+        return 1.5 if self.layout == "yuv420sp" else 1.0
 
     @property
     def dtype(self) -> np.dtype:
@@ -85,6 +116,11 @@ def _build_table() -> dict[str, EncodingInfo]:
     for pattern in ("rggb", "bggr", "gbrg", "grbg"):
         table[f"bayer_{pattern}8"] = EncodingInfo(1, 1, "bayer", pattern)
         table[f"bayer_{pattern}16"] = EncodingInfo(1, 2, "bayer", pattern)
+    # ROS names yuv422 = UYVY and yuv422_yuy2 = YUYV; newer sensor_msgs also spell them uyvy / yuyv.
+    for name, order in (("yuv422", "uyvy"), ("uyvy", "uyvy"), ("yuv422_yuy2", "yuyv"), ("yuyv", "yuyv")):
+        table[name] = EncodingInfo(2, 1, "yuv422", yuv_order=order)
+    for name in ("nv12", "nv21"):
+        table[name] = EncodingInfo(1, 1, "yuv420sp", yuv_order=name)
     for bits, nbytes in (("8U", 1), ("16U", 2)):
         for channels in (1, 2, 3, 4):
             table[f"{bits}C{channels}"] = EncodingInfo(channels, nbytes, "generic")
@@ -104,14 +140,45 @@ _BAYER_TO_BGR = {
 }
 
 
+# OpenCV conversion codes per YUV order: (to BGR, to gray).
+_YUV_CODES = {
+    "uyvy": ("COLOR_YUV2BGR_UYVY", "COLOR_YUV2GRAY_UYVY"),
+    "yuyv": ("COLOR_YUV2BGR_YUY2", "COLOR_YUV2GRAY_YUY2"),
+    "nv12": ("COLOR_YUV2BGR_NV12", "COLOR_YUV2GRAY_NV12"),
+    "nv21": ("COLOR_YUV2BGR_NV21", "COLOR_YUV2GRAY_NV21"),
+}
+
+
+class UnsupportedEncodingError(InvalidInputError):
+    """An ``encoding`` this library cannot decode (a camera setting, not a damaged frame).
+
+    Attributes
+    ----------
+    encoding : str
+        The encoding as received (``repr`` of it when it is not a string).
+    supported : tuple of str
+        Every supported encoding, sorted.
+
+    The message reads ``encoding 'xyz' is not supported: supported are ...``
+    and says what to do. The node and the CLI report it once per encoding,
+    apart from unreadable frames.
+    """
+
+    def __init__(self, encoding) -> None:
+        self.encoding = encoding if isinstance(encoding, str) else repr(encoding)
+        self.supported = tuple(sorted(ENCODINGS))
+        super().__init__(
+            f"encoding {self.encoding!r} is not supported: supported are {', '.join(self.supported)}; set the "
+            "camera driver to one of them (e.g. its pixel_format parameter), or republish as mono8/bgr8"
+        )
+
+
 def encoding_info(encoding: str) -> EncodingInfo:
-    """Look up an encoding, with an error that lists the supported ones."""
+    """Look up an encoding; :class:`UnsupportedEncodingError` lists the supported ones."""
     try:
         return ENCODINGS[encoding]
     except (KeyError, TypeError):
-        raise InvalidInputError(
-            f"unsupported image encoding {encoding!r}; supported: {', '.join(sorted(ENCODINGS))}"
-        ) from None
+        raise UnsupportedEncodingError(encoding) from None
 
 
 def image_from_buffer(
@@ -154,6 +221,7 @@ def image_from_buffer(
     width, height, step = int(width), int(height), int(step)
     if width <= 0 or height <= 0:
         raise InvalidInputError(f"image size must be positive, got {width}x{height}")
+    _check_yuv_size(info, encoding, width, height)
     row_bytes = width * info.channels * info.bytes_per_channel
     if step < row_bytes:
         raise InvalidInputError(f"step {step} is smaller than one row of {width} {encoding} pixels ({row_bytes} bytes)")
@@ -162,12 +230,20 @@ def image_from_buffer(
     buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1)
     if buffer.dtype != np.uint8:
         buffer = buffer.view(np.uint8)
-    if buffer.size < step * height:
+    buffer_rows = height * 3 // 2 if info.layout == "yuv420sp" else height
+    if buffer.size < step * buffer_rows:
+        needed = (
+            f"step * height * 3 / 2 = {step} * {height} * 3 / 2"
+            if buffer_rows != height
+            else (f"step * height = {step} * {height}")
+        )
         raise InvalidInputError(
-            f"image data has {buffer.size} bytes, fewer than step * height = {step} * {height}; "
+            f"image data has {buffer.size} bytes, fewer than {needed}; "
             "the message is truncated or its header fields are wrong"
         )
-    rows = buffer[: step * height].reshape(height, step)[:, :row_bytes]
+    rows = buffer[: step * buffer_rows].reshape(buffer_rows, step)[:, :row_bytes]
+    if info.layout == "yuv420sp":
+        return rows  # (height * 3 // 2, width): the Y plane, then the interleaved chroma rows
     if info.bytes_per_channel == 1:
         pixels = rows
     else:
@@ -180,6 +256,20 @@ def image_from_buffer(
     if info.channels == 1:
         return pixels.reshape(height, width)
     return pixels.reshape(height, width, info.channels)
+
+
+def _check_yuv_size(info: EncodingInfo, encoding: str, width: int, height: int) -> None:
+    """Chroma is shared by 2 pixels (4:2:2) or 2x2 pixels (4:2:0): odd sizes cannot be decoded."""
+    if info.layout == "yuv422" and width % 2:
+        raise InvalidInputError(
+            f"{encoding} needs an even width (two pixels share one U and one V sample), got {width}x{height}; "
+            "the header's width is wrong or the camera mode is not 4:2:2"
+        )
+    if info.layout == "yuv420sp" and (width % 2 or height % 2):
+        raise InvalidInputError(
+            f"{encoding} needs an even width and height (2x2 pixels share one U and one V sample), "
+            f"got {width}x{height}; the header's size is wrong or the camera mode is not 4:2:0"
+        )
 
 
 def image_to_buffer(image: np.ndarray, encoding: str) -> tuple[int, int, int, bytes]:
@@ -198,6 +288,17 @@ def image_to_buffer(image: np.ndarray, encoding: str) -> tuple[int, int, int, by
     """
     info = encoding_info(encoding)
     image = np.asarray(image)
+    if info.layout == "yuv420sp":
+        if image.ndim != 2 or image.shape[0] % 3 or image.dtype != np.uint8:
+            raise InvalidInputError(
+                f"{encoding} needs a uint8 array of shape (height * 3 // 2, width) (Y plane, then chroma), "
+                f"got {image.dtype} {image.shape}"
+            )
+        height, width = image.shape[0] * 2 // 3, image.shape[1]
+        _check_yuv_size(info, encoding, width, height)
+        return width, height, width, np.ascontiguousarray(image).tobytes()
+    if info.layout == "yuv422" and image.ndim == 3:
+        _check_yuv_size(info, encoding, image.shape[1], image.shape[0])
     expected_ndim = 2 if info.channels == 1 else 3
     if image.ndim == 3 and info.channels == 1 and image.shape[2] == 1:
         image = image[:, :, 0]
@@ -224,6 +325,18 @@ def _to_8bit(image: np.ndarray) -> np.ndarray:
     return (image >> 8).astype(np.uint8) if image.dtype == np.uint16 else image
 
 
+def _check_yuv_array(image: np.ndarray, info: EncodingInfo, encoding: str) -> None:
+    if info.layout == "yuv420sp":
+        ok = image.ndim == 2 and image.shape[0] % 3 == 0 and image.shape[0] and image.shape[1] % 2 == 0
+        ok = ok and (image.shape[0] * 2 // 3) % 2 == 0
+        want = "(height * 3 // 2, width) with even height and width"
+    else:
+        ok = image.ndim == 3 and image.shape[2] == 2 and image.shape[1] % 2 == 0
+        want = "(height, width, 2) with even width"
+    if not ok or image.dtype != np.uint8:
+        raise InvalidInputError(f"{encoding} needs a uint8 array of shape {want}, got {image.dtype} {image.shape}")
+
+
 def to_bgr(image: np.ndarray, encoding: str) -> np.ndarray:
     """Colour image as OpenCV BGR (uint8 or uint16 kept), debayering Bayer mosaics.
 
@@ -235,6 +348,9 @@ def to_bgr(image: np.ndarray, encoding: str) -> np.ndarray:
     info = encoding_info(encoding)
     if info.layout == "bayer":
         return cv2.cvtColor(np.ascontiguousarray(image), getattr(cv2, _BAYER_TO_BGR[info.bayer_pattern]))
+    if info.yuv_order:
+        _check_yuv_array(image, info, encoding)
+        return cv2.cvtColor(np.ascontiguousarray(image), getattr(cv2, _YUV_CODES[info.yuv_order][0]))
     if info.layout == "mono" or (info.layout == "generic" and info.channels == 1):
         return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_GRAY2BGR)
     if info.layout == "rgb":
@@ -267,6 +383,12 @@ def to_gray(image: np.ndarray, encoding: str, *, eight_bit: bool = True) -> np.n
     import cv2
 
     info = encoding_info(encoding)
+    if info.yuv_order:
+        _check_yuv_array(image, info, encoding)
+        # COLOR_YUV2GRAY_* is a copy of the Y samples: take them without the copy.
+        if info.layout == "yuv420sp":
+            return image[: image.shape[0] * 2 // 3]
+        return image[:, :, 1 if info.yuv_order == "uyvy" else 0]
     if info.channels == 1 and info.layout != "bayer":
         gray = image
     elif info.layout == "bayer":
@@ -282,6 +404,90 @@ def to_gray(image: np.ndarray, encoding: str, *, eight_bit: bool = True) -> np.n
     else:
         raise InvalidInputError(f"cannot convert {encoding} ({info.channels} channels) to gray")
     return _to_8bit(gray) if eight_bit else gray
+
+
+# ----------------------------------------------------------------------------- encoding YUV (simulation, tests)
+
+
+def _pack_yuv(Y: np.ndarray, U: np.ndarray, V: np.ndarray, encoding: str) -> np.ndarray:
+    """Full-resolution planes (uint8-ranged ints) -> the encoding's array, chroma averaged over shared pixels."""
+    info = encoding_info(encoding)
+    if not info.yuv_order:
+        raise InvalidInputError(f"{encoding} is not a YUV encoding; YUV ones are {', '.join(_yuv_names())}")
+    height, width = Y.shape
+    _check_yuv_size(info, encoding, width, height)
+    U, V = U.astype(np.int32), V.astype(np.int32)
+    if info.layout == "yuv422":
+        u = (U[:, 0::2] + U[:, 1::2] + 1) // 2  # one U, V per horizontal pixel pair
+        v = (V[:, 0::2] + V[:, 1::2] + 1) // 2
+        out = np.empty((height, width, 2), np.uint8)
+        luma, chroma = (1, 0) if info.yuv_order == "uyvy" else (0, 1)
+        out[:, :, luma] = Y
+        out[:, 0::2, chroma] = u
+        out[:, 1::2, chroma] = v
+        return out
+    u = (U[0::2, 0::2] + U[0::2, 1::2] + U[1::2, 0::2] + U[1::2, 1::2] + 2) // 4  # one per 2x2 block
+    v = (V[0::2, 0::2] + V[0::2, 1::2] + V[1::2, 0::2] + V[1::2, 1::2] + 2) // 4
+    out = np.empty((height * 3 // 2, width), np.uint8)
+    out[:height] = Y
+    first, second = (u, v) if info.yuv_order == "nv12" else (v, u)
+    out[height:, 0::2] = first
+    out[height:, 1::2] = second
+    return out
+
+
+def _yuv_names() -> list[str]:
+    return sorted(name for name, info in ENCODINGS.items() if info.yuv_order)
+
+
+def yuv_from_bgr(bgr: np.ndarray, encoding: str) -> np.ndarray:
+    """Encode a BGR uint8 image as a YUV camera would (BT.601, Y in 16..235, chroma in 16..240).
+
+    The integer form of ITU-R BT.601 "studio swing" (the one OpenCV's
+    ``COLOR_YUV2BGR_*`` decoders invert):
+    ``Y = ((66 R + 129 G + 25 B + 128) >> 8) + 16``,
+    ``U = ((-38 R - 74 G + 112 B + 128) >> 8) + 128``,
+    ``V = ((112 R - 94 G - 18 B + 128) >> 8) + 128``; chroma is averaged over
+    the pixels that share it.
+
+    Parameters
+    ----------
+    bgr : ndarray, shape (height, width, 3), uint8
+    encoding : str
+        One of the YUV encodings.
+
+    Returns
+    -------
+    ndarray
+        In the encoding's layout (see the module docstring).
+    """
+    bgr = np.asarray(bgr)
+    if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+        raise InvalidInputError(f"yuv_from_bgr needs a uint8 (height, width, 3) image, got {bgr.dtype} {bgr.shape}")
+    B, G, R = (bgr[:, :, k].astype(np.int32) for k in range(3))
+    Y = ((66 * R + 129 * G + 25 * B + 128) >> 8) + 16
+    U = ((-38 * R - 74 * G + 112 * B + 128) >> 8) + 128
+    V = ((112 * R - 94 * G - 18 * B + 128) >> 8) + 128
+    return _pack_yuv(Y, U, V, encoding)
+
+
+def yuv_from_gray(gray: np.ndarray, encoding: str, chroma: tuple[int, int] = (128, 128)) -> np.ndarray:
+    """A YUV image whose luma is ``gray`` exactly: a colour camera's twin of a mono8 one.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (height, width), uint8
+    encoding : str
+        One of the YUV encodings.
+    chroma : (int, int)
+        Constant ``(U, V)``; ``(128, 128)`` is no colour.
+    """
+    gray = np.asarray(gray)
+    if gray.ndim != 2 or gray.dtype != np.uint8:
+        raise InvalidInputError(f"yuv_from_gray needs a uint8 (height, width) image, got {gray.dtype} {gray.shape}")
+    U = np.full(gray.shape, int(chroma[0]), np.int32)
+    V = np.full(gray.shape, int(chroma[1]), np.int32)
+    return _pack_yuv(gray, U, V, encoding)
 
 
 # ----------------------------------------------------------------------------- compressed images
