@@ -1,4 +1,5 @@
-"""A synthetic eye-to-hand scene: a camera fixed in the world, a board on a robot flange.
+"""A synthetic scene: eye-to-hand (a camera fixed in the world, a board on a robot
+flange) or eye-in-hand (the camera on the flange, the board fixed in the world).
 
 Frames (REP 103/105; ``T_a_b`` maps points of frame ``b`` into frame ``a``)::
 
@@ -6,8 +7,13 @@ Frames (REP 103/105; ``T_a_b`` maps points of frame ``b`` into frame ``a``)::
     world --T_world_tracked--> tracked (robot flange / motion-capture body)
     tracked --T_tracked_target--> target (the board; its z points into the board)
 
-so the camera sees the board at
-``T_camera_target = inv(T_world_camera) @ T_world_tracked @ T_tracked_target``.
+so, eye-to-hand (``camera_mount="static"``), the camera sees the board at
+``T_camera_target = inv(T_world_camera) @ T_world_tracked @ T_tracked_target``;
+eye-in-hand (``camera_mount="tracked"``)::
+
+    tracked --T_tracked_camera--> camera        world --T_world_target--> target
+
+and ``T_camera_target = inv(T_tracked_camera) @ inv(T_world_tracked) @ T_world_target``.
 
 :class:`Scene` holds the fixed parts and writes the ground truth every synthetic
 recording carries (:meth:`Scene.ground_truth`).
@@ -23,10 +29,13 @@ import numpy as np
 
 from ..core.errors import ConfigurationError
 from ..core.intrinsics import DISTORTION_COEFFICIENTS, Distortion, Intrinsics
-from ..core.transforms import compose, invert_transform, make_transform
+from ..core.transforms import compose, invert_transform, make_transform, rodrigues_to_matrix
 
 __all__ = [
     "Scene",
+    "CAMERA_MOUNTS",
+    "default_T_tracked_camera",
+    "default_T_world_target",
     "DEFAULT_DISTORTION",
     "default_intrinsics",
     "default_T_world_camera",
@@ -79,6 +88,20 @@ def default_T_world_camera() -> np.ndarray:
     return look_at([0.0, 0.0, 1.0], [math.cos(pitch), 0.0, 1.0 - math.sin(pitch)])
 
 
+#: ``camera_mount`` values: eye-to-hand, eye-in-hand.
+CAMERA_MOUNTS = ("static", "tracked")
+
+
+def default_T_tracked_camera() -> np.ndarray:
+    """A wrist camera: 70 mm beside and 50 mm ahead of the flange, looking along it, tilted 8 deg."""
+    return make_transform(rodrigues_to_matrix([math.radians(8.0), 0.0, 0.0]), [0.0, -0.07, 0.05])
+
+
+def default_T_world_target() -> np.ndarray:
+    """The board flat on a table 0.75 m high, its front (-z) facing up."""
+    return make_transform(rodrigues_to_matrix([math.pi, 0.0, 0.0]), [0.65, 0.35, 0.751])
+
+
 @dataclass(frozen=True)
 class Scene:
     """The fixed parts of a synthetic recording.
@@ -95,8 +118,16 @@ class Scene:
         Camera optical frame in the world.
     T_tracked_target : (4, 4)
         Board on the tracked body (identity: the board frame is the tracked frame).
+        Eye-to-hand only.
     world_frame, optical_frame, tracked_frame : str
         Frame ids written to the messages / ground truth.
+    camera_mount : {"static", "tracked"}
+        Eye-to-hand (``T_world_camera`` and ``T_tracked_target`` hold) or
+        eye-in-hand (``T_tracked_camera`` and ``T_world_target`` hold).
+    T_tracked_camera : (4, 4)
+        Eye-in-hand: the camera optical frame on the tracked body.
+    T_world_target : (4, 4)
+        Eye-in-hand: the board in the world.
     """
 
     target: Any
@@ -108,9 +139,14 @@ class Scene:
     world_frame: str = "world"
     optical_frame: str = "camera_optical_frame"
     tracked_frame: str = "tool0"
+    camera_mount: str = "static"
+    T_tracked_camera: np.ndarray = field(default_factory=default_T_tracked_camera)
+    T_world_target: np.ndarray = field(default_factory=default_T_world_target)
 
     def __post_init__(self) -> None:
-        for name in ("T_world_camera", "T_tracked_target"):
+        if self.camera_mount not in CAMERA_MOUNTS:
+            raise ConfigurationError(f"camera_mount must be one of {CAMERA_MOUNTS}, got {self.camera_mount!r}")
+        for name in ("T_world_camera", "T_tracked_target", "T_tracked_camera", "T_world_target"):
             T = np.array(getattr(self, name), dtype=float)
             invert_transform(T)  # validates: (4, 4), orthonormal rotation
             T.setflags(write=False)
@@ -124,12 +160,24 @@ class Scene:
     def T_camera_world(self) -> np.ndarray:
         return invert_transform(self.T_world_camera)
 
+    @property
+    def eye_in_hand(self) -> bool:
+        return self.camera_mount == "tracked"
+
     def T_camera_target(self, T_world_tracked: np.ndarray) -> np.ndarray:
         """Board in the camera frame for a tracked-frame pose."""
+        if self.eye_in_hand:
+            return compose(
+                invert_transform(self.T_tracked_camera), invert_transform(T_world_tracked), self.T_world_target
+            )
         return compose(self.T_camera_world, T_world_tracked, self.T_tracked_target)
 
     def T_world_tracked(self, T_camera_target: np.ndarray) -> np.ndarray:
         """Tracked-frame pose that puts the board at ``T_camera_target``."""
+        if self.eye_in_hand:
+            return compose(
+                self.T_world_target, invert_transform(T_camera_target), invert_transform(self.T_tracked_camera)
+            )
         return compose(self.T_world_camera, T_camera_target, invert_transform(self.T_tracked_target))
 
     def ground_truth(
@@ -145,6 +193,12 @@ class Scene:
         ``T_world_camera`` and ``T_tracked_target`` (4x4 row-major nested lists,
         metres), ``pose_noise_position_m`` and ``pose_noise_angle_rad`` (1-sigma
         of the published pose error). Further keys come from ``extra``.
+
+        Eye-in-hand scenes (``camera_mount: tracked``) have no fixed
+        ``T_world_camera`` / ``T_tracked_target``: instead of those two keys they
+        carry ``T_tracked_camera`` (the transform a URDF joint would hold),
+        its inverse ``T_camera_tracked`` (what report.json keeps), and
+        ``T_world_target``. Every scene carries ``camera_mount``.
         """
         K = self.intrinsics
         out = {
@@ -157,8 +211,7 @@ class Scene:
             "D": [float(c) for c in self.distortion.coefficients],
             "width": self.image_size[0],
             "height": self.image_size[1],
-            "T_world_camera": np.asarray(self.T_world_camera).tolist(),
-            "T_tracked_target": np.asarray(self.T_tracked_target).tolist(),
+            "camera_mount": self.camera_mount,
             "pose_noise_position_m": float(pose_noise_position_m),
             "pose_noise_angle_rad": float(pose_noise_angle_rad),
             "target": self.target.to_config(),
@@ -166,6 +219,13 @@ class Scene:
             "optical_frame": self.optical_frame,
             "tracked_frame": self.tracked_frame,
         }
+        if self.eye_in_hand:
+            out["T_tracked_camera"] = np.asarray(self.T_tracked_camera).tolist()
+            out["T_camera_tracked"] = invert_transform(self.T_tracked_camera).tolist()
+            out["T_world_target"] = np.asarray(self.T_world_target).tolist()
+        else:
+            out["T_world_camera"] = np.asarray(self.T_world_camera).tolist()
+            out["T_tracked_target"] = np.asarray(self.T_tracked_target).tolist()
         if extra:
             clash = set(extra) & set(out)
             if clash:

@@ -33,7 +33,17 @@ from ..core.projection import project, undistort_points
 from ..core.transforms import interpolate_transform, make_transform, rodrigues_to_matrix
 from .scene import Scene
 
-__all__ = ["KeyPose", "FrameTime", "PoseSample", "Trajectory", "plan_views", "build_trajectory"]
+__all__ = [
+    "KeyPose",
+    "FrameTime",
+    "PoseSample",
+    "Trajectory",
+    "plan_views",
+    "build_trajectory",
+    "schedule",
+    "plan_reachable_views",
+    "build_arm_trajectory",
+]
 
 #: Reference board framing: at the nearest distance the board spans this fraction
 #: of the image width, at the farthest this one (0.4-1.2 m for a 9x6 board of
@@ -309,7 +319,7 @@ def plan_views(
     # 3x3 grid of image regions, visited in a shuffled order each round
     cells = [(i, j) for j in range(3) for i in range(3)]
     order: list = []
-    views = []
+    views: list[KeyPose] = []
     k = 0
     while len([v for v in views if v.in_view]) < n_views:
         if not order:
@@ -377,6 +387,23 @@ def _out_of_view_pose(scene, visibility, rng, near, far, tilt_rad, roll_rad) -> 
 
 
 # ----------------------------------------------------------------------------- motion
+
+
+def schedule(n_keys: int, dwell_frames: int, motion_frames: int) -> list[tuple[str, int, int, int]]:
+    """The frame-slot schedule: key 0 dwells first; every later key has motion slots, then dwell slots.
+
+    Returns ``(kind, key index, first slot, slot count)`` per segment, ``kind``
+    ``"move"`` (towards the key from the previous one) or ``"dwell"``.
+    """
+    segments = []
+    slot = 0
+    for index in range(n_keys):
+        if index > 0 and motion_frames > 0:
+            segments.append(("move", index, slot, motion_frames))
+            slot += motion_frames
+        segments.append(("dwell", index, slot, dwell_frames))
+        slot += dwell_frames
+    return segments
 
 
 def _min_jerk(s: float) -> float:
@@ -449,15 +476,8 @@ def build_trajectory(
     errors[:, :3] = rng.normal(0.0, pose_noise_position_m, size=(len(key_poses), 3)) if pose_noise_position_m else 0.0
     errors[:, 3:] = rng.normal(0.0, pose_noise_angle_rad, size=(len(key_poses), 3)) if pose_noise_angle_rad else 0.0
 
-    # schedule in frame slots: key 0 dwells first; every later key has motion slots, then dwell slots
-    segments = []  # (kind, key index, start slot, slot count)
-    slot = 0
-    for index in range(len(key_poses)):
-        if index > 0 and motion_frames > 0:
-            segments.append(("move", index, slot, motion_frames))
-            slot += motion_frames
-        segments.append(("dwell", index, slot, dwell_frames))
-        slot += dwell_frames
+    segments = schedule(len(key_poses), dwell_frames, motion_frames)
+    slot = segments[-1][2] + segments[-1][3]
     total_ns = slot * period_ns
 
     def state_at(t_ns: float) -> tuple[np.ndarray, np.ndarray, int, bool]:
@@ -491,3 +511,106 @@ def build_trajectory(
         if kind == "dwell"
     )
     return Trajectory(tuple(key_poses), tuple(frames), tuple(poses), dwell, errors)
+
+
+# ----------------------------------------------------------------------------- a simulated arm
+
+
+def plan_reachable_views(
+    scene: Scene, arm, n_views: int, rng: np.random.Generator, **plan_options
+) -> tuple[tuple[KeyPose, ...], np.ndarray]:
+    """:func:`plan_views` whose key poses the arm can reach, and its joint angles there.
+
+    Plans twice as many views as asked (more rounds if needed), keeps those the
+    arm's inverse kinematics reaches, in visiting order, until ``n_views`` have
+    the board in view.
+
+    Returns
+    -------
+    (key poses, joint angles (K, 6) rad)
+
+    Raises
+    ------
+    ConfigurationError
+        If fewer than ``n_views`` reachable in-view poses are found in 4 rounds.
+    """
+    from .arm import solve_key_joints
+
+    keys: list[KeyPose] = []
+    joints: list[np.ndarray] = []
+    for _ in range(4):
+        candidates = plan_views(scene, 2 * n_views, rng, **plan_options)
+        solutions = solve_key_joints(arm, [scene.T_world_tracked(k.T_camera_target) for k in candidates], rng)
+        for key, q in zip(candidates, solutions):
+            if q is None:
+                continue
+            if key.in_view and sum(k.in_view for k in keys) >= n_views:
+                break
+            keys.append(key)
+            joints.append(q)
+        if sum(k.in_view for k in keys) >= n_views:
+            return tuple(keys), np.array(joints)
+    raise ConfigurationError(
+        f"the simulated arm reaches only {sum(k.in_view for k in keys)} of the {n_views} views asked for "
+        f"({scene.camera_mount} camera); ask for fewer views or a smaller board distance range"
+    )
+
+
+def build_arm_trajectory(
+    scene: Scene,
+    arm,
+    key_poses: tuple[KeyPose, ...],
+    key_joints: np.ndarray,
+    rng: np.random.Generator,
+    fps: float = 10.0,
+    dwell_frames: int = 3,
+    motion_frames: int = 2,
+    tf_rate_hz: float = 250.0,
+    joint_noise_rad: float = 0.0,
+    start_ns: int = 1_700_000_000_000_000_000,
+):
+    """Timed joint-space motion of the arm through ``key_poses``.
+
+    As :func:`build_trajectory`, but the tracked frame is the arm's ``tool0``:
+    joints move minimum-jerk between key configurations, every frame's true
+    pose is the forward kinematics of the true joints, and the pose samples
+    (at ``tf_rate_hz``) publish the joints with one error per key pose
+    (``joint_noise_rad``, 1-sigma, held while dwelling, blended while moving).
+
+    Returns
+    -------
+    (Trajectory, ArmMotion)
+        ``Trajectory.poses`` hold the true and published ``T_world_tool``;
+        ``Trajectory.key_pose_errors`` the published flange error per key pose
+        (translation m in world, rotation vector rad in the tracked frame);
+        :class:`~camcal_ros.sim.arm.ArmMotion` the joint samples for ``/tf``.
+    """
+    from ..core.transforms import matrix_to_rodrigues
+    from .arm import build_arm_motion, joints_at
+
+    if not (fps > 0 and tf_rate_hz >= fps):
+        raise ConfigurationError(f"need fps > 0 and tf_rate_hz >= fps, got {fps} and {tf_rate_hz}")
+    if len(key_joints) != len(key_poses):
+        raise ConfigurationError(f"{len(key_poses)} key poses but {len(key_joints)} joint configurations")
+    period_ns = 1e9 / fps
+    segments = schedule(len(key_poses), int(dwell_frames), int(motion_frames))
+    motion = build_arm_motion(key_joints, segments, start_ns, period_ns, tf_rate_hz, rng, joint_noise_rad)
+    frames = []
+    for i in range(segments[-1][2] + segments[-1][3]):
+        stamp = int(round(start_ns + (i + 0.5) * period_ns))
+        q, _ = joints_at(motion.key_joints, motion.key_joint_errors, segments, start_ns, period_ns, stamp)
+        kind, index = next((seg[0], seg[1]) for seg in segments if i < seg[2] + seg[3])
+        dwelling = kind == "dwell"
+        frames.append(FrameTime(stamp, arm.forward(q), index, dwelling, dwelling and key_poses[index].in_view))
+    poses = tuple(PoseSample(j.stamp_ns, arm.forward(j.q), arm.forward(j.q_published)) for j in motion.samples)
+    errors = np.zeros((len(key_poses), 6))
+    for k, q in enumerate(motion.key_joints):
+        T_true, T_published = arm.forward(q), arm.forward(q + motion.key_joint_errors[k])
+        errors[k, :3] = T_published[:3, 3] - T_true[:3, 3]
+        errors[k, 3:] = matrix_to_rodrigues(T_true[:3, :3].T @ T_published[:3, :3])
+    dwell = tuple(
+        (int(round(start_ns + first * period_ns)), int(round(start_ns + (first + count) * period_ns)))
+        for kind, _, first, count in segments
+        if kind == "dwell"
+    )
+    return Trajectory(tuple(key_poses), tuple(frames), poses, dwell, errors), motion
