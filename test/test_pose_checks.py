@@ -275,3 +275,26 @@ def test_a_good_arm_never_has_bad_poses_named(views, mount):
         X = _robot_poses(C_true, mount, seed=100 + seed)
         report = check_poses(X, C, camera_mount=mount, square_size_m=SQUARE, T_target_offset=_configured_offset(mount))
         assert report.ok, (seed, [f.message for f in report.findings])
+
+
+@pytest.mark.parametrize("mount", ["static", "tracked"])
+def test_conventions_are_named_before_any_calibration(views, mount):
+    """PnP with an uncalibrated driver's camera_info (fx = 0.8 width, 15 % low; no distortion) still tells the
+    mistakes apart; offset and scale need calibrated intrinsics and are not judged (intrinsics_trusted=False)."""
+    from camcal_ros.core.intrinsics import Distortion, Intrinsics
+
+    C_true, _, detections, _, _ = views
+    nominal = Intrinsics(fx=512.0, fy=512.0, cx=319.5, cy=239.5)
+    C = camera_poses_from_views(
+        [d.object_points for d in detections], [d.image_points for d in detections], nominal, Distortion("none")
+    )
+    X = _robot_poses(C_true, mount)
+    options = {"camera_mount": mount, "square_size_m": SQUARE, "intrinsics_trusted": False}
+    assert check_poses(X, C, **options).ok
+    for mistake, fixes in (
+        (lambda X: np.array([invert_transform(T) for T in X]), ("invert",)),
+        (_w_first, ("w_first",)),
+        (_mm, ("millimetres",)),
+    ):
+        report = check_poses(mistake(X), C, **options)
+        assert report.fixes == fixes and report.codes() == (PoseCheckCode.CONVENTION,)

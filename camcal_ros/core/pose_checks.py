@@ -353,6 +353,7 @@ def check_poses(
     offset_tolerance_mm: float = 3.0,
     offset_tolerance_deg: float = 1.0,
     scale_tolerance: float = 0.005,
+    intrinsics_trusted: bool = True,
 ) -> PoseCheckReport:
     """Test the poses against per-view camera poses; name mistakes, bad views, scale and offset problems.
 
@@ -388,6 +389,13 @@ def check_poses(
         Smallest offset from the configured one reported as missing.
     scale_tolerance : float
         Smallest relative square-size error reported (also needs 4 sigma).
+    intrinsics_trusted : bool
+        False when ``T_camera_target`` comes from nominal intrinsics (an
+        uncalibrated driver's camera_info): conventions and bad views are still
+        checked -- they survive a 15 % focal-length error (tested) -- but the
+        target offset and the square size are not reported, since a wrong
+        focal length biases PnP depths beyond their sigma. Run them again
+        with the intrinsics of a planar calibration of the same views.
 
     Returns
     -------
@@ -521,7 +529,7 @@ def check_poses(
         fit = _hand_eye_fit(apply_convention(X, chosen)[keep], C[keep], tracked)
     square = square_std = None
     T_offset = None
-    if fit is not None:
+    if fit is not None and intrinsics_trusted:
         T_offset = fit.T_B
         c, c_std = fit.scale, fit.scale_std
         if square_size_m is not None:
