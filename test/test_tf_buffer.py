@@ -197,6 +197,7 @@ def test_a_cycle_and_a_static_dynamic_clash_are_refused():
         ((0, 0, 0), (0, 0, 0, 2), "norm 2"),
         ((0, 0), (0, 0, 0, 1), "needs 3 translation"),
         (("x", 0, 0), (0, 0, 0, 1), "not numbers"),
+        ((1e308, 0, 0), (0, 0, 0, 1), "beyond any robot"),
     ],
 )
 def test_bad_transforms_are_refused_with_the_edge_named(translation, rotation, words):
@@ -343,9 +344,7 @@ def test_inserting_from_one_thread_while_looking_up_from_another():
     rng = np.random.default_rng(14)
     motions = {child: Motion(rng) for child in ARM[1:]}
     stamps = [k * 2_000_000 for k in range(1500)]
-    stream = [
-        [(p, c, stamp, motions[c].at(stamp * 1e-9)) for p, c in zip(ARM[:-1], ARM[1:])] for stamp in stamps
-    ]
+    stream = [[(p, c, stamp, motions[c].at(stamp * 1e-9)) for p, c in zip(ARM[:-1], ARM[1:])] for stamp in stamps]
     buffer = TfBuffer(history_s=0.5)
     stop = threading.Event()
     errors: list[BaseException] = []

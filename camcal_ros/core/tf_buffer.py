@@ -71,7 +71,11 @@ from .errors import CalibrationError
 from .pose_validation import QUATERNION_NORM_TOLERANCE
 from .transforms import matrix_to_quaternion, quaternion_to_matrix
 
-__all__ = ["TfBuffer", "TfEdgeInfo", "TfInsert", "TfLookup", "TfLookupError", "TfStatus"]
+__all__ = ["MAX_TRANSLATION_M", "TfBuffer", "TfEdgeInfo", "TfInsert", "TfLookup", "TfLookupError", "TfStatus"]
+
+#: Largest translation accepted on an edge (a million km: Earth-centred frames fit, a 1e308 glitch does
+#: not, so a chain of edges can never overflow to inf).
+MAX_TRANSLATION_M = 1e9
 
 
 class TfStatus(str, Enum):
@@ -338,18 +342,30 @@ class TfBuffer:
             return self._refused(TfStatus.INVALID_TRANSFORM, parent, child, "values are not numbers")
         if len(value) != 7:
             return self._refused(TfStatus.INVALID_TRANSFORM, parent, child, "needs 3 translation and 4 rotation values")
-        checked = self._checked(parent, child, value)
+        checked = self._checked(parent, child, value, stamp_ns)
         if isinstance(checked, TfInsert):
             return checked
         with self._lock:
             result = self._insert(parent, child, stamp_ns, checked, bool(static))
         return result or TfInsert(TfStatus.OK, True, "", parent, child)
 
-    def _checked(self, parent: str, child: str, value: _Value) -> _Value | TfInsert:
+    def _checked(self, parent: str, child: str, value: _Value, stamp_ns: int = 0) -> _Value | TfInsert:
         """``value`` with its quaternion normalised, or the refusal."""
+        if not -(2**63) <= stamp_ns < 2**63:
+            return self._refused(
+                TfStatus.INVALID_TRANSFORM, parent, child, f"has a stamp of {stamp_ns} ns, outside int64 ROS time"
+            )
         if not all(map(math.isfinite, value)):
             return self._refused(TfStatus.INVALID_TRANSFORM, parent, child, f"has non-finite values {list(value)}")
         tx, ty, tz, qx, qy, qz, qw = value
+        if max(abs(tx), abs(ty), abs(tz)) > MAX_TRANSLATION_M:
+            return self._refused(
+                TfStatus.INVALID_TRANSFORM,
+                parent,
+                child,
+                f"has a translation of {max(abs(tx), abs(ty), abs(tz)):.3g} m, beyond any robot "
+                f"(limit {MAX_TRANSLATION_M:g} m): a corrupt message or wrong units",
+            )
         norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:
             return self._refused(
@@ -424,7 +440,7 @@ class TfBuffer:
                     )
                 )
                 continue
-            checked = self._checked(parent, child, value)
+            checked = self._checked(parent, child, value, stamp_ns)
             if isinstance(checked, TfInsert):
                 problems.append(checked)
             else:
