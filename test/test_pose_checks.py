@@ -298,3 +298,16 @@ def test_conventions_are_named_before_any_calibration(views, mount):
     ):
         report = check_poses(mistake(X), C, **options)
         assert report.fixes == fixes and report.codes() == (PoseCheckCode.CONVENTION,)
+
+
+def test_from_detections_with_a_planar_calibration_of_the_same_views(views):
+    """The entry point the node and the CLI call: detections in, diagnosis out (planar intrinsics, BA poses)."""
+    from camcal_ros.core.pose_checks import check_poses_against_views
+
+    C_true, _, detections, _, _ = views
+    X = _robot_poses(C_true, "tracked")
+    inverted = np.array([invert_transform(T) for T in X])
+    args = ([d.object_points for d in detections], [d.image_points for d in detections], (640, 480))
+    assert check_poses_against_views(X, *args, camera_mount="tracked", square_size_m=SQUARE).ok
+    report = check_poses_against_views(inverted, *args, camera_mount="tracked", square_size_m=SQUARE)
+    assert report.fixes == ("invert",) and "camera_mount: static" in report.findings[0].message

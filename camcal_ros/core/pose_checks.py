@@ -85,6 +85,7 @@ __all__ = [
     "apply_convention",
     "camera_poses_from_views",
     "check_poses",
+    "check_poses_against_views",
 ]
 
 #: The single mistakes tried, by name (combinations are tried too).
@@ -659,6 +660,53 @@ def _held_out_residuals(X: np.ndarray, C: np.ndarray, tracked: bool) -> tuple[np
 def _orthonormal_stack(R: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(R)
     return np.matmul(U, Vt)
+
+
+def check_poses_against_views(
+    T_world_tracked,
+    object_points,
+    image_points,
+    image_size,
+    *,
+    intrinsics=None,
+    distortion=None,
+    **check_options,
+) -> PoseCheckReport:
+    """:func:`check_poses` from detections: what the node and the CLI call before a known-pose solve.
+
+    Parameters
+    ----------
+    T_world_tracked : array_like, shape (V, 4, 4)
+        The poses of the views, as configured.
+    object_points, image_points : lists of (N_i, 3) and (N_i, 2) arrays
+        The detections of the same views (metres in the configured board; pixels).
+    image_size : (width, height)
+    intrinsics, distortion : optional
+        Without them a planar calibration of the same views (plumb_bob, k3
+        fixed; independent of the square size and of the poses) gives the
+        intrinsics and the per-view poses; with them the per-view poses come
+        from :func:`camera_poses_from_views` (pass ``intrinsics_trusted=False``
+        for nominal ones).
+    **check_options
+        Passed to :func:`check_poses` (``camera_mount``, ``square_size_m``, ...).
+
+    Raises
+    ------
+    CalibrationError
+        The planar calibration failed (too few or degenerate views).
+    """
+    if intrinsics is None:
+        from .calibrate import calibrate_planar
+
+        result = calibrate_planar(object_points, image_points, image_size, model="plumb_bob", fix=("k3",))
+        T_camera_target = np.array(result.T_camera_target)
+    else:
+        if distortion is None:
+            from .intrinsics import Distortion
+
+            distortion = Distortion("none")
+        T_camera_target = camera_poses_from_views(object_points, image_points, intrinsics, distortion)
+    return check_poses(T_world_tracked, T_camera_target, **check_options)
 
 
 # --------------------------------------------------------------------------- per-view PnP
