@@ -41,8 +41,15 @@ NAME = "tf_buffer_cost"
 TF_HZ = 500
 IMAGE_HZ = 30
 TOLERANCE_S = 0.01
-JOINTS = ["base_link", "shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
-          "wrist_3_link"]
+JOINTS = [
+    "base_link",
+    "shoulder_link",
+    "upper_arm_link",
+    "forearm_link",
+    "wrist_1_link",
+    "wrist_2_link",
+    "wrist_3_link",
+]
 
 
 def make_stream(seconds: float, seed: int):
@@ -166,15 +173,30 @@ def run(config: BenchConfig) -> dict:
     res = Result(NAME, "TF buffer cost: 6-joint arm at 500 Hz /tf, a lookup per 30 Hz image", config)
     m = measure(seconds, config.seed)
     res.data.update(m)
-    res.goal("CPU of insertion + lookups, fraction of one core", "≪ 0.1", f"{m['core_fraction']:.4f}",
-             m["core_fraction"] < 0.1)
-    rows = [["TfBuffer insert + lookup", f"{m['core_fraction']:.4f}", f"{m['ratio_to_reading_fields']:.2f}"],
-            ["reading every field (floor)", f"{m['read_fields_cpu_s'] / seconds:.4f}", "1.00"]]
+    res.goal(
+        "CPU of insertion + lookups, fraction of one core",
+        "≪ 0.1",
+        f"{m['core_fraction']:.4f}",
+        m["core_fraction"] < 0.1,
+    )
+    rows = [
+        ["TfBuffer insert + lookup", f"{m['core_fraction']:.4f}", f"{m['ratio_to_reading_fields']:.2f}"],
+        ["reading every field (floor)", f"{m['read_fields_cpu_s'] / seconds:.4f}", "1.00"],
+    ]
     if m.get("deserialize_core_fraction") is not None:
-        rows.append(["rclpy deserialize_message (subscription)", f"{m['deserialize_core_fraction']:.4f}",
-                     f"{m['deserialize_core_fraction'] / (m['read_fields_cpu_s'] / seconds):.2f}"])
-    res.table("CPU per second of stream", ["what", "fraction of a core", "ratio to reading fields"], rows,
-              note=f"{m['us_per_transform']:.2f} µs per transform inserted, {m['us_per_lookup']:.0f} µs per lookup")
+        rows.append(
+            [
+                "rclpy deserialize_message (subscription)",
+                f"{m['deserialize_core_fraction']:.4f}",
+                f"{m['deserialize_core_fraction'] / (m['read_fields_cpu_s'] / seconds):.2f}",
+            ]
+        )
+    res.table(
+        "CPU per second of stream",
+        ["what", "fraction of a core", "ratio to reading fields"],
+        rows,
+        note=f"{m['us_per_transform']:.2f} µs per transform inserted, {m['us_per_lookup']:.0f} µs per lookup",
+    )
     return res.finish()
 
 
@@ -192,9 +214,11 @@ def main(argv=None) -> int:
     record["git_commit"] = git_commit()
     save_json(REPO_ROOT / "bench" / "results" / f"{NAME}.json", record)
     data = record["data"]
-    print(f"core fraction {data['core_fraction']:.4f}; {data['us_per_transform']:.2f} µs/transform, "
-          f"{data['us_per_lookup']:.0f} µs/lookup; ratio to reading fields {data['ratio_to_reading_fields']:.2f}; "
-          f"deserialize {data.get('deserialize_core_fraction')}")
+    print(
+        f"core fraction {data['core_fraction']:.4f}; {data['us_per_transform']:.2f} µs/transform, "
+        f"{data['us_per_lookup']:.0f} µs/lookup; ratio to reading fields {data['ratio_to_reading_fields']:.2f}; "
+        f"deserialize {data.get('deserialize_core_fraction')}"
+    )
     return 0
 
 
