@@ -396,3 +396,15 @@ def test_the_chain_wide_slerp_is_transforms_slerp():
     batched = _slerp_rows(q0, q1, s)
     for k in range(40):
         np.testing.assert_allclose(batched[k], slerp(q0[k], q1[k], s[k]), atol=1e-14)
+
+
+@pytest.mark.parametrize("tolerance", [float("nan"), -0.01, float("inf")])
+def test_a_bad_tolerance_is_a_configuration_error_not_a_pass(tolerance):
+    """NaN would make every bracket test pass: it must be refused, naming the parameter."""
+    from camcal_ros.core.errors import InvalidInputError
+
+    buffer = TfBuffer()
+    _add(buffer, "a", "b", 0, np.eye(4))
+    _add(buffer, "a", "b", 10**9, np.eye(4))
+    with pytest.raises(InvalidInputError, match="pose_sync_tolerance_s"):
+        buffer.lookup("a", "b", 5 * 10**8, tolerance)

@@ -67,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import CalibrationError
+from .errors import CalibrationError, InvalidInputError
 from .pose_validation import QUATERNION_NORM_TOLERANCE
 from .transforms import matrix_to_quaternion, quaternion_to_matrix
 
@@ -682,10 +682,21 @@ class TfBuffer:
             OK with ``T_world_tracked`` (4, 4), or the first failing edge's
             status (chain order: from the common ancestor down to the world
             frame, then down to the tracked frame) and its message.
+
+        Raises
+        ------
+        InvalidInputError
+            ``tolerance_s`` is negative or not finite (a configuration error,
+            not a tf fault).
         """
         world, tracked = _frame(world_frame), _frame(tracked_frame)
         stamp_ns = int(stamp_ns)
         tolerance_ns = float(tolerance_s) * 1e9
+        if not (math.isfinite(tolerance_ns) and tolerance_ns >= 0):
+            # a NaN would pass every bracket test: refuse it as the configuration error it is
+            raise InvalidInputError(
+                f"tolerance_s must be a finite number >= 0 (pose_sync_tolerance_s), got {tolerance_s!r}"
+            )
         with self._lock:
             if world == tracked:
                 return TfLookup(np.eye(4), TfStatus.OK)
