@@ -133,7 +133,9 @@ def run(config: BenchConfig) -> dict:
                 if have_ours:
                     for key, call in (("ours", lambda: ours.calibrate_planar(obj, uv, scene.image_size)),
                                       ("ours_kp", lambda: ours.calibrate_known_poses(obj, uv, T_world_tracked,
-                                                                                      scene.image_size))):
+                                                                                      scene.image_size,
+                                                                                      pose_sigma_m=None,
+                                                                                      pose_sigma_rad=None))):
                         try:
                             r = call()
                         except Exception as exc:  # a failed solve is a result: count it

@@ -66,7 +66,9 @@ def run(config: BenchConfig) -> dict:
         poses = scene.T_world_tracked
         calls = {"opencv": lambda: peers.opencv_calibrate(obj, uv, scene.image_size, fix_k3=True),
                  "ours_planar": lambda: ours.calibrate_planar(obj, uv, scene.image_size),
-                 "ours_known": lambda: ours.calibrate_known_poses(obj, uv, poses, scene.image_size)}
+                 # exact poses (the scene's are): the figure BENCHMARKS.md has measured
+                 "ours_known": lambda: ours.calibrate_known_poses(obj, uv, poses, scene.image_size,
+                                                                  pose_sigma_m=None, pose_sigma_rad=None)}
         solved = {}  # method -> parameters, to check both solved to the same minimum
         for m, call in calls.items():
             if m != "opencv" and not have_ours:

@@ -32,6 +32,8 @@ from camcal_ros.core.transforms import rodrigues_to_matrix
 T_CAMERA_WORLD = make_transform(Rotation.from_rotvec([0.1, -0.2, 0.05]).as_matrix(), [0.1, -0.05, 0.3])
 T_TRACKED_TARGET = make_transform(Rotation.from_rotvec([0.3, 0.1, -0.2]).as_matrix(), [0.02, -0.03, 0.05])
 POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
+#: Tracked poses taken as exact (the default estimates their noise, "auto").
+EXACT = dict(pose_sigma_m=None, pose_sigma_rad=None)
 
 
 def tracked_scene(rng, n_views, noise_px=0.3, obj=None, **kwargs):
@@ -68,7 +70,7 @@ def scene():
 
 def test_recovers_camera_and_pose(scene):
     O, I, X, poses = scene
-    result = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET)
+    result = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET, **EXACT)
     assert result.success and result.mode == "known_poses"
     assert_camera_within(result)
     assert_transform_within(result, "T_camera_world", T_CAMERA_WORLD)
@@ -313,7 +315,8 @@ def test_pose_corrections_move_the_tracked_poses_towards_the_truth(camera_on_tra
     assert_camera_within(result)
     assert_transform_within(result, name, A)
     # exact poses on the same data: the pose errors leak into the camera
-    exact = calibrate_known_poses(O, I, measured, IMAGE_SIZE, fix="k3", **options)
+    exact = calibrate_known_poses(O, I, measured, IMAGE_SIZE, fix="k3", pose_sigma_m=None, pose_sigma_rad=None,
+                                  **options)
     assert exact.pose_noise == "exact" and exact.rms_px > 3 * result.rms_px
 
 
@@ -353,3 +356,20 @@ def test_pose_noise_options_are_checked(scene, bad):
     O, I, X, _ = scene
     with pytest.raises(ConfigurationError, match="pose_sigma_m"):
         calibrate_known_poses(O, I, X, IMAGE_SIZE, pose_sigma_m=bad)
+
+
+def test_default_estimates_the_pose_noise_and_costs_little_on_exact_poses(scene):
+    """The library's default is the node's: pose noise "auto" (issue 13). On exact
+    poses the estimate settles near 0, so the result is the exact-pose one: the
+    camera within 4 sigma of the truth, and std within 1.5x of the exact-pose std
+    (the integration over the poorly determined sigma widens it a little)."""
+    O, I, X, _ = scene
+    default = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET)
+    exact = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET, **EXACT)
+    assert default.pose_noise == "auto" and exact.pose_noise == "exact"
+    assert default.success
+    assert_camera_within(default)
+    assert_transform_within(default, "T_camera_world", T_CAMERA_WORLD)
+    for name in ("fx", "fy", "cx", "cy"):
+        assert exact.std[name] <= default.std[name] * 1.001 and default.std[name] < 1.5 * exact.std[name], name
+    assert default.pose_sigma_m < 1e-4 and default.pose_sigma_rad < math.radians(0.01)

@@ -268,7 +268,7 @@ def test_known_pose_std_is_honest_under_pose_noise():
     modes = {
         "fixed": dict(pose_sigma_m=sigma_m, pose_sigma_rad=sigma_rad),
         "auto": dict(pose_sigma_m="auto", pose_sigma_rad="auto"),
-        "exact": {},
+        "exact": dict(pose_sigma_m=None, pose_sigma_rad=None),
     }
     z = {mode: {name: [] for name in list(TRUTH) + POSE_NAMES} for mode in modes}
     mahalanobis2 = {mode: [] for mode in modes}
@@ -297,7 +297,8 @@ def test_zero_pose_noise_keeps_the_exact_pose_result():
     ratios, shifts = [], []
     for k in range(8):
         image_points = [uv + rng.normal(0.0, 0.3, uv.shape) for uv in clean]
-        exact = calibrate_known_poses(object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3")
+        exact = calibrate_known_poses(object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3",
+                                      pose_sigma_m=None, pose_sigma_rad=None)
         std = np.array([exact.std[n] for n in exact.parameter_names])
         if k == 0:
             # 0 is "exact": the same code path, the same numbers

@@ -63,6 +63,12 @@ from .result import CalibrationResult
 from .robust import check_loss
 from .transforms import invert_transform, make_transform
 from .uncertainty import PoseNoisePrior, Uncertainty, estimate_uncertainty
+from .variance_components import (
+    DEFAULT_TUNING,
+    POSE_SIGMA_LIMITS,
+    iterate_on_linearisation,
+    largest_sigma_change,
+)
 from .zhang import (
     MIN_FORESHORTENING,
     estimate_homographies,
@@ -87,34 +93,12 @@ _PARALLEL_VIEWS_RAD = math.radians(3.0)
 #: Rounds of outlier rejection at most.
 _MAX_OUTLIER_ROUNDS = 20
 
-#: Tracked-pose noise (1-sigma per axis) below these counts as exact: the floor
-#: keeps the prior weight finite when a stated sigma is 0 and stops the
-#: variance-component iteration from collapsing to 0 (metres, radians).
-MIN_POSE_SIGMA_M = 1e-7
-MIN_POSE_SIGMA_RAD = 1e-7
-#: Estimated pose noise is capped here (5 cm, 2.9 deg): beyond, the poses do not
-#: belong to the images (wrong frames, a wrong T_tracked_target), which a bigger
-#: sigma would only hide; the message says so.
-MAX_POSE_SIGMA_M = 0.05
-MAX_POSE_SIGMA_RAD = 0.05
-#: Nonlinear solves of the variance-component estimation at most, and the
-#: relative change of every sigma between two solves that ends it.
-_VCE_MAX_ITERATIONS = 10
-_VCE_RTOL = 0.01
-#: Variance-component iterations on one linearisation at most, and their tolerance.
-_VCE_LINEAR_ITERATIONS = 100
-_VCE_LINEAR_RTOL = 3e-3
-#: Variance factors are clipped to [this, 1 / this] per iteration: a negative
-#: Helmert factor (REML estimate at 0) shrinks a sigma 10-fold at a time.
-_VCE_MIN_FACTOR = 1e-2
-#: A group with less redundancy than this takes Foerstner's update, not Helmert's.
-_VCE_MIN_REDUNDANCY = 1e-2
-#: A pose group whose redundancy falls below this while its sigma falls is
-#: settled (the images carry under half an observation's worth about it).
-_VCE_VANISHING_REDUNDANCY = 0.5
-#: Pixel noise (per coordinate) assumed for the first solve with pose noise;
-#: the variance components replace it after that solve.
-_PIXEL_NOISE_GUESS_PX = 0.5
+#: Range of estimated tracked-pose sigmas (:class:`variance_components.PoseSigmaLimits`
+#: says why each bound exists); re-exported under their old names.
+MIN_POSE_SIGMA_M = POSE_SIGMA_LIMITS.min_m
+MIN_POSE_SIGMA_RAD = POSE_SIGMA_LIMITS.min_rad
+MAX_POSE_SIGMA_M = POSE_SIGMA_LIMITS.max_m
+MAX_POSE_SIGMA_RAD = POSE_SIGMA_LIMITS.max_rad
 
 _STATUS_TEXT = {
     "cost": "converged (cost change below tolerance)",
@@ -122,6 +106,81 @@ _STATUS_TEXT = {
     "step": "converged (no further decrease possible)",
     "max_iterations": "NOT converged: stopped at max_iterations (raise max_iterations, or check the data)",
 }
+
+
+_INITIAL_ESTIMATE_UNUSABLE = (
+    "the initial estimate puts target points behind the camera or the solve diverged; "
+    "check that object_points and image_points correspond (same order) and the target is planar"
+)
+
+#: Tracked translations with a median norm above this (metres) are not metres.
+_IMPLAUSIBLE_TRACKED_DISTANCE_M = 50.0
+#: A tracked position farther from the median position than this many times the
+#: median distance to it (and 1 m) is a glitch: every view sees the same target in
+#: the camera's field of view, so the positions of a real set are clustered.
+_GLITCH_SPREAD_FACTOR = 50.0
+_GLITCH_MIN_DISTANCE_M = 1.0
+
+
+def _glitched_positions(t_wt: np.ndarray) -> list[tuple[int, str]]:
+    """Rows of ``t_wt`` (V, 3), metres, that are glitches, with a reason each.
+
+    A single absurd pose (a 1 km or 1e300 m jump of a tracker) otherwise ruins
+    the closed-form start for every view; dropping it at the door keeps the rest.
+    """
+    if len(t_wt) < 4:
+        return []
+    with np.errstate(over="ignore", invalid="ignore"):
+        distance = np.linalg.norm(t_wt - np.median(t_wt, axis=0), axis=1)
+    spread = float(np.median(distance))
+    limit = max(_GLITCH_SPREAD_FACTOR * spread, _GLITCH_MIN_DISTANCE_M)
+    return [
+        (int(v), f"tracked position {distance[v]:.3g} m from the median of the others (a tracker glitch?)")
+        for v in np.nonzero(~(distance <= limit))[0]
+    ]
+
+
+def _pose_faults_seen(R_wt: np.ndarray, t_wt: np.ndarray) -> list[str]:
+    """Faults visible in the tracked poses ``T_world_tracked`` alone (R (V, 3, 3),
+    t (V, 3)): identity poses of a tracker that lost tracking, repeated poses of a
+    stalled one, millimetres. Each a clause; empty if none."""
+    seen = []
+    identity = np.all(np.abs(R_wt - np.eye(3)) < 1e-12, axis=(1, 2)) & np.all(np.abs(t_wt) < 1e-12, axis=1)
+    if identity.any() and not identity.all():
+        views = np.nonzero(identity)[0]
+        listed = ", ".join(str(v) for v in views[:8]) + (", ..." if len(views) > 8 else "")
+        seen.append(
+            f"{len(views)} of {len(R_wt)} tracked poses are exactly the identity (views {listed}): trackers "
+            "report that when tracking is lost; drop those views"
+        )
+    if len(R_wt) > 2:
+        same = np.all(np.abs(np.diff(R_wt, axis=0)) < 1e-12, axis=(1, 2)) & np.all(
+            np.abs(np.diff(t_wt, axis=0)) < 1e-12, axis=1
+        )
+        if same.any() and not same.all() and not identity[1:][same].all():
+            seen.append(f"{int(same.sum())} tracked poses repeat the previous one exactly (a stalled tracker?)")
+    distance = float(np.median(np.linalg.norm(t_wt, axis=1)))
+    if distance > _IMPLAUSIBLE_TRACKED_DISTANCE_M:
+        seen.append(
+            f"the tracked translations have a median length of {distance:.4g} m: if they are millimetres, "
+            "divide them by 1000"
+        )
+    return seen
+
+
+#: The pose faults that only the images can tell apart (appended to every pose failure).
+_POSE_MISMATCH_CAUSES = (
+    "the poses do not belong to the images: a clock offset between the tracker and the camera "
+    "(poses lag or lead the images; check the clock sync), inverted poses (tracked -> world instead of "
+    "world -> tracked), the wrong camera mount (camera_on_tracked), or a missing target offset "
+    "(estimate_target_offset)"
+)
+
+
+def _pose_fault_hint(seen: list[str]) -> str:
+    """Sentence (leading space) naming the likely causes of a known-pose failure:
+    the faults ``seen`` in the poses (:func:`_pose_faults_seen`), then the others."""
+    return " Likely cause: " + "; ".join(seen + [("otherwise " if seen else "") + _POSE_MISMATCH_CAUSES]) + "."
 
 
 # --------------------------------------------------------------------------- input checks
@@ -483,6 +542,7 @@ def _solve_with_outliers(
     min_points_per_view: int,
     min_views: int = 1,
     initial_damping: float = 1e-4,
+    failure_hint: str = "",
 ):
     """Bundle adjustment with iterative outlier rejection.
 
@@ -491,6 +551,7 @@ def _solve_with_outliers(
     estimate), but only those above half the worst residual, so points
     dragged by a gross outlier are not discarded with it. A view left with
     fewer than ``min_points_per_view`` points or half its points is dropped.
+    ``failure_hint`` ends the message of a diverged solve (the likely cause).
     """
     outliers: list[tuple[int, int, float]] = []
     views_rejected: list[tuple[int, str]] = []
@@ -508,10 +569,7 @@ def _solve_with_outliers(
         )
         total_iterations += sol.iterations
         if not math.isfinite(sol.cost):
-            raise ConvergenceError(
-                "the initial estimate puts target points behind the camera or the solve diverged; "
-                "check that object_points and image_points correspond (same order) and the target is planar"
-            )
+            raise ConvergenceError(_INITIAL_ESTIMATE_UNUSABLE + failure_hint)
         state = sol.state
         if outlier_threshold_px is None and outlier_k_sigma is None:
             break
@@ -591,11 +649,11 @@ def _residual_tables(problem, sol, view_indices):
     return residuals, np.asarray(view_indices)[v_idx], n_idx, per_view, rms
 
 
-def _check_solution(camera: np.ndarray):
+def _check_solution(camera: np.ndarray, failure_hint: str = ""):
     if not np.all(np.isfinite(camera)) or camera[0] <= 0 or camera[1] <= 0:
         raise ConvergenceError(
             f"the solve diverged to an invalid camera (fx={camera[0]:.4g}, fy={camera[1]:.4g}); "
-            "check the point correspondences, or pass initial_intrinsics close to the truth"
+            "check the point correspondences, or pass initial_intrinsics close to the truth" + failure_hint
         )
 
 
@@ -611,6 +669,7 @@ def _build_result(
     extra_message="",
     pixel_noise_px=None,
     pose_fields: dict | None = None,
+    failure_hint: str = "",
 ):
     """The :class:`CalibrationResult` of a finished solve.
 
@@ -624,7 +683,7 @@ def _build_result(
     robust_loss, robust_scale_px = options["robust_loss"], options["robust_scale_px"]
     shared_names = problem.shared_names
     state = sol.state
-    _check_solution(state.camera)
+    _check_solution(state.camera, failure_hint)
     intrinsics, distortion = problem.camera.split(state.camera)
     pose_noise_prior = _pose_noise_prior(pose_fields, pixel_noise_px)
     unc = estimate_uncertainty(problem, sol, pixel_noise_px, pose_noise_prior)
@@ -939,8 +998,8 @@ def calibrate_known_poses(
     camera_on_tracked: bool = False,
     T_world_target=None,
     trust_poses: bool = True,
-    pose_sigma_m=None,
-    pose_sigma_rad=None,
+    pose_sigma_m="auto",
+    pose_sigma_rad="auto",
     robust_loss: str | None = None,
     robust_scale_px: float = 1.0,
     outlier_threshold_px: float | None = None,
@@ -987,7 +1046,11 @@ def calibrate_known_poses(
     pose_sigma_m, pose_sigma_rad : None, float or "auto"
         Noise of the tracked poses, 1-sigma per axis: translation of the tracked
         frame's origin (metres, world frame) and rotation about that origin
-        (radians). Both None or 0 (default): the poses are exact. Otherwise every
+        (radians). Default ``"auto"`` (estimated, below): the honest choice, since
+        exact poses make the reported std 3-12x too small against real arms
+        (issue 13); exact poses cost nothing when the poses are exact (the
+        estimates settle at their floor). Both None or 0: the poses are taken as
+        exact (the pre-0.x default; use it for simulations). Otherwise every
         view gets a correction ``delta_i`` of its pose, ``T_world_tracked_i <-
         [exp([w_i]x) R_i, t_i + tau_i]``, with the prior ``w_i ~ N(0,
         pose_sigma_rad^2 I3)``, ``tau_i ~ N(0, pose_sigma_m^2 I3)`` (eye-in-hand
@@ -1084,8 +1147,16 @@ def calibrate_known_poses(
 
     kept = [i for i, (obj, _) in enumerate(views) if len(obj) > 0]
     views_rejected = [(i, "no points") for i in range(len(views)) if i not in kept]
+    glitches = [(kept[v], reason) for v, reason in _glitched_positions(t_wt[kept])]
+    if glitches:
+        views_rejected += glitches
+        kept = [i for i in kept if i not in {v for v, _ in glitches}]
     obj, img, mask = _pack([views[i] for i in kept])
     R_X, t_X = R_X[kept], t_X[kept]
+    faults_seen = _pose_faults_seen(R_wt[kept], t_wt[kept])
+    pose_hint = _pose_fault_hint(faults_seen)
+    # what the poses alone show is said even when the solve converges (to a wrong camera)
+    pose_warning = " Warning: " + "; ".join(faults_seen) + "." if faults_seen else ""
 
     if estimate_target_offset:
         # per-view poses from a planar calibration, then the linear hand-eye solve
@@ -1117,7 +1188,10 @@ def calibrate_known_poses(
     else:
         R_B, t_B = B0[:3, :3], B0[:3, 3]
         p_world = np.matmul(obj @ R_B.T + t_B, R_X.transpose(0, 2, 1)) + t_X[:, None, :]
-        K, R_A, t_A = _dlt_initial(p_world[mask], img[mask])
+        try:
+            K, R_A, t_A = _dlt_initial(p_world[mask], img[mask])
+        except DegenerateGeometryError as exc:
+            raise DegenerateGeometryError(str(exc) + pose_hint) from None
         intr0 = initial_intrinsics or Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1] if estimate_skew else 0.0)
         camera, param = _camera_vector(
             intr0, fixed, tie_aspect, initial_intrinsics, initial_distortion, model, image_size
@@ -1142,13 +1216,16 @@ def calibrate_known_poses(
     pixel_noise_px = None
     extra_message = ""
     if all(value is None for value in pose_sigma):
-        solved = _solve_with_outliers(problem, state, list(kept), **solve_options)
+        solved = _solve_with_outliers(problem, state, list(kept), failure_hint=pose_hint, **solve_options)
         pose_fields = {"pose_noise": "exact", "pose_sigma_m": 0.0, "pose_sigma_rad": 0.0}
     else:
         # the MAP problem with a correction per tracked pose, from the start: the
         # outliers are judged against residuals that the pose noise does not inflate
-        solved, pose_fields, pixel_noise_px = _solve_pose_noise(problem, state, list(kept), pose_sigma, solve_options)
-        extra_message = _pose_noise_message(pose_fields)
+        solved, pose_fields, pixel_noise_px = _solve_pose_noise(
+            problem, state, list(kept), pose_sigma, solve_options, pose_hint
+        )
+        extra_message = _pose_noise_message(pose_fields, pose_hint)
+    extra_message += pose_warning
     problem, st = solved.problem, solved.solution.state
     A = make_transform(st.R_A, st.t_A)
     B = make_transform(st.R_B, st.t_B)
@@ -1165,6 +1242,7 @@ def calibrate_known_poses(
         extra_message=extra_message,
         pixel_noise_px=pixel_noise_px,
         pose_fields=pose_fields,
+        failure_hint=pose_hint,
     )
 
 
@@ -1185,7 +1263,7 @@ def _check_pose_sigma(value, name: str):
     return sigma if sigma > 0 else None
 
 
-def _pose_noise_message(fields: dict) -> str:
+def _pose_noise_message(fields: dict, pose_hint: str = "") -> str:
     vc = fields["variance_components"]
     text = (
         f" Tracked-pose noise modelled ({fields['pose_noise']}): "
@@ -1204,7 +1282,7 @@ def _pose_noise_message(fields: dict) -> str:
         text += (
             f" The estimated {', '.join(vc['at_ceiling'])} noise reached its ceiling: the tracked poses "
             "disagree with the images far beyond tracker noise; check the frames, T_tracked_target "
-            "(estimate_target_offset) and the pose stamps, or use trust_poses=False."
+            "(estimate_target_offset) and the pose stamps, or use trust_poses=False." + pose_hint
         )
     return text
 
@@ -1251,109 +1329,7 @@ def _with_posterior_summary(fields: dict, unc: Uncertainty, n_views: int) -> tup
     return dict(fields, variance_components=vc), note
 
 
-def _linear_vce(ne, lam_used, delta0, ssr0, n_points, sigma_px, sigma, auto, floors, ceilings):
-    """Variance-component iteration on the problem linearised at a solve.
-
-    ``ne`` (with the prior ``diag(lam_used)`` in it), the corrections ``delta0``
-    and the image ``r^T W r`` ``ssr0`` there fix the linearised problem; for
-    other weights its minimiser is one Schur solve away, and the image square
-    sum at it follows from the normal equations,
-    ``|r0 + J d|^2 = ssr0 + 2 g^T d + d^T J^T W J d``, so no jacobian is
-    evaluated. Returns ``(sigma_px, sigma, iterations, converged, components,
-    step)``, ``step`` the ``(d_shared, d_views)`` minimising the linearised
-    problem at the returned sigmas (a warm start for the next solve).
-
-    The update is Helmert's (:meth:`VarianceComponents.helmert_factors`):
-    Foerstner's simpler ``sigma_k^2 = e_k / r_k`` has the same fixed point but
-    crawls (hundreds of iterations) where a pose group has little redundancy or
-    its REML estimate is 0 (exact poses); it remains the fallback if Helmert's
-    equations are singular. Factors are clipped to ``[_VCE_MIN_FACTOR,
-    1 / _VCE_MIN_FACTOR]``, sigmas to ``[floors, ceilings]``; a sigma held at its
-    floor stays there (exact poses, up to the floor).
-    """
-    from .uncertainty import inverse_blocks, variance_components_at
-
-    idx = np.arange(6)
-    Vb_img = ne.Vb.copy()
-    Vb_img[:, idx, idx] -= lam_used
-    g_img = ne.g_views - lam_used * delta0
-
-    def minimise(sigma_px, sigma):
-        """Prior diagonal, normal equations, inverse blocks and minimising step at these sigmas."""
-        lam = np.repeat((sigma_px / sigma) ** 2, 3)
-        Vb = Vb_img.copy()
-        Vb[:, idx, idx] += lam
-        g_views = g_img + lam * delta0
-        full = bundle.NormalEquations(ne.U, ne.g_shared, ne.W, Vb, g_views)
-        inverse = inverse_blocks(full)
-        S_inv, V_inv, Y = inverse
-        d_shared = S_inv @ (-ne.g_shared + np.einsum("vpk,vk->p", Y, g_views))
-        d_views = -np.einsum("vkl,vl->vk", V_inv, g_views + np.einsum("p,vpk->vk", d_shared, ne.W))
-        return lam, full, inverse, d_shared, d_views
-
-    converged = False
-    vc = None
-    estimated = np.r_[True, auto]
-    log_min = math.log(_VCE_MIN_FACTOR)
-    damping = np.ones(3)  # exponent on Helmert's factor, halved each time it turns back
-    previous_step = np.zeros(3)
-    for iteration in range(1, _VCE_LINEAR_ITERATIONS + 1):  # noqa: B007 (returned after the loop)
-        lam, full, inverse, d_shared, d_views = minimise(sigma_px, sigma)
-        quad = (
-            d_shared @ ne.U @ d_shared
-            + 2.0 * float(np.einsum("p,vpk,vk->", d_shared, ne.W, d_views))
-            + float(np.einsum("vk,vkl,vl->", d_views, Vb_img, d_views))
-        )
-        ssr = max(ssr0 + 2.0 * (d_shared @ ne.g_shared + float(np.sum(g_img * d_views))) + quad, 0.0)
-        vc = variance_components_at(full, lam, delta0 + d_views, ssr, n_points, inverse)
-        redundancy = np.array([vc.redundancy_px, vc.redundancy_rotation, vc.redundancy_translation])
-        # Foerstner's factor e_k / (r_k sigma_k^2), for groups that (nearly) lost their
-        # redundancy (a sigma at its floor: Helmert's row is then 0 = 0) or if
-        # Helmert's equations fail
-        foerstner = np.where(redundancy > 0, vc.weighted_ssr / sigma_px**2 / np.maximum(redundancy, 1e-300), 1.0)
-        helmert = estimated & (redundancy > _VCE_MIN_REDUNDANCY)
-        theta = vc.helmert_factors(helmert, sigma_px)
-        if theta is None:
-            helmert[:] = False
-            theta = foerstner
-        # log factors; a negative Helmert factor (the REML estimate is below the present
-        # sigma, possibly 0: exact poses) becomes the largest allowed decrease
-        log_theta = np.log(np.clip(np.where(helmert, theta, foerstner), _VCE_MIN_FACTOR, 1.0 / _VCE_MIN_FACTOR))
-        # Helmert's Newton-like step overshoots on a flat likelihood: damp it where it turns back
-        damping = np.where(helmert & (log_theta * previous_step < 0), np.maximum(damping / 2.0, 1.0 / 16.0), damping)
-        step = np.where(estimated, np.where(helmert, damping, 1.0) * log_theta, 0.0)
-        step = np.clip(step, log_min, -log_min)
-        previous_step = step
-        new_px = sigma_px * math.exp(0.5 * step[0])
-        new_sigma = np.where(auto, np.clip(sigma * np.exp(0.5 * step[1:]), floors, ceilings), sigma)
-        # distance to the fixed point: Helmert's undamped factor estimates it; Foerstner's
-        # steps are a slow contraction, so where they are used the step is all there is
-        distance = np.where(helmert, np.abs(np.exp(0.5 * log_theta) - 1.0), np.abs(np.exp(0.5 * step) - 1.0))
-        pinned = np.r_[
-            False, ((new_sigma <= floors) & (log_theta[1:] < 0)) | ((new_sigma >= ceilings) & (log_theta[1:] > 0))
-        ]
-        # a pose group left with almost no redundancy while its sigma still falls is
-        # settled: the images say next to nothing about it, and below it changes nothing
-        settled = np.r_[False, (redundancy[1:] < _VCE_VANISHING_REDUNDANCY) & (log_theta[1:] < 0)]
-        change = float(np.max(np.where(estimated & ~pinned & ~settled, distance, 0.0)))
-        sigma_px, sigma = new_px, new_sigma
-        if change <= _VCE_LINEAR_RTOL:
-            converged = True
-            break
-    _, _, _, d_shared, d_views = minimise(sigma_px, sigma)
-    return sigma_px, sigma, iteration, converged, vc, (d_shared, d_views)
-
-
-def _sigma_change(old_px, old, new_px, new, vc) -> float:
-    """Largest relative change of the sigmas, ignoring a pose group that is
-    settled: falling with (almost) no redundancy left (see :func:`_linear_vce`)."""
-    redundancy = np.array([vc.redundancy_rotation, vc.redundancy_translation])
-    settled = (redundancy < _VCE_VANISHING_REDUNDANCY) & (new <= old)
-    moved = np.where(settled, 0.0, np.abs(new / old - 1.0))
-    return max(abs(new_px / old_px - 1.0), float(np.max(moved)))
-
-
-def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
+def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options, pose_hint: str = ""):
     """MAP solve with a per-view tracked-pose correction, alternating with
     variance-component estimation of the ``"auto"`` sigmas and of the pixel noise.
 
@@ -1362,15 +1338,16 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
     sigma^2`` (pixel units, :mod:`bundle`). An ``"auto"`` sigma starts where the
     prior is as informative as a median view's image about that pose
     coordinate (neither side dominates) and is updated by variance-component
-    estimation (Helmert's equations, Foerstner's ``sigma_k^2 = e_k / r_k`` as the
-    fallback; :mod:`camcal_ros.core.uncertainty`), clipped to
+    estimation (:mod:`camcal_ros.core.variance_components`), clipped to
     ``[MIN, MAX]_POSE_SIGMA_*``; the pixel noise likewise (starting from
-    :data:`_PIXEL_NOISE_GUESS_PX`). The fixed point is the REML estimate of the
-    variance components. The iteration runs on the problem
-    linearised at the latest nonlinear solve (:func:`_linear_vce`); the
-    nonlinear solve is repeated with the new weights until no sigma moves by
-    more than ``_VCE_RTOL`` (relative) between solves, ``_VCE_MAX_ITERATIONS``
-    solves at most. The final solve and covariance use the sigmas it was run with.
+    :attr:`VceTuning.pixel_noise_guess_px`). The fixed point is the REML
+    estimate of the variance components. The iteration runs on the problem
+    linearised at the latest nonlinear solve; the nonlinear solve is repeated
+    with the new weights until no sigma moves by more than
+    :attr:`VceTuning.solve_rtol` between solves
+    (:attr:`VceTuning.max_solves` at most). The final solve and covariance use
+    the sigmas it was run with. ``pose_hint`` is appended to the error raised
+    when the initial estimate is unusable (the likely pose faults).
 
     Returns
     -------
@@ -1381,16 +1358,19 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
     sigma_px : float
         The pixel noise the final solve was weighted with.
     """
-    floors = np.array([MIN_POSE_SIGMA_RAD, MIN_POSE_SIGMA_M])
-    ceilings = np.array([MAX_POSE_SIGMA_RAD, MAX_POSE_SIGMA_M])
+    tuning, limits = DEFAULT_TUNING, POSE_SIGMA_LIMITS
+    floors, ceilings = limits.floors, limits.ceilings
     auto = np.array([s == "auto" for s in pose_sigma])
-    sigma_px = _PIXEL_NOISE_GUESS_PX
+    sigma_px = tuning.pixel_noise_guess_px
     state = replace(state, delta=np.zeros((problem.mask.shape[0], 6)))
     sigma = np.array([s if isinstance(s, float) else 0.0 for s in pose_sigma])
     if auto.any():
         # image information about each pose coordinate, per view (pixel^-2 units)
         probe = replace(problem, pose_weight=np.zeros(2))
-        _, _, _, ne = bundle._linearize(probe, state, solve_options["robust_loss"], solve_options["robust_scale_px"])
+        cost, _, _, ne = bundle._linearize(probe, state, solve_options["robust_loss"], solve_options["robust_scale_px"])
+        if ne is None or ne.Vb is None or not math.isfinite(cost):
+            # the same condition the exact-pose solve meets in _solve_with_outliers
+            raise ConvergenceError(_INITIAL_ESTIMATE_UNUSABLE + pose_hint)
         info = np.diagonal(ne.Vb, axis1=1, axis2=2)  # (V, 6)
         per_view = np.array([np.median(info[:, :3].mean(axis=1)), np.median(info[:, 3:].mean(axis=1))])
         sigma = np.where(auto, sigma_px / np.sqrt(np.maximum(per_view, 1e-300)), sigma)
@@ -1400,13 +1380,19 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
     iterations = 0
     converged = False
     linear_iterations = 0
-    for solves in range(1, _VCE_MAX_ITERATIONS + 1):
+    solves = 0
+    for solves in range(1, tuning.max_solves + 1):
         lam_pair = (sigma_px / sigma) ** 2
         problem = replace(problem, pose_weight=lam_pair)
         # warm starts get little damping (Nielsen's schedule needs many steps to
         # shed 1e-4 along the weakly determined pose-correction directions)
         solved = _solve_with_outliers(
-            problem, state, view_indices, initial_damping=1e-4 if solves == 1 else 1e-8, **solve_options
+            problem,
+            state,
+            view_indices,
+            initial_damping=1e-4 if solves == 1 else 1e-8,
+            failure_hint=pose_hint,
+            **solve_options,
         )
         problem, sol, view_indices = solved.problem, solved.solution, solved.view_indices
         outliers += solved.outliers
@@ -1416,26 +1402,27 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
         ssr = float(
             np.sum(np.where(problem.mask, np.einsum("vnk,vnk->vn", sol.residuals, sol.residuals), 0.0) * sol.weights)
         )
-        new_px, new_sigma, k, _, vc, step = _linear_vce(
+        linear = iterate_on_linearisation(
             sol.normal_equations,
-            np.repeat(lam_pair, 3),
-            state.delta,
-            ssr,
-            int(problem.mask.sum()),
-            sigma_px,
-            sigma,
-            auto,
-            floors,
-            ceilings,
+            prior_diagonal=np.repeat(lam_pair, 3),
+            corrections=state.delta,
+            image_ssr_px2=ssr,
+            n_points=int(problem.mask.sum()),
+            sigma_px=sigma_px,
+            sigma=sigma,
+            estimated=auto,
+            limits=limits,
+            tuning=tuning,
         )
-        linear_iterations += k
-        change = _sigma_change(sigma_px, sigma, new_px, new_sigma, vc)
-        if change <= _VCE_RTOL:
+        linear_iterations += linear.iterations
+        vc = linear.components
+        change = largest_sigma_change(sigma_px, sigma, linear.sigma_px, linear.sigma, vc, tuning)
+        if change <= tuning.solve_rtol:
             converged = True
             break
-        if solves < _VCE_MAX_ITERATIONS:
-            sigma_px, sigma = new_px, new_sigma
-            state = problem.retract(state, *step)
+        if solves < tuning.max_solves:
+            sigma_px, sigma = linear.sigma_px, linear.sigma
+            state = problem.retract(state, *linear.step)
     names = ("rotation", "translation")
     at_ceiling = [name for name, a, s, top in zip(names, auto, sigma, ceilings) if a and s >= 0.999 * top]
     at_floor = [name for name, s, low in zip(names, sigma, floors) if s <= 1.001 * low]
@@ -1445,9 +1432,9 @@ def _solve_pose_noise(problem, state, view_indices, pose_sigma, solve_options):
         "pose_sigma_m": float(sigma[1]),
         "pose_corrections": sol.state.delta.copy(),
         "variance_components": {
-            "sigma_px": float(new_px),
-            "pose_sigma_rad": float(new_sigma[0]),
-            "pose_sigma_m": float(new_sigma[1]),
+            "sigma_px": float(linear.sigma_px),
+            "pose_sigma_rad": float(linear.sigma[0]),
+            "pose_sigma_m": float(linear.sigma[1]),
             "redundancy_px": vc.redundancy_px,
             "redundancy_rotation": vc.redundancy_rotation,
             "redundancy_translation": vc.redundancy_translation,

@@ -261,23 +261,6 @@ class VarianceComponents:
             return None
         return theta if np.all(np.isfinite(theta)) else None
 
-    @property
-    def sigma_px(self) -> float:
-        """Image noise per coordinate, ``sqrt(ssr / redundancy)``, pixels."""
-        return math.sqrt(self.ssr_px2 / self.redundancy_px) if self.redundancy_px > 0 else math.nan
-
-    @property
-    def sigma_rotation_rad(self) -> float:
-        """Per-axis rotation noise of the tracked poses, radians."""
-        r = self.redundancy_rotation
-        return math.sqrt(self.ssr_rotation_rad2 / r) if r > 0 else math.nan
-
-    @property
-    def sigma_translation_m(self) -> float:
-        """Per-axis translation noise of the tracked poses, metres."""
-        r = self.redundancy_translation
-        return math.sqrt(self.ssr_translation_m2 / r) if r > 0 else math.nan
-
 
 def variance_components(problem, solution: bundle.BundleSolution) -> VarianceComponents:
     """Group square sums and redundancies at a solve with a pose prior (module notes)."""
