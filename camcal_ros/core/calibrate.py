@@ -49,6 +49,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import bundle
+from .cross_validation import CrossValidation, jackknife
 from .errors import (
     ConfigurationError,
     ConvergenceError,
@@ -649,6 +650,24 @@ def _residual_tables(problem, sol, view_indices):
     return residuals, np.asarray(view_indices)[v_idx], n_idx, per_view, rms
 
 
+#: Relative eigenvalue of the Jacobi-scaled information below which a direction
+#: is not determined by the data, and the share of a parameter in such a
+#: direction that makes it undetermined.
+_NULL_EIGENVALUE = 1e-12
+_NULL_SHARE = 1e-2
+
+
+def _undetermined_parameters(ne: bundle.NormalEquations, names) -> tuple[str, ...]:
+    """Names of the shared parameters in the null space of the marginal information."""
+    S, _ = bundle.marginal_information(ne)
+    d = np.sqrt(np.maximum(np.diag(S), 0.0))
+    scale = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    values, vectors = np.linalg.eigh(S * np.outer(scale, scale))
+    null = vectors[:, values <= _NULL_EIGENVALUE * max(float(values.max(initial=0.0)), 1e-300)]
+    involved = (d == 0) | (np.abs(null) > _NULL_SHARE).any(axis=1)
+    return tuple(name for name, flag in zip(names, involved) if flag)
+
+
 def _check_solution(camera: np.ndarray, failure_hint: str = ""):
     if not np.all(np.isfinite(camera)) or camera[0] <= 0 or camera[1] <= 0:
         raise ConvergenceError(
@@ -670,6 +689,7 @@ def _build_result(
     pixel_noise_px=None,
     pose_fields: dict | None = None,
     failure_hint: str = "",
+    cross_validate: bool = True,
 ):
     """The :class:`CalibrationResult` of a finished solve.
 
@@ -689,6 +709,17 @@ def _build_result(
     unc = estimate_uncertainty(problem, sol, pixel_noise_px, pose_noise_prior)
     cov = unc.covariance
     std = {name: float(math.sqrt(max(cov[i, i], 0.0))) for i, name in enumerate(shared_names)}
+    undetermined = _undetermined_parameters(sol.normal_equations, shared_names) if unc.singular else ()
+    for name in undetermined:
+        std[name] = math.inf  # not 0: the data say nothing about it
+    if cross_validate:
+        cv = jackknife(problem, sol, loss=robust_loss, loss_scale=robust_scale_px, ftol=options["ftol"])
+    else:
+        cv = CrossValidation({}, 0, len(view_indices), reason="not computed (cross_validate=False)")
+    std_cv = dict(cv.std)
+    for name in undetermined:
+        if name in std_cv:
+            std_cv[name] = math.inf
     pose_std: dict = {}
     if unc.pose_covariance is not None:
         rot = np.sqrt(np.maximum(np.trace(unc.pose_covariance[:, :3, :3], axis1=1, axis2=2), 0.0))
@@ -699,11 +730,12 @@ def _build_result(
             "rotation_rad_median": float(np.median(rot)),
             "translation_m_median": float(np.median(trans)),
         }
-    note = (
-        " Some parameters are not determined by the data (singular information matrix); their std is meaningless."
-        if unc.singular
-        else ""
-    )
+    note = ""
+    if unc.singular:
+        note = (
+            f" {', '.join(undetermined) or 'Some parameters'} not determined by the data (singular information "
+            "matrix): their std is reported as inf; fix them or add views that constrain them."
+        )
     if unc.posterior is not None:
         pose_fields, posterior_note = _with_posterior_summary(pose_fields, unc, len(view_indices))
         extra_message += posterior_note
@@ -728,6 +760,9 @@ def _build_result(
         parameter_names=tuple(shared_names),
         covariance=cov,
         std=std,
+        std_cross_validation=std_cv,
+        cross_validation=cv.to_dict(),
+        std_undetermined=tuple(undetermined),
         pose_std=pose_std,
         sigma_px=unc.sigma_px,
         n_points=unc.n_points,
@@ -826,6 +861,7 @@ def calibrate_planar(
     ftol: float = 1e-10,
     initial_intrinsics: Intrinsics | None = None,
     initial_distortion: Distortion | None = None,
+    cross_validate: bool = True,
 ) -> CalibrationResult:
     """Calibrate a camera from views of a planar target at unknown poses.
 
@@ -863,6 +899,9 @@ def calibrate_planar(
         Stop when an iteration lowers the cost by less than this fraction.
     initial_intrinsics, initial_distortion : optional
         Start values (replacing Zhang's) and the values of fixed parameters.
+    cross_validate : bool
+        Compute ``std_cross_validation`` (the grouped leave-views-out jackknife,
+        :mod:`camcal_ros.core.cross_validation`: up to 20 warm-started re-solves).
 
     Returns
     -------
@@ -932,6 +971,7 @@ def calibrate_planar(
         views_rejected=views_rejected,
         transforms={},
         T_camera_target=T_camera_target,
+        cross_validate=cross_validate,
     )
 
 
@@ -1009,6 +1049,7 @@ def calibrate_known_poses(
     ftol: float = 1e-10,
     initial_intrinsics: Intrinsics | None = None,
     initial_distortion: Distortion | None = None,
+    cross_validate: bool = True,
 ) -> CalibrationResult:
     """Calibrate a camera from views of a target whose poses are tracked.
 
@@ -1074,7 +1115,7 @@ def calibrate_known_poses(
         ``variance_components`` (``at_ceiling``) and the message: the poses
         disagree with the images.
     robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma,
-    estimate_board_warp, max_iterations, ftol, initial_intrinsics, initial_distortion
+    estimate_board_warp, max_iterations, ftol, initial_intrinsics, initial_distortion, cross_validate
         As :func:`calibrate_planar`.
 
     Returns
@@ -1142,6 +1183,7 @@ def calibrate_known_poses(
                 estimate_board_warp=estimate_board_warp,
                 initial_intrinsics=initial_intrinsics,
                 initial_distortion=initial_distortion,
+                cross_validate=cross_validate,
             ),
         )
 
@@ -1172,6 +1214,7 @@ def calibrate_known_poses(
             max_iterations=max_iterations,
             initial_intrinsics=initial_intrinsics,
             initial_distortion=initial_distortion,
+            cross_validate=False,  # only its poses are used
         )
         used = list(planar.views_used)
         C = np.array(planar.T_camera_target)
@@ -1243,6 +1286,7 @@ def calibrate_known_poses(
         pixel_noise_px=pixel_noise_px,
         pose_fields=pose_fields,
         failure_hint=pose_hint,
+        cross_validate=cross_validate,
     )
 
 

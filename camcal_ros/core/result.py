@@ -96,7 +96,20 @@ class CalibrationResult:
     covariance : (P, P) array
         ``sigma^2 (J^T J)^-1`` of those parameters, poses marginalised out.
     std : dict
-        Standard deviation of each name in ``parameter_names`` (same units).
+        Standard deviation of each name in ``parameter_names`` (same units):
+        the formal one, from the pixel noise (and pose noise) alone; ``inf``
+        for a parameter the data do not determine (``std_undetermined``).
+    std_cross_validation : dict
+        Cross-validated standard deviation of the same names
+        (:mod:`camcal_ros.core.cross_validation`: the grouped leave-views-out
+        jackknife), which also sees what varies between views beyond pixel
+        noise (board warp, model misfit, corner bias); empty when not computed
+        (``cross_validation["reason"]`` says why), NaN where it failed.
+    cross_validation : dict
+        How it was computed: ``method``, ``groups``, ``views``, ``failed``, ``reason``.
+    std_undetermined : tuple of str
+        Parameters in the null space of the information matrix (singular):
+        their std is ``inf``; fix them or add views that constrain them.
     pose_std : dict
         Summary of the per-view pose uncertainty: ``"rotation_rad"`` and
         ``"translation_m"`` (V,) lists (root of the trace of each 3x3 block),
@@ -201,6 +214,9 @@ class CalibrationResult:
     outliers: tuple[tuple[int, int, float], ...] = ()
     robust_loss: str | None = None
     robust_scale_px: float | None = None
+    std_cross_validation: dict = field(default_factory=dict)
+    cross_validation: dict = field(default_factory=dict)
+    std_undetermined: tuple[str, ...] = ()
     problem: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -232,6 +248,17 @@ class CalibrationResult:
     def rejected(self) -> tuple[tuple[int, int, float], ...]:
         """Alias of :attr:`outliers`."""
         return self.outliers
+
+    @property
+    def std_for_gates(self) -> dict:
+        """Per name, the larger of the formal and the cross-validated std: what a
+        quality gate on an uncertainty should judge (the formal one alone is
+        1.3-12x too small on real images)."""
+        out = dict(self.std)
+        for name, value in self.std_cross_validation.items():
+            if name in out and value > out[name]:  # NaN (a failed jackknife) keeps the formal one
+                out[name] = value
+        return out
 
     @property
     def K(self) -> np.ndarray:
@@ -285,6 +312,9 @@ class CalibrationResult:
             "parameter_names": list(self.parameter_names),
             "covariance": self.covariance,
             "std": dict(self.std),
+            "std_cross_validation": dict(self.std_cross_validation),
+            "cross_validation": dict(self.cross_validation),
+            "std_undetermined": list(self.std_undetermined),
             "pose_std": dict(self.pose_std),
             "sigma_px": self.sigma_px,
             "n_points": self.n_points,

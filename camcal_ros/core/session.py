@@ -795,7 +795,8 @@ class CalibrationSession:
                 f"RMS reprojection error {rms:.3f} px exceeds gates.max_rms_px {gates.max_rms_px:g} px: "
                 "check the target dimensions and remove blurred views"
             )
-        std = getattr(result, "std", {}) or {}
+        # the larger of the formal and the cross-validated std (CalibrationResult.std_for_gates)
+        std = getattr(result, "std_for_gates", None) or getattr(result, "std", {}) or {}
         for name in ("fx", "fy"):
             value = float(getattr(result.intrinsics, name))
             sigma = std.get(name)
