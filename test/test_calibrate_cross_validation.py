@@ -36,8 +36,8 @@ def ratios(result, names=INTRINSICS):
 
 def test_under_pixel_noise_the_jackknife_agrees_with_the_formal_std(planar_scene):
     rng, obj, poses = planar_scene
-    O, I = observe(rng, obj, poses, noise_px=0.3)
-    result = calibrate_planar(O, I, IMAGE_SIZE)
+    obj_pts, img_pts = observe(rng, obj, poses, noise_px=0.3)
+    result = calibrate_planar(obj_pts, img_pts, IMAGE_SIZE)
     assert result.cross_validation["groups"] == 20 and result.cross_validation["failed"] == 0
     assert set(result.std_cross_validation) == set(result.parameter_names)
     r = ratios(result, ("fx", "fy", "cx", "cy", "k1", "k2"))
@@ -59,8 +59,8 @@ def test_the_jackknife_sees_a_bent_board_the_formal_std_does_not(planar_scene):
     u = (obj[:, :2] - centre) / extent
     bent = obj.copy()
     bent[:, 2] = 1e-3 * ((1 - u[:, 0] ** 2) + (1 - u[:, 1] ** 2))
-    O, I = observe(rng, obj, poses, noise_px=0.3, obj_true=bent)
-    result = calibrate_planar(O, I, IMAGE_SIZE)
+    obj_pts, img_pts = observe(rng, obj, poses, noise_px=0.3, obj_true=bent)
+    result = calibrate_planar(obj_pts, img_pts, IMAGE_SIZE)
     assert np.all(ratios(result, ("cx", "cy")) > 2.0), ratios(result)
     assert result.std_for_gates["cx"] == result.std_cross_validation["cx"] > 2 * result.std["cx"]
 
@@ -68,20 +68,22 @@ def test_the_jackknife_sees_a_bent_board_the_formal_std_does_not(planar_scene):
 def test_too_few_views_for_a_jackknife_say_so():
     rng = np.random.default_rng(61)
     obj = chessboard()
-    O, I = observe(rng, obj, random_poses(rng, 4, obj), noise_px=0.3)
-    result = calibrate_planar(O, I, IMAGE_SIZE)
+    obj_pts, img_pts = observe(rng, obj, random_poses(rng, 4, obj), noise_px=0.3)
+    result = calibrate_planar(obj_pts, img_pts, IMAGE_SIZE)
     assert result.std_cross_validation == {}
     assert "needs at least 5" in result.cross_validation["reason"]
     assert result.std_for_gates == result.std
-    off = calibrate_planar(O, I, IMAGE_SIZE, cross_validate=False)
+    off = calibrate_planar(obj_pts, img_pts, IMAGE_SIZE, cross_validate=False)
     assert off.std_cross_validation == {} and "cross_validate=False" in off.cross_validation["reason"]
 
 
 @pytest.mark.parametrize("noise", ["exact", "auto"])
 def test_known_poses_carry_a_cross_validated_std(noise):
-    O, I, X, _ = tracked_scene(np.random.default_rng(62), 20)
+    obj_pts, img_pts, X, _ = tracked_scene(np.random.default_rng(62), 20)
     options = EXACT if noise == "exact" else {}
-    result = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET, **options)
+    result = calibrate_known_poses(
+        obj_pts, img_pts, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET, **options
+    )
     names = INTRINSICS + tuple(f"T_camera_world.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz"))
     r = ratios(result, names)
     assert np.all((r > 0.4) & (r < 2.5)), dict(zip(names, r))
@@ -107,8 +109,8 @@ def test_a_parameter_the_data_cannot_determine_has_infinite_std():
     report its std as 0 ("perfectly known"); it is inf, named, and the message says so."""
     rng = np.random.default_rng(64)
     obj = chessboard(cols=2, rows=6)
-    O, I = observe(rng, obj, random_poses(rng, 12, obj), noise_px=0.3)
-    result = calibrate_planar(O, I, IMAGE_SIZE, fix="k3", estimate_board_warp=True)
+    obj_pts, img_pts = observe(rng, obj, random_poses(rng, 12, obj), noise_px=0.3)
+    result = calibrate_planar(obj_pts, img_pts, IMAGE_SIZE, fix="k3", estimate_board_warp=True)
     assert result.std_undetermined == ("warp_x",)
     assert math.isinf(result.std["warp_x"]) and math.isinf(result.std_cross_validation["warp_x"])
     assert "warp_x not determined by the data" in result.message

@@ -173,7 +173,7 @@ def jackknife(
         offsets.append(offset)
     if len(offsets) < MIN_GROUPS:
         return CrossValidation(
-            {name: math.nan for name in names},
+            dict.fromkeys(names, math.nan),
             groups,
             n_views,
             failed,
@@ -182,6 +182,4 @@ def jackknife(
     theta = np.array(offsets)  # (G', P)
     n = len(theta)
     variance = (n - 1) / n * np.sum((theta - theta.mean(axis=0)) ** 2, axis=0)
-    return CrossValidation(
-        {name: float(math.sqrt(v)) for name, v in zip(names, variance)}, groups, n_views, failed
-    )
+    return CrossValidation({name: float(math.sqrt(v)) for name, v in zip(names, variance)}, groups, n_views, failed)
