@@ -60,6 +60,8 @@ from .errors import (
 from .hand_eye import robust_average_pose, solve_robot_world_hand_eye
 from .intrinsics import DISTORTION_COEFFICIENTS, INTRINSIC_NAMES, Distortion, Intrinsics
 from .projection import undistort_points
+from .projection_uncertainty import projection_uncertainty_grid
+from .residual_diagnostics import diagnose_solution
 from .result import CalibrationResult
 from .robust import check_loss
 from .transforms import invert_transform, make_transform
@@ -668,6 +670,16 @@ def _undetermined_parameters(ne: bundle.NormalEquations, names) -> tuple[str, ..
     return tuple(name for name, flag in zip(names, involved) if flag)
 
 
+def _median_target_depth_m(problem, T_camera_target) -> float:
+    """Median depth (metres, camera z) of the target's centre over the views: the
+    distance the projection uncertainty is stated at."""
+    points = problem.object_points[problem.mask]
+    centre = np.append(points.mean(axis=0), 1.0) if len(points) else np.array([0.0, 0.0, 0.0, 1.0])
+    depths = [float((np.asarray(T) @ centre)[2]) for T in T_camera_target]
+    depth = float(np.median(depths)) if depths else 1.0
+    return depth if math.isfinite(depth) and depth > 0 else 1.0
+
+
 def _check_solution(camera: np.ndarray, failure_hint: str = ""):
     if not np.all(np.isfinite(camera)) or camera[0] <= 0 or camera[1] <= 0:
         raise ConvergenceError(
@@ -692,6 +704,12 @@ def _build_result(
     cross_validate: bool = True,
 ):
     """The :class:`CalibrationResult` of a finished solve.
+
+    With ``cross_validate`` (the public entry points' default) it also carries the
+    jackknife std, the model-error diagnostics and their advice
+    (:mod:`residual_diagnostics`) and the projection uncertainty over the image
+    (:mod:`projection_uncertainty`); without it (internal solves whose poses alone
+    are used) none of the three.
 
     ``options`` are the :func:`_solve_options` the solve ran with (for the loss);
     ``views_rejected`` those screened out before it (the solve's own rejections
@@ -740,6 +758,30 @@ def _build_result(
         pose_fields, posterior_note = _with_posterior_summary(pose_fields, unc, len(view_indices))
         extra_message += posterior_note
     residuals, res_view, res_point, per_view, rms = _residual_tables(problem, sol, view_indices)
+    diagnostics: dict = {}
+    grid: dict = {}
+    if cross_validate and math.isfinite(unc.sigma_px) and unc.sigma_px > 0:
+        diagnostics = diagnose_solution(
+            problem,
+            sol,
+            sigma_px=unc.sigma_px,
+            image_size=image_size,
+            principal_point=(intrinsics.cx, intrinsics.cy),
+            loss=robust_loss,
+            loss_scale=robust_scale_px,
+            ftol=options["ftol"],
+        )
+        if diagnostics["advice"]:
+            extra_message += " Model check: " + "; ".join(diagnostics["advice"]) + "."
+        grid = projection_uncertainty_grid(
+            intrinsics,
+            distortion,
+            problem,
+            sol,
+            unc.sigma_px**2,
+            image_size,
+            _median_target_depth_m(problem, T_camera_target),
+        )
     converged = sol.status in ("cost", "gradient", "step")
     message = f"{_STATUS_TEXT.get(sol.status, sol.status)} after {iterations} iterations; RMS {rms:.4f} px"
     if outliers:
@@ -763,6 +805,8 @@ def _build_result(
         std_cross_validation=std_cv,
         cross_validation=cv.to_dict(),
         std_undetermined=tuple(undetermined),
+        model_diagnostics=diagnostics,
+        projection_uncertainty=grid,
         pose_std=pose_std,
         sigma_px=unc.sigma_px,
         n_points=unc.n_points,

@@ -110,6 +110,19 @@ class CalibrationResult:
     std_undetermined : tuple of str
         Parameters in the null space of the information matrix (singular):
         their std is ``inf``; fix them or add views that constrain them.
+    model_diagnostics : dict
+        Model-error check (:func:`camcal_ros.core.residual_diagnostics.diagnose_solution`):
+        residuals binned over the image (``image``) and the board (``board``)
+        with the chi-square test of their mean structure, the ``radial``
+        profile, likelihood-ratio ``tests`` of board warp and of the next richer
+        lens model, and ``advice`` (sentences, also in ``message``); empty when
+        not computed.
+    projection_uncertainty : dict
+        :func:`camcal_ros.core.projection_uncertainty.projection_uncertainty_grid`:
+        ``std_px`` (rows, columns) worst-direction 1-sigma reprojection
+        uncertainty at pixel centres ``u`` (columns,), ``v`` (rows,) for a point
+        ``distance_m`` in front of the camera (the median target depth), and
+        ``what`` it includes; empty when not computed.
     pose_std : dict
         Summary of the per-view pose uncertainty: ``"rotation_rad"`` and
         ``"translation_m"`` (V,) lists (root of the trace of each 3x3 block),
@@ -217,6 +230,8 @@ class CalibrationResult:
     std_cross_validation: dict = field(default_factory=dict)
     cross_validation: dict = field(default_factory=dict)
     std_undetermined: tuple[str, ...] = ()
+    model_diagnostics: dict = field(default_factory=dict)
+    projection_uncertainty: dict = field(default_factory=dict)
     problem: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -315,6 +330,8 @@ class CalibrationResult:
             "std_cross_validation": dict(self.std_cross_validation),
             "cross_validation": dict(self.cross_validation),
             "std_undetermined": list(self.std_undetermined),
+            "model_diagnostics": dict(self.model_diagnostics),
+            "projection_uncertainty": dict(self.projection_uncertainty),
             "pose_std": dict(self.pose_std),
             "sigma_px": self.sigma_px,
             "n_points": self.n_points,
