@@ -3,6 +3,11 @@
 One place that knows the library's calling convention, so a benchmark reads the
 same ``params`` / ``std`` dicts from camcal_ros, OpenCV and mrcal.
 
+The solve is what is compared: the cross-validated std, model check and
+projection-uncertainty grid that every library result also carries
+(``cross_validate=True``, 5-10x a solve on the real sets) are off here unless a
+benchmark asks for them; ``bench/honest_sigma.py`` measures them.
+
 Model used everywhere in the benchmarks unless a table says otherwise:
 ``plumb_bob`` with ``k3`` fixed at 0 and zero skew (OpenCV's ``CALIB_FIX_K3``;
 mrcal's ``LENSMODEL_OPENCV4``).
@@ -57,6 +62,7 @@ def calibrate_planar(object_points, image_points, image_size, fix=FIX_K3, **kwar
 
     obj = [np.asarray(o, dtype=float) for o in object_points]
     img = [np.asarray(u, dtype=float).reshape(-1, 2) for u in image_points]
+    kwargs.setdefault("cross_validate", False)
     t0 = time.perf_counter()
     result = _calibrate(obj, img, tuple(image_size), model="plumb_bob", fix=tuple(fix), **kwargs)
     return _unpack(result, time.perf_counter() - t0)
@@ -69,6 +75,7 @@ def calibrate_known_poses(object_points, image_points, T_world_tracked, image_si
     obj = [np.asarray(o, dtype=float) for o in object_points]
     img = [np.asarray(u, dtype=float).reshape(-1, 2) for u in image_points]
     poses = [np.asarray(T, dtype=float) for T in T_world_tracked]
+    kwargs.setdefault("cross_validate", False)
     t0 = time.perf_counter()
     result = _calibrate(obj, img, poses, tuple(image_size), model="plumb_bob", fix=tuple(fix), **kwargs)
     return _unpack(result, time.perf_counter() - t0)

@@ -1,0 +1,192 @@
+"""Honest sigma on real images: formal vs cross-validated std against the leave-one-out scatter.
+
+``python -m bench.honest_sigma`` prints the BENCHMARKS.md section (markdown).
+
+Data: the shared real sets (``<shared>/opencv_left_right/{left,right}``, 9x6, 30 mm;
+``<shared>/fisheye_webcam``, 6x9, 25 mm assumed). Corners from our ``detect()``;
+``calibrate_planar`` with outlier rejection off (what the references did).
+
+For each parameter:
+
+- formal std: ``sigma^2 (J^T J)^-1`` (pixel noise only);
+- cross-validated std: ``CalibrationResult.std_cross_validation`` (grouped
+  leave-views-out jackknife, warm-started; with <= 20 views each group is one view);
+- leave-one-out scatter ``s``: the std of the estimates when each view in turn
+  is left out and the calibration is rerun *from scratch* (independent of the
+  jackknife's warm starts), and the jackknife std it implies, ``sqrt(V - 1) s``
+  (the delete-one jackknife variance is ``(V - 1) s^2``, ``s^2`` the
+  population variance of the V estimates: removing one of V views moves the
+  estimate by about ``1 / (V - 1)`` of what an independent data set would);
+- the independent toolbox's value (the data set's README: Bouguet's toolbox for
+  left/right, k3 = 0; for the fisheye OpenCV's ``cv2.fisheye.calibrate`` for
+  the equidistant model and mrcal 2.2 OPENCV8 + board warp for rational + warp)
+  and the difference in units of each std.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .common import shared_data_dir
+
+NAMES = ("fx", "fy", "cx", "cy")
+
+#: (label, folder, glob, cols, rows, square_m, model, fix, warp, reference name, reference values)
+CASES = (
+    (
+        "left",
+        "opencv_left_right/left",
+        "left*.jpg",
+        9,
+        6,
+        0.030,
+        "plumb_bob",
+        "k3",
+        False,
+        "Bouguet toolbox",
+        {"fx": 533.004, "fy": 533.153, "cx": 341.586, "cy": 234.259},
+    ),
+    (
+        "right",
+        "opencv_left_right/right",
+        "right*.jpg",
+        9,
+        6,
+        0.030,
+        "plumb_bob",
+        "k3",
+        False,
+        "Bouguet toolbox",
+        {"fx": 536.983, "fy": 536.569, "cx": 326.472, "cy": 249.333},
+    ),
+    (
+        "fisheye",
+        "fisheye_webcam",
+        "*.jpg",
+        6,
+        9,
+        0.025,
+        "equidistant",
+        (),
+        False,
+        "cv2.fisheye.calibrate",
+        {"fx": 311.26, "fy": 311.06, "cx": 326.67, "cy": 310.18},
+    ),
+    (
+        "fisheye",
+        "fisheye_webcam",
+        "*.jpg",
+        6,
+        9,
+        0.025,
+        "rational_polynomial",
+        (),
+        True,
+        "mrcal OPENCV8 + warp",
+        {"fx": 313.66, "fy": 313.27, "cx": 327.20, "cy": 309.95},
+    ),
+)
+
+
+def _detections(folder: Path, pattern: str, cols: int, rows: int, square_m: float):
+    from camcal_ros.core import detect
+    from camcal_ros.core.targets import Chessboard
+
+    board = Chessboard(cols=cols, rows=rows, square_size_m=square_m)
+    files = sorted(folder.glob(pattern))
+    obj, img = [], []
+    for path in files:
+        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        d = detect(gray, board)
+        if d is not None:
+            obj.append(d.object_points)
+            img.append(d.image_points)
+    size = cv2.imread(str(files[0]), cv2.IMREAD_GRAYSCALE).shape[::-1]
+    return files, obj, img, (int(size[0]), int(size[1]))
+
+
+def measure() -> list[dict]:
+    from camcal_ros.core import calibrate_planar
+
+    root = shared_data_dir()
+    rows = []
+    for label, folder, pattern, cols, nrows, square, model, fix, warp, ref_name, ref in CASES:
+        files, obj, img, size = _detections(root / folder, pattern, cols, nrows, square)
+        options = {"model": model, "fix": fix, "estimate_board_warp": warp}
+        t0 = time.perf_counter()
+        full = calibrate_planar(obj, img, size, **options)
+        t_full = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        calibrate_planar(obj, img, size, cross_validate=False, **options)
+        t_plain = time.perf_counter() - t0
+        loo = []
+        for k in range(len(obj)):
+            keep = [i for i in range(len(obj)) if i != k]
+            r = calibrate_planar([obj[i] for i in keep], [img[i] for i in keep], size, cross_validate=False, **options)
+            loo.append([getattr(r.intrinsics, n) for n in NAMES])
+        loo = np.array(loo)
+        spread = loo.std(axis=0)  # population std of the V leave-one-out estimates
+        for j, name in enumerate(NAMES):
+            value = getattr(full.intrinsics, name)
+            formal, cv = full.std[name], full.std_cross_validation[name]
+            implied = math.sqrt(len(obj) - 1) * spread[j]
+            diff = value - ref[name]
+            rows.append(
+                {
+                    "set": label,
+                    "model": model + (" + warp" if warp else ""),
+                    "views": f"{len(obj)}/{len(files)}",
+                    "name": name,
+                    "value": value,
+                    "formal": formal,
+                    "cv": cv,
+                    "loo": spread[j],
+                    "implied": implied,
+                    "reference": ref_name,
+                    "ref": ref[name],
+                    "diff": diff,
+                    "rms": full.rms_px,
+                    "cost": t_full / t_plain,
+                }
+            )
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    out = [
+        "| set | model | views found | param | ours | formal σ | cross-validated σ | LOO scatter s | √(V−1)·s "
+        "| CV σ / formal σ | reference | ref value | ours − ref | (ours − ref) / CV σ | (ours − ref) / formal σ |",
+        "|" + "---|" * 15,
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['set']} | {r['model']} | {r['views']} | {r['name']} | {r['value']:.3f} | {r['formal']:.3f} | "
+            f"{r['cv']:.3f} | {r['loo']:.3f} | {r['implied']:.3f} | {r['cv'] / r['formal']:.2f} | {r['reference']} | "
+            f"{r['ref']:.3f} | {r['diff']:+.3f} | {r['diff'] / r['cv']:+.2f} | {r['diff'] / r['formal']:+.2f} |"
+        )
+    worst = max(abs(r["diff"] / r["cv"]) for r in rows)
+    costs = sorted({(r["set"], r["model"]): r["cost"] for r in rows}.items())
+    out.append("")
+    out.append(
+        f"Largest |ours − reference| / cross-validated σ: **{worst:.2f}** (goal ≤ 3). Cost of the whole result "
+        "(jackknife, model check, projection grid) over a solve without them: "
+        + ", ".join(f"{s} {m} {c:.1f}×" for (s, m), c in costs)
+        + "."
+    )
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    rows = measure()
+    sys.stdout.write(markdown(rows) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
