@@ -133,7 +133,8 @@ def test_summary_table_puts_the_result_beside_the_truth(calibrated):
     rows = {line.split()[0]: line.split() for line in stdout.splitlines()[2:12]}
     assert set(rows) == {"fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3"}
     assert float(rows["fx"][1]) == pytest.approx(report["intrinsics"]["fx"], rel=1e-5)
-    assert float(rows["fx"][3]) == pytest.approx(report["ground_truth"]["fx"], rel=1e-5)
+    # columns: parameter, value, std, cross-validated std, truth, ...
+    assert float(rows["fx"][4]) == pytest.approx(report["ground_truth"]["fx"], rel=1e-5)
     assert rows["skew"][2] == "fixed"
     assert "extrinsic error vs truth: translation" in stdout and "rotation" in stdout
     assert f"views used {len(report['views_used'])}" in stdout

@@ -335,124 +335,12 @@ def feed_recording(
 # ----------------------------------------------------------------------------- truth
 
 
-def _transform_error(result, name: str, T_est, T_true) -> dict:
-    """Error of a transform estimate under the solver's left perturbation (see core.result).
-
-    ``T_est = [exp([w]x) R_true, t_true + dt]``: ``w`` (rad) is the rotation
-    vector of ``R_est R_true^T`` and ``dt = t_est - t_true`` (metres, in the
-    destination frame); each component is also given in units of its sigma,
-    and the whole 6-vector as a Mahalanobis distance when the covariance has it.
-    """
-    import numpy as np
-
-    from ..core.transforms import invert_transform, matrix_to_rodrigues
-
-    T_est = np.asarray(T_est, dtype=float)
-    T_true = np.asarray(T_true, dtype=float)
-    w = matrix_to_rodrigues(T_est[:3, :3] @ T_true[:3, :3].T)
-    dt = T_est[:3, 3] - T_true[:3, 3]
-    # where the frame's origin is in its parent: what a person measures with a tape
-    position_error = invert_transform(T_est)[:3, 3] - invert_transform(T_true)[:3, 3]
-    components = {}
-    names = [f"{name}.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
-    for key, value in zip(names, list(w) + list(dt)):
-        std = result.std.get(key)
-        components[key] = {
-            "error": float(value),
-            "std": None if std is None else float(std),
-            "error_sigma": None if not std else float(value) / float(std),
-        }
-    mahalanobis = None
-    indices = [result.parameter_names.index(n) for n in names if n in result.parameter_names]
-    if len(indices) == 6:
-        cov = np.asarray(result.covariance)[np.ix_(indices, indices)]
-        delta = np.concatenate([w, dt])
-        try:
-            mahalanobis = float(math.sqrt(max(float(delta @ np.linalg.solve(cov, delta)), 0.0)))
-        except np.linalg.LinAlgError:
-            mahalanobis = None
-    return {
-        "rotation_error_deg": math.degrees(float(np.linalg.norm(w))),
-        "translation_error_mm": 1e3 * float(np.linalg.norm(dt)),
-        "position_error_mm": 1e3 * float(np.linalg.norm(position_error)),
-        "components": components,
-        "mahalanobis": mahalanobis,
-    }
-
-
-def compare_with_truth(result, truth: dict) -> dict:
-    """Error of every estimated value against a ``camcal.ground_truth`` record.
-
-    Parameters
-    ----------
-    result : CalibrationResult
-    truth : dict
-        ``fx fy cx cy skew`` (px), ``distortion_model``, ``D``, ``width``,
-        ``height``, ``T_world_camera`` and ``T_tracked_target`` (4x4 nested lists).
-
-    Returns
-    -------
-    dict
-        ``parameters``: list of ``{name, estimate, truth, error, std,
-        error_sigma}`` (``std`` None for a parameter held fixed);
-        ``extrinsic`` (known-pose mode): ``T_camera_world`` error (see
-        :func:`_transform_error`); ``target_offset`` when ``T_tracked_target``
-        was estimated; ``notes``: what could not be compared and why.
-    """
-    import numpy as np
-
-    from ..core.transforms import invert_transform
-
-    rows = []
-    notes = []
-
-    def row(name: str, estimate: float, true: float) -> None:
-        std = result.std.get(name)
-        error = float(estimate) - float(true)
-        rows.append(
-            {
-                "name": name,
-                "estimate": float(estimate),
-                "truth": float(true),
-                "error": error,
-                "std": None if std is None else float(std),
-                "error_sigma": None if not std else error / float(std),
-            }
-        )
-
-    for name in ("fx", "fy", "cx", "cy", "skew"):
-        if name in truth:
-            row(name, getattr(result.intrinsics, name), truth[name])
-    true_model = truth.get("distortion_model")
-    if true_model == result.distortion.model:
-        coefficients = list(truth.get("D") or [])
-        coefficients += [0.0] * (len(result.distortion.coefficients) - len(coefficients))
-        for name, estimate, true in zip(result.distortion.names, result.distortion.coefficients, coefficients):
-            row(name, estimate, true)
-    else:
-        notes.append(f"distortion not compared: the truth is {true_model}, the calibration {result.distortion.model}")
-    size = (truth.get("width"), truth.get("height"))
-    if None not in size and tuple(size) != tuple(result.image_size):
-        notes.append(f"image size {result.image_size} differs from the truth's {size}")
-
-    out: dict[str, Any] = {"parameters": rows, "notes": notes}
-    if result.T_camera_world is not None and "T_world_camera" in truth:
-        T_camera_world_true = invert_transform(np.asarray(truth["T_world_camera"], dtype=float))
-        out["extrinsic"] = _transform_error(result, "T_camera_world", result.T_camera_world, T_camera_world_true)
-    elif result.T_camera_world is None:
-        notes.append("extrinsic not compared: planar mode does not estimate where the camera is")
-    if (
-        result.T_tracked_target is not None
-        and "T_tracked_target" in truth
-        and any(n.startswith("T_tracked_target.") for n in result.parameter_names)
-    ):
-        out["target_offset"] = _transform_error(
-            result, "T_tracked_target", result.T_tracked_target, np.asarray(truth["T_tracked_target"], dtype=float)
-        )
-    return out
-
-
 # ----------------------------------------------------------------------------- report
+
+# moved to camcal_ros.report (one report producer, one truth comparison); imported back
+# for the callers of this module
+from ..report.truth import compare_with_truth  # noqa: E402
+from ..report.truth import transform_error as _transform_error  # noqa: E402, F401
 
 
 def solver_views(session, result) -> tuple:
@@ -471,47 +359,19 @@ def build_report(
     status: dict,
     left_out=(),
 ) -> dict:
-    """The JSON report: ``result.to_dict()`` plus what the pictures and a reader need.
-
-    Added keys: ``image_points`` ((N, 2), the observed pixel of every residual
-    row), ``views`` (per solver input view: stamp, image points, target point
-    ids, tracked pose, whether used and its RMS -- enough to solve again; the
-    views the solver left out, with reasons; frame counts), ``recording``,
-    ``config``, and for synthetic recordings ``ground_truth`` and
-    ``truth_comparison``.
+    """The JSON report (:func:`camcal_ros.report.schema.build_report`, versioned) of a recording.
 
     ``views`` are :meth:`CalibrationSession.solved_views` (the indices of
     ``views_used`` and ``residual_view``); ``left_out`` is
-    :meth:`CalibrationSession.rejected_views`.
+    :meth:`CalibrationSession.rejected_views`. Adds the frame counts to
+    ``views`` and the recording (path, topics, damage, session status) as
+    ``source``; ``recording`` repeats it under its old name.
     """
-    import numpy as np
+    from ..report.schema import build_report as build
 
-    report = result.to_dict()
-    image_points = np.array([views[v].image_points[p] for v, p in zip(result.residual_view, result.residual_point)])
-    report["image_points"] = image_points.reshape(-1, 2).tolist()
-    rms = dict(zip(result.views_used, np.asarray(result.per_view_rms_px).tolist()))
-    rejected_in_solve = dict(result.views_rejected)
-    report["views"] = {
-        "observations": [
-            {
-                "index": i,
-                "stamp_ns": v.stamp_ns,
-                "image_points": v.image_points.tolist(),
-                "ids": v.ids.tolist(),
-                "T_world_tracked": None if v.T_world_tracked is None else v.T_world_tracked.tolist(),
-                "used": i in rms,
-                "rms_px": rms.get(i),
-                "rejected_reason": rejected_in_solve.get(i, ""),
-            }
-            for i, v in enumerate(views)
-        ],
-        "frames_seen": summary.images,
-        "frames_accepted": summary.accepted,
-        "frames_rejected": dict(sorted(summary.rejected.items())),
-        "left_out_by_solver": [{"stamp_ns": v.stamp_ns, "reason": r} for v, r in left_out],
-    }
     damage = summary.damage
-    report["recording"] = {
+    recording = {
+        "kind": "recording",
         "path": str(reader.path),
         "files": [str(p) for p in reader.files],
         "size_bytes": int(reader.size),
@@ -534,30 +394,25 @@ def build_report(
         },
         "session_status": status,
     }
-    report["config"] = config.to_params()
-    if truth is not None:
-        report["ground_truth"] = truth
-        report["truth_comparison"] = comparison
-    return json.loads(json.dumps(report, default=_json_default))
-
-
-def _json_default(value: Any) -> Any:
-    import numpy as np
-
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"cannot serialise {type(value).__name__}")
+    report = build(
+        result,
+        views=views,
+        source=recording,
+        config=config.to_params(),
+        extra_views={
+            "frames_seen": summary.images,
+            "frames_accepted": summary.accepted,
+            "frames_rejected": dict(sorted(summary.rejected.items())),
+            "left_out_by_solver": [{"stamp_ns": v.stamp_ns, "reason": r} for v, r in left_out],
+        },
+        truth=truth,
+        comparison=comparison,
+    )
+    report["recording"] = report["source"]
+    return report
 
 
 # ----------------------------------------------------------------------------- text
-
-
-def _fmt(value: float | None, digits: int = 6) -> str:
-    if value is None or not math.isfinite(value):
-        return "-"
-    return f"{value:.{digits}g}"
 
 
 def summarize(
@@ -570,33 +425,9 @@ def summarize(
     the caveat that σ treats the tracked poses as exact; ``left_out`` lists
     ``(view, reason)`` of the views the solver rejected.
     """
-    from ._console import format_table
+    from ..report.tables import result_table
 
-    truth_rows = {r["name"]: r for r in (comparison or {}).get("parameters", [])}
-    values = {
-        **{n: getattr(result.intrinsics, n) for n in ("fx", "fy", "cx", "cy", "skew")},
-        **dict(zip(result.distortion.names, result.distortion.coefficients)),
-    }
-    header = ["parameter", "value", "std (1σ)"]
-    if truth_rows:
-        header += ["truth", "error", "error/σ"]
-    rows = []
-    for name, value in values.items():
-        std = result.std.get(name)
-        line = [name, _fmt(value), "fixed" if std is None else _fmt(std, 3)]
-        if truth_rows:
-            t = truth_rows.get(name)
-            line += (
-                ["-", "-", "-"]
-                if t is None
-                else [
-                    _fmt(t["truth"]),
-                    f"{t['error']:+.3g}",
-                    "-" if t["error_sigma"] is None else f"{t['error_sigma']:+.2f}",
-                ]
-            )
-        rows.append(line)
-    text = format_table(rows, header)
+    text = result_table(result, comparison)
     text += (
         f"\nRMS reprojection error {result.rms_px:.4f} px (per 2-D point), "
         f"{result.n_points} points, {result.iterations} iterations ({result.status})"

@@ -48,8 +48,14 @@ def _frozen(array) -> np.ndarray | None:
     return out
 
 
-def _jsonable(value):
-    """Recursively convert numpy values to JSON-able Python values."""
+def jsonable(value, strict: bool = True):
+    """``value`` as JSON-able Python values: the one encoder of the package.
+
+    numpy arrays and scalars become lists and numbers, tuples and sets lists,
+    non-finite floats ``None`` (JSON has no NaN or inf), dict keys strings.
+    Anything else raises ``TypeError`` (``strict``) or becomes ``str(value)``
+    (status documents with enums and paths).
+    """
     if value is None or isinstance(value, (bool, str)):
         return value
     if isinstance(value, (int, np.integer)):
@@ -58,12 +64,19 @@ def _jsonable(value):
         value = float(value)
         return value if math.isfinite(value) else None
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist(), strict)
+    if isinstance(value, np.bool_):
+        return bool(value)
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    raise TypeError(f"cannot serialise {type(value).__name__}")
+        return {str(k): jsonable(v, strict) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [jsonable(v, strict) for v in value]
+    if strict:
+        raise TypeError(f"cannot serialise {type(value).__name__}")
+    return str(value)
+
+
+_jsonable = jsonable  # the old private name
 
 
 @dataclass(frozen=True, eq=False)
@@ -358,4 +371,4 @@ class CalibrationResult:
             "robust_loss": self.robust_loss,
             "robust_scale_px": self.robust_scale_px,
         }
-        return _jsonable(out)
+        return jsonable(out)

@@ -1,8 +1,10 @@
 """What a calibration report JSON holds, checked and as arrays.
 
-The JSON is :meth:`CalibrationResult.to_dict` (what every writer emits: the
-node's ``/camcal/save``, ``camcal calibrate-images --report``, ``camcal
-calibrate --report``) plus optional additions that ``camcal calibrate`` writes:
+The JSON is :func:`camcal_ros.report.schema.build_report`'s (versioned:
+``report_version``; :func:`~camcal_ros.report.schema.check_version` refuses a
+version this package does not know). Reports without a version (written
+before it existed: the plain :meth:`CalibrationResult.to_dict`) are read as
+version 0. What the pictures use besides the result:
 
 ``image_points``
     (N, 2) observed pixel of every residual row; without it (and without
@@ -113,6 +115,9 @@ class ReportData:
         """
         if not isinstance(doc, dict):
             raise FileFormatError(f"{source}: a calibration report is a JSON object, got {type(doc).__name__}")
+        from .schema import check_version
+
+        check_version(doc, source)
         missing = [key for key in REQUIRED_KEYS if key not in doc]
         if missing:
             raise FileFormatError(
