@@ -67,7 +67,7 @@ def test_html_shows_every_residual_view_corner_and_parameter(report_path, report
     assert code == 0, stderr
     html = out.read_text(encoding="utf-8")
     svgs = _svgs(html)
-    assert set(svgs) == {"residuals", "per-view-rms", "coverage", "distortion"}
+    assert set(svgs) == {"residuals", "per-view-rms", "coverage", "distortion", "projection-uncertainty"}
     n_points, n_views = len(report["residuals"]), len(report["views_used"])
     assert _count(svgs["residuals"], "circle", "residual") == n_points
     assert _count(svgs["residuals"], "circle", "rms-circle") == 1
@@ -75,6 +75,10 @@ def test_html_shows_every_residual_view_corner_and_parameter(report_path, report
     assert _count(svgs["coverage"], "circle", "corner") == n_points
     assert _count(svgs["coverage"], "rect", "cell") + _count(svgs["coverage"], "rect", "empty-cell") == 24
     assert _count(svgs["distortion"], "line", "arrow") == 16 * 12
+    # mrcal's picture: one cell per grid point of the report's projection uncertainty
+    grid = np.array(report["projection_uncertainty"]["std_px"], dtype=float)
+    assert grid.shape == (12, 16) and np.all(np.isfinite(grid)) and np.all(grid > 0)
+    assert _count(svgs["projection-uncertainty"], "rect", "uncertainty") == grid.size
     # bar heights are proportional to the per-view RMS
     bars = [e for e in svgs["per-view-rms"].iter(SVG_NS + "rect") if e.get("class") == "bar"]
     heights = np.array([float(b.get("height")) for b in bars])

@@ -80,7 +80,7 @@ from .zhang import (
     zhang_solve,
 )
 
-__all__ = ["calibrate_planar", "calibrate_known_poses", "FIX_GROUPS"]
+__all__ = ["calibrate_planar", "calibrate_known_poses", "check_fix", "FIX_GROUPS"]
 
 #: Group names accepted in ``fix`` besides the parameter names.
 FIX_GROUPS: dict[str, tuple[str, ...]] = {
@@ -315,6 +315,19 @@ def _parse_fix(fix, model: str, estimate_skew: bool) -> tuple[frozenset[str], bo
     if not estimate_skew:
         fixed.add("skew")
     return frozenset(fixed), tie_aspect
+
+
+def check_fix(fix, model: str = "plumb_bob", estimate_skew: bool = False) -> frozenset[str]:
+    """The parameter names ``fix`` holds for ``model`` (module docstring), checked
+    as the solvers check it, so a caller can refuse a bad ``fix`` before collecting data.
+
+    Raises
+    ------
+    ConfigurationError
+        Unknown model, or names that are not parameters of it (the message lists the valid ones).
+    """
+    fixed, tie_aspect = _parse_fix(fix, model, estimate_skew)
+    return fixed | ({"aspect"} if tie_aspect else set())
 
 
 def _solve_options(robust_loss, robust_scale_px, outlier_threshold_px, outlier_k_sigma, max_iterations, ftol) -> dict:

@@ -178,6 +178,18 @@ class ReportData:
         lookup = {v: i for i, v in enumerate(self.views_used)}
         return np.array([lookup.get(int(v), 0) for v in self.residual_view], dtype=int)
 
+    def view_names(self) -> dict[int, str]:
+        """Solver input index -> name (an image file) of the views that have one."""
+        views = self.raw.get("views")
+        observations = views.get("observations") if isinstance(views, dict) else None
+        if not isinstance(observations, list):
+            return {}
+        return {
+            int(o.get("index", i)): str(o["name"])
+            for i, o in enumerate(observations)
+            if isinstance(o, dict) and o.get("name")
+        }
+
     def observed_points(self) -> np.ndarray | None:
         """(N, 2) observed pixels of the residual rows, or None if the report has none."""
         return self.image_points

@@ -75,7 +75,7 @@ def figure_to_svg(fig: Figure, element_id: str = "") -> str:
     return "\n".join(out)
 
 
-_FIGURE_IDS = ("residuals", "per-view-rms", "coverage", "distortion")
+_FIGURE_IDS = ("residuals", "per-view-rms", "coverage", "distortion", "projection-uncertainty")
 
 
 def render_html(data) -> str:

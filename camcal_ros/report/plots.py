@@ -303,7 +303,9 @@ def per_view_rms_figure(data, width: int = 560, height: int = 520) -> Figure:
     """One bar per used view: its RMS reprojection error, with the overall RMS as a line.
 
     A bar far above the line is a view worth looking at (blur, a wrong pose, a
-    partially misdetected board).
+    partially misdetected board). When the report names its views (image
+    files), the bars are horizontal, labelled by name, in natural order
+    (``Image2`` before ``Image10``); otherwise by solver input index.
     """
     fig = Figure(
         width, height, "RMS error per view", f"per-view RMS (per 2-D point); line: overall RMS {data.rms_px:.3f} px"
@@ -314,6 +316,10 @@ def per_view_rms_figure(data, width: int = 560, height: int = 520) -> Figure:
         return _no_data(fig, "no per-view RMS in this report")
     top_value = float(np.nanmax(rms)) if np.any(np.isfinite(rms)) else 1.0
     top_value = max(top_value, data.rms_px) * 1.15 or 1.0
+    names = data.view_names()
+    labels = [names.get(v, "") for v in data.views_used]
+    if any(labels):
+        return _per_view_rms_named(fig, data, rms, labels, top_value)
     left, top, w, h = _plot_area(fig)
     n = rms.size
     ax = Axes(left, top, w, h, (-0.5, n - 0.5), (0.0, top_value))
@@ -332,6 +338,101 @@ def per_view_rms_figure(data, width: int = 560, height: int = 520) -> Figure:
     y_rms = float(ax.y(data.rms_px))
     fig.add(Line(ax.left, y_rms, ax.left + ax.width, y_rms, REFERENCE_COLOR, 1.5, "rms-line", dashed=True))
     return fig
+
+
+def _natural_key(name: str) -> tuple:
+    import re
+
+    return tuple((0, int(p), "") if p.isdigit() else (1, 0, p.lower()) for p in re.split(r"(\d+)", name))
+
+
+#: Width of a label character, figure pixels (11 px Helvetica / OpenCV's simplex font).
+_CHAR_PX = 7.0
+
+
+def _per_view_rms_named(fig: Figure, data, rms: np.ndarray, labels: list[str], top_value: float) -> Figure:
+    """Horizontal bars, one row per view, its name at the left, in natural name order."""
+    order = sorted(range(len(labels)), key=lambda i: _natural_key(labels[i]))
+    longest = max(len(label) for label in labels)
+    label_w = min(fig.width * 0.5, _CHAR_PX * longest + 12)
+    left, top, w, h = _plot_area(fig)
+    left, w = label_w + 8, fig.width - label_w - 8 - MARGIN["right"]
+    n = len(order)
+    ax = Axes(left, top, w, h, (0.0, top_value), (-0.5, n - 0.5), y_down=True)
+    ax.frame(fig, "RMS (px)", "view", yticks=[])
+    slot = h / n
+    bar_h = max(1.0, 0.75 * slot)
+    label_every = max(1, int(math.ceil(n / max(1.0, h / 13.0))))
+    base = float(ax.x(0.0))
+    for row, i in enumerate(order):
+        y_mid = float(ax.y(row))
+        if math.isfinite(rms[i]):
+            fig.add(Rect(base, y_mid - bar_h / 2, float(ax.x(rms[i])) - base, bar_h, view_color(i), None, 1.0, "bar"))
+        if row % label_every == 0:
+            fig.add(Text(left - 6, y_mid + 4, labels[i], anchor="end", role="tick-label"))
+    x_rms = float(ax.x(data.rms_px))
+    fig.add(Line(x_rms, ax.top, x_rms, ax.top + ax.height, REFERENCE_COLOR, 1.5, "rms-line", dashed=True))
+    return fig
+
+
+def projection_uncertainty_figure(data, width: int = 560, height: int = 520) -> Figure:
+    """mrcal's picture: the reprojection uncertainty over the image, one cell of the grid each.
+
+    Where it is large the calibration is extrapolated: hold the board there.
+    """
+    grid = data.raw.get("projection_uncertainty") or {}
+    std = grid.get("std_px")
+    fig = Figure(
+        width,
+        height,
+        "Projection uncertainty",
+        grid.get("what", "worst-direction 1-sigma reprojection uncertainty (px)"),
+    )
+    _title(fig)
+    if not std:
+        return _no_data(fig, "no projection uncertainty in this report")
+    values = np.array(_none_to_nan(std), dtype=float)
+    width_px, height_px = data.image_size
+    left, top, w, h = _plot_area(fig)
+    pw, ph = _fit_rect(w, h, width_px / height_px)
+    ax = Axes(left + (w - pw) / 2, top, pw, ph, (-0.5, width_px - 0.5), (-0.5, height_px - 0.5), y_down=True)
+    rows, cols = values.shape
+    finite = values[np.isfinite(values)]
+    low, high = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    # logarithmic colours: the corners can be 100x the centre
+    span = math.log(max(high, 1e-12) / max(low, 1e-12)) or 1.0
+    cell_w, cell_h = pw / cols, ph / rows
+    for r in range(rows):
+        for c in range(cols):
+            value = values[r, c]
+            color = _ramp(math.log(max(value, 1e-12) / max(low, 1e-12)) / span) if math.isfinite(value) else "#dddddd"
+            fig.add(Rect(ax.left + c * cell_w, ax.top + r * cell_h, cell_w, cell_h, color, None, 1.0, "uncertainty"))
+            if math.isfinite(value) and (r % 2 == 0 and c % 2 == 0):
+                fig.add(
+                    Text(
+                        ax.left + (c + 0.5) * cell_w,
+                        ax.top + (r + 0.5) * cell_h + 4,
+                        f"{value:.2g}",
+                        size=9,
+                        anchor="middle",
+                        role="uncertainty-label",
+                    )
+                )
+    ax.frame(
+        fig,
+        f"u (px); {low:.3g}-{high:.3g} px (log colours) at {grid.get('distance_m', float('nan')):.3g} m",
+        "v (px)",
+        grid=False,
+    )
+    return fig
+
+
+def _none_to_nan(value):
+    if value is None:
+        return float("nan")
+    if isinstance(value, list):
+        return [_none_to_nan(v) for v in value]
+    return value
 
 
 def coverage_figure(data, width: int = 560, height: int = 520, grid: tuple[int, int] = (6, 4)) -> Figure:
@@ -481,12 +582,13 @@ def distortion_figure(data, width: int = 560, height: int = 520, nx: int = 16, n
 
 
 def all_figures(data, width: int = 560, height: int = 520) -> list[Figure]:
-    """The four pictures of a report, in page order, each ``width`` x ``height`` pixels."""
+    """The pictures of a report, in page order, each ``width`` x ``height`` pixels."""
     return [
         residual_scatter_figure(data, width, height),
         per_view_rms_figure(data, width, height),
         coverage_figure(data, width, height),
         distortion_figure(data, width, height),
+        projection_uncertainty_figure(data, width, height),
     ]
 
 

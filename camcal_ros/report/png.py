@@ -167,7 +167,8 @@ def render_png(data, width: int = 1200) -> np.ndarray:
     header, rows = parameter_table(data)
     header_h = PAD + HEADER_TITLE_PX + LINE_PX * len(lines) + PAD
     cell_h = FIGURE_HEIGHT + CAPTION_LINES * (CAPTION_PX + 5) + 8
-    grid_h = 2 * cell_h + PAD
+    grid_rows = (len(figures) + 1) // 2
+    grid_h = grid_rows * cell_h + (grid_rows - 1) * (PAD // 2) + PAD
     height = header_h + grid_h + PAD + _table_height(len(rows)) + PAD
     page = np.full((height, width, 3), 255, dtype=np.uint8)
 
