@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -238,6 +239,16 @@ def _assemble(param: CameraParameterization, jac, blocks: list[np.ndarray]) -> n
     return J
 
 
+def _warped(object_points: np.ndarray, warp_basis: np.ndarray | None, warp: np.ndarray, views) -> np.ndarray:
+    """Target-frame points (V, N, 3) of ``views`` with the board warp ``warp`` (2,) applied."""
+    P = object_points[views]
+    if warp_basis is None or not np.any(warp):
+        return P
+    P = P.copy()
+    P[..., 2] += warp_basis[views] @ warp
+    return P
+
+
 @dataclass(frozen=True)
 class PlanarBundle:
     """Residuals and jacobians of the planar problem (unknown pose per view).
@@ -276,12 +287,7 @@ class PlanarBundle:
 
     def target_points(self, state, views=slice(None)) -> np.ndarray:
         """Target-frame points of ``views`` with the board warp applied."""
-        P = self.object_points[views]
-        if self.warp_basis is None or not np.any(state.warp):
-            return P
-        P = P.copy()
-        P[..., 2] += self.warp_basis[views] @ state.warp
-        return P
+        return _warped(self.object_points, self.warp_basis, state.warp, views)
 
     def evaluate(self, state: PlanarState, jacobians: bool = True, views=slice(None)):
         """Residuals ``(V, N, 2)`` and, if asked, the jacobian ``(V, N, 2, P + 6)``:
@@ -411,7 +417,9 @@ class ChainBundle:
     def with_mask(self, mask: np.ndarray) -> ChainBundle:
         return replace(self, mask=mask)
 
-    target_points = PlanarBundle.target_points
+    def target_points(self, state, views=slice(None)) -> np.ndarray:
+        """Target-frame points of ``views`` with the board warp applied."""
+        return _warped(self.object_points, self.warp_basis, state.warp, views)
 
     def corrected_X(self, delta: np.ndarray | None, views=slice(None)):
         """``R_X, t_X`` of ``views`` with the pose corrections ``delta`` (V, 6) applied."""
@@ -526,6 +534,22 @@ class NormalEquations:
     Vb: np.ndarray | None = None
     g_views: np.ndarray | None = None
 
+    @property
+    def has_views(self) -> bool:
+        return self.W is not None and self.Vb is not None and self.g_views is not None
+
+    def view_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(W, Vb, g_views)``.
+
+        Raises
+        ------
+        ValueError
+            If these normal equations have no view blocks (exact known poses).
+        """
+        if self.W is None or self.Vb is None or self.g_views is None:
+            raise ValueError("these normal equations have no per-view blocks")
+        return self.W, self.Vb, self.g_views
+
 
 def normal_equations(r, J, weights, n_shared: int) -> NormalEquations:
     """Form the blocks from residuals (V, N, 2), the jacobian (V, N, 2, P [+ 6])
@@ -558,30 +582,32 @@ def _solve_damped(ne: NormalEquations, mu: float, D_shared, D_views):
     """Solve ``(J^T W J + mu D) d = -g`` by the Schur complement on the pose blocks."""
     # seed eq. 1.98 (Levenberg-Marquardt), with Marquardt's D = diag(J^T W J)
     U = ne.U + np.diag(mu * D_shared)
-    if ne.W is None:
+    if not ne.has_views:
         return np.linalg.solve(U, -ne.g_shared), None
-    Vd = ne.Vb.copy()
+    W, Vb, g_views = ne.view_blocks()
+    Vd = Vb.copy()
     idx = np.arange(6)
     Vd[:, idx, idx] += mu * D_views
     V_inv = np.linalg.inv(Vd)  # (V, 6, 6), batched
-    S, Y = _schur(U, ne.W, V_inv)
-    rhs = -ne.g_shared + np.matmul(Y, ne.g_views[..., None]).sum(axis=0)[:, 0]
+    S, Y = _schur(U, W, V_inv)
+    rhs = -ne.g_shared + np.matmul(Y, g_views[..., None]).sum(axis=0)[:, 0]
     d_shared = np.linalg.solve(S, rhs) if len(rhs) else np.zeros(0)
-    WT_d = np.matmul(d_shared, ne.W)  # (V, 6)
-    d_views = -np.matmul(V_inv, (ne.g_views + WT_d)[..., None])[..., 0]
+    WT_d = np.matmul(d_shared, W)  # (V, 6)
+    d_views = -np.matmul(V_inv, (g_views + WT_d)[..., None])[..., 0]
     return d_shared, d_views
 
 
 def marginal_information(ne: NormalEquations):
     """Schur complement ``S = U - sum W V^-1 W^T`` (information of the shared block
     with the poses marginalised) and the batched ``V^-1`` (or None)."""
-    if ne.W is None:
+    if not ne.has_views:
         return ne.U, None
+    W, Vb, _ = ne.view_blocks()
     try:
-        V_inv = np.linalg.inv(ne.Vb)
+        V_inv = np.linalg.inv(Vb)
     except np.linalg.LinAlgError:  # a view whose pose its points do not fix
-        V_inv = np.linalg.pinv(ne.Vb)
-    S, _ = _schur(ne.U, ne.W, V_inv)
+        V_inv = np.linalg.pinv(Vb)
+    S, _ = _schur(ne.U, W, V_inv)
     return S, V_inv
 
 
@@ -599,7 +625,7 @@ class BundleSolution:
     (``"cost"``, ``"gradient"``, ``"step"``, ``"max_iterations"``, ``"diverged"``).
     """
 
-    state: object
+    state: Any
     cost: float
     residuals: np.ndarray
     weights: np.ndarray
@@ -679,8 +705,8 @@ def _linearize(problem, state, loss, loss_scale, chunk: int = VIEW_CHUNK):
         ws.append(w)
         nes.append(normal_equations(r, J, w, P))
     ne = NormalEquations(
-        sum(n.U for n in nes),
-        sum(n.g_shared for n in nes),
+        np.sum([n.U for n in nes], axis=0),
+        np.sum([n.g_shared for n in nes], axis=0),
         *(
             (
                 np.concatenate([n.W for n in nes]),
@@ -764,8 +790,8 @@ def solve(
             new_state = problem.retract(state, d_shared, d_views)
             cost_new, r_new, w_new, ne_new = _linearize(problem, new_state, loss, loss_scale)
             predicted = 0.5 * (d_shared @ (mu * Ds * d_shared - ne.g_shared))
-            if d_views is not None:
-                predicted += 0.5 * float(np.sum(d_views * (mu * Dv * d_views - ne.g_views)))
+            if d_views is not None and Dv is not None:
+                predicted += 0.5 * float(np.sum(d_views * (mu * Dv * d_views - ne.view_blocks()[2])))
         else:
             cost_new = math.inf
         if cost_new < cost:

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -281,7 +282,7 @@ def _parse_fix(fix, model: str, estimate_skew: bool) -> tuple[frozenset[str], bo
         fix = ()
     if isinstance(fix, str):
         fix = [fix]
-    items = []
+    items: list[str] = []
     for entry in fix:
         if not isinstance(entry, str):
             raise ConfigurationError(f"fix entries must be parameter names (str), got {entry!r}")
@@ -505,7 +506,7 @@ class CalibrationProblem:
     posterior the covariance is integrated (:func:`uncertainty.pose_noise_posterior`).
     """
 
-    bundle: object
+    bundle: Any
     solution: bundle.BundleSolution
     view_indices: tuple[int, ...]
     robust_loss: str | None
@@ -536,7 +537,7 @@ class _SolveOutcome:
     ``views_rejected`` ``(view, reason)``; ``iterations`` counts every solve's.
     """
 
-    problem: object
+    problem: Any
     solution: bundle.BundleSolution
     view_indices: list
     outliers: list
@@ -767,7 +768,7 @@ def _build_result(
             f" {', '.join(undetermined) or 'Some parameters'} not determined by the data (singular information "
             "matrix): their std is reported as inf; fix them or add views that constrain them."
         )
-    if unc.posterior is not None:
+    if unc.posterior is not None and pose_fields is not None:
         pose_fields, posterior_note = _with_posterior_summary(pose_fields, unc, len(view_indices))
         extra_message += posterior_note
     residuals, res_view, res_point, per_view, rms = _residual_tables(problem, sol, view_indices)
@@ -1077,8 +1078,8 @@ def _dlt_initial(world_points: np.ndarray, image_points: np.ndarray):
     M /= np.linalg.norm(M[2, :3])
     if np.median(np.column_stack([world_points, np.ones(len(world_points))]) @ M[2]) < 0:
         M = -M  # the points lie in front of the camera
-    K, R, t = decompose_projection_matrix(M)
-    return K, R, t
+    decomposition = decompose_projection_matrix(M)
+    return decomposition.K, decomposition.R, decomposition.t
 
 
 def calibrate_known_poses(
@@ -1408,6 +1409,8 @@ def _with_posterior_summary(fields: dict, unc: Uncertainty, n_views: int) -> tup
     std by 5 % or more (few views: the sigmas themselves are uncertain).
     """
     posterior = unc.posterior
+    if posterior is None or unc.plugin_covariance is None:
+        return fields, ""
     plugin = np.sqrt(np.maximum(np.diag(unc.plugin_covariance), 0.0))
     ratio = np.sqrt(np.maximum(np.diag(unc.covariance), 0.0)) / np.where(plugin > 0, plugin, np.inf)
     inflation = float(np.max(ratio, initial=1.0))

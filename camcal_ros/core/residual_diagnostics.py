@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
@@ -211,7 +212,7 @@ def diagnose_solution(
     observed = problem.observed[mask]
     board = problem.object_points[mask][:, :2]
     width, height = image_size
-    out = {
+    out: dict[str, Any] = {
         "sigma_px": float(sigma_px),
         "image": binned_mean_residuals(
             observed, residuals, ((-0.5, width - 0.5), (-0.5, height - 0.5)), IMAGE_BINS, sigma_px

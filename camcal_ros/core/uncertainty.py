@@ -137,7 +137,7 @@ def _inverse_blocks(ne: bundle.NormalEquations):
         singular = True
     view_blocks = None
     if V_inv is not None:
-        Y = np.matmul(ne.W, V_inv)  # (V, P, 6)
+        Y = np.matmul(ne.view_blocks()[0], V_inv)  # (V, P, 6)
         view_blocks = V_inv + np.matmul(Y.transpose(0, 2, 1), np.matmul(S_inv, Y))
     return S_inv, view_blocks, singular
 
@@ -189,11 +189,12 @@ def estimate_uncertainty(
     covariance = sigma2 * S_inv
     pose_covariance = sigma2 * view_blocks if view_blocks is not None else None
     posterior = None
-    if has_prior and pose_noise_prior is not None and not singular and sigma2 > 0:
+    prior_diagonal = bundle.pose_prior_diagonal(problem)
+    if prior_diagonal is not None and pose_noise_prior is not None and not singular and sigma2 > 0:
         delta = solution.state.delta if solution.state.delta is not None else np.zeros((n_views, 6))
         posterior = pose_noise_posterior(
             solution.normal_equations,
-            bundle.pose_prior_diagonal(problem),
+            prior_diagonal,
             delta,
             _weighted_ssr(problem, solution),
             n_points,
@@ -253,7 +254,9 @@ class VarianceComponents:
         theta = np.ones(3)
         if not estimated.any():
             return theta
-        H, q = self.helmert, self.weighted_ssr / sigma_px**2
+        if self.helmert is None or self.weighted_ssr is None:
+            return None
+        H, q = self.helmert, np.asarray(self.weighted_ssr) / sigma_px**2
         rhs = q[estimated] - H[np.ix_(estimated, ~estimated)] @ theta[~estimated]
         try:
             theta[estimated] = np.linalg.solve(H[np.ix_(estimated, estimated)], rhs)
@@ -284,7 +287,7 @@ def inverse_blocks(ne: bundle.NormalEquations):
         S_inv = np.linalg.inv(S)
     except np.linalg.LinAlgError:
         S_inv = np.linalg.pinv(S)
-    return S_inv, V_inv, np.matmul(ne.W, V_inv)
+    return S_inv, V_inv, np.matmul(ne.view_blocks()[0], V_inv)
 
 
 def variance_components_at(
@@ -313,7 +316,7 @@ def variance_components_at(
     blocks of ``N^-1`` (the Schur complement gives them); the image group's
     trace is the rest of ``tr(N^-1 N) = P_shared + 6V``.
     """
-    n_views, n_shared = ne.W.shape[0], ne.W.shape[1]
+    n_views, n_shared = ne.view_blocks()[0].shape[:2]
     S_inv, V_inv, Y = inverse if inverse is not None else inverse_blocks(ne)
     SY = np.matmul(S_inv[None], Y)  # (V, P, 6)
     # view blocks of C = N^-1: C_ij = delta_ij V_i^-1 + Y_i^T S^-1 Y_j
@@ -444,13 +447,14 @@ class _LinearisedPrior:
     def __init__(self, ne: bundle.NormalEquations, lam: np.ndarray, delta: np.ndarray, ssr_px2: float):
         idx = np.arange(6)
         self.ne = ne
-        self.V_img = ne.Vb.copy()
+        self.W, Vb, g_views = ne.view_blocks()
+        self.V_img = Vb.copy()
         self.V_img[:, idx, idx] -= lam
-        self.g_img = ne.g_views - lam * delta  # (V, 6)
+        self.g_img = g_views - lam * delta  # (V, 6)
         self.delta = delta
         self.ssr_px2 = float(ssr_px2)
-        V, P = ne.W.shape[:2]
-        self.W_flat = ne.W.transpose(1, 0, 2).reshape(P, 6 * V)  # (P, 6V)
+        V, P = self.W.shape[:2]
+        self.W_flat = self.W.transpose(1, 0, 2).reshape(P, 6 * V)  # (P, 6V)
 
     def evaluate(self, lam_pairs: np.ndarray, blocks: bool = False) -> dict:
         """Minimise at each row of ``lam_pairs`` (G, 2) (rotation, translation weights).
@@ -462,13 +466,13 @@ class _LinearisedPrior:
         """
         ne = self.ne
         G = len(lam_pairs)
-        V, P = ne.W.shape[:2]
+        V, P = self.W.shape[:2]
         idx = np.arange(6)
         lam = np.repeat(lam_pairs, 3, axis=1)  # (G, 6)
         Vb = np.repeat(self.V_img[None], G, axis=0)
         Vb[:, :, idx, idx] += lam[:, None, :]
         V_inv = np.linalg.inv(Vb)  # (G, V, 6, 6)
-        Y = np.matmul(ne.W[None], V_inv)  # (G, V, P, 6)
+        Y = np.matmul(self.W[None], V_inv)  # (G, V, P, 6)
         Y_flat = Y.transpose(0, 2, 1, 3).reshape(G, P, 6 * V)
         S = ne.U - np.matmul(Y_flat, self.W_flat.T)
         S_inv = np.linalg.inv(S)
@@ -530,7 +534,7 @@ def pose_noise_posterior(
         (no redundancy, a perfect fit, singular blocks): keep the plug-in.
     """
     estimated = np.array([prior.sigma_rad is not None, prior.sigma_m is not None])
-    n_views, n_shared = ne.W.shape[:2]
+    n_views, n_shared = ne.view_blocks()[0].shape[:2]
     dof = 2 * n_points - n_shared
     if not estimated.any() or dof <= 0 or not sigma2_px > 0:
         return None
@@ -624,7 +628,7 @@ def pose_noise_posterior(
                 break
     except np.linalg.LinAlgError:
         return None
-    intervals = []
+    intervals: list[np.ndarray | None] = []
     for a in range(2):
         if not estimated[a]:
             intervals.append(None)
@@ -643,8 +647,13 @@ def pose_noise_posterior(
         sigma_rad_interval=intervals[0],
         sigma_m_interval=intervals[1],
         evaluations=n_evaluations,
-        quadrature=tuple("held" if not estimated[a] else "hermite" if axes[a][2] else "trapezoid" for a in range(2)),
+        quadrature=(_rule(estimated[0], axes[0][2]), _rule(estimated[1], axes[1][2])),
     )
+
+
+def _rule(estimated: bool, hermite: bool) -> str:
+    """Quadrature rule name of one axis of :class:`PoseNoisePosterior`."""
+    return "held" if not estimated else "hermite" if hermite else "trapezoid"
 
 
 def _bracket(evaluate, s_hat, bounds, estimated):

@@ -205,9 +205,10 @@ def iterate_on_linearisation(
     estimated = np.asarray(estimated, dtype=bool)
     sigma = np.asarray(sigma, dtype=float)
     idx = np.arange(6)
-    Vb_img = ne.Vb.copy()
+    W, Vb_solve, g_solve = ne.view_blocks()
+    Vb_img = Vb_solve.copy()
     Vb_img[:, idx, idx] -= prior_diagonal
-    g_img = ne.g_views - prior_diagonal * corrections
+    g_img = g_solve - prior_diagonal * corrections
 
     def minimise(sigma_px, sigma):
         """Prior diagonal, normal equations, inverse blocks and minimising step at these sigmas."""
@@ -215,11 +216,11 @@ def iterate_on_linearisation(
         Vb = Vb_img.copy()
         Vb[:, idx, idx] += lam
         g_views = g_img + lam * corrections
-        full = bundle.NormalEquations(ne.U, ne.g_shared, ne.W, Vb, g_views)
+        full = bundle.NormalEquations(ne.U, ne.g_shared, W, Vb, g_views)
         inverse = inverse_blocks(full)
         S_inv, V_inv, Y = inverse
         d_shared = S_inv @ (-ne.g_shared + np.einsum("vpk,vk->p", Y, g_views))
-        d_views = -np.einsum("vkl,vl->vk", V_inv, g_views + np.einsum("p,vpk->vk", d_shared, ne.W))
+        d_views = -np.einsum("vkl,vl->vk", V_inv, g_views + np.einsum("p,vpk->vk", d_shared, W))
         return lam, full, inverse, d_shared, d_views
 
     converged = False
@@ -233,7 +234,7 @@ def iterate_on_linearisation(
         lam, full, inverse, d_shared, d_views = minimise(sigma_px, sigma)
         quad = (
             d_shared @ ne.U @ d_shared
-            + 2.0 * float(np.einsum("p,vpk,vk->", d_shared, ne.W, d_views))
+            + 2.0 * float(np.einsum("p,vpk,vk->", d_shared, W, d_views))
             + float(np.einsum("vk,vkl,vl->", d_views, Vb_img, d_views))
         )
         ssr = max(image_ssr_px2 + 2.0 * (d_shared @ ne.g_shared + float(np.sum(g_img * d_views))) + quad, 0.0)

@@ -135,9 +135,9 @@ def estimate_homographies(
     A[:, :, 0, 6:9] = -xi[..., 0:1] * X
     A[:, :, 1, 3:6] = X
     A[:, :, 1, 6:9] = -xi[..., 1:2] * X
-    A = A.reshape(V, 2 * N, 9)
+    A_rows = A.reshape(V, 2 * N, 9)
     # Smallest eigenvector of A^T A (seed eqs. 1.61-1.71); well conditioned after normalisation.
-    _, vecs = np.linalg.eigh(np.matmul(A.transpose(0, 2, 1), A))
+    _, vecs = np.linalg.eigh(np.matmul(A_rows.transpose(0, 2, 1), A_rows))
     Hn = vecs[:, :, 0].reshape(V, 3, 3)
     H = np.linalg.solve(T_img, np.matmul(Hn, T_obj))
     H = H / H[:, 2:3, 2:3]
