@@ -12,6 +12,7 @@ so [0.58, 0.78] is a +-3-sigma band; the within-3-sigma fraction falls below
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -19,9 +20,15 @@ import pytest
 from calibration_scenes import IMAGE_SIZE, chessboard, observe, random_poses
 from scipy.spatial.transform import Rotation
 
-from camcal_ros.core import bundle, calibrate_known_poses, calibrate_planar, make_transform
+from camcal_ros.core import bundle, make_transform
+from camcal_ros.core import calibrate as _core
 from camcal_ros.core.transforms import rodrigues_to_matrix
 from camcal_ros.core.uncertainty import variance_components
+
+# These Monte Carlos check the formal covariance; the jackknife, model check and projection
+# grid each result also carries (cross_validate=True) are tested in test_calibrate_*.py.
+calibrate_known_poses = functools.partial(_core.calibrate_known_poses, cross_validate=False)
+calibrate_planar = functools.partial(_core.calibrate_planar, cross_validate=False)
 
 T_CAMERA_WORLD = make_transform(Rotation.from_rotvec([0.1, -0.2, 0.05]).as_matrix(), [0.1, -0.05, 0.3])
 POSE_NAMES = [f"T_camera_world.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")]

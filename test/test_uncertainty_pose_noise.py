@@ -14,6 +14,7 @@ quadrature against a dense, independent evaluation of the same integral.
 from __future__ import annotations
 
 import json
+import functools
 import math
 
 import numpy as np
@@ -22,9 +23,13 @@ from calibration_scenes import IMAGE_SIZE, chessboard, observe, random_poses
 from scipy.spatial.transform import Rotation
 from test_uncertainty import POSE_NAMES, T_CAMERA_WORLD, noisy_pose_scene, perturb_poses
 
-from camcal_ros.core import calibrate_known_poses
+from camcal_ros.core import calibrate as _core
 from camcal_ros.core.calibrate import MAX_POSE_SIGMA_M, MAX_POSE_SIGMA_RAD, MIN_POSE_SIGMA_M, MIN_POSE_SIGMA_RAD
 from camcal_ros.core.uncertainty import estimate_uncertainty
+
+# These Monte Carlos check the formal covariance; the jackknife, model check and projection
+# grid each result also carries (cross_validate=True) are tested in test_calibrate_*.py.
+calibrate_known_poses = functools.partial(_core.calibrate_known_poses, cross_validate=False)
 
 TRUTH = dict(fx=800.0, fy=795.0, cx=330.0, cy=245.0, k1=-0.25, k2=0.09)
 NAMES = list(TRUTH) + POSE_NAMES
