@@ -1,9 +1,11 @@
-"""Minimal line and bar plots drawn with OpenCV into PNG files.
+"""Line and bar plots of the benchmarks, drawn with the report's plotting code.
 
-matplotlib is not a dependency of camcal_ros, and a benchmark should not add
-one for a handful of figures; these plots have axes, ticks, labels, a legend
-and optional horizontal reference lines (goals, the bound), which is all the
-report needs.
+One plotting stack for the package: the figures are :mod:`camcal_ros.report.plots`
+primitives on its :class:`~camcal_ros.report.plots.Axes`, rasterised by
+:func:`camcal_ros.report.png.draw_figure` (OpenCV, no matplotlib) and written as
+PNG. The benchmarks need axes, ticks, labels, a legend, log scales and dashed
+reference lines (goals, the bound); log axes are drawn in log10 units with
+``1, 2, 5 x 10^k`` tick labels.
 """
 
 from __future__ import annotations
@@ -12,36 +14,15 @@ import math
 from pathlib import Path
 
 import cv2
-import numpy as np
+
+from camcal_ros.report.plots import PALETTE, REFERENCE_COLOR, Axes, Circle, Figure, Line, Rect, Text
+from camcal_ros.report.png import draw_figure
 
 WIDTH, HEIGHT = 900, 560
-LEFT, RIGHT, TOP, BOTTOM = 90, 30, 50, 70
-FONT = cv2.FONT_HERSHEY_SIMPLEX
-#: Colour-blind-friendly palette (Okabe–Ito), BGR.
-COLORS = [(178, 114, 0), (0, 94, 213), (115, 158, 0), (167, 121, 204), (66, 228, 240), (233, 180, 86), (0, 0, 0)]
-#: Reference lines (goals, bounds): greys and a dark red, dashed.
-HLINE_COLORS = [(60, 60, 60), (40, 40, 160), (150, 150, 150)]
-
-
-def _text(img, s, org, scale=0.5, color=(0, 0, 0), thickness=1, anchor="left"):
-    (w, h), _ = cv2.getTextSize(s, FONT, scale, thickness)
-    x, y = org
-    if anchor == "center":
-        x -= w // 2
-    elif anchor == "right":
-        x -= w
-    cv2.putText(img, s, (int(x), int(y)), FONT, scale, color, thickness, cv2.LINE_AA)
-    return w, h
-
-
-def _nice_ticks(lo: float, hi: float, n: int = 6) -> list[float]:
-    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
-        return [lo]
-    step = (hi - lo) / n
-    mag = 10 ** math.floor(math.log10(step))
-    step = min((m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= step), default=10 * mag)
-    first = math.ceil(lo / step) * step
-    return [first + i * step for i in range(int((hi - first) / step + 1e-9) + 1)]
+LEFT, RIGHT, TOP, BOTTOM = 90, 30, 60, 70
+#: Colours of the series (the report's categorical palette) and of reference lines.
+COLORS = PALETTE
+HLINE_COLORS = ("#3c3c3c", REFERENCE_COLOR, "#969696")
 
 
 def _log_ticks(lo: float, hi: float) -> list[float]:
@@ -54,26 +35,22 @@ def _log_ticks(lo: float, hi: float) -> list[float]:
     return ticks or [lo, hi]
 
 
+def _nice_ticks(lo: float, hi: float, n: int = 6) -> list[float]:
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        return [lo]
+    step = (hi - lo) / n
+    mag = 10 ** math.floor(math.log10(step))
+    step = min((m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= step), default=10 * mag)
+    first = math.ceil(lo / step) * step
+    return [first + i * step for i in range(int((hi - first) / step + 1e-9) + 1)]
+
+
 def _tick_label(v: float) -> str:
     if v == 0:
         return "0"
     if abs(v) >= 1e4 or abs(v) < 1e-3:
         return f"{v:.0e}"
     return f"{v:g}"
-
-
-class _Axes:
-    def __init__(self, xlim, ylim, logx, logy):
-        self.logx, self.logy = logx, logy
-        self.x0, self.x1 = (math.log10(v) for v in xlim) if logx else xlim
-        self.y0, self.y1 = (math.log10(v) for v in ylim) if logy else ylim
-
-    def px(self, x, y):
-        xv = math.log10(x) if self.logx else x
-        yv = math.log10(y) if self.logy else y
-        u = LEFT + (xv - self.x0) / (self.x1 - self.x0 or 1.0) * (WIDTH - LEFT - RIGHT)
-        v = HEIGHT - BOTTOM - (yv - self.y0) / (self.y1 - self.y0 or 1.0) * (HEIGHT - TOP - BOTTOM)
-        return int(round(u)), int(round(v))
 
 
 def _limits(values, log, pad=0.05):
@@ -92,61 +69,64 @@ def _limits(values, log, pad=0.05):
     return lo - pad * span, hi + pad * span
 
 
-def _frame(img, ax, xticks, yticks, title, xlabel, ylabel):
-    cv2.rectangle(img, (LEFT, TOP), (WIDTH - RIGHT, HEIGHT - BOTTOM), (0, 0, 0), 1)
-    for t in xticks:
-        u, _ = ax.px(t, 10 ** ax.y0 if ax.logy else ax.y0)
-        cv2.line(img, (u, TOP), (u, HEIGHT - BOTTOM), (225, 225, 225), 1)
-        cv2.line(img, (u, HEIGHT - BOTTOM), (u, HEIGHT - BOTTOM + 5), (0, 0, 0), 1)
-        _text(img, _tick_label(t), (u, HEIGHT - BOTTOM + 22), 0.45, anchor="center")
-    for t in yticks:
-        _, v = ax.px(10 ** ax.x0 if ax.logx else ax.x0, t)
-        cv2.line(img, (LEFT, v), (WIDTH - RIGHT, v), (225, 225, 225), 1)
-        cv2.line(img, (LEFT - 5, v), (LEFT, v), (0, 0, 0), 1)
-        _text(img, _tick_label(t), (LEFT - 8, v + 5), 0.45, anchor="right")
-    cv2.rectangle(img, (LEFT, TOP), (WIDTH - RIGHT, HEIGHT - BOTTOM), (0, 0, 0), 1)
-    _text(img, title, (WIDTH // 2, 30), 0.65, thickness=2, anchor="center")
-    _text(img, xlabel, ((LEFT + WIDTH - RIGHT) // 2, HEIGHT - 20), 0.55, anchor="center")
-    # y label: draw horizontally into a strip, rotate, paste at the left edge
-    (w, h), _ = cv2.getTextSize(ylabel, FONT, 0.55, 1)
-    strip = np.full((h + 10, w + 10, 3), 255, np.uint8)
-    _text(strip, ylabel, (5, h + 3), 0.55)
-    strip = cv2.rotate(strip, cv2.ROTATE_90_COUNTERCLOCKWISE)
-    y0 = max(0, (TOP + HEIGHT - BOTTOM) // 2 - strip.shape[0] // 2)
-    y1 = min(HEIGHT, y0 + strip.shape[0])
-    img[y0:y1, 5:5 + strip.shape[1]] = strip[: y1 - y0]
+class _Scale:
+    """Data -> axis units (log10 on a log axis) and the axis' ticks with their labels."""
+
+    def __init__(self, lim, log: bool):
+        self.log = log
+        self.lim = (math.log10(lim[0]), math.log10(lim[1])) if log else tuple(lim)
+        ticks = _log_ticks(*lim) if log else _nice_ticks(*lim)
+        self.ticks = [self(t) for t in ticks]
+        self.labels = [_tick_label(t) for t in ticks]
+
+    def __call__(self, value: float) -> float:
+        return math.log10(value) if self.log else value
+
+    def usable(self, value) -> bool:
+        return value is not None and math.isfinite(value) and (value > 0 or not self.log)
 
 
-def _legend(img, entries, loc="left"):
-    width = max((cv2.getTextSize(label, FONT, 0.48, 1)[0][0] for label, _, _ in entries), default=0) + 48
-    x, y = (LEFT + 12, TOP + 20) if loc == "left" else (WIDTH - RIGHT - 12 - width, TOP + 20)
-    if entries:  # a white box keeps the legend readable over the data
-        box = img[y - 16:y - 16 + 22 * len(entries) + 4, x - 6:x + width + 4]
-        box[:] = (255 * 0.85 + box * 0.15).astype(np.uint8)
+def _figure(title: str) -> Figure:
+    fig = Figure(WIDTH, HEIGHT, title)
+    fig.add(Text(WIDTH / 2, 30, title, size=17, bold=True, anchor="middle", role="title"))
+    return fig
+
+
+def _legend(fig: Figure, entries, loc: str = "left") -> None:
+    """``entries``: (label, colour, dashed)."""
+    if not entries:
+        return
+    width = max(len(label) for label, _, _ in entries) * 7.0 + 48
+    x = LEFT + 12 if loc == "left" else WIDTH - RIGHT - 12 - width
+    y = TOP + 20
+    fig.add(Rect(x - 6, y - 16, width + 10, 22 * len(entries) + 4, "#ffffff", "#dddddd", 1.0, "legend"))
     for label, color, dashed in entries:
-        if dashed:
-            for s in range(0, 28, 8):
-                cv2.line(img, (x + s, y - 5), (x + s + 4, y - 5), color, 2, cv2.LINE_AA)
-        else:
-            cv2.line(img, (x, y - 5), (x + 28, y - 5), color, 2, cv2.LINE_AA)
-            cv2.circle(img, (x + 14, y - 5), 4, color, -1, cv2.LINE_AA)
-        _text(img, label, (x + 36, y), 0.48)
+        fig.add(Line(x, y - 5, x + 28, y - 5, color, 2.0, "legend-line", dashed=dashed))
+        if not dashed:
+            fig.add(Circle(x + 14, y - 5, 4.0, color, True, 1.0, "legend-marker"))
+        fig.add(Text(x + 36, y, label, role="legend-label"))
         y += 22
 
 
-def _dashed_polyline(img, pts, color):
-    for a, b in zip(pts, pts[1:]):
-        length = max(1.0, math.hypot(b[0] - a[0], b[1] - a[1]))
-        n = int(length // 10) + 1
-        for k in range(n):
-            t0, t1 = k / n, min(1.0, (k + 0.55) / n)
-            p0 = (int(a[0] + (b[0] - a[0]) * t0), int(a[1] + (b[1] - a[1]) * t0))
-            p1 = (int(a[0] + (b[0] - a[0]) * t1), int(a[1] + (b[1] - a[1]) * t1))
-            cv2.line(img, p0, p1, color, 2, cv2.LINE_AA)
+def _write(fig: Figure, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), draw_figure(fig), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    return path
 
 
-def line_plot(path: Path, series, title: str, xlabel: str, ylabel: str, logx=False, logy=False,
-              hlines=(), ylim=None, legend="left") -> Path:
+def line_plot(
+    path: Path,
+    series,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    logx=False,
+    logy=False,
+    hlines=(),
+    ylim=None,
+    legend="left",
+) -> Path:
     """Write a line plot.
 
     Parameters
@@ -161,81 +141,64 @@ def line_plot(path: Path, series, title: str, xlabel: str, ylabel: str, logx=Fal
         Dashed horizontal reference lines (goal, bound).
     ylim : optional (lo, hi)
     """
-    img = np.full((HEIGHT, WIDTH, 3), 255, np.uint8)
     series = [tuple(s) + ({},) if len(s) == 3 else tuple(s) for s in series]
     xs_all = [x for _, xs, _, _ in series for x in xs]
     ys_all = [y for _, _, ys, _ in series for y in ys] + [y for _, y in hlines]
-    xlim = _limits(xs_all, logx, pad=0.04)
-    ylim = ylim or _limits(ys_all, logy, pad=0.08)
-    ax = _Axes(xlim, ylim, logx, logy)
-    xticks = _log_ticks(*xlim) if logx else _nice_ticks(*xlim)
-    yticks = _log_ticks(*ylim) if logy else _nice_ticks(*ylim)
-    _frame(img, ax, xticks, yticks, title, xlabel, ylabel)
-    legend = []
+    sx = _Scale(_limits(xs_all, logx, pad=0.04), logx)
+    sy = _Scale(ylim or _limits(ys_all, logy, pad=0.08), logy)
+    fig = _figure(title)
+    ax = Axes(LEFT, TOP, WIDTH - LEFT - RIGHT, HEIGHT - TOP - BOTTOM, sx.lim, sy.lim)
+    ax.frame(fig, xlabel, ylabel, xticks=sx.ticks, yticks=sy.ticks, xtick_labels=sx.labels, ytick_labels=sy.labels)
+    entries = []
     for i, (label, y) in enumerate(hlines):
         color = HLINE_COLORS[i % len(HLINE_COLORS)]
-        _, v = ax.px(10 ** ax.x0 if logx else ax.x0, y)
-        for u in range(LEFT, WIDTH - RIGHT, 12):
-            cv2.line(img, (u, v), (min(u + 6, WIDTH - RIGHT), v), color, 1, cv2.LINE_AA)
-        legend.append((label, color, True))
+        if sy.usable(y):
+            py = float(ax.y(sy(y)))
+            fig.add(Line(ax.left, py, ax.left + ax.width, py, color, 1.0, "hline", dashed=True))
+        entries.append((label, color, True))
     for i, (label, xs, ys, style) in enumerate(series):
         color = COLORS[style.get("color", i) % len(COLORS)]
         dashed = bool(style.get("dashed"))
-        pts = [ax.px(x, y) for x, y in zip(xs, ys)
-               if y is not None and math.isfinite(y) and (y > 0 or not logy) and (x > 0 or not logx)]
-        if dashed:
-            _dashed_polyline(img, pts, color)
-        else:
-            for a, b in zip(pts, pts[1:]):
-                cv2.line(img, a, b, color, 2, cv2.LINE_AA)
-        for p in pts:
-            if dashed:
-                cv2.circle(img, p, 4, color, 1, cv2.LINE_AA)
-            else:
-                cv2.circle(img, p, 4, color, -1, cv2.LINE_AA)
-        legend.append((label, color, dashed))
-    _legend(img, legend, legend)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
-    return path
+        points = [(float(ax.x(sx(x))), float(ax.y(sy(y)))) for x, y in zip(xs, ys) if sy.usable(y) and sx.usable(x)]
+        for (x0, y0), (x1, y1) in zip(points, points[1:]):
+            fig.add(Line(x0, y0, x1, y1, color, 2.0, "series", dashed=dashed))
+        for x, y in points:
+            fig.add(Circle(x, y, 4.0, color, not dashed, 1.0, "point"))
+        entries.append((label, color, dashed))
+    _legend(fig, entries, legend)
+    return _write(fig, path)
 
 
 def bar_plot(path: Path, groups: list[str], series, title: str, ylabel: str, hlines=(), logy=False) -> Path:
     """Grouped bar chart: ``series`` is a list of (label, values per group)."""
-    img = np.full((HEIGHT, WIDTH, 3), 255, np.uint8)
     values = [v for _, vals in series for v in vals] + [y for _, y in hlines]
     lo, hi = _limits(values + ([] if logy else [0.0]), logy, pad=0.08)
     if not logy:
         lo = min(lo, 0.0)
-    ax = _Axes((0.0, float(len(groups))), (lo, hi), False, logy)
-    yticks = _log_ticks(lo, hi) if logy else _nice_ticks(lo, hi)
-    _frame(img, ax, [], yticks, title, "", ylabel)
+    sy = _Scale((lo, hi), logy)
+    fig = _figure(title)
+    ax = Axes(LEFT, TOP, WIDTH - LEFT - RIGHT, HEIGHT - TOP - BOTTOM, (0.0, float(len(groups))), sy.lim)
+    ax.frame(fig, "", ylabel, xticks=[], yticks=sy.ticks, ytick_labels=sy.labels)
     n = max(1, len(series))
     width = 0.8 / n
-    base = lo if logy else 0.0
-    legend = []
+    base = float(ax.y(sy.lim[0] if logy else 0.0))
+    entries = []
     for i, (label, vals) in enumerate(series):
         color = COLORS[i % len(COLORS)]
         for g, v in enumerate(vals):
-            if v is None or not math.isfinite(v) or (logy and v <= 0):
+            if not sy.usable(v):
                 continue
-            x0 = g + 0.1 + i * width
-            p0 = ax.px(x0, base)
-            p1 = ax.px(x0 + width * 0.92, v)
-            cv2.rectangle(img, (p0[0], p1[1]), (p1[0], p0[1]), color, -1)
-        legend.append((label, color, False))
+            x0, x1 = float(ax.x(g + 0.1 + i * width)), float(ax.x(g + 0.1 + (i + 0.92) * width))
+            top = float(ax.y(sy(v)))
+            fig.add(Rect(x0, min(top, base), x1 - x0, abs(base - top), color, None, 1.0, "bar"))
+        entries.append((label, color, False))
     for g, name in enumerate(groups):
-        u, _ = ax.px(g + 0.5, base)
-        _text(img, name, (u, HEIGHT - BOTTOM + 22), 0.5, anchor="center")
+        fig.add(Text(float(ax.x(g + 0.5)), ax.top + ax.height + 22, name, anchor="middle", role="group-label"))
     for i, (label, y) in enumerate(hlines):
         color = HLINE_COLORS[i % len(HLINE_COLORS)]
-        _, v = ax.px(0.0, y)
-        for u in range(LEFT, WIDTH - RIGHT, 12):
-            cv2.line(img, (u, v), (min(u + 6, WIDTH - RIGHT), v), color, 1, cv2.LINE_AA)
-        legend.append((label, color, True))
-    _legend(img, legend)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
-    return path
+        if sy.usable(y):
+            py = float(ax.y(sy(y)))
+            fig.add(Line(ax.left, py, ax.left + ax.width, py, color, 1.0, "hline", dashed=True))
+        entries.append((label, color, True))
+    _legend(fig, entries)
+    return _write(fig, path)

@@ -193,28 +193,33 @@ class Axes:
         grid: bool = True,
         xticks: Sequence[float] | None = None,
         yticks: Sequence[float] | None = None,
+        xtick_labels: Sequence[str] | None = None,
+        ytick_labels: Sequence[str] | None = None,
     ) -> None:
-        """Frame, grid lines, tick labels and axis labels."""
+        """Frame, grid lines, tick labels and axis labels (``*tick_labels``: one text
+        per tick instead of the value, e.g. for a log axis drawn in log10 units)."""
         xt = list(xticks) if xticks is not None else nice_ticks(*self.xlim)
         yt = list(yticks) if yticks is not None else nice_ticks(*self.ylim)
         x_step = (xt[1] - xt[0]) if len(xt) > 1 else 1.0
         y_step = (yt[1] - yt[0]) if len(yt) > 1 else 1.0
+        x_text = list(xtick_labels) if xtick_labels is not None else [_tick_text(v, x_step) for v in xt]
+        y_text = list(ytick_labels) if ytick_labels is not None else [_tick_text(v, y_step) for v in yt]
         bottom, right = self.top + self.height, self.left + self.width
-        for value in xt:
+        for value, label in zip(xt, x_text):
             px = float(self.x(value))
             if grid:
                 fig.add(Line(px, self.top, px, bottom, GRID_COLOR, 1.0, "grid"))
             fig.add(
                 Line(px, bottom, px, bottom + 4, AXIS_COLOR, 1.0, "tick"),
-                Text(px, bottom + 17, _tick_text(value, x_step), anchor="middle", role="tick-label"),
+                Text(px, bottom + 17, label, anchor="middle", role="tick-label"),
             )
-        for value in yt:
+        for value, label in zip(yt, y_text):
             py = float(self.y(value))
             if grid:
                 fig.add(Line(self.left, py, right, py, GRID_COLOR, 1.0, "grid"))
             fig.add(
                 Line(self.left - 4, py, self.left, py, AXIS_COLOR, 1.0, "tick"),
-                Text(self.left - 7, py + 4, _tick_text(value, y_step), anchor="end", role="tick-label"),
+                Text(self.left - 7, py + 4, label, anchor="end", role="tick-label"),
             )
         fig.add(Rect(self.left, self.top, self.width, self.height, None, AXIS_COLOR, 1.0, "frame"))
         fig.add(Text(self.left + self.width / 2, bottom + 36, xlabel, anchor="middle", role="axis-label"))
