@@ -39,6 +39,27 @@ board orientation, whatever the translation) raise
 :class:`DegenerateGeometryError` when the principal point is free, as do views
 that are all fronto-parallel when the focal length is free. Distortion is
 estimated from the same data; more views covering the image corners improve it.
+
+What every result carries (``cross_validate=True``, the default)
+----------------------------------------------------------------
+Besides the formal ``std``: ``std_cross_validation``, a grouped
+leave-views-out jackknife (:mod:`cross_validation`; gates judge the larger of
+the two, ``CalibrationResult.std_for_gates``); ``model_diagnostics``, binned
+residuals and likelihood-ratio tests of board warp and a richer lens model
+with advice in the message (:mod:`residual_diagnostics`); and
+``projection_uncertainty``, mrcal's picture of the reprojection uncertainty
+over the image (:mod:`projection_uncertainty`). A parameter the data cannot
+determine has std ``inf`` and is named in ``std_undetermined``, never 0.
+
+Tracked-pose faults
+-------------------
+``calibrate_known_poses`` estimates the pose noise by default (``"auto"``).
+Tracked positions far from all others (a tracker glitch, 1 km or 1e300 m) are
+rejected at the door (``views_rejected``). A solve that cannot start or
+diverges raises a typed error whose message names the likely cause: identity
+("tracking lost") or repeated poses, millimetres, and otherwise a clock offset,
+inverted poses, the wrong mount or a missing target offset; the same faults
+seen in the poses alone are a warning in a result's message.
 """
 
 from __future__ import annotations
