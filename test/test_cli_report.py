@@ -144,3 +144,16 @@ def test_not_a_report_and_unknown_format_are_errors(report_path, tmp_path):
     code, _, stderr = run_cli("report", report_path, "--output", tmp_path / "x.pdf")
     assert code == 1 and ".html or .png" in stderr
     assert not (tmp_path / "x.html").exists() and not (tmp_path / "x.pdf").exists()
+
+
+def test_a_report_of_an_unknown_version_is_refused_by_name(report, tmp_path):
+    assert report["report_version"] == 1 and report["source"]["kind"] == "recording"
+    newer = tmp_path / "newer.json"
+    newer.write_text(json.dumps(dict(report, report_version=2)))
+    code, _, stderr = run_cli("report", newer, "--output", tmp_path / "x.html")
+    assert code == 1 and "report_version 2 is not one this camcal_ros reads (0, 1): update camcal_ros" in stderr
+    assert not (tmp_path / "x.html").exists()
+    # a report written before versioning (the plain result dict) still renders
+    legacy = tmp_path / "legacy.json"
+    legacy.write_text(json.dumps({k: v for k, v in report.items() if k != "report_version"}))
+    assert run_cli("report", legacy, "--output", tmp_path / "y.html")[0] == 0
