@@ -55,6 +55,10 @@ BOARD_BINS = (3, 3)
 RADIAL_RINGS = 4
 OUTWARD_GROWTH = 1.3
 
+#: Iterations of a nested fit at most: it starts at the present solution, and a fit
+#: stopped early lowers the cost less, so the test only gets more conservative.
+NESTED_ITERATIONS = 20
+
 #: The next richer lens model, to test whether the model is too poor.
 RICHER_MODEL = {"none": "plumb_bob", "plumb_bob": "rational_polynomial"}
 
@@ -167,7 +171,13 @@ def _nested_fit(problem, solution, kind: str, loss, loss_scale, ftol: float):
         state = replace(state, camera=camera)
     extra = richer.n_shared - problem.n_shared
     sol = bundle.solve(
-        richer, state, loss=loss, loss_scale=loss_scale, max_iterations=100, ftol=ftol, initial_damping=1e-6
+        richer,
+        state,
+        loss=loss,
+        loss_scale=loss_scale,
+        max_iterations=NESTED_ITERATIONS,
+        ftol=ftol,
+        initial_damping=1e-6,
     )
     if not math.isfinite(sol.cost):
         return None
