@@ -74,9 +74,11 @@ def _coverage(errors: list, stds: list, names=REPORTED) -> dict:
     ok = np.isfinite(s) & (s > 0)
     if not ok.any():
         return {"n": 0}
-    return {"n": int(ok.sum()),
-            "within_1sigma": float(np.mean(e[ok] <= s[ok])),
-            "within_3sigma": float(np.mean(e[ok] <= 3 * s[ok]))}
+    return {
+        "n": int(ok.sum()),
+        "within_1sigma": float(np.mean(e[ok] <= s[ok])),
+        "within_3sigma": float(np.mean(e[ok] <= 3 * s[ok])),
+    }
 
 
 def run(config: BenchConfig) -> dict:
@@ -90,20 +92,25 @@ def run(config: BenchConfig) -> dict:
     have_ours, why_not = ours.available()
     if not have_ours:
         res.skip("camcal_ros (ours)", why_not)
-    have_mrcal, mrcal_note = (False, "not used at this level") if mrcal_trials == 0 else \
-        peers.ensure_mrcal(config.install_peers)
+    have_mrcal, mrcal_note = (
+        (False, "not used at this level") if mrcal_trials == 0 else peers.ensure_mrcal(config.install_peers)
+    )
     if not have_mrcal:
         res.skip("mrcal", mrcal_note)
     res.data["mrcal"] = mrcal_note
     res.data.update(trials=trials, sigmas=list(sigmas), n_views=N_VIEWS, mrcal_trials=mrcal_trials if have_mrcal else 0)
-    res.note(f"{N_VIEWS} fixed board poses per camera (seed {config.seed} + camera index), {trials} trials of fresh "
-             "noise per (camera, sigma); every estimator sees the same noisy corners. Model for all: plumb_bob, "
-             "k3 = 0 fixed, skew 0 (OpenCV CALIB_FIX_K3, default termination criteria; mrcal LENSMODEL_OPENCV4 with "
-             "--skip-calobject-warp-solve --skip-outlier-rejection --skip-regularization, i.e. plain maximum "
-             "likelihood like the others, on the first trials only).")
-    res.note(f"Monte-Carlo uncertainty: an RMS over n trials has relative standard error ~1/sqrt(2n) "
-             f"({100 / math.sqrt(2 * trials):.0f} % at n = {trials}); the ours/OpenCV column pairs identical noise "
-             "draws and is much tighter than either ratio to the bound.")
+    res.note(
+        f"{N_VIEWS} fixed board poses per camera (seed {config.seed} + camera index), {trials} trials of fresh "
+        "noise per (camera, sigma); every estimator sees the same noisy corners. Model for all: plumb_bob, "
+        "k3 = 0 fixed, skew 0 (OpenCV CALIB_FIX_K3, default termination criteria; mrcal LENSMODEL_OPENCV4 with "
+        "--skip-calobject-warp-solve --skip-outlier-rejection --skip-regularization, i.e. plain maximum "
+        "likelihood like the others, on the first trials only)."
+    )
+    res.note(
+        f"Monte-Carlo uncertainty: an RMS over n trials has relative standard error ~1/sqrt(2n) "
+        f"({100 / math.sqrt(2 * trials):.0f} % at n = {trials}); the ours/OpenCV column pairs identical noise "
+        "draws and is much tighter than either ratio to the bound."
+    )
 
     planar_rows, honesty_rows, kp_rows, pose_rows = {}, [], [], []
     summary = {}
@@ -131,11 +138,15 @@ def run(config: BenchConfig) -> dict:
                 err["opencv"].append(_error_row(cv.params, truth))
                 std["opencv"].append([cv.std[n] for n in REPORTED])
                 if have_ours:
-                    for key, call in (("ours", lambda: ours.calibrate_planar(obj, uv, scene.image_size)),
-                                      ("ours_kp", lambda: ours.calibrate_known_poses(obj, uv, T_world_tracked,
-                                                                                      scene.image_size,
-                                                                                      pose_sigma_m=None,
-                                                                                      pose_sigma_rad=None))):
+                    for key, call in (
+                        ("ours", lambda: ours.calibrate_planar(obj, uv, scene.image_size)),
+                        (
+                            "ours_kp",
+                            lambda: ours.calibrate_known_poses(
+                                obj, uv, T_world_tracked, scene.image_size, pose_sigma_m=None, pose_sigma_rad=None
+                            ),
+                        ),
+                    ):
                         try:
                             r = call()
                         except Exception as exc:  # a failed solve is a result: count it
@@ -148,10 +159,21 @@ def run(config: BenchConfig) -> dict:
                         std[key].append([r.std.get(n, float("nan")) for n in REPORTED])
                 if have_mrcal and t < mrcal_trials:
                     try:
-                        m = peers.mrcal_calibrate(config.work_dir / "mrcal_accuracy", [f"frame{i:03d}.png" for i in range(len(uv))],
-                                                  uv, scene.image_size, 9, 6, 0.025, 0.5 * (intr.fx + intr.fy),
-                                                  lensmodel="LENSMODEL_OPENCV4", warp=False, outlier_rejection=False,
-                                                  regularization=False, glob="frame*.png")
+                        m = peers.mrcal_calibrate(
+                            config.work_dir / "mrcal_accuracy",
+                            [f"frame{i:03d}.png" for i in range(len(uv))],
+                            uv,
+                            scene.image_size,
+                            9,
+                            6,
+                            0.025,
+                            0.5 * (intr.fx + intr.fy),
+                            lensmodel="LENSMODEL_OPENCV4",
+                            warp=False,
+                            outlier_rejection=False,
+                            regularization=False,
+                            glob="frame*.png",
+                        )
                         err["mrcal"].append(_error_row(m.params, truth))
                     except Exception as exc:
                         failures["mrcal"] += 1
@@ -162,27 +184,56 @@ def run(config: BenchConfig) -> dict:
             ours_on_mrcal_trials = _stats(err["ours"][:n_m], bound) if n_m and len(err["ours"]) >= n_m else None
             kp_stats = _stats(err["ours_kp"], kp_bound)
             cover = {k: _coverage(err[k], std[k]) for k in std}
-            cam_summary[str(sigma)] = {"crlb": bound, "crlb_known_pose": kp_bound, "planar": stats,
-                                       "known_pose": kp_stats, "coverage": cover, "failures": failures}
+            cam_summary[str(sigma)] = {
+                "crlb": bound,
+                "crlb_known_pose": kp_bound,
+                "planar": stats,
+                "known_pose": kp_stats,
+                "coverage": cover,
+                "failures": failures,
+            }
             for name in REPORTED:
-                planar_rows.setdefault(cam_name, []).append([
-                    sigma, name, fmt(bound[name]),
-                    fmt(stats["ours"][name].get("rms_over_crlb")), fmt(stats["opencv"][name].get("rms_over_crlb")),
-                    fmt(stats["mrcal"][name].get("rms_over_crlb")),
-                    fmt(ratio(stats["ours"][name].get("rms"), stats["opencv"][name].get("rms"))),
-                    fmt(ratio(ours_on_mrcal_trials[name].get("rms"), stats["mrcal"][name].get("rms")))
-                    if ours_on_mrcal_trials else "—",
-                    fmt(stats["ours"][name].get("bias_over_crlb"), 2), fmt(stats["opencv"][name].get("bias_over_crlb"), 2),
-                ])
-            honesty_rows.append([cam_name, sigma,
-                                 _pct(cover["ours"].get("within_1sigma")), _pct(cover["ours"].get("within_3sigma")),
-                                 _pct(cover["ours_kp"].get("within_1sigma")), _pct(cover["ours_kp"].get("within_3sigma")),
-                                 _pct(cover["opencv"].get("within_1sigma")), _pct(cover["opencv"].get("within_3sigma")),
-                                 f"{failures['ours']} / {failures['ours_kp']}"])
+                planar_rows.setdefault(cam_name, []).append(
+                    [
+                        sigma,
+                        name,
+                        fmt(bound[name]),
+                        fmt(stats["ours"][name].get("rms_over_crlb")),
+                        fmt(stats["opencv"][name].get("rms_over_crlb")),
+                        fmt(stats["mrcal"][name].get("rms_over_crlb")),
+                        fmt(ratio(stats["ours"][name].get("rms"), stats["opencv"][name].get("rms"))),
+                        fmt(ratio(ours_on_mrcal_trials[name].get("rms"), stats["mrcal"][name].get("rms")))
+                        if ours_on_mrcal_trials
+                        else "—",
+                        fmt(stats["ours"][name].get("bias_over_crlb"), 2),
+                        fmt(stats["opencv"][name].get("bias_over_crlb"), 2),
+                    ]
+                )
+            honesty_rows.append(
+                [
+                    cam_name,
+                    sigma,
+                    _pct(cover["ours"].get("within_1sigma")),
+                    _pct(cover["ours"].get("within_3sigma")),
+                    _pct(cover["ours_kp"].get("within_1sigma")),
+                    _pct(cover["ours_kp"].get("within_3sigma")),
+                    _pct(cover["opencv"].get("within_1sigma")),
+                    _pct(cover["opencv"].get("within_3sigma")),
+                    f"{failures['ours']} / {failures['ours_kp']}",
+                ]
+            )
             for name in KNOWN_POSE_REPORTED:
-                kp_rows.append([cam_name, sigma, name, fmt(kp_bound[name]), fmt(kp_stats[name].get("rms_over_crlb")),
-                                fmt(ratio(stats["ours"][name].get("rms"), kp_stats[name].get("rms"))),
-                                fmt(ratio(bound[name], kp_bound[name]))])
+                kp_rows.append(
+                    [
+                        cam_name,
+                        sigma,
+                        name,
+                        fmt(kp_bound[name]),
+                        fmt(kp_stats[name].get("rms_over_crlb")),
+                        fmt(ratio(stats["ours"][name].get("rms"), kp_stats[name].get("rms"))),
+                        fmt(ratio(bound[name], kp_bound[name])),
+                    ]
+                )
 
         # tracker noise on the given poses, one image noise level
         sigma = POSE_NOISE_SIGMA_PX if POSE_NOISE_SIGMA_PX in sigmas else sigmas[0]
@@ -201,51 +252,112 @@ def run(config: BenchConfig) -> dict:
                     try:
                         # pose_noise "auto" (the node's default): the tracker noise is
                         # estimated from the data (variance components) and modelled
-                        r = ours.calibrate_known_poses(obj, uv, poses, scene.image_size,
-                                                       pose_sigma_m="auto", pose_sigma_rad="auto")
+                        r = ours.calibrate_known_poses(
+                            obj, uv, poses, scene.image_size, pose_sigma_m="auto", pose_sigma_rad="auto"
+                        )
                     except Exception:
                         continue
                     errs.append(_error_row(r.params, truth))
             st = _stats(errs, kp_bound0)
-            level = {"sigma_t_mm": s_t * 1e3, "sigma_r_deg": s_r, "n": len(errs),
-                     "bound_gain": {n: ratio(planar_bound[n], bound_noisy[n]) for n in REPORTED},
-                     "measured_gain": {n: ratio(planar_rms[n].get("rms"), st[n].get("rms")) for n in REPORTED},
-                     "over_noise_free_crlb": {n: st[n].get("rms_over_crlb") for n in REPORTED},
-                     "over_noisy_bound": {n: ratio(st[n].get("rms"), bound_noisy[n]) for n in REPORTED}}
+            level = {
+                "sigma_t_mm": s_t * 1e3,
+                "sigma_r_deg": s_r,
+                "n": len(errs),
+                "bound_gain": {n: ratio(planar_bound[n], bound_noisy[n]) for n in REPORTED},
+                "measured_gain": {n: ratio(planar_rms[n].get("rms"), st[n].get("rms")) for n in REPORTED},
+                "over_noise_free_crlb": {n: st[n].get("rms_over_crlb") for n in REPORTED},
+                "over_noisy_bound": {n: ratio(st[n].get("rms"), bound_noisy[n]) for n in REPORTED},
+            }
             pose_summary["levels"].append(level)
             for name in KNOWN_POSE_REPORTED:
-                pose_rows.append([cam_name, f"{s_t * 1e3:g} mm / {s_r:g}°", name,
-                                  fmt(level["over_noise_free_crlb"][name]), fmt(level["over_noisy_bound"][name]),
-                                  fmt(level["measured_gain"][name]), fmt(level["bound_gain"][name])])
+                pose_rows.append(
+                    [
+                        cam_name,
+                        f"{s_t * 1e3:g} mm / {s_r:g}°",
+                        name,
+                        fmt(level["over_noise_free_crlb"][name]),
+                        fmt(level["over_noisy_bound"][name]),
+                        fmt(level["measured_gain"][name]),
+                        fmt(level["bound_gain"][name]),
+                    ]
+                )
 
     res.data["summary"] = summary
     cross = res.data.get("crlb_crosscheck_max_rel_diff")
     if cross:
-        res.note("The bound is computed from this benchmark's own Jacobian (projection jacobians + pose "
-                 "perturbations, checked against finite differences); the solver's assembly "
-                 "(camcal_ros.core.bundle) gives the same planar bound to a relative "
-                 f"{max(cross.values()):.1e}.")
-    cols = ["σ px", "param", "CRLB std", "ours / CRLB", "OpenCV / CRLB", f"mrcal / CRLB (n={mrcal_trials if have_mrcal else 0})",
-            "ours / OpenCV", "ours / mrcal (same trials)", "ours bias / CRLB", "OpenCV bias / CRLB"]
+        res.note(
+            "The bound is computed from this benchmark's own Jacobian (projection jacobians + pose "
+            "perturbations, checked against finite differences); the solver's assembly "
+            "(camcal_ros.core.bundle) gives the same planar bound to a relative "
+            f"{max(cross.values()):.1e}."
+        )
+    cols = [
+        "σ px",
+        "param",
+        "CRLB std",
+        "ours / CRLB",
+        "OpenCV / CRLB",
+        f"mrcal / CRLB (n={mrcal_trials if have_mrcal else 0})",
+        "ours / OpenCV",
+        "ours / mrcal (same trials)",
+        "ours bias / CRLB",
+        "OpenCV bias / CRLB",
+    ]
     for cam_name, rows in planar_rows.items():
-        res.table(f"Planar calibration, camera {cam_name}: RMS error over {trials} trials / CRLB std", cols, rows,
-                  note="CRLB std in the parameter's unit (px for fx fy cx cy). Bias = mean error in CRLB std units "
-                       f"(Monte-Carlo standard error ~{1 / math.sqrt(trials):.2f}).")
-    res.table("Honesty of the reported uncertainty: fraction of (trial, parameter) with the truth inside ±1σ / ±3σ",
-              ["camera", "σ px", "ours planar 1σ", "ours planar 3σ", "ours known-pose 1σ", "ours known-pose 3σ",
-               "OpenCV 1σ", "OpenCV 3σ", "failed solves (planar / known-pose)"], honesty_rows,
-              note="Over fx fy cx cy k1 k2, each estimator's own reported std; Gaussian ideal 68.3 % / 99.7 %. "
-                   "OpenCV's std comes from calibrateCameraExtended.")
-    res.table("Known target poses (exact) vs planar: RMS error / known-pose CRLB, and the gain", 
-              ["camera", "σ px", "param", "known-pose CRLB std", "ours known-pose / CRLB", "measured gain (ours planar / ours known-pose)",
-               "bound gain (planar CRLB / known-pose CRLB)"], kp_rows,
-              note="Known-pose bound: camera parameters and the one camera pose T_camera_world are free.")
-    res.table(f"Tracker noise on the given poses (σ = {POSE_NOISE_SIGMA_PX} px, {pose_trials} trials per level)",
-              ["camera", "pose noise per axis", "param", "ours / noise-free known-pose CRLB", "ours / bound with tracker noise",
-               "measured gain over planar", "bound gain with tracker noise"], pose_rows,
-              note="The 'bound with tracker noise' treats each tracked pose as a nuisance parameter with a Gaussian prior "
-                   "of the tracker's std: the best any estimator that models the tracker noise could do. An estimator that "
-                   "takes the poses as exact can be worse than it.")
+        res.table(
+            f"Planar calibration, camera {cam_name}: RMS error over {trials} trials / CRLB std",
+            cols,
+            rows,
+            note="CRLB std in the parameter's unit (px for fx fy cx cy). Bias = mean error in CRLB std units "
+            f"(Monte-Carlo standard error ~{1 / math.sqrt(trials):.2f}).",
+        )
+    res.table(
+        "Honesty of the reported uncertainty: fraction of (trial, parameter) with the truth inside ±1σ / ±3σ",
+        [
+            "camera",
+            "σ px",
+            "ours planar 1σ",
+            "ours planar 3σ",
+            "ours known-pose 1σ",
+            "ours known-pose 3σ",
+            "OpenCV 1σ",
+            "OpenCV 3σ",
+            "failed solves (planar / known-pose)",
+        ],
+        honesty_rows,
+        note="Over fx fy cx cy k1 k2, each estimator's own reported std; Gaussian ideal 68.3 % / 99.7 %. "
+        "OpenCV's std comes from calibrateCameraExtended.",
+    )
+    res.table(
+        "Known target poses (exact) vs planar: RMS error / known-pose CRLB, and the gain",
+        [
+            "camera",
+            "σ px",
+            "param",
+            "known-pose CRLB std",
+            "ours known-pose / CRLB",
+            "measured gain (ours planar / ours known-pose)",
+            "bound gain (planar CRLB / known-pose CRLB)",
+        ],
+        kp_rows,
+        note="Known-pose bound: camera parameters and the one camera pose T_camera_world are free.",
+    )
+    res.table(
+        f"Tracker noise on the given poses (σ = {POSE_NOISE_SIGMA_PX} px, {pose_trials} trials per level)",
+        [
+            "camera",
+            "pose noise per axis",
+            "param",
+            "ours / noise-free known-pose CRLB",
+            "ours / bound with tracker noise",
+            "measured gain over planar",
+            "bound gain with tracker noise",
+        ],
+        pose_rows,
+        note="The 'bound with tracker noise' treats each tracked pose as a nuisance parameter with a Gaussian prior "
+        "of the tracker's std: the best any estimator that models the tracker noise could do. An estimator that "
+        "takes the poses as exact can be worse than it.",
+    )
 
     _tracker_note(res, summary)
     _figures(res, config, summary, cameras, sigmas)
@@ -259,14 +371,21 @@ def _tracker_note(res: Result, summary: dict) -> None:
         levels = by_sigma.get("pose_noise", {}).get("levels", [])
         for lv in levels:
             # 0.9, not 1.0: a gain within Monte-Carlo noise of 1 is no finding
-            worse = [n for n in KNOWN_POSE_REPORTED
-                     if lv["n"] and math.isfinite(lv["measured_gain"][n] or float("nan")) and lv["measured_gain"][n] < 0.9]
+            worse = [
+                n
+                for n in KNOWN_POSE_REPORTED
+                if lv["n"] and math.isfinite(lv["measured_gain"][n] or float("nan")) and lv["measured_gain"][n] < 0.9
+            ]
             if worse:
-                res.note(f"Camera {cam.split()[0]}: from tracker noise {lv['sigma_t_mm']:g} mm / {lv['sigma_r_deg']:g}° per "
-                         f"axis, calibrate_known_poses (pose_noise auto) is *less* accurate than planar calibration "
-                         f"for {', '.join(worse)} (gain " + ", ".join(f"{lv['measured_gain'][n]:.2f}" for n in worse)
-                         + "), while the bound for an estimator that models the tracker noise still allows "
-                         + ", ".join(f"{lv['bound_gain'][n]:.2f}" for n in worse) + ".")
+                res.note(
+                    f"Camera {cam.split()[0]}: from tracker noise {lv['sigma_t_mm']:g} mm / {lv['sigma_r_deg']:g}° per "
+                    f"axis, calibrate_known_poses (pose_noise auto) is *less* accurate than planar calibration "
+                    f"for {', '.join(worse)} (gain "
+                    + ", ".join(f"{lv['measured_gain'][n]:.2f}" for n in worse)
+                    + "), while the bound for an estimator that models the tracker noise still allows "
+                    + ", ".join(f"{lv['bound_gain'][n]:.2f}" for n in worse)
+                    + "."
+                )
                 break
 
 
@@ -278,15 +397,25 @@ def _figures(res: Result, config: BenchConfig, summary: dict, cameras, sigmas) -
     sigma = 0.3 if 0.3 in sigmas else sigmas[0]
     for ci, (cam_name, _) in enumerate(cameras):
         st = summary[cam_name][str(sigma)]["planar"]
-        series = [(label, [st[key][n].get("rms_over_crlb") for n in REPORTED])
-                  for label, key in (("camcal_ros", "ours"), ("OpenCV", "opencv"), ("mrcal", "mrcal"))
-                  if any(st[key][n].get("n") for n in REPORTED)]
+        series = [
+            (label, [st[key][n].get("rms_over_crlb") for n in REPORTED])
+            for label, key in (("camcal_ros", "ours"), ("OpenCV", "opencv"), ("mrcal", "mrcal"))
+            if any(st[key][n].get("n") for n in REPORTED)
+        ]
         file = f"accuracy_planar_cam{'AB'[ci]}.png"
-        bar_plot(config.figures_dir / file, list(REPORTED), series,
-                 f"RMS error / CRLB, camera {cam_name}, sigma = {sigma} px", "RMS error / CRLB std",
-                 hlines=[("goal 1.05", 1.05)])
-        res.figure(file, f"Planar calibration error relative to the Cramér–Rao bound, camera {cam_name}, σ = {sigma} px "
-                         "(1.0 = efficient).")
+        bar_plot(
+            config.figures_dir / file,
+            list(REPORTED),
+            series,
+            f"RMS error / CRLB, camera {cam_name}, sigma = {sigma} px",
+            "RMS error / CRLB std",
+            hlines=[("goal 1.05", 1.05)],
+        )
+        res.figure(
+            file,
+            f"Planar calibration error relative to the Cramér–Rao bound, camera {cam_name}, σ = {sigma} px "
+            "(1.0 = efficient).",
+        )
     series = []
     color = 0
     for cam_name, _ in cameras:
@@ -296,15 +425,26 @@ def _figures(res: Result, config: BenchConfig, summary: dict, cameras, sigmas) -
         for n in ("fx", "cx"):
             if any(lv["n"] for lv in levels):
                 series.append((f"{n} ours, cam {tag}", x, [lv["measured_gain"][n] for lv in levels], {"color": color}))
-            series.append((f"{n} bound, cam {tag}", x, [lv["bound_gain"][n] for lv in levels],
-                           {"color": color, "dashed": True}))
+            series.append(
+                (f"{n} bound, cam {tag}", x, [lv["bound_gain"][n] for lv in levels], {"color": color, "dashed": True})
+            )
             color += 1
     file = "accuracy_gain_vs_pose_noise.png"
-    line_plot(config.figures_dir / file, series, "Known-pose gain over planar vs tracker noise",
-              "tracker noise per axis: translation mm (rotation = 0.1 deg per mm)", "RMS error planar / known-pose",
-              logy=True, hlines=[("1 = no gain", 1.0)], legend="right")
-    res.figure(file, "Gain of known target poses over planar calibration (RMS error ratio) as tracker noise grows; "
-                     "'bound' is planar CRLB / known-pose CRLB with the tracker noise modelled.")
+    line_plot(
+        config.figures_dir / file,
+        series,
+        "Known-pose gain over planar vs tracker noise",
+        "tracker noise per axis: translation mm (rotation = 0.1 deg per mm)",
+        "RMS error planar / known-pose",
+        logy=True,
+        hlines=[("1 = no gain", 1.0)],
+        legend="right",
+    )
+    res.figure(
+        file,
+        "Gain of known target poses over planar calibration (RMS error ratio) as tracker noise grows; "
+        "'bound' is planar CRLB / known-pose CRLB with the tracker noise modelled.",
+    )
 
 
 def _goals(res: Result, summary: dict, sigmas, have_ours: bool) -> None:
@@ -325,28 +465,49 @@ def _goals(res: Result, summary: dict, sigmas, have_ours: bool) -> None:
             res.goal(f"{label} RMS error / CRLB at σ ≤ 0.3 px", "≤ 1.05", "not measured", None)
             continue
         pooled = float(np.sqrt(np.mean(np.square(ratios))))
-        res.goal(f"{label} RMS error / CRLB at σ ≤ 0.3 px, pooled over fx fy cx cy k1 k2, cameras and σ "
-                 "(root mean square of the ratios)", "≤ 1.05", fmt(pooled), pooled <= 1.05)
+        res.goal(
+            f"{label} RMS error / CRLB at σ ≤ 0.3 px, pooled over fx fy cx cy k1 k2, cameras and σ "
+            "(root mean square of the ratios)",
+            "≤ 1.05",
+            fmt(pooled),
+            pooled <= 1.05,
+        )
         r, se, where = worst
         # the worst of many Monte-Carlo ratios is biased upwards: judge it against its own noise
-        res.goal(f"{label} RMS error / CRLB, worst single parameter at σ ≤ 0.3 px",
-                 "≤ 1.05 within Monte-Carlo noise (ratio − 1.96 SE ≤ 1.05)",
-                 f"{fmt(r)} ± {fmt(se, 2)} ({where})", (r - 1.96 * se) <= 1.05)
+        res.goal(
+            f"{label} RMS error / CRLB, worst single parameter at σ ≤ 0.3 px",
+            "≤ 1.05 within Monte-Carlo noise (ratio − 1.96 SE ≤ 1.05)",
+            f"{fmt(r)} ± {fmt(se, 2)} ({where})",
+            (r - 1.96 * se) <= 1.05,
+        )
     if have_ours:
-        vs_cv = [ratio(by_sigma[str(s)]["planar"]["ours"][n].get("rms"), by_sigma[str(s)]["planar"]["opencv"][n].get("rms"))
-                 for by_sigma in summary.values() for s in sigmas for n in REPORTED]
+        vs_cv = [
+            ratio(by_sigma[str(s)]["planar"]["ours"][n].get("rms"), by_sigma[str(s)]["planar"]["opencv"][n].get("rms"))
+            for by_sigma in summary.values()
+            for s in sigmas
+            for n in REPORTED
+        ]
         vs_cv = [v for v in vs_cv if math.isfinite(v)]
         if vs_cv:
-            res.goal("planar RMS error / OpenCV's on the same noisy corners, every parameter and σ",
-                     "≤ 1.01 (both are the maximum-likelihood estimator: equal up to convergence tolerance)",
-                     f"{min(vs_cv):.4f}–{max(vs_cv):.4f}", max(vs_cv) <= 1.01)
-    for k, target, test in (("within_1sigma", "≈ 68 % (63–73 %)", lambda v: 0.63 <= v <= 0.73),
-                            ("within_3sigma", "≥ 99 %", lambda v: v >= 0.99)):
+            res.goal(
+                "planar RMS error / OpenCV's on the same noisy corners, every parameter and σ",
+                "≤ 1.01 (both are the maximum-likelihood estimator: equal up to convergence tolerance)",
+                f"{min(vs_cv):.4f}–{max(vs_cv):.4f}",
+                max(vs_cv) <= 1.01,
+            )
+    for k, target, test in (
+        ("within_1sigma", "≈ 68 % (63–73 %)", lambda v: 0.63 <= v <= 0.73),
+        ("within_3sigma", "≥ 99 %", lambda v: v >= 0.99),
+    ):
         vals = [by_sigma[str(s)]["coverage"]["ours"].get(k) for by_sigma in summary.values() for s in sigmas]
         vals = [v for v in vals if v is not None]
         if vals:
             lo, hi = min(vals), max(vals)
-            res.goal(f"truth within reported ±{k[7]}σ (planar, each camera and σ)", target,
-                     f"{100 * lo:.1f}–{100 * hi:.1f} %", all(test(v) for v in vals))
+            res.goal(
+                f"truth within reported ±{k[7]}σ (planar, each camera and σ)",
+                target,
+                f"{100 * lo:.1f}–{100 * hi:.1f} %",
+                all(test(v) for v in vals),
+            )
         else:
             res.goal(f"truth within reported ±{k[7]}σ", target, "not measured", None)

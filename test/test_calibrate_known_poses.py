@@ -126,7 +126,10 @@ def test_linear_robot_world_hand_eye_is_exact_without_noise():
     np.testing.assert_allclose(make_transform(R_B, t_B), T_TRACKED_TARGET, atol=1e-9)
     # OpenCV's solver of the same problem (A X = Z B with A = C_i, X = B^-1, Z = A, B = X_i)
     R_base2world, t_base2world, R_gripper2cam, t_gripper2cam = cv2.calibrateRobotWorldHandEye(
-        list(C[:, :3, :3]), [t.reshape(3, 1) for t in C[:, :3, 3]], list(X[:, :3, :3]), [t.reshape(3, 1) for t in X[:, :3, 3]]
+        list(C[:, :3, :3]),
+        [t.reshape(3, 1) for t in C[:, :3, 3]],
+        list(X[:, :3, :3]),
+        [t.reshape(3, 1) for t in X[:, :3, 3]],
     )
     np.testing.assert_allclose(R_gripper2cam, R_A, atol=1e-6)
     np.testing.assert_allclose(make_transform(R_base2world, t_base2world.ravel()), inv(T_TRACKED_TARGET), atol=1e-6)
@@ -159,9 +162,7 @@ def test_untrusted_poses_are_averaged_robustly(scene):
     O, I, X, _ = scene
     X = [T.copy() for T in X]
     X[5][:3, 3] += [0.05, -0.02, 0.03]  # one tracker glitch of 6 cm
-    result = calibrate_known_poses(
-        O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET, trust_poses=False
-    )
+    result = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET, trust_poses=False)
     assert "robust average" in result.message and result.mode == "known_poses"
     error = perturbation(result.T_camera_world, T_CAMERA_WORLD)
     # the per-view estimates scatter by ~0.3 deg and a few mm; the glitch is ignored
@@ -177,8 +178,12 @@ def test_few_points_per_view_suffice_with_known_poses():
     O, I, X, _ = tracked_scene(rng, 40)
     picks = [rng.choice(54, 3, replace=False) for _ in O]
     result = calibrate_known_poses(
-        [o[p] for o, p in zip(O, picks)], [i[p] for i, p in zip(I, picks)], X, IMAGE_SIZE,
-        fix="k3", T_tracked_target=T_TRACKED_TARGET,
+        [o[p] for o, p in zip(O, picks)],
+        [i[p] for i, p in zip(I, picks)],
+        X,
+        IMAGE_SIZE,
+        fix="k3",
+        T_tracked_target=T_TRACKED_TARGET,
     )
     assert result.n_points == 120 and len(result.views_used) == 40
     assert_camera_within(result)
@@ -264,10 +269,13 @@ def test_robust_average_pose_ignores_a_minority():
 def perturbed(rng, T_world_tracked, sigma_m, sigma_rad):
     """Measured poses: each true ``T_world_tracked`` with a random rotation about its own
     origin and a shift of that origin (world frame), as the pose-noise model has them."""
-    errors = np.column_stack([rng.normal(0.0, sigma_rad, (len(T_world_tracked), 3)),
-                              rng.normal(0.0, sigma_m, (len(T_world_tracked), 3))])
-    measured = [make_transform(Rotation.from_rotvec(e[:3]).as_matrix() @ T[:3, :3], T[:3, 3] + e[3:])
-                for T, e in zip(T_world_tracked, errors)]
+    errors = np.column_stack(
+        [rng.normal(0.0, sigma_rad, (len(T_world_tracked), 3)), rng.normal(0.0, sigma_m, (len(T_world_tracked), 3))]
+    )
+    measured = [
+        make_transform(Rotation.from_rotvec(e[:3]).as_matrix() @ T[:3, :3], T[:3, 3] + e[3:])
+        for T, e in zip(T_world_tracked, errors)
+    ]
     return measured
 
 
@@ -293,13 +301,16 @@ def test_pose_corrections_move_the_tracked_poses_towards_the_truth(camera_on_tra
         name = "T_camera_world"
     O, I = observe(rng, obj, poses, noise_px=0.05)
     measured = perturbed(rng, truth, 1e-3, math.radians(0.1))
-    result = calibrate_known_poses(O, I, measured, IMAGE_SIZE, fix="k3", pose_sigma_m="auto",
-                                   pose_sigma_rad="auto", **options)
+    result = calibrate_known_poses(
+        O, I, measured, IMAGE_SIZE, fix="k3", pose_sigma_m="auto", pose_sigma_rad="auto", **options
+    )
     assert result.pose_noise == "auto" and result.pose_corrections.shape == (20, 6)
     assert result.pose_sigma_m == pytest.approx(1e-3, rel=0.3)
     assert result.pose_sigma_rad == pytest.approx(math.radians(0.1), rel=0.3)
-    corrected = [make_transform(rodrigues_to_matrix(c[:3]) @ T[:3, :3], T[:3, 3] + c[3:])
-                 for T, c in zip(measured, result.pose_corrections)]
+    corrected = [
+        make_transform(rodrigues_to_matrix(c[:3]) @ T[:3, :3], T[:3, 3] + c[3:])
+        for T, c in zip(measured, result.pose_corrections)
+    ]
 
     def rms_errors(Ts):
         t = [np.linalg.norm(T[:3, 3] - Tt[:3, 3]) for T, Tt in zip(Ts, truth)]
@@ -315,8 +326,9 @@ def test_pose_corrections_move_the_tracked_poses_towards_the_truth(camera_on_tra
     assert_camera_within(result)
     assert_transform_within(result, name, A)
     # exact poses on the same data: the pose errors leak into the camera
-    exact = calibrate_known_poses(O, I, measured, IMAGE_SIZE, fix="k3", pose_sigma_m=None, pose_sigma_rad=None,
-                                  **options)
+    exact = calibrate_known_poses(
+        O, I, measured, IMAGE_SIZE, fix="k3", pose_sigma_m=None, pose_sigma_rad=None, **options
+    )
     assert exact.pose_noise == "exact" and exact.rms_px > 3 * result.rms_px
 
 
@@ -324,8 +336,9 @@ def test_pose_noise_with_the_target_offset_estimated():
     rng = np.random.default_rng(39)
     O, I, X, _ = tracked_scene(rng, 20)
     X = perturbed(rng, X, 0.5e-3, math.radians(0.05))
-    result = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", estimate_target_offset=True,
-                                   pose_sigma_m="auto", pose_sigma_rad="auto")
+    result = calibrate_known_poses(
+        O, I, X, IMAGE_SIZE, fix="k3", estimate_target_offset=True, pose_sigma_m="auto", pose_sigma_rad="auto"
+    )
     assert result.success and result.pose_noise == "auto"
     assert_camera_within(result)
     assert_transform_within(result, "T_camera_world", T_CAMERA_WORLD)
@@ -341,8 +354,9 @@ def test_stated_pose_noise_is_held_and_one_part_may_be_exact():
     rng = np.random.default_rng(40)
     O, I, X, _ = tracked_scene(rng, 15)
     X = perturbed(rng, X, 0.5e-3, 0.0)
-    stated = calibrate_known_poses(O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET,
-                                   pose_sigma_m=0.5e-3, pose_sigma_rad=0.0)
+    stated = calibrate_known_poses(
+        O, I, X, IMAGE_SIZE, fix="k3", T_tracked_target=T_TRACKED_TARGET, pose_sigma_m=0.5e-3, pose_sigma_rad=0.0
+    )
     assert stated.pose_noise == "fixed" and stated.pose_sigma_m == 0.5e-3
     # rotation held exact (up to the floor): its corrections vanish
     assert np.abs(stated.pose_corrections[:, :3]).max() < 1e-6

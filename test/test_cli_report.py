@@ -52,9 +52,10 @@ def report(report_path) -> dict:
 
 def _svgs(html: str) -> dict:
     """id -> parsed <svg> element (each must be well-formed XML on its own)."""
-    return {m.group(1): ET.fromstring(m.group(0))
-            for m in re.finditer(r'<svg xmlns="http://www.w3.org/2000/svg" class="plot" id="([^"]+)".*?</svg>',
-                                 html, re.S)}
+    return {
+        m.group(1): ET.fromstring(m.group(0))
+        for m in re.finditer(r'<svg xmlns="http://www.w3.org/2000/svg" class="plot" id="([^"]+)".*?</svg>', html, re.S)
+    }
 
 
 def _count(svg, tag: str, cls: str) -> int:
@@ -89,8 +90,9 @@ def test_html_shows_every_residual_view_corner_and_parameter(report_path, report
     assert table.count("<tr>") == 1 + 5 + len(report["distortion"]["names"])
     assert "truth" in table and "error / σ" in table
     # self-contained: nothing fetched, nothing run
-    assert "<script" not in html and "src=" not in html and "http://" not in html.replace(
-        "http://www.w3.org/2000/svg", "")
+    assert (
+        "<script" not in html and "src=" not in html and "http://" not in html.replace("http://www.w3.org/2000/svg", "")
+    )
 
 
 def test_distortion_arrows_end_where_opencv_projects_the_ray(report):

@@ -154,9 +154,22 @@ def test_jacobians_match_central_differences(model):
             (planar, bundle.PlanarState(camera, warp, R, t), 6),
             (chain, chain_state, 0),
         ] + [
-            (bundle.ChainBundle(obj, np.zeros((V, N, 2)), mask, param, R_X, t_X, True, basis,
-                                pose_weight=np.array([1e4, 1e6]), X_is_inverse=inverse),
-             bundle.ChainState(camera, warp, R[0], np.array([0, 0, 0.7]), R[1], rng.normal(0, 0.05, 3), delta), 6)
+            (
+                bundle.ChainBundle(
+                    obj,
+                    np.zeros((V, N, 2)),
+                    mask,
+                    param,
+                    R_X,
+                    t_X,
+                    True,
+                    basis,
+                    pose_weight=np.array([1e4, 1e6]),
+                    X_is_inverse=inverse,
+                ),
+                bundle.ChainState(camera, warp, R[0], np.array([0, 0, 0.7]), R[1], rng.normal(0, 0.05, 3), delta),
+                6,
+            )
             for inverse in (False, True)
         ]
         for problem, state, n_view in problems:
@@ -194,9 +207,15 @@ def test_chunked_linearisation_matches_one_block():
         np.testing.assert_allclose(getattr(chunked[3], name), getattr(one[3], name), rtol=1e-12, atol=1e-9)
     # and the pose prior of noisy tracked poses is added once, after the chunks are summed
     O, I, X = noisy_pose_scene(rng, n_views=7)
-    noisy = calibrate_known_poses(O, [uv + rng.normal(0, 0.3, uv.shape) for uv in I],
-                                  perturb_poses(rng, X, 0.5e-3, 1e-3), IMAGE_SIZE, fix="k3",
-                                  pose_sigma_m=0.5e-3, pose_sigma_rad=1e-3)
+    noisy = calibrate_known_poses(
+        O,
+        [uv + rng.normal(0, 0.3, uv.shape) for uv in I],
+        perturb_poses(rng, X, 0.5e-3, 1e-3),
+        IMAGE_SIZE,
+        fix="k3",
+        pose_sigma_m=0.5e-3,
+        pose_sigma_rad=1e-3,
+    )
     problem, state = noisy.problem.bundle, noisy.problem.solution.state
     one = bundle._linearize(problem, state, None, 1.0, chunk=100)
     chunked = bundle._linearize(problem, state, None, 1.0, chunk=3)
@@ -304,27 +323,43 @@ def test_zero_pose_noise_keeps_the_exact_pose_result():
     ratios, shifts = [], []
     for k in range(8):
         image_points = [uv + rng.normal(0.0, 0.3, uv.shape) for uv in clean]
-        exact = calibrate_known_poses(object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3",
-                                      pose_sigma_m=None, pose_sigma_rad=None)
+        exact = calibrate_known_poses(
+            object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3", pose_sigma_m=None, pose_sigma_rad=None
+        )
         std = np.array([exact.std[n] for n in exact.parameter_names])
         if k == 0:
             # 0 is "exact": the same code path, the same numbers
-            zero = calibrate_known_poses(object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3",
-                                         pose_sigma_m=0.0, pose_sigma_rad=0)
+            zero = calibrate_known_poses(
+                object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3", pose_sigma_m=0.0, pose_sigma_rad=0
+            )
             np.testing.assert_array_equal(zero.covariance, exact.covariance)
             assert zero.pose_noise == "exact" and zero.pose_sigma_m == 0.0 and zero.pose_corrections is None
             # the pose-noise path with a vanishing sigma is the exact-pose solution: a check
             # of its jacobian and prior, to the floor's effect (1e-7 m, 1e-7 rad: < 1e-4 sigma)
-            tiny = calibrate_known_poses(object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3",
-                                         pose_sigma_m=1e-7, pose_sigma_rad=1e-7)
+            tiny = calibrate_known_poses(
+                object_points,
+                image_points,
+                T_world_tracked,
+                IMAGE_SIZE,
+                fix="k3",
+                pose_sigma_m=1e-7,
+                pose_sigma_rad=1e-7,
+            )
             assert tiny.pose_noise == "fixed" and tiny.pose_corrections.shape == (20, 6)
             assert tiny.parameter_names == exact.parameter_names
             values = lambda r: np.r_[r.intrinsics.as_array()[:4], r.distortion.as_array()[:4]]  # noqa: E731
             np.testing.assert_array_less(np.abs(values(tiny) - values(exact)), 1e-4 * std[:8])
             np.testing.assert_allclose([tiny.std[n] for n in exact.parameter_names], std, rtol=1e-4)
             assert tiny.sigma_px == pytest.approx(exact.sigma_px, rel=1e-4)
-        auto = calibrate_known_poses(object_points, image_points, T_world_tracked, IMAGE_SIZE, fix="k3",
-                                     pose_sigma_m="auto", pose_sigma_rad="auto")
+        auto = calibrate_known_poses(
+            object_points,
+            image_points,
+            T_world_tracked,
+            IMAGE_SIZE,
+            fix="k3",
+            pose_sigma_m="auto",
+            pose_sigma_rad="auto",
+        )
         ratios.append(np.array([auto.std[n] for n in exact.parameter_names]) / std)
         shifts.append(np.abs(np.array([values_of(auto)[n] - values_of(exact)[n] for n in names])) / std[:8])
     # "auto" on exact poses estimates a small noise (the estimate's own scatter: the REML
@@ -350,11 +385,11 @@ def test_variance_components_recover_the_pose_noise():
     for _ in range(20):
         image_points = [uv + rng.normal(0.0, 0.3, uv.shape) for uv in clean]
         poses = perturb_poses(rng, T_world_tracked, sigma_m, sigma_rad)
-        result = calibrate_known_poses(object_points, image_points, poses, IMAGE_SIZE, fix="k3",
-                                       pose_sigma_m="auto", pose_sigma_rad="auto")
+        result = calibrate_known_poses(
+            object_points, image_points, poses, IMAGE_SIZE, fix="k3", pose_sigma_m="auto", pose_sigma_rad="auto"
+        )
         assert result.pose_noise == "auto" and result.variance_components["converged"]
-        estimates.append([result.pose_sigma_m / sigma_m, result.pose_sigma_rad / sigma_rad,
-                          result.sigma_px / 0.3])
+        estimates.append([result.pose_sigma_m / sigma_m, result.pose_sigma_rad / sigma_rad, result.sigma_px / 0.3])
     estimates = np.array(estimates)
     np.testing.assert_allclose(np.median(estimates[:, :2], axis=0), 1.0, atol=0.15)
     assert np.all(estimates[:, :2] > 1 / 1.8) and np.all(estimates[:, :2] < 1.8)
@@ -369,8 +404,9 @@ def test_variance_components_match_the_dense_matrices():
     object_points, clean, T_world_tracked = noisy_pose_scene(rng, n_views=6)
     image_points = [uv + rng.normal(0.0, 0.3, uv.shape) for uv in clean]
     poses = perturb_poses(rng, T_world_tracked, 0.3e-3, 5e-4)
-    result = calibrate_known_poses(object_points, image_points, poses, IMAGE_SIZE, fix="k3",
-                                   pose_sigma_m=0.3e-3, pose_sigma_rad=5e-4)
+    result = calibrate_known_poses(
+        object_points, image_points, poses, IMAGE_SIZE, fix="k3", pose_sigma_m=0.3e-3, pose_sigma_rad=5e-4
+    )
     problem, solution = result.problem.bundle, result.problem.solution
     ne = solution.normal_equations
     V, P = ne.W.shape[:2]
@@ -391,9 +427,12 @@ def test_variance_components_match_the_dense_matrices():
     vc = variance_components(problem, solution)
     np.testing.assert_allclose(
         [vc.redundancy_px, vc.redundancy_rotation, vc.redundancy_translation],
-        [n[k] - np.trace(M[k]) for k in range(3)], rtol=1e-9)
-    helmert = [[(n[k] - 2 * np.trace(M[k]) if k == l else 0.0) + np.trace(M[k] @ M[l]) for l in range(3)]
-               for k in range(3)]
+        [n[k] - np.trace(M[k]) for k in range(3)],
+        rtol=1e-9,
+    )
+    helmert = [
+        [(n[k] - 2 * np.trace(M[k]) if k == l else 0.0) + np.trace(M[k] @ M[l]) for l in range(3)] for k in range(3)
+    ]
     np.testing.assert_allclose(vc.helmert, helmert, rtol=1e-8, atol=1e-9 * np.abs(helmert).max())
     # the redundancies share out 2N - P_shared, as the uncertainty's degrees of freedom
     total = vc.redundancy_px + vc.redundancy_rotation + vc.redundancy_translation

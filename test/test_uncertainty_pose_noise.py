@@ -76,15 +76,20 @@ def test_five_views_std_is_honest_with_estimated_pose_noise():
         T_world_tracked = [np.linalg.inv(T_CAMERA_WORLD) @ T for T in poses]
         O, clean = observe(rng, obj, poses, noise_px=0.0)
         I = [uv + rng.normal(0.0, 0.3, uv.shape) for uv in clean]
-        result = calibrate_known_poses(O, I, perturb_poses(rng, T_world_tracked, sigma_m, sigma_rad),
-                                       IMAGE_SIZE, fix="k3", **AUTO)
+        result = calibrate_known_poses(
+            O, I, perturb_poses(rng, T_world_tracked, sigma_m, sigma_rad), IMAGE_SIZE, fix="k3", **AUTO
+        )
         errors.append(errors_of(result))
         integrated.append(result.covariance)
         p = result.problem
         plugin.append(estimate_uncertainty(p.bundle, p.solution, p.pixel_noise_px).covariance)
         vc = result.variance_components
-        inside.append([vc["pose_sigma_rad_interval"][0] <= sigma_rad <= vc["pose_sigma_rad_interval"][1],
-                       vc["pose_sigma_m_interval"][0] <= sigma_m <= vc["pose_sigma_m_interval"][1]])
+        inside.append(
+            [
+                vc["pose_sigma_rad_interval"][0] <= sigma_rad <= vc["pose_sigma_rad_interval"][1],
+                vc["pose_sigma_m_interval"][0] <= sigma_m <= vc["pose_sigma_m_interval"][1],
+            ]
+        )
     index = [result.parameter_names.index(n) for n in NAMES]
     errors = np.array(errors)
     within1, within3, chi2 = coverage(errors, integrated, index)
@@ -109,8 +114,9 @@ def test_with_many_views_the_integration_changes_nothing():
     for n_views in (5, 20, 100):
         O, clean, X = noisy_pose_scene(rng, n_views=n_views)
         I = [uv + rng.normal(0.0, 0.3, uv.shape) for uv in clean]
-        result = calibrate_known_poses(O, I, perturb_poses(rng, X, 0.5e-3, math.radians(0.05)),
-                                       IMAGE_SIZE, fix="k3", **AUTO)
+        result = calibrate_known_poses(
+            O, I, perturb_poses(rng, X, 0.5e-3, math.radians(0.05)), IMAGE_SIZE, fix="k3", **AUTO
+        )
         p = result.problem
         plugin = estimate_uncertainty(p.bundle, p.solution, p.pixel_noise_px)
         ratio = np.sqrt(np.diag(result.covariance) / np.diag(plugin.covariance))
@@ -122,7 +128,10 @@ def test_with_many_views_the_integration_changes_nothing():
         report = json.loads(json.dumps(result.to_dict()))["variance_components"]
         assert report["std_inflation"] == pytest.approx(ratio.max())
         lo, hi = report["pose_sigma_m_interval"]
-        assert lo < result.pose_sigma_m < hi and report["pose_sigma_rad_interval"][0] < report["pose_sigma_rad_interval"][1]
+        assert (
+            lo < result.pose_sigma_m < hi
+            and report["pose_sigma_rad_interval"][0] < report["pose_sigma_rad_interval"][1]
+        )
     assert inflation[100] < 1.01 and inflation[20] < 1.1 and inflation[5] > inflation[20], inflation
 
 
@@ -149,8 +158,12 @@ def dense_posterior(result, estimated, half_width=(14.0, 5.0), step=0.08):
     s_hat = -0.5 * np.log(problem.pose_weight)
     ranges = np.array([[MIN_POSE_SIGMA_RAD, MAX_POSE_SIGMA_RAD], [MIN_POSE_SIGMA_M, MAX_POSE_SIGMA_M]])
     bounds = np.log(ranges / sigma_w)
-    axes = [np.arange(max(s_hat[a] - half_width[0], bounds[a, 0]), min(s_hat[a] + half_width[1], bounds[a, 1]), step)
-            if estimated[a] else s_hat[a:a + 1] for a in range(2)]
+    axes = [
+        np.arange(max(s_hat[a] - half_width[0], bounds[a, 0]), min(s_hat[a] + half_width[1], bounds[a, 1]), step)
+        if estimated[a]
+        else s_hat[a : a + 1]
+        for a in range(2)
+    ]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
 
     def solve(S):

@@ -53,5 +53,8 @@ def run(args: argparse.Namespace) -> int:
             "(reports of camcal calibrate --report have them)",
             file=sys.stderr,
         )
+    from ..report.schema import summary_line
+
+    print(summary_line(data.raw))
     print(f"wrote {args.output}")
     return 0
