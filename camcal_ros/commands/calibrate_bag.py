@@ -476,6 +476,8 @@ def summarize(
         text += "\nframes rejected: " + ", ".join(f"{reason} {n}" for reason, n in summary.rejected.most_common())
     if result.outliers:
         text += f"\noutlier corners rejected: {len(result.outliers)}"
+    for advice in (result.model_diagnostics or {}).get("advice") or []:
+        text += f"\nmodel check: {advice}"
     return text
 
 
