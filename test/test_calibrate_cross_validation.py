@@ -116,3 +116,30 @@ def test_a_parameter_the_data_cannot_determine_has_infinite_std():
     assert "warp_x not determined by the data" in result.message
     assert all(0 < result.std[n] < math.inf for n in INTRINSICS)
     assert json.loads(json.dumps(result.to_dict()))["std_undetermined"] == ["warp_x"]
+
+
+def test_the_focal_length_gate_judges_the_larger_sigma():
+    """core's quality gate (CalibrationSession.check_gates) on sigma(f): with the limit
+    between the formal and the cross-validated relative sigma of fx (a board bowed by
+    2 mm: cross-validated about 2x formal), the gate fails; judged by the formal sigma
+    alone (no cross-validation) it passes."""
+    from camcal_ros.core.config import SessionConfig
+    from camcal_ros.core.session import CalibrationSession
+
+    rng = np.random.default_rng(65)
+    obj = chessboard()
+    poses = random_poses(rng, 25, obj)
+    centre, extent = obj[:, :2].mean(axis=0), np.ptp(obj[:, :2], axis=0) / 2
+    u = (obj[:, :2] - centre) / extent
+    bent = obj.copy()
+    bent[:, 2] = 2e-3 * ((1 - u[:, 0] ** 2) + (1 - u[:, 1] ** 2))
+    obj_pts, img_pts = observe(rng, obj, poses, noise_px=0.3, obj_true=bent)
+    result = calibrate_planar(obj_pts, img_pts, IMAGE_SIZE)
+    formal = result.std["fx"] / result.intrinsics.fx
+    cv = result.std_cross_validation["fx"] / result.intrinsics.fx
+    assert cv > 1.5 * formal, (cv, formal)
+    limit = float(np.sqrt(formal * cv))
+    session = CalibrationSession(SessionConfig.from_params({"mode": "planar", "gates.max_rel_std_f": limit}))
+    assert any(f.startswith("fx uncertainty") for f in session.check_gates(result))
+    formal_only = calibrate_planar(obj_pts, img_pts, IMAGE_SIZE, cross_validate=False)
+    assert not any(f.startswith("fx uncertainty") for f in session.check_gates(formal_only))
