@@ -52,9 +52,10 @@ def report(report_path) -> dict:
 
 def _svgs(html: str) -> dict:
     """id -> parsed <svg> element (each must be well-formed XML on its own)."""
-    return {m.group(1): ET.fromstring(m.group(0))
-            for m in re.finditer(r'<svg xmlns="http://www.w3.org/2000/svg" class="plot" id="([^"]+)".*?</svg>',
-                                 html, re.S)}
+    return {
+        m.group(1): ET.fromstring(m.group(0))
+        for m in re.finditer(r'<svg xmlns="http://www.w3.org/2000/svg" class="plot" id="([^"]+)".*?</svg>', html, re.S)
+    }
 
 
 def _count(svg, tag: str, cls: str) -> int:
@@ -67,7 +68,7 @@ def test_html_shows_every_residual_view_corner_and_parameter(report_path, report
     assert code == 0, stderr
     html = out.read_text(encoding="utf-8")
     svgs = _svgs(html)
-    assert set(svgs) == {"residuals", "per-view-rms", "coverage", "distortion"}
+    assert set(svgs) == {"residuals", "per-view-rms", "coverage", "distortion", "projection-uncertainty"}
     n_points, n_views = len(report["residuals"]), len(report["views_used"])
     assert _count(svgs["residuals"], "circle", "residual") == n_points
     assert _count(svgs["residuals"], "circle", "rms-circle") == 1
@@ -75,6 +76,10 @@ def test_html_shows_every_residual_view_corner_and_parameter(report_path, report
     assert _count(svgs["coverage"], "circle", "corner") == n_points
     assert _count(svgs["coverage"], "rect", "cell") + _count(svgs["coverage"], "rect", "empty-cell") == 24
     assert _count(svgs["distortion"], "line", "arrow") == 16 * 12
+    # mrcal's picture: one cell per grid point of the report's projection uncertainty
+    grid = np.array(report["projection_uncertainty"]["std_px"], dtype=float)
+    assert grid.shape == (12, 16) and np.all(np.isfinite(grid)) and np.all(grid > 0)
+    assert _count(svgs["projection-uncertainty"], "rect", "uncertainty") == grid.size
     # bar heights are proportional to the per-view RMS
     bars = [e for e in svgs["per-view-rms"].iter(SVG_NS + "rect") if e.get("class") == "bar"]
     heights = np.array([float(b.get("height")) for b in bars])
@@ -85,8 +90,9 @@ def test_html_shows_every_residual_view_corner_and_parameter(report_path, report
     assert table.count("<tr>") == 1 + 5 + len(report["distortion"]["names"])
     assert "truth" in table and "error / σ" in table
     # self-contained: nothing fetched, nothing run
-    assert "<script" not in html and "src=" not in html and "http://" not in html.replace(
-        "http://www.w3.org/2000/svg", "")
+    assert (
+        "<script" not in html and "src=" not in html and "http://" not in html.replace("http://www.w3.org/2000/svg", "")
+    )
 
 
 def test_distortion_arrows_end_where_opencv_projects_the_ray(report):
@@ -140,3 +146,16 @@ def test_not_a_report_and_unknown_format_are_errors(report_path, tmp_path):
     code, _, stderr = run_cli("report", report_path, "--output", tmp_path / "x.pdf")
     assert code == 1 and ".html or .png" in stderr
     assert not (tmp_path / "x.html").exists() and not (tmp_path / "x.pdf").exists()
+
+
+def test_a_report_of_an_unknown_version_is_refused_by_name(report, tmp_path):
+    assert report["report_version"] == 1 and report["source"]["kind"] == "recording"
+    newer = tmp_path / "newer.json"
+    newer.write_text(json.dumps(dict(report, report_version=2)))
+    code, _, stderr = run_cli("report", newer, "--output", tmp_path / "x.html")
+    assert code == 1 and "report_version 2 is not one this camcal_ros reads (0, 1): update camcal_ros" in stderr
+    assert not (tmp_path / "x.html").exists()
+    # a report written before versioning (the plain result dict) still renders
+    legacy = tmp_path / "legacy.json"
+    legacy.write_text(json.dumps({k: v for k, v in report.items() if k != "report_version"}))
+    assert run_cli("report", legacy, "--output", tmp_path / "y.html")[0] == 0

@@ -48,8 +48,14 @@ def _frozen(array) -> np.ndarray | None:
     return out
 
 
-def _jsonable(value):
-    """Recursively convert numpy values to JSON-able Python values."""
+def jsonable(value, strict: bool = True):
+    """``value`` as JSON-able Python values: the one encoder of the package.
+
+    numpy arrays and scalars become lists and numbers, tuples and sets lists,
+    non-finite floats ``None`` (JSON has no NaN or inf), dict keys strings.
+    Anything else raises ``TypeError`` (``strict``) or becomes ``str(value)``
+    (status documents with enums and paths).
+    """
     if value is None or isinstance(value, (bool, str)):
         return value
     if isinstance(value, (int, np.integer)):
@@ -58,12 +64,19 @@ def _jsonable(value):
         value = float(value)
         return value if math.isfinite(value) else None
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist(), strict)
+    if isinstance(value, np.bool_):
+        return bool(value)
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    raise TypeError(f"cannot serialise {type(value).__name__}")
+        return {str(k): jsonable(v, strict) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [jsonable(v, strict) for v in value]
+    if strict:
+        raise TypeError(f"cannot serialise {type(value).__name__}")
+    return str(value)
+
+
+_jsonable = jsonable  # the old private name
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,7 +109,33 @@ class CalibrationResult:
     covariance : (P, P) array
         ``sigma^2 (J^T J)^-1`` of those parameters, poses marginalised out.
     std : dict
-        Standard deviation of each name in ``parameter_names`` (same units).
+        Standard deviation of each name in ``parameter_names`` (same units):
+        the formal one, from the pixel noise (and pose noise) alone; ``inf``
+        for a parameter the data do not determine (``std_undetermined``).
+    std_cross_validation : dict
+        Cross-validated standard deviation of the same names
+        (:mod:`camcal_ros.core.cross_validation`: the grouped leave-views-out
+        jackknife), which also sees what varies between views beyond pixel
+        noise (board warp, model misfit, corner bias); empty when not computed
+        (``cross_validation["reason"]`` says why), NaN where it failed.
+    cross_validation : dict
+        How it was computed: ``method``, ``groups``, ``views``, ``failed``, ``reason``.
+    std_undetermined : tuple of str
+        Parameters in the null space of the information matrix (singular):
+        their std is ``inf``; fix them or add views that constrain them.
+    model_diagnostics : dict
+        Model-error check (:func:`camcal_ros.core.residual_diagnostics.diagnose_solution`):
+        residuals binned over the image (``image``) and the board (``board``)
+        with the chi-square test of their mean structure, the ``radial``
+        profile, likelihood-ratio ``tests`` of board warp and of the next richer
+        lens model, and ``advice`` (sentences, also in ``message``); empty when
+        not computed.
+    projection_uncertainty : dict
+        :func:`camcal_ros.core.projection_uncertainty.projection_uncertainty_grid`:
+        ``std_px`` (rows, columns) worst-direction 1-sigma reprojection
+        uncertainty at pixel centres ``u`` (columns,), ``v`` (rows,) for a point
+        ``distance_m`` in front of the camera (the median target depth), and
+        ``what`` it includes; empty when not computed.
     pose_std : dict
         Summary of the per-view pose uncertainty: ``"rotation_rad"`` and
         ``"translation_m"`` (V,) lists (root of the trace of each 3x3 block),
@@ -201,6 +240,11 @@ class CalibrationResult:
     outliers: tuple[tuple[int, int, float], ...] = ()
     robust_loss: str | None = None
     robust_scale_px: float | None = None
+    std_cross_validation: dict = field(default_factory=dict)
+    cross_validation: dict = field(default_factory=dict)
+    std_undetermined: tuple[str, ...] = ()
+    model_diagnostics: dict = field(default_factory=dict)
+    projection_uncertainty: dict = field(default_factory=dict)
     problem: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -232,6 +276,17 @@ class CalibrationResult:
     def rejected(self) -> tuple[tuple[int, int, float], ...]:
         """Alias of :attr:`outliers`."""
         return self.outliers
+
+    @property
+    def std_for_gates(self) -> dict:
+        """Per name, the larger of the formal and the cross-validated std: what a
+        quality gate on an uncertainty should judge (the formal one alone is
+        1.3-12x too small on real images)."""
+        out = dict(self.std)
+        for name, value in self.std_cross_validation.items():
+            if name in out and value > out[name]:  # NaN (a failed jackknife) keeps the formal one
+                out[name] = value
+        return out
 
     @property
     def K(self) -> np.ndarray:
@@ -285,6 +340,11 @@ class CalibrationResult:
             "parameter_names": list(self.parameter_names),
             "covariance": self.covariance,
             "std": dict(self.std),
+            "std_cross_validation": dict(self.std_cross_validation),
+            "cross_validation": dict(self.cross_validation),
+            "std_undetermined": list(self.std_undetermined),
+            "model_diagnostics": dict(self.model_diagnostics),
+            "projection_uncertainty": dict(self.projection_uncertainty),
             "pose_std": dict(self.pose_std),
             "sigma_px": self.sigma_px,
             "n_points": self.n_points,
@@ -311,4 +371,4 @@ class CalibrationResult:
             "robust_loss": self.robust_loss,
             "robust_scale_px": self.robust_scale_px,
         }
-        return _jsonable(out)
+        return jsonable(out)

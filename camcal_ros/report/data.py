@@ -1,8 +1,10 @@
 """What a calibration report JSON holds, checked and as arrays.
 
-The JSON is :meth:`CalibrationResult.to_dict` (what every writer emits: the
-node's ``/camcal/save``, ``camcal calibrate-images --report``, ``camcal
-calibrate --report``) plus optional additions that ``camcal calibrate`` writes:
+The JSON is :func:`camcal_ros.report.schema.build_report`'s (versioned:
+``report_version``; :func:`~camcal_ros.report.schema.check_version` refuses a
+version this package does not know). Reports without a version (written
+before it existed: the plain :meth:`CalibrationResult.to_dict`) are read as
+version 0. What the pictures use besides the result:
 
 ``image_points``
     (N, 2) observed pixel of every residual row; without it (and without
@@ -113,6 +115,9 @@ class ReportData:
         """
         if not isinstance(doc, dict):
             raise FileFormatError(f"{source}: a calibration report is a JSON object, got {type(doc).__name__}")
+        from .schema import check_version
+
+        check_version(doc, source)
         missing = [key for key in REQUIRED_KEYS if key not in doc]
         if missing:
             raise FileFormatError(
@@ -172,6 +177,18 @@ class ReportData:
         """Position of each residual row's view in ``views_used`` (its colour index)."""
         lookup = {v: i for i, v in enumerate(self.views_used)}
         return np.array([lookup.get(int(v), 0) for v in self.residual_view], dtype=int)
+
+    def view_names(self) -> dict[int, str]:
+        """Solver input index -> name (an image file) of the views that have one."""
+        views = self.raw.get("views")
+        observations = views.get("observations") if isinstance(views, dict) else None
+        if not isinstance(observations, list):
+            return {}
+        return {
+            int(o.get("index", i)): str(o["name"])
+            for i, o in enumerate(observations)
+            if isinstance(o, dict) and o.get("name")
+        }
 
     def observed_points(self) -> np.ndarray | None:
         """(N, 2) observed pixels of the residual rows, or None if the report has none."""
