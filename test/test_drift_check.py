@@ -235,3 +235,23 @@ def test_report_of_another_camera_or_without_noise_is_refused():
     del report["sigma_px"]
     with pytest.raises(FileFormatError, match="sigma_px"):
         DeployedCalibration.from_report(report)
+
+
+def test_session_views_are_checked_as_the_node_would(known_pose_calibration):
+    from camcal_ros.core.drift_check import check_views
+    from camcal_ros.core.observations import View
+
+    o, i, T = eye_to_hand(np.random.default_rng(17), 12, T_camera_world=moved(T_CAMERA_WORLD, dx_m=0.003))
+    ids = np.arange(len(OBJ))
+    views = [View(a, b, ids, IMAGE_SIZE, k, t) for k, (a, b, t) in enumerate(zip(o, i, T))]
+    views.append(View(o[0], i[0], ids, (1280, 960), 99, T[0]))  # another image size: left out
+    views.append(View(o[1], i[1], ids, IMAGE_SIZE, 100, None))  # no tracked pose: left out
+    result = check_views(known_pose_calibration, views)
+    assert result.n_views == 12
+    assert any("2 of 14 views left out" in n for n in result.notes)
+    assert result.verdict is Verdict.DRIFT and result.level == "ERROR"
+    kv = result.key_values()
+    assert kv["verdict"] == "drift" and kv["position.drifted"] == "true"
+    assert float(kv["position.magnitude"]) == pytest.approx(3.0, abs=1.0)
+    assert all(isinstance(v, str) for v in kv.values())
+    assert check_views(known_pose_calibration, views[:2]).level == "WARN"  # too few: cannot tell

@@ -168,7 +168,7 @@ def check_recording(
     size). Raises the input errors of :func:`load_deployed` and of the reader.
     """
     from ..bag.reader import BagReader
-    from ..core.drift_check import check_drift
+    from ..core.drift_check import check_views
     from ..core.session import CalibrationSession
     from .calibrate_bag import damage_warning, default_params_path, feed_recording, load_parameters, resolve_topics
 
@@ -183,22 +183,7 @@ def check_recording(
     if summary.damage is not None and warn is not None:
         warn(damage_warning(summary))
     views = session.observations().views
-    same = [v for v in views if tuple(v.image_size) == deployed.image_size]
-    if len(same) < len(views) and warn is not None:
-        warn(
-            f"{len(views) - len(same)} views at another image size than the calibration's "
-            f"{deployed.image_size[0]}x{deployed.image_size[1]} left out"
-        )
-    if deployed.mode != "planar":
-        same = [v for v in same if v.T_world_tracked is not None]
-    result = check_drift(
-        deployed,
-        [v.object_points for v in same],
-        [v.image_points for v in same],
-        [v.T_world_tracked for v in same] if deployed.mode != "planar" else None,
-        alpha=spec.alpha,
-        min_views=spec.min_views,
-    )
+    result = check_views(deployed, views, alpha=spec.alpha, min_views=spec.min_views)  # notes say what was left out
     frames = {
         "images": summary.images,
         "poses": summary.poses,
