@@ -15,7 +15,7 @@ import json
 
 import numpy as np
 import pytest
-from calibration_scenes import IMAGE_SIZE, K_TRUE, chessboard, observe, random_poses
+from calibration_scenes import D_TRUE, IMAGE_SIZE, K_TRUE, chessboard, observe, random_poses
 
 from camcal_ros.core import calibrate_known_poses, calibrate_planar, invert_transform, make_transform
 from camcal_ros.core.drift_check import CannotTell, DeployedCalibration, Verdict, check_drift
@@ -255,3 +255,17 @@ def test_session_views_are_checked_as_the_node_would(known_pose_calibration):
     assert float(kv["position.magnitude"]) == pytest.approx(3.0, abs=1.0)
     assert all(isinstance(v, str) for v in kv.values())
     assert check_views(known_pose_calibration, views[:2]).level == "WARN"  # too few: cannot tell
+
+
+def test_views_that_cannot_determine_the_parameters_cannot_tell(planar_calibration):
+    from calibration_scenes import project
+
+    rng = np.random.default_rng(18)
+    T = random_poses(rng, 1, OBJ)[0]
+    # four views of the board at one pose: the residuals can be scored, the intrinsics not re-estimated
+    o = [OBJ.copy() for _ in range(4)]
+    i = [project(OBJ, T, K_TRUE, D_TRUE) + rng.normal(0, 0.3, (54, 2)) for _ in o]
+    result = check_drift(planar_calibration, o, i)
+    assert result.verdict is Verdict.CANNOT_TELL and result.reason is CannotTell.NOT_DETERMINED
+    assert [t.group for t in result.tests] == ["residuals"]
+    assert "do not determine the parameters" in result.message and result.notes
