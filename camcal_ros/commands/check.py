@@ -268,6 +268,15 @@ def register(subparsers) -> None:
 
 
 def spec_from_args(args: argparse.Namespace) -> CheckSpec:
+    """The :class:`CheckSpec` of the command line, its numbers checked (ConfigurationError)."""
+    from ..core.errors import ConfigurationError
+
+    if not 0.0 < args.alpha < 1.0:
+        raise ConfigurationError(f"--alpha is a false-alarm probability in (0, 1), got {args.alpha}")
+    if args.min_views < 1:
+        raise ConfigurationError(f"--min-views must be at least 1, got {args.min_views}")
+    if args.sigma_px is not None and not args.sigma_px > 0:
+        raise ConfigurationError(f"--sigma-px must be a positive pixel noise, got {args.sigma_px}")
     overrides = {k: getattr(args, k) for k in ("image_topic", "pose_topic") if getattr(args, k, None) is not None}
     return CheckSpec(
         calibration=str(args.calibration),
