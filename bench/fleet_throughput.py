@@ -23,6 +23,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import functools  # noqa: E402
+import math  # noqa: E402
 import shutil  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -51,104 +52,124 @@ def _quiet(fn, *args):
         return fn(*args)
 
 
-def _prepare(work: Path, n: int) -> tuple[list[str], CheckSpec]:
+def _prepare(work: Path, n: int, views: int) -> tuple[list[str], CheckSpec, int]:
+    """``n`` copies of one recording of ``views`` key poses, and the check spec
+    (a calibration of the same camera); also the recording's image count."""
     work.mkdir(parents=True, exist_ok=True)
-    cal, rec = work / "cal.mcap", work / "one.mcap"
-    assert _quiet(camcal, ["synth", "--output", str(cal), "--views", "20", "--seed", "1", *SMALL]) == 0
-    assert _quiet(camcal, ["synth", "--output", str(rec), "--views", "3", "--seed", "2", *SMALL]) == 0
-    code = _quiet(
-        camcal, ["calibrate", str(cal), "--output", str(work / "camera.yaml"), "--report", str(work / "report.json")]
-    )
-    assert code == 0
-    fleet_dir = work / "fleet"
+    cal, rec = work / "cal.mcap", work / f"one-{views}.mcap"
+    if not (work / "camera.yaml").is_file():
+        assert _quiet(camcal, ["synth", "--output", str(cal), "--views", "20", "--seed", "1", *SMALL]) == 0
+        code = _quiet(
+            camcal,
+            ["calibrate", str(cal), "--output", str(work / "camera.yaml"), "--report", str(work / "report.json")],
+        )
+        assert code == 0
+    assert _quiet(camcal, ["synth", "--output", str(rec), "--views", str(views), "--seed", "2", *SMALL]) == 0
+    fleet_dir = work / f"fleet-{views}"
     shutil.rmtree(fleet_dir, ignore_errors=True)
     fleet_dir.mkdir()
     paths = []
     for k in range(n):
         shutil.copyfile(rec, fleet_dir / f"robot-{k:03d}.mcap")
         paths.append(str(fleet_dir / f"robot-{k:03d}.mcap"))
-    return paths, CheckSpec(str(work / "camera.yaml"), str(work / "report.json"), min_views=3)
+    from camcal_ros.bag.reader import BagReader
+
+    images = sum(t.message_count or 0 for name, t in BagReader(rec).topics().items() if "image_raw" in name)
+    return paths, CheckSpec(str(work / "camera.yaml"), str(work / "report.json"), min_views=3), images
+
+
+def _serial(paths: list[str], spec: CheckSpec) -> tuple[float, float, list]:
+    available = fleet.dask_available
+    fleet.dask_available = lambda: False  # the no-Dask path, measured
+    try:
+        t0 = time.perf_counter()
+        rows = fleet.run_tasks(fleet.check_task, [(p, spec) for p in paths])
+        return 0.0, time.perf_counter() - t0, rows
+    finally:
+        fleet.dask_available = available
+
+
+def _dask(paths: list[str], spec: CheckSpec, workers: int) -> tuple[float, float, list]:
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    t0 = time.perf_counter()
+    with LocalCluster(
+        n_workers=workers, threads_per_worker=1, dashboard_address=None, silence_logs=logging.ERROR
+    ) as cluster:
+        with Client(cluster) as client:
+            # one check on every worker first: imports and lazy caches, as the serial run had them
+            client.run(fleet.check_task, paths[0], spec)
+        started = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rows = fleet.run_tasks(fleet.check_task, [(p, spec) for p in paths], scheduler=cluster.scheduler_address)
+        return started, time.perf_counter() - t0, rows
 
 
 def run(config: BenchConfig) -> dict:
     res = Result(NAME, TITLE, config)
-    n = config.pick(6, 16, 48)
-    paths, spec = _prepare(config.work_dir / "fleet_throughput", n)
-    res.note(
-        f"{n} recordings of 6 images each (320x240); every check is the full command's work per recording. "
-        f"This machine: {os.cpu_count()} cores, shared with other work (load average in the header)."
-    )
-    tracemalloc.start()
-    fleet.check_task(paths[0], spec)  # warm: imports and caches are not per-recording
-    tracemalloc.reset_peak()
-    before = tracemalloc.get_traced_memory()[0]
-    row = fleet.check_task(paths[0], spec)
-    peak_mb = (tracemalloc.get_traced_memory()[1] - before) / 2**20
-    tracemalloc.stop()
-    assert row["verdict"] == "consistent", row
-
-    def serial_run() -> tuple[float, float, list]:
-        available = fleet.dask_available
-        fleet.dask_available = lambda: False  # the no-Dask path, measured
-        try:
-            t0 = time.perf_counter()
-            rows = fleet.run_tasks(fleet.check_task, [(p, spec) for p in paths])
-            return 0.0, time.perf_counter() - t0, rows
-        finally:
-            fleet.dask_available = available
-
-    def dask_run(workers: int) -> tuple[float, float, list]:
-        import logging
-
-        from distributed import Client, LocalCluster
-
-        t0 = time.perf_counter()
-        with LocalCluster(
-            n_workers=workers, threads_per_worker=1, dashboard_address=None, silence_logs=logging.ERROR
-        ) as cluster:
-            with Client(cluster) as client:
-                # one check on every worker first: imports and lazy caches, as the serial run had them
-                client.run(fleet.check_task, paths[0], spec)
-            started = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            rows = fleet.run_tasks(fleet.check_task, [(p, spec) for p in paths], scheduler=cluster.scheduler_address)
-            return started, time.perf_counter() - t0, rows
-
-    runs: list[tuple[str, Any, Callable[[], tuple[float, float, list]]]] = [("serial (no Dask)", "-", serial_run)]
-    if fleet.dask_available():
-        runs += [(f"Dask, {w} worker{'s' if w > 1 else ''}", w, functools.partial(dask_run, w)) for w in (1, 2)]
-    else:
-        res.skip("Dask runs", "Dask is not installed (pip install camcal_ros[fleet])")
-    # The machine is shared: every configuration runs `reps` times, interleaved, and the
-    # fastest is kept (the others are in the data), so a burst of other work hits all alike.
+    work = config.work_dir / "fleet_throughput"
+    sizes = [("tiny", 3, config.pick(4, 16, 48)), ("larger", 20, config.pick(2, 6, 16))]
     reps = config.pick(1, 2, 3)
-    walls: dict[str, list[float]] = {label: [] for label, _, _ in runs}
-    best: dict[str, tuple[float, float, list]] = {}
-    for _ in range(reps):
-        for label, _, fn in runs:
-            started, wall, rows = fn()
-            walls[label].append(wall)
-            if label not in best or wall < best[label][1]:
-                best[label] = (started, wall, rows)
-    timings = [(label, workers, *best[label]) for label, workers, _ in runs]
-    for _, _, _, _, rows in timings:
-        assert all(r["verdict"] == "consistent" for r in rows), [r["message"] for r in rows]
-    serial = timings[0][3]
-    table = [
-        [
-            label,
-            workers,
-            f"{started:.1f}" if started else "-",
-            f"{wall:.1f}",
-            f"{n / wall:.2f}",
-            f"{serial / wall:.2f}",
-            f"{max(r['peak_rss_mb'] for r in rows):.0f}",
+    res.note(
+        "Recordings: copies of one `camcal synth` recording (320x240, one sample per pixel) of 3 key poses "
+        "(tiny: the test fleet's) or 20 (larger: a short calibration-like sequence); every check is the full "
+        f"command's work per recording. This machine: {os.cpu_count()} cores, shared with other work (load "
+        "average in the header): a speed-up below the worker count is the other work's share as much as Dask's."
+    )
+    table, data = [], {}
+    peak_mb = math.nan
+    for size, views, n in sizes:
+        paths, spec, images = _prepare(work, n, views)
+        tracemalloc.start()
+        fleet.check_task(paths[0], spec)  # warm: imports and caches are not per-recording
+        tracemalloc.reset_peak()
+        before = tracemalloc.get_traced_memory()[0]
+        row = fleet.check_task(paths[0], spec)
+        peak_mb = (tracemalloc.get_traced_memory()[1] - before) / 2**20
+        tracemalloc.stop()
+        assert row["verdict"] == "consistent", row
+        runs: list[tuple[str, Any, Callable[[], tuple[float, float, list]]]] = [
+            ("serial (no Dask)", "-", functools.partial(_serial, paths, spec))
         ]
-        for label, workers, started, wall, rows in timings
-    ]
+        if fleet.dask_available():
+            runs += [
+                (f"Dask, {w} worker{'s' if w > 1 else ''}", w, functools.partial(_dask, paths, spec, w)) for w in (1, 2)
+            ]
+        else:
+            res.skip(f"Dask runs ({size})", "Dask is not installed (pip install camcal_ros[fleet])")
+        # The machine is shared: every configuration runs `reps` times, interleaved, and the
+        # fastest is kept (all are in the data), so a burst of other work hits all alike.
+        walls: dict[str, list[float]] = {label: [] for label, _, _ in runs}
+        best: dict[str, tuple[float, float, list]] = {}
+        for _ in range(reps):
+            for label, _, fn in runs:
+                started, wall, rows = fn()
+                assert all(r["verdict"] == "consistent" for r in rows), [r["message"] for r in rows]
+                walls[label].append(wall)
+                if label not in best or wall < best[label][1]:
+                    best[label] = (started, wall, rows)
+        serial = best[runs[0][0]][1]
+        for label, workers, _ in runs:
+            started, wall, rows = best[label]
+            table.append(
+                [
+                    f"{size}: {n} x {images} images, {peak_mb:.1f} MB",
+                    label,
+                    workers,
+                    f"{started:.1f}" if started else "-",
+                    f"{wall:.1f}",
+                    f"{n / wall:.2f}",
+                    f"{serial / wall:.2f}",
+                    f"{max(r['peak_rss_mb'] for r in rows):.0f}",
+                ]
+            )
+        data[size] = {"recordings": n, "images": images, "walls_s": walls, "check_peak_alloc_mb": peak_mb}
     res.table(
         "Throughput of camcal check over recordings (same recordings, same run)",
         [
+            "recordings (MB: one check's allocations)",
             "run",
             "workers",
             "cluster start + warm-up s",
@@ -159,10 +180,11 @@ def run(config: BenchConfig) -> dict:
         ],
         table,
         note=f"Fastest of {reps} interleaved runs each. Wall time from submitting the first recording to the "
-        "last row, on a running cluster (its start, paid once per fleet run, in its own column). "
-        f"Memory of one check (Python + numpy allocations, tracemalloc): {peak_mb:.1f} MB.",
+        "last row, on a running cluster (its start, paid once per fleet run, in its own column). Memory per "
+        "recording: the peak of Python + numpy allocations of one check (tracemalloc); a worker process's RSS "
+        "is mostly its imports (numpy, scipy, OpenCV, Dask).",
     )
-    res.data.update({"recordings": n, "timings": [t[:4] for t in timings], "check_peak_alloc_mb": peak_mb})
+    res.data.update(data)
     return res.finish()
 
 

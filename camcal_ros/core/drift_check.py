@@ -90,8 +90,11 @@ __all__ = [
 #: Family-wise false-alarm level: an unchanged camera is reported as drifted in
 #: at most 1 check in 100.
 DEFAULT_ALPHA = 0.01
-#: Fewer new views than this: "cannot tell" (bench/drift_power.py measures how
-#: the false-alarm rate and the power depend on the number of views).
+#: Fewer new views than this: "cannot tell". Measured (bench/drift_power.py,
+#: BENCHMARKS.md, 9x6 board, alpha 0.01): planar checks of 2 views alarm in 14 %
+#: of unchanged cameras and of 3 views in 3 % (the re-estimate from so few views
+#: is far from its linearisation); from 4 views on both modes hold alpha, and
+#: known-pose checks already catch a 2 mm move or a 0.3 % focal change.
 DEFAULT_MIN_VIEWS = 4
 
 #: Step (radians, metres) of the numerical pose Jacobian of planar views: small
