@@ -1,6 +1,6 @@
 """A fleet of recordings: ``camcal check`` and ``camcal calibrate`` over many, in parallel on Dask.
 
-Recordings are named by local paths, globs (``logs/robot-*/night.mcap``) or
+Recordings are named by local paths, folders of recordings, globs (``logs/robot-*/night.mcap``) or
 fsspec URLs (``s3://bucket/robot-*/night.mcap``, ``file://``, ``memory://``;
 needs ``fsspec`` and the protocol's package). Each becomes one task that never
 raises: its outcome, or its error, is one row of the summary table
@@ -102,13 +102,15 @@ def _fsspec():
 def expand_recordings(items: Sequence[str | os.PathLike]) -> list[str]:
     """Recordings named by paths, globs and fsspec URLs, in order, without repeats.
 
-    A path is kept as given (a missing one fails in its own row); a glob must
-    match something.
+    A path is kept as given (a missing one fails in its own row); a folder
+    that is not itself a rosbag2 folder stands for the recordings in it (its
+    ``.mcap`` files and rosbag2 folders, at any depth); a glob must match
+    something.
 
     Raises
     ------
     FileFormatError
-        A glob or URL pattern that matches nothing.
+        A glob, URL pattern or folder that holds no recording.
     ConfigurationError
         A URL without fsspec installed.
     """
@@ -121,12 +123,24 @@ def expand_recordings(items: Sequence[str | os.PathLike]) -> list[str]:
             found = [p for p in found if not glob.has_magic(text) or fs.exists(p)]
         elif glob.has_magic(text):
             found = sorted(glob.glob(text))
+        elif os.path.isdir(text) and not os.path.isfile(os.path.join(text, "metadata.yaml")):
+            found = _recordings_in(Path(text))
         else:
             found = [text]
+        if not found and os.path.isdir(text):
+            raise FileFormatError(f"no recording (.mcap file or rosbag2 folder) in {text}")
         if not found:
             raise FileFormatError(f"no recording matches {text}")
         out.extend(p for p in found if p not in out)
     return out
+
+
+def _recordings_in(folder: Path) -> list[str]:
+    """The recordings of a folder of recordings: its ``.mcap`` files and its rosbag2
+    folders (a ``metadata.yaml`` inside), at any depth, sorted."""
+    bags = sorted(str(p.parent) for p in folder.rglob("metadata.yaml"))
+    files = sorted(str(p) for p in folder.rglob("*.mcap") if not any(str(p).startswith(b + os.sep) for b in bags))
+    return sorted(files + bags)
 
 
 @contextlib.contextmanager

@@ -166,12 +166,29 @@ def test_without_dask_runs_serially_and_says_how_to_parallelise(fleet_dir, seria
     memory.rm("/fleet-test", recursive=True)
 
 
-def test_recordings_by_glob_and_file_url(fleet_dir):
+def test_recordings_by_glob(fleet_dir):
     robots = fleet_dir["dir"] / "robots"
     by_glob = fleet.expand_recordings([str(robots / "robot-00-*.mcap"), str(robots / "robot-00-same_a.mcap")])
     assert [Path(p).name for p in by_glob] == sorted(p.name for p in robots.glob("robot-00-*.mcap"))
     with pytest.raises(FileFormatError, match="no recording matches"):
         fleet.expand_recordings([str(robots / "nothing-*.mcap")])
+
+
+def test_a_folder_stands_for_the_recordings_in_it(fleet_dir, tmp_path):
+    robots = fleet_dir["dir"] / "robots"
+    assert fleet.expand_recordings([robots]) == sorted(str(p) for p in robots.glob("*.mcap"))
+    bag = tmp_path / "nightly" / "robot-7" / "bag_0"  # a rosbag2 folder counts as one recording
+    bag.mkdir(parents=True)
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    shutil.copyfile(fleet_dir["distinct"]["same_a"], bag / "bag_0_0.mcap")
+    shutil.copyfile(fleet_dir["distinct"]["same_a"], tmp_path / "nightly" / "robot-8.mcap")
+    assert fleet.expand_recordings([tmp_path / "nightly"]) == [str(bag), str(tmp_path / "nightly" / "robot-8.mcap")]
+    assert fleet.expand_recordings([bag]) == [str(bag)]
+    missing = tmp_path / "nightly" / "robot-9.mcap"
+    assert fleet.expand_recordings([missing]) == [str(missing)]  # kept: it fails in its own row
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileFormatError, match="no recording .* in"):
+        fleet.expand_recordings([tmp_path / "empty"])
 
 
 def test_recordings_by_file_url(fleet_dir):
