@@ -8,7 +8,7 @@ trial than the default 0.01, so a handful of trials resolve the rate).
 Binomial tolerance: with a true rate of 0.05, 60 trials give 11 or more false
 alarms with probability 0.0011 and 12 or more with 0.0003; a check whose
 false-alarm control were broken (say 0.15) would exceed 11 with probability
-0.3 per test and, the four null tests together, almost surely. The trials are
+0.3 per test and, the five null tests together, almost surely. The trials are
 seeded, so the outcome is deterministic; the bound says how surprising a
 failure would be for a correct check.
 """
@@ -39,13 +39,17 @@ def noisy_poses(rng, poses, sigma_m, sigma_rad):
     return out
 
 
-def trial(seed, mode, n_calibration=20, n_check=8, K=K_TRUE, T_camera_world=T_CAMERA_WORLD, pose_sigma=None):
+def trial(
+    seed, mode, n_calibration=20, n_check=8, K=K_TRUE, T_camera_world=T_CAMERA_WORLD, pose_sigma=None, auto=False
+):
     rng = np.random.default_rng(seed)
     o, i, T = eye_to_hand(rng, n_calibration)
     noise = {}
     if pose_sigma is not None:
         T = noisy_poses(rng, T, *pose_sigma)
         noise = {"pose_sigma_m": pose_sigma[0], "pose_sigma_rad": pose_sigma[1]}
+        if auto:  # the node's default: the calibration estimates the tracker noise
+            noise = {"pose_sigma_m": "auto", "pose_sigma_rad": "auto"}
     if mode == "planar":
         deployed = DeployedCalibration.from_result(calibrate_planar(o, i, IMAGE_SIZE))
     else:
@@ -63,11 +67,13 @@ def trial(seed, mode, n_calibration=20, n_check=8, K=K_TRUE, T_camera_world=T_CA
         ("planar", {}),
         # tracked poses with 0.2 mm / 0.02 deg noise, modelled at calibration time
         ("known_poses", {"pose_sigma": (2e-4, np.radians(0.02))}),
+        # the same noise estimated by the calibration (pose_noise: auto)
+        ("known_poses", {"pose_sigma": (2e-4, np.radians(0.02)), "auto": True, "n_calibration": 30}),
         # a calibration from 6 views: its own uncertainty is large, and must be
         # propagated into the predicted residuals or the check would cry wolf
         ("known_poses", {"n_calibration": 6}),
     ],
-    ids=["known_poses", "planar", "pose_noise", "weak_calibration"],
+    ids=["known_poses", "planar", "pose_noise", "pose_noise_auto", "weak_calibration"],
 )
 def test_unchanged_camera_false_alarms_at_the_stated_level(mode, kwargs):
     results = [trial(1000 + s, mode, **kwargs) for s in range(TRIALS)]
