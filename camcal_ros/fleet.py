@@ -525,7 +525,9 @@ def wants_fleet(args: argparse.Namespace) -> bool:
 def _printer(label: str):
     def on_row(row: dict, done: int, total: int) -> None:
         text = row.get("message") or row.get("error") or ""
-        print(f"{label}: [{done}/{total}] {row['recording']}: {row['verdict']}: {text}", file=sys.stderr, flush=True)
+        if not text.startswith(("consistent", "recalibrate", "cannot tell")):  # check messages say it already
+            text = f"{row['verdict']}: {text}"
+        print(f"{label}: [{done}/{total}] {row['recording']}: {text}", file=sys.stderr, flush=True)
 
     def on_note(text: str) -> None:
         print(f"{label}: {text}", file=sys.stderr, flush=True)
