@@ -22,6 +22,7 @@ SUBCOMMANDS = (
     "synth",
     "replay",
     "report",
+    "check",
 )
 
 
