@@ -45,6 +45,7 @@ if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the same names
     from .fileio import (
         atomic_write as atomic_write,
     )
+    from .image_encoding import UnsupportedEncodingError as UnsupportedEncodingError
     from .image_encoding import (
         image_from_buffer as image_from_buffer,
     )
@@ -59,6 +60,9 @@ if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the same names
     from .optimize import levenberg_marquardt as levenberg_marquardt
     from .optimize import newton_least_squares as newton_least_squares
     from .optimize import newton_system as newton_system
+    from .pose_checks import check_poses as check_poses
+    from .pose_checks import check_poses_against_views as check_poses_against_views
+    from .pose_table import read_pose_table as read_pose_table
     from .pose_validation import (
         pose_to_transform as pose_to_transform,
     )
@@ -76,13 +80,20 @@ if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the same names
     from .result import (
         CalibrationResult as CalibrationResult,
     )
+    from .rig import RigCalibrationResult as RigCalibrationResult
+    from .rig import calibrate_rig_known_poses as calibrate_rig_known_poses
+    from .rig import calibrate_rig_planar as calibrate_rig_planar
     from .session import (
         CalibrationSession as CalibrationSession,
     )
+    from .stereo import stereo_rectify as stereo_rectify
     from .targets import Charuco as Charuco
     from .targets import Chessboard as Chessboard
     from .targets import CircleGrid as CircleGrid
     from .targets import target_from_config as target_from_config
+    from .tf_buffer import TfBuffer as TfBuffer
+    from .tf_buffer import TfLookupError as TfLookupError
+    from .tf_buffer import TfStatus as TfStatus
     from .transforms import compose as compose
     from .transforms import interpolate_transform as interpolate_transform
     from .transforms import invert_transform as invert_transform
@@ -178,6 +189,19 @@ _EXPORTS: dict[str, str] = {
     "SessionConfig": "config",
     "load_config": "config",
     "image_from_buffer": "image_encoding",
+    "UnsupportedEncodingError": "image_encoding",
+    # robot poses: TF tree, pose tables, checks before solving
+    "TfBuffer": "tf_buffer",
+    "TfStatus": "tf_buffer",
+    "TfLookupError": "tf_buffer",
+    "read_pose_table": "pose_table",
+    "check_poses": "pose_checks",
+    "check_poses_against_views": "pose_checks",
+    # camera rigs
+    "calibrate_rig_planar": "rig",
+    "calibrate_rig_known_poses": "rig",
+    "RigCalibrationResult": "rig",
+    "stereo_rectify": "stereo",
 }
 
 __all__ = sorted(_EXPORTS)
