@@ -1,4 +1,16 @@
-"""``camcal calibrate-images DIR``: detect a target in a folder of images and calibrate (planar).
+"""``camcal calibrate-images DIR [DIR ...]``: calibrate from folders of images (planar, robot poses, rigs).
+
+One folder calibrates one camera, planar by default; with ``--poses FILE`` (one
+robot pose ``T_world_tracked`` per image, :mod:`camcal_ros.core.pose_table`) in
+known-pose mode, eye-to-hand (``--camera-mount static``: unknown
+``T_camera_world``, and ``T_tracked_target`` with ``--estimate-target-offset``)
+or eye-in-hand (``--camera-mount tracked``: unknown ``T_camera_tracked`` and
+``T_world_target``, always estimated). Before that solve the poses are checked
+against the images (:func:`camcal_ros.core.pose_checks.check_poses_against_views`):
+a convention mistake (inverted poses, w-first quaternions, millimetres), single
+bad poses, a missing target offset or a wrong square size stop the run with
+the fix named, unless ``--skip-pose-check``. Two or more folders (one per
+camera) are a rig: :func:`camcal_ros.commands.calibrate_rig.run_rig`.
 
 The images go through the node's calibration session (:class:`CalibrationSession`,
 planar mode), so the view checks, the solver options (point-level outlier
@@ -20,7 +32,9 @@ import argparse
 import os
 import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -85,21 +99,68 @@ def check_writable(path: Path, what: str) -> None:
         raise ConfigurationError(f"{what} {path} is not writable; choose another place")
 
 
+#: Options only the single-camera path reads, with their defaults: given with two or
+#: more folders they would be ignored, so they are refused instead.
+_SINGLE_CAMERA_OPTIONS = {
+    "output": None,
+    "camera_name": "camera",
+    "params": None,
+    "robust_loss": None,
+    "robust_scale_px": None,
+    "board_warp": False,
+    "max_iterations": 100,
+    "allow_not_converged": False,
+    "poses": None,
+    "camera_mount": None,
+    "pose_units": None,
+    "quaternion_order": None,
+    "estimate_target_offset": False,
+    "skip_pose_check": False,
+}
+#: Options only the rig path reads (``calibrate_rig.add_rig_arguments``), with their defaults.
+_RIG_OPTIONS = {
+    "output_dir": None,
+    "camera_names": None,
+    "pairing": "auto",
+    "rectify_alpha": 0.0,
+    "max_baseline_std_mm": 1.0,
+}
+#: The command-line fix for each pose-convention mistake :mod:`~camcal_ros.core.pose_checks` names.
+_CLI_FIXES = {
+    "w_first": "--quaternion-order wxyz (or quaternion_order: wxyz in the table)",
+    "x_first": "--quaternion-order xyzw",
+    "millimetres": "--pose-units mm (or units: mm in the table)",
+    "invert": "invert the poses in the table (T_world_tracked), or swap --camera-mount",
+}
+
+
 def register(subparsers) -> None:
+    from .calibrate_rig import add_rig_arguments
+
     p = subparsers.add_parser(
         "calibrate-images",
-        help="calibrate from a folder of images (unknown target poses)",
+        help="calibrate a camera (or, from several folders, a rig) from folders of images",
         description=(
             "Detect the target in every image of DIR and calibrate (Zhang init + bundle adjustment) through the "
-            "node's session: the same view checks, outlier rejection and quality gates as camcal calibrate. A "
-            "failed gate, or a solve that did not converge, exits with status 1 and writes nothing."
+            "node's session: the same view checks, outlier rejection and quality gates as camcal calibrate. With "
+            "--poses FILE (one robot pose per image) the calibration uses the poses (known-pose mode, eye-to-hand "
+            "or eye-in-hand by --camera-mount), after checking them against the images. With two or more "
+            "folders (one per camera) the cameras are calibrated jointly as a rig (the same as camcal "
+            "calibrate-rig; --output-dir). A failed gate, a failed pose check, or a solve that did not converge "
+            "exits with status 1 and writes nothing."
         ),
     )
-    p.add_argument("directory", type=Path, metavar="DIR", help="folder of images")
+    p.add_argument(
+        "directory",
+        type=Path,
+        nargs="+",
+        metavar="DIR",
+        help="folder of images; two or more folders (one per camera) calibrate a rig",
+    )
     add_target_arguments(p)
     add_model_arguments(p)
-    p.add_argument("--camera-name", default="camera", help="camera_name written to the YAML")
-    p.add_argument("--output", "-o", type=Path, required=True, help="camera YAML to write")
+    p.add_argument("--camera-name", default="camera", help="camera_name written to the YAML (one folder)")
+    p.add_argument("--output", "-o", type=Path, help="camera YAML to write (one folder; required then)")
     p.add_argument("--report", type=Path, help="JSON report to write (input of camcal report)")
     p.add_argument(
         "--params",
@@ -114,7 +175,7 @@ def register(subparsers) -> None:
     g.add_argument(
         "--outlier-k-sigma",
         type=float,
-        help="reject corners beyond k x the robust noise; 0 turns it off (default: params, 5)",
+        help="reject corners beyond k x the robust noise; 0 turns it off (default: params, 5; for a rig: off)",
     )
     g.add_argument("--board-warp", action="store_true", help="estimate the board's flex (mrcal's 2-term warp)")
     g.add_argument(
@@ -125,11 +186,52 @@ def register(subparsers) -> None:
         action="store_true",
         help="write the result even if the solver stopped before converging (the other gates still apply)",
     )
+    add_pose_arguments(p)
+    add_rig_arguments(p, output_dir_required=False, outlier_option=False)
     p.set_defaults(func=run)
 
 
+def add_pose_arguments(parser: argparse.ArgumentParser) -> None:
+    """Known-pose options: a table of robot poses, one per image (issue 13)."""
+    from ..core.pose_table import QUATERNION_ORDERS, UNITS
+
+    g = parser.add_argument_group("robot poses (one folder)")
+    g.add_argument(
+        "--poses",
+        type=Path,
+        metavar="FILE",
+        help="YAML/JSON/CSV table: image file name -> T_world_tracked (x y z qx qy qz qw, or a 4x4 matrix)",
+    )
+    g.add_argument(
+        "--camera-mount",
+        choices=["static", "tracked"],
+        help="static (default): camera fixed, target on the tracked frame (eye-to-hand); "
+        "tracked: camera on the tracked frame, target fixed in the world (eye-in-hand)",
+    )
+    g.add_argument("--pose-units", choices=list(UNITS), help="translation unit of the table if it does not say")
+    g.add_argument(
+        "--quaternion-order", choices=list(QUATERNION_ORDERS), help="quaternion order of the table if it does not say"
+    )
+    g.add_argument(
+        "--estimate-target-offset",
+        action="store_true",
+        help="static mount: estimate T_tracked_target (the board is not at the tracked frame's origin); "
+        "the tracked mount always estimates T_world_target",
+    )
+    g.add_argument(
+        "--skip-pose-check",
+        action="store_true",
+        help="solve even if checking the poses against the images found a problem",
+    )
+
+
 def _config(args: argparse.Namespace):
-    """The session config: the params file with this command's overrides (planar, stills)."""
+    """The session config: the params file with this command's overrides (planar, stills).
+
+    The session runs in planar mode even with ``--poses``: it detects and checks
+    the views; the poses come from the table, not a topic, and the known-pose
+    solve (which needs the camera mount) is made by :func:`_solve_known_poses`.
+    """
     from .calibrate_bag import default_params_path, load_parameters
 
     overrides = {
@@ -157,7 +259,46 @@ def _config(args: argparse.Namespace):
     return config, params_path
 
 
+def _given(args: argparse.Namespace, defaults: dict) -> list[str]:
+    """The options of ``defaults`` set to something else, as ``--flag`` names."""
+    return ["--" + k.replace("_", "-") for k, d in defaults.items() if getattr(args, k, d) != d]
+
+
 def run(args: argparse.Namespace) -> int:
+    """One folder: a single camera (planar, or known poses with ``--poses``); two or more: a rig."""
+    from ..core.errors import ConfigurationError
+
+    directories = list(args.directory) if isinstance(args.directory, (list, tuple)) else [args.directory]
+    if len(directories) >= 2:
+        ignored = _given(args, _SINGLE_CAMERA_OPTIONS)
+        if ignored:
+            hint = " (a rig with robot poses is not supported from folders yet)" if args.poses is not None else ""
+            raise ConfigurationError(
+                f"{', '.join(ignored)} appl{'ies' if len(ignored) == 1 else 'y'} to one folder, but "
+                f"{len(directories)} folders make a rig{hint}; remove {'it' if len(ignored) == 1 else 'them'} "
+                "(a rig writes --output-dir OUT/<camera_name>.yaml)"
+            )
+        from .calibrate_rig import run_rig
+
+        args.directory = directories
+        return run_rig(args)
+    ignored = _given(args, _RIG_OPTIONS)
+    if ignored:
+        raise ConfigurationError(
+            f"{', '.join(ignored)} appl{'ies' if len(ignored) == 1 else 'y'} to a rig (two or more folders); "
+            "one folder writes one camera YAML: use --output FILE (and --camera-name)"
+        )
+    if args.output is None:
+        raise ConfigurationError("one folder calibrates one camera: pass --output FILE (the camera YAML to write)")
+    if args.poses is None:
+        for flag in ("camera_mount", "pose_units", "quaternion_order", "estimate_target_offset", "skip_pose_check"):
+            if getattr(args, flag):
+                raise ConfigurationError(f"--{flag.replace('_', '-')} needs --poses FILE (robot poses per image)")
+    return run_single(args, directories[0])
+
+
+def run_single(args: argparse.Namespace, directory: Path) -> int:
+    """One camera from the images of ``directory`` (planar, or with ``args.poses`` known-pose)."""
     import cv2
 
     from ..core import target_from_config
@@ -170,7 +311,6 @@ def run(args: argparse.Namespace) -> int:
     from ._console import Progress
 
     # every argument first: nothing is read before they are all good
-    directory: Path = args.directory
     if not directory.is_dir():
         raise InvalidInputError(f"{directory} is not a directory of images")
     config, params_path = _config(args)
@@ -186,6 +326,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if not files:
         raise InsufficientDataError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {directory}")
+    poses = _poses_for_files(args, files) if args.poses is not None else None
 
     session = CalibrationSession(config)
     by_stamp: dict[int, str] = {}
@@ -208,14 +349,24 @@ def run(args: argparse.Namespace) -> int:
             f"the target was not found in any of {len(files)} images; check --pattern/--cols/--rows "
             "(inner corners, not squares)"
         )
-    result = session.calibrate(estimate_board_warp=bool(args.board_warp), max_iterations=args.max_iterations)
-    views = session.solved_views(result)
+    pose_check = None
+    if poses is None:
+        result = session.calibrate(estimate_board_warp=bool(args.board_warp), max_iterations=args.max_iterations)
+        views = session.solved_views(result)
+        for view, reason in session.rejected_views(result):
+            rejected.append({"image": by_stamp.get(view.stamp_ns, "?"), "reason": f"left out by the solver: {reason}"})
+    else:
+        result, views, pose_check = _solve_known_poses(args, session, by_stamp, poses)
+        for index, reason in result.views_rejected:
+            rejected.append(
+                {"image": by_stamp.get(views[int(index)].stamp_ns, "?"), "reason": f"left out by the solver: {reason}"}
+            )
     names = [by_stamp.get(v.stamp_ns, "") for v in views]
-    for view, reason in session.rejected_views(result):
-        rejected.append({"image": by_stamp.get(view.stamp_ns, "?"), "reason": f"left out by the solver: {reason}"})
     rejected.sort(key=lambda r: natural_key(r["image"]))
     used = [names[i] for i in result.views_used]
     print(summarize(result, used, rejected, names))
+    if pose_check is not None:
+        print(_pose_check_text(pose_check, names))
 
     failed = session.check_gates(result)
     if args.allow_not_converged:
@@ -231,14 +382,19 @@ def run(args: argparse.Namespace) -> int:
     calibration = CameraCalibration.from_result(result, camera_name=config.camera_name)
     report = None
     if args.report:
+        source = {"kind": "images", "directory": str(directory), "images": len(files)}
+        if poses is not None:
+            source.update(_pose_source(args, poses))
         report = build_report(
             result,
             views=views,
             view_names=names,
-            source={"kind": "images", "directory": str(directory), "images": len(files)},
+            source=source,
             config=config.to_params(),
             extra_views={"used": used, "rejected": rejected},
         )
+        if pose_check is not None:
+            report["pose_check"] = _pose_check_dict(pose_check, names, skipped=bool(args.skip_pose_check))
     write_camera_yaml(args.output, calibration)
     if report is not None:
         atomic_write(args.report, dumps(report))
@@ -247,6 +403,187 @@ def run(args: argparse.Namespace) -> int:
     if not result.success:
         print("camcal calibrate-images: warning: the solver did not converge (--allow-not-converged)", file=sys.stderr)
     return 0
+
+
+# --------------------------------------------------------------------------- known poses
+
+
+@dataclass(frozen=True)
+class _Poses:
+    """The table (:class:`~camcal_ros.core.pose_table.PoseTable`) and, per image file
+    name, its ``T_world_tracked`` ((4, 4) ndarray, metres)."""
+
+    table: Any
+    by_name: dict[str, Any]
+
+
+def _poses_for_files(args: argparse.Namespace, files: list[Path]) -> _Poses:
+    """Read ``--poses`` and find every image's pose; a missing one is named (before any detection).
+
+    Raises
+    ------
+    PoseTableError
+        Unreadable table, bad rows, or images without a pose.
+    """
+    from ..core.pose_table import PoseTableError, read_pose_table
+
+    table = read_pose_table(args.poses, units=args.pose_units, quaternion_order=args.quaternion_order)
+    by_name = {}
+    missing = []
+    for path in files:
+        pose = table.pose_for(path.name)
+        if pose is None:
+            missing.append(path.name)
+        else:
+            by_name[path.name] = pose
+    if missing:
+        listed = ", ".join(missing[:10]) + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
+        raise PoseTableError(
+            table.file,
+            [
+                f"has no pose for {len(missing)} of the {len(files)} images ({listed}); every image needs one: "
+                "add the rows, or move those images out of the folder"
+            ],
+        )
+    return _Poses(table, by_name)
+
+
+def _pose_source(args: argparse.Namespace, poses: _Poses) -> dict:
+    t = poses.table
+    return {
+        "poses": str(t.file),
+        "camera_mount": args.camera_mount or "static",
+        "pose_units": t.units,
+        "quaternion_order": t.quaternion_order,
+        "assumed": list(t.assumed),
+    }
+
+
+def _solve_known_poses(args: argparse.Namespace, session, by_stamp: dict[int, str], poses: _Poses):
+    """Check the poses against the session's views, then :func:`calibrate_known_poses`.
+
+    Returns
+    -------
+    result : CalibrationResult
+        ``T_camera_world``/``T_tracked_target`` (static mount) or
+        ``T_camera_tracked``/``T_world_target`` (tracked mount).
+    views : tuple of View
+        The solver's views (with their ``T_world_tracked``), solver order.
+    pose_check : PoseCheckReport
+
+    Raises
+    ------
+    CalibrationError
+        The check found a problem (unless ``--skip-pose-check``), or the solve failed.
+    """
+    import dataclasses
+
+    import numpy as np
+
+    from ..core.calibrate import calibrate_known_poses
+    from ..core.errors import CalibrationError
+    from ..core.pose_checks import check_poses_against_views
+
+    mount = args.camera_mount or "static"
+    tracked = mount == "tracked"
+    views = tuple(
+        dataclasses.replace(v, T_world_tracked=np.asarray(poses.by_name[by_stamp[v.stamp_ns]], dtype=float))
+        for v in session.observations().views
+        if v.stamp_ns in by_stamp
+    )
+    names = [by_stamp[v.stamp_ns] for v in views]
+    sizes = {tuple(v.image_size) for v in views}
+    if len(sizes) != 1:
+        raise CalibrationError(
+            f"the images have several sizes ({', '.join(f'{w}x{h}' for w, h in sorted(sizes))}); one camera, "
+            "one size: move the others out of the folder"
+        )
+    image_size = next(iter(sizes))
+    object_points = [v.object_points for v in views]
+    image_points = [v.image_points for v in views]
+    X = np.array([v.T_world_tracked for v in views])
+    # eye-in-hand: the board's place in the world is never known in advance, so always estimated
+    estimate_offset = tracked or bool(args.estimate_target_offset)
+    check = check_poses_against_views(
+        X,
+        object_points,
+        image_points,
+        image_size,
+        camera_mount=mount,
+        square_size_m=args.square_size,
+        estimate_target_offset=estimate_offset,
+    )
+    if not check.ok and not args.skip_pose_check:
+        raise CalibrationError(
+            "the robot poses do not fit the images: "
+            + "; ".join(_finding_text(f, names) for f in check.findings)
+            + ". Nothing written; fix the poses (or the options named), or pass --skip-pose-check to solve anyway"
+        )
+    cfg = session.config
+    options = {**cfg.solver_options, **cfg.pose_noise_options}
+    try:
+        result = calibrate_known_poses(
+            object_points,
+            image_points,
+            list(X),
+            image_size,
+            model=cfg.model,
+            fix=cfg.fix,
+            camera_on_tracked=tracked,
+            estimate_target_offset=estimate_offset,
+            estimate_board_warp=bool(args.board_warp),
+            max_iterations=args.max_iterations,
+            **options,
+        )
+    except CalibrationError:
+        raise
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        raise CalibrationError(f"calibration failed: {type(exc).__name__}: {exc}") from exc
+    return result, views, check
+
+
+def _finding_text(finding, names: list[str]) -> str:
+    """A pose-check finding for the command line: its message, the images it names, the flags that fix it."""
+    text = finding.message
+    if finding.views:
+        text += " (images: " + ", ".join(names[v] for v in finding.views if 0 <= v < len(names)) + ")"
+    flags = [_CLI_FIXES[f] for f in finding.fixes if f in _CLI_FIXES]
+    if flags:
+        text += ". On the command line: " + "; ".join(flags)
+    return text
+
+
+def _pose_check_text(check, names: list[str]) -> str:
+    if check.ok:
+        text = "pose check: the robot poses agree with the images"
+    else:
+        text = "pose check (skipped by --skip-pose-check): " + "; ".join(
+            _finding_text(f, names) for f in check.findings
+        )
+    if check.square_size_m is not None and check.square_size_std_m is not None:
+        text += (
+            f"\nboard square size from the metric poses: {1e3 * check.square_size_m:.3f} "
+            f"± {1e3 * check.square_size_std_m:.3f} mm"
+        )
+    return text
+
+
+def _pose_check_dict(check, names: list[str], skipped: bool) -> dict:
+    return {
+        "ok": check.ok,
+        "skipped": skipped and not check.ok,
+        "findings": [
+            {
+                "code": f.code.value,
+                "message": f.message,
+                "images": [names[v] for v in f.views if 0 <= v < len(names)],
+                "fixes": list(f.fixes),
+            }
+            for f in check.findings
+        ],
+        "square_size_m": check.square_size_m,
+        "square_size_std_m": check.square_size_std_m,
+    }
 
 
 def summarize(result, used: list[str], rejected: list[dict], names: list[str] | None = None) -> str:

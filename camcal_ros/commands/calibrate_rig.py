@@ -132,10 +132,13 @@ def register(subparsers) -> None:
     p.set_defaults(func=run_rig)
 
 
-def add_rig_arguments(parser: argparse.ArgumentParser, output_dir_required: bool = True) -> None:
+def add_rig_arguments(
+    parser: argparse.ArgumentParser, output_dir_required: bool = True, outlier_option: bool = True
+) -> None:
     """The rig options. ``calibrate-images`` adds them with ``output_dir_required=False``
-    (its single-camera ``--output`` stays) and hands two or more folders to :func:`run_rig`,
-    which then refuses a missing ``--output-dir``."""
+    (its single-camera ``--output`` stays) and ``outlier_option=False`` (it has its own
+    ``--outlier-k-sigma``, same destination, default None = off for a rig) and hands two
+    or more folders to :func:`run_rig`, which then refuses a missing ``--output-dir``."""
     g = parser.add_argument_group("rig (two or more folders)")
     g.add_argument("--camera-names", help="comma-separated camera names, one per folder (default: the folder names)")
     g.add_argument(
@@ -148,12 +151,14 @@ def add_rig_arguments(parser: argparse.ArgumentParser, output_dir_required: bool
         default=0.0,
         help="stereo rectification scaling: 0 only valid pixels (default), 1 every source pixel",
     )
-    g.add_argument(
-        "--outlier-k-sigma",
-        type=float,
-        default=None,
-        help="reject corners beyond k times the robust noise estimate (4 flags 0.03 %% of good corners); default off",
-    )
+    if outlier_option:
+        g.add_argument(
+            "--outlier-k-sigma",
+            type=float,
+            default=None,
+            help="reject corners beyond k times the robust noise estimate (4 flags 0.03 %% of good corners); "
+            "default off",
+        )
     g.add_argument(
         "--max-baseline-std-mm",
         type=float,
