@@ -125,12 +125,16 @@ _RIG_OPTIONS = {
     "rectify_alpha": 0.0,
     "max_baseline_std_mm": 1.0,
 }
-#: The command-line fix for each pose-convention mistake :mod:`~camcal_ros.core.pose_checks` names.
+#: The command-line fix for each convention mistake (``PoseFinding.fixes``) and finding code
+#: (``PoseCheckCode`` value) of :mod:`~camcal_ros.core.pose_checks`.
 _CLI_FIXES = {
     "w_first": "--quaternion-order wxyz (or quaternion_order: wxyz in the table)",
     "x_first": "--quaternion-order xyzw",
     "millimetres": "--pose-units mm (or units: mm in the table)",
     "invert": "invert the poses in the table (T_world_tracked), or swap --camera-mount",
+    # finding codes (PoseCheckCode values) with a flag of their own
+    "target_offset_missing": "--estimate-target-offset",
+    "square_size_mismatch": "--square-size (the measured square, metres)",
 }
 
 
@@ -548,6 +552,8 @@ def _finding_text(finding, names: list[str]) -> str:
     if finding.views:
         text += " (images: " + ", ".join(names[v] for v in finding.views if 0 <= v < len(names)) + ")"
     flags = [_CLI_FIXES[f] for f in finding.fixes if f in _CLI_FIXES]
+    if finding.code.value in _CLI_FIXES:
+        flags.append(_CLI_FIXES[finding.code.value])
     if flags:
         text += ". On the command line: " + "; ".join(flags)
     return text
