@@ -161,3 +161,94 @@ def test_both_mounts_calibrate_within_their_reported_sigma(rendered, tmp_path, m
         assert np.all(in_sigma < SIGMA_K), (name, in_sigma)
     calib = read_camera_yaml(out_yaml)
     np.testing.assert_allclose(calib.K[0, 0], report["intrinsics"]["fx"])
+
+
+def _refused(folder: Path, table: Path, tmp_path: Path, *extra) -> str:
+    """Run the static-mount calibration expecting exit 1 with nothing written; returns stderr."""
+    out_yaml, report_path = tmp_path / "camera.yaml", tmp_path / "report.json"
+    argv = [folder, *TARGET, "--poses", table, "-o", out_yaml, "--report", report_path, *extra]
+    code, _, err = run_cli("calibrate-images", *argv)
+    assert code == 1, err
+    assert not out_yaml.exists() and not report_path.exists()
+    return err
+
+
+def test_a_w_first_table_is_refused_naming_the_quaternion_order_and_that_flag_fixes_it(rendered, tmp_path):
+    folder, truth = rendered
+    table = _write_table(tmp_path / "poses.yaml", _robot_poses(truth, "static"), order="wxyz")  # order not stated
+    err = _refused(folder, table, tmp_path, "--estimate-target-offset")
+    assert "w x y z" in err and "--quaternion-order wxyz" in err
+    code, out, err = run_cli(
+        "calibrate-images", folder, *TARGET, "--poses", table, "--quaternion-order", "wxyz",
+        "--estimate-target-offset", "-o", tmp_path / "camera.yaml",
+    )  # fmt: skip
+    assert code == 0, err
+    assert "the robot poses agree with the images" in out
+
+
+def test_inverted_poses_are_refused_naming_inversion_or_the_mount(rendered, tmp_path):
+    folder, truth = rendered
+    poses = {name: invert_transform(T) for name, T in _robot_poses(truth, "static").items()}
+    err = _refused(folder, _write_table(tmp_path / "poses.yaml", poses), tmp_path, "--estimate-target-offset")
+    assert "flange→base" in err and "invert" in err and "--camera-mount" in err
+
+
+def test_millimetres_are_refused_naming_the_unit_flag(rendered, tmp_path):
+    folder, truth = rendered
+    table = _write_table(tmp_path / "poses.yaml", _robot_poses(truth, "static"), scale=1000.0)  # units not stated
+    err = _refused(folder, table, tmp_path, "--estimate-target-offset")
+    assert "millimetres" in err and "--pose-units mm" in err
+
+
+def test_an_unestimated_target_offset_is_refused_naming_the_flag(rendered, tmp_path):
+    folder, truth = rendered
+    err = _refused(folder, _write_table(tmp_path / "poses.yaml", _robot_poses(truth, "static")), tmp_path)
+    assert "--estimate-target-offset" in err
+
+
+def test_a_single_bad_pose_is_named_by_its_image(rendered, tmp_path):
+    folder, truth = rendered
+    poses = _robot_poses(truth, "static")
+    T = poses["view_07.png"]
+    poses["view_07.png"] = make_transform(T[:3, :3] @ rodrigues_to_matrix([0.0, math.radians(2.0), 0.0]), T[:3, 3])
+    err = _refused(folder, _write_table(tmp_path / "poses.yaml", poses), tmp_path, "--estimate-target-offset")
+    assert "view_07.png" in err and "disagree" in err
+
+
+def test_skip_pose_check_solves_anyway_and_the_gates_still_judge(rendered, tmp_path):
+    """The 40 mm offset left unestimated: with --skip-pose-check the solve runs (its summary names
+    the skipped finding) and the pose-noise gate refuses the result; nothing is written."""
+    folder, truth = rendered
+    table = _write_table(tmp_path / "poses.yaml", _robot_poses(truth, "static"))
+    out_yaml, report_path = tmp_path / "camera.yaml", tmp_path / "report.json"
+    code, out, err = run_cli(
+        "calibrate-images", folder, *TARGET, "--poses", table, "--skip-pose-check",
+        "-o", out_yaml, "--report", report_path,
+    )  # fmt: skip
+    assert code == 1
+    assert "skipped by --skip-pose-check" in out and "--estimate-target-offset" in out
+    assert "rejected by gate" in err and "tracked-pose noise" in err
+    assert not out_yaml.exists() and not report_path.exists()
+
+
+def test_every_image_needs_a_pose_and_a_missing_one_is_named(rendered, tmp_path):
+    folder, truth = rendered
+    poses = _robot_poses(truth, "static")
+    del poses["view_05.png"]
+    code, _, err = run_cli(
+        "calibrate-images", folder, *TARGET, "--poses", _write_table(tmp_path / "p.yaml", poses),
+        "-o", tmp_path / "camera.yaml",
+    )  # fmt: skip
+    assert code == 1 and "view_05.png" in err and "no pose" in err
+    assert not (tmp_path / "camera.yaml").exists()
+
+
+def test_pose_options_need_poses_and_a_single_folder(rendered, tmp_path):
+    folder, truth = rendered
+    code, _, err = run_cli("calibrate-images", folder, *TARGET, "--camera-mount", "tracked", "-o", tmp_path / "c.yaml")
+    assert code == 1 and "--camera-mount needs --poses" in err
+    table = _write_table(tmp_path / "p.yaml", _robot_poses(truth, "static"))
+    code, _, err = run_cli(
+        "calibrate-images", folder, folder, *TARGET, "--poses", table, "--output-dir", tmp_path / "out"
+    )
+    assert code == 1 and "--poses" in err and "rig" in err
