@@ -155,3 +155,29 @@ def test_run_rig_is_callable_from_a_calibrate_images_style_parser(tmp_path):
     out = tmp_path / "out"
     assert run_rig(parser.parse_args([*map(str, folders), *TARGET_ARGS, "--output-dir", str(out)])) == 0
     assert sorted(p.name for p in out.glob("*.yaml")) == ["left.yaml", "right.yaml"]
+
+
+def test_calibrate_images_with_two_folders_is_the_rig_and_with_one_a_camera(tmp_path, capsys):
+    """``calibrate-images DIR DIR`` (issue 14's name) runs the rig: one YAML per camera, a
+    rectified pair; options of the other path are refused by name instead of ignored."""
+    folders = _write_rendered_rig(simrig.stereo_rig(), 14, 17, tmp_path / "images", ["left", "right"])
+    out, report_path = tmp_path / "out", tmp_path / "rig.json"
+    argv = ["calibrate-images", *map(str, folders), *TARGET_ARGS]
+    assert main([*argv, "--output-dir", str(out), "--report", str(report_path)]) == 0
+    assert sorted(p.name for p in out.glob("*.yaml")) == ["left.yaml", "right.yaml"]
+    assert read_camera_yaml(out / "right.yaml").P[0, 3] < 0
+    report = json.loads(report_path.read_text())
+    assert report["camera_names"] == ["left", "right"] and "stereo" in report
+    capsys.readouterr()
+    # the single-camera --output with two folders, and the rig's --output-dir with one: refused, by name
+    assert main([*argv, "--output", str(tmp_path / "x.yaml")]) == 1
+    assert "--output applies to one folder" in capsys.readouterr().err
+    single = ["calibrate-images", str(folders[0]), *TARGET_ARGS]
+    assert main([*single, "--output-dir", str(tmp_path / "o2")]) == 1
+    assert "--output-dir applies to a rig" in capsys.readouterr().err
+    assert main(single) == 1
+    assert "pass --output FILE" in capsys.readouterr().err
+    assert not (tmp_path / "x.yaml").exists() and not (tmp_path / "o2").exists()
+    # one folder: the single-camera path
+    assert main([*single, "--output", str(tmp_path / "left.yaml")]) == 0
+    assert read_camera_yaml(tmp_path / "left.yaml").camera_name == "camera"

@@ -155,14 +155,17 @@ def test_fisheye_pair_rectifies_too():
     assert rect.P1[0, 3] == pytest.approx(-rect.P1[0, 0] * 0.12, rel=1e-6)
 
 
-def test_calibrate_rig_cli_writes_a_stereo_pair_stereo_image_proc_can_use(shared_data, real_corners, tmp_path, capsys):
-    """The done-when check through the command line: baseline within 0.3 mm of
-    cv2.stereoCalibrate on the same images, rectified rows <= 0.3 px RMS, and
-    YAMLs whose P_right[0, 3] = -f' B."""
+@pytest.mark.parametrize("command", ["calibrate-images", "calibrate-rig"])
+def test_calibrate_rig_cli_writes_a_stereo_pair_stereo_image_proc_can_use(
+    shared_data, real_corners, tmp_path, capsys, command
+):
+    """The done-when check through the command line (``calibrate-images DIR DIR``, issue 14's
+    name, and its alias ``calibrate-rig``): baseline within 0.3 mm of cv2.stereoCalibrate on
+    the same images, rectified rows <= 0.3 px RMS, and YAMLs whose P_right[0, 3] = -f' B."""
     root = shared_data / "opencv_left_right"
     out, report_path = tmp_path / "out", tmp_path / "rig.json"
     code = main(
-        ["calibrate-rig", str(root / "left"), str(root / "right"), *TARGET_ARGS, "--fix", "k3"]
+        [command, str(root / "left"), str(root / "right"), *TARGET_ARGS, "--fix", "k3"]
         + ["--camera-names", "stereo_left,stereo_right", "--output-dir", str(out), "--report", str(report_path)]
     )
     assert code == 0
