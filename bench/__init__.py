@@ -14,10 +14,22 @@ Modules
 ``solver_speed``      calibration time vs number of views, ours vs ``cv2.calibrateCamera``
 ``detection_speed``   per-frame detection cost, ours vs plain ``findChessboardCorners``
 ``node_throughput``   the ROS 2 node end to end over real DDS
+``rig_accuracy``      camera rigs: relative pose vs the CRLB and ``cv2.stereoCalibrate``
+``honest_sigma``      real images: formal and cross-validated sigma vs the leave-one-out scatter
+``tf_buffer_cost``    the TF buffer's CPU cost for a 6-joint arm at 500 Hz ``/tf``
 
 This package deliberately imports nothing heavy here: ``run_all`` must set the
 BLAS thread environment before numpy is first imported.
 """
 
 #: Benchmark module names in the order ``run_all`` runs and the report shows them.
-BENCHMARKS = ("accuracy", "real_images", "solver_speed", "detection_speed", "node_throughput")
+BENCHMARKS = (
+    "accuracy",
+    "real_images",
+    "solver_speed",
+    "detection_speed",
+    "node_throughput",
+    "rig_accuracy",
+    "honest_sigma",
+    "tf_buffer_cost",
+)

@@ -1,6 +1,9 @@
 """Honest sigma on real images: formal vs cross-validated std against the leave-one-out scatter.
 
-``python -m bench.honest_sigma`` prints the BENCHMARKS.md section (markdown).
+``python -m bench.honest_sigma`` prints the BENCHMARKS.md section (markdown);
+``run(config)`` follows the ``bench.common`` interface (``bench.run_all --only
+honest_sigma``): ``smoke`` runs the left set with 3 leave-one-out refits (shape
+only), ``quick`` both left/right sets, ``full`` every case.
 
 Data: the shared real sets (``<shared>/opencv_left_right/{left,right}``, 9x6, 30 mm;
 ``<shared>/fisheye_webcam``, 6x9, 25 mm assumed). Corners from our ``detect()``;
@@ -101,22 +104,31 @@ def _detections(folder: Path, pattern: str, cols: int, rows: int, square_m: floa
     board = Chessboard(cols=cols, rows=rows, square_size_m=square_m)
     files = sorted(folder.glob(pattern))
     obj, img = [], []
+    size = None
     for path in files:
         gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            continue  # unreadable: not a view
+        size = size or (int(gray.shape[1]), int(gray.shape[0]))
         d = detect(gray, board)
         if d is not None:
             obj.append(d.object_points)
             img.append(d.image_points)
-    size = cv2.imread(str(files[0]), cv2.IMREAD_GRAYSCALE).shape[::-1]
-    return files, obj, img, (int(size[0]), int(size[1]))
+    if size is None:
+        raise FileNotFoundError(f"no readable {pattern} images in {folder}")
+    return files, obj, img, size
 
 
-def measure() -> list[dict]:
+NAME = "honest_sigma"
+
+
+def measure(cases=CASES, max_leave_out: int | None = None) -> list[dict]:
+    """One row per case and parameter; ``max_leave_out`` caps the leave-one-out refits (None: every view)."""
     from camcal_ros.core import calibrate_planar
 
     root = shared_data_dir()
     rows = []
-    for label, folder, pattern, cols, nrows, square, model, fix, warp, ref_name, ref in CASES:
+    for label, folder, pattern, cols, nrows, square, model, fix, warp, ref_name, ref in cases:
         files, obj, img, size = _detections(root / folder, pattern, cols, nrows, square)
         options = {"model": model, "fix": fix, "estimate_board_warp": warp}
         t0 = time.perf_counter()
@@ -125,12 +137,12 @@ def measure() -> list[dict]:
         t0 = time.perf_counter()
         calibrate_planar(obj, img, size, cross_validate=False, **options)
         t_plain = time.perf_counter() - t0
-        loo = []
-        for k in range(len(obj)):
+        estimates = []
+        for k in range(len(obj) if max_leave_out is None else min(max_leave_out, len(obj))):
             keep = [i for i in range(len(obj)) if i != k]
             r = calibrate_planar([obj[i] for i in keep], [img[i] for i in keep], size, cross_validate=False, **options)
-            loo.append([getattr(r.intrinsics, n) for n in NAMES])
-        loo = np.array(loo)
+            estimates.append([getattr(r.intrinsics, n) for n in NAMES])
+        loo = np.array(estimates)
         spread = loo.std(axis=0)  # population std of the V leave-one-out estimates
         for j, name in enumerate(NAMES):
             value = getattr(full.intrinsics, name)
@@ -180,6 +192,57 @@ def markdown(rows: list[dict]) -> str:
         + "."
     )
     return "\n".join(out)
+
+
+COLUMNS = [
+    "set", "model", "views found", "param", "ours", "formal σ", "cross-validated σ", "LOO scatter s", "√(V−1)·s",
+    "reference", "ref value", "ours − ref", "(ours − ref) / CV σ",
+]  # fmt: skip
+
+
+def run(config) -> dict:
+    """The ``bench.run_all`` entry: the table of :func:`markdown` as a result record."""
+    from .common import Result
+
+    res = Result(NAME, "Honest sigma on real images: formal and cross-validated std vs leave-one-out scatter", config)
+    res.note(__doc__.split("\n\n")[0].replace("\n", " "))
+    cases = CASES[: config.pick(1, 2, len(CASES))]
+    root = shared_data_dir()
+    missing = sorted({str(root / c[1]) for c in cases if not (root / c[1]).is_dir()})
+    if missing:
+        res.skip("real images", f"the shared data set is not here ({', '.join(missing)})")
+        return res.finish(ran_anything=False)
+    max_leave_out = config.pick(3, None, None)
+    rows = measure(cases, max_leave_out)
+    res.data["rows"] = rows
+    res.table(
+        "Formal vs cross-validated σ against the leave-one-out scatter and an independent tool",
+        COLUMNS,
+        [
+            [
+                r["set"],
+                r["model"],
+                r["views"],
+                r["name"],
+                f"{r['value']:.3f}",
+                f"{r['formal']:.3f}",
+                f"{r['cv']:.3f}",
+                f"{r['loo']:.3f}",
+                f"{r['implied']:.3f}",
+                r["reference"],
+                f"{r['ref']:.3f}",
+                f"{r['diff']:+.3f}",
+                f"{r['diff'] / r['cv']:+.2f}",
+            ]
+            for r in rows
+        ],  # fmt: skip
+        note=""
+        if max_leave_out is None
+        else f"smoke level: the scatter from {max_leave_out} leave-one-out refits only",
+    )
+    worst = max(abs(r["diff"] / r["cv"]) for r in rows)
+    res.goal("largest |ours − reference| / cross-validated σ", "≤ 3", f"{worst:.2f}", worst <= 3)
+    return res.finish()
 
 
 def main(argv=None) -> int:

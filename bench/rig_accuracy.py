@@ -404,7 +404,8 @@ def _real_pair(res: Result) -> dict:
     img: list[list] = [[], []]
     for i in range(1, 15):
         for k, side in enumerate(("left", "right")):
-            d = detect(cv2.imread(str(root / side / f"{side}{i:02d}.jpg")), target)
+            image = cv2.imread(str(root / side / f"{side}{i:02d}.jpg"))
+            d = None if image is None else detect(image, target)
             obj[k].append(None if d is None else d.object_points)
             img[k].append(None if d is None else d.image_points)
     t0 = time.perf_counter()
@@ -474,8 +475,8 @@ def run(config: BenchConfig) -> dict:
         "and 580 px, k1 −0.12. Every component's error is the estimate minus the truth of T_cam0_cam1."
     )
     res.note(
-        "Until `rig_accuracy` is listed in `bench.BENCHMARKS`, run it with "
-        "`OPENBLAS_NUM_THREADS=1 python -m bench.rig_accuracy` (prints this section; `--quick`, `--smoke`)."
+        "Also standalone: `OPENBLAS_NUM_THREADS=1 python -m bench.rig_accuracy` (prints this section; "
+        "`--quick`, `--smoke`)."
     )
     res.data["stereo"] = _stereo_monte_carlo(res, config)
     res.data["known_pose"] = _known_pose_monte_carlo(res, config)
