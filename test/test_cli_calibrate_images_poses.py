@@ -17,12 +17,14 @@ import contextlib
 import io
 import json
 import math
+import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import yaml
+from scipy.spatial.transform import Rotation
 
 from camcal_ros.cli import main
 from camcal_ros.core.camera_yaml import read_camera_yaml
@@ -161,6 +163,16 @@ def test_both_mounts_calibrate_within_their_reported_sigma(rendered, tmp_path, m
         assert np.all(in_sigma < SIGMA_K), (name, in_sigma)
     calib = read_camera_yaml(out_yaml)
     np.testing.assert_allclose(calib.K[0, 0], report["intrinsics"]["fx"])
+    if mount == "tracked":
+        # the URDF joint printed for the wrist camera is the inverse of the reported T_camera_tracked
+        # (rpy: fixed-axis roll, pitch, yaw, R = Rz Ry Rx)
+        match = re.search(r'<origin xyz="([^"]+)" rpy="([^"]+)"/>', out)
+        assert match is not None, out
+        xyz, rpy = (np.array(g.split(), dtype=float) for g in match.groups())
+        T_tracked_camera = invert_transform(np.asarray(report["T_camera_tracked"]))
+        np.testing.assert_allclose(xyz, T_tracked_camera[:3, 3], atol=1e-6)
+        R = Rotation.from_euler("xyz", rpy).as_matrix()
+        np.testing.assert_allclose(R, T_tracked_camera[:3, :3], atol=1e-5)
 
 
 def _refused(folder: Path, table: Path, tmp_path: Path, *extra) -> str:
@@ -198,6 +210,11 @@ def test_millimetres_are_refused_naming_the_unit_flag(rendered, tmp_path):
     table = _write_table(tmp_path / "poses.yaml", _robot_poses(truth, "static"), scale=1000.0)  # units not stated
     err = _refused(folder, table, tmp_path, "--estimate-target-offset")
     assert "millimetres" in err and "--pose-units mm" in err
+    code, _, err = run_cli(
+        "calibrate-images", folder, *TARGET, "--poses", table, "--pose-units", "mm",
+        "--estimate-target-offset", "-o", tmp_path / "camera.yaml",
+    )  # fmt: skip
+    assert code == 0, err
 
 
 def test_an_unestimated_target_offset_is_refused_naming_the_flag(rendered, tmp_path):

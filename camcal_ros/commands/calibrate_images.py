@@ -370,6 +370,7 @@ def run_single(args: argparse.Namespace, directory: Path) -> int:
     used = [names[i] for i in result.views_used]
     print(summarize(result, used, rejected, names))
     if pose_check is not None:
+        print(_transforms_text(result))
         print(_pose_check_text(pose_check, names))
 
     failed = session.check_gates(result)
@@ -557,6 +558,56 @@ def _finding_text(finding, names: list[str]) -> str:
     if flags:
         text += ". On the command line: " + "; ".join(flags)
     return text
+
+
+def _transforms_text(result) -> str:
+    """The estimated transforms of a known-pose result, each component with its 1σ (the larger of
+    formal and cross-validated, what the gates judge): translation in m ± mm, rotation vector in
+    deg (left update about the destination frame's axes, the solver's parameters); for a wrist
+    camera also ``T_tracked_camera`` as a URDF joint (xyz m, rpy rad), and the pose noise."""
+    import math
+
+    import numpy as np
+
+    from ..core.transforms import invert_transform, matrix_to_rodrigues
+
+    def sigma(name: str) -> float:
+        values = (result.std.get(name), result.std_cross_validation.get(name))
+        return max((float(v) for v in values if v is not None), default=math.nan)
+
+    lines = []
+    for name in ("T_camera_world", "T_tracked_target", "T_camera_tracked", "T_world_target"):
+        T = getattr(result, name, None)
+        if T is None:
+            continue
+        if f"{name}.tx" not in result.std:
+            lines.append(f"{name}: held as given (not estimated)")
+            continue
+        t, r = np.asarray(T)[:3, 3], np.degrees(matrix_to_rodrigues(np.asarray(T)[:3, :3]))
+        ts = [1e3 * sigma(f"{name}.t{c}") for c in "xyz"]
+        rs = [math.degrees(sigma(f"{name}.r{c}")) for c in "xyz"]
+        lines.append(
+            f"{name}: t = ({', '.join(f'{v:+.4f}' for v in t)}) m ± ({', '.join(f'{v:.2f}' for v in ts)}) mm, "
+            f"rotation vector ({', '.join(f'{v:+.3f}' for v in r)}) deg ± ({', '.join(f'{v:.3f}' for v in rs)}) deg"
+        )
+    if result.T_camera_tracked is not None:
+        from scipy.spatial.transform import Rotation
+
+        T = invert_transform(np.asarray(result.T_camera_tracked))
+        rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")  # URDF rpy: fixed-axis roll, pitch, yaw
+        lines.append(
+            'T_tracked_camera as a URDF joint: <origin xyz="'
+            + " ".join(f"{v:.6f}" for v in T[:3, 3])
+            + '" rpy="'
+            + " ".join(f"{v:.6f}" for v in rpy)
+            + '"/>'
+        )
+    if getattr(result, "pose_noise", "") in ("auto", "fixed"):
+        lines.append(
+            f"tracked-pose noise ({'estimated' if result.pose_noise == 'auto' else 'as configured'}): "
+            f"{1e3 * result.pose_sigma_m:.3g} mm, {math.degrees(result.pose_sigma_rad):.3g} deg per axis; σ includes it"
+        )
+    return "\n".join(lines)
 
 
 def _pose_check_text(check, names: list[str]) -> str:
