@@ -120,7 +120,7 @@ def pair_images(folders: list[list[Path]], rule: str = "auto") -> Pairing:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "calibrate-rig",
-        help="calibrate a camera rig from one folder of images per camera",
+        help="calibrate a camera rig from one folder of images per camera (alias of calibrate-images DIR DIR ...)",
         description="Detect the target in every folder's images, pair them into rig views and calibrate all "
         "cameras and their relative poses jointly (two cameras: a rectified stereo pair).",
     )
