@@ -17,6 +17,8 @@ Modules
 ``rig_accuracy``      camera rigs: relative pose vs the CRLB and ``cv2.stereoCalibrate``
 ``honest_sigma``      real images: formal and cross-validated sigma vs the leave-one-out scatter
 ``tf_buffer_cost``    the TF buffer's CPU cost for a 6-joint arm at 500 Hz ``/tf``
+``drift_power``       the drift check: false alarms at its level, power against drift size, views needed
+``fleet_throughput``  many recordings: serial vs Dask workers, memory per recording
 
 This package deliberately imports nothing heavy here: ``run_all`` must set the
 BLAS thread environment before numpy is first imported.
@@ -32,4 +34,6 @@ BENCHMARKS = (
     "rig_accuracy",
     "honest_sigma",
     "tf_buffer_cost",
+    "drift_power",
+    "fleet_throughput",
 )

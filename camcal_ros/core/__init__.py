@@ -28,12 +28,16 @@ if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the same names
     from .camera_yaml import write_camera_yaml as write_camera_yaml
     from .config import SessionConfig as SessionConfig
     from .config import load_config as load_config
+    from .deployed_calibration import DeployedCalibration as DeployedCalibration
     from .detection import Detection as Detection
     from .detection import detect as detect
     from .detection import draw_detection as draw_detection
     from .dlt import decompose_projection_matrix as decompose_projection_matrix
     from .dlt import estimate_projection_matrix as estimate_projection_matrix
     from .dlt import rq_decomposition as rq_decomposition
+    from .drift_check import DriftCheckResult as DriftCheckResult
+    from .drift_check import check_drift as check_drift
+    from .drift_check import check_views as check_views
     from .errors import CalibrationError as CalibrationError
     from .errors import ConfigurationError as ConfigurationError
     from .errors import ConvergenceError as ConvergenceError
@@ -202,6 +206,11 @@ _EXPORTS: dict[str, str] = {
     "calibrate_rig_known_poses": "rig",
     "RigCalibrationResult": "rig",
     "stereo_rectify": "stereo",
+    # is the deployed calibration still good?
+    "DeployedCalibration": "deployed_calibration",
+    "DriftCheckResult": "drift_check",
+    "check_drift": "drift_check",
+    "check_views": "drift_check",
 }
 
 __all__ = sorted(_EXPORTS)
