@@ -86,6 +86,16 @@ _MAX_REGIONS = 2
 #: this fraction of the spacing is refined again from their midpoint
 _MISFIT_FRACTION = 0.2
 _CHESSBOARD_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+#: findChessboardCornersSB with the flags calibration users pass (the escalation)
+_SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+#: the escalation runs only on a cluster of at least this fraction of the board's
+#: corners (and at most _CASCADE_MAX_FRACTION): below it the board is cut by the
+#: frame or covered, and OpenCV's detectors, which want the whole board, fail too
+_ESCALATE_MIN_FRACTION = 0.75
+#: ... whose corners are at least this far apart (full-resolution px): OpenCV's
+#: detectors find no squares smaller than about 7 px, and denser lattices are
+#: keyboards, grilles and screens (in the OpenCV sample scenes: 4-6 px)
+_ESCALATE_MIN_SPACING_PX = 7.0
 
 
 @dataclass(frozen=True)
@@ -276,6 +286,48 @@ def _decode_region(search: _SearchImage, region: _Region, board: Chessboard):
     return None
 
 
+def _escalate(search: _SearchImage, region: _Region, board: Chessboard):
+    """OpenCV's stronger detectors where the cheap path failed on a board-sized cluster:
+    ``(view, corners, how)`` or None.
+
+    Tried in cost order, each tens to hundreds of milliseconds at 640x480 when it
+    succeeds (up to a second or two when it fails), paid only by frames whose
+    lattice evidence says a whole board is there:
+
+    1. ``findChessboardCornersSB`` on the cluster's crop at full resolution,
+       first with no flags (the fastest, and on blurred steep boards of small
+       squares the most successful), then with the flags calibration users pass
+       (:data:`_SB_FLAGS`); either decodes boards the threshold-based detector
+       cannot;
+    2. on the whole search image, the classic cascade (:data:`_CHESSBOARD_FLAGS`:
+       its adaptive-threshold block size is a fraction of the image's smaller
+       side, so it can succeed on the frame where it failed on the crop) and SB
+       with :data:`_SB_FLAGS` (whose outcome also depends on the crop).
+
+    The result is therefore a superset of what these OpenCV calls find on the
+    search image and on the crop. SB's corners are good to a few tenths of a
+    pixel, and up to several pixels on steep views; they are refined like those
+    from a binary image.
+    """
+    view = _SearchImage(search.full, None) if search.downscaled else search
+    a0, b0, a1, b1 = _crop_box(region, view, search)
+    crop = np.ascontiguousarray(view.image[b0:b1, a0:a1])
+    size = board.pattern_size
+    if min(crop.shape) >= 24:
+        offset = np.array([a0, b0], dtype=np.float64)
+        for flags, tag in ((0, "sb"), (_SB_FLAGS, "sb exhaustive")):
+            found, corners = cv2.findChessboardCornersSB(crop, size, flags=flags)
+            if found and corners is not None:
+                return view, corners.reshape(-1, 2).astype(np.float64) + offset, f"{tag}, saddle-lattice crop"
+    found, corners = cv2.findChessboardCorners(search.image, size, flags=_CHESSBOARD_FLAGS)
+    if found and corners is not None:
+        return search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame (escalated)"
+    found, corners = cv2.findChessboardCornersSB(search.image, size, flags=_SB_FLAGS)
+    if found and corners is not None:
+        return search, corners.reshape(-1, 2).astype(np.float64), "sb exhaustive, whole frame"
+    return None
+
+
 def _find_chessboard(search: _SearchImage, board: Chessboard):
     """Locate and decode the board: ``(view, corners (rows*cols, 2) view px, how)`` or None.
 
@@ -306,6 +358,7 @@ def _find_chessboard(search: _SearchImage, board: Chessboard):
         )
         levels.append((half, 2.0))
     levels.append((search.image, 1.0))
+    whole = None  # the last cluster that holds about a whole board
     for image, scale in levels:
         uv, strength, polarity = _saddle_points(image, scale)
         for region in _lattice_regions(uv, strength, polarity, n):
@@ -314,7 +367,15 @@ def _find_chessboard(search: _SearchImage, board: Chessboard):
             result = _decode_region(search, region, board)
             if result is not None:
                 return result
-    return None
+            if (
+                whole is None
+                and _ESCALATE_MIN_FRACTION * n <= region.count <= _CASCADE_MAX_FRACTION * n
+                and region.spacing_px * min(search.scale_x, search.scale_y) >= _ESCALATE_MIN_SPACING_PX
+            ):
+                whole = region
+    # The cheap path failed where a whole board could be: OpenCV's stronger
+    # detectors on it, so that no board they find is lost.
+    return None if whole is None else _escalate(search, whole, board)
 
 
 # --------------------------------------------------------------------------- lattice cells and misfit repair

@@ -309,7 +309,7 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection
     view, corners, how = found
     corners = _orient_chessboard(view.image, corners, board)
     uv, half_windows, quality = _refine_corners(
-        view, corners, _board_cells(board), fixed_hw, coarse=how.startswith("binary")
+        view, corners, _board_cells(board), fixed_hw, coarse=how.startswith(("binary", "sb"))
     )
     if fixed_hw is None and board.rows >= 3 and board.cols >= 3:
         uv = _repair_misfits(gray, uv, half_windows, board)

@@ -24,6 +24,12 @@ the edge pixels' samples.
 Brightness: the board's reflectance (0 black, 1 white) maps to
 ``black_level .. white_level``; rays that miss the board see the background;
 then optional vignetting, Gaussian blur and Gaussian noise; output uint8.
+
+The harder conditions of real cameras that the renderer's ideal optics leave
+out are added to a rendered frame by :func:`degrade` (seeded): interlaced
+fields, analogue video noise (row jitter and horizontally correlated noise)
+and JPEG compression. None of them moves the true corner positions on
+average, so the renderer's ground truth stays the truth.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from ..core.errors import ConfigurationError, InvalidInputError
 from ..core.intrinsics import Distortion, Intrinsics
 from ..core.projection import undistort_points
 
-__all__ = ["render_target", "clutter_background", "pixel_rays"]
+__all__ = ["render_target", "clutter_background", "pixel_rays", "degrade"]
 
 #: Largest supported image side: bounds memory (cached rays are 16 bytes per pixel).
 _MAX_SIDE = 8192
@@ -281,3 +287,68 @@ def render_target(
     if noise_sigma > 0.0:
         image = image + rng.normal(0.0, float(noise_sigma), size=image.shape)
     return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def degrade(
+    image: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    interlace_px: float = 0.0,
+    analogue_noise: float = 0.0,
+    jpeg_quality: int | None = None,
+) -> np.ndarray:
+    """Add the artefacts of real video cameras to a rendered ``(H, W)`` uint8 frame.
+
+    Applied in the order a camera chain applies them:
+
+    1. ``interlace_px``: the two fields of an interlaced sensor exposed at
+       different moments of a sideways motion: even rows shift by
+       ``+interlace_px / 2``, odd rows by ``-interlace_px / 2`` (px, linear
+       interpolation), so the truth stays the mid-exposure position and each
+       corner sees a comb of ``interlace_px``.
+    2. ``analogue_noise``: the analogue video link, in 8-bit grey levels: a
+       per-row horizontal timebase jitter (zero-mean, ``0.05 x analogue_noise``
+       px rms, at most 0.5 px) and noise of ``analogue_noise`` rms correlated
+       along the rows (a 1-D Gaussian of 1.5 px, the link's bandwidth).
+    3. ``jpeg_quality``: encoded and decoded as JPEG at that quality (1..100).
+
+    Returns a new uint8 array of the same shape; ``image`` is left untouched.
+    """
+    import cv2
+
+    image = np.asarray(image)
+    if image.ndim != 2 or image.dtype != np.uint8:
+        raise InvalidInputError(f"degrade() takes an (H, W) uint8 image, got {image.dtype} of shape {image.shape}")
+    for name, value in (("interlace_px", interlace_px), ("analogue_noise", analogue_noise)):
+        if not (np.isfinite(value) and value >= 0.0):
+            raise ConfigurationError(f"{name} must be finite and >= 0, got {value!r}")
+    if jpeg_quality is not None and not (isinstance(jpeg_quality, (int, np.integer)) and 1 <= jpeg_quality <= 100):
+        raise ConfigurationError(f"jpeg_quality must be an integer in 1..100 or None, got {jpeg_quality!r}")
+    out: np.ndarray = image.astype(np.float32)
+    h, w = out.shape
+    shift = np.zeros(h, dtype=np.float32)
+    if interlace_px > 0.0:
+        shift += np.where(np.arange(h) % 2 == 0, 0.5, -0.5).astype(np.float32) * float(interlace_px)
+    if analogue_noise > 0.0:
+        jitter = rng.normal(0.0, 0.05 * float(analogue_noise), size=h)
+        shift += np.clip(jitter, -0.5, 0.5).astype(np.float32)
+    if np.any(shift != 0.0):
+        # row v, column u samples the scene at u - shift[v]: the content moves by +shift
+        map_u = np.arange(w, dtype=np.float32)[None, :] - shift[:, None]
+        map_v = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, axis=1)
+        out = cv2.remap(out, np.ascontiguousarray(map_u), map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    if analogue_noise > 0.0:
+        noise: np.ndarray = rng.normal(0.0, 1.0, size=(h, w)).astype(np.float32)
+        noise = cv2.GaussianBlur(noise, (0, 0), sigmaX=1.5, sigmaY=1e-3)
+        noise = noise * (float(analogue_noise) / max(float(noise.std()), 1e-6))
+        out = out + noise
+    out8: np.ndarray = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    if jpeg_quality is not None:
+        ok, data = cv2.imencode(".jpg", out8, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        if not ok:
+            raise InvalidInputError("JPEG encoding failed")
+        decoded = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+        if decoded is None:
+            raise InvalidInputError("JPEG decoding failed")
+        out8 = decoded
+    return out8
