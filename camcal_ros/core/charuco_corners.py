@@ -6,6 +6,9 @@ report a corner only where both markers beside it are found.
 :func:`_find_charuco_corners` returns the corners as ``(M, 2)`` float64
 pixels ``(u, v)`` of the image given, with their ``(M,)`` ids, which index
 :attr:`~camcal_ros.core.targets.Charuco.object_points`.
+:func:`_marker_candidates` counts the square outlines the marker detector
+considered (accepted or not): the evidence that a board too small for the
+search image could be there.
 """
 
 from __future__ import annotations
@@ -56,3 +59,20 @@ def _find_charuco_corners(image: np.ndarray, board: Charuco, modern: bool):
     if ids is None or corners is None or len(ids) == 0:
         return None, None, n_markers
     return np.asarray(corners, np.float64).reshape(-1, 2), np.asarray(ids, np.int64).ravel(), n_markers
+
+
+def _marker_candidates(image: np.ndarray, board: Charuco, modern: bool) -> int:
+    """Markers found plus square candidates rejected by the ArUco detector in ``image``.
+
+    A board whose markers are too small to decode in a downscaled image still
+    leaves dozens of rejected square candidates (a 1600x1200 frame shrunk to
+    640x480 with 24 px squares: 2 markers, 73 rejected); clutter leaves a few.
+    """
+    _cv_board, _detector, dictionary, params = _charuco_backend(board, modern)
+    if modern:
+        _corners, ids, rejected = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters()).detectMarkers(
+            image
+        )
+    else:
+        _corners, ids, rejected = cv2.aruco.detectMarkers(image, dictionary, parameters=params)
+    return (0 if ids is None else len(ids)) + (0 if rejected is None else len(rejected))

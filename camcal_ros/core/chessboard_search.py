@@ -96,6 +96,9 @@ _ESCALATE_MIN_FRACTION = 0.75
 #: detectors find no squares smaller than about 7 px, and denser lattices are
 #: keyboards, grilles and screens (in the OpenCV sample scenes: 4-6 px)
 _ESCALATE_MIN_SPACING_PX = 7.0
+#: a downscaled search that found nothing looks again in the frame shrunk by two
+#: when the search image is more than this many times smaller, else in the frame
+_FINER_MIN_SCALE = 2.5
 
 
 @dataclass(frozen=True)
@@ -329,6 +332,26 @@ def _escalate(search: _SearchImage, region: _Region, board: Chessboard):
 
 
 def _find_chessboard(search: _SearchImage, board: Chessboard):
+    """:func:`_locate_and_decode` in the search image, then, if the search image is
+    downscaled and nothing was found, again at a finer resolution: a search-image
+    size must not cost recall.
+
+    Squares under about 5 search pixels leave no saddle lattice in the search
+    image, so the finer look cannot be gated by evidence there; it is a saddle
+    search of the frame shrunk by two (or the frame itself when the search image
+    is less than 2.5 times smaller), about 3 ms on a board-less 1920x1080 frame,
+    and decodes only where it finds a lattice.
+    """
+    found = _locate_and_decode(search, board, quick=True)
+    if found is not None or not search.downscaled:
+        return found
+    h, w = search.full.shape
+    scale = max(search.scale_x, search.scale_y)
+    finer = _SearchImage(search.full, max(w, h) // 2 if scale > _FINER_MIN_SCALE else None)
+    return _locate_and_decode(finer, board, quick=False)
+
+
+def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool):
     """Locate and decode the board: ``(view, corners (rows*cols, 2) view px, how)`` or None.
 
     A board in plain view (most frames of a calibration) comes out of one
@@ -336,14 +359,16 @@ def _find_chessboard(search: _SearchImage, board: Chessboard):
     Otherwise the board is located as a lattice of saddle points, at half the
     search resolution first (enough for squares of about 10 search px, at a
     quarter of the cost), then in the search image itself, and decoded in a
-    crop around it. ``how`` says which path found it; "binary" corners are
-    good to a few pixels only.
+    crop around it. ``how`` says which path found it; "binary" and "sb"
+    corners are good to a few pixels only. ``quick`` False (the finer look of
+    :func:`_find_chessboard`) skips the whole-image attempt and the half
+    level, which the coarser search image has covered.
     """
-    if _HAS_PLAIN_FLAG:
+    if quick and _HAS_PLAIN_FLAG:
         corners = _binary_attempt(search.image, board, dilations=1)
         if corners is not None:
             return search, corners, "binary, whole frame"
-    elif cv2.checkChessboard(search.image, board.pattern_size):
+    elif quick and cv2.checkChessboard(search.image, board.pattern_size):
         # Without single attempts, the former pipeline first (same corners as
         # ever): OpenCV's gate, then its full search of the search image
         found, corners = cv2.findChessboardCorners(search.image, board.pattern_size, flags=_CHESSBOARD_FLAGS)
@@ -351,7 +376,7 @@ def _find_chessboard(search: _SearchImage, board: Chessboard):
             return search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame"
     n = board.object_points.shape[0]
     levels = []
-    if min(search.image.shape) >= 200:
+    if quick and min(search.image.shape) >= 200:
         h, w = search.image.shape
         half = cv2.resize(
             search.image, (w // 2, h // 2), dst=_scratch("half", (h // 2, w // 2)), interpolation=cv2.INTER_AREA

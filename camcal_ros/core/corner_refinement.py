@@ -250,6 +250,115 @@ def _refine_corners(
     return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality
 
 
+# --------------------------------------------------------------------------- saddle-point refinement
+
+#: the saddle refinement smooths each corner to a total Gaussian sigma of this
+#: fraction of the corner spacing ...
+_SADDLE_SIGMA_PER_SPACING = 0.1
+#: ... or of this many times the board's own blur sigma (edge width / 2.56), if more ...
+_SADDLE_SIGMA_PER_BLUR = 2.0
+#: ... but never more than this fraction of the spacing (the neighbouring
+#: corners' edges, which do not pass through the corner, stay out of reach)
+_SADDLE_MAX_SIGMA_PER_SPACING = 0.25
+#: smallest added smoothing (px): a sampled Gaussian derivative needs about this
+_SADDLE_MIN_KERNEL_SIGMA = 0.8
+#: Newton steps from a cornerSubPix start: two reach 1e-3 px on every render tried
+_SADDLE_ITERATIONS = 3
+_SADDLE_TOLERANCE_PX = 1e-3
+
+
+def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_width_px: float) -> np.ndarray:
+    """Chessboard corners as saddle points of the smoothed image, ``(M, 2)`` px.
+
+    An X-junction is point-symmetric about the corner (opposite quadrants have
+    the same colour), whatever the perspective, and so is its image under any
+    point-symmetric blur: the gradient of the image smoothed by a Gaussian
+    vanishes exactly at the corner, which is a saddle there (Lucchese & Mitra
+    2002; Placht et al., ROCHADE, 2014, fit the same saddle with a quadratic).
+    Each corner is moved by Newton steps ``-H^-1 g`` on the gradient ``g`` and
+    Hessian ``H`` of ``G_sigma * image`` evaluated at the corner itself with
+    sampled Gaussian-derivative kernels (no image-sized filtering), until the
+    step is below 1e-3 px.
+
+    The smoothing brings the total blur to ``max(0.1 x spacing, 2 x board blur)``
+    sigma, at most 0.25 x spacing: enough for the quadratic shape near the
+    saddle to hold and for noise to average out, little enough that the next
+    corners' edges stay out of the kernel. Unlike ``cornerSubPix``, whose window
+    must end before the neighbouring squares, this does not lose accuracy on
+    blurred boards of small squares (on the renders of
+    ``bench/detection_recall.py``: 0.04 instead of 0.12 px median error).
+
+    An illumination gradient (vignetting, uneven light) adds a slope that moves
+    the saddle; it is estimated from the smoothed grey level at the corners (a
+    quadratic surface over the board, which tracks the illumination since every
+    corner sits at mid-grey) and subtracted from ``g``.
+
+    ``spacing_px``: median distance to the nearest lattice neighbour;
+    ``edge_width_px``: the board's 10-90 % edge rise (:func:`_quality`).
+    Corners where the smoothed image is not a saddle (determinant of ``H`` >= 0)
+    keep their position.
+    """
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    blur_sigma = edge_width_px / 2.56 if np.isfinite(edge_width_px) else 0.0
+    total = max(_SADDLE_SIGMA_PER_SPACING * spacing_px, _SADDLE_SIGMA_PER_BLUR * blur_sigma)
+    total = float(np.clip(total, 1.0, max(1.0, _SADDLE_MAX_SIGMA_PER_SPACING * spacing_px)))
+    sigma = max(np.sqrt(max(total**2 - blur_sigma**2, 0.0)), _SADDLE_MIN_KERNEL_SIGMA)
+    r = int(np.ceil(3.0 * sigma)) + 1
+    offsets = np.arange(-r, r + 1)
+    h, w = gray.shape
+    inv_s2 = 1.0 / sigma**2
+    p = uv.copy()
+    active = np.ones(len(p), dtype=bool)
+    for _ in range(_SADDLE_ITERATIONS):
+        c = np.rint(p).astype(np.int64)
+        qu = np.clip(c[:, :1] + offsets, 0, w - 1)  # (M, n) sample columns and rows
+        qv = np.clip(c[:, 1:] + offsets, 0, h - 1)
+        patches = gray[qv[:, :, None], qu[:, None, :]].astype(np.float32)  # (M, n, n), rows v
+        # separable kernels of sum_q I(q) G(p - q) and its p-derivatives, e = p - q
+        ku, kv = _gaussian_kernels(p[:, 0:1] - qu, inv_s2), _gaussian_kernels(p[:, 1:2] - qv, inv_s2)
+        S = np.matmul(kv.transpose(0, 2, 1), np.matmul(patches, ku))  # (M, 3, 3): [v-order, u-order]
+        level, ix, iy = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0]
+        ixx, iyy, ixy = S[:, 0, 2], S[:, 2, 0], S[:, 1, 1]
+        if len(p) >= 10:
+            slope = _illumination_slope(p, level.astype(np.float64))
+            ix, iy = ix - slope[:, 0], iy - slope[:, 1]
+        det = ixx * iyy - ixy * ixy
+        saddle = det < 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.column_stack([-(iyy * ix - ixy * iy) / det, -(ixx * iy - ixy * ix) / det])
+        step = np.where((saddle & active)[:, None] & np.isfinite(step), np.clip(step, -1.0, 1.0), 0.0)
+        p += step
+        active &= np.abs(step).max(axis=1) >= _SADDLE_TOLERANCE_PX
+        if not np.any(active):
+            break
+    return p
+
+
+def _gaussian_kernels(e: np.ndarray, inv_s2: float) -> np.ndarray:
+    """``(M, n, 3)`` float32 columns ``[G, dG/dp, d2G/dp2]`` of a normalised 1-D
+    Gaussian at offsets ``e = p - q`` (M, n), px."""
+    g = np.exp(-0.5 * e * e * inv_s2)
+    g /= g.sum(axis=1, keepdims=True)
+    out = np.empty(e.shape + (3,), dtype=np.float32)
+    out[..., 0] = g
+    out[..., 1] = -e * inv_s2 * g
+    out[..., 2] = (e * e * inv_s2 - 1.0) * inv_s2 * g
+    return out
+
+
+def _illumination_slope(uv: np.ndarray, level: np.ndarray) -> np.ndarray:
+    """``(M, 2)`` gradient (grey levels / px) at ``uv`` of a quadratic surface fitted
+    to the smoothed grey ``level`` (M,) at the corners: the illumination's slope."""
+    centre = uv.mean(axis=0)
+    scale = max(float(uv.std()), 1.0)
+    x, y = ((uv - centre) / scale).T
+    basis = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+    coef = np.linalg.lstsq(basis, level, rcond=None)[0]
+    gx = (coef[1] + 2 * coef[3] * x + coef[4] * y) / scale
+    gy = (coef[2] + coef[4] * x + 2 * coef[5] * y) / scale
+    return np.column_stack([gx, gy])
+
+
 # --------------------------------------------------------------------------- quality
 
 

@@ -94,21 +94,49 @@ with the searched area.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from .charuco_corners import _HAS_CHARUCO_DETECTOR, _find_charuco_corners
+from .charuco_corners import _HAS_CHARUCO_DETECTOR, _find_charuco_corners, _marker_candidates
 from .chessboard_search import _board_cells, _find_chessboard, _repair_misfits
 from .circle_grids import _blob_detector, _ellipse_centre_offsets, _refine_circle_centres
-from .corner_refinement import _fit_homography, _homography_rms, _median, _quality, _refine_corners
+from .corner_consistency import check_corners
+from .corner_refinement import (
+    _PRESMOOTH_PER_SPACING,
+    _PRESMOOTH_SIGMA_PX,
+    _corner_subpix,
+    _fit_homography,
+    _homography_rms,
+    _lattice_neighbour_distance,
+    _median,
+    _quality,
+    _refine_corners,
+    _saddle_refine,
+)
 from .errors import DetectionError
 from .search_image import _SearchImage
 from .target_orientation import _orient_chessboard, _orient_circles
 from .targets import Charuco, Chessboard, CircleGrid
 
 Target = Chessboard | Charuco | CircleGrid
+
+#: chessboards whose edge width (10-90 % rise) is at least this fraction of the
+#: corner spacing are refined by the saddle estimator, the others by cornerSubPix
+#: alone. Sharp boards measure 0.05-0.10 (the OpenCV sample and fisheye webcam
+#: images at most 0.099), blur of 1.5 px sigma at 30 px squares 0.11-0.16, the
+#: held-out camera's kind of board 0.2-0.25. Below it both estimators agree with
+#: the rendered truth to about 0.03 px; above it cornerSubPix drifts. On the real
+#: sample images cornerSubPix's corners are the ones OpenCV's reference matches.
+_SADDLE_MIN_EDGE_PER_SPACING = 0.12
+
+_EMPTY_IDS = np.zeros(0, dtype=np.int64)
+_EMPTY_IDS.setflags(write=False)
+
+#: a downscaled ChArUco search that found no marker looks again at full
+#: resolution when the marker detector saw at least this many square outlines
+_CHARUCO_FULL_RES_CANDIDATES = 8
 
 
 @dataclass(frozen=True)
@@ -141,6 +169,20 @@ class Detection:
         RMS distance of the points from the best-fitting plane-to-image
         homography. Noise-level on a flat board seen by a distortion-free
         camera; lens distortion and false matches raise it.
+    rerefined_ids : (R,) int64
+        Ids of corners that disagreed with the position their lattice
+        neighbours predict (:mod:`camcal_ros.core.corner_consistency`) and were
+        refined again with a smaller window; they are in ``ids``.
+    dropped_ids : (D,) int64
+        Ids of corners that disagreed and could not be re-refined: they are left
+        out of ``ids`` (and ``partial`` is then True). Empty for a clean view.
+    refinement : str
+        The sub-pixel estimator of the final positions: ``"saddle"`` (chessboards
+        with adaptive windows: the saddle point of the smoothed image, see
+        :func:`~camcal_ros.core.corner_refinement._saddle_refine`),
+        ``"cornerSubPix"`` (a fixed ``subpix_half_window``, and ChArUco, whose
+        markers sit too close to the corners for the saddle's smoothing) or
+        ``"centroid"`` (circle grids).
     """
 
     image_points: np.ndarray
@@ -152,6 +194,9 @@ class Detection:
     edge_width_px: float
     contrast: float
     homography_rms_px: float
+    rerefined_ids: np.ndarray = field(default_factory=lambda: _EMPTY_IDS)
+    dropped_ids: np.ndarray = field(default_factory=lambda: _EMPTY_IDS)
+    refinement: str = "cornerSubPix"
 
     @property
     def num_points(self) -> int:
@@ -275,15 +320,30 @@ def _to_gray8(image: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- per-target pipelines
 
 
-def _make_detection(gray, target, ids, uv, method, partial, feature_half_size, quality=None) -> Detection:
+def _make_detection(
+    gray,
+    target,
+    ids,
+    uv,
+    method,
+    partial,
+    feature_half_size,
+    quality=None,
+    rerefined=(),
+    dropped=(),
+    refinement="cornerSubPix",
+) -> Detection:
     """The frozen Detection; ``quality`` is ``(edge_width_px, contrast)`` if already
-    measured around these features (else measured here, with ``feature_half_size``)."""
+    measured around these features (else measured here, with ``feature_half_size``);
+    ``rerefined`` and ``dropped`` are ids (see :class:`Detection`)."""
+    rerefined_ids = np.sort(np.asarray(rerefined, dtype=np.int64))
+    dropped_ids = np.sort(np.asarray(dropped, dtype=np.int64))
     order = np.argsort(ids, kind="stable")
     ids = np.asarray(ids, dtype=np.int64)[order]
     uv = np.ascontiguousarray(uv[order], dtype=np.float64)
     object_points = np.array(target.object_points[ids], dtype=np.float64)
     edge_width, contrast = quality if quality is not None else _quality(gray, uv, feature_half_size)
-    for a in (uv, object_points, ids):
+    for a in (uv, object_points, ids, rerefined_ids, dropped_ids):
         a.setflags(write=False)
     return Detection(
         image_points=uv,
@@ -295,6 +355,9 @@ def _make_detection(gray, target, ids, uv, method, partial, feature_half_size, q
         edge_width_px=edge_width,
         contrast=contrast,
         homography_rms_px=_homography_rms(object_points[:, :2], uv),
+        rerefined_ids=rerefined_ids,
+        dropped_ids=dropped_ids,
+        refinement=refinement,
     )
 
 
@@ -311,11 +374,58 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection
     uv, half_windows, quality = _refine_corners(
         view, corners, _board_cells(board), fixed_hw, coarse=how.startswith(("binary", "sb"))
     )
+    cells = _board_cells(board)
     if fixed_hw is None and board.rows >= 3 and board.cols >= 3:
         uv = _repair_misfits(gray, uv, half_windows, board)
+    ids = np.arange(len(uv))
+    sigma = _presmooth_sigma(uv, cells, fixed_hw)
+    spacing = _median(_lattice_neighbour_distance(uv, cells))
+    edge = quality[0] if quality is not None else float("nan")
+    if fixed_hw is None and not np.isfinite(edge):
+        edge = _quality(gray, uv, int(_median(half_windows)))[0]
+    if fixed_hw is None and edge >= _SADDLE_MIN_EDGE_PER_SPACING * spacing:
+        # Blurred edges across small squares: cornerSubPix's window is squeezed
+        # between the neighbouring squares and drifts (0.1-4 px on the renders of
+        # bench/detection_recall.py); the saddle of the smoothed image, from the
+        # cornerSubPix start, stays within a few hundredths (corner_refinement)
+        uv = _saddle_refine(gray, uv, spacing, edge)
+        refinement = "saddle"
+
+        def refine_again(seeds, rows):
+            return _saddle_refine(
+                gray, _corner_subpix(gray, seeds, np.maximum(half_windows[rows] // 2, 2), sigma), spacing, edge
+            )
+    else:
+        refinement = "cornerSubPix"
+
+        def refine_again(seeds, rows):
+            return _corner_subpix(gray, seeds, np.maximum(half_windows[rows] // 2, 2), sigma)
+
+    checked = check_corners(uv, cells, refine_again)
     hw = int(_median(half_windows))
-    method = f"chessboard: findChessboardCorners{view.tag()} ({how}) + cornerSubPix"
-    return _make_detection(gray, board, np.arange(len(uv)), uv, method, False, hw, quality)
+    detector = "findChessboardCornersSB" if how.startswith("sb") else "findChessboardCorners"
+    method = f"chessboard: {detector}{view.tag()} ({how}) + {refinement}"
+    return _make_detection(
+        gray,
+        board,
+        ids[checked.keep],
+        checked.uv,
+        method,
+        len(checked.dropped) > 0,
+        hw,
+        quality,
+        rerefined=ids[checked.rerefined],
+        dropped=ids[checked.dropped],
+        refinement=refinement,
+    )
+
+
+def _presmooth_sigma(uv, cells, fixed_hw) -> float:
+    """The cornerSubPix pre-smoothing :func:`_refine_corners` used (px)."""
+    if fixed_hw is not None:
+        return 0.0
+    spacing = _median(_lattice_neighbour_distance(uv, cells))
+    return float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
 
 
 # --------------------------------------------------------------------------- charuco
@@ -325,7 +435,17 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
     if modern is None:
         modern = _HAS_CHARUCO_DETECTOR
     search = _SearchImage(gray, max_side)
-    corners, ids, _ = _find_charuco_corners(search.image, board, modern)
+    corners, ids, n_markers = _find_charuco_corners(search.image, board, modern)
+    n_all = board.object_points.shape[0]
+    if search.downscaled and (ids is None or len(ids) < n_all):
+        # A search-image size must not cost recall: markers too small for the
+        # search image are looked for again at full resolution where the marker
+        # detector saw a marker or enough square outlines for a board.
+        if n_markers > 0 or _marker_candidates(search.image, board, modern) >= _CHARUCO_FULL_RES_CANDIDATES:
+            full = _SearchImage(gray, None)
+            corners_full, ids_full, _ = _find_charuco_corners(full.image, board, modern)
+            if ids_full is not None and (ids is None or len(ids_full) > len(ids)):
+                search, corners, ids = full, corners_full, ids_full
     if ids is None or len(ids) < min_corners:
         return None
     nx = board.squares_x - 1
@@ -338,11 +458,30 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
     # (square - marker) / 2 from the corner along both axes.
     cap_fraction = 0.5 * (board.square_size_m - board.marker_size_m) / board.square_size_m
     uv, half_windows, quality = _refine_corners(search, corners, cells, fixed_hw, cap_fraction=cap_fraction)
+    sigma = _presmooth_sigma(uv, cells, fixed_hw)
+
+    def refine_again(seeds, rows):
+        return _corner_subpix(gray, seeds, np.maximum(half_windows[rows] // 2, 2), sigma)
+
+    checked = check_corners(uv, cells, refine_again)
+    if np.count_nonzero(checked.keep) < min_corners:
+        return None
     hw = int(np.median(half_windows))
     api = "CharucoDetector" if modern else "detectMarkers + interpolateCornersCharuco"
     method = f"charuco: {api}{search.tag()} + cornerSubPix"
-    partial = len(ids) < board.object_points.shape[0]
-    return _make_detection(gray, board, ids, uv, method, partial, hw, quality)
+    partial = np.count_nonzero(checked.keep) < n_all
+    return _make_detection(
+        gray,
+        board,
+        ids[checked.keep],
+        checked.uv,
+        method,
+        partial,
+        hw,
+        quality,
+        rerefined=ids[checked.rerefined],
+        dropped=ids[checked.dropped],
+    )
 
 
 # --------------------------------------------------------------------------- circle grids
@@ -385,7 +524,7 @@ def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
         uv = blob_centres - _ellipse_centre_offsets(H, xy, 0.5 * grid.diameter_m)
     method = f"{grid.pattern_name}: findCirclesGrid{search.tag()} + centroid + perspective correction"
     half = int(np.clip(np.median(radius_px) * 1.3, 2, 20))
-    return _make_detection(gray, grid, np.arange(len(uv)), uv, method, False, half)
+    return _make_detection(gray, grid, np.arange(len(uv)), uv, method, False, half, refinement="centroid")
 
 
 # --------------------------------------------------------------------------- drawing
