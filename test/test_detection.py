@@ -271,15 +271,23 @@ def test_real_adaptive_window_agrees_with_reference_and_calibrates_better(real_v
 
 def test_real_fixed_11px_window_hurts_calibration(real_views):
     """OpenCV's customary 11 px half-window on these 19-37 px squares: the
-    calibration RMS more than doubles against the default refinement (README:
-    0.41 px vs 0.198 px)."""
-    object_points = [BOARD_9x6.object_points.astype(np.float32)] * 14
+    calibration RMS is far above the default refinement's (README, plain
+    OpenCV: 0.41 px vs 0.198 px; here 0.34 px vs 0.177 px, the
+    neighbour-consistency check having dropped or re-refined the corners that
+    window pulls furthest off, which it finds)."""
     views = real_views["left"]
     ours = [det.image_points.astype(np.float32) for _, det in views]
-    fixed = [detect(gray, BOARD_9x6, subpix_half_window=11).image_points.astype(np.float32) for gray, _ in views]
-    rms_ours = cv2.calibrateCamera(object_points, ours, (640, 480), None, None)[0]
-    rms_fixed = cv2.calibrateCamera(object_points, fixed, (640, 480), None, None)[0]
-    assert rms_fixed > 2.0 * rms_ours
+    fixed_detections = [detect(gray, BOARD_9x6, subpix_half_window=11) for gray, _ in views]
+    fixed = [det.image_points.astype(np.float32) for det in fixed_detections]
+    rms_ours = cv2.calibrateCamera(
+        [det.object_points.astype(np.float32) for _, det in views], ours, (640, 480), None, None
+    )[0]
+    rms_fixed = cv2.calibrateCamera(
+        [det.object_points.astype(np.float32) for det in fixed_detections], fixed, (640, 480), None, None
+    )[0]
+    assert rms_fixed > 1.6 * rms_ours
+    assert sum(len(det.dropped_ids) + len(det.rerefined_ids) for det in fixed_detections) > 0
+    assert all(len(det.dropped_ids) == 0 for _, det in views)  # the default refinement keeps every corner
 
 
 def _spy_on_full_searches(monkeypatch):

@@ -9,20 +9,24 @@ distortion, which bends the lattice only slowly.
 
 For each corner ``i`` at lattice cell ``c_i = (col, row)``:
 
-1. fit a homography ``H_i`` from the cells of its found neighbours within
+1. fit a quadratic map from the cells of its found neighbours within
    ``_REACH`` cells (a 5x5 block, the corner itself and already flagged
-   corners left out; at least ``_MIN_NEIGHBOURS`` of them) to their image
-   points: normalised DLT (Hartley-Zisserman alg. 4.2), cells taken relative
-   to ``c_i`` and pixels relative to the corner, divided by the local spacing;
-2. the residual ``r_i = |uv_i - H_i c_i|`` (px) is the corner's disagreement
+   corners left out; at least ``_MIN_NEIGHBOURS`` of them), taken relative to
+   ``c_i``, to their image points (least squares, 6 terms per coordinate). On
+   the symmetric block the odd (cubic) terms of perspective and distortion
+   cancel at the centre, so the prediction errs only at fourth order; a
+   homography over the same block misses the lens's curvature (0.6 px median
+   on the OpenCV sample images, against 0.25 px for the quadratic, about
+   what their corner noise alone gives);
+2. the residual ``r_i = |uv_i - q_i(c_i)|`` (px) is the corner's disagreement
    with its neighbours;
 3. a corner is *gross* if ``r_i > max(_K_SIGMA * s, _FLOOR_FRACTION * spacing_i,
    _FLOOR_PX)``, with ``s`` the robust (1.4826 x median) scale of all residuals:
    the floor keeps distortion and noise of a good board from flagging anything.
 
-Gross corners are flagged worst first, one round at a time (a gross corner
-also spoils its neighbours' predictions, so the others are judged again
-without it). Each flagged corner is then refined again by the caller, from the
+Gross corners are flagged in rounds, in each the worst corner of every
+neighbourhood only (a gross corner also spoils its neighbours' predictions, so
+they are judged again without it in the next round). Each flagged corner is then refined again by the caller, from the
 predicted position with a smaller window; it is kept if it now agrees with its
 neighbours, and dropped otherwise.
 
@@ -41,18 +45,17 @@ from .corner_refinement import _lattice_neighbour_distance
 
 #: neighbours within this many lattice steps (a (2R+1)^2 block) predict a corner
 _REACH = 2
-#: fewest neighbours a prediction is made from (a homography needs 4; more
-#: average the neighbours' own noise down)
-_MIN_NEIGHBOURS = 6
+#: fewest neighbours a prediction is made from (the quadratic has 6 terms; a
+#: board corner has 8 in its quarter of the block)
+_MIN_NEIGHBOURS = 8
 #: a residual beyond this many robust sigmas of the board's residuals is gross ...
 _K_SIGMA = 6.0
 #: ... provided it is also beyond this fraction of the local corner spacing ...
 _FLOOR_FRACTION = 0.02
 #: ... and beyond this many pixels (noise and distortion of good boards stay below)
 _FLOOR_PX = 0.3
-#: at most this fraction of a board's corners are flagged: beyond it the board,
-#: not some corners, is in doubt, and the corners are returned as found
-_MAX_FLAGGED_FRACTION = 0.25
+#: rounds of flagging (each flags the worst corner of every neighbourhood)
+_MAX_ROUNDS = 8
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,17 @@ def _block_offsets(reach: int) -> np.ndarray:
 
 
 _OFFSETS = _block_offsets(_REACH)
+#: (K, 6) quadratic basis [1, c, r, c^2, c r, r^2] at the neighbour offsets (cells)
+_BASIS = np.column_stack(
+    [
+        np.ones(len(_OFFSETS)),
+        _OFFSETS[:, 0],
+        _OFFSETS[:, 1],
+        _OFFSETS[:, 0] ** 2,
+        _OFFSETS[:, 0] * _OFFSETS[:, 1],
+        _OFFSETS[:, 1] ** 2,
+    ]
+).astype(np.float64)
 
 
 def _neighbour_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -97,33 +111,24 @@ def predict_from_neighbours(
 
     ``usable`` (M,) bool: corners that may serve as neighbours (default all).
     Both are NaN where fewer than :data:`_MIN_NEIGHBOURS` usable neighbours
-    are found or their cells fix no homography.
+    are found or they fix no quadratic (collinear).
     """
     uv = np.asarray(uv, dtype=np.float64)
     m = len(uv)
     usable = np.ones(m, dtype=bool) if usable is None else np.asarray(usable, dtype=bool)
     index, present = _neighbour_table(cells)
     present &= usable[index]
-    spacing = _lattice_neighbour_distance(uv, cells)  # (M,) px
-    spacing = np.where(np.isfinite(spacing) & (spacing > 0), spacing, 1.0)
-    # neighbours in a frame centred on the corner: cells relative, pixels relative / spacing
-    k = len(_OFFSETS)
-    a = np.broadcast_to(_OFFSETS.astype(np.float64), (m, k, 2))  # (M, K, 2) cells
-    b = (uv[index] - uv[:, None, :]) / spacing[:, None, None]  # (M, K, 2)
-    # DLT rows (Hartley-Zisserman eq. 4.3), zeroed for absent neighbours, solved
-    # through the 9x9 normal matrix of each corner
-    A = np.zeros((m, k, 2, 9))
-    A[:, :, 0, 0:2], A[:, :, 0, 2] = a, 1.0
-    A[:, :, 0, 6:8], A[:, :, 0, 8] = -b[..., :1] * a, -b[..., 0]
-    A[:, :, 1, 3:5], A[:, :, 1, 5] = a, 1.0
-    A[:, :, 1, 6:8], A[:, :, 1, 8] = -b[..., 1:] * a, -b[..., 1]
-    A = (A * present[..., None, None]).reshape(m, 2 * k, 9)
-    eigenvalues, vectors = np.linalg.eigh(np.einsum("mki,mkj->mij", A, A))
-    h = vectors[:, :, 0].reshape(m, 3, 3)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        offset = h[:, :2, 2] / h[:, 2:3, 2] * spacing[:, None]  # H (0, 0, 1): the corner's own cell
-    ok = (present.sum(axis=1) >= _MIN_NEIGHBOURS) & (eigenvalues[:, 1] > 1e-10 * eigenvalues[:, -1])
-    ok &= np.all(np.isfinite(offset), axis=1)
+    w = present.astype(np.float64)  # (M, K) weights: 1 for a usable neighbour
+    # weighted normal equations of the quadratic in the cell offsets, per corner
+    N = np.einsum("mk,ki,kj->mij", w, _BASIS, _BASIS)  # (M, 6, 6)
+    rhs = np.einsum("mk,ki,mkc->mic", w, _BASIS, uv[index] - uv[:, None, :])  # (M, 6, 2), relative px
+    n_used = present.sum(axis=1)
+    ok = n_used >= _MIN_NEIGHBOURS
+    # a well-posed fit: the smallest eigenvalue of N not negligible (collinear cells are not)
+    ok &= np.linalg.eigvalsh(N)[:, 0] > 1e-6 * np.maximum(n_used, 1)
+    N[~ok] = np.eye(6)
+    coef = np.linalg.solve(N, rhs)  # (M, 6, 2)
+    offset = coef[:, 0, :]  # the quadratic at the corner's own cell (0, 0)
     predicted = np.where(ok[:, None], uv + offset, np.nan)
     residual = np.where(ok, np.sqrt((offset**2).sum(axis=1)), np.nan)
     return predicted, residual
@@ -151,25 +156,28 @@ def check_corners(
     m = len(uv)
     flagged = np.zeros(m, dtype=bool)
     spacing = _lattice_neighbour_distance(uv, cells)
-    threshold = np.inf
-    for _ in range(max(1, int(_MAX_FLAGGED_FRACTION * m))):
+    index, present = _neighbour_table(cells)
+    threshold = float("nan")
+    for _ in range(_MAX_ROUNDS):
         _, r = predict_from_neighbours(uv, cells, ~flagged)
         good = np.isfinite(r) & ~flagged
         if not np.any(good):
             break
         scale = 1.4826 * float(np.median(r[good]))
         limit = np.maximum(max(_K_SIGMA * scale, _FLOOR_PX), _FLOOR_FRACTION * spacing)
-        over = good & (r > limit)
-        if not np.any(over):
-            threshold = float(np.median(limit))
-            break
-        worst = int(np.argmax(np.where(over, r / limit, -np.inf)))
-        flagged[worst] = True
         threshold = float(np.median(limit))
-    if not np.any(flagged) or np.count_nonzero(flagged) > _MAX_FLAGGED_FRACTION * m:
-        keep = np.ones(m, dtype=bool)
+        ratio = np.where(good, r / limit, 0.0)
+        # flag, per round, the corners that are worst among their neighbours: a
+        # gross corner inflates its neighbours' residuals, which are judged again
+        # without it in the next round
+        neighbour_worst = np.where(present & ~flagged[index], ratio[index], 0.0).max(axis=1)
+        new = (ratio > 1.0) & (ratio >= neighbour_worst)
+        if not np.any(new):
+            break
+        flagged |= new
+    if not np.any(flagged):
         empty = np.zeros(0, dtype=np.int64)
-        return ConsistencyResult(uv, keep, empty, empty, threshold if np.isfinite(threshold) else float("nan"))
+        return ConsistencyResult(uv, np.ones(m, dtype=bool), empty, empty, threshold)
     rows = np.flatnonzero(flagged)
     seeds, _ = predict_from_neighbours(uv, cells, ~flagged)
     seeds = np.where(np.isfinite(seeds[rows]), seeds[rows], uv[rows])

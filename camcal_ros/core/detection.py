@@ -106,6 +106,7 @@ from .corner_consistency import check_corners
 from .corner_refinement import (
     _PRESMOOTH_PER_SPACING,
     _PRESMOOTH_SIGMA_PX,
+    _SUBPIX_MIN_HALF_WINDOW,
     _corner_subpix,
     _fit_homography,
     _homography_rms,
@@ -130,6 +131,10 @@ Target = Chessboard | Charuco | CircleGrid
 #: the rendered truth to about 0.03 px; above it cornerSubPix drifts. On the real
 #: sample images cornerSubPix's corners are the ones OpenCV's reference matches.
 _SADDLE_MIN_EDGE_PER_SPACING = 0.12
+
+#: a view is dropped whole when fewer than this fraction of its corners agree
+#: with their lattice neighbours (corner_consistency)
+_MIN_CONSISTENT_FRACTION = 0.5
 
 _EMPTY_IDS = np.zeros(0, dtype=np.int64)
 _EMPTY_IDS.setflags(write=False)
@@ -392,16 +397,16 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection
         refinement = "saddle"
 
         def refine_again(seeds, rows):
-            return _saddle_refine(
-                gray, _corner_subpix(gray, seeds, np.maximum(half_windows[rows] // 2, 2), sigma), spacing, edge
-            )
+            return _saddle_refine(gray, _subpix_again(gray, seeds, half_windows[rows], sigma), spacing, edge)
     else:
         refinement = "cornerSubPix"
 
         def refine_again(seeds, rows):
-            return _corner_subpix(gray, seeds, np.maximum(half_windows[rows] // 2, 2), sigma)
+            return _subpix_again(gray, seeds, half_windows[rows], sigma)
 
     checked = check_corners(uv, cells, refine_again)
+    if np.count_nonzero(checked.keep) < _MIN_CONSISTENT_FRACTION * len(uv):
+        return None  # most corners disagree with each other: the view, not a few corners, is wrong
     hw = int(_median(half_windows))
     detector = "findChessboardCornersSB" if how.startswith("sb") else "findChessboardCorners"
     method = f"chessboard: {detector}{view.tag()} ({how}) + {refinement}"
@@ -418,6 +423,19 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection
         dropped=ids[checked.dropped],
         refinement=refinement,
     )
+
+
+def _subpix_again(gray, seeds, half_windows, sigma) -> np.ndarray:
+    """cornerSubPix from ``seeds`` (K, 2) px with half the former half-windows (at
+    least 2): the retry of a corner that disagreed with its neighbours. Seeds
+    predicted outside the frame stay there (the check then drops them)."""
+    h, w = gray.shape
+    inside = (seeds[:, 0] >= 0) & (seeds[:, 0] <= w - 1) & (seeds[:, 1] >= 0) & (seeds[:, 1] <= h - 1)
+    out = np.array(seeds, dtype=np.float64)
+    if np.any(inside):
+        smaller = np.maximum(np.asarray(half_windows)[inside] // 2, _SUBPIX_MIN_HALF_WINDOW)
+        out[inside] = _corner_subpix(gray, out[inside], smaller, sigma)
+    return out
 
 
 def _presmooth_sigma(uv, cells, fixed_hw) -> float:
@@ -461,10 +479,11 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
     sigma = _presmooth_sigma(uv, cells, fixed_hw)
 
     def refine_again(seeds, rows):
-        return _corner_subpix(gray, seeds, np.maximum(half_windows[rows] // 2, 2), sigma)
+        return _subpix_again(gray, seeds, half_windows[rows], sigma)
 
     checked = check_corners(uv, cells, refine_again)
-    if np.count_nonzero(checked.keep) < min_corners:
+    kept = np.count_nonzero(checked.keep)
+    if kept < min_corners or kept < _MIN_CONSISTENT_FRACTION * len(uv):
         return None
     hw = int(np.median(half_windows))
     api = "CharucoDetector" if modern else "detectMarkers + interpolateCornersCharuco"
