@@ -13,6 +13,7 @@ Modules
 ``real_images``       OpenCV's left/right sample images: ours vs OpenCV vs mrcal vs Bouguet
 ``solver_speed``      calibration time vs number of views, ours vs ``cv2.calibrateCamera``
 ``detection_speed``   per-frame detection cost, ours vs plain ``findChessboardCorners``
+``detection_recall``  recall and corner bias on hard renders, ours vs each OpenCV detector and their union
 ``node_throughput``   the ROS 2 node end to end over real DDS
 
 This package deliberately imports nothing heavy here: ``run_all`` must set the
@@ -20,4 +21,4 @@ BLAS thread environment before numpy is first imported.
 """
 
 #: Benchmark module names in the order ``run_all`` runs and the report shows them.
-BENCHMARKS = ("accuracy", "real_images", "solver_speed", "detection_speed", "node_throughput")
+BENCHMARKS = ("accuracy", "real_images", "solver_speed", "detection_speed", "detection_recall", "node_throughput")

@@ -23,7 +23,7 @@ from camcal_ros.core.intrinsics import Distortion, Intrinsics
 from camcal_ros.core.projection import project, undistort_points
 from camcal_ros.core.targets import Charuco, Chessboard, CircleGrid
 from camcal_ros.core.transforms import make_transform, rodrigues_to_matrix
-from camcal_ros.sim.render import _sample_offsets, clutter_background, render_target
+from camcal_ros.sim.render import _sample_offsets, clutter_background, degrade, render_target
 
 CAMERAS = {
     "plumb_bob": (Intrinsics(600.0, 602.0, 318.5, 241.2, 0.0), Distortion("plumb_bob", (-0.12, 0.05, 0.001, -0.0005, 0.0))),
@@ -226,3 +226,79 @@ def test_invalid_arguments_are_rejected_with_their_names():
         render_target(BOARD, intrinsics, distortion, np.eye(3), SIZE, background="gray")
     with pytest.raises(InvalidInputError, match="image_size"):
         render_target(BOARD, intrinsics, distortion, T, (4, 4), background="gray")
+
+
+# --------------------------------------------------------------------------- degrade (real-camera artefacts)
+
+
+def _vertical_edge(width=64, height=48, at=31.3):
+    """A dark-to-light vertical edge at ``u = at`` (px), box-filtered into pixels."""
+    u = np.arange(width, dtype=float)
+    coverage = np.clip(u + 0.5 - at, 0.0, 1.0)  # fraction of each pixel right of the edge
+    row = 40.0 + 160.0 * coverage
+    return np.clip(np.rint(np.tile(row, (height, 1))), 0, 255).astype(np.uint8)
+
+
+def _edge_position(image) -> np.ndarray:
+    """Per-row edge position (px) from the grey-level step: u where the row crosses mid-grey."""
+    rows = image.astype(float)
+    lo, hi = rows[:, :10].mean(axis=1, keepdims=True), rows[:, -10:].mean(axis=1, keepdims=True)
+    fraction = (rows - lo) / (hi - lo)
+    return (1.0 - fraction).sum(axis=1) - 0.5  # the dark part's width, in pixel-centre coordinates
+
+
+def test_degrade_is_seeded_and_leaves_its_input_alone():
+    image = _vertical_edge()
+    before = image.copy()
+    a = degrade(image, np.random.default_rng(3), interlace_px=1.0, analogue_noise=4.0, jpeg_quality=50)
+    b = degrade(image, np.random.default_rng(3), interlace_px=1.0, analogue_noise=4.0, jpeg_quality=50)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(image, before)
+    assert a.dtype == np.uint8 and a.shape == image.shape
+
+
+def test_interlace_combs_the_edge_without_moving_it():
+    """Even rows move by +d/2, odd rows by -d/2: a comb of d px around the true edge."""
+    image = _vertical_edge()
+    out = degrade(image, np.random.default_rng(0), interlace_px=1.2)
+    edge = _edge_position(out)
+    assert abs(edge[0::2].mean() - edge[1::2].mean() - 1.2) < 0.05
+    assert abs(edge.mean() - _edge_position(image).mean()) < 0.02
+
+
+def test_analogue_noise_has_the_asked_level_and_moves_edges_by_zero_on_average():
+    image = np.full((200, 300), 128, np.uint8)
+    out = degrade(image, np.random.default_rng(1), analogue_noise=5.0).astype(float)
+    assert 4.0 < out.std() < 6.0
+    # correlated along rows (the link's bandwidth), not down the columns
+    d = out - out.mean()
+    along = np.mean(d[:, 1:] * d[:, :-1]) / d.var()
+    across = np.mean(d[1:] * d[:-1]) / d.var()
+    assert along > 0.5 and abs(across) < 0.1
+    edge = _edge_position(degrade(_vertical_edge(height=400), np.random.default_rng(2), analogue_noise=5.0))
+    assert abs(edge.mean() - 31.3) < 0.05
+
+
+@pytest.mark.parametrize("quality", [30, 70])
+def test_jpeg_degrade_keeps_the_edge_where_it_was(quality):
+    edge = _edge_position(degrade(_vertical_edge(), np.random.default_rng(0), jpeg_quality=quality))
+    assert abs(np.median(edge) - 31.3) < 0.1
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"interlace_px": -1.0}, "interlace_px"),
+        ({"analogue_noise": float("nan")}, "analogue_noise"),
+        ({"jpeg_quality": 0}, "jpeg_quality"),
+        ({"jpeg_quality": 55.5}, "jpeg_quality"),
+    ],
+)
+def test_degrade_rejects_bad_options(kwargs, words):
+    with pytest.raises(ConfigurationError, match=words):
+        degrade(_vertical_edge(), np.random.default_rng(0), **kwargs)
+
+
+def test_degrade_rejects_non_grey_images():
+    with pytest.raises(InvalidInputError, match="uint8"):
+        degrade(np.zeros((10, 10), np.float32), np.random.default_rng(0))

@@ -21,8 +21,10 @@ For each corner ``i`` at lattice cell ``c_i = (col, row)``:
 2. the residual ``r_i = |uv_i - q_i(c_i)|`` (px) is the corner's disagreement
    with its neighbours;
 3. a corner is *gross* if ``r_i > max(_K_SIGMA * s, _FLOOR_FRACTION * spacing_i,
-   _FLOOR_PX)``, with ``s`` the robust (1.4826 x median) scale of all residuals:
-   the floor keeps distortion and noise of a good board from flagging anything.
+   _FLOOR_PX)``, with ``s`` the robust (1.4826 x median) scale of all residuals,
+   capped at ``_MAX_SCALE_PER_SPACING`` x the spacing (a board most of whose
+   corners are off must not raise its own threshold): the floor keeps
+   distortion and noise of a good board from flagging anything.
 
 Gross corners are flagged in rounds, in each the worst corner of every
 neighbourhood only (a gross corner also spoils its neighbours' predictions, so
@@ -41,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .corner_refinement import _lattice_neighbour_distance
+from .corner_refinement import _lattice_neighbour_distance, _median
 
 #: neighbours within this many lattice steps (a (2R+1)^2 block) predict a corner
 _REACH = 2
@@ -49,11 +51,16 @@ _REACH = 2
 #: board corner has 8 in its quarter of the block)
 _MIN_NEIGHBOURS = 8
 #: a residual beyond this many robust sigmas of the board's residuals is gross ...
-_K_SIGMA = 6.0
+_K_SIGMA = 4.5
 #: ... provided it is also beyond this fraction of the local corner spacing ...
 _FLOOR_FRACTION = 0.02
 #: ... and beyond this many pixels (noise and distortion of good boards stay below)
 _FLOOR_PX = 0.3
+#: the robust sigma is capped at this fraction of the corner spacing: the
+#: residuals of good boards stay below it (OpenCV samples: 0.01 of the spacing,
+#: the fisheye webcam's paper board 0.036), those of a board whose corners
+#: cornerSubPix dragged into the neighbouring squares reach 0.4
+_MAX_SCALE_PER_SPACING = 0.05
 #: rounds of flagging (each flags the worst corner of every neighbourhood)
 _MAX_ROUNDS = 8
 
@@ -163,7 +170,10 @@ def check_corners(
         good = np.isfinite(r) & ~flagged
         if not np.any(good):
             break
+        # robust sigma of the residuals, but no larger than a usable board's: when
+        # most corners are off, the median says nothing about the good ones
         scale = 1.4826 * float(np.median(r[good]))
+        scale = min(scale, _MAX_SCALE_PER_SPACING * _median(spacing))
         limit = np.maximum(max(_K_SIGMA * scale, _FLOOR_PX), _FLOOR_FRACTION * spacing)
         threshold = float(np.median(limit))
         ratio = np.where(good, r / limit, 0.0)

@@ -385,9 +385,11 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection
     ids = np.arange(len(uv))
     sigma = _presmooth_sigma(uv, cells, fixed_hw)
     spacing = _median(_lattice_neighbour_distance(uv, cells))
+    if fixed_hw is None:
+        # measured around the refined corners: around the coarse ones of a binary
+        # image or SB, the patches miss the corners and the edges look sharper
+        quality = _quality(gray, uv, int(_median(half_windows)))
     edge = quality[0] if quality is not None else float("nan")
-    if fixed_hw is None and not np.isfinite(edge):
-        edge = _quality(gray, uv, int(_median(half_windows)))[0]
     if fixed_hw is None and edge >= _SADDLE_MIN_EDGE_PER_SPACING * spacing:
         # Blurred edges across small squares: cornerSubPix's window is squeezed
         # between the neighbouring squares and drifts (0.1-4 px on the renders of

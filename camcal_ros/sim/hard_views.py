@@ -80,6 +80,17 @@ CONDITIONS: dict[str, Condition] = {
             jpeg_quality=(60, 85),
             analogue_noise=2.0,
         ),
+        # the same board steeply tilted: where OpenCV's detectors disagree with each other
+        Condition(
+            "tilt_blur_13x12",
+            board=(13, 12),
+            square_px=(19.0, 24.0),
+            tilt_deg=(40.0, 60.0),
+            blur_sigma_px=(1.5, 2.5),
+            noise=3.0,
+            jpeg_quality=(60, 85),
+            analogue_noise=2.0,
+        ),
     )
 }
 

@@ -307,7 +307,7 @@ def degrade(
        interpolation), so the truth stays the mid-exposure position and each
        corner sees a comb of ``interlace_px``.
     2. ``analogue_noise``: the analogue video link, in 8-bit grey levels: a
-       per-row horizontal timebase jitter (zero-mean, ``0.05 x analogue_noise``
+       per-row horizontal timebase jitter (zero-mean, ``0.02 x analogue_noise``
        px rms, at most 0.5 px) and noise of ``analogue_noise`` rms correlated
        along the rows (a 1-D Gaussian of 1.5 px, the link's bandwidth).
     3. ``jpeg_quality``: encoded and decoded as JPEG at that quality (1..100).
@@ -330,7 +330,7 @@ def degrade(
     if interlace_px > 0.0:
         shift += np.where(np.arange(h) % 2 == 0, 0.5, -0.5).astype(np.float32) * float(interlace_px)
     if analogue_noise > 0.0:
-        jitter = rng.normal(0.0, 0.05 * float(analogue_noise), size=h)
+        jitter = rng.normal(0.0, 0.02 * float(analogue_noise), size=h)
         shift += np.clip(jitter, -0.5, 0.5).astype(np.float32)
     if np.any(shift != 0.0):
         # row v, column u samples the scene at u - shift[v]: the content moves by +shift
