@@ -38,6 +38,7 @@ All positions are pixels ``(u, v)`` of the full-resolution image; ``cells`` are
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -100,15 +101,26 @@ _BASIS = np.column_stack(
 
 
 def _neighbour_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(index (M, K), present (M, K))`` of each corner's neighbours at :data:`_OFFSETS`."""
-    cells = np.asarray(cells, dtype=np.int64)
+    """``(index (M, K), present (M, K))`` of each corner's neighbours at :data:`_OFFSETS`
+    (cached: a board's cells are the same in every view)."""
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    index, present = _cached_neighbour_table(cells.tobytes(), len(cells))
+    return index, present.copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_neighbour_table(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndarray]:
+    cells = np.frombuffer(cells_bytes, dtype=np.int64).reshape(m, 2)
     origin = cells.min(axis=0) - _REACH
     c, r = (cells - origin).T
     grid = np.full((r.max() + _REACH + 1, c.max() + _REACH + 1), -1, dtype=np.int64)
     grid[r, c] = np.arange(len(cells))
     index = grid[r[:, None] + _OFFSETS[None, :, 1], c[:, None] + _OFFSETS[None, :, 0]]
     present = index >= 0
-    return np.where(present, index, 0), present
+    index = np.where(present, index, 0)
+    index.setflags(write=False)
+    present.setflags(write=False)
+    return index, present
 
 
 def predict_from_neighbours(

@@ -171,7 +171,8 @@ def _refine_corners(
     fixed_half_window: int | None,
     cap_fraction: float | None = None,
     coarse: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
+    saddle_min_edge_per_spacing: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float] | None, bool]:
     """Refine corners found in the search image at full resolution.
 
     ``cells`` (M, 2) lattice coordinates ``(col, row)`` of the corners.
@@ -179,9 +180,15 @@ def _refine_corners(
     neighbour distance (ChArUco markers sit that close to the corners).
     ``coarse``: the corners are only good to a few search pixels (found in a
     binary image) and are first brought to findChessboardCorners' own accuracy.
-    Returns ``(uv (M, 2) full-resolution pixels, half_windows (M,), quality)``;
-    ``quality`` is :func:`_quality`'s ``(edge_width_px, contrast)`` around the
-    corners, or None where it was not measured.
+    ``saddle_min_edge_per_spacing``: with adaptive windows, a board whose edge
+    width is at least this fraction of the corner spacing is left for
+    :func:`_saddle_refine` after the first passes (the final cornerSubPix would
+    be wasted on it).
+    Returns ``(uv (M, 2) full-resolution pixels, half_windows (M,), quality,
+    final)``; ``quality`` is :func:`_quality`'s ``(edge_width_px, contrast)``
+    around the corners, or None where it was not measured; ``final`` is False
+    where the corners were left for the saddle refinement (good to a few tenths
+    of a pixel only).
     """
     uv_small = np.asarray(uv_small, dtype=np.float64).reshape(-1, 2)
     neighbour_small = _lattice_neighbour_distance(uv_small, cells)
@@ -247,7 +254,14 @@ def _refine_corners(
         neighbour_small = _lattice_neighbour_distance(uv_small, cells)
         uv_small = _corner_subpix(search.image, uv_small, _corner_half_windows(neighbour_small, cap_fraction))
         uv = search.to_full(uv_small)
-    return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality
+    if (
+        fixed_half_window is None
+        and saddle_min_edge_per_spacing is not None
+        and np.isfinite(edge_width)
+        and edge_width >= saddle_min_edge_per_spacing * _median(neighbour)
+    ):
+        return uv, half_windows, quality, False
+    return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality, True
 
 
 # --------------------------------------------------------------------------- saddle-point refinement
@@ -262,8 +276,9 @@ _SADDLE_SIGMA_PER_BLUR = 2.0
 _SADDLE_MAX_SIGMA_PER_SPACING = 0.25
 #: smallest added smoothing (px): a sampled Gaussian derivative needs about this
 _SADDLE_MIN_KERNEL_SIGMA = 0.8
-#: Newton steps from a cornerSubPix start: two reach 1e-3 px on every render tried
-_SADDLE_ITERATIONS = 3
+#: Newton steps (of at most 1 px each) from corners good to a few tenths of a
+#: pixel: two or three reach 1e-3 px on every render tried
+_SADDLE_ITERATIONS = 5
 _SADDLE_TOLERANCE_PX = 1e-3
 
 
@@ -304,32 +319,42 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
     total = float(np.clip(total, 1.0, max(1.0, _SADDLE_MAX_SIGMA_PER_SPACING * spacing_px)))
     sigma = max(np.sqrt(max(total**2 - blur_sigma**2, 0.0)), _SADDLE_MIN_KERNEL_SIGMA)
     r = int(np.ceil(3.0 * sigma)) + 1
-    offsets = np.arange(-r, r + 1)
+    n = 2 * r + 1
     h, w = gray.shape
+    if h < n or w < n:
+        return uv.copy()
+    windows = np.lib.stride_tricks.sliding_window_view(gray, (n, n))  # (h-n+1, w-n+1, n, n), no copy
+    steps = np.arange(n)
     inv_s2 = 1.0 / sigma**2
     p = uv.copy()
-    active = np.ones(len(p), dtype=bool)
+    slope = None
+    rows = np.arange(len(p))  # the corners still moving
     for _ in range(_SADDLE_ITERATIONS):
-        c = np.rint(p).astype(np.int64)
-        qu = np.clip(c[:, :1] + offsets, 0, w - 1)  # (M, n) sample columns and rows
-        qv = np.clip(c[:, 1:] + offsets, 0, h - 1)
-        patches = gray[qv[:, :, None], qu[:, None, :]].astype(np.float32)  # (M, n, n), rows v
+        q = p[rows]
+        # patch origins: centred on the corner, moved inside the frame at its border
+        # (the kernel weights use the true offsets, so an off-centre patch only truncates)
+        u0 = np.clip(np.rint(q[:, 0]).astype(np.int64) - r, 0, w - n)
+        v0 = np.clip(np.rint(q[:, 1]).astype(np.int64) - r, 0, h - n)
+        patches = windows[v0, u0].astype(np.float32)  # (K, n, n), rows v
         # separable kernels of sum_q I(q) G(p - q) and its p-derivatives, e = p - q
-        ku, kv = _gaussian_kernels(p[:, 0:1] - qu, inv_s2), _gaussian_kernels(p[:, 1:2] - qv, inv_s2)
-        S = np.matmul(kv.transpose(0, 2, 1), np.matmul(patches, ku))  # (M, 3, 3): [v-order, u-order]
-        level, ix, iy = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0]
+        ku = _gaussian_kernels(q[:, 0:1] - (u0[:, None] + steps), inv_s2)
+        kv = _gaussian_kernels(q[:, 1:2] - (v0[:, None] + steps), inv_s2)
+        S = np.matmul(kv.transpose(0, 2, 1), np.matmul(patches, ku))  # (K, 3, 3): [v-order, u-order]
+        ix, iy = S[:, 0, 1].astype(np.float64), S[:, 1, 0].astype(np.float64)
         ixx, iyy, ixy = S[:, 0, 2], S[:, 2, 0], S[:, 1, 1]
-        if len(p) >= 10:
-            slope = _illumination_slope(p, level.astype(np.float64))
-            ix, iy = ix - slope[:, 0], iy - slope[:, 1]
+        if slope is None and len(p) >= 10:
+            # the illumination's slope, from the grey level at every corner (moves
+            # by < 1 px from here: fitted once)
+            slope = _illumination_slope(p, S[:, 0, 0].astype(np.float64))
+        if slope is not None:
+            ix, iy = ix - slope[rows, 0], iy - slope[rows, 1]
         det = ixx * iyy - ixy * ixy
-        saddle = det < 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
             step = np.column_stack([-(iyy * ix - ixy * iy) / det, -(ixx * iy - ixy * ix) / det])
-        step = np.where((saddle & active)[:, None] & np.isfinite(step), np.clip(step, -1.0, 1.0), 0.0)
-        p += step
-        active &= np.abs(step).max(axis=1) >= _SADDLE_TOLERANCE_PX
-        if not np.any(active):
+        step = np.where((det < 0.0)[:, None] & np.isfinite(step), np.clip(step, -1.0, 1.0), 0.0)
+        p[rows] += step
+        rows = rows[np.abs(step).max(axis=1) >= _SADDLE_TOLERANCE_PX]
+        if len(rows) == 0:
             break
     return p
 

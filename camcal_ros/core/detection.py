@@ -376,8 +376,13 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection
         return None
     view, corners, how = found
     corners = _orient_chessboard(view.image, corners, board)
-    uv, half_windows, quality = _refine_corners(
-        view, corners, _board_cells(board), fixed_hw, coarse=how.startswith(("binary", "sb"))
+    uv, half_windows, quality, final = _refine_corners(
+        view,
+        corners,
+        _board_cells(board),
+        fixed_hw,
+        coarse=how.startswith(("binary", "sb")),
+        saddle_min_edge_per_spacing=_SADDLE_MIN_EDGE_PER_SPACING,
     )
     cells = _board_cells(board)
     if fixed_hw is None and board.rows >= 3 and board.cols >= 3:
@@ -390,7 +395,7 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection
         # image or SB, the patches miss the corners and the edges look sharper
         quality = _quality(gray, uv, int(_median(half_windows)))
     edge = quality[0] if quality is not None else float("nan")
-    if fixed_hw is None and edge >= _SADDLE_MIN_EDGE_PER_SPACING * spacing:
+    if not final or (fixed_hw is None and edge >= _SADDLE_MIN_EDGE_PER_SPACING * spacing):
         # Blurred edges across small squares: cornerSubPix's window is squeezed
         # between the neighbouring squares and drifts (0.1-4 px on the renders of
         # bench/detection_recall.py); the saddle of the smoothed image, from the
@@ -477,7 +482,7 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
     # cornerSubPix windows must stay off the markers, which start
     # (square - marker) / 2 from the corner along both axes.
     cap_fraction = 0.5 * (board.square_size_m - board.marker_size_m) / board.square_size_m
-    uv, half_windows, quality = _refine_corners(search, corners, cells, fixed_hw, cap_fraction=cap_fraction)
+    uv, half_windows, quality, _ = _refine_corners(search, corners, cells, fixed_hw, cap_fraction=cap_fraction)
     sigma = _presmooth_sigma(uv, cells, fixed_hw)
 
     def refine_again(seeds, rows):
