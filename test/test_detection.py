@@ -307,7 +307,8 @@ def _spy_on_full_searches(monkeypatch):
 
 def test_real_scenes_without_the_board_are_rejected_cheaply(real_views, monkeypatch):
     """The lab scenes with the board painted out: detect() returns None, and
-    OpenCV's full cascade of retries (0.2-3 s on a whole board-less frame) only
+    OpenCV's full cascade of retries (0.2 s on a whole board-less 640x480 frame,
+    7 s at 1920x1080: BENCHMARKS.md; ours: 2-3 ms) only
     ever runs on small crops where a lattice of X-junctions was seen: the
     scenes include keyboards and a monitor showing small chessboards. Every
     other call is a single attempt on a binary image."""

@@ -52,15 +52,36 @@ its binary pre-check. So detection runs as a cascade:
    in the full-resolution crop. ChArUco and circle grids go straight to the
    ArUco/ChArUco detector (``charuco_corners``) or ``findCirclesGrid``
    (``circle_grids``) on the search image;
+   **Escalation** (chessboards, ``chessboard_search._escalate``): when 2-4
+   fail although a cluster holds 75-125 % of the board's corners at a spacing
+   of 7 px or more, OpenCV's stronger detectors run: ``findChessboardCornersSB``
+   on the cluster's crop (no flags, then NORMALIZE | EXHAUSTIVE | ACCURACY),
+   then the classic cascade and SB on the whole search image, so that every
+   board these find is found (tens to hundreds of ms, up to a second or two
+   when all fail; board-less frames never pay it). **Finer look**: a
+   downscaled search that found nothing looks again, for chessboards in the
+   frame shrunk by two (squares too small for the search image leave no saddle
+   lattice there; about 3 ms at 1920x1080), for ChArUco at full resolution
+   when the marker detector saw a marker or 8 square outlines: a search-image
+   size never costs recall;
 5. **refine** at full resolution, only around the features: corners with
    ``cv2.cornerSubPix`` on a lightly smoothed crop (``corner_refinement``), the
    window sized per corner from the imaged squares and widened to 1.5 edge
-   widths on blurred boards (corners from a binary image, good to 1-3 px, and
-   those of blurred boards get a first pass with windows half-way to the
+   widths on blurred boards (corners from a binary image or SB, good to 1-3 px,
+   and those of blurred boards get a first pass with windows half-way to the
    neighbours; a chessboard corner left off the line through its neighbours is
-   refined again from their midpoint, ``chessboard_search``); circle centres
-   with a darkness-weighted centroid corrected for perspective
-   (``circle_grids``).
+   refined again from their midpoint, ``chessboard_search``). Chessboards
+   whose edge width is 0.12 x the corner spacing or more (blur on small
+   squares, where cornerSubPix's window is squeezed between the neighbouring
+   squares and drifts) are refined instead as saddle points of the smoothed
+   image (``_saddle_refine``; ``Detection.refinement`` says which). Circle
+   centres with a darkness-weighted centroid corrected for perspective
+   (``circle_grids``);
+6. **check** (chessboards and ChArUco, ``corner_consistency``): every corner
+   against the position a quadratic through its 5x5 lattice neighbourhood
+   predicts; one that disagrees is refined again from there with half the
+   window, or dropped (``Detection.rerefined_ids``, ``dropped_ids``); a view
+   with fewer than half its corners consistent is not returned.
 
 Frame-sized work images are kept per thread and reused (a few MB per thread
 at 1920x1080): allocating them afresh costs page faults worth a tenth of a
@@ -69,7 +90,8 @@ millisecond per image at 640x480.
 On the rendered frames of ``bench/detection_speed.py`` a 9x6 board costs about
 as much as plain findChessboardCorners + cornerSubPix at 640x480 (1.5-2 ms) and
 less at 1280x720 and 1920x1080 (where plain OpenCV searches the whole frame),
-and a frame without a board 2-5 ms (plain OpenCV: 0.7-20 s).
+and a frame without a board 2-5 ms (plain OpenCV: 0.2-7 s). Recall, accuracy
+and cost under hard conditions: ``bench/detection_recall.py``.
 
 OpenCV without ``CALIB_CB_PLAIN`` (4.6) has no single attempts: step 2 is the
 former pipeline there (``cv2.checkChessboard`` on the search image as a gate,

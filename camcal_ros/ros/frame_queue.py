@@ -1,8 +1,9 @@
 """A bounded hand-off queue with a latest-frame policy.
 
 Subscription callbacks must return at once, and detection takes milliseconds
-to seconds per frame (see shared/ENVIRONMENT.md: 0.2-3 s on a frame without a
-board). The callback puts each frame here and a worker thread takes them off;
+per frame (BENCHMARKS.md: 2-3 ms with or without a board at 640x480), up to
+a second or two on a frame where a board is seen but only OpenCV's slower
+detectors can read it (``camcal_ros.core.detection``). The callback puts each frame here and a worker thread takes them off;
 when the worker falls behind, the *oldest* waiting frame is dropped, so the
 worker always works on what the camera sees now and memory stays bounded.
 """
