@@ -20,9 +20,20 @@ import cv2
 import numpy as np
 import pytest
 
-from camcal_ros.core import Charuco, Chessboard, CircleGrid, Detection, DetectionError, detect
-from camcal_ros.core import charuco_corners, chessboard_search, circle_grids, corner_refinement, search_image
+from camcal_ros.core import (
+    Charuco,
+    Chessboard,
+    CircleGrid,
+    Detection,
+    DetectionError,
+    charuco_corners,
+    chessboard_search,
+    circle_grids,
+    detect,
+    search_image,
+)
 from camcal_ros.core import detection as detection_module
+from camcal_ros.core.corner_consistency import check_corners
 from camcal_ros.core.detection import draw_detection
 
 WHITE, BLACK = 220.0, 30.0
@@ -35,6 +46,12 @@ needs_aruco = pytest.mark.skipif(not HAS_ARUCO, reason="this OpenCV build has no
 
 
 # --------------------------------------------------------------------------- rendering
+
+
+def _homography(xy: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Least-squares plane-to-image homography (OpenCV's, all points)."""
+    H, _ = cv2.findHomography(np.asarray(xy, np.float64), np.asarray(uv, np.float64), 0)
+    return H / H[2, 2]
 
 
 def _apply(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -139,7 +156,7 @@ def x_axis_rightness(H_or_points, target=None) -> float:
 
 def right_handed(detection) -> bool:
     """Does the fitted plane-to-image map keep orientation (z into the board)?"""
-    H = corner_refinement._fit_homography(detection.object_points[:, :2], detection.image_points)
+    H = _homography(detection.object_points[:, :2], detection.image_points)
     c = detection.object_points[:, :2].mean(axis=0)
     a, bx, by = _apply(H, np.array([c, c + [1e-3, 0], c + [0, 1e-3]]))
     ex, ey = bx - a, by - a
@@ -315,7 +332,7 @@ def test_real_scenes_without_the_board_are_rejected_cheaply(real_views, monkeypa
     calls = _spy_on_full_searches(monkeypatch)
     for side, views in real_views.items():
         for gray, det in views[::3]:
-            H = corner_refinement._fit_homography(det.object_points[:, :2], det.image_points)
+            H = _homography(det.object_points[:, :2], det.image_points)
             x0, y0, x1, y1 = BOARD_9x6.extent_m
             sheet = _apply(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
             sheet = (sheet - sheet.mean(axis=0)) * 1.08 + sheet.mean(axis=0)
@@ -368,7 +385,7 @@ def test_symmetric_chessboards_follow_the_documented_rule(target, min_rightness)
         H = view_homography(target, (640, 480), rng, fill=0.7, angle=angle, tilt=0.1)
         det = detect(render(target, H, (640, 480), rng), target)
         assert det is not None and right_handed(det)
-        fitted = corner_refinement._fit_homography(det.object_points[:, :2], det.image_points)
+        fitted = _homography(det.object_points[:, :2], det.image_points)
         assert x_axis_rightness(fitted, target) >= min_rightness - 1e-9
         # the points themselves are right: each lies on one true corner
         truth = _apply(H, target.object_points[:, :2])
@@ -477,21 +494,30 @@ def test_defocused_boards_with_small_squares_keep_their_accuracy(seed, blur_sigm
 
 def test_a_corner_that_converged_off_the_lattice_is_refined_again(board_view):
     """Blurred boards can leave a corner 3-4 px off after refinement (it started
-    too far away): such a corner stands out from the line through its
-    neighbours and is refined again from their midpoint; the others stay."""
+    too far away): such a corner disagrees with where its lattice neighbours put
+    it and is refined again from there (the documented seam
+    ``corner_consistency.check_corners``, which detect() runs on every view);
+    the others stay."""
     H, gray, det = board_view
     uv = np.array(det.image_points)
-    half_windows = np.full(len(uv), 4)
-    cells = chessboard_search._board_cells(BOARD_9x6)
-    spacing = float(np.median(corner_refinement._lattice_neighbour_distance(uv, cells)))
+    cells = np.column_stack([det.ids % BOARD_9x6.cols, det.ids // BOARD_9x6.cols])
+    d = np.linalg.norm(uv[:, None] - uv[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    spacing = float(np.median(d.min(axis=1)))
+
+    def refine_again(seeds, rows):
+        return cv2.cornerSubPix(gray, seeds.astype(np.float32).reshape(-1, 1, 2), (4, 4), (-1, -1), REFERENCE_CRITERIA).reshape(-1, 2)
+
     for k, direction in ((22, (0.8, -0.6)), (0, (-0.6, 0.8))):  # an inner corner and a corner of the board
         moved = uv.copy()
-        moved[k] += 0.3 * spacing * np.array(direction)  # further off than the 0.2 spacing allowed
-        repaired = chessboard_search._repair_misfits(gray, moved, half_windows, BOARD_9x6)
-        assert np.linalg.norm(repaired[k] - uv[k]) <= 0.1
+        moved[k] += 0.3 * spacing * np.array(direction)
+        result = check_corners(moved, cells, refine_again)
+        assert result.rerefined.tolist() == [k] and len(result.dropped) == 0
+        assert np.linalg.norm(result.uv[k] - uv[k]) <= 0.1
         others = np.arange(len(uv)) != k
-        np.testing.assert_array_equal(repaired[others], moved[others])
-    assert chessboard_search._repair_misfits(gray, uv, half_windows, BOARD_9x6) is uv  # nothing to repair
+        np.testing.assert_array_equal(result.uv[others], moved[others])
+    clean = check_corners(uv, cells, refine_again)  # nothing to repair
+    assert len(clean.rerefined) == len(clean.dropped) == 0 and np.array_equal(clean.uv, uv)
 
 
 def test_saddle_lattice_marks_every_corner_and_nothing_in_clutter():
@@ -697,7 +723,7 @@ def test_circle_grid_centres_match_ground_truth(target, seed):
         assert rms(det.image_points, truth[det.ids]) <= TOL_RMS_PX
     else:
         assert rms(det.image_points, _match(det.image_points, truth)) <= TOL_RMS_PX
-        fitted = corner_refinement._fit_homography(det.object_points[:, :2], det.image_points)
+        fitted = _homography(det.object_points[:, :2], det.image_points)
         assert x_axis_rightness(fitted, target) >= -1e-9
 
 
