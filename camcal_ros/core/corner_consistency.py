@@ -98,6 +98,10 @@ _BASIS = np.column_stack(
         _OFFSETS[:, 1] ** 2,
     ]
 ).astype(np.float64)
+_BASIS_OUTER = np.einsum("ki,kj->kij", _BASIS, _BASIS).reshape(len(_OFFSETS), 36)
+#: (K, 2R+1) one-hot column and row offsets of the neighbours
+_COLUMN_OF = (_OFFSETS[:, 0:1] == np.arange(-_REACH, _REACH + 1)).astype(np.float64)
+_ROW_OF = (_OFFSETS[:, 1:2] == np.arange(-_REACH, _REACH + 1)).astype(np.float64)
 
 
 def _neighbour_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,12 +143,13 @@ def predict_from_neighbours(
     present &= usable[index]
     w = present.astype(np.float64)  # (M, K) weights: 1 for a usable neighbour
     # weighted normal equations of the quadratic in the cell offsets, per corner
-    N = np.einsum("mk,ki,kj->mij", w, _BASIS, _BASIS)  # (M, 6, 6)
-    rhs = np.einsum("mk,ki,mkc->mic", w, _BASIS, uv[index] - uv[:, None, :])  # (M, 6, 2), relative px
+    N = (w @ _BASIS_OUTER).reshape(m, 6, 6)
+    rhs = np.matmul((w[:, :, None] * _BASIS[None]).transpose(0, 2, 1), uv[index] - uv[:, None, :])  # (M, 6, 2) px
     n_used = present.sum(axis=1)
+    # a well-posed quadratic needs its neighbours on 3 or more columns and rows
     ok = n_used >= _MIN_NEIGHBOURS
-    # a well-posed fit: the smallest eigenvalue of N not negligible (collinear cells are not)
-    ok &= np.linalg.eigvalsh(N)[:, 0] > 1e-6 * np.maximum(n_used, 1)
+    ok &= ((w @ _COLUMN_OF) > 0).sum(axis=1) >= 3
+    ok &= ((w @ _ROW_OF) > 0).sum(axis=1) >= 3
     N[~ok] = np.eye(6)
     coef = np.linalg.solve(N, rhs)  # (M, 6, 2)
     offset = coef[:, 0, :]  # the quadratic at the corner's own cell (0, 0)
