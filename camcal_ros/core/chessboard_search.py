@@ -93,12 +93,19 @@ _SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_C
 #: frame or covered, and OpenCV's detectors, which want the whole board, fail too
 _ESCALATE_MIN_FRACTION = 0.75
 #: ... whose corners are at least this far apart (full-resolution px): OpenCV's
-#: detectors find no squares smaller than about 7 px, and denser lattices are
-#: keyboards, grilles and screens (in the OpenCV sample scenes: 4-6 px)
-_ESCALATE_MIN_SPACING_PX = 7.0
+#: detectors find no squares smaller than about 5-6 px
+_ESCALATE_MIN_SPACING_PX = 5.0
+#: the whole-frame attempts of the escalation (hundreds of ms when they fail)
+#: only for clusters at least this far apart: denser lattices are mostly
+#: keyboards, grilles and screens (in the OpenCV sample scenes: 4-6 px), and SB
+#: on the crop (milliseconds at that size) finds the boards among them
+_ESCALATE_WHOLE_FRAME_MIN_SPACING_PX = 7.0
 #: a downscaled search that found nothing looks again in the frame shrunk by two
 #: when the search image is more than this many times smaller, else in the frame
 _FINER_MIN_SCALE = 2.5
+#: ... provided the search image held saddles for at least this fraction of the
+#: board's corners
+_FINER_MIN_SADDLE_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -322,6 +329,8 @@ def _escalate(search: _SearchImage, region: _Region, board: Chessboard):
             found, corners = cv2.findChessboardCornersSB(crop, size, flags=flags)
             if found and corners is not None:
                 return view, corners.reshape(-1, 2).astype(np.float64) + offset, f"{tag}, saddle-lattice crop"
+    if region.spacing_px * min(search.scale_x, search.scale_y) < _ESCALATE_WHOLE_FRAME_MIN_SPACING_PX:
+        return None  # keyboards, grilles and screens: not worth the whole frame
     found, corners = cv2.findChessboardCorners(search.image, size, flags=_CHESSBOARD_FLAGS)
     if found and corners is not None:
         return search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame (escalated)"
@@ -337,21 +346,24 @@ def _find_chessboard(search: _SearchImage, board: Chessboard):
     size must not cost recall.
 
     Squares under about 5 search pixels leave no saddle lattice in the search
-    image, so the finer look cannot be gated by evidence there; it is a saddle
-    search of the frame shrunk by two (or the frame itself when the search image
-    is less than 2.5 times smaller), about 3 ms on a board-less 1920x1080 frame,
-    and decodes only where it finds a lattice.
+    image, but still loose saddles: 32-78 of a 9x6 board's 54 at 7-10 px squares
+    in 1920x1080 and 1280x720 frames, against 8-15 on clutter. Where at least
+    half the board's corner count was seen, the finer look runs: a saddle search
+    of the frame shrunk by two (or the frame itself when the search image is
+    less than 2.5 times smaller), decoded only where it finds a lattice.
     """
-    found = _locate_and_decode(search, board, quick=True)
+    found, saddles = _locate_and_decode(search, board, quick=True)
     if found is not None or not search.downscaled:
         return found
+    if saddles < _FINER_MIN_SADDLE_FRACTION * board.object_points.shape[0]:
+        return None  # not even loose saddles where a board could be
     h, w = search.full.shape
     scale = max(search.scale_x, search.scale_y)
     finer = _SearchImage(search.full, max(w, h) // 2 if scale > _FINER_MIN_SCALE else None)
-    return _locate_and_decode(finer, board, quick=False)
+    return _locate_and_decode(finer, board, quick=False)[0]
 
 
-def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool):
+def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool) -> tuple[tuple | None, int]:
     """Locate and decode the board: ``(view, corners (rows*cols, 2) view px, how)`` or None.
 
     A board in plain view (most frames of a calibration) comes out of one
@@ -362,18 +374,20 @@ def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool):
     crop around it. ``how`` says which path found it; "binary" and "sb"
     corners are good to a few pixels only. ``quick`` False (the finer look of
     :func:`_find_chessboard`) skips the whole-image attempt and the half
-    level, which the coarser search image has covered.
+    level, which the coarser search image has covered. Returns ``(found or
+    None, saddles)``, ``saddles`` the number of saddle points in ``search.image``
+    (0 when it was not searched).
     """
     if quick and _HAS_PLAIN_FLAG:
         corners = _binary_attempt(search.image, board, dilations=1)
         if corners is not None:
-            return search, corners, "binary, whole frame"
+            return (search, corners, "binary, whole frame"), 0
     elif quick and cv2.checkChessboard(search.image, board.pattern_size):
         # Without single attempts, the former pipeline first (same corners as
         # ever): OpenCV's gate, then its full search of the search image
         found, corners = cv2.findChessboardCorners(search.image, board.pattern_size, flags=_CHESSBOARD_FLAGS)
         if found and corners is not None:
-            return search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame"
+            return (search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame"), 0
     n = board.object_points.shape[0]
     levels = []
     if quick and min(search.image.shape) >= 200:
@@ -383,15 +397,17 @@ def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool):
         )
         levels.append((half, 2.0))
     levels.append((search.image, 1.0))
-    whole = None  # the last cluster that holds about a whole board
+    whole = None  # the first cluster that holds about a whole board
+    saddles = 0
     for image, scale in levels:
         uv, strength, polarity = _saddle_points(image, scale)
+        saddles = len(uv)
         for region in _lattice_regions(uv, strength, polarity, n):
             # A board the coarse level saw but could not decode is tried again in
             # the finer level's crop: the cascade's outcome depends on the crop.
             result = _decode_region(search, region, board)
             if result is not None:
-                return result
+                return result, saddles
             if (
                 whole is None
                 and _ESCALATE_MIN_FRACTION * n <= region.count <= _CASCADE_MAX_FRACTION * n
@@ -400,7 +416,7 @@ def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool):
                 whole = region
     # The cheap path failed where a whole board could be: OpenCV's stronger
     # detectors on it, so that no board they find is lost.
-    return None if whole is None else _escalate(search, whole, board)
+    return (None if whole is None else _escalate(search, whole, board)), saddles
 
 
 # --------------------------------------------------------------------------- lattice cells and misfit repair
