@@ -106,10 +106,9 @@ _ROW_OF = (_OFFSETS[:, 1:2] == np.arange(-_REACH, _REACH + 1)).astype(np.float64
 
 def _neighbour_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(index (M, K), present (M, K))`` of each corner's neighbours at :data:`_OFFSETS`
-    (cached: a board's cells are the same in every view)."""
+    (cached, read-only: a board's cells are the same in every view)."""
     cells = np.ascontiguousarray(cells, dtype=np.int64)
-    index, present = _cached_neighbour_table(cells.tobytes(), len(cells))
-    return index, present.copy()
+    return _cached_neighbour_table(cells.tobytes(), len(cells))
 
 
 @functools.lru_cache(maxsize=64)
@@ -140,7 +139,7 @@ def predict_from_neighbours(
     m = len(uv)
     usable = np.ones(m, dtype=bool) if usable is None else np.asarray(usable, dtype=bool)
     index, present = _neighbour_table(cells)
-    present &= usable[index]
+    present = present & usable[index]
     w = present.astype(np.float64)  # (M, K) weights: 1 for a usable neighbour
     # weighted normal equations of the quadratic in the cell offsets, per corner
     N = (w @ _BASIS_OUTER).reshape(m, 6, 6)
