@@ -17,6 +17,15 @@ edge crossing a pixel separates some of those nine centres (they surround the
 pixel), so every other pixel's samples all equal its centre sample and the
 result is the same as supersampling everything, at a fraction of the cost.
 
+How many samples are enough: the box filter over ``s x s`` point samples
+quantises where an edge crosses a pixel, and the resulting corner errors (a
+few hundredths of a pixel) repeat from view to view with the board's
+geometry, so they do not average out in a calibration. On ``camcal synth``
+recordings of 13-21 views without image noise, ``supersample=2`` moved fx, fy
+and cy by 0.5-1.3 px (-1.6 to -3.4 formal sigma) with either detector of this
+project; 3 (the default) stays within 1.5 sigma, 6 within 0.6 sigma (fx off by
+0.05 px). Use 3 or more where accuracy is judged against the truth.
+
 Rays of pixel centres depend only on the camera and are cached, so rendering a
 sequence from one camera costs one plane intersection per pixel per frame plus
 the edge pixels' samples.
