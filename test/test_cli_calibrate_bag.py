@@ -46,7 +46,7 @@ SYNTH_ARGS = [
     # rendered edges, which moves every corner by a few hundredths of a pixel in a
     # pattern that repeats from view to view and pulls fx, fy, cy by 0.5-1.3 px
     # (-1.6 to -3.4 sigma of the formal sigma) with corners as accurate as the
-    # detector's; at 3 the errors stay within 1.5 sigma, at 6 within 0.6 (measured)
+    # detector's; at 3 the errors stay within 1.5 sigma, at 6 within 1.9 (measured)
     "--views", "25", "--seed", "5", "--resolution", "640x480", "--supersample", "3",
     # synth's default timing (10 fps, 2 frames per key pose, 1 while moving between them):
     # a view is taken only once confirmed still, so the motion frames never become views

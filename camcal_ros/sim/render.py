@@ -23,8 +23,9 @@ few hundredths of a pixel) repeat from view to view with the board's
 geometry, so they do not average out in a calibration. On ``camcal synth``
 recordings of 13-21 views without image noise, ``supersample=2`` moved fx, fy
 and cy by 0.5-1.3 px (-1.6 to -3.4 formal sigma) with either detector of this
-project; 3 (the default) stays within 1.5 sigma, 6 within 0.6 sigma (fx off by
-0.05 px). Use 3 or more where accuracy is judged against the truth.
+project; with 3 (the default) and 6 they stay within 1.5 and 1.9 sigma (at 6,
+fx is off by 0.01-0.05 px). Use 3 or more where accuracy is judged against the
+truth.
 
 Rays of pixel centres depend only on the camera and are cached, so rendering a
 sequence from one camera costs one plane intersection per pixel per frame plus
