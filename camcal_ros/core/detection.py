@@ -254,7 +254,10 @@ def detect(
     target : Chessboard, Charuco or CircleGrid
     search_max_side : int or None
         Longer side of the image the target is searched in (see the module
-        docstring); ``None`` searches at full resolution.
+        docstring); ``None`` searches at full resolution. Where the downscaled
+        search finds nothing but saw evidence of a target (saddle points,
+        ArUco square outlines), it looks again at a finer resolution, so the
+        default costs no recall on small targets in large frames.
     subpix_half_window : int or None
         Fixed ``cornerSubPix`` half-window in pixels; ``None`` (default) sizes it
         per corner, ``0.3 x`` the distance to the nearest neighbouring corner but
@@ -267,7 +270,12 @@ def detect(
     Returns
     -------
     Detection or None
-        None if the target is not in view.
+        None if the target is not in view, or if fewer than half of a
+        chessboard's or ChArUco board's corners agree with the positions their
+        lattice neighbours predict (the view, not a few corners, is wrong).
+        Corners that disagree are refined again or left out
+        (``Detection.rerefined_ids``, ``Detection.dropped_ids``; a chessboard
+        with dropped corners is ``partial``).
 
     Raises
     ------
