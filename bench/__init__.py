@@ -13,6 +13,7 @@ Modules
 ``real_images``       OpenCV's left/right sample images: ours vs OpenCV vs mrcal vs Bouguet
 ``solver_speed``      calibration time vs number of views, ours vs ``cv2.calibrateCamera``
 ``detection_speed``   per-frame detection cost, ours vs plain ``findChessboardCorners``
+``detection_recall``  recall and corner bias on hard renders, ours vs each OpenCV detector and their union
 ``node_throughput``   the ROS 2 node end to end over real DDS
 ``rig_accuracy``      camera rigs: relative pose vs the CRLB and ``cv2.stereoCalibrate``
 ``honest_sigma``      real images: formal and cross-validated sigma vs the leave-one-out scatter
@@ -30,6 +31,7 @@ BENCHMARKS = (
     "real_images",
     "solver_speed",
     "detection_speed",
+    "detection_recall",
     "node_throughput",
     "rig_accuracy",
     "honest_sigma",

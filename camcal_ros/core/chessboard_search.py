@@ -86,6 +86,26 @@ _MAX_REGIONS = 2
 #: this fraction of the spacing is refined again from their midpoint
 _MISFIT_FRACTION = 0.2
 _CHESSBOARD_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+#: findChessboardCornersSB with the flags calibration users pass (the escalation)
+_SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+#: the escalation runs only on a cluster of at least this fraction of the board's
+#: corners (and at most _CASCADE_MAX_FRACTION): below it the board is cut by the
+#: frame or covered, and OpenCV's detectors, which want the whole board, fail too
+_ESCALATE_MIN_FRACTION = 0.75
+#: ... whose corners are at least this far apart (full-resolution px): OpenCV's
+#: detectors find no squares smaller than about 5-6 px
+_ESCALATE_MIN_SPACING_PX = 5.0
+#: the whole-frame attempts of the escalation (hundreds of ms when they fail)
+#: only for clusters at least this far apart: denser lattices are mostly
+#: keyboards, grilles and screens (in the OpenCV sample scenes: 4-6 px), and SB
+#: on the crop (milliseconds at that size) finds the boards among them
+_ESCALATE_WHOLE_FRAME_MIN_SPACING_PX = 7.0
+#: a downscaled search that found nothing looks again in the frame shrunk by two
+#: when the search image is more than this many times smaller, else in the frame
+_FINER_MIN_SCALE = 2.5
+#: ... provided the search image held saddles for at least this fraction of the
+#: board's corners
+_FINER_MIN_SADDLE_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -276,7 +296,74 @@ def _decode_region(search: _SearchImage, region: _Region, board: Chessboard):
     return None
 
 
+def _escalate(search: _SearchImage, region: _Region, board: Chessboard):
+    """OpenCV's stronger detectors where the cheap path failed on a board-sized cluster:
+    ``(view, corners, how)`` or None.
+
+    Tried in cost order, each tens to hundreds of milliseconds at 640x480 when it
+    succeeds (up to a second or two when it fails), paid only by frames whose
+    lattice evidence says a whole board is there:
+
+    1. ``findChessboardCornersSB`` on the cluster's crop at full resolution,
+       first with no flags (the fastest, and on blurred steep boards of small
+       squares the most successful), then with the flags calibration users pass
+       (:data:`_SB_FLAGS`); either decodes boards the threshold-based detector
+       cannot;
+    2. on the whole search image, the classic cascade (:data:`_CHESSBOARD_FLAGS`:
+       its adaptive-threshold block size is a fraction of the image's smaller
+       side, so it can succeed on the frame where it failed on the crop) and SB
+       with :data:`_SB_FLAGS` (whose outcome also depends on the crop).
+
+    The result is therefore a superset of what these OpenCV calls find on the
+    search image and on the crop. SB's corners are good to a few tenths of a
+    pixel, and up to several pixels on steep views; they are refined like those
+    from a binary image.
+    """
+    view = _SearchImage(search.full, None) if search.downscaled else search
+    a0, b0, a1, b1 = _crop_box(region, view, search)
+    crop = np.ascontiguousarray(view.image[b0:b1, a0:a1])
+    size = board.pattern_size
+    if min(crop.shape) >= 24:
+        offset = np.array([a0, b0], dtype=np.float64)
+        for flags, tag in ((0, "sb"), (_SB_FLAGS, "sb exhaustive")):
+            found, corners = cv2.findChessboardCornersSB(crop, size, flags=flags)
+            if found and corners is not None:
+                return view, corners.reshape(-1, 2).astype(np.float64) + offset, f"{tag}, saddle-lattice crop"
+    if region.spacing_px * min(search.scale_x, search.scale_y) < _ESCALATE_WHOLE_FRAME_MIN_SPACING_PX:
+        return None  # keyboards, grilles and screens: not worth the whole frame
+    found, corners = cv2.findChessboardCorners(search.image, size, flags=_CHESSBOARD_FLAGS)
+    if found and corners is not None:
+        return search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame (escalated)"
+    found, corners = cv2.findChessboardCornersSB(search.image, size, flags=_SB_FLAGS)
+    if found and corners is not None:
+        return search, corners.reshape(-1, 2).astype(np.float64), "sb exhaustive, whole frame"
+    return None
+
+
 def _find_chessboard(search: _SearchImage, board: Chessboard):
+    """:func:`_locate_and_decode` in the search image, then, if the search image is
+    downscaled and nothing was found, again at a finer resolution: a search-image
+    size must not cost recall.
+
+    Squares under about 5 search pixels leave no saddle lattice in the search
+    image, but still loose saddles: 32-78 of a 9x6 board's 54 at 7-10 px squares
+    in 1920x1080 and 1280x720 frames, against 8-15 on clutter. Where at least
+    half the board's corner count was seen, the finer look runs: a saddle search
+    of the frame shrunk by two (or the frame itself when the search image is
+    less than 2.5 times smaller), decoded only where it finds a lattice.
+    """
+    found, saddles = _locate_and_decode(search, board, quick=True)
+    if found is not None or not search.downscaled:
+        return found
+    if saddles < _FINER_MIN_SADDLE_FRACTION * board.object_points.shape[0]:
+        return None  # not even loose saddles where a board could be
+    h, w = search.full.shape
+    scale = max(search.scale_x, search.scale_y)
+    finer = _SearchImage(search.full, max(w, h) // 2 if scale > _FINER_MIN_SCALE else None)
+    return _locate_and_decode(finer, board, quick=False)[0]
+
+
+def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool) -> tuple[tuple | None, int]:
     """Locate and decode the board: ``(view, corners (rows*cols, 2) view px, how)`` or None.
 
     A board in plain view (most frames of a calibration) comes out of one
@@ -284,37 +371,52 @@ def _find_chessboard(search: _SearchImage, board: Chessboard):
     Otherwise the board is located as a lattice of saddle points, at half the
     search resolution first (enough for squares of about 10 search px, at a
     quarter of the cost), then in the search image itself, and decoded in a
-    crop around it. ``how`` says which path found it; "binary" corners are
-    good to a few pixels only.
+    crop around it. ``how`` says which path found it; "binary" and "sb"
+    corners are good to a few pixels only. ``quick`` False (the finer look of
+    :func:`_find_chessboard`) skips the whole-image attempt and the half
+    level, which the coarser search image has covered. Returns ``(found or
+    None, saddles)``, ``saddles`` the number of saddle points in ``search.image``
+    (0 when it was not searched).
     """
-    if _HAS_PLAIN_FLAG:
+    if quick and _HAS_PLAIN_FLAG:
         corners = _binary_attempt(search.image, board, dilations=1)
         if corners is not None:
-            return search, corners, "binary, whole frame"
-    elif cv2.checkChessboard(search.image, board.pattern_size):
+            return (search, corners, "binary, whole frame"), 0
+    elif quick and cv2.checkChessboard(search.image, board.pattern_size):
         # Without single attempts, the former pipeline first (same corners as
         # ever): OpenCV's gate, then its full search of the search image
         found, corners = cv2.findChessboardCorners(search.image, board.pattern_size, flags=_CHESSBOARD_FLAGS)
         if found and corners is not None:
-            return search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame"
+            return (search, corners.reshape(-1, 2).astype(np.float64), "cascade, whole frame"), 0
     n = board.object_points.shape[0]
     levels = []
-    if min(search.image.shape) >= 200:
+    if quick and min(search.image.shape) >= 200:
         h, w = search.image.shape
         half = cv2.resize(
             search.image, (w // 2, h // 2), dst=_scratch("half", (h // 2, w // 2)), interpolation=cv2.INTER_AREA
         )
         levels.append((half, 2.0))
     levels.append((search.image, 1.0))
+    whole = None  # the first cluster that holds about a whole board
+    saddles = 0
     for image, scale in levels:
         uv, strength, polarity = _saddle_points(image, scale)
+        saddles = len(uv)
         for region in _lattice_regions(uv, strength, polarity, n):
             # A board the coarse level saw but could not decode is tried again in
             # the finer level's crop: the cascade's outcome depends on the crop.
             result = _decode_region(search, region, board)
             if result is not None:
-                return result
-    return None
+                return result, saddles
+            if (
+                whole is None
+                and _ESCALATE_MIN_FRACTION * n <= region.count <= _CASCADE_MAX_FRACTION * n
+                and region.spacing_px * min(search.scale_x, search.scale_y) >= _ESCALATE_MIN_SPACING_PX
+            ):
+                whole = region
+    # The cheap path failed where a whole board could be: OpenCV's stronger
+    # detectors on it, so that no board they find is lost.
+    return (None if whole is None else _escalate(search, whole, board)), saddles
 
 
 # --------------------------------------------------------------------------- lattice cells and misfit repair
