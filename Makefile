@@ -21,12 +21,17 @@ $(VENV)/.stamp: requirements/ros-kilted.txt requirements/test.txt setup.py scrip
 	$(PY) -m pip install -q --no-deps -e .
 	touch $@
 
-# The older stack ROS 2 Jazzy users get from Ubuntu 24.04's apt: core only (no rclpy).
+# ROS 2 Jazzy (the LTS): its rclpy 7.1.6 and messages from PyPI, with the older numpy/scipy/
+# OpenCV Jazzy users get from Ubuntu 24.04's apt, and tf2_msgs built for it. Its own process
+# environment: the Kilted venv's LD_LIBRARY_PATH or _ROS_WHEELS_BOOTSTRAP_COMPLETE (set when
+# make itself runs from a Kilted-venv shell) would load Kilted libraries into it.
+JAZZY_ENV := env -u LD_LIBRARY_PATH -u _ROS_WHEELS_BOOTSTRAP_COMPLETE AMENT_PREFIX_PATH=$(CURDIR)/$(JAZZY)
 jazzy-venv: $(JAZZY)/.stamp
-$(JAZZY)/.stamp: requirements/jazzy-core.txt requirements/test.txt
+$(JAZZY)/.stamp: requirements/jazzy-core.txt requirements/ros-jazzy.txt scripts/build_tf2_msgs.sh
 	$(PYTHON) -m venv $(JAZZY)
-	$(JAZZY)/bin/python -m pip install -q -r requirements/jazzy-core.txt
-	$(JAZZY)/bin/python -m pip install -q hypothesis==6.173.2
+	$(JAZZY_ENV) $(JAZZY)/bin/python -m pip install -q -r requirements/jazzy-core.txt -r requirements/ros-jazzy.txt
+	$(JAZZY_ENV) $(JAZZY)/bin/python -m pip install -q hypothesis==6.173.2
+	$(JAZZY_ENV) bash scripts/build_tf2_msgs.sh $(CURDIR)/$(JAZZY)
 	touch $@
 
 demo: venv
@@ -34,12 +39,14 @@ demo: venv
 
 test: test-main test-jazzy
 
+# ROS must be there: a missing rclpy or tf2_msgs fails the node suite instead of skipping it.
 test-main: venv
-	$(PY) -m pytest
+	CAMCAL_REQUIRE_ROS=1 $(PY) -m pytest
 
-# Core tests on the old stack, with rclpy absent (proves the core never needs it).
+# Core and node tests on the Jazzy stack (packaging is Kilted's: setup.py is stack-independent).
+# The core's independence of rclpy is test/test_core_purity.py's job (it blocks the imports).
 test-jazzy: jazzy-venv
-	PYTHONPATH=$(CURDIR) $(JAZZY)/bin/python -m pytest test --ignore=test/ros --ignore=test/packaging -p no:cacheprovider
+	$(JAZZY_ENV) CAMCAL_REQUIRE_ROS=1 PYTHONPATH=$(CURDIR) $(JAZZY)/bin/python -m pytest test --ignore=test/packaging -p no:cacheprovider
 
 # ruff (lint + format check) and mypy over the package, as CI runs them.
 lint: venv

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -77,9 +78,14 @@ class NodeExecutor(Executor):
         self._in_pool: list = []  # (handler Task, concurrent future)
         self._stopping = False
 
-    def _spin_once_impl(
-        self, timeout_sec: float | None = None, wait_condition: Callable[[], bool] = lambda: False
-    ) -> None:
+    # Only public Executor methods are overridden (spin_once, spin_once_until_future_complete,
+    # spin_until_future_complete): rclpy's own executors override the private _spin_once_impl,
+    # and which private helper spin_until_future_complete calls differs between Jazzy (the
+    # public spin_once_until_future_complete) and Kilted (_spin_once_until_future_complete).
+    # Executor.spin() calls spin_once() on both.
+
+    def _run_one(self, timeout_sec: Any, wait_condition: Callable[[], bool]) -> None:
+        """Wait for one ready callback (up to ``timeout_sec``) and run it: inline or in the pool."""
         try:
             handler, entity, _ = self.wait_for_ready_callbacks(timeout_sec, None, wait_condition)
         except (ShutdownException, ExternalShutdownException, TimeoutException, ConditionReachedException):
@@ -98,14 +104,26 @@ class NodeExecutor(Executor):
             finished.result()
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
-        self._spin_once_impl(timeout_sec)
+        """Run one ready callback, waiting up to ``timeout_sec`` (None: forever) for one."""
+        self._run_one(timeout_sec, lambda: False)
 
-    def _spin_once_until_future_complete(self, future: Any, timeout_sec: float | None = None) -> None:
-        self._spin_once_impl(timeout_sec, future.done)
+    def spin_once_until_future_complete(self, future: Any, timeout_sec: Any = None) -> None:
+        """As :meth:`spin_once`, returning early once ``future`` is done.
 
-    def spin_once_until_future_complete(self, future: Any, timeout_sec: float | None = None) -> None:
+        ``timeout_sec``: seconds or None (Kilted's rclpy also passes its own TimeoutObject,
+        which Jazzy's does not have; wait_for_ready_callbacks takes both).
+        """
         future.add_done_callback(lambda _future: self.wake())
-        self._spin_once_until_future_complete(future, timeout_sec)
+        self._run_one(timeout_sec, future.done)
+
+    def spin_until_future_complete(self, future: Any, timeout_sec: float | None = None) -> None:
+        """Spin until ``future`` is done, or ``timeout_sec`` (None or negative: no limit) has passed."""
+        deadline = None if timeout_sec is None or timeout_sec < 0 else time.monotonic() + timeout_sec
+        while self.context.ok() and not future.done():
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return
+            self.spin_once_until_future_complete(future, left)
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         """Stop taking work, wait for the callbacks in the pool, then shut down (True: all finished)."""

@@ -16,8 +16,10 @@ subscription received from it, or after the last one (they may not have been
 meant for it, and a publisher none of whose samples arrived is never seen);
 more publishers than ``max_publishers`` at once (the one first seen longest
 ago is forgotten, and a gap across that is not counted); and anything at all
-where the messages carry no sequence numbers (rclpy before Iron, an RMW without
-them): ``lost`` is then reported as unknown, not zero. In one run of the node
+where the messages carry no sequence numbers or no publisher (rclpy before
+Iron; Jazzy's rclpy 7.1, whose MessageInfo has sequence numbers but no
+``publisher_gid``, so two publishers' numbers cannot be told apart; an RMW
+without them): ``lost`` is then reported as unknown, not zero. In one run of the node
 benchmark (best-effort 720p on the default transport; BENCHMARKS.md, "lost
 before node" against "lost, node's count") it counted 151 of the 153 frames
 that never reached the node.

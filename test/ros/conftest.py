@@ -9,7 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 import ros_harness
 
 _HERE = Path(__file__).resolve().parent
@@ -26,7 +25,7 @@ def pytest_collection_modifyitems(config, items):
 def ros():
     """A fresh rclpy context with a spinning multi-threaded executor (NodeExecutor); closed after the test."""
     if ros_harness.ROS_UNAVAILABLE:
-        pytest.skip(ros_harness.ROS_UNAVAILABLE)
+        ros_harness.skip_or_fail(ros_harness.ROS_UNAVAILABLE)
     harness = ros_harness.RosHarness()
     try:
         yield harness

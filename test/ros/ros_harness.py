@@ -32,7 +32,8 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any, Callable, Optional
+from collections.abc import Callable
+from typing import Any
 
 import pytest
 
@@ -49,13 +50,11 @@ def _isolate_dds() -> None:
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 
-def _probe_rclpy() -> Optional[str]:
+def _probe_rclpy() -> str | None:
     """``None`` if ``import rclpy`` and a context init work in a child process, else why not."""
     code = "import rclpy; c = rclpy.Context(); rclpy.init(context=c); rclpy.shutdown(context=c)"
     try:
-        proc = subprocess.run(
-            [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
-        )
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False)
     except subprocess.TimeoutExpired:
         return "rclpy probe timed out after 60 s"
     if proc.returncode != 0:
@@ -65,17 +64,49 @@ def _probe_rclpy() -> Optional[str]:
 
 
 _isolate_dds()
-ROS_UNAVAILABLE: Optional[str] = _probe_rclpy()
+ROS_UNAVAILABLE: str | None = _probe_rclpy()
+
+
+def _rclpy_major() -> int:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return int(version("ros-rclpy").split(".")[0])
+    except PackageNotFoundError:  # a source install of ROS: assume a current one
+        return 99
+
+
+#: The rclpy under test: 7 on Jazzy (LTS), 9 on Kilted.
+RCLPY_MAJOR = _rclpy_major()
+#: Whether a subscription's MessageInfo names the publisher (``publisher_gid``):
+#: Kilted's does, Jazzy's (rclpy 7.1) carries only the sequence numbers.
+MESSAGE_INFO_HAS_PUBLISHER_GID = RCLPY_MAJOR >= 8
+
+
+#: Set (``make test`` and CI set it) where ROS must be there: a missing rclpy or
+#: tf2_msgs then fails the run instead of skipping 96 tests silently.
+REQUIRE_ROS = os.environ.get("CAMCAL_REQUIRE_ROS", "") not in ("", "0")
+
+
+def skip_or_fail(reason: str) -> None:
+    """Skip the calling test module for ``reason``, or fail it where ROS is required."""
+    if REQUIRE_ROS:
+        pytest.fail(f"{reason} (CAMCAL_REQUIRE_ROS is set: this run must have ROS)", pytrace=False)
+    pytest.skip(reason, allow_module_level=True)
 
 
 def require_ros() -> None:
-    """Skip the calling test module unless rclpy works (call at module level)."""
+    """Skip the calling test module unless rclpy works (call at module level); fail under CAMCAL_REQUIRE_ROS."""
     if ROS_UNAVAILABLE:
-        pytest.skip(ROS_UNAVAILABLE, allow_module_level=True)
+        skip_or_fail(ROS_UNAVAILABLE)
 
 
-def wait_for(predicate: Callable[[], Any], timeout_s: float = DEFAULT_TIMEOUT_S, what: str = "condition",
-             interval_s: float = 0.01) -> Any:
+def wait_for(
+    predicate: Callable[[], Any],
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    what: str = "condition",
+    interval_s: float = 0.01,
+) -> Any:
     """Poll ``predicate`` until it returns a truthy value; fail the test after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while True:
@@ -110,7 +141,7 @@ class RosHarness:
         while not self._stop.is_set():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - context shut down under us at teardown
+            except Exception:
                 if self._stop.is_set():
                     return
                 raise

@@ -131,3 +131,46 @@ def test_stopping_with_callbacks_queued_leaves_no_unretrieved_exception(capsys):
         del executor, node
         gc.collect()
     assert "never retrieved" not in capsys.readouterr().err
+
+
+def test_it_overrides_no_private_rclpy_executor_method():
+    """Only public Executor methods are replaced: a private one (``_spin_once_impl``) may be renamed
+    or bypassed by the next rclpy, and which one ``spin_until_future_complete`` calls already
+    differs between Jazzy and Kilted."""
+    from rclpy.executors import Executor
+
+    overridden = {name for name in vars(NodeExecutor) if name in vars(Executor) or hasattr(Executor, name)}
+    assert overridden, "NodeExecutor overrides nothing?"
+    private = sorted(
+        name for name in overridden if name.startswith("_") and not name.startswith("__") and name != "_abc_impl"
+    )
+    assert private == []
+
+
+def test_spin_until_future_complete_runs_inline_and_pool_callbacks_and_honours_the_timeout():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = NodeExecutor(num_threads=2, context=context)
+    node = rclpy.create_node("spin_until", context=context)
+    try:
+        executor.add_node(node)
+        ran = []
+        done = rclpy.task.Future()
+
+        def pool_callback():
+            ran.append("pool")
+            done.set_result(True)
+
+        node.create_timer(0.01, lambda: ran.append("inline"), callback_group=InlineCallbackGroup())
+        pool_timer = node.create_timer(0.05, pool_callback, callback_group=MutuallyExclusiveCallbackGroup())
+        executor.spin_until_future_complete(done, timeout_sec=ros_harness.DEFAULT_TIMEOUT_S)
+        assert done.done() and "pool" in ran and "inline" in ran
+        pool_timer.cancel()
+
+        never = rclpy.task.Future()
+        executor.spin_until_future_complete(never, timeout_sec=0.2)  # returns: the timeout is honoured
+        assert not never.done()
+    finally:
+        assert executor.shutdown(timeout_sec=ros_harness.DEFAULT_TIMEOUT_S)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

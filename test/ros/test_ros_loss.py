@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -34,8 +33,10 @@ from camcal_ros.ros.qos import IMAGE_HISTORY_DEPTH, POSE_HISTORY_DEPTH  # noqa: 
 
 
 def _info(gid: bytes, sequence):
-    return {"publication_sequence_number": sequence,
-            "publisher_gid": {"implementation_identifier": "rmw_test", "data": gid}}
+    return {
+        "publication_sequence_number": sequence,
+        "publisher_gid": {"implementation_identifier": "rmw_test", "data": gid},
+    }
 
 
 def test_gaps_are_counted_per_publisher_and_duplicates_are_not_losses():
@@ -71,9 +72,15 @@ def test_the_publishers_followed_are_bounded():
 @pytest.mark.skipif(not MESSAGE_INFO_SUPPORTED, reason="this rclpy passes no MessageInfo to callbacks")
 def test_messages_overwritten_before_the_node_took_them_are_counted_lost(ros, tmp_path: Path):
     extra_images, extra_poses = 4, 3
-    params = {"mode": "known_pose", "image_topic": "/loss/image", "pose_topic": "/loss/pose",
-              "image_reliability": "reliable", "pose_reliability": "reliable",
-              "output_dir": str(tmp_path / "out"), "journal": False}
+    params = {
+        "mode": "known_pose",
+        "image_topic": "/loss/image",
+        "pose_topic": "/loss/pose",
+        "image_reliability": "reliable",
+        "pose_reliability": "reliable",
+        "output_dir": str(tmp_path / "out"),
+        "journal": False,
+    }
     node = CalibrationNode(context=ros.context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     # spun by the test alone: while it is not spun, the node takes nothing
     executor = NodeExecutor(num_threads=2, context=ros.context)
@@ -81,14 +88,14 @@ def test_messages_overwritten_before_the_node_took_them_are_counted_lost(ros, tm
     publisher = ros.node("loss_publisher")
     reliable = ReliabilityPolicy.RELIABLE
     images = publisher.create_publisher(Image, "/loss/image", QoSProfile(depth=50, reliability=reliable))
-    poses = publisher.create_publisher(PoseStamped, "/loss/pose",
-                                       QoSProfile(depth=2 * POSE_HISTORY_DEPTH, reliability=reliable))
+    poses = publisher.create_publisher(
+        PoseStamped, "/loss/pose", QoSProfile(depth=2 * POSE_HISTORY_DEPTH, reliability=reliable)
+    )
     stamp_ns = [10**12]
 
     def publish_image():
         stamp_ns[0] += 10**7
-        images.publish(conv.numpy_to_image(np.zeros((24, 32), np.uint8), "mono8", "cam",
-                                           conv.ns_to_stamp(stamp_ns[0])))
+        images.publish(conv.numpy_to_image(np.zeros((24, 32), np.uint8), "mono8", "cam", conv.ns_to_stamp(stamp_ns[0])))
 
     def publish_pose():
         stamp_ns[0] += 10**6
@@ -110,8 +117,10 @@ def test_messages_overwritten_before_the_node_took_them_are_counted_lost(ros, tm
             timer.cancel()
 
     try:
-        ros_harness.wait_for(lambda: images.get_subscription_count() == 1 and poses.get_subscription_count() == 1,
-                             what="the node's subscriptions")
+        ros_harness.wait_for(
+            lambda: images.get_subscription_count() == 1 and poses.get_subscription_count() == 1,
+            what="the node's subscriptions",
+        )
         publish_image()
         publish_pose()  # the first of each publisher: where the counting starts
         spin_until(lambda: node.status()["received"] == {"image": 1, "pose": 1}, "the first image and pose")
@@ -124,12 +133,19 @@ def test_messages_overwritten_before_the_node_took_them_are_counted_lost(ros, tm
         assert images.wait_for_all_acked(Duration(seconds=ros_harness.DEFAULT_TIMEOUT_S))
         assert poses.wait_for_all_acked(Duration(seconds=ros_harness.DEFAULT_TIMEOUT_S))
 
-        spin_until(lambda: node.status()["received"] == {"image": 1 + IMAGE_HISTORY_DEPTH,
-                                                         "pose": 1 + POSE_HISTORY_DEPTH}, "the kept samples")
+        spin_until(
+            lambda: node.status()["received"] == {"image": 1 + IMAGE_HISTORY_DEPTH, "pose": 1 + POSE_HISTORY_DEPTH},
+            "the kept samples",
+        )
         for _ in range(10):  # nothing more is coming
             executor.spin_once(timeout_sec=0.02)
         status = node.status()
         assert status["received"] == {"image": 1 + IMAGE_HISTORY_DEPTH, "pose": 1 + POSE_HISTORY_DEPTH}
+        if not ros_harness.MESSAGE_INFO_HAS_PUBLISHER_GID:
+            # Jazzy (rclpy 7.1): MessageInfo numbers the samples but does not say whose
+            # they are, so gaps of two publishers cannot be told apart: unknown, not 0.
+            assert status["lost"] == {"image": None, "pose": None}
+            return
         assert status["lost"] == {"image": extra_images, "pose": extra_poses}
 
         # every image is accounted for: the session saw it, the queue dropped it, or it was lost
@@ -145,20 +161,29 @@ def test_messages_overwritten_before_the_node_took_them_are_counted_lost(ros, tm
         node.destroy_node()
 
 
-def test_without_message_info_the_node_still_takes_every_image_and_says_loss_is_unknown(ros, tmp_path: Path,
-                                                                                       monkeypatch):
+def test_without_message_info_the_node_still_takes_every_image_and_says_loss_is_unknown(
+    ros, tmp_path: Path, monkeypatch
+):
     from camcal_ros.ros import node as node_module
 
     monkeypatch.setattr(node_module, "MESSAGE_INFO_SUPPORTED", False)  # as on Humble
-    params = {"mode": "planar", "image_topic": "/noinfo/image", "image_reliability": "reliable",
-              "output_dir": str(tmp_path / "out"), "journal": False}
-    node = ros.add(CalibrationNode(context=ros.context,
-                                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
+    params = {
+        "mode": "planar",
+        "image_topic": "/noinfo/image",
+        "image_reliability": "reliable",
+        "output_dir": str(tmp_path / "out"),
+        "journal": False,
+    }
+    node = ros.add(
+        CalibrationNode(context=ros.context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    )
     publisher = ros.node("noinfo_publisher").create_publisher(
-        Image, "/noinfo/image", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        Image, "/noinfo/image", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    )
     ros_harness.wait_for(lambda: publisher.get_subscription_count() == 1, what="the node's subscription")
     for k in range(3):
-        publisher.publish(conv.numpy_to_image(np.zeros((24, 32), np.uint8), "mono8", "cam",
-                                              conv.ns_to_stamp(10**12 + k * 10**8)))
+        publisher.publish(
+            conv.numpy_to_image(np.zeros((24, 32), np.uint8), "mono8", "cam", conv.ns_to_stamp(10**12 + k * 10**8))
+        )
     ros_harness.wait_for(lambda: node.status()["received"]["image"] == 3, what="3 images")
     assert node.status()["lost"] == {"image": None}

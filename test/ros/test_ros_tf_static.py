@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -15,8 +13,7 @@ from camcal_ros.ros.tf_publisher import StaticTransformPublisher, tf_message_typ
 
 TFMessage = tf_message_type()
 if TFMessage is None:
-    pytest.skip("tf2_msgs is not installed; build it with scripts/build_tf2_msgs.sh VENV_DIR",
-                allow_module_level=True)
+    ros_harness.skip_or_fail("tf2_msgs is not installed; build it with scripts/build_tf2_msgs.sh VENV_DIR")
 
 # ros2/geometry2 tf2_msgs/msg/TFMessage as every ROS 2 release since Iron publishes it.
 UPSTREAM_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
