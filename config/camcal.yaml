@@ -4,7 +4,8 @@
 # keeps the two equal); `camcal synth` writes recordings that fit them. The node-only
 # parameters at the end are read by the node and ignored (but checked) by the offline CLI.
 # Units: metres, seconds, pixels.
-camcal:
+# Keyed '/**' (every node): a node renamed at launch (-r __node:=camcal_left) still gets it.
+/**:
   ros__parameters:
     image_topic: /camera/image_raw      # sensor_msgs/Image
     pose_topic: /target_pose            # geometry_msgs/PoseStamped of the tracked target (known_pose mode)
@@ -35,7 +36,7 @@ camcal:
       min_pose_rotation_deg: 2.0        # ... and this to an accepted one is a duplicate
       min_points: 6                     # fewest detected points per view
       max_views: 200
-    output_dir: '~/.ros/camcal'         # every file is written inside this directory (~ expanded)
+    output_dir: ''                      # every file is written inside this directory (~ expanded); '': ~/.ros/camcal/<camera_name>
     camera_name: camera                 # camera_name in the written YAML
     queue_size: 5                       # frames waiting for detection (oldest dropped when full)
     optical_frame: ''                   # CameraInfo frame_id; empty: the image header's

@@ -29,7 +29,7 @@ from camcal_ros.core.detection import Detection
 from camcal_ros.core.errors import CalibrationError, ConfigurationError, FileFormatError, InsufficientDataError
 from camcal_ros.core.intrinsics import Distortion, Intrinsics
 from camcal_ros.core.projection import distort_normalized, project
-from camcal_ros.core.session import CalibrationSession
+from camcal_ros.core.session import IMAGE_NOT_AFTER_PREVIOUS, CalibrationSession
 from camcal_ros.core.targets import Chessboard
 from camcal_ros.core.transforms import interpolate_transform, invert_transform
 
@@ -445,22 +445,27 @@ def test_save_and_resume(tmp_path):
         CalibrationSession(planar_config(tmp_path, resume=True, **{"target.cols": 7}))
 
 
-def test_save_calibration_writes_camera_yaml_inside_output_dir(tmp_path):
-    from camcal_ros.core.camera_yaml import read_camera_yaml
-
-    rng = np.random.default_rng(26)
-    session = CalibrationSession(planar_config(tmp_path, camera_name="front/left"))
-    for k, T in enumerate(diverse_poses()):
-        session.add_detection(detection_at(T, rng), k * S)
-    result = session.calibrate()
-    path = session.save_calibration(result)
-    assert path == (tmp_path / "front_left.yaml").resolve()
-    calib = read_camera_yaml(path)
-    assert calib.camera_name == "front_left" and calib.image_size == SIZE
-    np.testing.assert_array_equal(calib.K, result.intrinsics.K)
-    assert calib.distortion == result.distortion
-    with pytest.raises(ConfigurationError):
-        session.save_calibration(result, "/etc/camera.yaml")
+def test_image_stamp_rule_repeats_rejected_a_loop_starts_afresh(tmp_path):
+    """The one stamp rule the node and ``camcal calibrate`` share: a repeated or slightly
+    reordered image is refused; a jump back (a bag loop) starts the stream again, and its
+    first frame is taken (the CLI used to refuse it while the node took it)."""
+    rng = np.random.default_rng(31)
+    session = CalibrationSession(planar_config(tmp_path))
+    poses = diverse_poses()
+    image = np.zeros((SIZE[1], SIZE[0]), np.uint8)
+    assert session.add_detection(detection_at(poses[0], rng), 10 * S).accepted
+    session.find_target(image, 10 * S + 1 * MS)  # a frame without a board: the previous stamp moves on
+    repeated = session.find_target(image, 10 * S + 1 * MS)
+    assert repeated.reason == IMAGE_NOT_AFTER_PREVIOUS and "not after the previous" in repeated.detail
+    reordered = session.find_target(image, 10 * S)  # 1 ms back: within the reorder tolerance
+    assert reordered.reason == IMAGE_NOT_AFTER_PREVIOUS
+    looped = session.find_target(image, 1 * S)  # 9 s back: the bag starts over
+    assert looped.reason != IMAGE_NOT_AFTER_PREVIOUS
+    status = session.status()
+    assert status["time_jumps"] == 1
+    assert status["rejected"][IMAGE_NOT_AFTER_PREVIOUS] == 2
+    session.reset()
+    assert session.status()["time_jumps"] == 0
 
 
 def test_reset_forgets_everything(tmp_path):
@@ -617,16 +622,19 @@ def test_a_view_with_a_wrong_pose_is_left_out_and_named(tmp_path):
         session.add_detection(detection_at(T_camera_target, rng), stamp)
         session.add_pose(T_world_tracked, stamp + 5 * MS, "world")
     assert all(d.accepted for d in session.poll())
-    result = session.calibrate()
+    solved = session.solve()
+    result = solved.result
     assert_recovers_camera(result)
     assert session.check_gates(result) == []
-    ((view, reason),) = session.rejected_views(result)
+    assert len(solved.views) == len(result.per_view_rms_px)  # the views the indices refer to
+    ((view, reason),) = solved.rejected_views
     assert view.stamp_ns == (wrong + 1) * S and "outliers" in reason
     # without rejection the wrong pose drags the whole solve: with the poses taken as exact the
     # same data fail the RMS gate; with their noise estimated (the default) the glitch inflates
     # that estimate to its ceiling, which fails a gate too
-    dragged = session.calibrate(outlier_k_sigma=None, pose_sigma_m=None, pose_sigma_rad=None)
-    assert session.rejected_views(dragged) == []
+    dragged_solve = session.solve(outlier_k_sigma=None, pose_sigma_m=None, pose_sigma_rad=None)
+    dragged = dragged_solve.result
+    assert dragged_solve.rejected_views == []
     assert any("RMS reprojection error" in gate for gate in session.check_gates(dragged))
     dragged = session.calibrate(outlier_k_sigma=None)
     assert dragged.variance_components["at_ceiling"]

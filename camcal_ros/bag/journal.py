@@ -438,6 +438,21 @@ class JournalWriter:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def linked(self) -> bool:
+        """False once the file was deleted (or its directory removed) while open.
+
+        Writes to a deleted file still succeed, into an inode nothing can reach
+        again: a resume would find nothing. One ``fstat``, about a microsecond.
+        """
+        with self._lock:
+            if self._closed:
+                return self.path.exists()
+            try:
+                return os.fstat(self._file.fileno()).st_nlink > 0
+            except OSError:
+                return False
+
     def __enter__(self) -> JournalWriter:
         return self
 

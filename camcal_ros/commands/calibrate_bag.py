@@ -36,8 +36,6 @@ from .calibrate_images import add_model_arguments, parse_fix
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped")
 
-#: Rejection key of an image whose stamp is not after the previous image's (the node's rule).
-IMAGE_TIME_BACKWARDS = "image stamp not after the previous image's"
 #: Rejection key of an image message that cannot be converted to a grey image.
 IMAGE_UNREADABLE = "unreadable image message"
 
@@ -290,7 +288,6 @@ def feed_recording(
         if not decision.accepted:
             summary.rejected[decision.reason] += 1
 
-    previous_image_ns: int | None = None
     for recorded in reader.messages(wanted, on_damage=damaged):
         message = recorded.message
         if recorded.topic == image_topic:
@@ -303,11 +300,6 @@ def feed_recording(
             if summary.first_stamp_ns is None:
                 summary.first_stamp_ns = stamp_ns
             summary.last_stamp_ns = stamp_ns
-            if previous_image_ns is not None and stamp_ns <= previous_image_ns:
-                previous_image_ns = stamp_ns  # the node goes on from there too
-                reject(stamp_ns, IMAGE_TIME_BACKWARDS)
-                continue
-            previous_image_ns = stamp_ns
             try:
                 gray = image_for_detection(message, image_type)
             except (CalibrationError, KeyError, AttributeError, TypeError, ValueError):
@@ -455,11 +447,6 @@ def compare_with_truth(result, truth: dict) -> dict:
 # ----------------------------------------------------------------------------- report
 
 
-def solver_views(session, result) -> tuple:
-    """The views the solver's input index ``i`` (``views_used``, ``residual_view``) refers to."""
-    return tuple(session.solved_views(result))
-
-
 def build_report(
     result,
     views,
@@ -480,9 +467,9 @@ def build_report(
     ``config``, and for synthetic recordings ``ground_truth`` and
     ``truth_comparison``.
 
-    ``views`` are :meth:`CalibrationSession.solved_views` (the indices of
+    ``views`` are :attr:`SessionSolve.views` (the indices of
     ``views_used`` and ``residual_view``); ``left_out`` is
-    :meth:`CalibrationSession.rejected_views`.
+    :attr:`SessionSolve.rejected_views`.
     """
     import numpy as np
 
@@ -769,7 +756,8 @@ def run(args: argparse.Namespace) -> int:
         raise InsufficientDataError(f"no images on {image_topic} in {args.bag}")
 
     try:
-        result = session.calibrate()
+        solved = session.solve()
+        result = solved.result
     except CalibrationError as exc:
         rejected = ", ".join(f"{r} {n}" for r, n in summary.rejected.most_common()) or "none"
         text = f"{exc} ({summary.images} frames read, {summary.accepted} accepted; rejected: {rejected})"
@@ -783,7 +771,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {warning}", file=sys.stderr)
 
     comparison = compare_with_truth(result, truth) if truth is not None else None
-    left_out = session.rejected_views(result)
+    left_out = solved.rejected_views
     print(
         summarize(
             result,
@@ -807,7 +795,7 @@ def run(args: argparse.Namespace) -> int:
     calibration = CameraCalibration.from_result(result, camera_name=config.camera_name, alpha=alpha)
     report = None
     if args.report:
-        views = solver_views(session, result)
+        views = solved.views
         report = build_report(result, views, summary, reader, config, truth, comparison, status, left_out)
     write_camera_yaml(args.output, calibration)
     if report is not None:

@@ -58,6 +58,9 @@ ROBUST_LOSSES: tuple[str, ...] = ("none", "huber", "cauchy")
 #: Noise models of the tracked poses (known_pose mode), see ``SessionConfig.pose_noise``.
 POSE_NOISE: tuple[str, ...] = ("auto", "fixed", "exact")
 
+#: Where each camera's directory is when ``output_dir`` is empty (the default).
+DEFAULT_OUTPUT_ROOT = "~/.ros/camcal"
+
 #: ROS-level parameters every node may carry; never an error, never used here.
 _ROS_PARAMETERS: tuple[str, ...] = ("use_sim_time", "start_type_description_service")
 _ROS_PARAMETER_PREFIXES: tuple[str, ...] = ("qos_overrides.",)
@@ -288,7 +291,9 @@ class SessionConfig:
     gates : GateConfig
     selection : SelectionConfig
     output_dir : str
-        Every file the session writes goes inside this directory (``~`` expanded).
+        Every file the session writes goes inside this directory (``~`` expanded);
+        empty (the default): ``~/.ros/camcal/<camera_name>/``, so that two cameras
+        never share one (:data:`DEFAULT_OUTPUT_ROOT`).
     camera_name : str
         ``camera_name`` of the written YAML.
     queue_size : int
@@ -340,7 +345,7 @@ class SessionConfig:
     no_pose_warning_s: float = 5.0
     gates: GateConfig = field(default_factory=GateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
-    output_dir: str = "~/.ros/camcal"
+    output_dir: str = ""
     camera_name: str = "camera"
     queue_size: int = 5
     optical_frame: str = ""
@@ -378,7 +383,11 @@ class SessionConfig:
 
     @property
     def output_path(self) -> Path:
-        """``output_dir`` with ``~`` expanded."""
+        """``output_dir`` with ``~`` expanded; empty: ``~/.ros/camcal/<camera_name>`` (sanitised)."""
+        if not self.output_dir:
+            from .camera_yaml import sanitize_camera_name
+
+            return Path(DEFAULT_OUTPUT_ROOT).expanduser() / sanitize_camera_name(self.camera_name)
         return Path(self.output_dir).expanduser()
 
     def validate(self) -> SessionConfig:
@@ -735,7 +744,6 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     if v["pose_noise"] == "fixed" and v["pose_sigma_m"] == 0 and v["pose_sigma_deg"] == 0:
         problems.append("pose_noise: fixed needs pose_sigma_m or pose_sigma_deg > 0 (or use exact / auto)")
 
-    need(bool(v["output_dir"]), "output_dir: must not be empty")
     need(bool(v["camera_name"]), "camera_name: must not be empty")
     need(v["queue_size"] >= 1, f"queue_size: must be at least 1, got {v['queue_size']}")
     if v["mode"] == "planar" and v["estimate_target_offset"]:

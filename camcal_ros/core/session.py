@@ -33,10 +33,15 @@ Threading
 ---------
 One lock guards all state. Detection runs outside it and :meth:`calibrate`
 solves on a snapshot, so poses and images keep flowing while either runs.
-Feed images in stamp order; a stamp more than
-:data:`IMAGE_REORDER_TOLERANCE_S` older than the previous one (a bag replayed in
-a loop, a simulator reset) clears the pose buffer and pending frames, with a
-warning in ``status()``; so does a pose stamp older than the previous pose.
+Feed images in stamp order. The stamp rule lives here only (the node and
+``camcal calibrate`` both call it): an image whose stamp is not after the
+previous image's, by at most :data:`IMAGE_REORDER_TOLERANCE_S` (a repeat, a
+slight reorder), is rejected (:data:`IMAGE_NOT_AFTER_PREVIOUS`); one older by
+more (a bag replayed in a loop, a simulator reset) starts the stream afresh:
+it is taken, the pose buffer and pending frames are cleared, with a warning in
+``status()`` (and ``time_jumps`` counted). The previous stamp is always the
+last image offered, so after a loop the stream goes on from there. A pose
+stamp older than the previous pose clears the buffer too.
 
 Errors
 ------
@@ -90,6 +95,9 @@ BAD_IMAGE = "bad image"
 BAD_DETECTION = "bad detection"
 NOT_DETECTED = "target not detected"
 TIME_BACKWARDS = "time went backwards"
+#: A repeated or slightly reordered image (not after the previous one, by at most
+#: IMAGE_REORDER_TOLERANCE_S): not a new view of anything.
+IMAGE_NOT_AFTER_PREVIOUS = "image stamp not after the previous image's"
 NO_POSE_IN_VIEW = "no pose for view"
 
 ImageSize = tuple[int, int]
@@ -131,6 +139,36 @@ class FrameDecision:
     @property
     def pending(self) -> bool:
         return self.status == PENDING
+
+
+@dataclass(frozen=True)
+class SessionSolve:
+    """A calibration with the views it was solved from.
+
+    Attributes
+    ----------
+    result : CalibrationResult
+    views : tuple of View
+        The views the solver was given, in solver order: ``result.views_used``,
+        ``result.views_rejected`` and ``result.residual_view`` index into it.
+    left_out : tuple of (View, str)
+        Views a first solve rejected (a wrong pose, a mismatched detection),
+        which the final solve was run without, with the reason.
+    """
+
+    result: Any
+    views: tuple[View, ...]
+    left_out: tuple[tuple[View, str], ...] = ()
+
+    @property
+    def rejected_views(self) -> list[tuple[View, str]]:
+        """``(view, reason)`` for every view left out of the calibration, in both rounds,
+        so a user can be told which image it was."""
+        out = list(self.left_out)
+        for index, reason in self.result.views_rejected:
+            if 0 <= int(index) < len(self.views):
+                out.append((self.views[int(index)], str(reason)))
+        return out
 
 
 @dataclass(frozen=True)
@@ -176,9 +214,9 @@ class CalibrationSession:
             raise ConfigurationError(f"CalibrationSession needs a SessionConfig, got {type(config).__name__}")
         self.config = config.validate()
         self.target = target_from_config(config.target.to_dict())
-        if detector is None:
-            from .detection import detect as detector
-        self._detect = detector
+        from .detection import detect
+
+        self._detect: Detector = detector if detector is not None else detect
         # Modules that code under the lock imports on first use, imported now: a first
         # import there (scipy.spatial alone takes 0.7 s) stalls every image and pose
         # callback waiting for the lock, and a live subscription drops their messages.
@@ -189,7 +227,6 @@ class CalibrationSession:
         self.known_pose = config.mode == "known_pose"
         self._goals = CoverageGoals(min_grid_fraction=config.gates.min_coverage)
         self._lock = threading.Lock()
-        self._solved_views: dict[int, tuple[Any, tuple[View, ...], tuple[tuple[View, str], ...]]] = {}
         self._metadata = {
             "target": config.target.to_dict(),
             "mode": config.mode,
@@ -223,6 +260,8 @@ class CalibrationSession:
         self._last_pose_rejection = ""
         self._current_size: ImageSize | None = None
         self._last_image_ns: int | None = None
+        self._previous_offered_ns: int | None = None  # the last image offered, whatever became of it
+        self._time_jumps = 0
         self._first_image_ns: int | None = None
         self._last_pose_ns: int | None = None
         self._latest_ns: int | None = None
@@ -234,6 +273,13 @@ class CalibrationSession:
                 f"saved observations were taken with target {saved_target}, but this session uses "
                 f"{self._metadata['target']}; move the saved observations ({OBSERVATIONS_FILE}, "
                 "journal_*.mcap) out of output_dir or set resume: false"
+            )
+        saved_camera = observations.metadata.get("camera_name")
+        if saved_camera is not None and saved_camera != self._metadata["camera_name"]:
+            raise ConfigurationError(
+                f"saved observations in {self.config.output_path} are of camera '{saved_camera}', but this "
+                f"session calibrates '{self._metadata['camera_name']}'; give each camera its own output_dir "
+                "(the default is ~/.ros/camcal/<camera_name>) or set resume: false"
             )
         for view in observations:
             try:
@@ -293,7 +339,7 @@ class CalibrationSession:
         with self._lock:
             self._poses_received += 1
             if not self.known_pose:
-                return PoseDecision(False, "planar mode: poses are not used")
+                return PoseDecision(False, "planar mode: poses are not used", code=sync.POSE_NOT_USED)
             decision = self._poses.add(T_world_tracked, stamp_ns, frame_id)
             if not decision.accepted:
                 self._poses_rejected += 1
@@ -344,6 +390,9 @@ class CalibrationSession:
         if not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or image.size == 0:
             shape = getattr(image, "shape", None)
             return self._reject_now(stamp, BAD_IMAGE, f"image must be an (H, W) or (H, W, C) array, got shape {shape}")
+        out_of_order = self._check_order(stamp)
+        if out_of_order is not None:
+            return out_of_order
         size = (int(image.shape[1]), int(image.shape[0]))
         try:
             detection = self._detect(image, self.target)  # outside the lock: it may take a while
@@ -386,7 +435,7 @@ class CalibrationSession:
             self._frames_detected += 1
             self._expire_pending()
             quality = self._selector.check_frame(view)
-            if not quality.accepted:
+            if not quality.accepted or quality.geometry is None:
                 return self._rejected(stamp, quality.reason, quality.detail, view.image_size)
             if not self.known_pose:
                 return self._try_accept(view, quality.geometry)
@@ -432,6 +481,21 @@ class CalibrationSession:
             out, self._outbox = self._outbox, []
             return out
 
+    def _check_order(self, stamp: int) -> FrameDecision | None:
+        """The image stamp rule (see Threading): the rejection of a repeated or reordered image, else None."""
+        with self._lock:
+            previous = self._previous_offered_ns
+            self._previous_offered_ns = stamp  # even a backwards one: after a loop the stream goes on from there
+            if previous is None or stamp > previous or previous - stamp > IMAGE_REORDER_TOLERANCE_S * 1e9:
+                return None
+            self._frames_seen += 1
+            return self._rejected(
+                stamp,
+                IMAGE_NOT_AFTER_PREVIOUS,
+                f"image stamp {stamp * 1e-9:.6f} s is not after the previous image's {previous * 1e-9:.6f} s",
+                None,
+            )
+
     # ------------------------------------------------------------------ internals (lock held)
 
     def _reject_now(self, stamp: int, reason: str, detail: str, size: ImageSize | None = None) -> FrameDecision:
@@ -454,6 +518,7 @@ class CalibrationSession:
         if last is None or stamp > last:
             self._last_image_ns = stamp
         elif stamp < last - IMAGE_REORDER_TOLERANCE_S * 1e9:
+            self._time_jumps += 1
             self._warn(
                 f"image time went backwards by {(last - stamp) * 1e-9:.3f} s (bag replayed in a loop or "
                 "simulated clock reset?): pose buffer and waiting images cleared"
@@ -589,7 +654,8 @@ class CalibrationSession:
 
         Keys: ``mode``, ``image_size``, ``views_accepted`` (current size),
         ``views_by_size``, ``frames_seen``, ``frames_detected``,
-        ``frames_dropped``, ``frames_pending``, ``rejected`` (reason -> count),
+        ``frames_dropped``, ``frames_pending``, ``time_jumps`` (image time jumped
+        back: bag loop, simulator reset), ``rejected`` (reason -> count),
         ``poses_received``, ``poses_rejected``, ``last_pose_rejection``,
         ``world_frame``, ``coverage`` (axis -> progress in [0, 1]),
         ``grid_fraction``, ``enough_data``, ``advice`` (list of str),
@@ -624,6 +690,7 @@ class CalibrationSession:
                 "frames_detected": self._frames_detected,
                 "frames_dropped": self._frames_dropped,
                 "frames_pending": len(self._pending),
+                "time_jumps": self._time_jumps,
                 "rejected": dict(sorted(self._rejections.items())),
                 "poses_received": self._poses_received,
                 "poses_rejected": self._poses_rejected,
@@ -659,7 +726,11 @@ class CalibrationSession:
         return size, views, sizes
 
     def calibrate(self, image_size: ImageSize | None = None, **solver_options: Any):
-        """Calibrate from the views of one image size.
+        """``solve(...).result``: the calibration alone (see :meth:`solve`)."""
+        return self.solve(image_size, **solver_options).result
+
+    def solve(self, image_size: ImageSize | None = None, **solver_options: Any) -> SessionSolve:
+        """Calibrate from the views of one image size; the result with the views it used.
 
         Parameters
         ----------
@@ -671,12 +742,12 @@ class CalibrationSession:
 
         Returns
         -------
-        CalibrationResult
-            From :func:`~camcal_ros.core.calibrate.calibrate_known_poses`
+        SessionSolve
+            ``result`` from :func:`~camcal_ros.core.calibrate.calibrate_known_poses`
             (known_pose mode) or :func:`~camcal_ros.core.calibrate.calibrate_planar`.
             If the solver's outlier rejection left views out (a wrong pose, a
             mismatched detection), the result is that of a second solve from
-            scratch without them; :meth:`rejected_views` names them.
+            scratch without them; :attr:`SessionSolve.rejected_views` names them.
 
         Raises
         ------
@@ -700,7 +771,7 @@ class CalibrationSession:
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise CalibrationError(f"calibration failed: {type(exc).__name__}: {exc}") from exc
 
-    def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict):
+    def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict) -> SessionSolve:
         cfg = self.config
         # robust_loss, robust_scale_px, outlier_k_sigma from the config; the caller's win
         options = {**cfg.solver_options, **options}
@@ -722,12 +793,7 @@ class CalibrationSession:
                 result, views = self._solve_views(kept, size, options), kept
             except CalibrationError:
                 left_out = []  # keep the first result; its views_rejected name the views
-        with self._lock:
-            # the result is kept with its views so that its id() is not reused meanwhile
-            self._solved_views[id(result)] = (result, views, tuple(left_out))
-            while len(self._solved_views) > 4:  # only the latest results are asked about
-                self._solved_views.pop(next(iter(self._solved_views)))
-        return result
+        return SessionSolve(result, views, tuple(left_out))
 
     def _solve_views(self, views: tuple[View, ...], size: ImageSize, options: dict):
         from . import calibrate as solvers
@@ -753,35 +819,6 @@ class CalibrationSession:
             fix=cfg.fix,
             **options,
         )
-
-    def solved_views(self, result: Any) -> tuple[View, ...]:
-        """The views the solver was given for ``result``, in solver order.
-
-        ``result.views_used`` and ``result.views_rejected`` index into this
-        tuple (one of the last few results of this session; ``()`` otherwise).
-        """
-        with self._lock:
-            entry = self._solved_views.get(id(result))
-            return entry[1] if entry is not None and entry[0] is result else ()
-
-    def rejected_views(self, result: Any) -> list[tuple[View, str]]:
-        """``(view, reason)`` for every view left out of ``result`` (a wrong pose, a
-        mismatched detection), so a user can be told which image it was.
-
-        When the solver rejects views, :meth:`calibrate` solves again from scratch
-        without them (a gross outlier also spoils the initial estimate); the views
-        of both rounds are listed.
-        """
-        with self._lock:
-            entry = self._solved_views.get(id(result))
-        if entry is None or entry[0] is not result:
-            return []
-        _, solved, left_out = entry
-        out = list(left_out)
-        for index, reason in getattr(result, "views_rejected", ()) or ():
-            if 0 <= int(index) < len(solved):
-                out.append((solved[int(index)], str(reason)))
-        return out
 
     def check_gates(self, result: Any) -> list[str]:
         """Every gate ``result`` fails, as sentences (empty: the calibration is good enough)."""
@@ -827,35 +864,6 @@ class CalibrationSession:
         return failed
 
     # ------------------------------------------------------------------ files
-
-    def save_calibration(self, result: Any, path: str | Path | None = None, alpha: float = 0.0) -> Path:
-        """Write ``result`` as camera YAML (atomically) inside ``output_dir``.
-
-        Parameters
-        ----------
-        result : CalibrationResult
-        path : str or Path, optional
-            Default ``<camera_name>.yaml`` (sanitised), relative to ``output_dir``.
-        alpha : float
-            Free scaling of the rectified image (see
-            :meth:`~camcal_ros.core.camera_yaml.CameraCalibration.from_intrinsics`).
-
-        Returns
-        -------
-        Path
-            The written file.
-
-        Raises
-        ------
-        ConfigurationError
-            If ``path`` lies outside ``output_dir``.
-        """
-        from .camera_yaml import CameraCalibration, sanitize_camera_name, write_camera_yaml
-
-        name = sanitize_camera_name(self.config.camera_name)
-        target = resolve_inside(self.config.output_path, path if path is not None else f"{name}.yaml")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        return write_camera_yaml(target, CameraCalibration.from_result(result, camera_name=name, alpha=alpha))
 
     def save_observations(self, path: str | Path | None = None) -> Path:
         """Save every view (atomically) inside ``output_dir`` (default ``observations.npz``).

@@ -42,14 +42,30 @@ class PoseDecision:
     ----------
     accepted : bool
     reason : str
-        Why it was rejected ("" when accepted).
+        Why it was rejected, a sentence for a person ("" when accepted).
     warning : str or None
         Set when adding it reset the buffer (time went backwards).
+    code : str
+        Why it was rejected, a stable key for counting (one of the
+        ``POSE_*`` constants; "" when accepted).
     """
 
     accepted: bool
     reason: str = ""
     warning: str | None = None
+    code: str = ""
+
+
+#: :attr:`PoseDecision.code` of a pose that is not a rigid transform, or not finite.
+POSE_INVALID = "invalid"
+#: ... of a pose whose stamp is not integer nanoseconds.
+POSE_BAD_STAMP = "stamp"
+#: ... of a pose in another frame than the world frame.
+POSE_WRONG_FRAME = "frame"
+#: ... of a pose whose stamp repeats the newest pose's.
+POSE_DUPLICATE_STAMP = "duplicate_stamp"
+#: ... of a pose offered in planar mode (poses are not used).
+POSE_NOT_USED = "not_used"
 
 
 class PoseLookup(NamedTuple):
@@ -180,21 +196,23 @@ class PoseBuffer:
         """
         problem = check_transform(T_world_tracked, self.orthonormal_tolerance)
         if problem:
-            return PoseDecision(False, problem)
+            return PoseDecision(False, problem, code=POSE_INVALID)
         try:
             stamp_ns = int(stamp_ns)
         except (TypeError, ValueError, OverflowError):
-            return PoseDecision(False, f"pose stamp must be integer nanoseconds, got {stamp_ns!r}")
+            return PoseDecision(False, f"pose stamp must be integer nanoseconds, got {stamp_ns!r}", code=POSE_BAD_STAMP)
         frame_id = str(frame_id)
         if self.world_frame and frame_id and frame_id != self.world_frame:
-            return PoseDecision(False, f"pose frame '{frame_id}' is not the world frame '{self.world_frame}'")
+            return PoseDecision(
+                False, f"pose frame '{frame_id}' is not the world frame '{self.world_frame}'", code=POSE_WRONG_FRAME
+            )
         if not self.world_frame and frame_id:
             self.world_frame = frame_id
 
         warning = None
         newest = self.newest_stamp_ns
         if newest is not None and stamp_ns == newest:
-            return PoseDecision(False, "pose stamp repeats the newest pose's")
+            return PoseDecision(False, "pose stamp repeats the newest pose's", code=POSE_DUPLICATE_STAMP)
         if newest is not None and stamp_ns < newest:
             warning = (
                 f"pose time went backwards by {(newest - stamp_ns) * 1e-9:.3f} s "

@@ -116,9 +116,19 @@ TYPE_NAMES = {
 
 
 def coerce_override(kind: int, value: Any) -> Any:
-    """An override of the wrong but harmless type, converted (``1`` for a double); else None."""
+    """An override of the wrong but harmless type, converted as the offline CLI takes it; else None.
+
+    ``3`` for a double; for a list of strings: an empty list of any type, and
+    "not set" (what rcl makes of ``fix: []`` in a params file), as ``[]``, and a
+    string as its comma- or space-separated items (``"skew, k3"``).
+    """
     if kind == ParameterType.PARAMETER_DOUBLE and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
-    if kind == ParameterType.PARAMETER_STRING_ARRAY and value is not None and len(value) == 0:
-        return []  # "fix: []" in YAML arrives as an empty byte/integer array
+    if kind == ParameterType.PARAMETER_STRING_ARRAY:
+        if value is None:
+            return []
+        if isinstance(value, str):
+            return [item for item in value.replace(",", " ").split() if item]
+        if isinstance(value, (list, tuple)) and len(value) == 0:
+            return []  # "fix: []" from the command line: an empty byte/integer array
     return None

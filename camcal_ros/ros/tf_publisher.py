@@ -15,6 +15,7 @@ and the node then publishes ``~/extrinsic`` only.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
@@ -55,7 +56,7 @@ class StaticTransformPublisher:
             raise ImportError("tf2_msgs is not installed; run scripts/build_tf2_msgs.sh VENV_DIR")
         self._node = node
         self._message_type = message_type
-        self._publisher = node.create_publisher(message_type, topic, STATIC_TF_QOS)
+        self._publisher: Any = node.create_publisher(message_type, topic, STATIC_TF_QOS)
         self._by_child: dict[str, TransformStamped] = {}
 
     def send(self, transforms: Iterable[TransformStamped]) -> None:
@@ -68,6 +69,3 @@ class StaticTransformPublisher:
     def transforms(self) -> list[TransformStamped]:
         """The transforms published last, one per child frame."""
         return list(self._by_child.values())
-
-    def destroy(self) -> None:
-        self._node.destroy_publisher(self._publisher)

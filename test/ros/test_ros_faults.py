@@ -348,7 +348,7 @@ def test_wrong_pose_is_left_out_and_named_and_failures_never_replace_outputs(ros
     def diverging(*args, **kwargs):
         raise ConvergenceError("the solve diverged (injected)")
 
-    monkeypatch.setattr(node._session, "calibrate", diverging)
+    monkeypatch.setattr(node.session, "solve", diverging)
     failed = _call(ros, "/camcal/calibrate")
     assert not failed.success and "previous calibration stays published" in failed.message
     assert _latched(ros, CameraInfo, "/camcal/camera_info").header.stamp == published.header.stamp
@@ -363,7 +363,7 @@ def test_wrong_pose_is_left_out_and_named_and_failures_never_replace_outputs(ros
 def test_a_bug_met_by_one_message_or_request_costs_only_that(ros, tmp_path, frames, monkeypatch):
     node = _node(ros, tmp_path, mode="known_pose", image_topic="/bg/image_raw", pose_topic="/bg/pose")
     camera = _camera(ros, "bg_camera", "/bg/image_raw", "/bg/pose")
-    real_add_pose = node._session.add_pose
+    real_add_pose = node.session.add_pose
     calls = []
 
     def add_pose_with_a_bug(*args, **kwargs):
@@ -372,17 +372,17 @@ def test_a_bug_met_by_one_message_or_request_costs_only_that(ros, tmp_path, fram
             raise KeyError("a bug")  # not a CalibrationError: nothing on the way expects it
         return real_add_pose(*args, **kwargs)
 
-    monkeypatch.setattr(node._session, "add_pose", add_pose_with_a_bug)
+    monkeypatch.setattr(node.session, "add_pose", add_pose_with_a_bug)
     camera.view(frames[0].image, frames[0].T_world_tracked)  # its first pose meets the bug
     for frame in frames[1:4]:
         camera.view(frame.image, frame.T_world_tracked)
     status = _settled(node, 4)
-    assert status["rejected"]["internal.on_pose"] == 1
+    assert status["rejected"]["internal.pipeline_pose"] == 1
     assert status["session"]["views_accepted"] >= 3  # the node went on
 
-    monkeypatch.setattr(node._session, "calibrate", lambda *a, **k: {}["a bug"])
+    monkeypatch.setattr(node.session, "solve", lambda *a, **k: {}["a bug"])
     response = _call(ros, "/camcal/calibrate")
-    assert not response.success and response.message.startswith("internal error in on_calibrate: KeyError")
+    assert not response.success and response.message.startswith("internal error in calibrate: KeyError")
     assert node.status()["calibrating"] is False  # not stuck "busy"
     assert _call(ros, "/camcal/calibrate").message.startswith("internal error")  # and it answers again
 

@@ -31,6 +31,7 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from camcal_ros.core import session as core_session  # noqa: E402
+from camcal_ros.core.session import IMAGE_NOT_AFTER_PREVIOUS  # noqa: E402
 from camcal_ros.core.camera_yaml import CameraCalibration, read_camera_yaml, write_camera_yaml  # noqa: E402
 from camcal_ros.core.errors import ConfigurationError, InsufficientDataError  # noqa: E402
 from camcal_ros.core.intrinsics import Distortion, Intrinsics  # noqa: E402
@@ -400,7 +401,7 @@ def test_a_slow_detector_drops_the_oldest_frames_and_counts_them(ros, tmp_path, 
     ros_harness.wait_for(lambda: node.status()["session"]["frames_seen"] == 3, what="the 3 kept frames")
     status = node.status()
     assert status["session"]["frames_dropped"] == 5  # the session counts them too (note_dropped)
-    accepted_stamps = [v.stamp_ns for v in node._session.observations()]
+    accepted_stamps = [v.stamp_ns for v in node.session.observations()]
     assert accepted_stamps[-2:] == [player.stamp_ns - 10**9, player.stamp_ns]  # the newest frames survived
 
 
@@ -421,7 +422,7 @@ def test_second_calibrate_call_is_busy_and_topics_keep_flowing(ros, tmp_path, mo
         release.wait(30.0)
         raise InsufficientDataError("no views yet: show the target to the camera")
 
-    monkeypatch.setattr(core_session.CalibrationSession, "calibrate", slow_calibrate)
+    monkeypatch.setattr(core_session.CalibrationSession, "solve", slow_calibrate)
     node = _make_node(ros, tmp_path, mode="planar", image_topic="/busy/image_raw")
     player = Player(ros, "/busy/image_raw")
     client = _client(ros, "/camcal/calibrate")
@@ -460,7 +461,9 @@ def test_bad_messages_are_counted_and_the_node_keeps_its_views(ros, tmp_path, fr
     weird = conv.numpy_to_image(frames_identity[0].image, "mono8", "cam", conv.ns_to_stamp(player.next_stamp()))
     weird.encoding = "yuv_unheard_of"
     player.image_pub.publish(weird)
-    player.image(frames_identity[1].image, player.stamp_ns)  # a repeated stamp: time not moving forward
+    repeated = player.next_stamp()
+    player.image(frames_identity[1].image, repeated)
+    player.image(frames_identity[1].image, repeated)  # a repeated stamp: time not moving forward
 
     nan_pose = frames_identity[0].T_world_tracked.copy()
     nan_pose[0, 3] = np.nan
@@ -471,12 +474,15 @@ def test_bad_messages_are_counted_and_the_node_keeps_its_views(ros, tmp_path, fr
     bad_quaternion.pose.orientation.w = 0.5  # norm 0.5
     player.pose_pub.publish(bad_quaternion)
 
-    expected = {"image.data": 1, "image.size": 1, "image.encoding": 1, "image.time_backwards": 1,
+    expected = {"image.data": 1, "image.size": 1, "image.encoding": 1,
                 "pose.non_finite": 1, "pose.quaternion": 1}
     ros_harness.wait_for(lambda: all(node.status()["rejected"].get(k, 0) >= n for k, n in expected.items()),
                          what=f"rejection counters {expected}")
     status = node.status()
     assert {k: status["rejected"].get(k, 0) for k in expected} == expected
+    # the stamp rule is the session's (one rule for node and CLI)
+    ros_harness.wait_for(lambda: node.status()["session"]["rejected"].get(IMAGE_NOT_AFTER_PREVIOUS) == 1,
+                         what="the repeated stamp refused by the session")
     assert status["session"]["views_accepted"] == good  # nothing collected was lost
 
     # the same counters reach ~/status subscribers, and the node still answers
@@ -484,7 +490,10 @@ def test_bad_messages_are_counted_and_the_node_keeps_its_views(ros, tmp_path, fr
                          and json.loads(status_topic.last.data)["rejected_total"] >= sum(expected.values()),
                          what="~/status with the counters")
     response = ros.call(_client(ros, "/camcal/calibrate"), Trigger.Request(), timeout_s=60.0)
-    assert response.message  # answered (3 views are too few: a clear failure)
+    # answered, with a failure that says why (too few views) and changes nothing
+    assert not response.success
+    assert response.message.startswith("calibration failed") or "gates.min_views" in response.message, response.message
+    assert node.status()["calibration"] is None
     assert node.status()["session"]["views_accepted"] == good
 
 

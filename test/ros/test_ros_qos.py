@@ -64,10 +64,10 @@ def _node_subscription_reliability(observer, topic: str):
 
 def _chosen(node: CalibrationNode, name: str, reliability: str, observer, topic: str, policy) -> dict:
     """Wait until the node chose ``reliability`` for input ``name`` and the graph shows it."""
-    ros_harness.wait_for(lambda: node.input_qos()[name]["reliability"] == reliability
+    ros_harness.wait_for(lambda: node.inputs.summary()[name]["reliability"] == reliability
                          and _node_subscription_reliability(observer, topic) == policy,
                          what=f"the node to subscribe to {topic} {reliability}")
-    return node.input_qos()[name]
+    return node.inputs.summary()[name]
 
 
 def _pose_msg(T_world_tracked: np.ndarray, stamp_ns: int) -> PoseStamped:
@@ -115,7 +115,7 @@ def test_auto_subscribes_as_the_publisher_offers(ros, tmp_path, frames, offered,
 def test_auto_waits_for_a_publisher_and_follows_publishers_that_join_later(ros, tmp_path):
     node = _node(ros, tmp_path, mode="planar", image_topic="/qb/image_raw")
     observer = ros.node("observer")
-    assert node.input_qos()["image"]["reliability"] == "waiting for a publisher"
+    assert node.inputs.summary()["image"]["reliability"] == "waiting for a publisher"
     assert _node_subscription_reliability(observer, "/qb/image_raw") is None  # nothing decided yet
 
     _, reliable_pub = _publisher(ros, "reliable_camera", Image, "/qb/image_raw", RELIABLE)
@@ -136,7 +136,7 @@ def test_explicit_reliability_is_kept_whatever_the_publishers_offer(ros, tmp_pat
     # the mismatch is reported with what to do, and an explicit setting is never re-decided
     ros_harness.wait_for(lambda: any("image_reliability: auto" in w for w in node.status()["warnings"]),
                          what="a warning about the incompatible publisher")
-    assert node.input_qos()["image"]["reliability"] == "reliable"
+    assert node.inputs.summary()["image"]["reliability"] == "reliable"
 
 
 def test_every_frame_of_a_reliable_30_hz_640x480_stream_reaches_the_node(ros, tmp_path, frames):

@@ -121,14 +121,16 @@ def test_resume_starts_after_a_reset_and_falls_back_to_saved_observations(ros, t
     node = start()
     status = node.status()
     assert status["resumed"]["source"] == "observations.npz" and status["resumed"]["views"] == 4
-    assert status["journal"]["views_written"] == 4  # the saved views now live in the journal too
+    # no new view, so no journal file: observations.npz still holds every view
+    assert status["journal"]["views_written"] == 0 and not list(out.glob("journal_*.mcap"))
     ros.remove(node)
 
-    node = start()  # from the journal this time
+    node = start()  # from observations.npz again
     resumed = node.status()["resumed"]
-    assert (resumed["source"], resumed["views"]) == ("journal", 4)
+    assert (resumed["source"], resumed["views"]) == ("observations.npz", 4)
     reset = ros.call(ros.node("reset_client").create_client(Trigger, "/camcal/reset"), Trigger.Request())
     assert reset.success
+    assert len(list(out.glob("journal_*.mcap"))) == 1  # the reset is recorded: a resume must not undo it
     ros.remove(node)
 
     node = start()  # a reset is not undone by a resume, though observations.npz still holds 4 views

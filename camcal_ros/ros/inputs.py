@@ -1,0 +1,276 @@
+"""The node's input subscriptions, with adaptive reliability, and the publishers they cannot hear.
+
+``image_reliability`` / ``pose_reliability`` ``auto`` (the default) subscribe as
+``ros2 bag record`` does: once a publisher is seen, RELIABLE if every publisher
+offers reliable, else BEST_EFFORT; re-checked every :data:`QOS_CHECK_PERIOD_S`
+(rosbag2 polls every 0.1 s too; a graph query, microseconds) so that
+publishers appearing, leaving or changing later are followed. ``best_effort``
+/ ``reliable`` subscribe at once with that policy; a best-effort publisher a
+reliable subscription cannot match is reported.
+
+The same check names a publisher of the wrong type on an input topic (a
+TransformStamped on the PoseStamped topic, CompressedImage on the raw one):
+DDS never matches it, so nothing would show it but this.
+
+Everything here runs on the spinning thread (construction, and the check's
+timer in an inline callback group); :meth:`InputSubscriptions.summary` may be
+read from any thread.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import ReliabilityPolicy
+
+from .message_loss import MessageLossCounter
+from .qos import reliability_for_offers
+
+__all__ = ["QOS_CHECK_PERIOD_S", "Input", "InputSubscriptions", "guarded_input", "make_inputs", "type_name"]
+
+#: ``auto`` QoS: how often the publishers of an input are looked at.
+QOS_CHECK_PERIOD_S = 0.1
+
+
+def type_name(msg_type: type) -> str:
+    """``sensor_msgs/msg/Image`` for the message class ``Image`` (what the ROS graph reports)."""
+    package = msg_type.__module__.split(".")[0]
+    return f"{package}/msg/{msg_type.__name__}"
+
+
+def _publisher_name(info: Any) -> str:
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+@dataclasses.dataclass
+class Input:
+    """One input subscription; with ``requested == "auto"`` its reliability follows the publishers."""
+
+    name: str  # "image" or "pose": the key in ~/status "qos"
+    msg_type: type
+    topic: str  # as configured (create_subscription and the graph queries resolve it alike)
+    requested: str  # auto | best_effort | reliable
+    make_qos: Callable[[str], Any]  # reliability -> QoSProfile
+    callback: Callable[..., None]
+    callback_group: Any
+    loss: MessageLossCounter  # across re-subscriptions
+    hint: str = ""  # what to set when a publisher of another type is found
+    subscription: Any = None
+    reliability: str = ""  # in force; "" while auto waits for a first publisher
+    reason: str = ""
+    resolved_topic: str = ""  # fully qualified, for logs and ~/status
+    unmatched: set = dataclasses.field(default_factory=set)  # best-effort publishers a reliable one misses
+    wrong_type: set = dataclasses.field(default_factory=set)  # (publisher, type) already reported
+
+    def summary(self) -> dict:
+        return {
+            "topic": self.resolved_topic,
+            "requested": self.requested,
+            "reliability": self.reliability or "waiting for a publisher",
+            "reason": self.reason,
+        }
+
+
+class InputSubscriptions:
+    """Creates and re-creates the node's input subscriptions.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    inputs : list of Input
+    warn : callable
+        ``warn(text)``: log and keep for ``~/status``.
+    check_group : callback group
+        Of the periodic publisher check (an inline group: it only queries the graph).
+    """
+
+    def __init__(self, node: Node, inputs: list[Input], warn: Callable[[str], None], check_group: Any) -> None:
+        self._node = node
+        self._inputs = inputs
+        self._warn = warn
+        self._lock = threading.Lock()  # guards the fields summary() reads
+        for put in inputs:
+            put.resolved_topic = node.resolve_topic_name(put.topic)
+            if put.requested != "auto":
+                self._subscribe(put, put.requested, "as set")
+            self._follow_publishers(put)
+            if put.subscription is None:
+                node.get_logger().info(
+                    f"{put.name} QoS on {put.resolved_topic}: auto, subscribing once a "
+                    "publisher is seen (reliable if every publisher is, else best effort)"
+                )
+        self.timer = node.create_timer(
+            QOS_CHECK_PERIOD_S, self.check, callback_group=check_group, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+
+    @property
+    def inputs(self) -> list[Input]:
+        return list(self._inputs)
+
+    def summary(self) -> dict:
+        """``{"image": {...}, "pose": {...}}``: topic, requested and chosen reliability, why."""
+        with self._lock:
+            return {put.name: put.summary() for put in self._inputs}
+
+    def check(self) -> None:
+        """Timer: follow the publishers of every input."""
+        for put in self._inputs:
+            self._follow_publishers(put)
+
+    def _subscribe(self, put: Input, reliability: str, reason: str) -> None:
+        """(Re)create ``put``'s subscription with ``reliability`` and say so."""
+        previous = put.subscription
+        # No QoS-event handlers: each is a waitable that rclpy's executor adds to, and
+        # checks in, every wait, in Python; at these message rates that overhead tipped
+        # the node into saturation (bench/node_throughput.py). Incompatible publishers
+        # are found by the publisher check instead.
+        subscription = self._node.create_subscription(
+            put.msg_type,
+            put.topic,
+            put.callback,
+            put.make_qos(reliability),
+            callback_group=put.callback_group,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
+        )
+        with self._lock:
+            put.subscription, put.reliability, put.reason = subscription, reliability, reason
+        if previous is not None:
+            # after the new one exists: a publisher sees a matched reader throughout
+            self._node.destroy_subscription(previous)
+        self._node.get_logger().info(f"{put.name} QoS on {put.resolved_topic}: {reliability} ({reason})")
+
+    def _follow_publishers(self, put: Input) -> None:
+        """``auto``: subscribe, or re-subscribe, with what every publisher of the right type offers."""
+        everyone = self._node.get_publishers_info_by_topic(put.topic)
+        expected = type_name(put.msg_type)
+        offers = [info for info in everyone if info.topic_type == expected]
+        self._report_wrong_type(put, [info for info in everyone if info.topic_type != expected], expected)
+        if put.requested != "auto":
+            self._report_unmatched(put, offers)
+            return
+        reliability = _reliability_for(offers)
+        if reliability is None or reliability == put.reliability:
+            return  # no publisher (yet, or any more): keep what is there
+        if reliability == "reliable":
+            reason = (
+                "auto: the publisher offers reliable"
+                if len(offers) == 1
+                else f"auto: all {len(offers)} publishers offer reliable"
+            )
+        else:
+            weaker = [info for info in offers if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE]
+            names = ", ".join(sorted({_publisher_name(info) for info in weaker}))
+            reason = (
+                f"auto: {len(weaker)} of {len(offers)} publishers offer best effort ({names}); "
+                "a reliable subscription would not match them"
+            )
+        self._subscribe(put, reliability, reason)
+
+    def _report_wrong_type(self, put: Input, wrong: list, expected: str) -> None:
+        """Warn once per publisher and type: DDS never matches it, so nothing else would show it."""
+        for info in wrong:
+            key = (_publisher_name(info), info.topic_type)
+            if key in put.wrong_type:
+                continue
+            put.wrong_type.add(key)
+            self._warn(
+                f"publisher {key[0]} of type {info.topic_type} on topic {put.resolved_topic}, expected {expected}: "
+                f"none of its messages reach the node{put.hint}"
+            )
+
+    def _report_unmatched(self, put: Input, offers: list) -> None:
+        """Warn (once per set of such publishers) about publishers a reliable subscription cannot match."""
+        unmatched = set()
+        if put.reliability == "reliable":
+            unmatched = {
+                _publisher_name(info) for info in offers if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE
+            }
+        if unmatched == put.unmatched:
+            return
+        put.unmatched = unmatched
+        if unmatched:
+            self._warn(
+                f"{', '.join(sorted(unmatched))} publish{'es' if len(unmatched) == 1 else ''} {put.resolved_topic} "
+                f"best effort, which the reliable {put.name} subscription cannot match: nothing from "
+                f"{'it' if len(unmatched) == 1 else 'them'} reaches the node; set {put.name}_reliability: auto "
+                "(or best_effort)"
+            )
+
+
+def _reliability_for(offers: list) -> str | None:
+    return reliability_for_offers(info.qos_profile.reliability for info in offers)
+
+
+def guarded_input(callback: Callable[[Any], None], loss: MessageLossCounter, on_error: Callable, message_info: bool):
+    """``callback(msg)`` guarded (a bug costs one message, never the node) and counted in ``loss``.
+
+    rclpy (Iron and later) passes a MessageInfo when the callback takes two
+    parameters, so the wrapper has two then (``message_info``), one otherwise.
+    """
+    where = callback.__name__.lstrip("_")
+
+    def run(msg: Any, info: Any) -> None:
+        try:
+            loss.count(info)
+            callback(msg)
+        except Exception as exc:
+            on_error(where, exc)
+
+    if message_info:
+        return run
+    return lambda msg: run(msg, None)
+
+
+def make_inputs(
+    config: Any, options: Any, on_image: Callable, on_pose: Callable, on_error: Callable, message_info: bool
+) -> list[Input]:
+    """The image input, and in known_pose mode the pose input, as the parameters say.
+
+    Each has an inline callback group of its own: a pose never waits for an image
+    callback, nor an image for a pose, and neither is handed to a pool thread.
+    """
+    from geometry_msgs.msg import PoseStamped, TransformStamped
+    from sensor_msgs.msg import CompressedImage, Image
+
+    from .executor import InlineCallbackGroup
+    from .qos import IMAGE_HISTORY_DEPTH, image_qos, pose_qos
+
+    image_depth = max(IMAGE_HISTORY_DEPTH, config.queue_size)  # the node's queue drops (and counts), not DDS
+    compressed = options.image_transport == "compressed"
+    image_loss = MessageLossCounter()
+    inputs = [
+        Input(
+            "image",
+            CompressedImage if compressed else Image,
+            config.image_topic.rstrip("/") + "/compressed" if compressed else config.image_topic,
+            options.image_reliability,
+            lambda reliability: image_qos(reliability, image_depth),
+            guarded_input(on_image, image_loss, on_error, message_info),
+            InlineCallbackGroup(),
+            image_loss,
+            hint=" (set image_transport: raw or compressed to match)",
+        )
+    ]
+    if config.mode == "known_pose":
+        transform = options.pose_type == "TransformStamped"
+        pose_loss = MessageLossCounter()
+        inputs.append(
+            Input(
+                "pose",
+                TransformStamped if transform else PoseStamped,
+                config.pose_topic,
+                options.pose_reliability,
+                pose_qos,
+                guarded_input(on_pose, pose_loss, on_error, message_info),
+                InlineCallbackGroup(),
+                pose_loss,
+                hint=" (set pose_type: PoseStamped or TransformStamped to match)",
+            )
+        )
+    return inputs

@@ -1,0 +1,262 @@
+"""The frame pipeline: one thread owns what goes into the session, and the journal.
+
+Subscription callbacks (the spinning thread) only convert and enqueue: a pose
+as a matrix, an image as its message. The pipeline thread takes them off one
+:class:`InputQueue` in order (every pose waiting before the next frame: a pose
+is microseconds, a frame's detection milliseconds to seconds), feeds the
+session, journals each view the session accepts, and hands the decisions to
+the output thread (``on_decisions``). So the spinning thread does no file I/O
+and never waits for a detection or a disk.
+
+:attr:`FramePipeline.lock` is held from the moment the session may accept a
+view until the view is journaled, and by whoever reads the session for
+``~/status`` or resets it: a view a user saw counted is in the journal (it
+survives a crash), and a view accepted just before a reset never reaches the
+journal after the reset's marker. It is the only node-level lock around the
+session; the session's own lock is taken inside it, never the reverse.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, cast
+
+import numpy as np
+from sensor_msgs.msg import CompressedImage
+
+from ..core.errors import CalibrationError
+from ..core.session import CalibrationSession, FrameDecision
+from . import conversions as conv
+from .frame_names import FrameNames
+from .journal_keeper import JournalKeeper
+from .stats import NodeStats
+
+__all__ = ["FramePipeline", "InputQueue", "PoseInput"]
+
+#: Poses waiting for the pipeline thread at most (a tracker at 1 kHz for 10 s while a
+#: frame is detected); beyond this the oldest is dropped and counted.
+MAX_QUEUED_POSES = 10000
+
+
+@dataclass(frozen=True)
+class PoseInput:
+    """One pose message, converted on the spinning thread."""
+
+    T_world_tracked: np.ndarray  # (4, 4), tracked body -> world
+    stamp_ns: int
+    frame_id: str
+    child_frame_id: str
+
+
+class InputQueue:
+    """Poses (FIFO, all kept) and frames (at most ``frame_capacity``, the oldest dropped) for one consumer.
+
+    :meth:`get` returns every waiting pose before the next frame.
+    """
+
+    def __init__(self, frame_capacity: int, pose_capacity: int = MAX_QUEUED_POSES) -> None:
+        if int(frame_capacity) < 1:
+            raise ValueError(f"frame_capacity must be at least 1, got {frame_capacity}")
+        self._frames: deque = deque()
+        self._poses: deque = deque()
+        self._frame_capacity = int(frame_capacity)
+        self._pose_capacity = int(pose_capacity)
+        self._condition = threading.Condition()
+        self._closed = False
+
+    def _put(self, items: deque, capacity: int, item: Any) -> int:
+        with self._condition:
+            if self._closed:
+                return 0
+            dropped = 0
+            while len(items) >= capacity:
+                items.popleft()
+                dropped += 1
+            items.append(item)
+            self._condition.notify()
+            return dropped
+
+    def put_frame(self, item: Any) -> int:
+        """Queue a frame; returns how many old frames were dropped to make room (0 or 1)."""
+        return self._put(self._frames, self._frame_capacity, item)
+
+    def put_pose(self, item: PoseInput) -> int:
+        """Queue a pose; returns how many old poses were dropped (0 unless the consumer is stuck)."""
+        return self._put(self._poses, self._pose_capacity, item)
+
+    def get(self, timeout_s: float | None = None) -> tuple[str, Any] | None:
+        """``("pose", PoseInput)`` or ``("frame", item)``; None on timeout; ``("closed", None)`` once closed."""
+        with self._condition:
+            ready = self._condition.wait_for(lambda: self._poses or self._frames or self._closed, timeout=timeout_s)
+            if self._closed:
+                return ("closed", None)
+            if not ready:
+                return None
+            if self._poses:
+                return ("pose", self._poses.popleft())
+            return ("frame", self._frames.popleft())
+
+    def close(self) -> None:
+        """Wake the consumer; what is still queued is discarded, later puts too."""
+        with self._condition:
+            self._closed = True
+            self._frames.clear()
+            self._poses.clear()
+            self._condition.notify_all()
+
+    def frames_waiting(self) -> int:
+        with self._condition:
+            return len(self._frames)
+
+
+class FramePipeline:
+    """The pipeline thread: session inputs, detection, journal; decisions to ``on_decisions``.
+
+    Parameters
+    ----------
+    session : CalibrationSession
+    journal : JournalKeeper
+    stats : NodeStats
+        Counters and throttled warnings shared with the node.
+    on_decisions : callable
+        ``on_decisions(decisions)``, called on this thread with every batch of
+        final decisions after their views are journaled (the output thread's inbox).
+    queue_size : int
+        Frames waiting for detection at most (the oldest is dropped, and counted).
+    poll_period_s : float
+        How often, when idle, frames that timed out waiting for a pose are decided.
+    frame_names : FrameNames
+        Told the frames of every accepted view and pose.
+    """
+
+    def __init__(
+        self,
+        session: CalibrationSession,
+        journal: JournalKeeper,
+        stats: NodeStats,
+        on_decisions: Callable[[list], None],
+        queue_size: int,
+        poll_period_s: float,
+        frame_names: FrameNames,
+    ) -> None:
+        self.session = session
+        self.journal = journal
+        self.lock = threading.Lock()
+        self._stats = stats
+        self._on_decisions = on_decisions
+        self._frame_names = frame_names
+        self._queue = InputQueue(queue_size)
+        self._poll_period_s = float(poll_period_s)
+        self._frame_ids: dict[int, str] = {}  # stamp -> frame_id of images the session may still decide
+        self._thread = threading.Thread(target=self._run, name="camcal-pipeline", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    # -- called on the spinning thread: enqueue only -----------------------------------
+
+    def put_frame(self, msg: Any, stamp_ns: int) -> None:
+        dropped = self._queue.put_frame((msg, stamp_ns))
+        if dropped:
+            self._stats.add_dropped(dropped)
+            self.session.note_dropped(dropped)
+
+    def put_pose(self, pose: PoseInput) -> None:
+        if self._queue.put_pose(pose):
+            self._stats.reject("pose", "queue_full", "the pipeline thread fell behind; the oldest pose was dropped")
+
+    def frames_waiting(self) -> int:
+        return self._queue.frames_waiting()
+
+    # -- the thread ---------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get(timeout_s=self._poll_period_s)
+            kind, value = item if item is not None else ("poll", None)
+            value = cast(Any, value)
+            if kind == "closed":
+                return
+            try:
+                if kind == "poll":
+                    self._decide([])  # idle: frames that timed out waiting for a pose
+                elif kind == "pose":
+                    self._on_pose(value)
+                else:
+                    msg, stamp_ns = value
+                    self._on_frame(msg, stamp_ns)
+            except Exception as exc:  # a bug met by one message costs that message
+                self._stats.internal_error(f"pipeline_{kind}", exc)
+
+    def _on_pose(self, pose: PoseInput) -> None:
+        with self.lock:
+            decision = self.session.add_pose(pose.T_world_tracked, pose.stamp_ns, pose.frame_id)
+            self._decide_locked([])
+        if decision.warning:  # accepted after clearing the buffer (time went backwards)
+            self._stats.reject("pose", "time_backwards", decision.warning)
+        if decision.accepted:
+            self._frame_names.note_tracked(pose.child_frame_id)
+        else:
+            self._stats.reject("pose", decision.code, decision.reason)
+
+    def _on_frame(self, msg: Any, stamp_ns: int) -> None:
+        try:
+            if isinstance(msg, CompressedImage):
+                gray = conv.compressed_image_to_gray(msg, eight_bit=False)
+            else:
+                gray = conv.image_to_gray(msg, eight_bit=False)
+            found = self.session.find_target(gray, stamp_ns)  # detection: no lock held
+        except conv.RejectedMessage as exc:
+            self._stats.reject("image", exc.reason, str(exc))
+            return
+        except CalibrationError as exc:
+            self._stats.reject("image", "invalid", str(exc))
+            return
+        frame_id = str(msg.header.frame_id)
+        with self.lock:
+            if isinstance(found, FrameDecision):
+                first = found
+            else:
+                first = self.session.add_detection(found, stamp_ns)
+                if first.pending:
+                    self._frame_ids[stamp_ns] = frame_id
+            if first.accepted:
+                self._frame_ids[stamp_ns] = frame_id
+            self._decide_locked([first])
+
+    def _decide(self, decisions: list) -> None:
+        with self.lock:
+            self._decide_locked(decisions)
+
+    def _decide_locked(self, decisions: list) -> None:
+        """Add the frames decided since (poll), journal the accepted views, hand all on."""
+        decisions = [d for d in decisions + self.session.poll() if not d.pending]
+        for decision in decisions:
+            frame_id = self._frame_ids.pop(decision.stamp_ns, "")
+            if decision.accepted:
+                self.journal.append(decision.view)
+                self._frame_names.note_view(decision.view, frame_id)
+        if len(self._frame_ids) > 4096:  # decided without reaching here (reset): forget the oldest
+            for stamp in sorted(self._frame_ids)[:2048]:
+                del self._frame_ids[stamp]
+        if decisions:
+            self._on_decisions(decisions)
+
+    # -- other threads --------------------------------------------------------------------
+
+    def reset(self) -> str:
+        """Forget every view (session and journal marker) under the lock; returns a warning or ""."""
+        with self.lock:
+            self.session.reset()
+            self._frame_ids.clear()
+            self._frame_names.reset()
+            return self.journal.append_reset()
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        """Stop the thread (it finishes the frame in hand); frames still queued are discarded."""
+        self._queue.close()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=timeout_s)
