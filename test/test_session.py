@@ -666,3 +666,56 @@ def test_params_file_wildcards_and_round_trip(tmp_path):
     written = tmp_path / "written.yaml"
     written.write_text(format_params_file(config))
     assert load_config(written) == config
+
+
+def test_a_stray_frame_of_another_size_does_not_hide_the_views(tmp_path):
+    """A 2x2 frame (or another publisher's) without the target used to become the "current" size:
+    status showed 0 views and calibrate() answered "pass image_size"."""
+    rng = np.random.default_rng(41)
+    session = CalibrationSession(planar_config(tmp_path))
+    for k, T in enumerate(diverse_poses()):
+        session.add_detection(detection_at(T, rng), (k + 1) * S)
+    n_views = session.status()["views_accepted"]
+    assert n_views >= 6
+    stray = session.add_image(np.zeros((2, 2), np.uint8), 100 * S)
+    assert not stray.accepted
+    status = session.status()
+    assert status["image_size"] == list(SIZE) and status["views_accepted"] == n_views
+    assert session.calibrate().image_size == SIZE
+
+
+def test_enough_data_follows_the_gates_known_before_solving(tmp_path):
+    rng = np.random.default_rng(42)
+    session = CalibrationSession(planar_config(tmp_path, **{"gates.min_views": 3, "gates.min_coverage": 0.0}))
+    for k, T in enumerate(diverse_poses()[:3]):
+        session.add_detection(detection_at(T, rng), (k + 1) * S)
+    status = session.status()
+    assert status["views_accepted"] == 3
+    assert status["enough_data"] is True and status["message"].startswith("enough data")
+
+
+def test_a_stray_pose_frame_before_any_view_does_not_lock_out_the_real_one(tmp_path):
+    session = CalibrationSession(known_pose_config(tmp_path))
+    assert session.add_pose(np.eye(4), 1 * S, "odom").accepted  # one stray message
+    followed = session.add_pose(np.eye(4), 2 * S, "world")  # the real stream
+    assert followed.accepted
+    assert session.status()["world_frame"] == "world"
+    assert any("changed from 'odom' to 'world'" in w for w in session.status()["warnings"])
+    session.reset()
+    assert session.status()["world_frame"] == ""
+
+
+def test_status_names_why_poses_and_images_are_unusable(tmp_path):
+    rng = np.random.default_rng(43)
+    session = CalibrationSession(known_pose_config(tmp_path, no_pose_warning_s=2.0, world_frame="world"))
+    for k in range(4):
+        session.add_pose(np.eye(4), k * S, "odom")  # every pose in the wrong frame
+        session.add_detection(detection_at(board_pose(300, 240, 0.6, 10, 5), rng), k * S + 5 * MS)
+    message = session.status()["message"]
+    assert message.startswith("no usable poses on /target_pose") and "'odom' is not the world frame" in message
+
+    images = CalibrationSession(planar_config(tmp_path))
+    for _ in range(3):
+        images.add_image(np.zeros((480, 640), np.uint8), -1)  # a negative stamp
+    message = images.status()["message"]
+    assert message.startswith("no usable images on") and "3 rejected" in message and ">= 0" in message

@@ -210,3 +210,44 @@ def test_world_frame_is_adopted_then_enforced():
     fixed = PoseBuffer(world_frame="world")
     assert not fixed.add(_truth(0), 0, "mocap").accepted
     assert fixed.add(_truth(0), 0, "world").accepted
+
+
+def _at(x_m: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = [x_m, 0.2, 1.0]
+    return T
+
+
+def test_absurd_and_jumping_poses_are_dropped_at_the_door():
+    """A 1e300 m glitch or a 1 km jump every 40th pose of a 250 Hz tracker never enters the
+    buffer (before: they were interpolated into views, then "M contains NaN" / "nearly
+    coplanar" until reset); the poses around them are all kept."""
+    buffer = PoseBuffer()
+    period_ns = 4_000_000  # 250 Hz
+    codes = []
+    for k in range(200):
+        x = 0.001 * k  # 0.25 m/s: a hand-held target
+        T = _at(x)
+        if k % 40 == 39:
+            T = _at(1000.0)  # a 1 km glitch
+        if k == 101:
+            T = _at(1e300)
+        decision = buffer.add(T, k * period_ns, "world")
+        codes.append(decision.code)
+    assert codes.count(sync.POSE_JUMP) == 5  # k = 39, 79, 119, 159, 199
+    assert codes.count(sync.POSE_ABSURD) == 1
+    assert all(c == "" for k, c in enumerate(codes) if k % 40 != 39 and k != 101)
+    lookup = buffer.lookup(150 * period_ns + period_ns // 2, tolerance_s=0.05)
+    assert lookup.T_world_tracked is not None
+    np.testing.assert_allclose(lookup.T_world_tracked[0, 3], 0.1505, atol=1e-9)
+
+
+def test_a_tracker_that_reacquires_elsewhere_restarts_the_buffer():
+    buffer = PoseBuffer()
+    assert buffer.add(_at(0.0), 0, "world").accepted
+    first = buffer.add(_at(5.0), 10_000_000, "world")
+    assert not first.accepted and first.code == sync.POSE_JUMP and "glitch" in first.reason
+    assert not buffer.add(_at(5.0), 20_000_000, "world").accepted
+    third = buffer.add(_at(5.0), 30_000_000, "world")  # three in a row agree: the buffer was the odd one
+    assert third.accepted and "restarted" in third.warning
+    assert len(buffer) == 1

@@ -258,6 +258,8 @@ class CalibrationSession:
         self._poses_received = 0
         self._poses_rejected = 0
         self._last_pose_rejection = ""
+        self._last_image_rejection = ""
+        self._last_pose_rejected = False
         self._current_size: ImageSize | None = None
         self._last_image_ns: int | None = None
         self._previous_offered_ns: int | None = None  # the last image offered, whatever became of it
@@ -341,6 +343,17 @@ class CalibrationSession:
             if not self.known_pose:
                 return PoseDecision(False, "planar mode: poses are not used", code=sync.POSE_NOT_USED)
             decision = self._poses.add(T_world_tracked, stamp_ns, frame_id)
+            if decision.code == sync.POSE_WRONG_FRAME and self._may_change_world_frame():
+                # the frame came from a pose no view used (a stray message before the real
+                # stream): follow the stream instead of refusing it from now on
+                self._warn(
+                    f"pose frame changed from '{self._poses.world_frame}' to '{frame_id}' before any view used "
+                    f"a pose: now taking poses in '{frame_id}' (set world_frame to fix it)"
+                )
+                self._poses.clear()
+                self._poses.world_frame = str(frame_id)
+                decision = self._poses.add(T_world_tracked, stamp_ns, frame_id)
+            self._last_pose_rejected = not decision.accepted
             if not decision.accepted:
                 self._poses_rejected += 1
                 self._last_pose_rejection = decision.reason
@@ -354,6 +367,12 @@ class CalibrationSession:
             self._advance_time(stamp_ns)
             self._resolve_pending()
             return decision
+
+    def _may_change_world_frame(self) -> bool:
+        """The world frame was adopted from the data and no view holds a pose in it yet (lock held)."""
+        if self.config.world_frame or self._pending:
+            return False
+        return not any(v.T_world_tracked is not None for v in self._observations.views)
 
     def add_image(self, image: np.ndarray, stamp_ns: int) -> FrameDecision:
         """Detect the target in ``image`` and decide whether it becomes a view.
@@ -501,16 +520,20 @@ class CalibrationSession:
     def _reject_now(self, stamp: int, reason: str, detail: str, size: ImageSize | None = None) -> FrameDecision:
         with self._lock:
             if size is not None:
-                self._note_frame(stamp, size)
+                # a frame without the target (a stray 2x2 image, another publisher) does not
+                # make its size the one calibrated: only a detection does
+                self._note_frame(stamp, size, sets_size=False)
             else:
                 self._frames_seen += 1
+            if reason == BAD_IMAGE:
+                self._last_image_rejection = detail
             return self._rejected(stamp, reason, detail, size)
 
     def _rejected(self, stamp: int, reason: str, detail: str, size: ImageSize | None) -> FrameDecision:
         self._rejections[reason] += 1
         return FrameDecision(stamp, REJECTED, reason, detail, None, self._n_views(size or self._current_size))
 
-    def _note_frame(self, stamp: int, size: ImageSize) -> None:
+    def _note_frame(self, stamp: int, size: ImageSize, sets_size: bool = True) -> None:
         self._frames_seen += 1
         if self._first_image_ns is None:
             self._first_image_ns = stamp
@@ -531,6 +554,8 @@ class CalibrationSession:
             self._last_pose_ns = None
             self._last_image_ns = stamp
         self._advance_time(stamp)
+        if not sets_size:
+            return
         if self._current_size is not None and size != self._current_size:
             kept = self._n_views(self._current_size)
             self._warn(
@@ -647,6 +672,12 @@ class CalibrationSession:
         silent_s = (self._latest_ns - since) * 1e-9
         if silent_s < self.config.no_pose_warning_s:
             return None
+        if self._last_pose_rejected:
+            # poses arrive but none is usable: say why, not "no poses"
+            return (
+                f"no usable poses on {self.config.pose_topic} for {silent_s:.0f} s: {self._poses_rejected} "
+                f"rejected, the last because {self._last_pose_rejection}"
+            )
         return f"no poses on {self.config.pose_topic} for {silent_s:.0f} s: publish the target pose or set mode: planar"
 
     def status(self) -> dict[str, Any]:
@@ -666,7 +697,8 @@ class CalibrationSession:
             coverage = self._coverage_locked(size)
             n_views = self._n_views(size)
             min_views = self.config.gates.min_views
-            enough = n_views >= min_views and coverage.complete
+            # the gates calibrate() is judged by that can be known before solving
+            enough = n_views >= min_views and coverage.grid_fraction >= self.config.gates.min_coverage
             advice = list(coverage.advice)
             no_pose = self._no_pose_message()
             if no_pose:
@@ -675,6 +707,11 @@ class CalibrationSession:
                 advice.append(f"collect {min_views - n_views} more views (have {n_views}, gates.min_views {min_views})")
             if no_pose:
                 message = no_pose
+            elif size is None and self._last_image_rejection:
+                message = (
+                    f"no usable images on {self.config.image_topic}: {self._rejections[BAD_IMAGE]} rejected, "
+                    f"the last: {self._last_image_rejection}"
+                )
             elif size is None:
                 message = f"waiting for images on {self.config.image_topic}"
             elif enough:

@@ -66,6 +66,22 @@ POSE_WRONG_FRAME = "frame"
 POSE_DUPLICATE_STAMP = "duplicate_stamp"
 #: ... of a pose offered in planar mode (poses are not used).
 POSE_NOT_USED = "not_used"
+#: ... of a pose too far from the world origin to be a measurement.
+POSE_ABSURD = "absurd"
+#: ... of a pose that jumped farther from the previous one than a target can move.
+POSE_JUMP = "jump"
+
+#: A tracked position farther than this from the world origin is no measurement (a
+#: 1e300 m glitch, millimetres sent as metres of a far frame), metres.
+MAX_POSE_DISTANCE_M = 1.0e5
+#: Fastest a hand-held or robot-carried target moves, m/s, and what tracker noise adds,
+#: metres: a pose farther from its predecessor (within 1 s) than both allow is a glitch
+#: ("tracking lost" jumps, a 1 km outlier) and is dropped before it can poison a solve.
+MAX_TARGET_SPEED_M_S = 20.0
+POSE_JUMP_MARGIN_M = 0.5
+#: Poses in a row rejected as jumps after which the buffer, not the stream, is taken to
+#: be wrong (the tracker re-acquired elsewhere): it is restarted from the new pose.
+MAX_JUMP_STREAK = 3
 
 
 class PoseLookup(NamedTuple):
@@ -158,6 +174,7 @@ class PoseBuffer:
         self.world_frame = str(world_frame)
         self._stamps: list[int] = []
         self._poses: list[np.ndarray] = []
+        self._jump_streak = 0
 
     def __len__(self) -> int:
         return len(self._stamps)
@@ -220,12 +237,43 @@ class PoseBuffer:
             )
             self.clear()
 
+        position = np.asarray(T_world_tracked, dtype=np.float64)[:3, 3]
+        distance_m = float(np.max(np.abs(position)))  # not the norm: 1e300 squared overflows
+        if distance_m > MAX_POSE_DISTANCE_M:
+            return PoseDecision(
+                False,
+                f"pose position {distance_m:.3g} m from the world origin (more than {MAX_POSE_DISTANCE_M:g} m): "
+                "a tracker glitch or wrong units",
+                code=POSE_ABSURD,
+            )
+        jump = self._jump_problem(position, stamp_ns)
+        if jump:
+            self._jump_streak += 1
+            if self._jump_streak < MAX_JUMP_STREAK:
+                return PoseDecision(False, jump, code=POSE_JUMP)
+            warning = f"{MAX_JUMP_STREAK} poses in a row jumped ({jump}): pose buffer restarted from the new position"
+            self.clear()
+        self._jump_streak = 0
+
         T = _nearest_rigid(np.asarray(T_world_tracked, dtype=np.float64))
         T.setflags(write=False)
         self._stamps.append(stamp_ns)
         self._poses.append(T)
         self._trim()
         return PoseDecision(True, "", warning)
+
+    def _jump_problem(self, position: np.ndarray, stamp_ns: int) -> str:
+        """Why ``position`` cannot follow the newest pose within 1 s ("" if it can)."""
+        if not self._stamps:
+            return ""
+        dt_s = abs(stamp_ns - self._stamps[-1]) * 1e-9
+        if dt_s > 1.0:
+            return ""
+        moved_m = float(np.linalg.norm(position - self._poses[-1][:3, 3]))
+        allowed_m = POSE_JUMP_MARGIN_M + MAX_TARGET_SPEED_M_S * dt_s
+        if moved_m <= allowed_m:
+            return ""
+        return f"pose moved {moved_m:.3g} m in {dt_s * 1e3:.0f} ms (at most {allowed_m:.2f} m): a tracker glitch"
 
     def _trim(self) -> None:
         excess = len(self._stamps) - self.max_poses
