@@ -370,7 +370,7 @@ class CalibrationSession:
 
     def _may_change_world_frame(self) -> bool:
         """The world frame was adopted from the data and no view holds a pose in it yet (lock held)."""
-        if self.config.world_frame or self._pending:
+        if self.config.world_frame:
             return False
         return not any(v.T_world_tracked is not None for v in self._observations.views)
 

@@ -81,21 +81,25 @@ def declare_parameters(node: Node, sources: ParameterSources) -> tuple[SessionCo
     values: dict[str, Any] = {}
 
     def declare(name: str, default: Any, descriptor: ParameterDescriptor) -> None:
-        try:
-            values[name] = node.declare_parameter(name, default, descriptor).value
-            return
-        except InvalidParameterTypeException:
-            given = _given_value(node, name)
-            coerced = coerce_override(descriptor.type, given)
-            if coerced is None:
-                problems.append(f"{name}: must be {TYPE_NAMES[descriptor.type]}, got {given!r}")
+        coerced: Any
+        if isinstance(default, (list, tuple)) and sources.values.get(name) == []:
+            coerced = []  # "fix: []" in a params file: rcl delivers an empty list as "not set"
+        else:
+            try:
+                values[name] = node.declare_parameter(name, default, descriptor).value
+                return
+            except InvalidParameterTypeException:
+                given = _given_value(node, name)
+                coerced = coerce_override(descriptor.type, given)
+                if coerced is None:
+                    problems.append(f"{name}: must be {TYPE_NAMES[descriptor.type]}, got {given!r}")
+                    coerced = default
+            except InvalidParameterValueException:
+                given = sources.values.get(name)
+                low_high = descriptor.integer_range or descriptor.floating_point_range
+                bounds = f" [{low_high[0].from_value}, {low_high[0].to_value}]" if low_high else ""
+                problems.append(f"{name}: {given!r} is out of range{bounds}")
                 coerced = default
-        except InvalidParameterValueException:
-            given = sources.values.get(name)
-            low_high = descriptor.integer_range or descriptor.floating_point_range
-            bounds = f" [{low_high[0].from_value}, {low_high[0].to_value}]" if low_high else ""
-            problems.append(f"{name}: {given!r} is out of range{bounds}")
-            coerced = default
         try:
             values[name] = node.declare_parameter(name, coerced, descriptor, ignore_override=True).value
         except (InvalidParameterTypeException, InvalidParameterValueException):
