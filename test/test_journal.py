@@ -283,7 +283,7 @@ writer = JournalWriter(path, {"mode": "planar"})
 i = 0
 while True:
     writer.append(make_view(rng, i))
-    print(i, flush=True)
+    print(i, writer.views_synced, flush=True)
     i += 1
     if period_s:
         time.sleep(period_s)
@@ -298,10 +298,10 @@ def test_sigkill_mid_stream_loses_no_acknowledged_view(tmp_path, period_s, kill_
         [sys.executable, "-c", _CHILD, str(Path(__file__).resolve().parent), str(path), str(period_s)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True,
     )
-    acknowledged = -1
+    acknowledged, synced = -1, 0
     try:
         for line in child.stdout:
-            acknowledged = int(line)
+            acknowledged, synced = (int(word) for word in line.split())
             if acknowledged + 1 >= kill_after:
                 break
         os.kill(child.pid, signal.SIGKILL)  # mid-stream: it keeps appending until the signal lands
@@ -318,6 +318,12 @@ def test_sigkill_mid_stream_loses_no_acknowledged_view(tmp_path, period_s, kill_
     # last second lost": 20 views at 20 views/s; the journal loses none).
     assert contents.views_recovered >= acknowledged + 1
     assert not contents.complete and contents.damage
+    # A SIGKILL keeps the page cache, so the views above would be there without any fsync;
+    # the journal's own accounting shows the fsyncs happened: at 20 views/s, 30 views span
+    # more than the 1 s fsync interval, so one fsync covered most of them mid-stream.
+    assert synced <= acknowledged + 1
+    if period_s:
+        assert synced >= 20, f"no fsync within the stream: {synced} of {acknowledged + 1} views synced"
 
 
 # ----------------------------------------------------------------------------- syncing

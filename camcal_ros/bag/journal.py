@@ -286,6 +286,9 @@ class JournalWriter:
         self.path = Path(path)
         self.fsync_interval_s = float(fsync_interval_s)
         self.views_written = 0
+        #: Views on the disk for sure (the last fsync covered them); the rest are in the page
+        #: cache (they survive the process, not a power cut) for at most fsync_interval_s.
+        self.views_synced = 0
         self._lock = threading.Lock()
         self._timer: threading.Timer | None = None
         self._closed = False
@@ -341,6 +344,7 @@ class JournalWriter:
             raise
         self._unsynced = False
         self._last_sync = time.monotonic()
+        self.views_synced = self.views_written
 
     def _check_writable(self) -> None:
         if self._closed:

@@ -82,6 +82,7 @@ class JournalKeeper:
             "error": "",
             "last_stamp_ns": None,
             "views_written": 0,
+            "views_synced": 0,
         }
 
     # -- writing (pipeline thread, or a reset under the pipeline lock) -------------------
@@ -131,7 +132,9 @@ class JournalKeeper:
             self._stop(exc, "stopped")
             return
         with self._lock:
-            self._info.update(last_stamp_ns=view.stamp_ns, views_written=writer.views_written)
+            self._info.update(
+                last_stamp_ns=view.stamp_ns, views_written=writer.views_written, views_synced=writer.views_synced
+            )
         if not writer.linked:
             self._reopen_after_deletion(writer)
 
@@ -171,8 +174,11 @@ class JournalKeeper:
     # -- any thread ------------------------------------------------------------------------
 
     def info(self) -> dict[str, Any]:
-        """``~/status`` ``journal``: enabled, path, error, last_stamp_ns, views_written."""
+        """``~/status`` ``journal``: enabled, path, error, last_stamp_ns, views_written, views_synced."""
+        writer = self._writer
         with self._lock:
+            if writer is not None:
+                self._info["views_synced"] = writer.views_synced  # the timer's fsync moves it too
             return dict(self._info)
 
     def close(self) -> None:
