@@ -21,6 +21,7 @@ SUBCOMMANDS = (
     "synth",
     "replay",
     "report",
+    "params",
 )
 
 

@@ -118,8 +118,7 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
     ),
     "camera_info_topic": NodeParameter(
         "",
-        "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status, checked against "
-        "the image size); empty: not subscribed",
+        "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status); empty: not subscribed",
     ),
     "calibration_url": NodeParameter(
         "",
@@ -154,6 +153,113 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
         "within 1 s), so that resume: true after a crash loses at most the last second",
     ),
 }
+
+
+# What ``ros2 param describe`` says of each session parameter, and the bounds rclpy
+# enforces on top of the checks of :func:`build_config` (only bounds that are simple facts).
+_SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
+    "image_topic": ("sensor_msgs/Image topic", None),
+    "pose_topic": ("pose of the tracked target (known_pose mode)", None),
+    "mode": ("known_pose: target poses from motion capture; planar: poses estimated per view", None),
+    "target.pattern": ("chessboard | charuco | circles | acircles", None),
+    "target.cols": ("inner corners (circles; ChArUco: squares) per row", (2, 1000)),
+    "target.rows": ("inner corners (circles; ChArUco: squares) per column", (2, 1000)),
+    "target.square_size": ("square side / circle spacing, metres", None),
+    "target.marker_size": ("ChArUco marker side, metres", None),
+    "target.dictionary": ("ChArUco dictionary, e.g. DICT_5X5_100", None),
+    "model": ("distortion model: none | plumb_bob | rational_polynomial | equidistant", None),
+    "fix": ("parameters held fixed (fx fy cx cy skew, or the model's coefficients); a list or 'a, b'", None),
+    "pose_sync_tolerance_s": ("both poses bracketing an image must be this close to its stamp, seconds", None),
+    "pending_timeout_s": ("how long an image waits for a later pose, seconds", None),
+    "no_pose_warning_s": ("known_pose: status warns after this long with images but no poses, seconds", None),
+    "gates.max_rms_px": ("gate: RMS reprojection error, pixels per 2-D point", None),
+    "gates.max_rel_std_f": ("gate: 1-sigma of fx, fy relative to their value", None),
+    "gates.min_coverage": ("gate: fraction of the image grid cells hit by corners", (0.0, 1.0)),
+    "gates.min_views": ("gate: fewest views used", (1, 100000)),
+    "selection.min_sharpness": ("1 / edge width in px (in focus: 0.5-1); 0 disables", None),
+    "selection.max_motion_px": ("a view needs mean corner motion since the previous detection below this, px", None),
+    "selection.motion_window_s": ("... and that detection this recent (> frame interval), seconds; 0 disables", None),
+    "selection.min_view_difference": ("L1 distance in (x, y, size, skew) to every accepted view", None),
+    "selection.min_pose_translation_m": ("known_pose: a pose closer than this (metres) ...", None),
+    "selection.min_pose_rotation_deg": ("... and this (degrees) to an accepted one is a duplicate", None),
+    "selection.min_points": ("fewest detected points per view", None),
+    "selection.max_views": ("most views kept", (1, 100000)),
+    "output_dir": ("every file is written inside this directory; empty: ~/.ros/camcal/<camera_name>", None),
+    "camera_name": ("camera_name of the written YAML", None),
+    "queue_size": ("frames waiting for detection; the oldest is dropped when full", (1, 1000)),
+    "optical_frame": (
+        "CameraInfo.header.frame_id; empty: the accepted images' frame (else camera_optical_frame)",
+        None,
+    ),
+    "world_frame": ("frame of the poses; empty: the accepted poses' frame (else world)", None),
+    "estimate_target_offset": ("known_pose: also estimate T_tracked_target", None),
+    "trust_poses": ("known_pose: fuse the tracked poses (true) or average per-view poses (false)", None),
+    "pose_noise": (
+        "known_pose: tracked-pose noise auto (estimated) | fixed (pose_sigma_m, pose_sigma_deg) | exact",
+        None,
+    ),
+    "pose_sigma_m": ("pose_noise fixed: 1-sigma per axis of the tracked position, metres", None),
+    "pose_sigma_deg": ("pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees", None),
+    "robust_loss": ("solver loss per point: none | huber | cauchy", None),
+    "robust_scale_px": ("scale of the robust loss, pixels", None),
+    "outlier_k_sigma": (
+        "reject points beyond k times the robust noise estimate (a view losing half its points is left out "
+        "and reported); 0: no rejection",
+        None,
+    ),
+    "resume": ("start from the views journaled in output_dir (journal_NNNN.mcap; else observations.npz)", None),
+}
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One row of the parameter table (see :func:`parameter_table`)."""
+
+    name: str
+    default: Any
+    description: str
+    value_range: tuple[float, float] | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = True
+    node_only: bool = False
+
+
+def parameter_table() -> list[ParameterSpec]:
+    """Every parameter, once: the session's (defaults from :class:`SessionConfig`), then the node's.
+
+    The node declares its ROS parameters from this table, ``camcal params``
+    prints it (the README's table is that output; a test compares them), and a
+    test checks ``config/camcal.yaml`` lists exactly these names.
+    """
+    rows = []
+    for name, default in SessionConfig().to_flat_params().items():
+        description, value_range = _SESSION_DOCS.get(name, ("", None))
+        rows.append(ParameterSpec(name, default, description, value_range))
+    for name, spec in NODE_PARAMETERS.items():
+        rows.append(
+            ParameterSpec(name, spec.default, spec.description, spec.value_range, spec.choices, spec.read_only, True)
+        )
+    return rows
+
+
+def parameter_table_markdown() -> str:
+    """The parameter table as Markdown (what README.md shows between its parameter markers)."""
+
+    def shown(value: Any) -> str:
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, (list, tuple)):
+            return "[" + ", ".join(map(str, value)) + "]"
+        return f"'{value}'" if value == "" else str(value)
+
+    lines = ["| parameter | default | range | what |", "|---|---|---|---|"]
+    for row in parameter_table():
+        bounds = f"{row.value_range[0]:g} .. {row.value_range[1]:g}" if row.value_range else ""
+        where = " (node only)" if row.node_only else ""
+        settable = "" if row.read_only else " Settable at run time."
+        text = row.description.replace("|", "\\|")
+        lines.append(f"| `{row.name}` | `{shown(row.default)}` | {bounds} | {text}{where}{settable} |")
+    return "\n".join(lines) + "\n"
 
 
 def node_parameter_defaults() -> dict[str, Any]:
@@ -406,7 +512,7 @@ class SessionConfig:
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if dataclasses.is_dataclass(value):
+            if dataclasses.is_dataclass(value) and not isinstance(value, type):
                 out[f.name] = dataclasses.asdict(value)
             elif isinstance(value, tuple):
                 out[f.name] = list(value)
@@ -533,7 +639,7 @@ def _coerce(key: str, kind: str, value: Any, problems: list[str]) -> Any:
             and math.isfinite(value)
             and float(value).is_integer()
         ):
-            return int(value)
+            return int(float(value))
         problems.append(f"{key}: must be an integer, got {_shown(value)}")
     elif kind == "float":
         if isinstance(value, numbers.Real) and not isinstance(value, bool):
@@ -823,8 +929,8 @@ def load_config(
     return SessionConfig.from_params(params, allow_unknown=allow_unknown)
 
 
-def format_params_file(config: SessionConfig, node_name: str = "camcal") -> str:
-    """A ROS 2 params file holding every parameter of ``config``."""
+def format_params_file(config: SessionConfig, node_name: str = "/**") -> str:
+    """A ROS 2 params file holding every parameter of ``config`` (keyed ``/**``: any node name)."""
     import yaml
 
     return yaml.safe_dump(

@@ -3,11 +3,9 @@
 Every parameter the node declares gets a descriptor (type, description,
 read-only, range), as ros2/examples declare theirs, so ``ros2 param describe``
 documents it and rclpy refuses a wrongly typed or out-of-range value itself.
-The parameters are defined once in the core, so that config/camcal.yaml and
-the offline CLI know them too: the session's in
-:meth:`camcal_ros.core.config.SessionConfig.to_flat_params` (described and
-ranged here), the node's own in :data:`camcal_ros.core.config.NODE_PARAMETERS`
-(which carry their description and range). What a descriptor cannot say
+The parameters are defined once, in :func:`camcal_ros.core.config.parameter_table`
+(defaults, descriptions, ranges, choices), so that config/camcal.yaml, the
+README and the offline CLI know them too. What a descriptor cannot say
 (choices, typos, rules across parameters) the node and the core check, and
 name in one ConfigurationError.
 """
@@ -19,58 +17,11 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
 __all__ = [
-    "SESSION_DESCRIPTIONS",
-    "SESSION_RANGES",
     "TYPE_NAMES",
     "coerce_override",
     "parameter_descriptor",
     "parameter_type",
 ]
-
-# Ranges of session parameters that rclpy enforces on top of the core's checks
-# (which give the messages); only bounds that are simple facts.
-SESSION_RANGES: dict[str, tuple] = {
-    "gates.min_coverage": (0.0, 1.0),
-    "queue_size": (1, 1000),
-    "target.cols": (2, 1000),
-    "target.rows": (2, 1000),
-    "gates.min_views": (1, 100000),
-    "selection.max_views": (1, 100000),
-}
-
-# What ``ros2 param describe`` says of a session parameter; one not listed here
-# says "see config/camcal.yaml".
-SESSION_DESCRIPTIONS: dict[str, str] = {
-    "image_topic": "sensor_msgs/Image topic",
-    "pose_topic": "pose of the tracked target (known_pose mode)",
-    "mode": "known_pose: target poses from motion capture; planar: poses estimated per view",
-    "target.pattern": "chessboard | charuco | circles | acircles",
-    "target.cols": "inner corners (circles; ChArUco: squares) per row",
-    "target.rows": "inner corners (circles; ChArUco: squares) per column",
-    "target.square_size": "square side / circle spacing, metres",
-    "target.marker_size": "ChArUco marker side, metres",
-    "target.dictionary": "ChArUco dictionary, e.g. DICT_5X5_100",
-    "model": "distortion model: none | plumb_bob | rational_polynomial | equidistant",
-    "fix": "parameters held fixed (fx fy cx cy skew, or the model's coefficients)",
-    "pose_sync_tolerance_s": "both poses bracketing an image must be this close to its stamp, seconds",
-    "pending_timeout_s": "how long an image waits for a later pose, seconds",
-    "no_pose_warning_s": "known_pose: status warns after this long with images but no poses, seconds",
-    "output_dir": "every file /camcal/save writes goes inside this directory",
-    "camera_name": "camera_name of the written YAML",
-    "queue_size": "frames waiting for detection; the oldest is dropped when full",
-    "optical_frame": "CameraInfo.header.frame_id; empty: the image header's (else camera_optical_frame)",
-    "world_frame": "frame of the poses; empty: the first pose's header (else world)",
-    "estimate_target_offset": "known_pose: also estimate T_tracked_target",
-    "trust_poses": "known_pose: fuse the tracked poses (true) or average per-view poses (false)",
-    "pose_noise": "known_pose: tracked-pose noise auto (estimated) | fixed (pose_sigma_m, pose_sigma_deg) | exact",
-    "pose_sigma_m": "pose_noise fixed: 1-sigma per axis of the tracked position, metres",
-    "pose_sigma_deg": "pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees",
-    "robust_loss": "solver loss per point: none | huber | cauchy",
-    "robust_scale_px": "scale of the robust loss, pixels",
-    "outlier_k_sigma": "reject points beyond k times the robust noise estimate (a view losing half its "
-    "points is left out and reported); 0: no rejection",
-    "resume": "start from the views journaled in output_dir (journal_NNNN.mcap; else observations.npz)",
-}
 
 
 def parameter_type(value: Any) -> int:

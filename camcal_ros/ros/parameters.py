@@ -23,9 +23,9 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 
-from ..core.config import NODE_PARAMETERS, SessionConfig
+from ..core.config import NODE_PARAMETERS, SessionConfig, parameter_table
 from ..core.errors import ConfigurationError
-from .parameter_descriptors import SESSION_DESCRIPTIONS, SESSION_RANGES, TYPE_NAMES, coerce_override
+from .parameter_descriptors import TYPE_NAMES, coerce_override
 from .parameter_descriptors import parameter_descriptor as make_descriptor
 from .parameter_sources import ParameterSources
 
@@ -105,16 +105,15 @@ def declare_parameters(node: Node, sources: ParameterSources) -> tuple[SessionCo
         except (InvalidParameterTypeException, InvalidParameterValueException):
             values[name] = default  # the override was reported; keep the default to go on checking
 
-    # The session is built once from these: all read-only.
-    for name, default in session_defaults.items():
-        description = SESSION_DESCRIPTIONS.get(name, "see config/camcal.yaml")
-        declare(name, default, make_descriptor(name, default, description, True, SESSION_RANGES.get(name)))
-    for name, spec in NODE_PARAMETERS.items():
+    # One table (core.config.parameter_table): the session's parameters are all read-only
+    # (the session is built once from them), the node's say so themselves.
+    for row in parameter_table():
+        description = row.description or "see config/camcal.yaml"
         declare(
-            name, spec.default, make_descriptor(name, spec.default, spec.description, spec.read_only, spec.value_range)
+            row.name, row.default, make_descriptor(row.name, row.default, description, row.read_only, row.value_range)
         )
-        if spec.choices and values[name] not in spec.choices:
-            problems.append(f"{name}: {values[name]!r} is not one of {', '.join(spec.choices)}")
+        if row.choices and values[row.name] not in row.choices:
+            problems.append(f"{row.name}: {values[row.name]!r} is not one of {', '.join(row.choices)}")
 
     # Undeclared overrides are typos rclpy would ignore silently: hand them to
     # the core's check, which names them and suggests the closest parameter.
