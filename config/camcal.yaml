@@ -22,6 +22,8 @@
     pose_sync_tolerance_s: 0.05         # both poses bracketing an image must be this close to its stamp
     pending_timeout_s: 1.0              # how long an image waits for a later pose
     no_pose_warning_s: 5.0              # known_pose mode: say so after this long without poses
+    pose_time_offset_s: 0.0             # known_pose: pose stamps run this much later than the images' (s);
+                                        # subtracted from each pose stamp (~/status pose_lag_s estimates it)
     gates:
       max_rms_px: 1.0                   # RMS reprojection error, pixels per 2-D point
       max_rel_std_f: 0.01               # 1-sigma of fx, fy relative to their value

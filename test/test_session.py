@@ -7,6 +7,7 @@ the whole pipeline (real detector, real solver) on the OpenCV sample images.
 
 from __future__ import annotations
 
+import re
 import json
 import threading
 from pathlib import Path
@@ -63,8 +64,15 @@ def detection_at(T_camera_target, rng, camera=CAMERA, size=SIZE, edge_width_px=1
     uv = project(points, camera, LENS) + rng.normal(0.0, NOISE_PX, (len(points), 2))
     assert np.all((uv > 0) & (uv < np.array(size) - 1)), "test view leaves the image"
     return Detection(
-        image_points=uv, object_points=BOARD.object_points.copy(), ids=np.arange(len(uv)), image_size=size,
-        method="synthetic", partial=False, edge_width_px=edge_width_px, contrast=200.0, homography_rms_px=0.0,
+        image_points=uv,
+        object_points=BOARD.object_points.copy(),
+        ids=np.arange(len(uv)),
+        image_size=size,
+        method="synthetic",
+        partial=False,
+        edge_width_px=edge_width_px,
+        contrast=200.0,
+        homography_rms_px=0.0,
     )
 
 
@@ -178,7 +186,9 @@ def test_known_pose_session_recovers_camera_and_its_pose(tmp_path):
 def test_known_pose_session_estimates_the_target_offset(tmp_path):
     # the board is glued 3 cm off the tracked body's origin and turned by 4 degrees
     rng = np.random.default_rng(25)
-    T_tracked_target = _transform(Rotation.from_euler("zx", [4.0, -2.0], degrees=True).as_matrix(), [0.03, -0.01, 0.005])
+    T_tracked_target = _transform(
+        Rotation.from_euler("zx", [4.0, -2.0], degrees=True).as_matrix(), [0.03, -0.01, 0.005]
+    )
     session = CalibrationSession(known_pose_config(tmp_path, estimate_target_offset=True))
     T_world_camera = invert_transform(T_CAMERA_WORLD)
     for k, T_camera_target in enumerate(diverse_poses()):
@@ -221,13 +231,16 @@ def test_a_view_is_taken_once_the_target_is_seen_still(tmp_path):
     decisions, stamp = [], 0
     for T in diverse_poses()[:4]:
         stamp += 2 * S  # the board is moved, out of sight, for 2 s, then held
-        decisions += [session.add_detection(detection_at(T, rng), stamp),
-                      session.add_detection(detection_at(T, rng), stamp + 100 * MS)]
+        decisions += [
+            session.add_detection(detection_at(T, rng), stamp),
+            session.add_detection(detection_at(T, rng), stamp + 100 * MS),
+        ]
     assert [d.reason for d in decisions[::2]] == [selection.UNCONFIRMED_MOTION] * 4
     assert all(d.accepted for d in decisions[1::2])
     for k in range(5):  # 2 s later, swept through the image at 20 px per 10 fps frame
-        swept = session.add_detection(detection_at(board_pose(200 + 20 * k, 240, 0.6, 0, 0), rng),
-                                      stamp + 2 * S + k * 100 * MS)
+        swept = session.add_detection(
+            detection_at(board_pose(200 + 20 * k, 240, 0.6, 0, 0), rng), stamp + 2 * S + k * 100 * MS
+        )
         assert not swept.accepted
     assert session.status()["rejected"] == {selection.UNCONFIRMED_MOTION: 5, selection.MOVING: 4}
     assert session.status()["views_accepted"] == 4
@@ -387,8 +400,10 @@ def test_resolution_change_keeps_sizes_apart_and_calibrates_the_current(tmp_path
 
 def test_gates_report_every_failure(tmp_path):
     rng = np.random.default_rng(20)
-    strict = planar_config(tmp_path, **{"gates.max_rms_px": 0.01, "gates.max_rel_std_f": 1e-6, "gates.min_views": 50,
-                                        "selection.max_views": 60})
+    strict = planar_config(
+        tmp_path,
+        **{"gates.max_rms_px": 0.01, "gates.max_rel_std_f": 1e-6, "gates.min_views": 50, "selection.max_views": 60},
+    )
     session = CalibrationSession(strict)
     for k, T in enumerate(diverse_poses()[:3]):  # the left column of the image only
         session.add_detection(detection_at(T, rng), k * S)
@@ -499,21 +514,27 @@ def test_params_file_mirrors_the_defaults():
     # what camcal synth records: image and pose topics, a 9x6 chessboard of 25 mm
     assert (config.image_topic, config.pose_topic, config.mode) == ("/camera/image_raw", "/target_pose", "known_pose")
     assert (config.target.pattern, config.target.cols, config.target.rows, config.target.square_size) == (
-        "chessboard", 9, 6, 0.025)
+        "chessboard",
+        9,
+        6,
+        0.025,
+    )
 
 
 def test_validation_lists_every_problem_at_once():
     with pytest.raises(ConfigurationError) as info:
-        SessionConfig.from_params({
-            "mode": "magic",
-            "target": {"pattern": "charuco", "square_size": 0.0},
-            "model": "plumb_bob",
-            "fix": ["k4", "skew"],
-            "gates": {"min_coverage": 1.5},
-            "pose_sync_tolerance_s": -1,
-            "queue_size": "five",
-            "selection.max_motion_pz": 3,
-        })
+        SessionConfig.from_params(
+            {
+                "mode": "magic",
+                "target": {"pattern": "charuco", "square_size": 0.0},
+                "model": "plumb_bob",
+                "fix": ["k4", "skew"],
+                "gates": {"min_coverage": 1.5},
+                "pose_sync_tolerance_s": -1,
+                "queue_size": "five",
+                "selection.max_motion_pz": 3,
+            }
+        )
     message = str(info.value)
     expected = [
         "mode: unknown mode 'magic'",
@@ -538,7 +559,10 @@ def test_validation_lists_every_problem_at_once():
         ({"model": "equidistant", "fix": "k5"}, "'k5' is not a parameter of model equidistant"),
         ({"fix": "fx"}, "needs a known value"),
         ({"target": {"pattern": "charuco", "marker_size": 0.03, "dictionary": "DICT_4X4_50"}}, "smaller than"),
-        ({"target": {"pattern": "charuco", "marker_size": 0.018, "dictionary": "DICT_NOPE"}}, "unknown ArUco dictionary"),
+        (
+            {"target": {"pattern": "charuco", "marker_size": 0.018, "dictionary": "DICT_NOPE"}},
+            "unknown ArUco dictionary",
+        ),
         ({"mode": "planar", "estimate_target_offset": True}, "only meaningful in known_pose"),
         ({"target.square_size": 25}, "implausibly large"),
     ],
@@ -549,12 +573,16 @@ def test_single_problems_are_named(params, fragment):
 
 
 def test_nested_dotted_and_string_forms_agree():
-    nested = SessionConfig.from_params({"target": {"cols": 7, "rows": 5}, "fix": ["k3", "skew"], "gates": {"min_views": 4}})
+    nested = SessionConfig.from_params(
+        {"target": {"cols": 7, "rows": 5}, "fix": ["k3", "skew"], "gates": {"min_views": 4}}
+    )
     dotted = SessionConfig.from_params({"target.cols": 7, "target.rows": 5, "fix": "k3, skew", "gates.min_views": 4})
     assert nested == dotted
     assert nested.fix == ("k3", "skew")
     # ROS-level parameters are not ours and are not errors
-    assert SessionConfig.from_params({"use_sim_time": True, "qos_overrides./camera/image_raw.depth": 3}) == SessionConfig()
+    assert (
+        SessionConfig.from_params({"use_sim_time": True, "qos_overrides./camera/image_raw.depth": 3}) == SessionConfig()
+    )
     assert SessionConfig.from_params({"publish_rate_hz": 2.0}, allow_unknown=["publish_rate_hz"]) == SessionConfig()
     # numpy scalars (a node computing a default) are numbers too; booleans are not
     assert SessionConfig.from_params({"queue_size": np.int64(3)}).queue_size == 3
@@ -566,13 +594,16 @@ def test_node_parameters_in_a_params_file_are_checked_but_do_not_change_the_sess
     given = {"image_transport": "compressed", "commit_timeout_s": 2, "journal": False, "calibration_url": ""}
     assert SessionConfig.from_params(given) == SessionConfig()
     with pytest.raises(ConfigurationError) as info:
-        SessionConfig.from_params({"image_transport": "theora", "rectify_alpha": 2.0, "status_period_s": "often",
-                                   "image_transprot": "raw"})
+        SessionConfig.from_params(
+            {"image_transport": "theora", "rectify_alpha": 2.0, "status_period_s": "often", "image_transprot": "raw"}
+        )
     message = str(info.value)
-    for fragment in ("image_transport: 'theora' is not one of raw, compressed",
-                     "rectify_alpha: 2.0 is out of range [0, 1]",
-                     "status_period_s: must be a number",
-                     "image_transprot: unknown parameter; did you mean image_transport?"):
+    for fragment in (
+        "image_transport: 'theora' is not one of raw, compressed",
+        "rectify_alpha: 2.0 is out of range [0, 1]",
+        "status_period_s: must be a number",
+        "image_transprot: unknown parameter; did you mean image_transport?",
+    ):
         assert fragment in message, fragment
 
 
@@ -587,8 +618,14 @@ def test_solver_options_reach_the_solver(tmp_path, monkeypatch):
 
     monkeypatch.setattr(solvers, "calibrate_known_poses", fake_known_poses)
     rng = np.random.default_rng(26)
-    config = known_pose_config(tmp_path, trust_poses=False, robust_loss="cauchy", robust_scale_px=2.0,
-                               outlier_k_sigma=0.0, estimate_target_offset=True)
+    config = known_pose_config(
+        tmp_path,
+        trust_poses=False,
+        robust_loss="cauchy",
+        robust_scale_px=2.0,
+        outlier_k_sigma=0.0,
+        estimate_target_offset=True,
+    )
     session = CalibrationSession(config)
     T_world_camera = invert_transform(T_CAMERA_WORLD)
     T_camera_target = diverse_poses()[0]
@@ -719,3 +756,34 @@ def test_status_names_why_poses_and_images_are_unusable(tmp_path):
         images.add_image(np.zeros((480, 640), np.uint8), -1)  # a negative stamp
     message = images.status()["message"]
     assert message.startswith("no usable images on") and "3 rejected" in message and ">= 0" in message
+
+
+def _moving_target(t_s: float) -> np.ndarray:
+    """T_camera_target of a board waved by hand: smooth but irregular, inside the image."""
+    u = 320 + 90 * np.sin(1.3 * t_s) + 25 * np.sin(4.1 * t_s)
+    v = 240 + 60 * np.cos(0.7 * t_s) + 20 * np.sin(3.3 * t_s + 1)
+    return board_pose(u, v, 0.8 + 0.1 * np.sin(2.1 * t_s), 10 * np.sin(0.9 * t_s), 8 * np.cos(1.1 * t_s))
+
+
+@pytest.mark.parametrize("lag_s, offset_s", [(0.3, 0.0), (0.3, 0.3)], ids=["lagging", "corrected"])
+def test_a_tracker_clock_offset_is_estimated_from_the_motion_and_named(tmp_path, lag_s, offset_s):
+    """Poses stamped 0.3 s late (another clock): status says so and what to set; with
+    pose_time_offset_s set to it, the estimate is ~0 and nothing is said."""
+    rng = np.random.default_rng(44)
+    session = CalibrationSession(known_pose_config(tmp_path, pose_time_offset_s=offset_s))
+    T_world_camera = invert_transform(T_CAMERA_WORLD)
+    for k in range(1000):  # 10 s of a 100 Hz tracker, stamped lag_s late
+        t = k * 0.01
+        session.add_pose(T_world_camera @ _moving_target(t), int((t + lag_s) * S) + S, "world")
+        if k % 3 == 0:  # ~33 Hz camera
+            session.add_detection(detection_at(_moving_target(t), rng), int(t * S) + S)
+    status = session.status()
+    if offset_s == 0.0:
+        assert status["pose_lag_s"] == pytest.approx(lag_s, abs=0.02)
+        assert re.fullmatch(
+            r"poses lag images by ~0\.(29|30|31) s: check clock sync or set pose_time_offset_s: 0\.(29|30|31)",
+            status["advice"][0],
+        ), status["advice"]
+    else:
+        assert status["pose_lag_s"] == pytest.approx(0.0, abs=0.02)
+        assert not any("pose_time_offset_s" in line for line in status["advice"])

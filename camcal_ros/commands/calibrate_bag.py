@@ -760,7 +760,9 @@ def run(args: argparse.Namespace) -> int:
         result = solved.result
     except CalibrationError as exc:
         rejected = ", ".join(f"{r} {n}" for r, n in summary.rejected.most_common()) or "none"
+        lag = session.pose_lag_advice()
         text = f"{exc} ({summary.images} frames read, {summary.accepted} accepted; rejected: {rejected})"
+        text += f"; likely cause: {lag}" if lag else ""
         try:
             error = type(exc)(text)  # keep the type (InsufficientDataError, ...) with the counts added
         except TypeError:
@@ -789,6 +791,7 @@ def run(args: argparse.Namespace) -> int:
             f"calibration rejected by gate{'s' if len(failed) > 1 else ''}: "
             + "; ".join(failed)
             + f". Nothing written ({kept} left as they were); relax the gates in the params file or record more views"
+            + (f"; likely cause: {session.pose_lag_advice()}" if session.pose_lag_advice() else "")
         )
 
     alpha = float(node_params.get("rectify_alpha", 0.0))

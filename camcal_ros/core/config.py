@@ -172,6 +172,11 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "pose_sync_tolerance_s": ("both poses bracketing an image must be this close to its stamp, seconds", None),
     "pending_timeout_s": ("how long an image waits for a later pose, seconds", None),
     "no_pose_warning_s": ("known_pose: status warns after this long with images but no poses, seconds", None),
+    "pose_time_offset_s": (
+        "known_pose: pose stamps run this much later than the images' (another clock), seconds; subtracted "
+        "from each pose stamp; ~/status pose_lag_s estimates it",
+        (-10.0, 10.0),
+    ),
     "gates.max_rms_px": ("gate: RMS reprojection error, pixels per 2-D point", None),
     "gates.max_rel_std_f": ("gate: 1-sigma of fx, fy relative to their value", None),
     "gates.min_coverage": ("gate: fraction of the image grid cells hit by corners", (0.0, 1.0)),
@@ -394,6 +399,10 @@ class SessionConfig:
         How long an image waits for a pose that brackets it.
     no_pose_warning_s : float
         known_pose mode: after this long with images but no poses, status says so.
+    pose_time_offset_s : float
+        known_pose mode: how much later the pose stamps run than the images' for the
+        same instant (a tracker on another clock), seconds; subtracted from every pose
+        stamp. The session estimates it from the data (``status()["pose_lag_s"]``).
     gates : GateConfig
     selection : SelectionConfig
     output_dir : str
@@ -449,6 +458,7 @@ class SessionConfig:
     pose_sync_tolerance_s: float = 0.05
     pending_timeout_s: float = 1.0
     no_pose_warning_s: float = 5.0
+    pose_time_offset_s: float = 0.0
     gates: GateConfig = field(default_factory=GateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     output_dir: str = ""
@@ -793,6 +803,10 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
 
     for key in ("pose_sync_tolerance_s", "pending_timeout_s", "no_pose_warning_s"):
         need(v[key] > 0, f"{key}: must be positive (seconds), got {v[key]}")
+    need(
+        abs(v["pose_time_offset_s"]) <= 10.0,
+        f"pose_time_offset_s: must be within +-10 s, got {v['pose_time_offset_s']} (fix the clocks instead)",
+    )
     need(v["gates.max_rms_px"] > 0, f"gates.max_rms_px: must be positive, got {v['gates.max_rms_px']}")
     need(v["gates.max_rel_std_f"] > 0, f"gates.max_rel_std_f: must be positive, got {v['gates.max_rel_std_f']}")
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")

@@ -66,6 +66,7 @@ import cv2
 import numpy as np
 
 from . import sync
+from .clock_offset import PoseLag, estimate_pose_lag
 from .config import SessionConfig
 from .coverage import Coverage, CoverageGoals, ViewGeometry, compute_coverage, render_coverage_image, view_geometry
 from .errors import CalibrationError, ConfigurationError, InsufficientDataError, InvalidInputError
@@ -83,6 +84,10 @@ IMAGE_REORDER_TOLERANCE_S = 1.0
 MAX_PENDING_FRAMES = 256
 #: Most warnings kept for status().
 MAX_WARNINGS = 20
+#: Detections and poses kept for estimating the tracker's clock offset (about a minute).
+MOTION_HISTORY = 2000
+#: A pose lag this large (seconds) is reported, with what to do.
+REPORTED_POSE_LAG_S = 0.05
 #: File name of the saved observations inside ``output_dir``.
 OBSERVATIONS_FILE = "observations.npz"
 
@@ -263,6 +268,10 @@ class CalibrationSession:
         self._current_size: ImageSize | None = None
         self._last_image_ns: int | None = None
         self._previous_offered_ns: int | None = None  # the last image offered, whatever became of it
+        # (stamp_ns, u, v) of detections and (stamp_ns, x, y, z) of poses, for the clock offset
+        self._image_motion: deque[tuple[int, float, float]] = deque(maxlen=MOTION_HISTORY)
+        self._pose_motion: deque[tuple[int, float, float, float]] = deque(maxlen=MOTION_HISTORY * 4)
+        self._lag_cache: tuple[tuple[int, int], PoseLag | None] = ((0, 0), None)
         self._time_jumps = 0
         self._first_image_ns: int | None = None
         self._last_pose_ns: int | None = None
@@ -342,6 +351,8 @@ class CalibrationSession:
             self._poses_received += 1
             if not self.known_pose:
                 return PoseDecision(False, "planar mode: poses are not used", code=sync.POSE_NOT_USED)
+            if self.config.pose_time_offset_s and _as_stamp(stamp_ns) is not None:
+                stamp_ns = int(stamp_ns) - int(round(self.config.pose_time_offset_s * 1e9))
             decision = self._poses.add(T_world_tracked, stamp_ns, frame_id)
             if decision.code == sync.POSE_WRONG_FRAME and self._may_change_world_frame():
                 # the frame came from a pose no view used (a stray message before the real
@@ -364,6 +375,8 @@ class CalibrationSession:
                 self._drop_pending("pose time went backwards; waiting images dropped")
                 self._selector.reset_motion()
             self._last_pose_ns = stamp_ns
+            x, y, z = (float(c) for c in np.asarray(T_world_tracked, dtype=np.float64)[:3, 3])
+            self._pose_motion.append((stamp_ns, x, y, z))
             self._advance_time(stamp_ns)
             self._resolve_pending()
             return decision
@@ -452,6 +465,9 @@ class CalibrationSession:
         with self._lock:
             self._note_frame(stamp, view.image_size)
             self._frames_detected += 1
+            if self.known_pose:
+                u, v = (float(c) for c in np.mean(view.image_points, axis=0))
+                self._image_motion.append((stamp, u, v))
             self._expire_pending()
             quality = self._selector.check_frame(view)
             if not quality.accepted or quality.geometry is None:
@@ -663,6 +679,33 @@ class CalibrationSession:
             pairs = [(v, g) for v, g in zip(self._observations.views, self._geometries) if v.image_size == size]
         return render_coverage_image(size, [v for v, _ in pairs], downscale, self._goals.grid, [g for _, g in pairs])
 
+    def pose_lag(self) -> PoseLag | None:
+        """How much later the pose stamps run than the images' (after ``pose_time_offset_s``), from the
+        target's motion (:func:`~camcal_ros.core.clock_offset.estimate_pose_lag`); None without evidence."""
+        with self._lock:
+            key = (len(self._image_motion) and self._image_motion[-1][0], len(self._pose_motion))
+            if key == self._lag_cache[0]:
+                return self._lag_cache[1]
+            images = np.array(self._image_motion, dtype=np.float64).reshape(-1, 3)
+            poses = np.array(self._pose_motion, dtype=np.float64).reshape(-1, 4)
+        lag = estimate_pose_lag(
+            images[:, 0].astype(np.int64), images[:, 1:], poses[:, 0].astype(np.int64), poses[:, 1:]
+        )
+        with self._lock:
+            self._lag_cache = (key, lag)
+        return lag
+
+    def pose_lag_advice(self) -> str:
+        """``poses lag images by ~0.30 s: ...`` when the estimated lag matters, else ""."""
+        lag = self.pose_lag() if self.known_pose else None
+        if lag is None or abs(lag.lag_s) < REPORTED_POSE_LAG_S:
+            return ""
+        offset = self.config.pose_time_offset_s + lag.lag_s
+        which = "lag" if lag.lag_s > 0 else "lead"
+        return (
+            f"poses {which} images by ~{abs(lag.lag_s):.2f} s: check clock sync or set pose_time_offset_s: {offset:.2f}"
+        )
+
     def _no_pose_message(self) -> str | None:
         if not self.known_pose or self._latest_ns is None:
             return None
@@ -686,12 +729,15 @@ class CalibrationSession:
         Keys: ``mode``, ``image_size``, ``views_accepted`` (current size),
         ``views_by_size``, ``frames_seen``, ``frames_detected``,
         ``frames_dropped``, ``frames_pending``, ``time_jumps`` (image time jumped
-        back: bag loop, simulator reset), ``rejected`` (reason -> count),
+        back: bag loop, simulator reset), ``pose_lag_s`` (estimated lateness of the
+        pose stamps, s, or None), ``rejected`` (reason -> count),
         ``poses_received``, ``poses_rejected``, ``last_pose_rejection``,
         ``world_frame``, ``coverage`` (axis -> progress in [0, 1]),
         ``grid_fraction``, ``enough_data``, ``advice`` (list of str),
         ``warnings`` (list of str), ``message`` (one line for a person).
         """
+        lag = self.pose_lag() if self.known_pose else None
+        lag_advice = self.pose_lag_advice()
         with self._lock:
             size = self._current_size
             coverage = self._coverage_locked(size)
@@ -705,6 +751,8 @@ class CalibrationSession:
                 advice.insert(0, no_pose)
             if n_views < min_views:
                 advice.append(f"collect {min_views - n_views} more views (have {n_views}, gates.min_views {min_views})")
+            if lag_advice:
+                advice.insert(0, lag_advice)
             if no_pose:
                 message = no_pose
             elif size is None and self._last_image_rejection:
@@ -728,6 +776,7 @@ class CalibrationSession:
                 "frames_dropped": self._frames_dropped,
                 "frames_pending": len(self._pending),
                 "time_jumps": self._time_jumps,
+                "pose_lag_s": lag.lag_s if lag is not None else None,
                 "rejected": dict(sorted(self._rejections.items())),
                 "poses_received": self._poses_received,
                 "poses_rejected": self._poses_rejected,

@@ -153,15 +153,20 @@ class NodeServices:
                 return self._done(
                     False,
                     f"calibration rejected by gate{'s' if len(failed) > 1 else ''}: {gates}. "
-                    f"{result_line(result)}{left_out}{not_used}{kept}",
+                    f"{result_line(result)}{left_out}{not_used}{self._lag_hint()}{kept}",
                     solve,
                 )
             alpha = float(self._node.get_parameter("rectify_alpha").value)
             calibration = CameraCalibration.from_result(result, camera_name=self._config.camera_name, alpha=alpha)
         except CalibrationError as exc:
-            return self._done(False, f"calibration failed: {exc}{not_used}{kept}", solve)
+            return self._done(False, f"calibration failed: {exc}{not_used}{self._lag_hint()}{kept}", solve)
         self._outputs.publish_calibration(calibration, solve, source="calibrate")
         return self._done(True, result_line(result) + left_out + not_used, solve)
+
+    def _lag_hint(self) -> str:
+        """``; likely cause: poses lag images by ~0.30 s: ...`` when the clocks look offset."""
+        advice = self._session.pose_lag_advice()
+        return f"; likely cause: {advice}" if advice else ""
 
     def _done(self, success: bool, message: str, solve: SessionSolve | None) -> tuple[bool, str]:
         """Keep the outcome for ``~/status`` (``last_calibration``) and return it."""
