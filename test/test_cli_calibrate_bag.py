@@ -42,7 +42,14 @@ CHI2_6_997 = 20.06
 DEMO = Path(__file__).resolve().parents[1] / "data" / "demo.mcap"
 
 SYNTH_ARGS = [
-    "--views", "25", "--seed", "5", "--resolution", "640x480", "--supersample", "2",
+    "--views",
+    "25",
+    "--seed",
+    "5",
+    "--resolution",
+    "640x480",
+    "--supersample",
+    "2",
     # synth's default timing (10 fps, 2 frames per key pose, 1 while moving between them):
     # a view is taken only once confirmed still, so the motion frames never become views
 ]
@@ -71,8 +78,9 @@ def calibrated(recording, tmp_path_factory):
     for mode in ("known_pose", "planar"):
         directory = tmp_path_factory.mktemp(mode)
         yaml_path, report_path = directory / "camera.yaml", directory / "report.json"
-        code, stdout, stderr = run_cli("calibrate", recording, "--mode", mode,
-                                       "--output", yaml_path, "--report", report_path)
+        code, stdout, stderr = run_cli(
+            "calibrate", recording, "--mode", mode, "--output", yaml_path, "--report", report_path
+        )
         assert code == 0, stderr
         out[mode] = (stdout, stderr, json.loads(report_path.read_text()), yaml_path)
     return out
@@ -161,8 +169,9 @@ def test_truncated_recording_calibrates_on_what_survives_with_a_warning(recordin
     cut = tmp_path / "cut.mcap"
     data = recording.read_bytes()
     cut.write_bytes(data[: int(0.6 * len(data))])
-    code, stdout, stderr = run_cli("calibrate", cut, "--mode", "planar",
-                                   "--output", tmp_path / "camera.yaml", "--report", tmp_path / "report.json")
+    code, stdout, stderr = run_cli(
+        "calibrate", cut, "--mode", "planar", "--output", tmp_path / "camera.yaml", "--report", tmp_path / "report.json"
+    )
     assert code == 0, stderr
     assert "warning: recording" in stderr and "damaged" in stderr and "what survives" in stderr
     report = json.loads((tmp_path / "report.json").read_text())
@@ -182,7 +191,8 @@ def test_a_rosbag2_folder_gives_the_same_calibration(recording, calibrated, tmp_
     (folder / "metadata.yaml").write_text(
         "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n"
         "  relative_file_paths: [bag_0.mcap]\n  files:\n  - path: bag_0.mcap\n"
-        "    starting_time: {nanoseconds_since_epoch: 0}\n")
+        "    starting_time: {nanoseconds_since_epoch: 0}\n"
+    )
     code, _, stderr = run_cli("calibrate", folder, "--mode", "planar", "--output", tmp_path / "camera.yaml")
     assert code == 0, stderr
     expected = read_camera_yaml(calibrated["planar"][3])
@@ -193,21 +203,23 @@ def test_a_rosbag2_folder_gives_the_same_calibration(recording, calibrated, tmp_
 def test_failed_gate_exits_1_names_the_gate_and_leaves_previous_files(recording, tmp_path):
     yaml_path, report_path = tmp_path / "camera.yaml", tmp_path / "report.json"
     yaml_path.write_text("previous calibration\n")
-    report_path.write_text("{\"previous\": true}\n")
+    report_path.write_text('{"previous": true}\n')
     params = tmp_path / "strict.yaml"
     params.write_text("camcal:\n  ros__parameters:\n    mode: planar\n    gates:\n      max_rms_px: 0.001\n")
-    code, stdout, stderr = run_cli("calibrate", recording, "--params", params,
-                                   "--output", yaml_path, "--report", report_path)
+    code, stdout, stderr = run_cli(
+        "calibrate", recording, "--params", params, "--output", yaml_path, "--report", report_path
+    )
     assert code == 1
     assert "gates.max_rms_px" in stderr and "Nothing written" in stderr
     assert "RMS reprojection error" in stdout  # the user still sees what was found
     assert yaml_path.read_text() == "previous calibration\n"
-    assert report_path.read_text() == "{\"previous\": true}\n"
+    assert report_path.read_text() == '{"previous": true}\n'
 
 
 def test_missing_pose_topic_is_named_with_the_candidates(recording, tmp_path):
-    code, _, stderr = run_cli("calibrate", recording, "--pose-topic", "/robot/pose",
-                              "--output", tmp_path / "camera.yaml")
+    code, _, stderr = run_cli(
+        "calibrate", recording, "--pose-topic", "/robot/pose", "--output", tmp_path / "camera.yaml"
+    )
     assert code == 1
     assert "/robot/pose" in stderr and "/target_pose" in stderr and "--mode planar" in stderr
     assert not (tmp_path / "camera.yaml").exists()
@@ -221,8 +233,11 @@ def test_params_file_with_node_parameters_is_accepted(tmp_path):
     params = tmp_path / "node.yaml"
     text = shipped.read_text()
     assert "image_transport: raw" in text and "rectify_alpha: 0.0" in text  # the node's file
-    params.write_text(text.replace("image_transport: raw", "image_transport: compressed")
-                      .replace("rectify_alpha: 0.0", "rectify_alpha: 0.5").replace("resume: false", "resume: true"))
+    params.write_text(
+        text.replace("image_transport: raw", "image_transport: compressed")
+        .replace("rectify_alpha: 0.0", "rectify_alpha: 0.5")
+        .replace("resume: false", "resume: true")
+    )
     config, node_params = load_parameters(params, {"mode": "planar"})
     assert config.mode == "planar"
     assert config.resume is False  # offline, the recording is the only input
@@ -270,8 +285,9 @@ def demo_calibrated(tmp_path_factory):
     for mode, extra in (("known_pose", ()), ("planar", ("--mode", "planar")), ("exact", ("--pose-noise", "exact"))):
         directory = tmp_path_factory.mktemp("demo_" + mode)
         report_path = directory / "report.json"
-        code, stdout, stderr = run_cli("calibrate", DEMO, *extra, "--output", directory / "camera.yaml",
-                                       "--report", report_path)
+        code, stdout, stderr = run_cli(
+            "calibrate", DEMO, *extra, "--output", directory / "camera.yaml", "--report", report_path
+        )
         assert code == 0, stderr
         out[mode] = (stdout, json.loads(report_path.read_text()))
     return out

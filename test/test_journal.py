@@ -42,8 +42,11 @@ from camcal_ros.core.errors import FileFormatError, InvalidInputError
 from camcal_ros.core.observations import View
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-METADATA = {"target": {"pattern": "chessboard", "cols": 9, "rows": 6, "square_size": 0.025},
-            "mode": "known_pose", "camera_name": "cam"}
+METADATA = {
+    "target": {"pattern": "chessboard", "cols": 9, "rows": 6, "square_size": 0.025},
+    "mode": "known_pose",
+    "camera_name": "cam",
+}
 
 
 def make_view(rng: np.random.Generator, index: int, n_points: int = 54, pose: bool = True) -> View:
@@ -148,14 +151,17 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 @st.composite
 def views(draw):
     n = draw(st.integers(0, 6))
-    arrays = lambda cols: st.lists(st.lists(finite, min_size=cols, max_size=cols), min_size=n, max_size=n)
+
+    def arrays(cols):
+        return st.lists(st.lists(finite, min_size=cols, max_size=cols), min_size=n, max_size=n)
+
     pose = draw(st.none() | st.lists(finite, min_size=16, max_size=16))
     return View(
         object_points=np.array(draw(arrays(3)), dtype=np.float64).reshape(n, 3),
         image_points=np.array(draw(arrays(2)), dtype=np.float64).reshape(n, 2),
-        ids=np.array(draw(st.lists(st.integers(-2**63, 2**63 - 1), min_size=n, max_size=n)), dtype=np.int64),
+        ids=np.array(draw(st.lists(st.integers(-(2**63), 2**63 - 1), min_size=n, max_size=n)), dtype=np.int64),
         image_size=(draw(st.integers(1, 2**31)), draw(st.integers(1, 2**31))),
-        stamp_ns=draw(st.integers(-2**70, 2**70)),
+        stamp_ns=draw(st.integers(-(2**70), 2**70)),
         T_world_tracked=None if pose is None else np.array(pose).reshape(4, 4),
         sharpness=draw(st.floats(allow_nan=True, allow_infinity=True)),
         world_frame=draw(st.text(max_size=12)),
@@ -260,9 +266,16 @@ def test_empty_and_foreign_files(tmp_path):
     bag = tmp_path / "recording.mcap"
     with BagWriter(bag, compression="none") as writer:
         writer.add_topic("/pose", "geometry_msgs/msg/PoseStamped")
-        writer.write("/pose", {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "w"},
-                               "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
-                                        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
+        writer.write(
+            "/pose",
+            {
+                "header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "w"},
+                "pose": {
+                    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                },
+            },
+        )
     with pytest.raises(FileFormatError, match="not a camcal journal"):
         scan_journal(bag)
 
@@ -296,7 +309,10 @@ def test_sigkill_mid_stream_loses_no_acknowledged_view(tmp_path, period_s, kill_
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]))
     child = subprocess.Popen(
         [sys.executable, "-c", _CHILD, str(Path(__file__).resolve().parent), str(path), str(period_s)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
     )
     acknowledged, synced = -1, 0
     try:
@@ -388,8 +404,10 @@ def test_concurrent_appends_keep_every_view(tmp_path):
     written = [make_view(rng, i, n_points=20) for i in range(120)]
     path = tmp_path / "j.mcap"
     with JournalWriter(path, METADATA) as writer:
-        threads = [threading.Thread(target=lambda part: [writer.append(v) for v in part], args=(written[k::4],))
-                   for k in range(4)]
+        threads = [
+            threading.Thread(target=lambda part: [writer.append(v) for v in part], args=(written[k::4],))
+            for k in range(4)
+        ]
         for thread in threads:
             thread.start()
         for thread in threads:

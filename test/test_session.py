@@ -7,8 +7,8 @@ the whole pipeline (real detector, real solver) on the OpenCV sample images.
 
 from __future__ import annotations
 
-import re
 import json
+import re
 import threading
 from pathlib import Path
 

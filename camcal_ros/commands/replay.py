@@ -212,7 +212,21 @@ class BagPlayer:
                 + "; ".join(f"{t}: {r}" for t, r in self.skipped.items())
             )
         counts = [recorded[t].message_count for t in self.publishers]
-        self.message_count: int | None = sum(counts) if all(c is not None for c in counts) else None
+        known = [c for c in counts if c is not None]
+        self.message_count: int | None = sum(known) if len(known) == len(counts) else None
+
+    def wait_for_subscribers(self, timeout_s: float, stop_event: threading.Event | None = None) -> list[str]:
+        """Wait until every topic has a matched subscriber, up to ``timeout_s``; the topics still without one.
+
+        A volatile sample published before a subscriber matched is neither received
+        nor counted lost by it: 16 of 131 frames went that way before this wait.
+        """
+        stop = stop_event if stop_event is not None else threading.Event()
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            waiting = [t for t, pub in self.publishers.items() if pub.get_subscription_count() == 0]
+            if not waiting or time.monotonic() >= deadline or stop.wait(0.05):
+                return waiting
 
     def play(
         self,
@@ -252,7 +266,7 @@ class BagPlayer:
             first_ns: int | None = None
             last_ns: int | None = None
             count = 0
-            damage = []
+            damage: list[Any] = []
             for recorded in self.reader.messages(topics, on_damage=damage.append):
                 if first_ns is None:
                     first_ns = recorded.log_time_ns
@@ -278,7 +292,7 @@ class BagPlayer:
             if stop.is_set():
                 stats.stopped = True
                 break
-            if not loop or count == 0:
+            if not loop or count == 0 or first_ns is None or last_ns is None:
                 break
             # Next pass after one mean message interval, as if the recording went on.
             span_s = (last_ns - first_ns) * 1e-9 / rate
@@ -332,7 +346,14 @@ def register(subparsers) -> None:
         "--delay",
         type=float,
         default=1.0,
-        help="seconds to wait after creating the publishers, for subscribers to discover them",
+        help="seconds to wait after every topic has a subscriber, for the rest of them to match",
+    )
+    p.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber on every topic before playing (0: do not wait)",
     )
     p.set_defaults(func=run)
 
@@ -377,6 +398,11 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(rows, ["topic", "type", "QoS"]), file=sys.stderr)
         for topic, reason in player.skipped.items():
             print(f"camcal replay: skipping {topic}: {reason}", file=sys.stderr)
+        waiting = player.wait_for_subscribers(args.wait_for_subscribers, stop)
+        if stop.is_set():
+            return 0
+        for topic in waiting:
+            print(f"camcal replay: no subscriber on {topic} after {args.wait_for_subscribers:g} s", file=sys.stderr)
         if args.delay and stop.wait(args.delay):
             return 0
         total = None if args.loop else player.message_count

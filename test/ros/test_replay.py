@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -71,8 +70,25 @@ def recording(tmp_path_factory) -> Path:
     # 1-40 % of them in its subscription queue (depth 100), which changes views.
     # Frames 0.4 s apart: within selection.motion_window_s, so the second frame of
     # each key pose is confirmed still and becomes a view.
-    code, _, err = run_cli("synth", "--output", path, "--views", "25", "--seed", "5", "--fps", "2.5",
-                           "--pose-rate", "10", "--dwell-frames", "2", "--motion-frames", "0", "--supersample", "2")
+    code, _, err = run_cli(
+        "synth",
+        "--output",
+        path,
+        "--views",
+        "25",
+        "--seed",
+        "5",
+        "--fps",
+        "2.5",
+        "--pose-rate",
+        "10",
+        "--dwell-frames",
+        "2",
+        "--motion-frames",
+        "0",
+        "--supersample",
+        "2",
+    )
     assert code == 0, err
     return path
 
@@ -115,8 +131,13 @@ def _matched(player: BagPlayer, listener, topics) -> None:
     """Wait until writer and reader have matched each other (volatile: nothing earlier is delivered)."""
     for topic in topics:
         readers = [s for s in listener.subscriptions if s.topic_name == topic]
-        ros_harness.wait_for(lambda: player.publishers[topic].get_subscription_count() >= len(readers) > 0
-                             and all(s.get_publisher_count() > 0 for s in readers), what=f"{topic} to match")
+        ros_harness.wait_for(
+            lambda topic=topic, readers=readers: (
+                player.publishers[topic].get_subscription_count() >= len(readers) > 0
+                and all(s.get_publisher_count() > 0 for s in readers)
+            ),
+            what=f"{topic} to match",
+        )
 
 
 def test_every_image_and_pose_arrives_in_order_not_before_its_scaled_time(ros, recording):
@@ -131,7 +152,9 @@ def test_every_image_and_pose_arrives_in_order_not_before_its_scaled_time(ros, r
 
     expected = {t: _recorded_stamps(recording, t) for t in arrivals}
     for topic, got in arrivals.items():
-        ros_harness.wait_for(lambda: got.count() >= len(expected[topic]), what=f"every {topic} message")
+        ros_harness.wait_for(
+            lambda got=got, topic=topic: got.count() >= len(expected[topic]), what=f"every {topic} message"
+        )
     assert stats.messages == sum(len(v) for v in expected.values()) and not stats.stopped
 
     first_log_ns = min(p.log_time_ns for p in published)
@@ -182,11 +205,17 @@ def test_ctrl_c_stops_the_command_cleanly(ros, tiny):
     listener = ros.node("sigint_listener")
     got = Arrivals()
     listener.create_subscription(PoseStamped, POSE_TOPIC, got, RECEIVE_ALL)
-    proc = subprocess.Popen([sys.executable, "-m", "camcal_ros.cli", "replay", str(tiny), "--loop", "--delay", "0.5"],
-                            cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "camcal_ros.cli", "replay", str(tiny), "--loop", "--delay", "0.5"],
+        cwd=REPO_ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        ros_harness.wait_for(lambda: got.count() >= 15 or proc.poll() is not None, timeout_s=60.0,
-                             what="the replay to loop")
+        ros_harness.wait_for(
+            lambda: got.count() >= 15 or proc.poll() is not None, timeout_s=60.0, what="the replay to loop"
+        )
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=30)
@@ -222,8 +251,12 @@ def test_node_fed_by_replay_equals_offline_calibration_and_the_truth(ros, record
     def done() -> bool:
         status = node.status()
         session = status["session"]
-        return (session["frames_seen"] >= n_images and session["poses_received"] >= n_poses
-                and status["queued_frames"] == 0 and session["frames_pending"] == 0)
+        return (
+            session["frames_seen"] >= n_images
+            and session["poses_received"] >= n_poses
+            and status["queued_frames"] == 0
+            and session["frames_pending"] == 0
+        )
 
     # every image and pose reached the session: none lost on the wire or in a queue
     ros_harness.wait_for(done, timeout_s=60.0, what=f"the node to take {n_images} images and {n_poses} poses")
@@ -236,8 +269,9 @@ def test_node_fed_by_replay_equals_offline_calibration_and_the_truth(ros, record
     assert response.success, response.message
     info = camera_info.wait(what="/camcal/camera_info")
 
-    code, _, stderr = run_cli("calibrate", recording, "--output", tmp_path / "camera.yaml",
-                              "--report", tmp_path / "report.json")
+    code, _, stderr = run_cli(
+        "calibrate", recording, "--output", tmp_path / "camera.yaml", "--report", tmp_path / "report.json"
+    )
     assert code == 0, stderr
     report = json.loads((tmp_path / "report.json").read_text())
     offline = read_camera_yaml(tmp_path / "camera.yaml")
@@ -268,3 +302,13 @@ def test_replay_bag_plays_a_whole_recording_and_removes_its_publishers(ros, tiny
     assert stats.messages == 10 and stats.loops == 1 and not stats.stopped and stats.damage is None
     assert not [p for p in player_node.publishers if p.topic_name == POSE_TOPIC]
 
+
+def test_replay_waits_for_a_subscriber_before_the_first_message(ros, tiny):
+    """Frames published before the node's subscription matched were neither received nor
+    counted lost (16 of 131); the player now waits for a subscriber on every topic."""
+    player = BagPlayer(ros.node("waiting_player"), tiny)
+    assert player.wait_for_subscribers(0.2) == [POSE_TOPIC]  # nobody there: named after the wait
+    got = ros_harness.MessageCollector()
+    ros.node("late_listener").create_subscription(PoseStamped, POSE_TOPIC, got, 10)
+    assert player.wait_for_subscribers(ros_harness.DEFAULT_TIMEOUT_S) == []
+    player.close()

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -51,8 +50,11 @@ from camcal_ros.ros.tf_publisher import tf_message_type  # noqa: E402
 #: Another image size for the resolution switch: the same views upscaled by 4/3.
 LARGE_SIZE = (640, 480)
 #: Selection that accepts repeated views (to reach the solver with degenerate data).
-ACCEPT_REPEATS = {"selection.min_view_difference": 0.0, "selection.min_pose_translation_m": 0.0,
-                  "selection.min_pose_rotation_deg": 0.0}
+ACCEPT_REPEATS = {
+    "selection.min_view_difference": 0.0,
+    "selection.min_pose_translation_m": 0.0,
+    "selection.min_pose_rotation_deg": 0.0,
+}
 
 
 @pytest.fixture(scope="module")
@@ -62,8 +64,12 @@ def frames():
 
 def _node(ros, tmp_path: Path, **params) -> CalibrationNode:
     # isolated stills 1 s apart: the stillness check (selection.motion_window_s) is off
-    values = {"output_dir": str(tmp_path / "out"), "image_reliability": "reliable", "pose_reliability": "reliable",
-              "selection.motion_window_s": 0.0}
+    values = {
+        "output_dir": str(tmp_path / "out"),
+        "image_reliability": "reliable",
+        "pose_reliability": "reliable",
+        "selection.motion_window_s": 0.0,
+    }
     values.update(params)
     overrides = [Parameter(name, value=value) for name, value in values.items()]
     return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
@@ -77,6 +83,7 @@ def _camera(ros, name: str, image_topic: str, pose_topic: str = "") -> Camera:
 
 def _settled(node: CalibrationNode, frames_seen: int, allow_pending: bool = False) -> dict:
     """The node's status once it has seen ``frames_seen`` frames and its queue is empty."""
+
     def done():
         status = node.status()
         session = status["session"]
@@ -92,7 +99,8 @@ def _settled(node: CalibrationNode, frames_seen: int, allow_pending: bool = Fals
 
 def _call(ros, service: str, timeout_s: float = 60.0) -> Trigger.Response:
     client = ros.node(f"client_{service.strip('/').replace('/', '_')}_{time.monotonic_ns()}").create_client(
-        Trigger, service)
+        Trigger, service
+    )
     return ros.call(client, Trigger.Request(), timeout_s=timeout_s)
 
 
@@ -100,13 +108,15 @@ def _latched(ros, msg_type, topic: str, qos=LATCHED_QOS):
     """What a late joiner receives on a latched topic now."""
     collector = ros_harness.MessageCollector()
     ros.node(f"late_{topic.strip('/').replace('/', '_')}_{time.monotonic_ns()}").create_subscription(
-        msg_type, topic, collector, qos)
+        msg_type, topic, collector, qos
+    )
     return collector.wait(1, what=f"latched {topic}")
 
 
 def _stored_calibration(path: Path, fx: float = 450.0) -> Path:
-    stored = CameraCalibration.from_intrinsics(Intrinsics(fx, fx, 240.0, 180.0), Distortion("plumb_bob", ()),
-                                               scene.IMAGE_SIZE, "stored")
+    stored = CameraCalibration.from_intrinsics(
+        Intrinsics(fx, fx, 240.0, 180.0), Distortion("plumb_bob", ()), scene.IMAGE_SIZE, "stored"
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_camera_yaml(path, stored)
 
@@ -115,8 +125,9 @@ def _stored_calibration(path: Path, fx: float = 450.0) -> Path:
 
 
 def test_pose_topic_stopping_pauses_collection_and_says_so(ros, tmp_path, frames):
-    node = _node(ros, tmp_path, mode="known_pose", image_topic="/pf/image_raw", pose_topic="/pf/pose",
-                 no_pose_warning_s=2.0)
+    node = _node(
+        ros, tmp_path, mode="known_pose", image_topic="/pf/image_raw", pose_topic="/pf/pose", no_pose_warning_s=2.0
+    )
     status_topic = StatusListener(ros, "pf_status")
     camera = _camera(ros, "pf_camera", "/pf/image_raw", "/pf/pose")
     for frame in frames[:5]:
@@ -133,8 +144,9 @@ def test_pose_topic_stopping_pauses_collection_and_says_so(ros, tmp_path, frames
     # each frame waited for a pose; those older than pending_timeout_s (stream time) were refused
     assert sum(paused["rejected"].values()) + paused["frames_pending"] == 5
     assert paused["rejected"].get("pose stale", 0) >= 3
-    status_topic.wait(lambda s: s["session"]["message"].startswith("no poses on /pf/pose"),
-                      "~/status saying the poses stopped")
+    status_topic.wait(
+        lambda s: s["session"]["message"].startswith("no poses on /pf/pose"), "~/status saying the poses stopped"
+    )
 
     # the poses come back: collection resumes, the warning goes
     for frame in frames[10:14]:
@@ -160,8 +172,9 @@ def test_resolution_change_keeps_views_apart_and_calibrates_the_current_size(ros
     size_text = "x".join(map(str, LARGE_SIZE))
     small_text = "x".join(map(str, scene.IMAGE_SIZE))
     assert status["session"]["views_by_size"] == {small_text: small, size_text: 3}
-    assert any(w.startswith(f"image size changed from {small_text} to {size_text}")
-               for w in status["session"]["warnings"])
+    assert any(
+        w.startswith(f"image size changed from {small_text} to {size_text}") for w in status["session"]["warnings"]
+    )
 
     # three views at the new size are not enough; the views at the old size are not mixed in
     refused = _call(ros, "/camcal/calibrate")
@@ -206,8 +219,10 @@ def test_a_burst_at_ten_times_the_frame_rate_is_bounded(ros, tmp_path, frames):
     """300 Hz of 640x480 for 10 s at a node that detects at about 60 Hz: its queue stays
     at queue_size, drops are counted, memory stays flat, and it still answers."""
     rate_hz, duration_s, queue_size = 300.0, 10.0, 5
-    params = fault_harness.write_params(tmp_path / "burst.yaml", {
-        "mode": "planar", "image_topic": "/burst/image_raw", "queue_size": queue_size, "journal": False})
+    params = fault_harness.write_params(
+        tmp_path / "burst.yaml",
+        {"mode": "planar", "image_topic": "/burst/image_raw", "queue_size": queue_size, "journal": False},
+    )
     status = StatusListener(ros, "burst_status")
     camera = Camera(ros, "/burst/image_raw", name="burst_camera", reliable=False)
     pool = [camera.serialized_image(cv2.resize(f.image, LARGE_SIZE)) for f in frames]
@@ -216,8 +231,11 @@ def test_a_burst_at_ten_times_the_frame_rate_is_bounded(ros, tmp_path, frames):
         for data in pool:  # warm up at a camera's pace: allocations of a normal run happen here
             camera.publish_serialized(data, camera.next_stamp())
             time.sleep(0.05)
-        status.wait(lambda s: s["session"]["frames_seen"] >= len(pool) // 2 and s["queued_frames"] == 0,
-                    "the warm-up frames", timeout_s=30.0)
+        status.wait(
+            lambda s: s["session"]["frames_seen"] >= len(pool) // 2 and s["queued_frames"] == 0,
+            "the warm-up frames",
+            timeout_s=30.0,
+        )
         baseline_rss = node.rss_bytes()
 
         rss = [baseline_rss]
@@ -241,15 +259,21 @@ def test_a_burst_at_ten_times_the_frame_rate_is_bounded(ros, tmp_path, frames):
         sampling.set()
         sampler.join(timeout=10.0)
 
-        final = status.wait(lambda s: s["queued_frames"] == 0 and s["session"]["frames_seen"] > len(pool),
-                            "the queue to drain", timeout_s=30.0, since=status.count())
+        final = status.wait(
+            lambda s: s["queued_frames"] == 0 and s["session"]["frames_seen"] > len(pool),
+            "the queue to drain",
+            timeout_s=30.0,
+            since=status.count(),
+        )
         during = status.history
         # still answering: calibrate says what it thinks of the views it kept
-        response = ros.call(ros.node("burst_client").create_client(Trigger, "/camcal/calibrate"),
-                            Trigger.Request(), timeout_s=60.0)
+        response = ros.call(
+            ros.node("burst_client").create_client(Trigger, "/camcal/calibrate"), Trigger.Request(), timeout_s=60.0
+        )
         # a real answer: a calibration, or a failure that says why (never an internal error)
-        assert response.success or response.message.startswith(("calibration failed", "calibration rejected")), \
+        assert response.success or response.message.startswith(("calibration failed", "calibration rejected")), (
             response.message
+        )
         assert node.interrupt() == 0, node.output()[-3000:]
 
     # How fast Python could publish is not the test (a loaded machine manages less); what
@@ -267,11 +291,14 @@ def test_a_burst_at_ten_times_the_frame_rate_is_bounded(ros, tmp_path, frames):
 # ----------------------------------------------------------------------------- calibrations that cannot succeed
 
 
-@pytest.mark.parametrize("case, fragment", [
-    ("no data", "no views yet"),
-    ("board never moved", "coplanar"),
-    ("all views identical", "same orientation in every view"),
-])
+@pytest.mark.parametrize(
+    "case, fragment",
+    [
+        ("no data", "no views yet"),
+        ("board never moved", "coplanar"),
+        ("all views identical", "same orientation in every view"),
+    ],
+)
 def test_calibrate_on_unusable_data_fails_clearly_and_keeps_the_views(ros, tmp_path, frames, case, fragment):
     mode = "known_pose" if case == "board never moved" else "planar"
     node = _node(ros, tmp_path, mode=mode, image_topic="/cu/image_raw", pose_topic="/cu/pose", **ACCEPT_REPEATS)
@@ -295,8 +322,14 @@ def test_calibrate_on_unusable_data_fails_clearly_and_keeps_the_views(ros, tmp_p
 def test_wrong_pose_is_left_out_and_named_and_failures_never_replace_outputs(ros, tmp_path, frames, monkeypatch):
     out = tmp_path / "out"
     stored = _stored_calibration(tmp_path / "stored.yaml")
-    node = _node(ros, tmp_path, mode="known_pose", image_topic="/wp/image_raw", pose_topic="/wp/pose",
-                 calibration_url=f"file://{stored}")
+    node = _node(
+        ros,
+        tmp_path,
+        mode="known_pose",
+        image_topic="/wp/image_raw",
+        pose_topic="/wp/pose",
+        calibration_url=f"file://{stored}",
+    )
     assert _call(ros, "/camcal/save").success  # the stored calibration, saved
     stored_bytes = (out / "camera.yaml").read_bytes()
 
@@ -306,8 +339,10 @@ def test_wrong_pose_is_left_out_and_named_and_failures_never_replace_outputs(ros
     T_glitch = np.eye(4)
     T_glitch[:3, :3] = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(20.0)]))[0]
     T_glitch[:3, 3] = [0.05, -0.03, 0.02]
-    stamps = [camera.view(f.image, T_glitch @ f.T_world_tracked if k == wrong else f.T_world_tracked)
-              for k, f in enumerate(frames)]
+    stamps = [
+        camera.view(f.image, T_glitch @ f.T_world_tracked if k == wrong else f.T_world_tracked)
+        for k, f in enumerate(frames)
+    ]
     _settled(node, len(frames))
 
     response = _call(ros, "/camcal/calibrate")
@@ -394,17 +429,22 @@ def test_a_bug_met_by_one_message_or_request_costs_only_that(ros, tmp_path, fram
 # ----------------------------------------------------------------------------- files
 
 
-@pytest.mark.parametrize("content, url_template, fragment", [
-    ("image_width: 640\ncamera_matrix: [1, 2\n", "file://{path}", "ignoring the stored calibration"),
-    ("", "http://example.invalid/camera.yaml", "unsupported scheme"),
-    ("", "package://no_such_package_camcal/camera.yaml", "not found"),
-])
-def test_a_broken_calibration_url_is_reported_and_the_node_starts_without_it(ros, tmp_path, content,
-                                                                               url_template, fragment):
+@pytest.mark.parametrize(
+    "content, url_template, fragment",
+    [
+        ("image_width: 640\ncamera_matrix: [1, 2\n", "file://{path}", "ignoring the stored calibration"),
+        ("", "http://example.invalid/camera.yaml", "unsupported scheme"),
+        ("", "package://no_such_package_camcal/camera.yaml", "not found"),
+    ],
+)
+def test_a_broken_calibration_url_is_reported_and_the_node_starts_without_it(
+    ros, tmp_path, content, url_template, fragment
+):
     path = tmp_path / "broken.yaml"
     path.write_text(content)
-    node = _node(ros, tmp_path, mode="planar", image_topic="/bu/image_raw",
-                 calibration_url=url_template.format(path=path))
+    node = _node(
+        ros, tmp_path, mode="planar", image_topic="/bu/image_raw", calibration_url=url_template.format(path=path)
+    )
     status_topic = StatusListener(ros, "bu_status")
     status = status_topic.wait(lambda s: s["warnings"], "~/status with the warning")
     assert status["calibration"] is None
@@ -419,9 +459,16 @@ def test_files_stay_inside_output_dir_with_a_hostile_camera_name(ros, tmp_path):
     out = tmp_path / "a" / "out"
     # ${NAME} is the sanitised name too: a calibration_url cannot walk out of its directory
     stored = _stored_calibration(tmp_path / "cal" / f"{sanitize_camera_name(hostile)}.yaml")
-    before = {p for p in tmp_path.rglob("*")}
-    node = _node(ros, tmp_path, mode="planar", image_topic="/hn/image_raw", camera_name=hostile,
-                 output_dir=str(out), calibration_url=f"file://{tmp_path}/cal/${{NAME}}.yaml")
+    before = set(tmp_path.rglob("*"))
+    node = _node(
+        ros,
+        tmp_path,
+        mode="planar",
+        image_topic="/hn/image_raw",
+        camera_name=hostile,
+        output_dir=str(out),
+        calibration_url=f"file://{tmp_path}/cal/${{NAME}}.yaml",
+    )
     assert node.status()["calibration"]["source"] == str(stored)
 
     response = _call(ros, "/camcal/save")

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -31,12 +30,12 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from camcal_ros.core import session as core_session  # noqa: E402
-from camcal_ros.core.session import IMAGE_NOT_AFTER_PREVIOUS  # noqa: E402
 from camcal_ros.core.camera_yaml import CameraCalibration, read_camera_yaml, write_camera_yaml  # noqa: E402
 from camcal_ros.core.errors import ConfigurationError, InsufficientDataError  # noqa: E402
 from camcal_ros.core.intrinsics import Distortion, Intrinsics  # noqa: E402
 from camcal_ros.core.observations import ObservationSet  # noqa: E402
 from camcal_ros.core.projection import project, undistort_points  # noqa: E402
+from camcal_ros.core.session import IMAGE_NOT_AFTER_PREVIOUS  # noqa: E402
 from camcal_ros.core.transforms import invert_transform, matrix_to_quaternion  # noqa: E402
 from camcal_ros.ros import conversions as conv  # noqa: E402
 from camcal_ros.ros.node import CalibrationNode  # noqa: E402
@@ -74,8 +73,15 @@ def _make_node(ros, tmp_path: Path, **params) -> CalibrationNode:
 class Player:
     """Publishes frames and tracked poses with increasing stamps, as a camera and mocap would."""
 
-    def __init__(self, ros, image_topic: str, pose_topic: str = "", pose_type=PoseStamped,
-                 compressed: bool = False, frame_id: str = "cam_optical_hdr") -> None:
+    def __init__(
+        self,
+        ros,
+        image_topic: str,
+        pose_topic: str = "",
+        pose_type=PoseStamped,
+        compressed: bool = False,
+        frame_id: str = "cam_optical_hdr",
+    ) -> None:
         self.node = ros.node("player")
         self.compressed = compressed
         image_type = CompressedImage if compressed else Image
@@ -87,8 +93,9 @@ class Player:
         self.stamp_ns = 1_000 * 10**9
         ros_harness.wait_for(lambda: self.image_pub.get_subscription_count() > 0, what=f"a subscriber on {topic}")
         if self.pose_pub is not None:
-            ros_harness.wait_for(lambda: self.pose_pub.get_subscription_count() > 0,
-                                 what=f"a subscriber on {pose_topic}")
+            ros_harness.wait_for(
+                lambda: self.pose_pub.get_subscription_count() > 0, what=f"a subscriber on {pose_topic}"
+            )
 
     def next_stamp(self) -> int:
         # 1 s apart: far beyond selection.motion_window_s, so no frame counts as "moving"
@@ -189,8 +196,11 @@ def _check_intrinsics(camera_info: CameraInfo, status: dict) -> None:
     uv = np.stack([u.ravel(), v.ravel()], axis=1)
     xy = undistort_points(uv, truth, scene.DISTORTION)
     estimated = Intrinsics.from_K(K)
-    uv_back = project(np.column_stack([xy, np.ones(len(xy))]), estimated,
-                      Distortion(camera_info.distortion_model, tuple(camera_info.d)))
+    uv_back = project(
+        np.column_stack([xy, np.ones(len(xy))]),
+        estimated,
+        Distortion(camera_info.distortion_model, tuple(camera_info.d)),
+    )
     allowed = N_SIGMA * math.hypot(_std(status, "cx"), _std(status, "cy")) + 0.2
     assert np.max(np.linalg.norm(uv_back - uv, axis=1)) < allowed
 
@@ -203,8 +213,16 @@ def _rotation_angle(R: np.ndarray) -> float:
 
 
 def test_known_pose_calibration_publishes_camera_info_extrinsic_and_tf(ros, tmp_path, frames_offset):
-    node = _make_node(ros, tmp_path, mode="known_pose", image_topic="/kp/image_raw", pose_topic="/kp/board_pose",
-                      pose_type="TransformStamped", estimate_target_offset=True, optical_frame="kp_optical")
+    node = _make_node(
+        ros,
+        tmp_path,
+        mode="known_pose",
+        image_topic="/kp/image_raw",
+        pose_topic="/kp/board_pose",
+        pose_type="TransformStamped",
+        estimate_target_offset=True,
+        optical_frame="kp_optical",
+    )
     player = Player(ros, "/kp/image_raw", "/kp/board_pose", pose_type=TransformStamped)
     player.play(frames_offset, node, min_views=12)
 
@@ -239,8 +257,9 @@ def test_known_pose_calibration_publishes_camera_info_extrinsic_and_tf(ros, tmp_
         tf = _latched(ros, TFMessage, "/tf_static", qos=STATIC_TF_QOS).last
         by_child = {t.child_frame_id: t for t in tf.transforms}
         assert set(by_child) == {"kp_optical", "calibration_target"}
-        np.testing.assert_allclose(conv.transform_to_matrix(by_child["kp_optical"]),
-                                   conv.transform_to_matrix(extrinsic), atol=1e-12)
+        np.testing.assert_allclose(
+            conv.transform_to_matrix(by_child["kp_optical"]), conv.transform_to_matrix(extrinsic), atol=1e-12
+        )
         offset = by_child["calibration_target"]
         assert offset.header.frame_id == "board_body"  # the poses' child_frame_id
         T_tracked_target = conv.transform_to_matrix(offset)
@@ -282,11 +301,18 @@ def test_planar_calibration_from_compressed_images(ros, tmp_path, frames_identit
 
 
 def test_failed_gate_keeps_the_previous_calibration(ros, tmp_path, frames_identity):
-    stored = CameraCalibration.from_intrinsics(Intrinsics(450.0, 450.0, 240.0, 180.0),
-                                               Distortion("plumb_bob", ()), scene.IMAGE_SIZE, "camera")
+    stored = CameraCalibration.from_intrinsics(
+        Intrinsics(450.0, 450.0, 240.0, 180.0), Distortion("plumb_bob", ()), scene.IMAGE_SIZE, "camera"
+    )
     path = write_camera_yaml(tmp_path / "stored.yaml", stored)
-    node = _make_node(ros, tmp_path, mode="planar", image_topic="/gate/image_raw",
-                      calibration_url=f"file://{path}", **{"gates.min_views": 40})
+    node = _make_node(
+        ros,
+        tmp_path,
+        mode="planar",
+        image_topic="/gate/image_raw",
+        calibration_url=f"file://{path}",
+        **{"gates.min_views": 40},
+    )
     Player(ros, "/gate/image_raw").play(frames_identity, node, min_views=12)
 
     response = ros.call(_client(ros, "/camcal/calibrate"), Trigger.Request(), timeout_s=60.0)
@@ -318,8 +344,13 @@ def test_calibration_url_is_published_at_start_and_committed_to_the_driver(ros, 
 
     driver = ros.node("fake_camera_driver")
     driver.create_service(SetCameraInfo, "/fake_camera/set_camera_info", set_camera_info)
-    node = _make_node(ros, tmp_path, calibration_url="file://${ROS_HOME}/${NAME}.yaml", camera_name="cam",
-                      set_camera_info_service="/fake_camera/set_camera_info")
+    node = _make_node(
+        ros,
+        tmp_path,
+        calibration_url="file://${ROS_HOME}/${NAME}.yaml",
+        camera_name="cam",
+        set_camera_info_service="/fake_camera/set_camera_info",
+    )
 
     published = _latched(ros, CameraInfo, "/camcal/camera_info").last
     assert np.reshape(published.k, (3, 3))[0, 0] == scene.INTRINSICS.fx
@@ -335,8 +366,13 @@ def test_calibration_url_is_published_at_start_and_committed_to_the_driver(ros, 
 
 
 def test_commit_without_a_driver_fails_cleanly(ros, tmp_path):
-    node = _make_node(ros, tmp_path, calibration_url=f"file://{_stored_calibration(tmp_path)}",
-                      set_camera_info_service="/nobody/set_camera_info", commit_timeout_s=0.5)
+    node = _make_node(
+        ros,
+        tmp_path,
+        calibration_url=f"file://{_stored_calibration(tmp_path)}",
+        set_camera_info_service="/nobody/set_camera_info",
+        commit_timeout_s=0.5,
+    )
     response = ros.call(_client(ros, "/camcal/commit"), Trigger.Request())
     assert not response.success
     assert "/nobody/set_camera_info" in response.message and "driver" in response.message
@@ -361,8 +397,9 @@ def test_commit_before_any_calibration_says_so_and_driver_info_is_reported(ros, 
     assert not response.success and "nothing to commit" in response.message
 
     driver = ros.node("driver_info_pub")
-    info = conv.calibration_to_camera_info(CameraCalibration.from_intrinsics(
-        scene.INTRINSICS, scene.DISTORTION, scene.IMAGE_SIZE), "drv_optical")
+    info = conv.calibration_to_camera_info(
+        CameraCalibration.from_intrinsics(scene.INTRINSICS, scene.DISTORTION, scene.IMAGE_SIZE), "drv_optical"
+    )
     publisher = driver.create_publisher(CameraInfo, "/drv/camera_info", 10)  # a driver's default QoS
 
     def reported():
@@ -383,8 +420,9 @@ def test_a_slow_detector_drops_the_oldest_frames_and_counts_them(ros, tmp_path, 
         return original(self, image, stamp_ns)
 
     monkeypatch.setattr(core_session.CalibrationSession, "find_target", slow_find_target)
-    node = _make_node(ros, tmp_path, mode="planar", image_topic="/slow/image_raw", queue_size=2,
-                      image_reliability="reliable")
+    node = _make_node(
+        ros, tmp_path, mode="planar", image_topic="/slow/image_raw", queue_size=2, image_reliability="reliable"
+    )
     player = Player(ros, "/slow/image_raw")
     try:
         player.image(frames_identity[0].image, player.next_stamp())
@@ -392,8 +430,10 @@ def test_a_slow_detector_drops_the_oldest_frames_and_counts_them(ros, tmp_path, 
         for k, frame in enumerate(frames_identity[1:8], start=1):
             player.image(frame.image, player.next_stamp())
             # one at a time, so the subscription's own history never overflows
-            ros_harness.wait_for(lambda: node.status()["queued_frames"] + node.status()["dropped_frames"] == k,
-                                 what=f"frame {k} to reach the queue")
+            ros_harness.wait_for(
+                lambda k=k: node.status()["queued_frames"] + node.status()["dropped_frames"] == k,
+                what=f"frame {k} to reach the queue",
+            )
         # one frame in the (blocked) worker, the newest two queued, five dropped
         assert (node.status()["queued_frames"], node.status()["dropped_frames"]) == (2, 5)
     finally:
@@ -444,8 +484,15 @@ def test_second_calibrate_call_is_busy_and_topics_keep_flowing(ros, tmp_path, mo
 
 
 def test_bad_messages_are_counted_and_the_node_keeps_its_views(ros, tmp_path, frames_identity):
-    node = _make_node(ros, tmp_path, mode="known_pose", image_topic="/bad/image_raw", pose_topic="/bad/pose",
-                      image_reliability="reliable", pose_reliability="reliable")
+    node = _make_node(
+        ros,
+        tmp_path,
+        mode="known_pose",
+        image_topic="/bad/image_raw",
+        pose_topic="/bad/pose",
+        image_reliability="reliable",
+        pose_reliability="reliable",
+    )
     status_topic = ros_harness.MessageCollector()
     ros.node("status_listener").create_subscription(String, "/camcal/status", status_topic, 10)
     player = Player(ros, "/bad/image_raw", "/bad/pose")
@@ -474,21 +521,28 @@ def test_bad_messages_are_counted_and_the_node_keeps_its_views(ros, tmp_path, fr
     bad_quaternion.pose.orientation.w = 0.5  # norm 0.5
     player.pose_pub.publish(bad_quaternion)
 
-    expected = {"image.data": 1, "image.size": 1, "image.encoding": 1,
-                "pose.non_finite": 1, "pose.quaternion": 1}
-    ros_harness.wait_for(lambda: all(node.status()["rejected"].get(k, 0) >= n for k, n in expected.items()),
-                         what=f"rejection counters {expected}")
+    expected = {"image.data": 1, "image.size": 1, "image.encoding": 1, "pose.non_finite": 1, "pose.quaternion": 1}
+    ros_harness.wait_for(
+        lambda: all(node.status()["rejected"].get(k, 0) >= n for k, n in expected.items()),
+        what=f"rejection counters {expected}",
+    )
     status = node.status()
     assert {k: status["rejected"].get(k, 0) for k in expected} == expected
     # the stamp rule is the session's (one rule for node and CLI)
-    ros_harness.wait_for(lambda: node.status()["session"]["rejected"].get(IMAGE_NOT_AFTER_PREVIOUS) == 1,
-                         what="the repeated stamp refused by the session")
+    ros_harness.wait_for(
+        lambda: node.status()["session"]["rejected"].get(IMAGE_NOT_AFTER_PREVIOUS) == 1,
+        what="the repeated stamp refused by the session",
+    )
     assert status["session"]["views_accepted"] == good  # nothing collected was lost
 
     # the same counters reach ~/status subscribers, and the node still answers
-    ros_harness.wait_for(lambda: status_topic.last is not None
-                         and json.loads(status_topic.last.data)["rejected_total"] >= sum(expected.values()),
-                         what="~/status with the counters")
+    ros_harness.wait_for(
+        lambda: (
+            status_topic.last is not None
+            and json.loads(status_topic.last.data)["rejected_total"] >= sum(expected.values())
+        ),
+        what="~/status with the counters",
+    )
     response = ros.call(_client(ros, "/camcal/calibrate"), Trigger.Request(), timeout_s=60.0)
     # answered, with a failure that says why (too few views) and changes nothing
     assert not response.success
@@ -501,9 +555,13 @@ def test_bad_messages_are_counted_and_the_node_keeps_its_views(ros, tmp_path, fr
 
 
 def test_invalid_parameters_fail_at_start_with_one_message(ros, tmp_path):
-    overrides = [Parameter("mode", value="sideways"), Parameter("target.cols", value=1),
-                 Parameter("target.square_sise", value=0.03), Parameter("image_transport", value="theora"),
-                 Parameter("gates.max_rms_px", value="small")]
+    overrides = [
+        Parameter("mode", value="sideways"),
+        Parameter("target.cols", value=1),
+        Parameter("target.square_sise", value=0.03),
+        Parameter("image_transport", value="theora"),
+        Parameter("gates.max_rms_px", value="small"),
+    ]
     with pytest.raises(ConfigurationError) as info:
         CalibrationNode(context=ros.context, parameter_overrides=overrides)
     message = str(info.value)
@@ -535,8 +593,9 @@ def test_shipped_params_file_configures_the_node(ros, tmp_path):
 
     walk("", params)
     flat["output_dir"] = str(tmp_path / "out")
-    node = ros.add(CalibrationNode(context=ros.context,
-                                   parameter_overrides=[Parameter(k, value=v) for k, v in flat.items()]))
+    node = ros.add(
+        CalibrationNode(context=ros.context, parameter_overrides=[Parameter(k, value=v) for k, v in flat.items()])
+    )
     assert node.config.target.cols == params["target"]["cols"]
     # read-only where changing mid-run makes no sense; tunable where it is safe
     assert node.describe_parameter("mode").read_only
@@ -565,8 +624,12 @@ def test_main_returns_2_on_bad_parameters_and_0_on_shutdown(ros, tmp_path):
     assert main(["--ros-args", "-p", "mode:=sideways", "-p", f"output_dir:={tmp_path}"]) == 2
 
     exit_code = []
-    runner = threading.Thread(target=lambda: exit_code.append(main(
-        ["--ros-args", "-p", f"output_dir:={tmp_path}", "-p", "image_topic:=/main/image_raw"])), daemon=True)
+    runner = threading.Thread(
+        target=lambda: exit_code.append(
+            main(["--ros-args", "-p", f"output_dir:={tmp_path}", "-p", "image_topic:=/main/image_raw"])
+        ),
+        daemon=True,
+    )
     runner.start()
     client = _client(ros, "/camcal/calibrate")
     assert client.wait_for_service(timeout_sec=ros_harness.DEFAULT_TIMEOUT_S)

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -43,8 +42,9 @@ STREAM_SIZE = (640, 480)
 def _node(ros, tmp_path: Path, **params) -> CalibrationNode:
     values = {"output_dir": str(tmp_path / "out"), "journal": False}
     values.update(params)
-    return ros.add(CalibrationNode(context=ros.context,
-                                   parameter_overrides=[Parameter(k, value=v) for k, v in values.items()]))
+    return ros.add(
+        CalibrationNode(context=ros.context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+    )
 
 
 def _publisher(ros, name: str, msg_type, topic: str, reliability, depth: int = PUBLISHER_DEPTH):
@@ -52,8 +52,9 @@ def _publisher(ros, name: str, msg_type, topic: str, reliability, depth: int = P
     # the incompatible-QoS case is provoked on purpose (rclpy's default handler logs it
     # through a deprecated call, which pytest turns into an error)
     quiet = PublisherEventCallbacks(incompatible_qos=lambda _event: None)
-    return node, node.create_publisher(msg_type, topic, QoSProfile(depth=depth, reliability=reliability),
-                                       event_callbacks=quiet)
+    return node, node.create_publisher(
+        msg_type, topic, QoSProfile(depth=depth, reliability=reliability), event_callbacks=quiet
+    )
 
 
 def _node_subscription_reliability(observer, topic: str):
@@ -64,9 +65,13 @@ def _node_subscription_reliability(observer, topic: str):
 
 def _chosen(node: CalibrationNode, name: str, reliability: str, observer, topic: str, policy) -> dict:
     """Wait until the node chose ``reliability`` for input ``name`` and the graph shows it."""
-    ros_harness.wait_for(lambda: node.inputs.summary()[name]["reliability"] == reliability
-                         and _node_subscription_reliability(observer, topic) == policy,
-                         what=f"the node to subscribe to {topic} {reliability}")
+    ros_harness.wait_for(
+        lambda: (
+            node.inputs.summary()[name]["reliability"] == reliability
+            and _node_subscription_reliability(observer, topic) == policy
+        ),
+        what=f"the node to subscribe to {topic} {reliability}",
+    )
     return node.inputs.summary()[name]
 
 
@@ -104,8 +109,10 @@ def test_auto_subscribes_as_the_publisher_offers(ros, tmp_path, frames, offered,
     pose = _chosen(node, "pose", expected, observer, "/qa/pose", offered)
     assert image["requested"] == pose["requested"] == "auto"
     assert node.status()["qos"]["image"]["reliability"] == expected  # ~/status says what was chosen
-    ros_harness.wait_for(lambda: image_pub.get_subscription_count() == 1 and pose_pub.get_subscription_count() == 1,
-                         what="the publishers to match the node")
+    ros_harness.wait_for(
+        lambda: image_pub.get_subscription_count() == 1 and pose_pub.get_subscription_count() == 1,
+        what="the publishers to match the node",
+    )
 
     # and data flows on the chosen QoS
     image_pub.publish(conv.numpy_to_image(frames[0].image, "mono8", "cam", conv.ns_to_stamp(10**9)))
@@ -125,8 +132,10 @@ def test_auto_waits_for_a_publisher_and_follows_publishers_that_join_later(ros, 
     _, best_effort_pub = _publisher(ros, "best_effort_camera", Image, "/qb/image_raw", BEST_EFFORT)
     chosen = _chosen(node, "image", "best_effort", observer, "/qb/image_raw", BEST_EFFORT)
     assert "best_effort_camera" in chosen["reason"]
-    ros_harness.wait_for(lambda: reliable_pub.get_subscription_count() == 1
-                         and best_effort_pub.get_subscription_count() == 1, what="both cameras matched")
+    ros_harness.wait_for(
+        lambda: reliable_pub.get_subscription_count() == 1 and best_effort_pub.get_subscription_count() == 1,
+        what="both cameras matched",
+    )
 
 
 def test_explicit_reliability_is_kept_whatever_the_publishers_offer(ros, tmp_path):
@@ -134,8 +143,10 @@ def test_explicit_reliability_is_kept_whatever_the_publishers_offer(ros, tmp_pat
     node = _node(ros, tmp_path, mode="planar", image_topic="/qc/image_raw", image_reliability="reliable")
     assert _chosen(node, "image", "reliable", observer, "/qc/image_raw", RELIABLE)["requested"] == "reliable"
     # the mismatch is reported with what to do, and an explicit setting is never re-decided
-    ros_harness.wait_for(lambda: any("image_reliability: auto" in w for w in node.status()["warnings"]),
-                         what="a warning about the incompatible publisher")
+    ros_harness.wait_for(
+        lambda: any("image_reliability: auto" in w for w in node.status()["warnings"]),
+        what="a warning about the incompatible publisher",
+    )
     assert node.inputs.summary()["image"]["reliability"] == "reliable"
 
 
@@ -192,8 +203,10 @@ def test_every_pose_of_a_100_hz_tracker_reaches_the_session_while_images_stream(
     node = _node(ros, tmp_path, mode="known_pose", image_topic="/qe/image_raw", pose_topic="/qe/pose")
     _chosen(node, "pose", "reliable", observer, "/qe/pose", RELIABLE)
     _chosen(node, "image", "reliable", observer, "/qe/image_raw", RELIABLE)
-    ros_harness.wait_for(lambda: pose_pub.get_subscription_count() == 1 and image_pub.get_subscription_count() == 1,
-                         what="the tracker and camera to match the node")
+    ros_harness.wait_for(
+        lambda: pose_pub.get_subscription_count() == 1 and image_pub.get_subscription_count() == 1,
+        what="the tracker and camera to match the node",
+    )
 
     # 100 Hz: faster Python publishing is not what is tested, and not reliable on a loaded machine
     n_poses, pose_period_s = 200, 1.0 / 100.0  # 2 s of a 100 Hz tracker

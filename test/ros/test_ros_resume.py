@@ -13,7 +13,6 @@ import threading
 from pathlib import Path
 
 import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -35,12 +34,18 @@ def frames():
 
 
 def _params(tmp_path: Path) -> Path:
-    return fault_harness.write_params(tmp_path / "camcal.yaml", {
-        "mode": "known_pose", "image_topic": IMAGE_TOPIC, "pose_topic": POSE_TOPIC,
-        # reliable: every frame the camera sends reaches the node (the test counts views)
-        "image_reliability": "reliable", "pose_reliability": "reliable",
-        "gates": {"min_views": 8},
-    })
+    return fault_harness.write_params(
+        tmp_path / "camcal.yaml",
+        {
+            "mode": "known_pose",
+            "image_topic": IMAGE_TOPIC,
+            "pose_topic": POSE_TOPIC,
+            # reliable: every frame the camera sends reaches the node (the test counts views)
+            "image_reliability": "reliable",
+            "pose_reliability": "reliable",
+            "gates": {"min_views": 8},
+        },
+    )
 
 
 def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_path, frames):
@@ -54,8 +59,10 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
         camera.wait_for_node()
         status.wait(lambda s: s["session"]["frames_seen"] == 0, "the first node's ~/status", timeout_s=30.0)
         # Collect at 10 Hz in the background; kill the process while frames are still arriving.
-        playing = threading.Thread(target=lambda: published.extend(
-            camera.view(f.image, f.T_world_tracked, pause_s=0.1) for f in frames[:10]), daemon=True)
+        playing = threading.Thread(
+            target=lambda: published.extend(camera.view(f.image, f.T_world_tracked, pause_s=0.1) for f in frames[:10]),
+            daemon=True,
+        )
         playing.start()
         status.wait(lambda s: s["session"]["views_accepted"] >= 6, "6 views on ~/status", timeout_s=30.0)
         first.kill()
@@ -75,8 +82,12 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
 
     since = status.count()
     with NodeProcess(params, {"output_dir": out, "resume": True}, tmp_path / "second.log") as second:
-        resumed = status.wait(lambda s: s["resumed"] is not None, "the resumed node's ~/status",
-                              timeout_s=fault_harness.START_TIMEOUT_S, since=since)
+        resumed = status.wait(
+            lambda s: s["resumed"] is not None,
+            "the resumed node's ~/status",
+            timeout_s=fault_harness.START_TIMEOUT_S,
+            since=since,
+        )
         # at most the last second may be missing; with the journal nothing is
         assert resumed["resumed"]["views"] == len(stamps) >= n_reported
         assert resumed["resumed"]["source"] == "journal"
@@ -87,8 +98,12 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
         camera.wait_for_node()
         for frame in frames[10:]:
             camera.view(frame.image, frame.T_world_tracked, pause_s=0.1)
-        after = status.wait(lambda s: s["session"]["views_accepted"] >= len(stamps) + 3,
-                            "views after the resume", timeout_s=30.0, since=since)
+        after = status.wait(
+            lambda s: s["session"]["views_accepted"] >= len(stamps) + 3,
+            "views after the resume",
+            timeout_s=30.0,
+            since=since,
+        )
         assert after["journal"]["views_written"] >= 3  # a new journal file of this run
         client = ros.node("resume_client").create_client(Trigger, "/camcal/calibrate")
         response = ros.call(client, Trigger.Request(), timeout_s=60.0)
@@ -107,15 +122,21 @@ def test_resume_starts_after_a_reset_and_falls_back_to_saved_observations(ros, t
     from camcal_ros.ros.node import CalibrationNode
 
     out = tmp_path / "out"
-    config = SessionConfig.from_params({"mode": "planar", "output_dir": str(out), "selection": {"motion_window_s": 0.0}})
+    config = SessionConfig.from_params(
+        {"mode": "planar", "output_dir": str(out), "selection": {"motion_window_s": 0.0}}
+    )
     older = CalibrationSession(config)  # an older run that only saved observations.npz (no journal)
     saved = sum(older.add_image(f.image, (k + 1) * 10**9).accepted for k, f in enumerate(frames[:4]))
     older.save_observations()
     assert saved == 4
 
     def start():
-        overrides = [Parameter("mode", value="planar"), Parameter("output_dir", value=str(out)),
-                     Parameter("resume", value=True), Parameter("selection.motion_window_s", value=0.0)]
+        overrides = [
+            Parameter("mode", value="planar"),
+            Parameter("output_dir", value=str(out)),
+            Parameter("resume", value=True),
+            Parameter("selection.motion_window_s", value=0.0),
+        ]
         return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
 
     node = start()
