@@ -516,3 +516,29 @@ def test_open_journal_creates_the_directory_and_a_fresh_file(tmp_path):
         assert a.path != b.path  # two writers never share a file
     assert [p.name for p in journal_paths(directory)] == ["journal_0001.mcap", "journal_0002.mcap"]
     assert journal_paths(tmp_path / "missing") == []
+
+
+def test_a_full_disk_stops_the_node_journal_with_advice_that_works_and_keeps_its_count(tmp_path, monkeypatch):
+    """ENOSPC: the advice used to be "call /camcal/save", which cannot work on a full disk;
+    views_written dropped to 0 once the journal stopped."""
+    import errno
+
+    from camcal_ros.ros.journal_keeper import JournalKeeper
+
+    warnings: list[str] = []
+    keeper = JournalKeeper(True, tmp_path, METADATA, False, [], list, warnings.append, "/camcal/save")
+    rng = np.random.default_rng(9)
+    keeper.append(make_view(rng, 0))
+    assert keeper.info()["views_written"] == 1 and keeper.info()["path"]
+
+    def full(self, view):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(JournalWriter, "append", full)
+    keeper.append(make_view(rng, 1))
+    assert "the disk is full: free space there, then call /camcal/save to keep them" in warnings[-1]
+    info = keeper.info()
+    assert info["views_written"] == 1 and "No space left" in info["error"]
+    keeper.append(make_view(rng, 2))  # stopped: refused quietly, nothing more written or warned
+    assert len(warnings) == 1
+    keeper.close()

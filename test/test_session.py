@@ -39,6 +39,7 @@ S = 1_000_000_000
 MS = 1_000_000
 SIZE = (640, 480)
 CAMERA = Intrinsics(600.0, 605.0, 322.0, 238.0)
+CAMERA_SMALL = Intrinsics(300.0, 302.5, 161.0, 119.0)  # the same lens at half the resolution
 LENS = Distortion("plumb_bob", (-0.2, 0.05, 0.001, -0.0005, 0.0))
 BOARD = Chessboard(9, 6, 0.025)  # the config default target
 NOISE_PX = 0.1
@@ -787,3 +788,16 @@ def test_a_tracker_clock_offset_is_estimated_from_the_motion_and_named(tmp_path,
     else:
         assert status["pose_lag_s"] == pytest.approx(0.0, abs=0.02)
         assert not any("pose_time_offset_s" in line for line in status["advice"])
+
+
+def test_two_publishers_of_different_sizes_are_named_once(tmp_path):
+    rng = np.random.default_rng(45)
+    session = CalibrationSession(planar_config(tmp_path))
+    small = (320, 240)
+    for k, T in enumerate(diverse_poses()[:8]):
+        session.add_detection(detection_at(T, rng), (k + 1) * S)  # 640x480
+        session.add_detection(detection_at(T, rng, size=small, camera=CAMERA_SMALL), (k + 1) * S + 10 * MS)
+    warnings = session.status()["warnings"]
+    named = [w for w in warnings if "alternates between" in w]
+    assert len(named) == 1 and "two publishers on /camera/image_raw?" in named[0]
+    assert sum("image size changed" in w for w in warnings) < 4  # not one warning per frame

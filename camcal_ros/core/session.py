@@ -86,6 +86,8 @@ MAX_PENDING_FRAMES = 256
 MAX_WARNINGS = 20
 #: Detections and poses kept for estimating the tracker's clock offset (about a minute).
 MOTION_HISTORY = 2000
+#: Image size changes within 10 s of stream time taken as two publishers alternating.
+ALTERNATING_SIZE_CHANGES = 4
 #: A pose lag this large (seconds) is reported, with what to do.
 REPORTED_POSE_LAG_S = 0.05
 #: File name of the saved observations inside ``output_dir``.
@@ -273,6 +275,8 @@ class CalibrationSession:
         self._pose_motion: deque[tuple[int, float, float, float]] = deque(maxlen=MOTION_HISTORY * 4)
         self._lag_cache: tuple[tuple[int, int], PoseLag | None] = ((0, 0), None)
         self._time_jumps = 0
+        self._size_changes: deque[int] = deque(maxlen=ALTERNATING_SIZE_CHANGES)
+        self._alternation_reported = False
         self._first_image_ns: int | None = None
         self._last_pose_ns: int | None = None
         self._latest_ns: int | None = None
@@ -573,12 +577,23 @@ class CalibrationSession:
         if not sets_size:
             return
         if self._current_size is not None and size != self._current_size:
-            kept = self._n_views(self._current_size)
-            self._warn(
-                f"image size changed from {_size_text(self._current_size)} to {_size_text(size)}: "
-                f"the {kept} views at {_size_text(self._current_size)} are kept apart; "
-                f"calibrate() now uses {_size_text(size)}"
-            )
+            self._size_changes.append(stamp)
+            recent = [t for t in self._size_changes if t >= stamp - 10 * 10**9]
+            if len(recent) >= ALTERNATING_SIZE_CHANGES:
+                if not self._alternation_reported:
+                    self._alternation_reported = True
+                    self._warn(
+                        f"image size alternates between {_size_text(self._current_size)} and {_size_text(size)} "
+                        f"({len(recent)} changes in 10 s): two publishers on {self.config.image_topic}? Views "
+                        "are kept per size, but the alternation costs views; stop one of them"
+                    )
+            else:
+                kept = self._n_views(self._current_size)
+                self._warn(
+                    f"image size changed from {_size_text(self._current_size)} to {_size_text(size)}: "
+                    f"the {kept} views at {_size_text(self._current_size)} are kept apart; "
+                    f"calibrate() now uses {_size_text(size)}"
+                )
             self._selector.reset_motion()
         self._current_size = size
 

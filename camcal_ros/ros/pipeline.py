@@ -36,6 +36,12 @@ from .stats import NodeStats
 
 __all__ = ["FramePipeline", "InputQueue", "PoseInput"]
 
+#: Largest image message taken, bytes of data (a 12 MP 16-bit frame is 24 MB): a bigger one
+#: (a 256 MB PNG took the node to 0.9 GB) is refused before it is decoded.
+MAX_IMAGE_BYTES = 64 * 2**20
+#: Largest decoded image taken, pixels (width x height, e.g. 8192 x 8192).
+MAX_IMAGE_PIXELS = 8192 * 8192
+
 #: Poses waiting for the pipeline thread at most (a tracker at 1 kHz for 10 s while a
 #: frame is detected); beyond this the oldest is dropped and counted.
 MAX_QUEUED_POSES = 10000
@@ -203,6 +209,10 @@ class FramePipeline:
             self._stats.reject("pose", decision.code, decision.reason)
 
     def _on_frame(self, msg: Any, stamp_ns: int) -> None:
+        too_large = _too_large(msg)
+        if too_large:
+            self._stats.reject("image", "too_large", too_large)
+            return
         try:
             if isinstance(msg, CompressedImage):
                 gray = conv.compressed_image_to_gray(msg, eight_bit=False)
@@ -260,3 +270,21 @@ class FramePipeline:
         self._queue.close()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=timeout_s)
+
+
+def _too_large(msg: Any) -> str:
+    """Why ``msg`` is too large to decode ("" if it is not); reads only the header fields and the length."""
+    n_bytes = len(msg.data)
+    if n_bytes > MAX_IMAGE_BYTES:
+        return f"image message of {n_bytes / 2**20:.0f} MiB, more than {MAX_IMAGE_BYTES / 2**20:.0f} MiB"
+    if isinstance(msg, CompressedImage):
+        data = bytes(msg.data[:24])
+        if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:  # PNG IHDR: width, height big-endian
+            width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        else:
+            return ""  # JPEG and others: bounded by the byte limit
+    else:
+        width, height = int(msg.width), int(msg.height)
+    if width * height > MAX_IMAGE_PIXELS:
+        return f"image of {width}x{height} pixels, more than {MAX_IMAGE_PIXELS} (8192 x 8192)"
+    return ""

@@ -276,3 +276,24 @@ def test_a_hung_commit_does_not_block_save_or_reset(ros, tmp_path):
     finally:
         release.set()
     assert ros.result(pending, what="the commit").success
+
+
+def test_an_image_too_large_to_decode_is_refused_before_decoding(ros, tmp_path):
+    """A PNG whose header says 20000 x 20000 (400 MP, 1.6 GB as RGBA) is refused from its
+    header; before, the node decoded it (a 256 MB PNG took it to 0.9 GB)."""
+    import struct
+    import zlib
+
+    from sensor_msgs.msg import CompressedImage
+
+    node = _node(
+        ros, mode="planar", image_topic="/big/image_raw", image_transport="compressed",
+        output_dir=str(tmp_path / "out"),
+    )  # fmt: skip
+    ihdr = struct.pack(">IIBBBBB", 20000, 20000, 8, 0, 0, 0, 0)
+    png = b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+    publisher = ros.node("big_camera").create_publisher(CompressedImage, "/big/image_raw/compressed", RELIABLE)
+    ros_harness.wait_for(lambda: publisher.get_subscription_count() == 1, what="the node's subscription")
+    publisher.publish(CompressedImage(format="png", data=png))
+    ros_harness.wait_for(lambda: node.status()["rejected"].get("image.too_large") == 1, what="the refusal")
+    assert node.status()["session"]["frames_seen"] == 0  # never decoded, never detected

@@ -22,7 +22,7 @@ import scene  # noqa: E402
 from fault_harness import Camera, NodeProcess, StatusListener  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from camcal_ros.bag.journal import load_journals  # noqa: E402
+from camcal_ros.bag.journal import load_journals, scan_journal  # noqa: E402
 
 IMAGE_TOPIC = "/resume/image_raw"
 POSE_TOPIC = "/resume/pose"
@@ -112,6 +112,8 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
 
     files = sorted(p.name for p in out.glob("journal_*.mcap"))
     assert files == ["journal_0001.mcap", "journal_0002.mcap"]
+    # Ctrl-C: exit 0 above, and the journal of that run finished (summary and footer), not cut
+    assert scan_journal(out / "journal_0002.mcap").complete
 
 
 def test_resume_starts_after_a_reset_and_falls_back_to_saved_observations(ros, tmp_path, frames):
