@@ -729,7 +729,8 @@ def journal_paths(output_dir: PathLike) -> list[Path]:
 def next_journal_path(output_dir: PathLike) -> Path:
     """The path the next journal of ``output_dir`` gets (one past the highest number)."""
     existing = journal_paths(output_dir)
-    number = int(_FILE_PATTERN.match(existing[-1].name).group(1)) + 1 if existing else 1
+    last = _FILE_PATTERN.match(existing[-1].name) if existing else None  # journal_paths listed matches only
+    number = int(last.group(1)) + 1 if last is not None else 1
     return Path(output_dir) / _FILE_NAME.format(number)
 
 

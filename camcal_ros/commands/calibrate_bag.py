@@ -741,7 +741,8 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     counts = [topics[t].message_count for t in (image_topic, pose_topic) if t]
-    total = sum(counts) if all(c is not None for c in counts) else None  # unknown when cut short
+    known = [c for c in counts if c is not None]
+    total = sum(known) if len(known) == len(counts) else None  # unknown when cut short
     with Progress(total, "camcal calibrate: reading") as bar:
         summary = feed_recording(
             session,

@@ -86,6 +86,8 @@ MAX_PENDING_FRAMES = 256
 MAX_WARNINGS = 20
 #: Detections and poses kept for estimating the tracker's clock offset (about a minute).
 MOTION_HISTORY = 2000
+#: Stamps at or beyond this (2**62 ns, year 2116) are not kept for the clock offset (int64 arithmetic).
+MAX_MOTION_STAMP_NS = 2**62
 #: Image size changes within 10 s of stream time taken as two publishers alternating.
 ALTERNATING_SIZE_CHANGES = 4
 #: A pose lag this large (seconds) is reported, with what to do.
@@ -379,8 +381,9 @@ class CalibrationSession:
                 self._drop_pending("pose time went backwards; waiting images dropped")
                 self._selector.reset_motion()
             self._last_pose_ns = stamp_ns
-            x, y, z = (float(c) for c in np.asarray(T_world_tracked, dtype=np.float64)[:3, 3])
-            self._pose_motion.append((stamp_ns, x, y, z))
+            if stamp_ns < MAX_MOTION_STAMP_NS:  # int64 arrays in pose_lag()
+                x, y, z = (float(c) for c in np.asarray(T_world_tracked, dtype=np.float64)[:3, 3])
+                self._pose_motion.append((stamp_ns, x, y, z))
             self._advance_time(stamp_ns)
             self._resolve_pending()
             return decision
@@ -469,7 +472,7 @@ class CalibrationSession:
         with self._lock:
             self._note_frame(stamp, view.image_size)
             self._frames_detected += 1
-            if self.known_pose:
+            if self.known_pose and stamp < MAX_MOTION_STAMP_NS:
                 u, v = (float(c) for c in np.mean(view.image_points, axis=0))
                 self._image_motion.append((stamp, u, v))
             self._expire_pending()
@@ -701,11 +704,12 @@ class CalibrationSession:
             key = (len(self._image_motion) and self._image_motion[-1][0], len(self._pose_motion))
             if key == self._lag_cache[0]:
                 return self._lag_cache[1]
-            images = np.array(self._image_motion, dtype=np.float64).reshape(-1, 3)
-            poses = np.array(self._pose_motion, dtype=np.float64).reshape(-1, 4)
-        lag = estimate_pose_lag(
-            images[:, 0].astype(np.int64), images[:, 1:], poses[:, 0].astype(np.int64), poses[:, 1:]
-        )
+            image_ns = np.array([e[0] for e in self._image_motion], dtype=np.int64)
+            image_uv = np.array([e[1:] for e in self._image_motion], dtype=np.float64).reshape(-1, 2)
+            pose_ns = np.array([e[0] for e in self._pose_motion], dtype=np.int64)
+            pose_xyz = np.array([e[1:] for e in self._pose_motion], dtype=np.float64).reshape(-1, 3)
+        with np.errstate(all="ignore"):  # a fuzzed 1e300 m pose must not warn: it only lowers the correlation
+            lag = estimate_pose_lag(image_ns, image_uv, pose_ns, pose_xyz)
         with self._lock:
             self._lag_cache = (key, lag)
         return lag
