@@ -72,6 +72,7 @@ from .coverage import Coverage, CoverageGoals, ViewGeometry, compute_coverage, r
 from .errors import CalibrationError, ConfigurationError, InsufficientDataError, InvalidInputError
 from .fileio import resolve_inside
 from .observations import ObservationSet, View
+from .result import CalibrationResult
 from .selection import ViewSelector
 from .sync import PoseBuffer, PoseDecision
 
@@ -165,7 +166,7 @@ class SessionSolve:
         which the final solve was run without, with the reason.
     """
 
-    result: Any
+    result: CalibrationResult
     views: tuple[View, ...]
     left_out: tuple[tuple[View, str], ...] = ()
 
@@ -925,19 +926,19 @@ class CalibrationSession:
             **options,
         )
 
-    def check_gates(self, result: Any) -> list[str]:
+    def check_gates(self, result: CalibrationResult) -> list[str]:
         """Every gate ``result`` fails, as sentences (empty: the calibration is good enough)."""
         gates = self.config.gates
         failed: list[str] = []
-        if not getattr(result, "success", True):
-            failed.append(f"the solver did not converge: {getattr(result, 'message', '')}")
+        if not result.success:
+            failed.append(f"the solver did not converge: {result.message}")
         rms = float(result.rms_px)
         if not math.isfinite(rms) or rms > gates.max_rms_px:
             failed.append(
                 f"RMS reprojection error {rms:.3f} px exceeds gates.max_rms_px {gates.max_rms_px:g} px: "
                 "check the target dimensions and remove blurred views"
             )
-        std = getattr(result, "std", {}) or {}
+        std = result.std or {}
         for name in ("fx", "fy"):
             value = float(getattr(result.intrinsics, name))
             sigma = std.get(name)
@@ -949,17 +950,17 @@ class CalibrationSession:
                     f"{name} uncertainty {100 * relative:.2f} % exceeds gates.max_rel_std_f "
                     f"{100 * gates.max_rel_std_f:g} %: add tilted views at several distances"
                 )
-        at_ceiling = (getattr(result, "variance_components", None) or {}).get("at_ceiling")
+        at_ceiling = (result.variance_components or {}).get("at_ceiling")
         if at_ceiling:
             failed.append(
                 f"the estimated tracked-pose noise ({' and '.join(at_ceiling)}) reached its ceiling: the poses "
                 "disagree with the images far beyond tracker noise (a wrong pose, wrong frames or "
                 "T_tracked_target); keep outlier_k_sigma on, check the tracker, or set trust_poses: false"
             )
-        n_used = len(getattr(result, "views_used", ()) or ()) or len(getattr(result, "per_view_rms_px", ()))
+        n_used = len(result.views_used) or len(result.per_view_rms_px)
         if n_used < gates.min_views:
             failed.append(f"{n_used} views used, gates.min_views needs {gates.min_views}: collect more views")
-        coverage = self.coverage(tuple(result.image_size))
+        coverage = self.coverage((int(result.image_size[0]), int(result.image_size[1])))
         if coverage.grid_fraction < gates.min_coverage:
             hint = f": {coverage.advice[0]}" if coverage.advice else ""
             failed.append(

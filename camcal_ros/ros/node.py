@@ -170,6 +170,7 @@ class CalibrationNode(Node):
             self.config.queue_size, self.options.status_period_s, self.frames,
         )  # fmt: skip
         self.driver_camera_info: CameraInfo | None = None
+        self._namesakes_reported = 0
         client_group = ReentrantCallbackGroup()
         self._set_camera_info: Any = self.create_client(
             SetCameraInfo, self.options.set_camera_info_service, callback_group=client_group
@@ -257,7 +258,7 @@ class CalibrationNode(Node):
         """Warn (once per count) when another node of this very name is on the graph."""
         me = (self.get_name(), self.get_namespace())
         count = sum(1 for entry in self.get_node_names_and_namespaces() if (entry[0], entry[1]) == me)
-        if count > 1 and count != getattr(self, "_namesakes_reported", 0):
+        if count > 1 and count != self._namesakes_reported:
             self._namesakes_reported = count
             self.stats.warn(
                 f"{count} nodes named {self.get_fully_qualified_name()} are running: each answers every "
