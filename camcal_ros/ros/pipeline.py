@@ -28,7 +28,7 @@ import numpy as np
 from sensor_msgs.msg import CompressedImage
 
 from ..core.errors import CalibrationError
-from ..core.session import CalibrationSession, FrameDecision
+from ..core.session import BAD_IMAGE, CalibrationSession, FrameDecision
 from . import conversions as conv
 from .frame_names import FrameNames
 from .journal_keeper import JournalKeeper
@@ -236,6 +236,8 @@ class FramePipeline:
             if first.accepted:
                 self._frame_ids[stamp_ns] = frame_id
             self._decide_locked([first])
+        if first.reason == BAD_IMAGE:  # a negative stamp, an image the detector cannot use: say so in the log
+            self._stats.reject("image", "bad_image", first.detail, count=False)
 
     def _decide(self, decisions: list) -> None:
         with self.lock:

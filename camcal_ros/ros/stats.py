@@ -38,12 +38,16 @@ class NodeStats:
         self._last_warning: dict[str, float] = {}
         self._suppressed: Counter = Counter()
 
-    def reject(self, source: str, reason: str, text: str) -> None:
-        """Count a rejected message and log it, at most once per WARNING_THROTTLE_S per reason."""
+    def reject(self, source: str, reason: str, text: str, count: bool = True) -> None:
+        """Count a rejected message and log it, at most once per WARNING_THROTTLE_S per reason.
+
+        ``count=False`` only logs: the session counted it already (its ``rejected``).
+        """
         key = f"{source}.{reason}"
         now = time.monotonic()
         with self._lock:
-            self._rejected[key] += 1
+            if count:
+                self._rejected[key] += 1
             last = self._last_warning.get(key)
             if last is not None and now - last < WARNING_THROTTLE_S:
                 self._suppressed[key] += 1

@@ -297,3 +297,28 @@ def test_an_image_too_large_to_decode_is_refused_before_decoding(ros, tmp_path):
     publisher.publish(CompressedImage(format="png", data=png))
     ros_harness.wait_for(lambda: node.status()["rejected"].get("image.too_large") == 1, what="the refusal")
     assert node.status()["session"]["frames_seen"] == 0  # never decoded, never detected
+
+
+def test_negative_stamps_are_named_in_status_and_logged(ros, tmp_path, frames, capfd):
+    """Before: 'waiting for images' with every image rejected as 'bad image' and nothing logged."""
+    from camcal_ros.ros import conversions as conv
+
+    node = _node(ros, mode="planar", image_topic="/neg/image_raw", output_dir=str(tmp_path / "out"))
+    publisher = ros.node("neg_camera").create_publisher(type(conv.numpy_to_image(frames[0].image, "mono8")),
+                                                        "/neg/image_raw", RELIABLE)  # fmt: skip
+    ros_harness.wait_for(lambda: publisher.get_subscription_count() == 1, what="the node's subscription")
+    for k in range(3):
+        msg = conv.numpy_to_image(frames[k].image, "mono8", "cam")
+        msg.header.stamp.sec = -5 + k  # a driver with a broken clock
+        publisher.publish(msg)
+    ros_harness.wait_for(lambda: node.status()["session"]["frames_seen"] == 3, what="the three images")
+    headline = node.status()["headline"]
+    assert headline.startswith("no usable images on /neg/image_raw: 3 rejected"), headline
+    assert "image stamp must be integer nanoseconds >= 0" in headline
+    err: list[str] = []
+
+    def logged() -> bool:
+        err.append(capfd.readouterr().err)  # each read consumes: keep what was read
+        return "rejected image message (bad_image)" in "".join(err)
+
+    ros_harness.wait_for(logged, what="the log line", timeout_s=5.0)
