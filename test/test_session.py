@@ -395,8 +395,10 @@ def test_resolution_change_keeps_sizes_apart_and_calibrates_the_current(tmp_path
     assert old.image_size == (640, 480)
     assert_recovers_camera(old)
 
-    with pytest.raises(InsufficientDataError, match=f"{N_VIEWS} at 640x480"):
+    with pytest.raises(InsufficientDataError, match=f"{N_VIEWS} at 640x480") as refused:
         session.calibrate(image_size=(320, 240))
+    # the node's Trigger cannot pass an image size: the advice must be one it can follow
+    assert "pass image_size" not in str(refused.value) and "collect views at this size" in str(refused.value)
 
 
 def test_gates_report_every_failure(tmp_path):

@@ -825,9 +825,10 @@ class CalibrationSession:
         views = self._observations.views_for_size(size)
         if not views:
             others = ", ".join(f"{n} at {_size_text(s)}" for s, n in sizes.items()) or "none"
+            # no "pass image_size": the node's Trigger cannot; the camera as it is now is what is calibrated
             raise InsufficientDataError(
-                f"no views at image size {_size_text(size)} (views: {others}); collect views at this size "
-                "or pass image_size to calibrate another"
+                f"no views at image size {_size_text(size)}, the camera's current size (views: {others}); "
+                "collect views at this size"
             )
         return size, views, sizes
 
