@@ -56,6 +56,7 @@ import dataclasses
 import logging
 import math
 import threading
+import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -91,6 +92,8 @@ MOTION_HISTORY = 2000
 MAX_MOTION_STAMP_NS = 2**62
 #: Image size changes within 10 s of stream time taken as two publishers alternating.
 ALTERNATING_SIZE_CHANGES = 4
+#: The clock-offset estimate is recomputed at most this often while data keeps coming, seconds.
+LAG_REFRESH_S = 2.0
 #: A pose lag this large (seconds) is reported, with what to do.
 REPORTED_POSE_LAG_S = 0.05
 #: File name of the saved observations inside ``output_dir``.
@@ -277,6 +280,7 @@ class CalibrationSession:
         self._image_motion: deque[tuple[int, float, float]] = deque(maxlen=MOTION_HISTORY)
         self._pose_motion: deque[tuple[int, float, float, float]] = deque(maxlen=MOTION_HISTORY * 4)
         self._lag_cache: tuple[tuple[int, int], PoseLag | None] = ((0, 0), None)
+        self._lag_computed_s = -math.inf
         self._time_jumps = 0
         self._size_changes: deque[int] = deque(maxlen=ALTERNATING_SIZE_CHANGES)
         self._alternation_reported = False
@@ -703,8 +707,11 @@ class CalibrationSession:
         target's motion (:func:`~camcal_ros.core.clock_offset.estimate_pose_lag`); None without evidence."""
         with self._lock:
             key = (len(self._image_motion) and self._image_motion[-1][0], len(self._pose_motion))
-            if key == self._lag_cache[0]:
+            now = time.monotonic()
+            # a few ms of numpy: at most every LAG_REFRESH_S while streaming (status runs at up to 10 Hz)
+            if key == self._lag_cache[0] or now - self._lag_computed_s < LAG_REFRESH_S:
                 return self._lag_cache[1]
+            self._lag_computed_s = now
             image_ns = np.array([e[0] for e in self._image_motion], dtype=np.int64)
             image_uv = np.array([e[1:] for e in self._image_motion], dtype=np.float64).reshape(-1, 2)
             pose_ns = np.array([e[0] for e in self._pose_motion], dtype=np.int64)
