@@ -98,12 +98,18 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
         camera.wait_for_node()
         for frame in frames[10:]:
             camera.view(frame.image, frame.T_world_tracked, pause_s=0.1)
-        after = status.wait(
-            lambda s: s["session"]["views_accepted"] >= len(stamps) + 3,
-            "views after the resume",
-            timeout_s=30.0,
-            since=since,
-        )
+        try:
+            after = status.wait(
+                lambda s: s["session"]["views_accepted"] >= len(stamps) + 3,
+                "views after the resume",
+                timeout_s=30.0,
+                since=since,
+            )
+        except BaseException:  # shown by pytest with the failure: what the node saw and said
+            last = status.last or {}
+            print("last ~/status session:", last.get("session"), "rejected:", last.get("rejected"))
+            print("node output:", second.output()[-3000:])
+            raise
         assert after["journal"]["views_written"] >= 3  # a new journal file of this run
         client = ros.node("resume_client").create_client(Trigger, "/camcal/calibrate")
         response = ros.call(client, Trigger.Request(), timeout_s=60.0)
