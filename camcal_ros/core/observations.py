@@ -196,7 +196,7 @@ class ObservationSet:
             "world_frame": np.array([v.world_frame for v in views], dtype=str),
         }
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, **arrays)
+        np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as allow_pickle
         return buffer.getvalue()
 
     def save(self, path: str | Path) -> Path:
@@ -265,7 +265,8 @@ class ObservationSet:
                         object_points=arrays["object_points"][sl],
                         image_points=arrays["image_points"][sl],
                         ids=arrays["ids"][sl],
-                        image_size=tuple(int(x) for x in arrays["image_size"][i]),
+                        # any length: View checks it is (width, height) and names a damaged file
+                        image_size=tuple(int(x) for x in arrays["image_size"][i]),  # type: ignore[arg-type]
                         stamp_ns=int(arrays["stamp_ns"][i]),
                         T_world_tracked=arrays["T_world_tracked"][i] if bool(arrays["has_pose"][i]) else None,
                         sharpness=float(arrays["sharpness"][i]),
