@@ -23,6 +23,7 @@ SUBCOMMANDS = (
     "replay",
     "report",
     "check",
+    "params",
 )
 
 

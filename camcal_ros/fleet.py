@@ -253,7 +253,6 @@ def calibrate_recording(recording: str, name: str, spec: CalibrateSpec) -> dict:
     raises what they raise. A failed quality gate is the verdict
     ``"rejected"`` with nothing written.
     """
-    import json
 
     from .bag.reader import BagReader, RecordingError
     from .commands.calibrate_bag import (
@@ -263,12 +262,12 @@ def calibrate_recording(recording: str, name: str, spec: CalibrateSpec) -> dict:
         feed_recording,
         load_parameters,
         resolve_topics,
-        solver_views,
     )
     from .core.camera_yaml import CameraCalibration, write_camera_yaml
     from .core.errors import InsufficientDataError
     from .core.fileio import atomic_write
     from .core.session import CalibrationSession
+    from .report.schema import dumps
 
     params_path = Path(spec.params) if spec.params else default_params_path()
     config, node_params = load_parameters(params_path, dict(spec.overrides), spec.node_name)
@@ -278,7 +277,8 @@ def calibrate_recording(recording: str, name: str, spec: CalibrateSpec) -> dict:
     summary = feed_recording(session, reader, image_topic, pose_topic)
     if summary.images == 0:
         raise InsufficientDataError(f"no images on {image_topic}")
-    result = session.calibrate()
+    solved = session.solve()
+    result = solved.result
     values: dict[str, Any] = {
         "camera": config.camera_name,
         "n_views": len(result.views_used),
@@ -301,16 +301,16 @@ def calibrate_recording(recording: str, name: str, spec: CalibrateSpec) -> dict:
         comparison = compare_with_truth(result, truth) if truth is not None else None
         report = build_report(
             result,
-            solver_views(session, result),
+            solved.views,
             summary,
             reader,
             config,
             truth,
             comparison,
             session.status(),
-            session.rejected_views(result),
+            solved.rejected_views,
         )
-        atomic_write(out_dir / f"{name}.json", json.dumps(report, indent=1) + "\n")
+        atomic_write(out_dir / f"{name}.json", dumps(report))
     write_camera_yaml(yaml_path, calibration)
     return _row(
         recording,

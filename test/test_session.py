@@ -8,6 +8,7 @@ the whole pipeline (real detector, real solver) on the OpenCV sample images.
 from __future__ import annotations
 
 import json
+import re
 import threading
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from camcal_ros.core.detection import Detection
 from camcal_ros.core.errors import CalibrationError, ConfigurationError, FileFormatError, InsufficientDataError
 from camcal_ros.core.intrinsics import Distortion, Intrinsics
 from camcal_ros.core.projection import distort_normalized, project
-from camcal_ros.core.session import CalibrationSession
+from camcal_ros.core.session import IMAGE_NOT_AFTER_PREVIOUS, CalibrationSession
 from camcal_ros.core.targets import Chessboard
 from camcal_ros.core.transforms import interpolate_transform, invert_transform
 
@@ -38,6 +39,7 @@ S = 1_000_000_000
 MS = 1_000_000
 SIZE = (640, 480)
 CAMERA = Intrinsics(600.0, 605.0, 322.0, 238.0)
+CAMERA_SMALL = Intrinsics(300.0, 302.5, 161.0, 119.0)  # the same lens at half the resolution
 LENS = Distortion("plumb_bob", (-0.2, 0.05, 0.001, -0.0005, 0.0))
 BOARD = Chessboard(9, 6, 0.025)  # the config default target
 NOISE_PX = 0.1
@@ -63,8 +65,15 @@ def detection_at(T_camera_target, rng, camera=CAMERA, size=SIZE, edge_width_px=1
     uv = project(points, camera, LENS) + rng.normal(0.0, NOISE_PX, (len(points), 2))
     assert np.all((uv > 0) & (uv < np.array(size) - 1)), "test view leaves the image"
     return Detection(
-        image_points=uv, object_points=BOARD.object_points.copy(), ids=np.arange(len(uv)), image_size=size,
-        method="synthetic", partial=False, edge_width_px=edge_width_px, contrast=200.0, homography_rms_px=0.0,
+        image_points=uv,
+        object_points=BOARD.object_points.copy(),
+        ids=np.arange(len(uv)),
+        image_size=size,
+        method="synthetic",
+        partial=False,
+        edge_width_px=edge_width_px,
+        contrast=200.0,
+        homography_rms_px=0.0,
     )
 
 
@@ -178,7 +187,9 @@ def test_known_pose_session_recovers_camera_and_its_pose(tmp_path):
 def test_known_pose_session_estimates_the_target_offset(tmp_path):
     # the board is glued 3 cm off the tracked body's origin and turned by 4 degrees
     rng = np.random.default_rng(25)
-    T_tracked_target = _transform(Rotation.from_euler("zx", [4.0, -2.0], degrees=True).as_matrix(), [0.03, -0.01, 0.005])
+    T_tracked_target = _transform(
+        Rotation.from_euler("zx", [4.0, -2.0], degrees=True).as_matrix(), [0.03, -0.01, 0.005]
+    )
     session = CalibrationSession(known_pose_config(tmp_path, estimate_target_offset=True))
     T_world_camera = invert_transform(T_CAMERA_WORLD)
     for k, T_camera_target in enumerate(diverse_poses()):
@@ -221,13 +232,16 @@ def test_a_view_is_taken_once_the_target_is_seen_still(tmp_path):
     decisions, stamp = [], 0
     for T in diverse_poses()[:4]:
         stamp += 2 * S  # the board is moved, out of sight, for 2 s, then held
-        decisions += [session.add_detection(detection_at(T, rng), stamp),
-                      session.add_detection(detection_at(T, rng), stamp + 100 * MS)]
+        decisions += [
+            session.add_detection(detection_at(T, rng), stamp),
+            session.add_detection(detection_at(T, rng), stamp + 100 * MS),
+        ]
     assert [d.reason for d in decisions[::2]] == [selection.UNCONFIRMED_MOTION] * 4
     assert all(d.accepted for d in decisions[1::2])
     for k in range(5):  # 2 s later, swept through the image at 20 px per 10 fps frame
-        swept = session.add_detection(detection_at(board_pose(200 + 20 * k, 240, 0.6, 0, 0), rng),
-                                      stamp + 2 * S + k * 100 * MS)
+        swept = session.add_detection(
+            detection_at(board_pose(200 + 20 * k, 240, 0.6, 0, 0), rng), stamp + 2 * S + k * 100 * MS
+        )
         assert not swept.accepted
     assert session.status()["rejected"] == {selection.UNCONFIRMED_MOTION: 5, selection.MOVING: 4}
     assert session.status()["views_accepted"] == 4
@@ -381,14 +395,18 @@ def test_resolution_change_keeps_sizes_apart_and_calibrates_the_current(tmp_path
     assert old.image_size == (640, 480)
     assert_recovers_camera(old)
 
-    with pytest.raises(InsufficientDataError, match=f"{N_VIEWS} at 640x480"):
+    with pytest.raises(InsufficientDataError, match=f"{N_VIEWS} at 640x480") as refused:
         session.calibrate(image_size=(320, 240))
+    # the node's Trigger cannot pass an image size: the advice must be one it can follow
+    assert "pass image_size" not in str(refused.value) and "collect views at this size" in str(refused.value)
 
 
 def test_gates_report_every_failure(tmp_path):
     rng = np.random.default_rng(20)
-    strict = planar_config(tmp_path, **{"gates.max_rms_px": 0.01, "gates.max_rel_std_f": 1e-6, "gates.min_views": 50,
-                                        "selection.max_views": 60})
+    strict = planar_config(
+        tmp_path,
+        **{"gates.max_rms_px": 0.01, "gates.max_rel_std_f": 1e-6, "gates.min_views": 50, "selection.max_views": 60},
+    )
     session = CalibrationSession(strict)
     for k, T in enumerate(diverse_poses()[:3]):  # the left column of the image only
         session.add_detection(detection_at(T, rng), k * S)
@@ -445,22 +463,27 @@ def test_save_and_resume(tmp_path):
         CalibrationSession(planar_config(tmp_path, resume=True, **{"target.cols": 7}))
 
 
-def test_save_calibration_writes_camera_yaml_inside_output_dir(tmp_path):
-    from camcal_ros.core.camera_yaml import read_camera_yaml
-
-    rng = np.random.default_rng(26)
-    session = CalibrationSession(planar_config(tmp_path, camera_name="front/left"))
-    for k, T in enumerate(diverse_poses()):
-        session.add_detection(detection_at(T, rng), k * S)
-    result = session.calibrate()
-    path = session.save_calibration(result)
-    assert path == (tmp_path / "front_left.yaml").resolve()
-    calib = read_camera_yaml(path)
-    assert calib.camera_name == "front_left" and calib.image_size == SIZE
-    np.testing.assert_array_equal(calib.K, result.intrinsics.K)
-    assert calib.distortion == result.distortion
-    with pytest.raises(ConfigurationError):
-        session.save_calibration(result, "/etc/camera.yaml")
+def test_image_stamp_rule_repeats_rejected_a_loop_starts_afresh(tmp_path):
+    """The one stamp rule the node and ``camcal calibrate`` share: a repeated or slightly
+    reordered image is refused; a jump back (a bag loop) starts the stream again, and its
+    first frame is taken (the CLI used to refuse it while the node took it)."""
+    rng = np.random.default_rng(31)
+    session = CalibrationSession(planar_config(tmp_path))
+    poses = diverse_poses()
+    image = np.zeros((SIZE[1], SIZE[0]), np.uint8)
+    assert session.add_detection(detection_at(poses[0], rng), 10 * S).accepted
+    session.find_target(image, 10 * S + 1 * MS)  # a frame without a board: the previous stamp moves on
+    repeated = session.find_target(image, 10 * S + 1 * MS)
+    assert repeated.reason == IMAGE_NOT_AFTER_PREVIOUS and "not after the previous" in repeated.detail
+    reordered = session.find_target(image, 10 * S)  # 1 ms back: within the reorder tolerance
+    assert reordered.reason == IMAGE_NOT_AFTER_PREVIOUS
+    looped = session.find_target(image, 1 * S)  # 9 s back: the bag starts over
+    assert looped.reason != IMAGE_NOT_AFTER_PREVIOUS
+    status = session.status()
+    assert status["time_jumps"] == 1
+    assert status["rejected"][IMAGE_NOT_AFTER_PREVIOUS] == 2
+    session.reset()
+    assert session.status()["time_jumps"] == 0
 
 
 def test_reset_forgets_everything(tmp_path):
@@ -494,21 +517,27 @@ def test_params_file_mirrors_the_defaults():
     # what camcal synth records: image and pose topics, a 9x6 chessboard of 25 mm
     assert (config.image_topic, config.pose_topic, config.mode) == ("/camera/image_raw", "/target_pose", "known_pose")
     assert (config.target.pattern, config.target.cols, config.target.rows, config.target.square_size) == (
-        "chessboard", 9, 6, 0.025)
+        "chessboard",
+        9,
+        6,
+        0.025,
+    )
 
 
 def test_validation_lists_every_problem_at_once():
     with pytest.raises(ConfigurationError) as info:
-        SessionConfig.from_params({
-            "mode": "magic",
-            "target": {"pattern": "charuco", "square_size": 0.0},
-            "model": "plumb_bob",
-            "fix": ["k4", "skew"],
-            "gates": {"min_coverage": 1.5},
-            "pose_sync_tolerance_s": -1,
-            "queue_size": "five",
-            "selection.max_motion_pz": 3,
-        })
+        SessionConfig.from_params(
+            {
+                "mode": "magic",
+                "target": {"pattern": "charuco", "square_size": 0.0},
+                "model": "plumb_bob",
+                "fix": ["k4", "skew"],
+                "gates": {"min_coverage": 1.5},
+                "pose_sync_tolerance_s": -1,
+                "queue_size": "five",
+                "selection.max_motion_pz": 3,
+            }
+        )
     message = str(info.value)
     expected = [
         "mode: unknown mode 'magic'",
@@ -533,7 +562,10 @@ def test_validation_lists_every_problem_at_once():
         ({"model": "equidistant", "fix": "k5"}, "'k5' is not a parameter of model equidistant"),
         ({"fix": "fx"}, "needs a known value"),
         ({"target": {"pattern": "charuco", "marker_size": 0.03, "dictionary": "DICT_4X4_50"}}, "smaller than"),
-        ({"target": {"pattern": "charuco", "marker_size": 0.018, "dictionary": "DICT_NOPE"}}, "unknown ArUco dictionary"),
+        (
+            {"target": {"pattern": "charuco", "marker_size": 0.018, "dictionary": "DICT_NOPE"}},
+            "unknown ArUco dictionary",
+        ),
         ({"mode": "planar", "estimate_target_offset": True}, "only meaningful in known_pose"),
         ({"target.square_size": 25}, "implausibly large"),
     ],
@@ -544,12 +576,16 @@ def test_single_problems_are_named(params, fragment):
 
 
 def test_nested_dotted_and_string_forms_agree():
-    nested = SessionConfig.from_params({"target": {"cols": 7, "rows": 5}, "fix": ["k3", "skew"], "gates": {"min_views": 4}})
+    nested = SessionConfig.from_params(
+        {"target": {"cols": 7, "rows": 5}, "fix": ["k3", "skew"], "gates": {"min_views": 4}}
+    )
     dotted = SessionConfig.from_params({"target.cols": 7, "target.rows": 5, "fix": "k3, skew", "gates.min_views": 4})
     assert nested == dotted
     assert nested.fix == ("k3", "skew")
     # ROS-level parameters are not ours and are not errors
-    assert SessionConfig.from_params({"use_sim_time": True, "qos_overrides./camera/image_raw.depth": 3}) == SessionConfig()
+    assert (
+        SessionConfig.from_params({"use_sim_time": True, "qos_overrides./camera/image_raw.depth": 3}) == SessionConfig()
+    )
     assert SessionConfig.from_params({"publish_rate_hz": 2.0}, allow_unknown=["publish_rate_hz"]) == SessionConfig()
     # numpy scalars (a node computing a default) are numbers too; booleans are not
     assert SessionConfig.from_params({"queue_size": np.int64(3)}).queue_size == 3
@@ -561,13 +597,16 @@ def test_node_parameters_in_a_params_file_are_checked_but_do_not_change_the_sess
     given = {"image_transport": "compressed", "commit_timeout_s": 2, "journal": False, "calibration_url": ""}
     assert SessionConfig.from_params(given) == SessionConfig()
     with pytest.raises(ConfigurationError) as info:
-        SessionConfig.from_params({"image_transport": "theora", "rectify_alpha": 2.0, "status_period_s": "often",
-                                   "image_transprot": "raw"})
+        SessionConfig.from_params(
+            {"image_transport": "theora", "rectify_alpha": 2.0, "status_period_s": "often", "image_transprot": "raw"}
+        )
     message = str(info.value)
-    for fragment in ("image_transport: 'theora' is not one of raw, compressed",
-                     "rectify_alpha: 2.0 is out of range [0, 1]",
-                     "status_period_s: must be a number",
-                     "image_transprot: unknown parameter; did you mean image_transport?"):
+    for fragment in (
+        "image_transport: 'theora' is not one of raw, compressed",
+        "rectify_alpha: 2.0 is out of range [0, 1]",
+        "status_period_s: must be a number",
+        "image_transprot: unknown parameter; did you mean image_transport?",
+    ):
         assert fragment in message, fragment
 
 
@@ -582,8 +621,14 @@ def test_solver_options_reach_the_solver(tmp_path, monkeypatch):
 
     monkeypatch.setattr(solvers, "calibrate_known_poses", fake_known_poses)
     rng = np.random.default_rng(26)
-    config = known_pose_config(tmp_path, trust_poses=False, robust_loss="cauchy", robust_scale_px=2.0,
-                               outlier_k_sigma=0.0, estimate_target_offset=True)
+    config = known_pose_config(
+        tmp_path,
+        trust_poses=False,
+        robust_loss="cauchy",
+        robust_scale_px=2.0,
+        outlier_k_sigma=0.0,
+        estimate_target_offset=True,
+    )
     session = CalibrationSession(config)
     T_world_camera = invert_transform(T_CAMERA_WORLD)
     T_camera_target = diverse_poses()[0]
@@ -617,16 +662,19 @@ def test_a_view_with_a_wrong_pose_is_left_out_and_named(tmp_path):
         session.add_detection(detection_at(T_camera_target, rng), stamp)
         session.add_pose(T_world_tracked, stamp + 5 * MS, "world")
     assert all(d.accepted for d in session.poll())
-    result = session.calibrate()
+    solved = session.solve()
+    result = solved.result
     assert_recovers_camera(result)
     assert session.check_gates(result) == []
-    ((view, reason),) = session.rejected_views(result)
+    assert len(solved.views) == len(result.per_view_rms_px)  # the views the indices refer to
+    ((view, reason),) = solved.rejected_views
     assert view.stamp_ns == (wrong + 1) * S and "outliers" in reason
     # without rejection the wrong pose drags the whole solve: with the poses taken as exact the
     # same data fail the RMS gate; with their noise estimated (the default) the glitch inflates
     # that estimate to its ceiling, which fails a gate too
-    dragged = session.calibrate(outlier_k_sigma=None, pose_sigma_m=None, pose_sigma_rad=None)
-    assert session.rejected_views(dragged) == []
+    dragged_solve = session.solve(outlier_k_sigma=None, pose_sigma_m=None, pose_sigma_rad=None)
+    dragged = dragged_solve.result
+    assert dragged_solve.rejected_views == []
     assert any("RMS reprojection error" in gate for gate in session.check_gates(dragged))
     dragged = session.calibrate(outlier_k_sigma=None)
     assert dragged.variance_components["at_ceiling"]
@@ -658,3 +706,100 @@ def test_params_file_wildcards_and_round_trip(tmp_path):
     written = tmp_path / "written.yaml"
     written.write_text(format_params_file(config))
     assert load_config(written) == config
+
+
+def test_a_stray_frame_of_another_size_does_not_hide_the_views(tmp_path):
+    """A 2x2 frame (or another publisher's) without the target used to become the "current" size:
+    status showed 0 views and calibrate() answered "pass image_size"."""
+    rng = np.random.default_rng(41)
+    session = CalibrationSession(planar_config(tmp_path))
+    for k, T in enumerate(diverse_poses()):
+        session.add_detection(detection_at(T, rng), (k + 1) * S)
+    n_views = session.status()["views_accepted"]
+    assert n_views >= 6
+    stray = session.add_image(np.zeros((2, 2), np.uint8), 100 * S)
+    assert not stray.accepted
+    status = session.status()
+    assert status["image_size"] == list(SIZE) and status["views_accepted"] == n_views
+    assert session.calibrate().image_size == SIZE
+
+
+def test_enough_data_follows_the_gates_known_before_solving(tmp_path):
+    rng = np.random.default_rng(42)
+    session = CalibrationSession(planar_config(tmp_path, **{"gates.min_views": 3, "gates.min_coverage": 0.0}))
+    for k, T in enumerate(diverse_poses()[:3]):
+        session.add_detection(detection_at(T, rng), (k + 1) * S)
+    status = session.status()
+    assert status["views_accepted"] == 3
+    assert status["enough_data"] is True and status["message"].startswith("enough data")
+
+
+def test_a_stray_pose_frame_before_any_view_does_not_lock_out_the_real_one(tmp_path):
+    session = CalibrationSession(known_pose_config(tmp_path))
+    assert session.add_pose(np.eye(4), 1 * S, "odom").accepted  # one stray message
+    followed = session.add_pose(np.eye(4), 2 * S, "world")  # the real stream
+    assert followed.accepted
+    assert session.status()["world_frame"] == "world"
+    assert any("changed from 'odom' to 'world'" in w for w in session.status()["warnings"])
+    session.reset()
+    assert session.status()["world_frame"] == ""
+
+
+def test_status_names_why_poses_and_images_are_unusable(tmp_path):
+    rng = np.random.default_rng(43)
+    session = CalibrationSession(known_pose_config(tmp_path, no_pose_warning_s=2.0, world_frame="world"))
+    for k in range(4):
+        session.add_pose(np.eye(4), k * S, "odom")  # every pose in the wrong frame
+        session.add_detection(detection_at(board_pose(300, 240, 0.6, 10, 5), rng), k * S + 5 * MS)
+    message = session.status()["message"]
+    assert message.startswith("no usable poses on /target_pose") and "'odom' is not the world frame" in message
+
+    images = CalibrationSession(planar_config(tmp_path))
+    for _ in range(3):
+        images.add_image(np.zeros((480, 640), np.uint8), -1)  # a negative stamp
+    message = images.status()["message"]
+    assert message.startswith("no usable images on") and "3 rejected" in message and ">= 0" in message
+
+
+def _moving_target(t_s: float) -> np.ndarray:
+    """T_camera_target of a board waved by hand: smooth but irregular, inside the image."""
+    u = 320 + 90 * np.sin(1.3 * t_s) + 25 * np.sin(4.1 * t_s)
+    v = 240 + 60 * np.cos(0.7 * t_s) + 20 * np.sin(3.3 * t_s + 1)
+    return board_pose(u, v, 0.8 + 0.1 * np.sin(2.1 * t_s), 10 * np.sin(0.9 * t_s), 8 * np.cos(1.1 * t_s))
+
+
+@pytest.mark.parametrize("lag_s, offset_s", [(0.3, 0.0), (0.3, 0.3)], ids=["lagging", "corrected"])
+def test_a_tracker_clock_offset_is_estimated_from_the_motion_and_named(tmp_path, lag_s, offset_s):
+    """Poses stamped 0.3 s late (another clock): status says so and what to set; with
+    pose_time_offset_s set to it, the estimate is ~0 and nothing is said."""
+    rng = np.random.default_rng(44)
+    session = CalibrationSession(known_pose_config(tmp_path, pose_time_offset_s=offset_s))
+    T_world_camera = invert_transform(T_CAMERA_WORLD)
+    for k in range(1000):  # 10 s of a 100 Hz tracker, stamped lag_s late
+        t = k * 0.01
+        session.add_pose(T_world_camera @ _moving_target(t), int((t + lag_s) * S) + S, "world")
+        if k % 3 == 0:  # ~33 Hz camera
+            session.add_detection(detection_at(_moving_target(t), rng), int(t * S) + S)
+    status = session.status()
+    if offset_s == 0.0:
+        assert status["pose_lag_s"] == pytest.approx(lag_s, abs=0.02)
+        assert re.fullmatch(
+            r"poses lag images by ~0\.(29|30|31) s: check clock sync or set pose_time_offset_s: 0\.(29|30|31)",
+            status["advice"][0],
+        ), status["advice"]
+    else:
+        assert status["pose_lag_s"] == pytest.approx(0.0, abs=0.02)
+        assert not any("pose_time_offset_s" in line for line in status["advice"])
+
+
+def test_two_publishers_of_different_sizes_are_named_once(tmp_path):
+    rng = np.random.default_rng(45)
+    session = CalibrationSession(planar_config(tmp_path))
+    small = (320, 240)
+    for k, T in enumerate(diverse_poses()[:8]):
+        session.add_detection(detection_at(T, rng), (k + 1) * S)  # 640x480
+        session.add_detection(detection_at(T, rng, size=small, camera=CAMERA_SMALL), (k + 1) * S + 10 * MS)
+    warnings = session.status()["warnings"]
+    named = [w for w in warnings if "alternates between" in w]
+    assert len(named) == 1 and "two publishers on /camera/image_raw?" in named[0]
+    assert sum("image size changed" in w for w in warnings) < 4  # not one warning per frame

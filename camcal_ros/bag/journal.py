@@ -286,6 +286,9 @@ class JournalWriter:
         self.path = Path(path)
         self.fsync_interval_s = float(fsync_interval_s)
         self.views_written = 0
+        #: Views on the disk for sure (the last fsync covered them); the rest are in the page
+        #: cache (they survive the process, not a power cut) for at most fsync_interval_s.
+        self.views_synced = 0
         self._lock = threading.Lock()
         self._timer: threading.Timer | None = None
         self._closed = False
@@ -341,6 +344,7 @@ class JournalWriter:
             raise
         self._unsynced = False
         self._last_sync = time.monotonic()
+        self.views_synced = self.views_written
 
     def _check_writable(self) -> None:
         if self._closed:
@@ -437,6 +441,21 @@ class JournalWriter:
     @property
     def closed(self) -> bool:
         return self._closed
+
+    @property
+    def linked(self) -> bool:
+        """False once the file was deleted (or its directory removed) while open.
+
+        Writes to a deleted file still succeed, into an inode nothing can reach
+        again: a resume would find nothing. One ``fstat``, about a microsecond.
+        """
+        with self._lock:
+            if self._closed:
+                return self.path.exists()
+            try:
+                return os.fstat(self._file.fileno()).st_nlink > 0
+            except OSError:
+                return False
 
     def __enter__(self) -> JournalWriter:
         return self
@@ -698,7 +717,8 @@ def journal_paths(output_dir: PathLike) -> list[Path]:
 def next_journal_path(output_dir: PathLike) -> Path:
     """The path the next journal of ``output_dir`` gets (one past the highest number)."""
     existing = journal_paths(output_dir)
-    number = int(_FILE_PATTERN.match(existing[-1].name).group(1)) + 1 if existing else 1
+    last = _FILE_PATTERN.match(existing[-1].name) if existing else None  # journal_paths listed matches only
+    number = int(last.group(1)) + 1 if last is not None else 1
     return Path(output_dir) / _FILE_NAME.format(number)
 
 

@@ -36,8 +36,6 @@ from .calibrate_images import add_model_arguments, parse_fix
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped")
 
-#: Rejection key of an image whose stamp is not after the previous image's (the node's rule).
-IMAGE_TIME_BACKWARDS = "image stamp not after the previous image's"
 #: Rejection key of an image message that cannot be converted to a grey image.
 IMAGE_UNREADABLE = "unreadable image message"
 
@@ -290,7 +288,6 @@ def feed_recording(
         if not decision.accepted:
             summary.rejected[decision.reason] += 1
 
-    previous_image_ns: int | None = None
     for recorded in reader.messages(wanted, on_damage=damaged):
         message = recorded.message
         if recorded.topic == image_topic:
@@ -303,11 +300,6 @@ def feed_recording(
             if summary.first_stamp_ns is None:
                 summary.first_stamp_ns = stamp_ns
             summary.last_stamp_ns = stamp_ns
-            if previous_image_ns is not None and stamp_ns <= previous_image_ns:
-                previous_image_ns = stamp_ns  # the node goes on from there too
-                reject(stamp_ns, IMAGE_TIME_BACKWARDS)
-                continue
-            previous_image_ns = stamp_ns
             try:
                 gray = image_for_detection(message, image_type)
             except (CalibrationError, KeyError, AttributeError, TypeError, ValueError):
@@ -343,11 +335,6 @@ from ..report.truth import compare_with_truth  # noqa: E402
 from ..report.truth import transform_error as _transform_error  # noqa: E402, F401
 
 
-def solver_views(session, result) -> tuple:
-    """The views the solver's input index ``i`` (``views_used``, ``residual_view``) refers to."""
-    return tuple(session.solved_views(result))
-
-
 def build_report(
     result,
     views,
@@ -361,9 +348,9 @@ def build_report(
 ) -> dict:
     """The JSON report (:func:`camcal_ros.report.schema.build_report`, versioned) of a recording.
 
-    ``views`` are :meth:`CalibrationSession.solved_views` (the indices of
+    ``views`` are :attr:`SessionSolve.views` (the indices of
     ``views_used`` and ``residual_view``); ``left_out`` is
-    :meth:`CalibrationSession.rejected_views`. Adds the frame counts to
+    :attr:`SessionSolve.rejected_views`. Adds the frame counts to
     ``views`` and the recording (path, topics, damage, session status) as
     ``source``; ``recording`` repeats it under its old name.
     """
@@ -587,7 +574,8 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     counts = [topics[t].message_count for t in (image_topic, pose_topic) if t]
-    total = sum(counts) if all(c is not None for c in counts) else None  # unknown when cut short
+    known = [c for c in counts if c is not None]
+    total = sum(known) if len(known) == len(counts) else None  # unknown when cut short
     with Progress(total, "camcal calibrate: reading") as bar:
         summary = feed_recording(
             session,
@@ -602,10 +590,13 @@ def run(args: argparse.Namespace) -> int:
         raise InsufficientDataError(f"no images on {image_topic} in {args.bag}")
 
     try:
-        result = session.calibrate()
+        solved = session.solve()
+        result = solved.result
     except CalibrationError as exc:
         rejected = ", ".join(f"{r} {n}" for r, n in summary.rejected.most_common()) or "none"
+        lag = session.pose_lag_advice()
         text = f"{exc} ({summary.images} frames read, {summary.accepted} accepted; rejected: {rejected})"
+        text += f"; likely cause: {lag}" if lag else ""
         try:
             error = type(exc)(text)  # keep the type (InsufficientDataError, ...) with the counts added
         except TypeError:
@@ -616,7 +607,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {warning}", file=sys.stderr)
 
     comparison = compare_with_truth(result, truth) if truth is not None else None
-    left_out = session.rejected_views(result)
+    left_out = solved.rejected_views
     print(
         summarize(
             result,
@@ -634,13 +625,14 @@ def run(args: argparse.Namespace) -> int:
             f"calibration rejected by gate{'s' if len(failed) > 1 else ''}: "
             + "; ".join(failed)
             + f". Nothing written ({kept} left as they were); relax the gates in the params file or record more views"
+            + (f"; likely cause: {session.pose_lag_advice()}" if session.pose_lag_advice() else "")
         )
 
     alpha = float(node_params.get("rectify_alpha", 0.0))
     calibration = CameraCalibration.from_result(result, camera_name=config.camera_name, alpha=alpha)
     report = None
     if args.report:
-        views = solver_views(session, result)
+        views = solved.views
         report = build_report(result, views, summary, reader, config, truth, comparison, status, left_out)
     write_camera_yaml(args.output, calibration)
     if report is not None:

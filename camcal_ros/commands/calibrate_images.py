@@ -355,9 +355,9 @@ def run_single(args: argparse.Namespace, directory: Path) -> int:
         )
     pose_check = None
     if poses is None:
-        result = session.calibrate(estimate_board_warp=bool(args.board_warp), max_iterations=args.max_iterations)
-        views = session.solved_views(result)
-        for view, reason in session.rejected_views(result):
+        solved = session.solve(estimate_board_warp=bool(args.board_warp), max_iterations=args.max_iterations)
+        result, views = solved.result, solved.views
+        for view, reason in solved.rejected_views:
             rejected.append({"image": by_stamp.get(view.stamp_ns, "?"), "reason": f"left out by the solver: {reason}"})
     else:
         result, views, pose_check = _solve_known_poses(args, session, by_stamp, poses)

@@ -58,6 +58,9 @@ ROBUST_LOSSES: tuple[str, ...] = ("none", "huber", "cauchy")
 #: Noise models of the tracked poses (known_pose mode), see ``SessionConfig.pose_noise``.
 POSE_NOISE: tuple[str, ...] = ("auto", "fixed", "exact")
 
+#: Where each camera's directory is when ``output_dir`` is empty (the default).
+DEFAULT_OUTPUT_ROOT = "~/.ros/camcal"
+
 #: ROS-level parameters every node may carry; never an error, never used here.
 _ROS_PARAMETERS: tuple[str, ...] = ("use_sim_time", "start_type_description_service")
 _ROS_PARAMETER_PREFIXES: tuple[str, ...] = ("qos_overrides.",)
@@ -115,8 +118,7 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
     ),
     "camera_info_topic": NodeParameter(
         "",
-        "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status, checked against "
-        "the image size); empty: not subscribed",
+        "optional sensor_msgs/CameraInfo of the camera driver (reported in ~/status); empty: not subscribed",
     ),
     "calibration_url": NodeParameter(
         "",
@@ -151,6 +153,118 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
         "within 1 s), so that resume: true after a crash loses at most the last second",
     ),
 }
+
+
+# What ``ros2 param describe`` says of each session parameter, and the bounds rclpy
+# enforces on top of the checks of :func:`build_config` (only bounds that are simple facts).
+_SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
+    "image_topic": ("sensor_msgs/Image topic", None),
+    "pose_topic": ("pose of the tracked target (known_pose mode)", None),
+    "mode": ("known_pose: target poses from motion capture; planar: poses estimated per view", None),
+    "target.pattern": ("chessboard | charuco | circles | acircles", None),
+    "target.cols": ("inner corners (circles; ChArUco: squares) per row", (2, 1000)),
+    "target.rows": ("inner corners (circles; ChArUco: squares) per column", (2, 1000)),
+    "target.square_size": ("square side / circle spacing, metres", None),
+    "target.marker_size": ("ChArUco marker side, metres", None),
+    "target.dictionary": ("ChArUco dictionary, e.g. DICT_5X5_100", None),
+    "model": ("distortion model: none | plumb_bob | rational_polynomial | equidistant", None),
+    "fix": ("parameters held fixed (fx fy cx cy skew, or the model's coefficients); a list or 'a, b'", None),
+    "pose_sync_tolerance_s": ("both poses bracketing an image must be this close to its stamp, seconds", None),
+    "pending_timeout_s": ("how long an image waits for a later pose, seconds", None),
+    "no_pose_warning_s": ("known_pose: status warns after this long with images but no poses, seconds", None),
+    "pose_time_offset_s": (
+        "known_pose: pose stamps run this much later than the images' (another clock), seconds; subtracted "
+        "from each pose stamp; ~/status pose_lag_s estimates it",
+        (-10.0, 10.0),
+    ),
+    "gates.max_rms_px": ("gate: RMS reprojection error, pixels per 2-D point", None),
+    "gates.max_rel_std_f": ("gate: 1-sigma of fx, fy relative to their value", None),
+    "gates.min_coverage": ("gate: fraction of the image grid cells hit by corners", (0.0, 1.0)),
+    "gates.min_views": ("gate: fewest views used", (1, 100000)),
+    "selection.min_sharpness": ("1 / edge width in px (in focus: 0.5-1); 0 disables", None),
+    "selection.max_motion_px": ("a view needs mean corner motion since the previous detection below this, px", None),
+    "selection.motion_window_s": ("... and that detection this recent (> frame interval), seconds; 0 disables", None),
+    "selection.min_view_difference": ("L1 distance in (x, y, size, skew) to every accepted view", None),
+    "selection.min_pose_translation_m": ("known_pose: a pose closer than this (metres) ...", None),
+    "selection.min_pose_rotation_deg": ("... and this (degrees) to an accepted one is a duplicate", None),
+    "selection.min_points": ("fewest detected points per view", None),
+    "selection.max_views": ("most views kept", (1, 100000)),
+    "output_dir": ("every file is written inside this directory; empty: ~/.ros/camcal/<camera_name>", None),
+    "camera_name": ("camera_name of the written YAML", None),
+    "queue_size": ("frames waiting for detection; the oldest is dropped when full", (1, 1000)),
+    "optical_frame": (
+        "CameraInfo.header.frame_id; empty: the accepted images' frame (else camera_optical_frame)",
+        None,
+    ),
+    "world_frame": ("frame of the poses; empty: the accepted poses' frame (else world)", None),
+    "estimate_target_offset": ("known_pose: also estimate T_tracked_target", None),
+    "trust_poses": ("known_pose: fuse the tracked poses (true) or average per-view poses (false)", None),
+    "pose_noise": (
+        "known_pose: tracked-pose noise auto (estimated) | fixed (pose_sigma_m, pose_sigma_deg) | exact",
+        None,
+    ),
+    "pose_sigma_m": ("pose_noise fixed: 1-sigma per axis of the tracked position, metres", None),
+    "pose_sigma_deg": ("pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees", None),
+    "robust_loss": ("solver loss per point: none | huber | cauchy", None),
+    "robust_scale_px": ("scale of the robust loss, pixels", None),
+    "outlier_k_sigma": (
+        "reject points beyond k times the robust noise estimate (a view losing half its points is left out "
+        "and reported); 0: no rejection",
+        None,
+    ),
+    "resume": ("start from the views journaled in output_dir (journal_NNNN.mcap; else observations.npz)", None),
+}
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One row of the parameter table (see :func:`parameter_table`)."""
+
+    name: str
+    default: Any
+    description: str
+    value_range: tuple[float, float] | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = True
+    node_only: bool = False
+
+
+def parameter_table() -> list[ParameterSpec]:
+    """Every parameter, once: the session's (defaults from :class:`SessionConfig`), then the node's.
+
+    The node declares its ROS parameters from this table, ``camcal params``
+    prints it (the README's table is that output; a test compares them), and a
+    test checks ``config/camcal.yaml`` lists exactly these names.
+    """
+    rows = []
+    for name, default in SessionConfig().to_flat_params().items():
+        description, value_range = _SESSION_DOCS.get(name, ("", None))
+        rows.append(ParameterSpec(name, default, description, value_range))
+    for name, spec in NODE_PARAMETERS.items():
+        rows.append(
+            ParameterSpec(name, spec.default, spec.description, spec.value_range, spec.choices, spec.read_only, True)
+        )
+    return rows
+
+
+def parameter_table_markdown() -> str:
+    """The parameter table as Markdown (what README.md shows between its parameter markers)."""
+
+    def shown(value: Any) -> str:
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, (list, tuple)):
+            return "[" + ", ".join(map(str, value)) + "]"
+        return f"'{value}'" if value == "" else str(value)
+
+    lines = ["| parameter | default | range | what |", "|---|---|---|---|"]
+    for row in parameter_table():
+        bounds = f"{row.value_range[0]:g} .. {row.value_range[1]:g}" if row.value_range else ""
+        where = " (node only)" if row.node_only else ""
+        settable = "" if row.read_only else " Settable at run time."
+        text = row.description.replace("|", "\\|")
+        lines.append(f"| `{row.name}` | `{shown(row.default)}` | {bounds} | {text}{where}{settable} |")
+    return "\n".join(lines) + "\n"
 
 
 def node_parameter_defaults() -> dict[str, Any]:
@@ -285,10 +399,16 @@ class SessionConfig:
         How long an image waits for a pose that brackets it.
     no_pose_warning_s : float
         known_pose mode: after this long with images but no poses, status says so.
+    pose_time_offset_s : float
+        known_pose mode: how much later the pose stamps run than the images' for the
+        same instant (a tracker on another clock), seconds; subtracted from every pose
+        stamp. The session estimates it from the data (``status()["pose_lag_s"]``).
     gates : GateConfig
     selection : SelectionConfig
     output_dir : str
-        Every file the session writes goes inside this directory (``~`` expanded).
+        Every file the session writes goes inside this directory (``~`` expanded);
+        empty (the default): ``~/.ros/camcal/<camera_name>/``, so that two cameras
+        never share one (:data:`DEFAULT_OUTPUT_ROOT`).
     camera_name : str
         ``camera_name`` of the written YAML.
     queue_size : int
@@ -338,9 +458,10 @@ class SessionConfig:
     pose_sync_tolerance_s: float = 0.05
     pending_timeout_s: float = 1.0
     no_pose_warning_s: float = 5.0
+    pose_time_offset_s: float = 0.0
     gates: GateConfig = field(default_factory=GateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
-    output_dir: str = "~/.ros/camcal"
+    output_dir: str = ""
     camera_name: str = "camera"
     queue_size: int = 5
     optical_frame: str = ""
@@ -378,7 +499,11 @@ class SessionConfig:
 
     @property
     def output_path(self) -> Path:
-        """``output_dir`` with ``~`` expanded."""
+        """``output_dir`` with ``~`` expanded; empty: ``~/.ros/camcal/<camera_name>`` (sanitised)."""
+        if not self.output_dir:
+            from .camera_yaml import sanitize_camera_name
+
+            return Path(DEFAULT_OUTPUT_ROOT).expanduser() / sanitize_camera_name(self.camera_name)
         return Path(self.output_dir).expanduser()
 
     def validate(self) -> SessionConfig:
@@ -397,7 +522,7 @@ class SessionConfig:
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if dataclasses.is_dataclass(value):
+            if dataclasses.is_dataclass(value) and not isinstance(value, type):
                 out[f.name] = dataclasses.asdict(value)
             elif isinstance(value, tuple):
                 out[f.name] = list(value)
@@ -524,7 +649,7 @@ def _coerce(key: str, kind: str, value: Any, problems: list[str]) -> Any:
             and math.isfinite(value)
             and float(value).is_integer()
         ):
-            return int(value)
+            return int(float(value))
         problems.append(f"{key}: must be an integer, got {_shown(value)}")
     elif kind == "float":
         if isinstance(value, numbers.Real) and not isinstance(value, bool):
@@ -678,6 +803,10 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
 
     for key in ("pose_sync_tolerance_s", "pending_timeout_s", "no_pose_warning_s"):
         need(v[key] > 0, f"{key}: must be positive (seconds), got {v[key]}")
+    need(
+        abs(v["pose_time_offset_s"]) <= 10.0,
+        f"pose_time_offset_s: must be within +-10 s, got {v['pose_time_offset_s']} (fix the clocks instead)",
+    )
     need(v["gates.max_rms_px"] > 0, f"gates.max_rms_px: must be positive, got {v['gates.max_rms_px']}")
     need(v["gates.max_rel_std_f"] > 0, f"gates.max_rel_std_f: must be positive, got {v['gates.max_rel_std_f']}")
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")
@@ -735,7 +864,6 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     if v["pose_noise"] == "fixed" and v["pose_sigma_m"] == 0 and v["pose_sigma_deg"] == 0:
         problems.append("pose_noise: fixed needs pose_sigma_m or pose_sigma_deg > 0 (or use exact / auto)")
 
-    need(bool(v["output_dir"]), "output_dir: must not be empty")
     need(bool(v["camera_name"]), "camera_name: must not be empty")
     need(v["queue_size"] >= 1, f"queue_size: must be at least 1, got {v['queue_size']}")
     if v["mode"] == "planar" and v["estimate_target_offset"]:
@@ -815,8 +943,8 @@ def load_config(
     return SessionConfig.from_params(params, allow_unknown=allow_unknown)
 
 
-def format_params_file(config: SessionConfig, node_name: str = "camcal") -> str:
-    """A ROS 2 params file holding every parameter of ``config``."""
+def format_params_file(config: SessionConfig, node_name: str = "/**") -> str:
+    """A ROS 2 params file holding every parameter of ``config`` (keyed ``/**``: any node name)."""
     import yaml
 
     return yaml.safe_dump(

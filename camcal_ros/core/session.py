@@ -33,10 +33,15 @@ Threading
 ---------
 One lock guards all state. Detection runs outside it and :meth:`calibrate`
 solves on a snapshot, so poses and images keep flowing while either runs.
-Feed images in stamp order; a stamp more than
-:data:`IMAGE_REORDER_TOLERANCE_S` older than the previous one (a bag replayed in
-a loop, a simulator reset) clears the pose buffer and pending frames, with a
-warning in ``status()``; so does a pose stamp older than the previous pose.
+Feed images in stamp order. The stamp rule lives here only (the node and
+``camcal calibrate`` both call it): an image whose stamp is not after the
+previous image's, by at most :data:`IMAGE_REORDER_TOLERANCE_S` (a repeat, a
+slight reorder), is rejected (:data:`IMAGE_NOT_AFTER_PREVIOUS`); one older by
+more (a bag replayed in a loop, a simulator reset) starts the stream afresh:
+it is taken, the pose buffer and pending frames are cleared, with a warning in
+``status()`` (and ``time_jumps`` counted). The previous stamp is always the
+last image offered, so after a loop the stream goes on from there. A pose
+stamp older than the previous pose clears the buffer too.
 
 Errors
 ------
@@ -51,6 +56,7 @@ import dataclasses
 import logging
 import math
 import threading
+import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -61,11 +67,13 @@ import cv2
 import numpy as np
 
 from . import sync
+from .clock_offset import PoseLag, estimate_pose_lag
 from .config import SessionConfig
 from .coverage import Coverage, CoverageGoals, ViewGeometry, compute_coverage, render_coverage_image, view_geometry
 from .errors import CalibrationError, ConfigurationError, InsufficientDataError, InvalidInputError
 from .fileio import resolve_inside
 from .observations import ObservationSet, View
+from .result import CalibrationResult
 from .selection import ViewSelector
 from .sync import PoseBuffer, PoseDecision
 
@@ -78,6 +86,16 @@ IMAGE_REORDER_TOLERANCE_S = 1.0
 MAX_PENDING_FRAMES = 256
 #: Most warnings kept for status().
 MAX_WARNINGS = 20
+#: Detections and poses kept for estimating the tracker's clock offset (about a minute).
+MOTION_HISTORY = 2000
+#: Stamps at or beyond this (2**62 ns, year 2116) are not kept for the clock offset (int64 arithmetic).
+MAX_MOTION_STAMP_NS = 2**62
+#: Image size changes within 10 s of stream time taken as two publishers alternating.
+ALTERNATING_SIZE_CHANGES = 4
+#: The clock-offset estimate is recomputed at most this often while data keeps coming, seconds.
+LAG_REFRESH_S = 2.0
+#: A pose lag this large (seconds) is reported, with what to do.
+REPORTED_POSE_LAG_S = 0.05
 #: File name of the saved observations inside ``output_dir``.
 OBSERVATIONS_FILE = "observations.npz"
 
@@ -90,6 +108,9 @@ BAD_IMAGE = "bad image"
 BAD_DETECTION = "bad detection"
 NOT_DETECTED = "target not detected"
 TIME_BACKWARDS = "time went backwards"
+#: A repeated or slightly reordered image (not after the previous one, by at most
+#: IMAGE_REORDER_TOLERANCE_S): not a new view of anything.
+IMAGE_NOT_AFTER_PREVIOUS = "image stamp not after the previous image's"
 NO_POSE_IN_VIEW = "no pose for view"
 
 ImageSize = tuple[int, int]
@@ -131,6 +152,36 @@ class FrameDecision:
     @property
     def pending(self) -> bool:
         return self.status == PENDING
+
+
+@dataclass(frozen=True)
+class SessionSolve:
+    """A calibration with the views it was solved from.
+
+    Attributes
+    ----------
+    result : CalibrationResult
+    views : tuple of View
+        The views the solver was given, in solver order: ``result.views_used``,
+        ``result.views_rejected`` and ``result.residual_view`` index into it.
+    left_out : tuple of (View, str)
+        Views a first solve rejected (a wrong pose, a mismatched detection),
+        which the final solve was run without, with the reason.
+    """
+
+    result: CalibrationResult
+    views: tuple[View, ...]
+    left_out: tuple[tuple[View, str], ...] = ()
+
+    @property
+    def rejected_views(self) -> list[tuple[View, str]]:
+        """``(view, reason)`` for every view left out of the calibration, in both rounds,
+        so a user can be told which image it was."""
+        out = list(self.left_out)
+        for index, reason in self.result.views_rejected:
+            if 0 <= int(index) < len(self.views):
+                out.append((self.views[int(index)], str(reason)))
+        return out
 
 
 @dataclass(frozen=True)
@@ -176,9 +227,9 @@ class CalibrationSession:
             raise ConfigurationError(f"CalibrationSession needs a SessionConfig, got {type(config).__name__}")
         self.config = config.validate()
         self.target = target_from_config(config.target.to_dict())
-        if detector is None:
-            from .detection import detect as detector
-        self._detect = detector
+        from .detection import detect
+
+        self._detect: Detector = detector if detector is not None else detect
         # Modules that code under the lock imports on first use, imported now: a first
         # import there (scipy.spatial alone takes 0.7 s) stalls every image and pose
         # callback waiting for the lock, and a live subscription drops their messages.
@@ -189,7 +240,6 @@ class CalibrationSession:
         self.known_pose = config.mode == "known_pose"
         self._goals = CoverageGoals(min_grid_fraction=config.gates.min_coverage)
         self._lock = threading.Lock()
-        self._solved_views: dict[int, tuple[Any, tuple[View, ...], tuple[tuple[View, str], ...]]] = {}
         self._metadata = {
             "target": config.target.to_dict(),
             "mode": config.mode,
@@ -221,8 +271,19 @@ class CalibrationSession:
         self._poses_received = 0
         self._poses_rejected = 0
         self._last_pose_rejection = ""
+        self._last_image_rejection = ""
+        self._last_pose_rejected = False
         self._current_size: ImageSize | None = None
         self._last_image_ns: int | None = None
+        self._previous_offered_ns: int | None = None  # the last image offered, whatever became of it
+        # (stamp_ns, u, v) of detections and (stamp_ns, x, y, z) of poses, for the clock offset
+        self._image_motion: deque[tuple[int, float, float]] = deque(maxlen=MOTION_HISTORY)
+        self._pose_motion: deque[tuple[int, float, float, float]] = deque(maxlen=MOTION_HISTORY * 4)
+        self._lag_cache: tuple[tuple[int, int], PoseLag | None] = ((0, 0), None)
+        self._lag_computed_s = -math.inf
+        self._time_jumps = 0
+        self._size_changes: deque[int] = deque(maxlen=ALTERNATING_SIZE_CHANGES)
+        self._alternation_reported = False
         self._first_image_ns: int | None = None
         self._last_pose_ns: int | None = None
         self._latest_ns: int | None = None
@@ -234,6 +295,13 @@ class CalibrationSession:
                 f"saved observations were taken with target {saved_target}, but this session uses "
                 f"{self._metadata['target']}; move the saved observations ({OBSERVATIONS_FILE}, "
                 "journal_*.mcap) out of output_dir or set resume: false"
+            )
+        saved_camera = observations.metadata.get("camera_name")
+        if saved_camera is not None and saved_camera != self._metadata["camera_name"]:
+            raise ConfigurationError(
+                f"saved observations in {self.config.output_path} are of camera '{saved_camera}', but this "
+                f"session calibrates '{self._metadata['camera_name']}'; give each camera its own output_dir "
+                "(the default is ~/.ros/camcal/<camera_name>) or set resume: false"
             )
         for view in observations:
             try:
@@ -293,8 +361,21 @@ class CalibrationSession:
         with self._lock:
             self._poses_received += 1
             if not self.known_pose:
-                return PoseDecision(False, "planar mode: poses are not used")
+                return PoseDecision(False, "planar mode: poses are not used", code=sync.POSE_NOT_USED)
+            if self.config.pose_time_offset_s and _as_stamp(stamp_ns) is not None:
+                stamp_ns = int(stamp_ns) - int(round(self.config.pose_time_offset_s * 1e9))
             decision = self._poses.add(T_world_tracked, stamp_ns, frame_id)
+            if decision.code == sync.POSE_WRONG_FRAME and self._may_change_world_frame():
+                # the frame came from a pose no view used (a stray message before the real
+                # stream): follow the stream instead of refusing it from now on
+                self._warn(
+                    f"pose frame changed from '{self._poses.world_frame}' to '{frame_id}' before any view used "
+                    f"a pose: now taking poses in '{frame_id}' (set world_frame to fix it)"
+                )
+                self._poses.clear()
+                self._poses.world_frame = str(frame_id)
+                decision = self._poses.add(T_world_tracked, stamp_ns, frame_id)
+            self._last_pose_rejected = not decision.accepted
             if not decision.accepted:
                 self._poses_rejected += 1
                 self._last_pose_rejection = decision.reason
@@ -305,9 +386,18 @@ class CalibrationSession:
                 self._drop_pending("pose time went backwards; waiting images dropped")
                 self._selector.reset_motion()
             self._last_pose_ns = stamp_ns
+            if stamp_ns < MAX_MOTION_STAMP_NS:  # int64 arrays in pose_lag()
+                x, y, z = (float(c) for c in np.asarray(T_world_tracked, dtype=np.float64)[:3, 3])
+                self._pose_motion.append((stamp_ns, x, y, z))
             self._advance_time(stamp_ns)
             self._resolve_pending()
             return decision
+
+    def _may_change_world_frame(self) -> bool:
+        """The world frame was adopted from the data and no view holds a pose in it yet (lock held)."""
+        if self.config.world_frame:
+            return False
+        return not any(v.T_world_tracked is not None for v in self._observations.views)
 
     def add_image(self, image: np.ndarray, stamp_ns: int) -> FrameDecision:
         """Detect the target in ``image`` and decide whether it becomes a view.
@@ -344,6 +434,9 @@ class CalibrationSession:
         if not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or image.size == 0:
             shape = getattr(image, "shape", None)
             return self._reject_now(stamp, BAD_IMAGE, f"image must be an (H, W) or (H, W, C) array, got shape {shape}")
+        out_of_order = self._check_order(stamp)
+        if out_of_order is not None:
+            return out_of_order
         size = (int(image.shape[1]), int(image.shape[0]))
         try:
             detection = self._detect(image, self.target)  # outside the lock: it may take a while
@@ -384,9 +477,12 @@ class CalibrationSession:
         with self._lock:
             self._note_frame(stamp, view.image_size)
             self._frames_detected += 1
+            if self.known_pose and stamp < MAX_MOTION_STAMP_NS:
+                u, v = (float(c) for c in np.mean(view.image_points, axis=0))
+                self._image_motion.append((stamp, u, v))
             self._expire_pending()
             quality = self._selector.check_frame(view)
-            if not quality.accepted:
+            if not quality.accepted or quality.geometry is None:
                 return self._rejected(stamp, quality.reason, quality.detail, view.image_size)
             if not self.known_pose:
                 return self._try_accept(view, quality.geometry)
@@ -432,21 +528,40 @@ class CalibrationSession:
             out, self._outbox = self._outbox, []
             return out
 
+    def _check_order(self, stamp: int) -> FrameDecision | None:
+        """The image stamp rule (see Threading): the rejection of a repeated or reordered image, else None."""
+        with self._lock:
+            previous = self._previous_offered_ns
+            self._previous_offered_ns = stamp  # even a backwards one: after a loop the stream goes on from there
+            if previous is None or stamp > previous or previous - stamp > IMAGE_REORDER_TOLERANCE_S * 1e9:
+                return None
+            self._frames_seen += 1
+            return self._rejected(
+                stamp,
+                IMAGE_NOT_AFTER_PREVIOUS,
+                f"image stamp {stamp * 1e-9:.6f} s is not after the previous image's {previous * 1e-9:.6f} s",
+                None,
+            )
+
     # ------------------------------------------------------------------ internals (lock held)
 
     def _reject_now(self, stamp: int, reason: str, detail: str, size: ImageSize | None = None) -> FrameDecision:
         with self._lock:
             if size is not None:
-                self._note_frame(stamp, size)
+                # a frame without the target (a stray 2x2 image, another publisher) does not
+                # make its size the one calibrated: only a detection does
+                self._note_frame(stamp, size, sets_size=False)
             else:
                 self._frames_seen += 1
+            if reason == BAD_IMAGE:
+                self._last_image_rejection = detail
             return self._rejected(stamp, reason, detail, size)
 
     def _rejected(self, stamp: int, reason: str, detail: str, size: ImageSize | None) -> FrameDecision:
         self._rejections[reason] += 1
         return FrameDecision(stamp, REJECTED, reason, detail, None, self._n_views(size or self._current_size))
 
-    def _note_frame(self, stamp: int, size: ImageSize) -> None:
+    def _note_frame(self, stamp: int, size: ImageSize, sets_size: bool = True) -> None:
         self._frames_seen += 1
         if self._first_image_ns is None:
             self._first_image_ns = stamp
@@ -454,6 +569,7 @@ class CalibrationSession:
         if last is None or stamp > last:
             self._last_image_ns = stamp
         elif stamp < last - IMAGE_REORDER_TOLERANCE_S * 1e9:
+            self._time_jumps += 1
             self._warn(
                 f"image time went backwards by {(last - stamp) * 1e-9:.3f} s (bag replayed in a loop or "
                 "simulated clock reset?): pose buffer and waiting images cleared"
@@ -466,13 +582,26 @@ class CalibrationSession:
             self._last_pose_ns = None
             self._last_image_ns = stamp
         self._advance_time(stamp)
+        if not sets_size:
+            return
         if self._current_size is not None and size != self._current_size:
-            kept = self._n_views(self._current_size)
-            self._warn(
-                f"image size changed from {_size_text(self._current_size)} to {_size_text(size)}: "
-                f"the {kept} views at {_size_text(self._current_size)} are kept apart; "
-                f"calibrate() now uses {_size_text(size)}"
-            )
+            self._size_changes.append(stamp)
+            recent = [t for t in self._size_changes if t >= stamp - 10 * 10**9]
+            if len(recent) >= ALTERNATING_SIZE_CHANGES:
+                if not self._alternation_reported:
+                    self._alternation_reported = True
+                    self._warn(
+                        f"image size alternates between {_size_text(self._current_size)} and {_size_text(size)} "
+                        f"({len(recent)} changes in 10 s): two publishers on {self.config.image_topic}? Views "
+                        "are kept per size, but the alternation costs views; stop one of them"
+                    )
+            else:
+                kept = self._n_views(self._current_size)
+                self._warn(
+                    f"image size changed from {_size_text(self._current_size)} to {_size_text(size)}: "
+                    f"the {kept} views at {_size_text(self._current_size)} are kept apart; "
+                    f"calibrate() now uses {_size_text(size)}"
+                )
             self._selector.reset_motion()
         self._current_size = size
 
@@ -573,6 +702,37 @@ class CalibrationSession:
             pairs = [(v, g) for v, g in zip(self._observations.views, self._geometries) if v.image_size == size]
         return render_coverage_image(size, [v for v, _ in pairs], downscale, self._goals.grid, [g for _, g in pairs])
 
+    def pose_lag(self) -> PoseLag | None:
+        """How much later the pose stamps run than the images' (after ``pose_time_offset_s``), from the
+        target's motion (:func:`~camcal_ros.core.clock_offset.estimate_pose_lag`); None without evidence."""
+        with self._lock:
+            key = (len(self._image_motion) and self._image_motion[-1][0], len(self._pose_motion))
+            now = time.monotonic()
+            # a few ms of numpy: at most every LAG_REFRESH_S while streaming (status runs at up to 10 Hz)
+            if key == self._lag_cache[0] or now - self._lag_computed_s < LAG_REFRESH_S:
+                return self._lag_cache[1]
+            self._lag_computed_s = now
+            image_ns = np.array([e[0] for e in self._image_motion], dtype=np.int64)
+            image_uv = np.array([e[1:] for e in self._image_motion], dtype=np.float64).reshape(-1, 2)
+            pose_ns = np.array([e[0] for e in self._pose_motion], dtype=np.int64)
+            pose_xyz = np.array([e[1:] for e in self._pose_motion], dtype=np.float64).reshape(-1, 3)
+        with np.errstate(all="ignore"):  # a fuzzed 1e300 m pose must not warn: it only lowers the correlation
+            lag = estimate_pose_lag(image_ns, image_uv, pose_ns, pose_xyz)
+        with self._lock:
+            self._lag_cache = (key, lag)
+        return lag
+
+    def pose_lag_advice(self) -> str:
+        """``poses lag images by ~0.30 s: ...`` when the estimated lag matters, else ""."""
+        lag = self.pose_lag() if self.known_pose else None
+        if lag is None or abs(lag.lag_s) < REPORTED_POSE_LAG_S:
+            return ""
+        offset = self.config.pose_time_offset_s + lag.lag_s
+        which = "lag" if lag.lag_s > 0 else "lead"
+        return (
+            f"poses {which} images by ~{abs(lag.lag_s):.2f} s: check clock sync or set pose_time_offset_s: {offset:.2f}"
+        )
+
     def _no_pose_message(self) -> str | None:
         if not self.known_pose or self._latest_ns is None:
             return None
@@ -582,6 +742,12 @@ class CalibrationSession:
         silent_s = (self._latest_ns - since) * 1e-9
         if silent_s < self.config.no_pose_warning_s:
             return None
+        if self._last_pose_rejected:
+            # poses arrive but none is usable: say why, not "no poses"
+            return (
+                f"no usable poses on {self.config.pose_topic} for {silent_s:.0f} s: {self._poses_rejected} "
+                f"rejected, the last because {self._last_pose_rejection}"
+            )
         return f"no poses on {self.config.pose_topic} for {silent_s:.0f} s: publish the target pose or set mode: planar"
 
     def status(self) -> dict[str, Any]:
@@ -589,26 +755,38 @@ class CalibrationSession:
 
         Keys: ``mode``, ``image_size``, ``views_accepted`` (current size),
         ``views_by_size``, ``frames_seen``, ``frames_detected``,
-        ``frames_dropped``, ``frames_pending``, ``rejected`` (reason -> count),
+        ``frames_dropped``, ``frames_pending``, ``time_jumps`` (image time jumped
+        back: bag loop, simulator reset), ``pose_lag_s`` (estimated lateness of the
+        pose stamps, s, or None), ``rejected`` (reason -> count),
         ``poses_received``, ``poses_rejected``, ``last_pose_rejection``,
         ``world_frame``, ``coverage`` (axis -> progress in [0, 1]),
         ``grid_fraction``, ``enough_data``, ``advice`` (list of str),
         ``warnings`` (list of str), ``message`` (one line for a person).
         """
+        lag = self.pose_lag() if self.known_pose else None
+        lag_advice = self.pose_lag_advice()
         with self._lock:
             size = self._current_size
             coverage = self._coverage_locked(size)
             n_views = self._n_views(size)
             min_views = self.config.gates.min_views
-            enough = n_views >= min_views and coverage.complete
+            # the gates calibrate() is judged by that can be known before solving
+            enough = n_views >= min_views and coverage.grid_fraction >= self.config.gates.min_coverage
             advice = list(coverage.advice)
             no_pose = self._no_pose_message()
             if no_pose:
                 advice.insert(0, no_pose)
             if n_views < min_views:
                 advice.append(f"collect {min_views - n_views} more views (have {n_views}, gates.min_views {min_views})")
+            if lag_advice:
+                advice.insert(0, lag_advice)
             if no_pose:
                 message = no_pose
+            elif size is None and self._last_image_rejection:
+                message = (
+                    f"no usable images on {self.config.image_topic}: {self._rejections[BAD_IMAGE]} rejected, "
+                    f"the last: {self._last_image_rejection}"
+                )
             elif size is None:
                 message = f"waiting for images on {self.config.image_topic}"
             elif enough:
@@ -624,6 +802,8 @@ class CalibrationSession:
                 "frames_detected": self._frames_detected,
                 "frames_dropped": self._frames_dropped,
                 "frames_pending": len(self._pending),
+                "time_jumps": self._time_jumps,
+                "pose_lag_s": lag.lag_s if lag is not None else None,
                 "rejected": dict(sorted(self._rejections.items())),
                 "poses_received": self._poses_received,
                 "poses_rejected": self._poses_rejected,
@@ -652,14 +832,19 @@ class CalibrationSession:
         views = self._observations.views_for_size(size)
         if not views:
             others = ", ".join(f"{n} at {_size_text(s)}" for s, n in sizes.items()) or "none"
+            # no "pass image_size": the node's Trigger cannot; the camera as it is now is what is calibrated
             raise InsufficientDataError(
-                f"no views at image size {_size_text(size)} (views: {others}); collect views at this size "
-                "or pass image_size to calibrate another"
+                f"no views at image size {_size_text(size)}, the camera's current size (views: {others}); "
+                "collect views at this size"
             )
         return size, views, sizes
 
     def calibrate(self, image_size: ImageSize | None = None, **solver_options: Any):
-        """Calibrate from the views of one image size.
+        """``solve(...).result``: the calibration alone (see :meth:`solve`)."""
+        return self.solve(image_size, **solver_options).result
+
+    def solve(self, image_size: ImageSize | None = None, **solver_options: Any) -> SessionSolve:
+        """Calibrate from the views of one image size; the result with the views it used.
 
         Parameters
         ----------
@@ -671,12 +856,12 @@ class CalibrationSession:
 
         Returns
         -------
-        CalibrationResult
-            From :func:`~camcal_ros.core.calibrate.calibrate_known_poses`
+        SessionSolve
+            ``result`` from :func:`~camcal_ros.core.calibrate.calibrate_known_poses`
             (known_pose mode) or :func:`~camcal_ros.core.calibrate.calibrate_planar`.
             If the solver's outlier rejection left views out (a wrong pose, a
             mismatched detection), the result is that of a second solve from
-            scratch without them; :meth:`rejected_views` names them.
+            scratch without them; :attr:`SessionSolve.rejected_views` names them.
 
         Raises
         ------
@@ -700,7 +885,7 @@ class CalibrationSession:
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise CalibrationError(f"calibration failed: {type(exc).__name__}: {exc}") from exc
 
-    def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict):
+    def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict) -> SessionSolve:
         cfg = self.config
         # robust_loss, robust_scale_px, outlier_k_sigma from the config; the caller's win
         options = {**cfg.solver_options, **options}
@@ -722,12 +907,7 @@ class CalibrationSession:
                 result, views = self._solve_views(kept, size, options), kept
             except CalibrationError:
                 left_out = []  # keep the first result; its views_rejected name the views
-        with self._lock:
-            # the result is kept with its views so that its id() is not reused meanwhile
-            self._solved_views[id(result)] = (result, views, tuple(left_out))
-            while len(self._solved_views) > 4:  # only the latest results are asked about
-                self._solved_views.pop(next(iter(self._solved_views)))
-        return result
+        return SessionSolve(result, views, tuple(left_out))
 
     def _solve_views(self, views: tuple[View, ...], size: ImageSize, options: dict):
         from . import calibrate as solvers
@@ -754,41 +934,12 @@ class CalibrationSession:
             **options,
         )
 
-    def solved_views(self, result: Any) -> tuple[View, ...]:
-        """The views the solver was given for ``result``, in solver order.
-
-        ``result.views_used`` and ``result.views_rejected`` index into this
-        tuple (one of the last few results of this session; ``()`` otherwise).
-        """
-        with self._lock:
-            entry = self._solved_views.get(id(result))
-            return entry[1] if entry is not None and entry[0] is result else ()
-
-    def rejected_views(self, result: Any) -> list[tuple[View, str]]:
-        """``(view, reason)`` for every view left out of ``result`` (a wrong pose, a
-        mismatched detection), so a user can be told which image it was.
-
-        When the solver rejects views, :meth:`calibrate` solves again from scratch
-        without them (a gross outlier also spoils the initial estimate); the views
-        of both rounds are listed.
-        """
-        with self._lock:
-            entry = self._solved_views.get(id(result))
-        if entry is None or entry[0] is not result:
-            return []
-        _, solved, left_out = entry
-        out = list(left_out)
-        for index, reason in getattr(result, "views_rejected", ()) or ():
-            if 0 <= int(index) < len(solved):
-                out.append((solved[int(index)], str(reason)))
-        return out
-
-    def check_gates(self, result: Any) -> list[str]:
+    def check_gates(self, result: CalibrationResult) -> list[str]:
         """Every gate ``result`` fails, as sentences (empty: the calibration is good enough)."""
         gates = self.config.gates
         failed: list[str] = []
-        if not getattr(result, "success", True):
-            failed.append(f"the solver did not converge: {getattr(result, 'message', '')}")
+        if not result.success:
+            failed.append(f"the solver did not converge: {result.message}")
         rms = float(result.rms_px)
         if not math.isfinite(rms) or rms > gates.max_rms_px:
             failed.append(
@@ -796,7 +947,7 @@ class CalibrationSession:
                 "check the target dimensions and remove blurred views"
             )
         # the larger of the formal and the cross-validated std (CalibrationResult.std_for_gates)
-        std = getattr(result, "std_for_gates", None) or getattr(result, "std", {}) or {}
+        std = result.std_for_gates or {}
         for name in ("fx", "fy"):
             value = float(getattr(result.intrinsics, name))
             sigma = std.get(name)
@@ -808,17 +959,17 @@ class CalibrationSession:
                     f"{name} uncertainty {100 * relative:.2f} % exceeds gates.max_rel_std_f "
                     f"{100 * gates.max_rel_std_f:g} %: add tilted views at several distances"
                 )
-        at_ceiling = (getattr(result, "variance_components", None) or {}).get("at_ceiling")
+        at_ceiling = (result.variance_components or {}).get("at_ceiling")
         if at_ceiling:
             failed.append(
                 f"the estimated tracked-pose noise ({' and '.join(at_ceiling)}) reached its ceiling: the poses "
                 "disagree with the images far beyond tracker noise (a wrong pose, wrong frames or "
                 "T_tracked_target); keep outlier_k_sigma on, check the tracker, or set trust_poses: false"
             )
-        n_used = len(getattr(result, "views_used", ()) or ()) or len(getattr(result, "per_view_rms_px", ()))
+        n_used = len(result.views_used) or len(result.per_view_rms_px)
         if n_used < gates.min_views:
             failed.append(f"{n_used} views used, gates.min_views needs {gates.min_views}: collect more views")
-        coverage = self.coverage(tuple(result.image_size))
+        coverage = self.coverage((int(result.image_size[0]), int(result.image_size[1])))
         if coverage.grid_fraction < gates.min_coverage:
             hint = f": {coverage.advice[0]}" if coverage.advice else ""
             failed.append(
@@ -828,35 +979,6 @@ class CalibrationSession:
         return failed
 
     # ------------------------------------------------------------------ files
-
-    def save_calibration(self, result: Any, path: str | Path | None = None, alpha: float = 0.0) -> Path:
-        """Write ``result`` as camera YAML (atomically) inside ``output_dir``.
-
-        Parameters
-        ----------
-        result : CalibrationResult
-        path : str or Path, optional
-            Default ``<camera_name>.yaml`` (sanitised), relative to ``output_dir``.
-        alpha : float
-            Free scaling of the rectified image (see
-            :meth:`~camcal_ros.core.camera_yaml.CameraCalibration.from_intrinsics`).
-
-        Returns
-        -------
-        Path
-            The written file.
-
-        Raises
-        ------
-        ConfigurationError
-            If ``path`` lies outside ``output_dir``.
-        """
-        from .camera_yaml import CameraCalibration, sanitize_camera_name, write_camera_yaml
-
-        name = sanitize_camera_name(self.config.camera_name)
-        target = resolve_inside(self.config.output_path, path if path is not None else f"{name}.yaml")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        return write_camera_yaml(target, CameraCalibration.from_result(result, camera_name=name, alpha=alpha))
 
     def save_observations(self, path: str | Path | None = None) -> Path:
         """Save every view (atomically) inside ``output_dir`` (default ``observations.npz``).

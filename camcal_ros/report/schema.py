@@ -104,7 +104,7 @@ def build_report(
     truth, comparison : dict, optional
         Ground truth of a synthetic recording and :func:`compare_with_truth` of it.
 
-    Node: ``build_report(result, views=session.solved_views(result),
+    Node: ``build_report(result, views=solve.views,
     source={"kind": "node", "node": name, "image_topic": ...}, config=...)``.
     """
     import numpy as np

@@ -9,7 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 import ros_harness
 from availability import REQUIRE_ROS, skip_or_fail
 

@@ -13,7 +13,6 @@ import threading
 from pathlib import Path
 
 import pytest
-
 import ros_harness
 
 ros_harness.require_ros()
@@ -23,7 +22,7 @@ import scene  # noqa: E402
 from fault_harness import Camera, NodeProcess, StatusListener  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from camcal_ros.bag.journal import load_journals  # noqa: E402
+from camcal_ros.bag.journal import load_journals, scan_journal  # noqa: E402
 
 IMAGE_TOPIC = "/resume/image_raw"
 POSE_TOPIC = "/resume/pose"
@@ -35,12 +34,18 @@ def frames():
 
 
 def _params(tmp_path: Path) -> Path:
-    return fault_harness.write_params(tmp_path / "camcal.yaml", {
-        "mode": "known_pose", "image_topic": IMAGE_TOPIC, "pose_topic": POSE_TOPIC,
-        # reliable: every frame the camera sends reaches the node (the test counts views)
-        "image_reliability": "reliable", "pose_reliability": "reliable",
-        "gates": {"min_views": 8},
-    })
+    return fault_harness.write_params(
+        tmp_path / "camcal.yaml",
+        {
+            "mode": "known_pose",
+            "image_topic": IMAGE_TOPIC,
+            "pose_topic": POSE_TOPIC,
+            # reliable: every frame the camera sends reaches the node (the test counts views)
+            "image_reliability": "reliable",
+            "pose_reliability": "reliable",
+            "gates": {"min_views": 8},
+        },
+    )
 
 
 @pytest.mark.slow  # 7 s on the 2-core machine (full suite, --durations)
@@ -55,8 +60,10 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
         camera.wait_for_node()
         status.wait(lambda s: s["session"]["frames_seen"] == 0, "the first node's ~/status", timeout_s=30.0)
         # Collect at 10 Hz in the background; kill the process while frames are still arriving.
-        playing = threading.Thread(target=lambda: published.extend(
-            camera.view(f.image, f.T_world_tracked, pause_s=0.1) for f in frames[:10]), daemon=True)
+        playing = threading.Thread(
+            target=lambda: published.extend(camera.view(f.image, f.T_world_tracked, pause_s=0.1) for f in frames[:10]),
+            daemon=True,
+        )
         playing.start()
         status.wait(lambda s: s["session"]["views_accepted"] >= 6, "6 views on ~/status", timeout_s=30.0)
         first.kill()
@@ -76,8 +83,12 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
 
     since = status.count()
     with NodeProcess(params, {"output_dir": out, "resume": True}, tmp_path / "second.log") as second:
-        resumed = status.wait(lambda s: s["resumed"] is not None, "the resumed node's ~/status",
-                              timeout_s=fault_harness.START_TIMEOUT_S, since=since)
+        resumed = status.wait(
+            lambda s: s["resumed"] is not None,
+            "the resumed node's ~/status",
+            timeout_s=fault_harness.START_TIMEOUT_S,
+            since=since,
+        )
         # at most the last second may be missing; with the journal nothing is
         assert resumed["resumed"]["views"] == len(stamps) >= n_reported
         assert resumed["resumed"]["source"] == "journal"
@@ -88,8 +99,18 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
         camera.wait_for_node()
         for frame in frames[10:]:
             camera.view(frame.image, frame.T_world_tracked, pause_s=0.1)
-        after = status.wait(lambda s: s["session"]["views_accepted"] >= len(stamps) + 3,
-                            "views after the resume", timeout_s=30.0, since=since)
+        try:
+            after = status.wait(
+                lambda s: s["session"]["views_accepted"] >= len(stamps) + 3,
+                "views after the resume",
+                timeout_s=30.0,
+                since=since,
+            )
+        except BaseException:  # shown by pytest with the failure: what the node saw and said
+            last = status.last or {}
+            print("last ~/status session:", last.get("session"), "rejected:", last.get("rejected"))
+            print("node output:", second.output()[-3000:])
+            raise
         assert after["journal"]["views_written"] >= 3  # a new journal file of this run
         client = ros.node("resume_client").create_client(Trigger, "/camcal/calibrate")
         response = ros.call(client, Trigger.Request(), timeout_s=60.0)
@@ -98,6 +119,8 @@ def test_sigkill_mid_collection_then_resume_keeps_every_reported_view(ros, tmp_p
 
     files = sorted(p.name for p in out.glob("journal_*.mcap"))
     assert files == ["journal_0001.mcap", "journal_0002.mcap"]
+    # Ctrl-C: exit 0 above, and the journal of that run finished (summary and footer), not cut
+    assert scan_journal(out / "journal_0002.mcap").complete
 
 
 def test_resume_starts_after_a_reset_and_falls_back_to_saved_observations(ros, tmp_path, frames):
@@ -108,28 +131,36 @@ def test_resume_starts_after_a_reset_and_falls_back_to_saved_observations(ros, t
     from camcal_ros.ros.node import CalibrationNode
 
     out = tmp_path / "out"
-    config = SessionConfig.from_params({"mode": "planar", "output_dir": str(out), "selection": {"motion_window_s": 0.0}})
+    config = SessionConfig.from_params(
+        {"mode": "planar", "output_dir": str(out), "selection": {"motion_window_s": 0.0}}
+    )
     older = CalibrationSession(config)  # an older run that only saved observations.npz (no journal)
     saved = sum(older.add_image(f.image, (k + 1) * 10**9).accepted for k, f in enumerate(frames[:4]))
     older.save_observations()
     assert saved == 4
 
     def start():
-        overrides = [Parameter("mode", value="planar"), Parameter("output_dir", value=str(out)),
-                     Parameter("resume", value=True), Parameter("selection.motion_window_s", value=0.0)]
+        overrides = [
+            Parameter("mode", value="planar"),
+            Parameter("output_dir", value=str(out)),
+            Parameter("resume", value=True),
+            Parameter("selection.motion_window_s", value=0.0),
+        ]
         return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
 
     node = start()
     status = node.status()
     assert status["resumed"]["source"] == "observations.npz" and status["resumed"]["views"] == 4
-    assert status["journal"]["views_written"] == 4  # the saved views now live in the journal too
+    # no new view, so no journal file: observations.npz still holds every view
+    assert status["journal"]["views_written"] == 0 and not list(out.glob("journal_*.mcap"))
     ros.remove(node)
 
-    node = start()  # from the journal this time
+    node = start()  # from observations.npz again
     resumed = node.status()["resumed"]
-    assert (resumed["source"], resumed["views"]) == ("journal", 4)
+    assert (resumed["source"], resumed["views"]) == ("observations.npz", 4)
     reset = ros.call(ros.node("reset_client").create_client(Trigger, "/camcal/reset"), Trigger.Request())
     assert reset.success
+    assert len(list(out.glob("journal_*.mcap"))) == 1  # the reset is recorded: a resume must not undo it
     ros.remove(node)
 
     node = start()  # a reset is not undone by a resume, though observations.npz still holds 4 views
