@@ -569,17 +569,10 @@ def run_check_many(recordings: Sequence[str], spec: Any, args: argparse.Namespac
 
 
 def calibrate_spec_from_args(args: argparse.Namespace) -> CalibrateSpec:
-    """The fleet spec of ``camcal calibrate``'s arguments.
+    """The fleet spec of ``camcal calibrate``'s arguments."""
+    from .commands.calibrate_bag import overrides_from_args
 
-    Adapter: mirrors ``calibrate_bag._overrides`` (private there; the integrator
-    may make it public and call it here).
-    """
-    from .commands.calibrate_images import parse_fix
-
-    keys = ("image_topic", "pose_topic", "mode", "model", "camera_name", "pose_noise", "pose_sigma_m", "pose_sigma_deg")
-    overrides: dict[str, Any] = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
-    if getattr(args, "fix", None) is not None:
-        overrides["fix"] = list(parse_fix(args.fix))
+    overrides = overrides_from_args(args)
     return CalibrateSpec(
         output_dir=str(args.output),
         report=bool(getattr(args, "report", None)),

@@ -240,3 +240,21 @@ def test_calibrate_many_writes_one_calibration_per_recording(fleet_dir, monkeypa
     assert [t["verdict"] for t in table] == ["calibrated", "calibrated", "error"]
     assert table[0]["fx"] == table[1]["fx"]  # identical recordings, identical calibrations
     assert "corrupt" in table[2]["recording"] and table[2]["error"]
+
+
+def test_camcal_calibrate_takes_several_recordings(fleet_dir, monkeypatch, capsys):
+    """``camcal calibrate A B --output DIR``: one calibration per recording, as one would run them one by one."""
+    monkeypatch.setattr(fleet, "dask_available", lambda: False)  # the cluster path is tested above
+    d = fleet_dir["dir"] / "calibrate-cli"
+    recordings = []
+    for robot in ("robot-a", "robot-b"):
+        (d / robot).mkdir(parents=True)
+        recordings.append(d / robot / "night.mcap")
+        shutil.copyfile(fleet_dir["dir"] / "source" / "cal.mcap", recordings[-1])
+    out = d / "out"
+    assert main(["calibrate", *map(str, recordings), "--output", str(out)]) == 0
+    single = d / "single.yaml"
+    assert main(["calibrate", str(recordings[0]), "--output", str(single)]) == 0  # one recording: a file, as before
+    written = sorted(p.name for p in out.glob("*.yaml"))
+    assert written == ["robot-a_night.yaml", "robot-b_night.yaml"]
+    assert (out / "robot-a_night.yaml").read_text() == single.read_text()

@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..fleet import add_fleet_arguments, expand_recordings, run_calibrate_many, wants_fleet
+from ..report.truth import compare_with_truth
 from .calibrate_images import add_model_arguments, parse_fix
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -329,10 +331,8 @@ def feed_recording(
 
 # ----------------------------------------------------------------------------- report
 
-# moved to camcal_ros.report (one report producer, one truth comparison); imported back
-# for the callers of this module
-from ..report.truth import compare_with_truth  # noqa: E402
-from ..report.truth import transform_error as _transform_error  # noqa: E402, F401
+# compare_with_truth lives in camcal_ros.report.truth (one report producer, one truth
+# comparison); it is imported at the top of this module for its callers.
 
 
 def build_report(
@@ -500,7 +500,13 @@ def register(subparsers) -> None:
             "from the params apply: a failed gate exits with status 1 and writes nothing."
         ),
     )
-    p.add_argument("bag", type=Path, metavar="BAG", help=".mcap file or rosbag2 folder")
+    p.add_argument(
+        "bag",
+        nargs="+",
+        metavar="BAG",
+        help=".mcap file or rosbag2 folder; several (paths, globs, fsspec URLs) calibrate one camera each, "
+        "in parallel on Dask when installed, --output then being a directory",
+    )
     p.add_argument(
         "--params", type=Path, default=None, help="ROS 2 params file (default: the package's config/camcal.yaml)"
     )
@@ -521,12 +527,16 @@ def register(subparsers) -> None:
     )
     add_model_arguments(p)
     p.add_argument("--camera-name", help="camera_name written to the YAML (default: from the params)")
-    p.add_argument("--output", "-o", type=Path, required=True, help="camera YAML to write")
+    p.add_argument(
+        "--output", "-o", type=Path, required=True, help="camera YAML to write (a directory with several recordings)"
+    )
     p.add_argument("--report", type=Path, help="JSON report to write (input of camcal report)")
+    add_fleet_arguments(p)
     p.set_defaults(func=run)
 
 
-def _overrides(args: argparse.Namespace) -> dict:
+def overrides_from_args(args: argparse.Namespace) -> dict:
+    """The params-file overrides that ``camcal calibrate``'s options stand for (also used by the fleet)."""
     overrides: dict[str, Any] = {}
     for key in (
         "image_topic",
@@ -547,6 +557,15 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    if len(args.bag) == 1 and Path(args.bag[0]).exists() and not wants_fleet(args):
+        # one recording, as before: a file or a rosbag2 folder, read by BagReader as it is
+        args.bag = Path(args.bag[0])
+        return run_one(args)
+    return run_calibrate_many(expand_recordings(args.bag), args)
+
+
+def run_one(args: argparse.Namespace) -> int:
+    """``camcal calibrate`` of one recording (``args.bag`` a path)."""
     from ..bag.reader import BagReader, RecordingError
     from ..core.camera_yaml import CameraCalibration, write_camera_yaml
     from ..core.errors import CalibrationError, InsufficientDataError
@@ -555,7 +574,7 @@ def run(args: argparse.Namespace) -> int:
     from ._console import Progress
 
     params_path = args.params if args.params is not None else default_params_path()
-    config, node_params = load_parameters(params_path, _overrides(args), args.node_name)
+    config, node_params = load_parameters(params_path, overrides_from_args(args), args.node_name)
     reader = BagReader(args.bag)
     topics = reader.topics()
     image_topic, pose_topic = resolve_topics(topics, config, str(node_params.get("image_transport", "raw")))

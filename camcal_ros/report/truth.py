@@ -73,7 +73,7 @@ def compare_with_truth(result, truth: dict) -> dict:
         ``parameters``: list of ``{name, estimate, truth, error, std,
         error_sigma}`` (``std`` None for a parameter held fixed);
         ``extrinsic`` (known-pose mode): ``T_camera_world`` error (see
-        :func:`_transform_error`); ``target_offset`` when ``T_tracked_target``
+        :func:`transform_error`); ``target_offset`` when ``T_tracked_target``
         was estimated; ``notes``: what could not be compared and why.
     """
     import numpy as np
