@@ -622,7 +622,7 @@ def parse_journal(data: bytes, source: str = "<journal>") -> JournalContents:
             for message in _chunk_messages(body, offset, schemas, channels):
                 channel = channels.get(message.channel_id)
                 schema = schemas.get(channel.schema_id) if channel is not None else None
-                if schema is None:
+                if channel is None or schema is None:
                     raise _Stop(f"message of unknown channel {message.channel_id}", offset)
                 if schema.name not in (EVENT_SCHEMA, OBSERVATION_SCHEMA):
                     continue  # another kind of MCAP file (checked below), or a newer camcal's record
@@ -643,7 +643,8 @@ def parse_journal(data: bytes, source: str = "<journal>") -> JournalContents:
                             )
                         started = True
                         resumed = bool(record.get("resumed", False))
-                        metadata = record.get("metadata") if isinstance(record.get("metadata"), dict) else {}
+                        given = record.get("metadata")
+                        metadata = given if isinstance(given, dict) else {}
                     elif event == "reset":
                         views.clear()
                         reset = True

@@ -448,6 +448,12 @@ class CircleGrid:
         return "acircles" if self.asymmetric else "circles"
 
     @property
+    def _diameter(self) -> float:
+        """``diameter_m`` as ``__post_init__`` left it: always set (0.4 x spacing by default)."""
+        assert self.diameter_m is not None
+        return self.diameter_m
+
+    @property
     def pattern_size(self) -> tuple[int, int]:
         """``(cols, rows)`` as OpenCV's ``patternSize``."""
         return (self.cols, self.rows)
@@ -471,7 +477,7 @@ class CircleGrid:
     def description(self) -> str:
         kind = "asymmetric" if self.asymmetric else "symmetric"
         return (
-            f"{kind} circle grid {self.cols}x{self.rows}, spacing {_mm(self.spacing_m)}, circles {_mm(self.diameter_m)}"
+            f"{kind} circle grid {self.cols}x{self.rows}, spacing {_mm(self.spacing_m)}, circles {_mm(self._diameter)}"
         )
 
     def to_config(self) -> dict[str, Any]:
@@ -488,7 +494,7 @@ class CircleGrid:
         """Printed reflectance at points of the target plane (see :meth:`Chessboard.intensity_at`)."""
         xy = _as_xy(xy_target)
         s = self.spacing_m
-        r2 = (0.5 * self.diameter_m) ** 2
+        r2 = (0.5 * self._diameter) ** 2
         inside = np.zeros(len(xy), dtype=bool)
         # A point can only be covered by a circle of one of the two rows around it,
         # and within a row only by the nearest centre (diameter < 0.8 x spacing).

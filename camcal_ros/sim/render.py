@@ -243,6 +243,7 @@ def render_target(
 
     if isinstance(background, str):
         if background == "clutter":
+            assert rng is not None  # checked above
             scene = clutter_background((width, height), rng)
         elif background == "gray":
             scene = np.full((height, width), 0.5)
@@ -295,6 +296,7 @@ def render_target(
         image = cv2.GaussianBlur(image, (0, 0), sigmaX=float(blur_sigma_px), borderType=cv2.BORDER_REPLICATE)
     image = image * 255.0
     if noise_sigma > 0.0:
+        assert rng is not None  # checked above
         image = image + rng.normal(0.0, float(noise_sigma), size=image.shape)
     return np.clip(np.rint(image), 0, 255).astype(np.uint8)
 
