@@ -45,12 +45,8 @@ test-main: venv
 
 # Core and node tests on the Jazzy stack (packaging is Kilted's: setup.py is stack-independent).
 # The core's independence of rclpy is test/test_core_purity.py's job (it blocks the imports).
-# Deselected, a known difference rather than a bug here: the shipped message texts
-# (camcal_ros/bag/schemas) are Kilted's, and Jazzy's builtin_interfaces/Time differs from them
-# in a comment only; that test compares them byte for byte (it used to skip: no ROS here).
-JAZZY_DESELECT := --deselect test/test_bag_schemas.py::test_shipped_texts_equal_the_installed_ros_definitions
 test-jazzy: jazzy-venv
-	$(JAZZY_ENV) CAMCAL_REQUIRE_ROS=1 PYTHONPATH=$(CURDIR) $(JAZZY)/bin/python -m pytest test --ignore=test/packaging $(JAZZY_DESELECT) -p no:cacheprovider
+	$(JAZZY_ENV) CAMCAL_REQUIRE_ROS=1 PYTHONPATH=$(CURDIR) $(JAZZY)/bin/python -m pytest test --ignore=test/packaging -p no:cacheprovider
 
 # ruff (lint + format check) and mypy over the package, as CI runs them.
 lint: venv

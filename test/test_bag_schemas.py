@@ -113,12 +113,32 @@ def test_image_definition_is_the_2232_bytes_rosbag2_writes():
     ]
 
 
+def _declarations(text: str) -> list[str]:
+    """The definition without comments and blank lines: what a decoder reads."""
+    lines = (line.split("#", 1)[0].rstrip() for line in text.splitlines())
+    return [line for line in lines if line]
+
+
+def _ros_distro_is_kilted() -> bool:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ros-rclpy").startswith("9.")
+    except PackageNotFoundError:
+        return False
+
+
 @pytest.mark.parametrize("type_name", TYPES)
 def test_shipped_texts_equal_the_installed_ros_definitions(type_name):
-    """The copies for pip users are the ROS files byte for byte (Kilted; same in Jazzy)."""
+    """The copies for pip users are Kilted's ROS files byte for byte; on Jazzy they declare
+    the same fields (its builtin_interfaces/Time differs in a comment only)."""
     if not _installed(type_name):
         skip_or_fail(f"{type_name} is not installed in this environment", REQUIRE_ROS)
-    assert schemas.message_definition(type_name, "shipped") == schemas.message_definition(type_name, "installed")
+    shipped = schemas.message_definition(type_name, "shipped")
+    installed = schemas.message_definition(type_name, "installed")
+    assert _declarations(shipped) == _declarations(installed)
+    if _ros_distro_is_kilted():
+        assert shipped == installed
 
 
 def test_shared_dependencies_are_listed_once_depth_first():
