@@ -33,7 +33,7 @@ setup(
         "mcap>=1.1",
         "mcap-ros2-support>=0.5",
     ],
-    extras_require={"test": ["pytest>=7", "hypothesis>=6"], "fleet": ["dask[distributed]>=2024.1", "fsspec>=2023.1"]},
+    extras_require={"test": ["pytest>=7", "hypothesis>=6"], "fleet": ["dask[distributed]>=2024.1", "fsspec>=2023.1", "pyarrow>=14"]},
     zip_safe=True,
     entry_points={
         "console_scripts": [
