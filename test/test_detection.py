@@ -26,13 +26,12 @@ from camcal_ros.core import (
     CircleGrid,
     Detection,
     DetectionError,
-    charuco_corners,
+    DetectorPaths,
     chessboard_search,
     circle_grids,
     detect,
     search_image,
 )
-from camcal_ros.core import detection as detection_module
 from camcal_ros.core.corner_consistency import check_corners
 from camcal_ros.core.detection import draw_detection
 
@@ -308,7 +307,16 @@ def test_real_fixed_11px_window_hurts_calibration(real_views):
 
 
 def _spy_on_full_searches(monkeypatch):
-    """Record ``(pixels searched, single attempt?)`` of every findChessboardCorners call."""
+    """Record ``(pixels searched, single attempt?)`` of every findChessboardCorners call.
+
+    A spy on a public OpenCV function, kept on purpose: these tests state what
+    a frame *without* a board costs in OpenCV's retry cascade, and detect()
+    returns None for such a frame, so there is no Detection to report it in;
+    a statistics channel only for this would be API surface no caller needs.
+    The spy sees every call because the detector looks ``cv2.findChessboardCorners``
+    up on the module at each call (``CALIB_CB_PLAIN`` in the flags marks a
+    single attempt).
+    """
     calls = []
     original = cv2.findChessboardCorners
     plain = getattr(cv2, "CALIB_CB_PLAIN", 0)
@@ -438,11 +446,11 @@ def test_crops_of_small_squares_are_decoded_at_full_resolution():
     size = (1280, 720)
     H = view_homography(BOARD_9x6, size, rng, fill=0.26, tilt=0.05, angle=0.2)
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    search = search_image._SearchImage(image, 640)
-    uv, strength, polarity = chessboard_search._saddle_points(search.image, 1.0)
-    regions = chessboard_search._lattice_regions(uv, strength, polarity, 54)
-    assert regions and regions[0].spacing_px < chessboard_search._FULL_RES_BELOW_SPACING_PX
-    decoded = chessboard_search._decode_region(search, regions[0], BOARD_9x6)
+    search = search_image.SearchImage(image, 640)
+    uv, strength, polarity = chessboard_search.saddle_points(search.image, 1.0)
+    regions = chessboard_search.lattice_regions(uv, strength, polarity, 54)
+    assert regions and regions[0].spacing_px < chessboard_search.FULL_RES_BELOW_SPACING_PX
+    decoded = chessboard_search.decode_region(search, regions[0], BOARD_9x6)
     assert decoded is not None
     view, corners, _ = decoded
     assert not view.downscaled and view.image.shape == (720, 1280)
@@ -528,34 +536,33 @@ def test_saddle_lattice_marks_every_corner_and_nothing_in_clutter():
     size = (640, 480)
     H = view_homography(BOARD_9x6, size, rng, fill=0.5, tilt=0.2)
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    uv, strength, polarity = chessboard_search._saddle_points(image, 1.0)
+    uv, strength, polarity = chessboard_search.saddle_points(image, 1.0)
     truth = _apply(H, BOARD_9x6.object_points[:, :2])
     nearest = np.linalg.norm(truth[:, None] - uv[None], axis=2).min(axis=1)
     assert np.all(nearest <= 1.5)
-    regions = chessboard_search._lattice_regions(uv, strength, polarity, 54)
+    regions = chessboard_search.lattice_regions(uv, strength, polarity, 54)
     assert len(regions) >= 1
     u0, v0, u1, v1 = regions[0].box
     assert np.all((truth >= [u0 - 2, v0 - 2]) & (truth <= [u1 + 2, v1 + 2]))
     assert 0.6 * 54 <= regions[0].count <= 1.2 * 54
     for _ in range(3):
-        uv, strength, polarity = chessboard_search._saddle_points(clutter(size, rng), 1.0)
-        assert len(uv) > 0 and chessboard_search._lattice_regions(uv, strength, polarity, 54) == []
+        uv, strength, polarity = chessboard_search.saddle_points(clutter(size, rng), 1.0)
+        assert len(uv) > 0 and chessboard_search.lattice_regions(uv, strength, polarity, 54) == []
 
 
 @pytest.mark.parametrize("seed", [19, 20])
-def test_quick_binary_decode_is_as_accurate_as_the_full_cascade(seed, monkeypatch):
+def test_quick_binary_decode_is_as_accurate_as_the_full_cascade(seed):
     """The corners of the single binary attempt are only good to 1-3 px; after
     refinement they agree with those from OpenCV's full cascade (the path taken
     on OpenCV 4.6, forced here) to 0.02 px."""
-    if not chessboard_search._HAS_PLAIN_FLAG:
+    if not DetectorPaths().chessboard_single_attempts:
         pytest.skip("this OpenCV has no CALIB_CB_PLAIN: the cascade is the only path")
     rng = np.random.default_rng(seed)
     H = view_homography(BOARD_9x6, (640, 480), rng, fill=rng.uniform(0.4, 0.7), tilt=0.2)
     image = render(BOARD_9x6, H, (640, 480), rng, background=clutter((640, 480), rng))
     quick = detect(image, BOARD_9x6)
     assert quick is not None and "(binary" in quick.method
-    monkeypatch.setattr(chessboard_search, "_HAS_PLAIN_FLAG", False)
-    cascade = detect(image, BOARD_9x6)
+    cascade = detect(image, BOARD_9x6, paths=DetectorPaths(chessboard_single_attempts=False))
     assert cascade is not None and "(cascade" in cascade.method
     np.testing.assert_array_equal(quick.ids, cascade.ids)
     assert rms(quick.image_points, cascade.image_points) <= 0.02
@@ -578,7 +585,7 @@ def test_boards_cut_by_the_frame_or_covered_give_none_cheaply(monkeypatch):
     shifted[:, -(int(cut) - 20):] = 200  # the board runs off the left edge
     for frame in (covered, shifted):
         assert detect(frame, BOARD_9x6) is None
-    if chessboard_search._HAS_PLAIN_FLAG:
+    if DetectorPaths().chessboard_single_attempts:
         cascades = [pixels for pixels, single in calls if not single]
         assert all(pixels <= 640 * 480 / 4 for pixels in cascades), cascades
 
@@ -621,7 +628,27 @@ _CHARUCO_PATHS = [
 
 
 def test_charuco_api_is_chosen_by_feature():
-    assert charuco_corners._HAS_CHARUCO_DETECTOR == HAS_MODERN_CHARUCO
+    assert DetectorPaths().charuco_detector == HAS_MODERN_CHARUCO
+
+
+def test_paths_this_opencv_lacks_are_refused():
+    """A DetectorPaths naming an API the installed OpenCV lacks is an error that
+    says so, never a silent fallback to the other path."""
+    gray = np.full((480, 640), 128, np.uint8)
+    asked = [(BOARD_9x6, DetectorPaths(chessboard_single_attempts=True), hasattr(cv2, "CALIB_CB_PLAIN"), "CALIB_CB_PLAIN")]
+    if HAS_ARUCO:
+        asked += [
+            (CHARUCO, DetectorPaths(charuco_detector=True), HAS_MODERN_CHARUCO, "CharucoDetector"),
+            (CHARUCO, DetectorPaths(charuco_detector=False), HAS_LEGACY_CHARUCO, "interpolateCornersCharuco"),
+        ]
+    for target, paths, available, api in asked:
+        if available:
+            assert detect(gray, target, paths=paths) is None
+        else:
+            with pytest.raises(DetectionError, match=api):
+                detect(gray, target, paths=paths)
+    with pytest.raises(DetectionError, match="DetectorPaths"):
+        detect(gray, BOARD_9x6, paths="cascade")
 
 
 @pytest.mark.parametrize("modern", _CHARUCO_PATHS)
@@ -630,11 +657,11 @@ def test_charuco_full_board_matches_ground_truth(modern, seed):
     rng = np.random.default_rng(seed)
     H = view_homography(CHARUCO, (640, 480), rng, fill=0.75, tilt=0.15)
     gray = render(CHARUCO, H, (640, 480), rng)
-    det = detection_module._detect_charuco(gray, CHARUCO, 640, None, 6, modern=modern)
+    det = detect(gray, CHARUCO, paths=DetectorPaths(charuco_detector=modern))
     assert det is not None and not det.partial
     np.testing.assert_array_equal(det.ids, np.arange(24))
     assert rms(det.image_points, true_points(H, det)) <= TOL_RMS_PX
-    if modern == charuco_corners._HAS_CHARUCO_DETECTOR:  # the path detect() takes
+    if modern == DetectorPaths().charuco_detector:  # the path detect() takes by default
         public = detect(gray, CHARUCO)
         np.testing.assert_allclose(public.image_points, det.image_points)
 
@@ -654,7 +681,7 @@ def occluded_charuco():
 @pytest.mark.parametrize("modern", _CHARUCO_PATHS)
 def test_charuco_partial_view_matches_ground_truth(modern, occluded_charuco):
     H, gray, cut = occluded_charuco
-    det = detection_module._detect_charuco(gray, CHARUCO, 640, None, 6, modern=modern)
+    det = detect(gray, CHARUCO, paths=DetectorPaths(charuco_detector=modern))
     assert det is not None and det.partial
     assert 6 <= det.num_points < 24
     assert np.all(det.image_points[:, 0] < cut)  # nothing from the covered part
@@ -690,7 +717,7 @@ def test_ellipse_centre_offsets_match_the_imaged_disc():
     jac = abs(np.linalg.det(H)) / np.abs(p[:, 2]) ** 3  # |d(u,v)/d(x,y)| of a homography
     uv = p[:, :2] / p[:, 2:]
     centroid = (uv * jac[:, None]).sum(axis=0) / jac.sum()
-    offset = circle_grids._ellipse_centre_offsets(H, centre_xy, radius)[0]
+    offset = circle_grids.ellipse_centre_offsets(H, centre_xy, radius)[0]
     np.testing.assert_allclose(_apply(H, centre_xy)[0] + offset, centroid, atol=1e-4)
     assert np.hypot(*offset) > 0.05  # the correction matters at this tilt
 

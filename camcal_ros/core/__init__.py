@@ -30,6 +30,7 @@ if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the same names
     from .config import load_config as load_config
     from .deployed_calibration import DeployedCalibration as DeployedCalibration
     from .detection import Detection as Detection
+    from .detection import DetectorPaths as DetectorPaths
     from .detection import detect as detect
     from .detection import draw_detection as draw_detection
     from .dlt import decompose_projection_matrix as decompose_projection_matrix
@@ -183,6 +184,7 @@ _EXPORTS: dict[str, str] = {
     "detect": "detection",
     "draw_detection": "detection",
     "Detection": "detection",
+    "DetectorPaths": "detection",
     # files
     "read_camera_yaml": "camera_yaml",
     "read_camera_yaml_with_warnings": "camera_yaml",

@@ -18,9 +18,10 @@ import numpy as np
 
 from .targets import Charuco
 
-# Feature detection picks one of two OpenCV APIs by what the module offers:
-# >= 4.7 has CharucoDetector, 4.6 (opencv-contrib) has the free functions.
-_HAS_CHARUCO_DETECTOR = hasattr(cv2, "aruco") and hasattr(cv2.aruco, "CharucoDetector")
+#: whether this OpenCV (>= 4.7) has ``cv2.aruco.CharucoDetector``; 4.6
+#: (opencv-contrib) has the free functions instead. The default API of
+#: :func:`~camcal_ros.core.detection.detect` (``DetectorPaths.charuco_detector``).
+HAS_CHARUCO_DETECTOR: bool = hasattr(cv2, "aruco") and hasattr(cv2.aruco, "CharucoDetector")
 
 
 def _charuco_backend(board: Charuco, modern: bool):

@@ -5,10 +5,16 @@ Steps 2-4 of the cascade described in :mod:`camcal_ros.core.detection`:
 - **quick attempt**, :func:`_binary_attempt`: one ``findChessboardCorners``
   attempt (``CALIB_CB_PLAIN``) on the image binarised by Otsu's threshold and
   dilated;
-- **locate**, :func:`_saddle_points` and :func:`_lattice_regions`: saddle points
-  of the grey levels linked into lattice-like clusters (:class:`_Region`);
-- **decode**, :func:`_decode_region`: OpenCV's full cascade and/or single
+- **locate**, :func:`saddle_points` and :func:`lattice_regions`: saddle points
+  of the grey levels linked into lattice-like clusters (:class:`LatticeRegion`);
+- **decode**, :func:`decode_region`: OpenCV's full cascade and/or single
   attempts on a crop around a cluster.
+
+The locate and decode stages are public: they are the stages of the search,
+documented with their shapes and units and tested on their own (the evidence a
+board leaves, and what clutter leaves, is easier to pin down stage by stage than
+through :func:`~camcal_ros.core.detection.detect` alone). The rest of the
+module is private to :mod:`camcal_ros.core.detection`.
 
 :func:`_find_chessboard` runs them in turn and returns ``(view, corners, how)``:
 the image the corners were found in (the search image, or the full frame for
@@ -20,10 +26,12 @@ After refinement, :func:`_repair_misfits` refines again the corners left off
 the line through their lattice neighbours (``cells`` are ``(col, row)``
 lattice coordinates, :func:`_board_cells`).
 
-OpenCV without ``CALIB_CB_PLAIN`` (4.6; ``_HAS_PLAIN_FLAG`` False) has no
-single attempts: the quick attempt is then ``cv2.checkChessboard`` as a gate
-before the full search of the search image, and regions are decoded by the
-full cascade only.
+OpenCV without ``CALIB_CB_PLAIN`` (4.6; :data:`HAS_SINGLE_ATTEMPTS` False)
+has no single attempts: the quick attempt is then ``cv2.checkChessboard`` as a
+gate before the full search of the search image, and regions are decoded by the
+full cascade only. The functions that branch on it take ``single_attempts``
+(default: what this OpenCV offers), so that the 4.6 path also runs, and is
+tested, on newer OpenCV (``detect(..., paths=DetectorPaths(...))``).
 """
 
 from __future__ import annotations
@@ -44,14 +52,15 @@ from .corner_refinement import (
     _lattice_neighbour_distance,
     _median,
 )
-from .search_image import _scratch, _SearchImage
+from .search_image import SearchImage, _scratch
 from .targets import Chessboard
 
 # --------------------------------------------------------------------------- locating the board
 
-#: newer OpenCV (not 4.6) runs a single findChessboardCorners attempt on a binary
-#: image we made (CALIB_CB_PLAIN); without it only the full retry cascade exists
-_HAS_PLAIN_FLAG = hasattr(cv2, "CALIB_CB_PLAIN")
+#: whether this OpenCV (not 4.6) can run a single findChessboardCorners attempt
+#: on a binary image we made (CALIB_CB_PLAIN); without it only the full retry
+#: cascade exists. The default of every ``single_attempts`` parameter.
+HAS_SINGLE_ATTEMPTS: bool = hasattr(cv2, "CALIB_CB_PLAIN")
 _KERNEL_3x3 = np.ones((3, 3), np.uint8)
 #: saddle peaks are maxima over 5x5 pixels of the analysed image
 _SADDLE_NMS = np.ones((5, 5), np.uint8)
@@ -76,8 +85,9 @@ _CASCADE_MIN_FRACTION = 0.75
 _CASCADE_MAX_FRACTION = 1.25
 #: regions whose corners are closer than this (search px) cannot be decoded
 _REGION_MIN_SPACING_PX = 4.0
-#: below this corner spacing (search px) a downscaled frame is decoded at full resolution
-_FULL_RES_BELOW_SPACING_PX = 12.0
+#: below this corner spacing (search px) a region of a downscaled frame is
+#: decoded at full resolution (:func:`decode_region`)
+FULL_RES_BELOW_SPACING_PX = 12.0
 #: pixels Otsu's threshold is computed from
 _OTSU_SAMPLES = 20000
 #: at most this many regions are decoded per analysed image
@@ -109,23 +119,56 @@ _FINER_MIN_SADDLE_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
-class _Region:
-    """A cluster of lattice-like saddle points: where a chessboard may be."""
+class LatticeRegion:
+    """A cluster of lattice-like saddle points: where a chessboard may be.
 
-    box: tuple[float, float, float, float]  # (u0, v0, u1, v1) of the saddles, search px
-    spacing_px: float  # 90th percentile nearest-neighbour distance, search px
-    count: int  # saddles in the cluster
+    Output of :func:`lattice_regions`, input of :func:`decode_region`.
+
+    Attributes
+    ----------
+    box : (float, float, float, float)
+        ``(u0, v0, u1, v1)``, the bounding box of the cluster's saddles, pixels
+        ``(u, v)`` of the search image.
+    spacing_px : float
+        90th percentile of the saddles' nearest-neighbour distances, search-image
+        pixels: about the imaged corner spacing.
+    count : int
+        Saddles in the cluster.
+    """
+
+    box: tuple[float, float, float, float]
+    spacing_px: float
+    count: int
 
 
-def _saddle_points(image: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """X-junction candidates: ``(uv (N, 2), strength (N,), polarity (N, 2))``.
+def saddle_points(image: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X-junction candidates: the first step of locating a board.
 
-    ``uv`` in pixels of an image ``scale`` times the size of ``image`` (the search
-    image). A chessboard corner is a saddle of the grey levels: the Hessian
-    determinant is strongly negative there and the gradient vanishes. ``polarity``
-    is the unit traceless part of the Hessian, ``(Ixy, (Ixx - Iyy) / 2)``: it
-    flips sign between neighbouring corners of a chessboard, whose dark and light
-    quadrants are swapped.
+    A chessboard corner is a saddle of the grey levels: the Hessian determinant
+    is strongly negative there and the gradient vanishes. Peaks of
+    ``R = Ixy^2 - Ixx Iyy`` (3x3 Sobel after a 3x3 Gaussian) over 5x5 pixels,
+    above ``_SADDLE_FLOOR`` and ``_SADDLE_GRADIENT_WEIGHT`` times the squared
+    gradient there, are kept.
+
+    Parameters
+    ----------
+    image : (h, w) uint8
+        The image analysed: the search image, or a copy of it shrunk by ``scale``.
+    scale : float
+        Size of the search image over that of ``image`` (1.0, or 2.0 for the
+        half-resolution level); ``uv`` is returned in search-image pixels.
+
+    Returns
+    -------
+    uv : (N, 2) float64
+        Saddle positions, pixels ``(u, v)`` of the search image, to the pixel
+        of ``image``.
+    strength : (N,) float64
+        ``R`` at each saddle (squared grey levels, 3x3 Sobel scale).
+    polarity : (N, 2) float64
+        Unit traceless part of the Hessian, ``(Ixy, (Ixx - Iyy) / 2)``
+        normalised: it flips sign between neighbouring corners of a chessboard,
+        whose dark and light quadrants are swapped.
     """
     shape = image.shape
     smooth = cv2.GaussianBlur(image, (3, 3), 0, dst=_scratch("saddle smooth", shape))
@@ -161,13 +204,28 @@ def _saddle_points(image: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndar
     return uv, strength, polarity
 
 
-def _lattice_regions(uv: np.ndarray, strength: np.ndarray, polarity: np.ndarray, n_corners: int) -> list[_Region]:
-    """Clusters of saddles that sit on a chessboard-like lattice, largest first.
+def lattice_regions(uv: np.ndarray, strength: np.ndarray, polarity: np.ndarray, n_corners: int) -> list[LatticeRegion]:
+    """Clusters of saddles that sit on a chessboard-like lattice, largest first:
+    the second step of locating a board.
 
     A saddle is on a lattice when at least two saddles of opposite polarity lie
     within ``_LATTICE_REACH`` of its (and their) nearest-neighbour distance: a
     board's corner has two such neighbours, an edge corner three, an inner one
     four, while isolated saddles of clutter rarely have any.
+
+    Parameters
+    ----------
+    uv, strength, polarity : (N, 2), (N,), (N, 2) float
+        The saddles, as returned by :func:`saddle_points` (search-image pixels).
+    n_corners : int
+        Inner corners of the board looked for (``rows * cols``).
+
+    Returns
+    -------
+    list of LatticeRegion
+        At most ``_MAX_REGIONS`` clusters of at least ``_REGION_MIN_FRACTION *
+        n_corners`` saddles, corners at least ``_REGION_MIN_SPACING_PX`` apart;
+        empty when no board-sized lattice is in view (the frame is rejected).
     """
     need = int(np.ceil(_REGION_MIN_FRACTION * n_corners))
     if len(uv) < need:
@@ -200,7 +258,7 @@ def _lattice_regions(uv: np.ndarray, strength: np.ndarray, polarity: np.ndarray,
         if spacing < _REGION_MIN_SPACING_PX:
             continue
         lo, hi = uv[pick].min(axis=0), uv[pick].max(axis=0)
-        regions.append(_Region((lo[0], lo[1], hi[0], hi[1]), spacing, int(counts[lab])))
+        regions.append(LatticeRegion((lo[0], lo[1], hi[0], hi[1]), spacing, int(counts[lab])))
     return regions
 
 
@@ -219,7 +277,7 @@ def _linked_components(neighbours: np.ndarray) -> np.ndarray:
     return label
 
 
-def _crop_box(region: _Region, view: _SearchImage, search: _SearchImage) -> tuple[int, int, int, int]:
+def _crop_box(region: LatticeRegion, view: SearchImage, search: SearchImage) -> tuple[int, int, int, int]:
     """Integer crop ``(u0, v0, u1, v1)`` of ``view.image`` around ``region`` (found in ``search``).
 
     The margin of two corner spacings holds the outer squares and a quiet zone
@@ -263,18 +321,43 @@ def _binary_attempt(image: np.ndarray, board: Chessboard, dilations: int) -> np.
     return None
 
 
-def _decode_region(search: _SearchImage, region: _Region, board: Chessboard):
-    """The board's corners in ``region``: ``(view, corners (rows*cols, 2) view px, how)`` or None.
+def decode_region(
+    search: SearchImage, region: LatticeRegion, board: Chessboard, single_attempts: bool = HAS_SINGLE_ATTEMPTS
+) -> tuple[SearchImage, np.ndarray, str] | None:
+    """The board's corners in the crop around ``region``: the decode stage.
 
-    ``view`` is the image the corners are in: the search image, or the full
-    frame for small squares in a downscaled one. A cluster of 75-125 % of the
-    board's corners gets OpenCV's full cascade of thresholds and dilations on
-    the crop (its cost grows with the crop, not the frame); then, or for a
-    sparser cluster only, the single attempts of :func:`_binary_attempt`.
+    A cluster of 75-125 % of the board's corners gets OpenCV's full cascade of
+    thresholds and dilations on the crop (its cost grows with the crop, not the
+    frame); then, or for a sparser cluster only, the single attempts of
+    :func:`_binary_attempt`.
+
+    Parameters
+    ----------
+    search : SearchImage
+        The frame and its search image, in which ``region`` was found.
+    region : LatticeRegion
+        From :func:`lattice_regions`, search-image pixels.
+    board : Chessboard
+    single_attempts : bool, optional
+        Whether single ``CALIB_CB_PLAIN`` attempts may run (default
+        :data:`HAS_SINGLE_ATTEMPTS`); False decodes with the cascade only, as
+        on OpenCV 4.6.
+
+    Returns
+    -------
+    (view, corners, how) or None
+        ``view`` (a :class:`~camcal_ros.core.search_image.SearchImage`) is the
+        image the corners are in: the search image, or the full frame when the
+        search image is downscaled and ``region.spacing_px`` is below
+        :data:`FULL_RES_BELOW_SPACING_PX`. ``corners`` is ``(rows*cols, 2)``
+        float64, pixels ``(u, v)`` of ``view.image`` in OpenCV's row-major
+        order, unrefined (cascade: refined on grey levels; "binary": good to
+        1-3 px). ``how`` names the path, e.g. ``"cascade, saddle-lattice crop"``.
+        None if the crop is under 24 px or nothing decoded.
     """
     view = search
-    if search.downscaled and region.spacing_px < _FULL_RES_BELOW_SPACING_PX:
-        view = _SearchImage(search.full, None)
+    if search.downscaled and region.spacing_px < FULL_RES_BELOW_SPACING_PX:
+        view = SearchImage(search.full, None)
     a0, b0, a1, b1 = _crop_box(region, view, search)
     crop = view.image[b0:b1, a0:a1]
     if min(crop.shape) < 24:
@@ -282,21 +365,21 @@ def _decode_region(search: _SearchImage, region: _Region, board: Chessboard):
     offset = np.array([a0, b0], dtype=np.float64)
     n = board.object_points.shape[0]
     cascade = _CASCADE_MIN_FRACTION * n <= region.count <= _CASCADE_MAX_FRACTION * n
-    if cascade or not _HAS_PLAIN_FLAG:
+    if cascade or not single_attempts:
         # A cluster this complete is almost surely the board: OpenCV's own search
         # usually succeeds in its first attempts on the crop, and its corners
         # are refined on grey levels already.
         found, corners = cv2.findChessboardCorners(crop, board.pattern_size, flags=_CHESSBOARD_FLAGS)
         if found and corners is not None:
             return view, corners.reshape(-1, 2).astype(np.float64) + offset, "cascade, saddle-lattice crop"
-    if _HAS_PLAIN_FLAG:
+    if single_attempts:
         corners = _binary_attempt(crop, board, dilations=2)
         if corners is not None:
             return view, corners + offset, "binary, saddle-lattice crop"
     return None
 
 
-def _escalate(search: _SearchImage, region: _Region, board: Chessboard):
+def _escalate(search: SearchImage, region: LatticeRegion, board: Chessboard):
     """OpenCV's stronger detectors where the cheap path failed on a board-sized cluster:
     ``(view, corners, how)`` or None.
 
@@ -319,7 +402,7 @@ def _escalate(search: _SearchImage, region: _Region, board: Chessboard):
     pixel, and up to several pixels on steep views; they are refined like those
     from a binary image.
     """
-    view = _SearchImage(search.full, None) if search.downscaled else search
+    view = SearchImage(search.full, None) if search.downscaled else search
     a0, b0, a1, b1 = _crop_box(region, view, search)
     crop = np.ascontiguousarray(view.image[b0:b1, a0:a1])
     size = board.pattern_size
@@ -340,7 +423,7 @@ def _escalate(search: _SearchImage, region: _Region, board: Chessboard):
     return None
 
 
-def _find_chessboard(search: _SearchImage, board: Chessboard):
+def _find_chessboard(search: SearchImage, board: Chessboard, single_attempts: bool = HAS_SINGLE_ATTEMPTS):
     """:func:`_locate_and_decode` in the search image, then, if the search image is
     downscaled and nothing was found, again at a finer resolution: a search-image
     size must not cost recall.
@@ -352,18 +435,20 @@ def _find_chessboard(search: _SearchImage, board: Chessboard):
     of the frame shrunk by two (or the frame itself when the search image is
     less than 2.5 times smaller), decoded only where it finds a lattice.
     """
-    found, saddles = _locate_and_decode(search, board, quick=True)
+    found, saddles = _locate_and_decode(search, board, quick=True, single_attempts=single_attempts)
     if found is not None or not search.downscaled:
         return found
     if saddles < _FINER_MIN_SADDLE_FRACTION * board.object_points.shape[0]:
         return None  # not even loose saddles where a board could be
     h, w = search.full.shape
     scale = max(search.scale_x, search.scale_y)
-    finer = _SearchImage(search.full, max(w, h) // 2 if scale > _FINER_MIN_SCALE else None)
-    return _locate_and_decode(finer, board, quick=False)[0]
+    finer = SearchImage(search.full, max(w, h) // 2 if scale > _FINER_MIN_SCALE else None)
+    return _locate_and_decode(finer, board, quick=False, single_attempts=single_attempts)[0]
 
 
-def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool) -> tuple[tuple | None, int]:
+def _locate_and_decode(
+    search: SearchImage, board: Chessboard, quick: bool, single_attempts: bool = HAS_SINGLE_ATTEMPTS
+) -> tuple[tuple | None, int]:
     """Locate and decode the board: ``(view, corners (rows*cols, 2) view px, how)`` or None.
 
     A board in plain view (most frames of a calibration) comes out of one
@@ -378,7 +463,7 @@ def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool) -> 
     None, saddles)``, ``saddles`` the number of saddle points in ``search.image``
     (0 when it was not searched).
     """
-    if quick and _HAS_PLAIN_FLAG:
+    if quick and single_attempts:
         corners = _binary_attempt(search.image, board, dilations=1)
         if corners is not None:
             return (search, corners, "binary, whole frame"), 0
@@ -400,12 +485,12 @@ def _locate_and_decode(search: _SearchImage, board: Chessboard, quick: bool) -> 
     whole = None  # the first cluster that holds about a whole board
     saddles = 0
     for image, scale in levels:
-        uv, strength, polarity = _saddle_points(image, scale)
+        uv, strength, polarity = saddle_points(image, scale)
         saddles = len(uv)
-        for region in _lattice_regions(uv, strength, polarity, n):
+        for region in lattice_regions(uv, strength, polarity, n):
             # A board the coarse level saw but could not decode is tried again in
             # the finer level's crop: the cascade's outcome depends on the crop.
-            result = _decode_region(search, region, board)
+            result = decode_region(search, region, board, single_attempts)
             if result is not None:
                 return result, saddles
             if (

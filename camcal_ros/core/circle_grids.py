@@ -4,7 +4,7 @@
 image of a given ``(h, w)`` shape (areas in px^2 of that image).
 :func:`_refine_circle_centres` moves ``(K, 2)`` centres, pixels ``(u, v)`` of
 the full-resolution frame, to the darkness-weighted centroids of the imaged
-circles, and :func:`_ellipse_centre_offsets` gives the ``(K, 2)`` px offsets
+circles, and :func:`ellipse_centre_offsets` gives the ``(K, 2)`` px offsets
 from the images of the circle centres to those of the ellipses' centres under
 a plane-to-image homography (target-plane metres to pixels), which perspective
 makes differ.
@@ -109,12 +109,30 @@ def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(count > 0, median, np.nan)
 
 
-def _ellipse_centre_offsets(H: np.ndarray, centres_xy: np.ndarray, radius_m: float) -> np.ndarray:
-    """Image offset from each circle centre's projection to the imaged ellipse's centre, px.
+def ellipse_centre_offsets(H: np.ndarray, centres_xy: np.ndarray, radius_m: float) -> np.ndarray:
+    """Image offset from each circle centre's projection to the imaged ellipse's centre.
 
     Under perspective a circle images as an ellipse whose centre is not the
     image of the circle's centre. The image conic of circle ``C`` is
-    ``H^-T C H^-1``, and its centre the pole of the line at infinity.
+    ``H^-T C H^-1``, and its centre the pole of the line at infinity. This is
+    the perspective correction of circle-grid centres in
+    :func:`~camcal_ros.core.detection.detect` (subtracted from the blob
+    centroids), public so that its geometry is tested on its own.
+
+    Parameters
+    ----------
+    H : (3, 3) float
+        Plane-to-image homography: target-plane ``(x, y)`` metres to pixels
+        ``(u, v)`` (pixel centres at integers).
+    centres_xy : (K, 2) float
+        Circle centres in the target plane, metres.
+    radius_m : float
+        Circle radius, metres.
+
+    Returns
+    -------
+    (K, 2) float64
+        ``ellipse centre - H(centre)`` per circle, pixels ``(u, v)``.
     """
     Hinv = np.linalg.inv(H)
     a, b = centres_xy[:, 0], centres_xy[:, 1]

@@ -2,7 +2,7 @@
 
 Positions are pixels ``(u, v)`` (``(0, 0)`` the centre of the top-left pixel)
 of the image named: the search image or the full-resolution frame (see
-:class:`~camcal_ros.core.search_image._SearchImage`). Corner sets are
+:class:`~camcal_ros.core.search_image.SearchImage`). Corner sets are
 ``(M, 2)`` float64, with ``cells`` ``(M, 2)`` integer lattice coordinates
 ``(col, row)`` of the same corners.
 
@@ -29,7 +29,7 @@ import functools
 import cv2
 import numpy as np
 
-from .search_image import _scratch, _SearchImage
+from .search_image import SearchImage, _scratch
 
 #: cornerSubPix stopping rule: 40 iterations or a step below 1e-3 px (50 times
 #: finer than the corners' accuracy; 1e-4 px moved no corner by more than 1e-3 px)
@@ -165,7 +165,7 @@ def _corner_half_windows(neighbour_px: np.ndarray, cap_fraction: float | None) -
 
 
 def _refine_corners(
-    search: _SearchImage,
+    search: SearchImage,
     uv_small: np.ndarray,
     cells: np.ndarray,
     fixed_half_window: int | None,

@@ -4,7 +4,7 @@ Pixel coordinates are OpenCV's: ``(u, v)`` with ``(0, 0)`` the centre of the
 top-left pixel. ``image_size`` is ``(width, height)``.
 
 This module holds the public API (:class:`Detection`, :func:`detect`,
-:func:`draw_detection`), the input conversion, and the per-target pipelines
+:class:`DetectorPaths`, :func:`draw_detection`), the input conversion, and the per-target pipelines
 that chain the steps below; the steps live in
 
 - :mod:`camcal_ros.core.search_image`: the search image (step 1) and per-thread
@@ -97,7 +97,9 @@ OpenCV without ``CALIB_CB_PLAIN`` (4.6) has no single attempts: step 2 is the
 former pipeline there (``cv2.checkChessboard`` on the search image as a gate,
 then the full search of the search image, as slow as plain OpenCV when the gate
 passes without a board), and step 4 runs the cascade on any cluster, finding
-the small boards the gate rejects.
+the small boards the gate rejects. :class:`DetectorPaths` chooses these paths
+(default: what the installed OpenCV offers), so that the 4.6 path can run on a
+newer OpenCV too.
 
 Smallest boards found
 ---------------------
@@ -121,9 +123,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .charuco_corners import _HAS_CHARUCO_DETECTOR, _find_charuco_corners, _marker_candidates
-from .chessboard_search import _board_cells, _find_chessboard, _repair_misfits
-from .circle_grids import _blob_detector, _ellipse_centre_offsets, _refine_circle_centres
+from .charuco_corners import HAS_CHARUCO_DETECTOR, _find_charuco_corners, _marker_candidates
+from .chessboard_search import HAS_SINGLE_ATTEMPTS, _board_cells, _find_chessboard, _repair_misfits
+from .circle_grids import _blob_detector, _refine_circle_centres, ellipse_centre_offsets
 from .corner_consistency import check_corners
 from .corner_refinement import (
     _PRESMOOTH_PER_SPACING,
@@ -139,7 +141,7 @@ from .corner_refinement import (
     _saddle_refine,
 )
 from .errors import DetectionError
-from .search_image import _SearchImage
+from .search_image import SearchImage
 from .target_orientation import _orient_chessboard, _orient_circles
 from .targets import Charuco, Chessboard, CircleGrid
 
@@ -235,6 +237,53 @@ class Detection:
         return 1.0 / self.edge_width_px if self.edge_width_px > 0 else float("inf")
 
 
+@dataclass(frozen=True)
+class DetectorPaths:
+    """Which OpenCV code path :func:`detect` takes where OpenCV versions differ.
+
+    ``DetectorPaths()`` is what the installed OpenCV offers, and what
+    :func:`detect` uses when ``paths`` is None. Another value runs the other
+    path where this OpenCV has it too, e.g. the OpenCV 4.6 chessboard path
+    (``chessboard_single_attempts=False``) on a newer OpenCV, to compare the two
+    (the tests run both paths on each stack); ``Detection.method`` names the
+    path taken.
+
+    Attributes
+    ----------
+    chessboard_single_attempts : bool
+        Single ``findChessboardCorners`` attempts on binary images
+        (``CALIB_CB_PLAIN``, absent from OpenCV 4.6): steps 2 and 4 of the
+        module docstring. False: OpenCV's full cascade only, behind
+        ``cv2.checkChessboard`` on the search image, as on 4.6 (same recall on
+        clean views, slower on frames without a board).
+    charuco_detector : bool
+        ChArUco corners through ``cv2.aruco.CharucoDetector`` (OpenCV >= 4.7);
+        False: ``detectMarkers`` + ``interpolateCornersCharuco`` (the 4.6
+        contrib API, absent from newer OpenCV).
+    """
+
+    chessboard_single_attempts: bool = HAS_SINGLE_ATTEMPTS
+    charuco_detector: bool = HAS_CHARUCO_DETECTOR
+
+
+def _check_paths(paths: DetectorPaths, target) -> None:
+    """Raise DetectionError if ``paths`` asks for an API this OpenCV lacks (for ``target``)."""
+    if not isinstance(paths, DetectorPaths):
+        raise DetectionError(f"paths must be a DetectorPaths or None, got {type(paths).__name__}")
+    if isinstance(target, Chessboard) and paths.chessboard_single_attempts and not HAS_SINGLE_ATTEMPTS:
+        raise DetectionError(
+            f"chessboard_single_attempts=True needs cv2.CALIB_CB_PLAIN, which OpenCV {cv2.__version__} lacks; "
+            "pass DetectorPaths() for what this OpenCV offers"
+        )
+    if isinstance(target, Charuco) and hasattr(cv2, "aruco"):
+        api = "CharucoDetector" if paths.charuco_detector else "interpolateCornersCharuco"
+        if not hasattr(cv2.aruco, api):
+            raise DetectionError(
+                f"charuco_detector={paths.charuco_detector} needs cv2.aruco.{api}, which OpenCV {cv2.__version__} "
+                "lacks; pass DetectorPaths() for what this OpenCV offers"
+            )
+
+
 def detect(
     image: np.ndarray,
     target: Target,
@@ -242,6 +291,7 @@ def detect(
     search_max_side: int | None = 640,
     subpix_half_window: int | None = None,
     min_corners: int = 6,
+    paths: DetectorPaths | None = None,
 ) -> Detection | None:
     """Find ``target`` in ``image``.
 
@@ -266,6 +316,9 @@ def detect(
     min_corners : int
         ChArUco only: fewest corners accepted (>= 4). Chessboards and circle grids
         are found whole or not at all.
+    paths : DetectorPaths or None
+        Which OpenCV code paths to take where OpenCV versions differ; None
+        (default) is ``DetectorPaths()``, what the installed OpenCV offers.
 
     Returns
     -------
@@ -280,7 +333,8 @@ def detect(
     Raises
     ------
     DetectionError
-        If the image or an option is unusable (dtype, shape, empty).
+        If the image or an option is unusable (dtype, shape, empty), or
+        ``paths`` asks for an OpenCV API this OpenCV lacks.
 
     Notes
     -----
@@ -308,11 +362,14 @@ def detect(
     if subpix_half_window is not None:
         subpix_half_window = _int_option("subpix_half_window", subpix_half_window, 1, "or None for adaptive windows")
     min_corners = _int_option("min_corners", min_corners, 4, "(a homography needs 4 points)")
+    if paths is None:
+        paths = DetectorPaths()
+    _check_paths(paths, target)
     gray = _to_gray8(image)
     if isinstance(target, Chessboard):
-        return _detect_chessboard(gray, target, search_max_side, subpix_half_window)
+        return _detect_chessboard(gray, target, search_max_side, subpix_half_window, paths.chessboard_single_attempts)
     if isinstance(target, Charuco):
-        return _detect_charuco(gray, target, search_max_side, subpix_half_window, min_corners)
+        return _detect_charuco(gray, target, search_max_side, subpix_half_window, min_corners, paths.charuco_detector)
     return _detect_circles(gray, target, search_max_side)
 
 
@@ -399,9 +456,9 @@ def _make_detection(
 # --------------------------------------------------------------------------- chessboard
 
 
-def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw) -> Detection | None:
-    search = _SearchImage(gray, max_side)
-    found = _find_chessboard(search, board)
+def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw, single_attempts: bool) -> Detection | None:
+    search = SearchImage(gray, max_side)
+    found = _find_chessboard(search, board, single_attempts)
     if found is None:
         return None
     view, corners, how = found
@@ -486,10 +543,8 @@ def _presmooth_sigma(uv, cells, fixed_hw) -> float:
 # --------------------------------------------------------------------------- charuco
 
 
-def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, modern=None) -> Detection | None:
-    if modern is None:
-        modern = _HAS_CHARUCO_DETECTOR
-    search = _SearchImage(gray, max_side)
+def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, modern: bool) -> Detection | None:
+    search = SearchImage(gray, max_side)
     corners, ids, n_markers = _find_charuco_corners(search.image, board, modern)
     n_all = board.object_points.shape[0]
     if search.downscaled and (ids is None or len(ids) < n_all):
@@ -497,7 +552,7 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
         # search image are looked for again at full resolution where the marker
         # detector saw a marker or enough square outlines for a board.
         if n_markers > 0 or _marker_candidates(search.image, board, modern) >= _CHARUCO_FULL_RES_CANDIDATES:
-            full = _SearchImage(gray, None)
+            full = SearchImage(gray, None)
             corners_full, ids_full, _ = _find_charuco_corners(full.image, board, modern)
             if ids_full is not None and (ids is None or len(ids_full) > len(ids)):
                 search, corners, ids = full, corners_full, ids_full
@@ -544,7 +599,7 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
 
 
 def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
-    search = _SearchImage(gray, max_side)
+    search = SearchImage(gray, max_side)
     blobs = _blob_detector(search.image.shape, grid)
     flags = cv2.CALIB_CB_ASYMMETRIC_GRID if grid.asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
     found, centres = cv2.findCirclesGrid(search.image, grid.pattern_size, flags=flags, blobDetector=blobs)
@@ -577,7 +632,7 @@ def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
         H = _fit_homography(xy, uv)
         if H is None:
             break
-        uv = blob_centres - _ellipse_centre_offsets(H, xy, 0.5 * grid.diameter_m)
+        uv = blob_centres - ellipse_centre_offsets(H, xy, 0.5 * grid.diameter_m)
     method = f"{grid.pattern_name}: findCirclesGrid{search.tag()} + centroid + perspective correction"
     half = int(np.clip(np.median(radius_px) * 1.3, 2, 20))
     return _make_detection(gray, grid, np.arange(len(uv)), uv, method, False, half, refinement="centroid")

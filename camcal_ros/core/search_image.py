@@ -1,12 +1,12 @@
 """The frame shrunk for searching, and per-thread work arrays for detection.
 
 Targets are searched for in a reduced copy of the frame and refined in the
-frame itself. :class:`_SearchImage` holds both: ``full``, the ``(H, W)`` uint8
+frame itself. :class:`SearchImage` holds both: ``full``, the ``(H, W)`` uint8
 grey frame, and ``image``, the ``(h, w)`` uint8 image searched, the frame
 shrunk with ``cv2.INTER_AREA`` so that its longer side is at most ``max_side``
 pixels (or the frame itself). Pixel coordinates in both are OpenCV's
 ``(u, v)``, ``(0, 0)`` the centre of the top-left pixel;
-:meth:`_SearchImage.to_full` maps ``(N, 2)`` search-image points into
+:meth:`SearchImage.to_full` maps ``(N, 2)`` search-image points into
 full-resolution pixels.
 
 :func:`_scratch` hands out frame-sized work arrays kept per thread (a few MB
@@ -22,8 +22,31 @@ import cv2
 import numpy as np
 
 
-class _SearchImage:
-    """The grey frame shrunk for searching, with the map back to full resolution."""
+class SearchImage:
+    """The grey frame shrunk for searching, with the map back to full resolution.
+
+    Public because the search stages of :mod:`camcal_ros.core.chessboard_search`
+    take one, and are tested on their own.
+
+    Parameters
+    ----------
+    gray : (H, W) uint8
+        The full-resolution grey frame (kept as ``full``, not copied).
+    max_side : int or None
+        Longest side of ``image`` in pixels; None (or a frame no larger)
+        searches the frame itself.
+
+    Attributes
+    ----------
+    full : (H, W) uint8
+        The frame.
+    image : (h, w) uint8
+        The image searched: ``full`` shrunk with ``cv2.INTER_AREA``, or ``full``
+        itself. A per-thread work array when shrunk: valid only until the next
+        search in the same thread.
+    scale_x, scale_y : float
+        ``W / w`` and ``H / h`` (1.0 when not shrunk).
+    """
 
     def __init__(self, gray: np.ndarray, max_side: int | None):
         self.full = gray
