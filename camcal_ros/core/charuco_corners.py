@@ -13,6 +13,8 @@ search image could be there.
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
@@ -22,6 +24,13 @@ from .targets import Charuco
 #: (opencv-contrib) has the free functions instead. The default API of
 #: :func:`~camcal_ros.core.detection.detect` (``DetectorPaths.charuco_detector``).
 HAS_CHARUCO_DETECTOR: bool = hasattr(cv2, "aruco") and hasattr(cv2.aruco, "CharucoDetector")
+
+
+def _legacy_aruco() -> Any:
+    """``cv2.aruco`` for the OpenCV 4.6 contrib free functions (``CharucoBoard_create``,
+    ``detectMarkers``, ...): typed ``Any`` because the stubs of a newer OpenCV, which
+    the type checker reads, no longer declare them. Only the 4.6 branches use it."""
+    return cv2.aruco
 
 
 def _charuco_backend(board: Charuco, modern: bool):
@@ -38,10 +47,11 @@ def _charuco_backend(board: Charuco, modern: bool):
         charuco_params.minMarkers = 2
         detector = aruco.CharucoDetector(cv_board, charuco_params, aruco.DetectorParameters())
         return cv_board, detector, dictionary, None
-    cv_board = aruco.CharucoBoard_create(
+    legacy = _legacy_aruco()
+    cv_board = legacy.CharucoBoard_create(
         board.squares_x, board.squares_y, board.square_size_m, board.marker_size_m, dictionary
     )
-    return cv_board, None, dictionary, aruco.DetectorParameters_create()
+    return cv_board, None, dictionary, legacy.DetectorParameters_create()
 
 
 def _find_charuco_corners(image: np.ndarray, board: Charuco, modern: bool):
@@ -50,10 +60,10 @@ def _find_charuco_corners(image: np.ndarray, board: Charuco, modern: bool):
     if modern:
         corners, ids, _marker_corners, marker_ids = detector.detectBoard(image)
     else:
-        marker_corners, marker_ids, _ = cv2.aruco.detectMarkers(image, dictionary, parameters=params)
+        marker_corners, marker_ids, _ = _legacy_aruco().detectMarkers(image, dictionary, parameters=params)
         if marker_ids is None or len(marker_ids) == 0:
             return None, None, 0
-        _n, corners, ids = cv2.aruco.interpolateCornersCharuco(
+        _n, corners, ids = _legacy_aruco().interpolateCornersCharuco(
             marker_corners, marker_ids, image, cv_board, minMarkers=2
         )
     n_markers = 0 if marker_ids is None else len(marker_ids)
@@ -75,5 +85,5 @@ def _marker_candidates(image: np.ndarray, board: Charuco, modern: bool) -> int:
             image
         )
     else:
-        _corners, ids, rejected = cv2.aruco.detectMarkers(image, dictionary, parameters=params)
+        _corners, ids, rejected = _legacy_aruco().detectMarkers(image, dictionary, parameters=params)
     return (0 if ids is None else len(ids)) + (0 if rejected is None else len(rejected))

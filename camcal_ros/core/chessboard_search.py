@@ -180,7 +180,8 @@ def saddle_points(image: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarr
     cv2.subtract(response, product, dst=response)
     cv2.dilate(response, _SADDLE_NMS, dst=product)  # the 5x5 maxima
     peaks = cv2.compare(response, product, cv2.CMP_GE, dst=_scratch("saddle peaks", shape))
-    above = cv2.compare(response, _SADDLE_FLOOR, cv2.CMP_GT, dst=_scratch("saddle above", shape))
+    # OpenCV takes a scalar for src2; its stubs declare arrays only
+    above = cv2.compare(response, _SADDLE_FLOOR, cv2.CMP_GT, dst=_scratch("saddle above", shape))  # type: ignore[call-overload]
     cv2.bitwise_and(peaks, above, dst=peaks)
     found = cv2.findNonZero(peaks)
     if found is None:
@@ -373,9 +374,9 @@ def decode_region(
         if found and corners is not None:
             return view, corners.reshape(-1, 2).astype(np.float64) + offset, "cascade, saddle-lattice crop"
     if single_attempts:
-        corners = _binary_attempt(crop, board, dilations=2)
-        if corners is not None:
-            return view, corners + offset, "binary, saddle-lattice crop"
+        binary = _binary_attempt(crop, board, dilations=2)
+        if binary is not None:
+            return view, binary + offset, "binary, saddle-lattice crop"
     return None
 
 

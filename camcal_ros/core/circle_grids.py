@@ -26,10 +26,11 @@ _BLOB_MIN_AREA = 16.0
 
 
 def _blob_detector(image_shape, grid: CircleGrid):
-    params = cv2.SimpleBlobDetector_Params()
+    params = cv2.SimpleBlobDetector.Params()
     h, w = image_shape
     # a circle cannot be larger than its share of the image
     cell = (w * h) / (grid.cols * grid.rows * (2.0 if grid.asymmetric else 1.0))
+    assert grid.diameter_m is not None  # CircleGrid sets its default (0.4 x spacing)
     circle_fraction = np.pi * (0.5 * grid.diameter_m) ** 2 / grid.spacing_m**2
     params.thresholdStep = float(_BLOB_THRESHOLD_STEP)
     params.minArea = float(_BLOB_MIN_AREA)
@@ -37,7 +38,7 @@ def _blob_detector(image_shape, grid: CircleGrid):
     params.minDistBetweenBlobs = 10.0  # OpenCV default; grid neighbours are further apart
     params.filterByColor = True
     params.blobColor = 0
-    return cv2.SimpleBlobDetector_create(params)
+    return cv2.SimpleBlobDetector.create(params)
 
 
 def _refine_circle_centres(

@@ -145,7 +145,7 @@ def _corner_subpix(
         crop[...] = gray[v0:v1, u0:u1]
         image = cv2.GaussianBlur(crop, (0, 0), presmooth_sigma, dst=_scratch("subpix blur", crop.shape, np.float32))
         origin = np.array([u0, v0], dtype=np.float64)
-    out = (uv - origin).astype(np.float32).reshape(-1, 1, 2)
+    out: np.ndarray = (uv - origin).astype(np.float32).reshape(-1, 1, 2)
     if len(sizes) == 1:
         out = cv2.cornerSubPix(image, out, (int(sizes[0]),) * 2, (-1, -1), criteria)
     else:
@@ -485,7 +485,7 @@ def _homography_rms(object_xy: np.ndarray, uv: np.ndarray) -> float:
     sx = np.sqrt(2.0) / max(np.sqrt((a * a).sum(axis=1)).mean(), 1e-12)
     su = np.sqrt(2.0) / max(np.sqrt((b * b).sum(axis=1)).mean(), 1e-12)
     a, b = a * sx, b * su
-    A = np.zeros((len(a), 2, 9))
+    A: np.ndarray = np.zeros((len(a), 2, 9))
     A[:, 0, 0:2], A[:, 0, 2] = a, 1.0
     A[:, 0, 6:8], A[:, 0, 8] = -b[:, :1] * a, -b[:, 0]
     A[:, 1, 3:5], A[:, 1, 5] = a, 1.0

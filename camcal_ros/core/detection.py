@@ -611,10 +611,11 @@ def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
         )
     if not found or centres is None:
         return None
-    centres = _orient_circles(centres.reshape(-1, 2).astype(np.float64), grid)
-    if centres is None:
+    ordered = _orient_circles(centres.reshape(-1, 2).astype(np.float64), grid)
+    if ordered is None:
         return None
-    uv = search.to_full(centres)
+    uv = search.to_full(ordered)
+    assert grid.diameter_m is not None  # CircleGrid sets its default (0.4 x spacing)
     # imaged radius from the local spacing: nearest neighbour x diameter / nearest pitch
     nearest_pitch = grid.spacing_m * (np.sqrt(2.0) if grid.asymmetric else 1.0)
     diff = uv[:, None, :] - uv[None, :, :]
