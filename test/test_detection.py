@@ -68,7 +68,9 @@ def render(target, H, size, rng=None, blur_sigma=0.8, noise=1.0, background=None
     Hinv = np.linalg.inv(H)
 
     def sample(u, v):
-        return target.intensity_at(_apply(Hinv, np.column_stack([u.ravel(), v.ravel()])), background=np.nan).reshape(u.shape)
+        return target.intensity_at(_apply(Hinv, np.column_stack([u.ravel(), v.ravel()])), background=np.nan).reshape(
+            u.shape
+        )
 
     cu, cv = np.meshgrid(np.arange(w + 1) - 0.5, np.arange(h + 1) - 0.5)
     corner = sample(cu, cv)
@@ -78,8 +80,19 @@ def render(target, H, size, rng=None, blur_sigma=0.8, noise=1.0, background=None
     vmid = sample(vu, vv)
     pu, pv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
     centre = sample(pu, pv)
-    probes = np.stack([corner[:-1, :-1], corner[:-1, 1:], corner[1:, :-1], corner[1:, 1:],
-                       hmid[:-1], hmid[1:], vmid[:, :-1], vmid[:, 1:], centre])
+    probes = np.stack(
+        [
+            corner[:-1, :-1],
+            corner[:-1, 1:],
+            corner[1:, :-1],
+            corner[1:, 1:],
+            hmid[:-1],
+            hmid[1:],
+            vmid[:, :-1],
+            vmid[:, 1:],
+            centre,
+        ]
+    )
     probes = np.where(np.isnan(probes), -1.0, probes)
     mixed_v, mixed_u = np.nonzero(np.any(probes != probes[-1:], axis=0))
 
@@ -88,7 +101,7 @@ def render(target, H, size, rng=None, blur_sigma=0.8, noise=1.0, background=None
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
     ou, ov = [a.ravel() for a in np.meshgrid(offsets, offsets)]
     for start in range(0, len(mixed_u), 20000):
-        u, v = mixed_u[start:start + 20000], mixed_v[start:start + 20000]
+        u, v = mixed_u[start : start + 20000], mixed_v[start : start + 20000]
         values = sample(u[:, None] + ou[None], v[:, None] + ov[None])
         on = ~np.isnan(values)
         coverage[v, u] = on.mean(axis=1)
@@ -113,9 +126,13 @@ def view_homography(target, size, rng, fill=0.6, angle=None, tilt=0.2):
     # shrink so that the turned sheet still fits
     scale = fill * min(w / (abs(c) * bw + abs(s) * bh), h / (abs(s) * bw + abs(c) * bh))
     centre = np.array([[1, 0, -(x0 + bw / 2)], [0, 1, -(y0 + bh / 2)], [0, 0, 1.0]])
-    perspective = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-tilt, tilt) * 2 / bw, rng.uniform(-tilt, tilt) * 2 / bh, 1]])
+    perspective = np.array(
+        [[1, 0, 0], [0, 1, 0], [rng.uniform(-tilt, tilt) * 2 / bw, rng.uniform(-tilt, tilt) * 2 / bh, 1]]
+    )
     similarity = np.array([[scale * c, -scale * s, 0], [scale * s, scale * c, 0], [0, 0, 1.0]])
-    shift = np.array([[1, 0, w / 2 + rng.uniform(-0.05, 0.05) * w], [0, 1, h / 2 + rng.uniform(-0.05, 0.05) * h], [0, 0, 1.0]])
+    shift = np.array(
+        [[1, 0, w / 2 + rng.uniform(-0.05, 0.05) * w], [0, 1, h / 2 + rng.uniform(-0.05, 0.05) * h], [0, 0, 1.0]]
+    )
     return shift @ similarity @ perspective @ centre
 
 
@@ -181,12 +198,16 @@ def real_views(shared_data: Path):
     for side in ("left", "right"):
         files = sorted((folder / side).glob(f"{side}*.jpg"))
         assert len(files) == 14, f"expected 14 {side} images in {folder / side}"
-        views[side] = [(img, detect(img, BOARD_9x6)) for img in (cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files)]
+        views[side] = [
+            (img, detect(img, BOARD_9x6)) for img in (cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files)
+        ]
     return views
 
 
 def _reference_corners(gray):
-    found, corners = cv2.findChessboardCorners(gray, (9, 6), cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    found, corners = cv2.findChessboardCorners(
+        gray, (9, 6), cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
     assert found
     return cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), REFERENCE_CRITERIA).reshape(-1, 2).astype(np.float64)
 
@@ -199,7 +220,7 @@ def _match(points, reference):
 
 def test_real_boards_are_all_found(real_views):
     for side, views in real_views.items():
-        for k, (gray, det) in enumerate(views):
+        for k, (_gray, det) in enumerate(views):
             assert det is not None, f"{side}{k + 1:02d}: board not found"
             assert det.num_points == 54 and not det.partial
             np.testing.assert_array_equal(det.ids, np.arange(54))
@@ -240,14 +261,16 @@ def test_real_stereo_pairs_agree_on_ids(real_views):
     for side, views in real_views.items():
         (fx, fy, cx, cy), dist = README_CAMERAS[side]
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-        normalised[side] = [cv2.undistortPoints(det.image_points.reshape(-1, 1, 2), K, np.array(dist)).reshape(-1, 2)
-                            for _, det in views]
+        normalised[side] = [
+            cv2.undistortPoints(det.image_points.reshape(-1, 1, 2), K, np.array(dist)).reshape(-1, 2)
+            for _, det in views
+        ]
     left, right = np.vstack(normalised["left"]), np.vstack(normalised["right"])
     E, _ = cv2.findEssentialMat(left, right, np.eye(3), method=cv2.LMEDS)
     E = E[:3]
     f = README_CAMERAS["left"][0][0]
-    for k, (l, r) in enumerate(zip(normalised["left"], normalised["right"])):
-        assert _median_epipolar_px(l, r, E, f) < 1.0, f"pair {k + 1:02d} disagrees"
+    for k, (pair_left, pair_right) in enumerate(zip(normalised["left"], normalised["right"])):
+        assert _median_epipolar_px(pair_left, pair_right, E, f) < 1.0, f"pair {k + 1:02d} disagrees"
     turned = normalised["right"][0][::-1]
     assert _median_epipolar_px(normalised["left"][0], turned, E, f) > 10.0
 
@@ -338,7 +361,7 @@ def test_real_scenes_without_the_board_are_rejected_cheaply(real_views, monkeypa
     scenes include keyboards and a monitor showing small chessboards. Every
     other call is a single attempt on a binary image."""
     calls = _spy_on_full_searches(monkeypatch)
-    for side, views in real_views.items():
+    for views in real_views.values():
         for gray, det in views[::3]:
             H = _homography(det.object_points[:, :2], det.image_points)
             x0, y0, x1, y1 = BOARD_9x6.extent_m
@@ -412,8 +435,14 @@ def test_adaptive_window_beats_fixed_11px_on_a_small_board():
     rng = np.random.default_rng(11)
     for angle in (0.4, 2.2):
         H = view_homography(BOARD_9x6, (640, 480), np.random.default_rng(0), fill=0.5, angle=angle, tilt=0.1)
-        H = view_homography(BOARD_9x6, (640, 480), np.random.default_rng(0), fill=0.5 * 13.5 / _min_spacing_px(H, BOARD_9x6),
-                            angle=angle, tilt=0.1)
+        H = view_homography(
+            BOARD_9x6,
+            (640, 480),
+            np.random.default_rng(0),
+            fill=0.5 * 13.5 / _min_spacing_px(H, BOARD_9x6),
+            angle=angle,
+            tilt=0.1,
+        )
         image = render(BOARD_9x6, H, (640, 480), rng)
         adaptive, fixed = detect(image, BOARD_9x6), detect(image, BOARD_9x6, subpix_half_window=11)
         assert adaptive is not None and fixed is not None
@@ -458,7 +487,9 @@ def test_crops_of_small_squares_are_decoded_at_full_resolution():
     assert rms(corners, _match(corners, truth)) <= 3.0  # before refinement
 
 
-@pytest.mark.parametrize("spacing_px, seed, tolerance_px", [(8.0, 15, 0.08), (10.0, 16, TOL_RMS_PX), (12.0, 17, TOL_RMS_PX)])
+@pytest.mark.parametrize(
+    "spacing_px, seed, tolerance_px", [(8.0, 15, 0.08), (10.0, 16, TOL_RMS_PX), (12.0, 17, TOL_RMS_PX)]
+)
 def test_far_boards_with_small_squares_are_found(spacing_px, seed, tolerance_px):
     """Squares of 8-12 px in a 640x480 frame on clutter: too small for the former
     gate (its 1-px erosion needed about 13 px), found now; plain
@@ -468,10 +499,13 @@ def test_far_boards_with_small_squares_are_found(spacing_px, seed, tolerance_px)
     rng = np.random.default_rng(seed)
     size = (640, 480)
     H = view_homography(BOARD_9x6, size, rng, fill=0.3, tilt=0.1)
-    H = view_homography(BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6),
-                        tilt=0.1)
+    H = view_homography(
+        BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6), tilt=0.1
+    )
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    assert cv2.findChessboardCorners(image, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)[0]
+    assert cv2.findChessboardCorners(image, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)[
+        0
+    ]
     det = detect(image, BOARD_9x6)
     assert det is not None
     assert rms(det.image_points, true_points(H, det)) <= tolerance_px
@@ -488,8 +522,9 @@ def test_defocused_boards_with_small_squares_keep_their_accuracy(seed, blur_sigm
     rng = np.random.default_rng(seed)
     size = (640, 480)
     H = view_homography(BOARD_9x6, size, rng, fill=0.3, tilt=0.15)
-    H = view_homography(BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6),
-                        tilt=0.15)
+    H = view_homography(
+        BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6), tilt=0.15
+    )
     image = render(BOARD_9x6, H, size, rng, blur_sigma=blur_sigma, background=clutter(size, rng))
     det = detect(image, BOARD_9x6)
     fixed = detect(image, BOARD_9x6, subpix_half_window=5)
@@ -514,7 +549,9 @@ def test_a_corner_that_converged_off_the_lattice_is_refined_again(board_view):
     spacing = float(np.median(d.min(axis=1)))
 
     def refine_again(seeds, rows):
-        return cv2.cornerSubPix(gray, seeds.astype(np.float32).reshape(-1, 1, 2), (4, 4), (-1, -1), REFERENCE_CRITERIA).reshape(-1, 2)
+        return cv2.cornerSubPix(
+            gray, seeds.astype(np.float32).reshape(-1, 1, 2), (4, 4), (-1, -1), REFERENCE_CRITERIA
+        ).reshape(-1, 2)
 
     for k, direction in ((22, (0.8, -0.6)), (0, (-0.6, 0.8))):  # an inner corner and a corner of the board
         moved = uv.copy()
@@ -580,9 +617,9 @@ def test_boards_cut_by_the_frame_or_covered_give_none_cheaply(monkeypatch):
     image = render(BOARD_9x6, H, size, rng)
     cut = _apply(H, np.array([[0.125, 0.0]]))[0, 0]  # between the 5th and 6th corner columns
     covered = image.copy()
-    covered[:, int(cut):] = clutter(size, rng)[:, int(cut):]
+    covered[:, int(cut) :] = clutter(size, rng)[:, int(cut) :]
     shifted = np.roll(image, -int(cut) + 20, axis=1)
-    shifted[:, -(int(cut) - 20):] = 200  # the board runs off the left edge
+    shifted[:, -(int(cut) - 20) :] = 200  # the board runs off the left edge
     for frame in (covered, shifted):
         assert detect(frame, BOARD_9x6) is None
     if DetectorPaths().chessboard_single_attempts:
@@ -622,8 +659,16 @@ def test_clutter_never_reaches_the_full_chessboard_search(monkeypatch):
 CHARUCO = Charuco(7, 5, 0.04, 0.03, "DICT_4X4_50")
 
 _CHARUCO_PATHS = [
-    pytest.param(True, marks=pytest.mark.skipif(not HAS_MODERN_CHARUCO, reason="needs OpenCV >= 4.7 CharucoDetector"), id="CharucoDetector"),
-    pytest.param(False, marks=pytest.mark.skipif(not HAS_LEGACY_CHARUCO, reason="needs the OpenCV 4.6 contrib aruco API"), id="interpolateCornersCharuco"),
+    pytest.param(
+        True,
+        marks=pytest.mark.skipif(not HAS_MODERN_CHARUCO, reason="needs OpenCV >= 4.7 CharucoDetector"),
+        id="CharucoDetector",
+    ),
+    pytest.param(
+        False,
+        marks=pytest.mark.skipif(not HAS_LEGACY_CHARUCO, reason="needs the OpenCV 4.6 contrib aruco API"),
+        id="interpolateCornersCharuco",
+    ),
 ]
 
 
@@ -635,7 +680,9 @@ def test_paths_this_opencv_lacks_are_refused():
     """A DetectorPaths naming an API the installed OpenCV lacks is an error that
     says so, never a silent fallback to the other path."""
     gray = np.full((480, 640), 128, np.uint8)
-    asked = [(BOARD_9x6, DetectorPaths(chessboard_single_attempts=True), hasattr(cv2, "CALIB_CB_PLAIN"), "CALIB_CB_PLAIN")]
+    asked = [
+        (BOARD_9x6, DetectorPaths(chessboard_single_attempts=True), hasattr(cv2, "CALIB_CB_PLAIN"), "CALIB_CB_PLAIN")
+    ]
     if HAS_ARUCO:
         asked += [
             (CHARUCO, DetectorPaths(charuco_detector=True), HAS_MODERN_CHARUCO, "CharucoDetector"),
@@ -674,7 +721,7 @@ def occluded_charuco():
     gray = render(CHARUCO, H, (640, 480), rng)
     cover = clutter((640, 480), rng)
     cut = _apply(H, np.array([[0.17, 0.0]]))[0, 0]  # just right of the 4th corner column (x = 0.16 m)
-    gray[:, int(cut):] = cover[:, int(cut):]
+    gray[:, int(cut) :] = cover[:, int(cut) :]
     return H, gray, cut
 
 
@@ -737,7 +784,11 @@ def test_downscaled_search_for_charuco_and_circles(target):
 
 @pytest.mark.parametrize(
     "target, seed",
-    [(CircleGrid(7, 6, 0.03), 32), (CircleGrid(4, 11, 0.02, asymmetric=True), 33), (CircleGrid(4, 11, 0.02, asymmetric=True), 34)],
+    [
+        (CircleGrid(7, 6, 0.03), 32),
+        (CircleGrid(4, 11, 0.02, asymmetric=True), 33),
+        (CircleGrid(4, 11, 0.02, asymmetric=True), 34),
+    ],
 )
 def test_circle_grid_centres_match_ground_truth(target, seed):
     rng = np.random.default_rng(seed)
