@@ -26,13 +26,12 @@ from camcal_ros.core import (
     CircleGrid,
     Detection,
     DetectionError,
-    charuco_corners,
+    DetectorPaths,
     chessboard_search,
     circle_grids,
     detect,
     search_image,
 )
-from camcal_ros.core import detection as detection_module
 from camcal_ros.core.corner_consistency import check_corners
 from camcal_ros.core.detection import draw_detection
 
@@ -69,7 +68,9 @@ def render(target, H, size, rng=None, blur_sigma=0.8, noise=1.0, background=None
     Hinv = np.linalg.inv(H)
 
     def sample(u, v):
-        return target.intensity_at(_apply(Hinv, np.column_stack([u.ravel(), v.ravel()])), background=np.nan).reshape(u.shape)
+        return target.intensity_at(_apply(Hinv, np.column_stack([u.ravel(), v.ravel()])), background=np.nan).reshape(
+            u.shape
+        )
 
     cu, cv = np.meshgrid(np.arange(w + 1) - 0.5, np.arange(h + 1) - 0.5)
     corner = sample(cu, cv)
@@ -79,8 +80,19 @@ def render(target, H, size, rng=None, blur_sigma=0.8, noise=1.0, background=None
     vmid = sample(vu, vv)
     pu, pv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
     centre = sample(pu, pv)
-    probes = np.stack([corner[:-1, :-1], corner[:-1, 1:], corner[1:, :-1], corner[1:, 1:],
-                       hmid[:-1], hmid[1:], vmid[:, :-1], vmid[:, 1:], centre])
+    probes = np.stack(
+        [
+            corner[:-1, :-1],
+            corner[:-1, 1:],
+            corner[1:, :-1],
+            corner[1:, 1:],
+            hmid[:-1],
+            hmid[1:],
+            vmid[:, :-1],
+            vmid[:, 1:],
+            centre,
+        ]
+    )
     probes = np.where(np.isnan(probes), -1.0, probes)
     mixed_v, mixed_u = np.nonzero(np.any(probes != probes[-1:], axis=0))
 
@@ -89,7 +101,7 @@ def render(target, H, size, rng=None, blur_sigma=0.8, noise=1.0, background=None
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
     ou, ov = [a.ravel() for a in np.meshgrid(offsets, offsets)]
     for start in range(0, len(mixed_u), 20000):
-        u, v = mixed_u[start:start + 20000], mixed_v[start:start + 20000]
+        u, v = mixed_u[start : start + 20000], mixed_v[start : start + 20000]
         values = sample(u[:, None] + ou[None], v[:, None] + ov[None])
         on = ~np.isnan(values)
         coverage[v, u] = on.mean(axis=1)
@@ -114,9 +126,13 @@ def view_homography(target, size, rng, fill=0.6, angle=None, tilt=0.2):
     # shrink so that the turned sheet still fits
     scale = fill * min(w / (abs(c) * bw + abs(s) * bh), h / (abs(s) * bw + abs(c) * bh))
     centre = np.array([[1, 0, -(x0 + bw / 2)], [0, 1, -(y0 + bh / 2)], [0, 0, 1.0]])
-    perspective = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-tilt, tilt) * 2 / bw, rng.uniform(-tilt, tilt) * 2 / bh, 1]])
+    perspective = np.array(
+        [[1, 0, 0], [0, 1, 0], [rng.uniform(-tilt, tilt) * 2 / bw, rng.uniform(-tilt, tilt) * 2 / bh, 1]]
+    )
     similarity = np.array([[scale * c, -scale * s, 0], [scale * s, scale * c, 0], [0, 0, 1.0]])
-    shift = np.array([[1, 0, w / 2 + rng.uniform(-0.05, 0.05) * w], [0, 1, h / 2 + rng.uniform(-0.05, 0.05) * h], [0, 0, 1.0]])
+    shift = np.array(
+        [[1, 0, w / 2 + rng.uniform(-0.05, 0.05) * w], [0, 1, h / 2 + rng.uniform(-0.05, 0.05) * h], [0, 0, 1.0]]
+    )
     return shift @ similarity @ perspective @ centre
 
 
@@ -182,12 +198,16 @@ def real_views(shared_data: Path):
     for side in ("left", "right"):
         files = sorted((folder / side).glob(f"{side}*.jpg"))
         assert len(files) == 14, f"expected 14 {side} images in {folder / side}"
-        views[side] = [(img, detect(img, BOARD_9x6)) for img in (cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files)]
+        views[side] = [
+            (img, detect(img, BOARD_9x6)) for img in (cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files)
+        ]
     return views
 
 
 def _reference_corners(gray):
-    found, corners = cv2.findChessboardCorners(gray, (9, 6), cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    found, corners = cv2.findChessboardCorners(
+        gray, (9, 6), cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
     assert found
     return cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), REFERENCE_CRITERIA).reshape(-1, 2).astype(np.float64)
 
@@ -200,7 +220,7 @@ def _match(points, reference):
 
 def test_real_boards_are_all_found(real_views):
     for side, views in real_views.items():
-        for k, (gray, det) in enumerate(views):
+        for k, (_gray, det) in enumerate(views):
             assert det is not None, f"{side}{k + 1:02d}: board not found"
             assert det.num_points == 54 and not det.partial
             np.testing.assert_array_equal(det.ids, np.arange(54))
@@ -241,14 +261,16 @@ def test_real_stereo_pairs_agree_on_ids(real_views):
     for side, views in real_views.items():
         (fx, fy, cx, cy), dist = README_CAMERAS[side]
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-        normalised[side] = [cv2.undistortPoints(det.image_points.reshape(-1, 1, 2), K, np.array(dist)).reshape(-1, 2)
-                            for _, det in views]
+        normalised[side] = [
+            cv2.undistortPoints(det.image_points.reshape(-1, 1, 2), K, np.array(dist)).reshape(-1, 2)
+            for _, det in views
+        ]
     left, right = np.vstack(normalised["left"]), np.vstack(normalised["right"])
     E, _ = cv2.findEssentialMat(left, right, np.eye(3), method=cv2.LMEDS)
     E = E[:3]
     f = README_CAMERAS["left"][0][0]
-    for k, (l, r) in enumerate(zip(normalised["left"], normalised["right"])):
-        assert _median_epipolar_px(l, r, E, f) < 1.0, f"pair {k + 1:02d} disagrees"
+    for k, (pair_left, pair_right) in enumerate(zip(normalised["left"], normalised["right"])):
+        assert _median_epipolar_px(pair_left, pair_right, E, f) < 1.0, f"pair {k + 1:02d} disagrees"
     turned = normalised["right"][0][::-1]
     assert _median_epipolar_px(normalised["left"][0], turned, E, f) > 10.0
 
@@ -308,7 +330,16 @@ def test_real_fixed_11px_window_hurts_calibration(real_views):
 
 
 def _spy_on_full_searches(monkeypatch):
-    """Record ``(pixels searched, single attempt?)`` of every findChessboardCorners call."""
+    """Record ``(pixels searched, single attempt?)`` of every findChessboardCorners call.
+
+    A spy on a public OpenCV function, kept on purpose: these tests state what
+    a frame *without* a board costs in OpenCV's retry cascade, and detect()
+    returns None for such a frame, so there is no Detection to report it in;
+    a statistics channel only for this would be API surface no caller needs.
+    The spy sees every call because the detector looks ``cv2.findChessboardCorners``
+    up on the module at each call (``CALIB_CB_PLAIN`` in the flags marks a
+    single attempt).
+    """
     calls = []
     original = cv2.findChessboardCorners
     plain = getattr(cv2, "CALIB_CB_PLAIN", 0)
@@ -330,7 +361,7 @@ def test_real_scenes_without_the_board_are_rejected_cheaply(real_views, monkeypa
     scenes include keyboards and a monitor showing small chessboards. Every
     other call is a single attempt on a binary image."""
     calls = _spy_on_full_searches(monkeypatch)
-    for side, views in real_views.items():
+    for views in real_views.values():
         for gray, det in views[::3]:
             H = _homography(det.object_points[:, :2], det.image_points)
             x0, y0, x1, y1 = BOARD_9x6.extent_m
@@ -404,8 +435,14 @@ def test_adaptive_window_beats_fixed_11px_on_a_small_board():
     rng = np.random.default_rng(11)
     for angle in (0.4, 2.2):
         H = view_homography(BOARD_9x6, (640, 480), np.random.default_rng(0), fill=0.5, angle=angle, tilt=0.1)
-        H = view_homography(BOARD_9x6, (640, 480), np.random.default_rng(0), fill=0.5 * 13.5 / _min_spacing_px(H, BOARD_9x6),
-                            angle=angle, tilt=0.1)
+        H = view_homography(
+            BOARD_9x6,
+            (640, 480),
+            np.random.default_rng(0),
+            fill=0.5 * 13.5 / _min_spacing_px(H, BOARD_9x6),
+            angle=angle,
+            tilt=0.1,
+        )
         image = render(BOARD_9x6, H, (640, 480), rng)
         adaptive, fixed = detect(image, BOARD_9x6), detect(image, BOARD_9x6, subpix_half_window=11)
         assert adaptive is not None and fixed is not None
@@ -438,11 +475,11 @@ def test_crops_of_small_squares_are_decoded_at_full_resolution():
     size = (1280, 720)
     H = view_homography(BOARD_9x6, size, rng, fill=0.26, tilt=0.05, angle=0.2)
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    search = search_image._SearchImage(image, 640)
-    uv, strength, polarity = chessboard_search._saddle_points(search.image, 1.0)
-    regions = chessboard_search._lattice_regions(uv, strength, polarity, 54)
-    assert regions and regions[0].spacing_px < chessboard_search._FULL_RES_BELOW_SPACING_PX
-    decoded = chessboard_search._decode_region(search, regions[0], BOARD_9x6)
+    search = search_image.SearchImage(image, 640)
+    uv, strength, polarity = chessboard_search.saddle_points(search.image, 1.0)
+    regions = chessboard_search.lattice_regions(uv, strength, polarity, 54)
+    assert regions and regions[0].spacing_px < chessboard_search.FULL_RES_BELOW_SPACING_PX
+    decoded = chessboard_search.decode_region(search, regions[0], BOARD_9x6)
     assert decoded is not None
     view, corners, _ = decoded
     assert not view.downscaled and view.image.shape == (720, 1280)
@@ -450,7 +487,9 @@ def test_crops_of_small_squares_are_decoded_at_full_resolution():
     assert rms(corners, _match(corners, truth)) <= 3.0  # before refinement
 
 
-@pytest.mark.parametrize("spacing_px, seed, tolerance_px", [(8.0, 15, 0.08), (10.0, 16, TOL_RMS_PX), (12.0, 17, TOL_RMS_PX)])
+@pytest.mark.parametrize(
+    "spacing_px, seed, tolerance_px", [(8.0, 15, 0.08), (10.0, 16, TOL_RMS_PX), (12.0, 17, TOL_RMS_PX)]
+)
 def test_far_boards_with_small_squares_are_found(spacing_px, seed, tolerance_px):
     """Squares of 8-12 px in a 640x480 frame on clutter: too small for the former
     gate (its 1-px erosion needed about 13 px), found now; plain
@@ -460,10 +499,13 @@ def test_far_boards_with_small_squares_are_found(spacing_px, seed, tolerance_px)
     rng = np.random.default_rng(seed)
     size = (640, 480)
     H = view_homography(BOARD_9x6, size, rng, fill=0.3, tilt=0.1)
-    H = view_homography(BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6),
-                        tilt=0.1)
+    H = view_homography(
+        BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6), tilt=0.1
+    )
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    assert cv2.findChessboardCorners(image, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)[0]
+    assert cv2.findChessboardCorners(image, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)[
+        0
+    ]
     det = detect(image, BOARD_9x6)
     assert det is not None
     assert rms(det.image_points, true_points(H, det)) <= tolerance_px
@@ -480,8 +522,9 @@ def test_defocused_boards_with_small_squares_keep_their_accuracy(seed, blur_sigm
     rng = np.random.default_rng(seed)
     size = (640, 480)
     H = view_homography(BOARD_9x6, size, rng, fill=0.3, tilt=0.15)
-    H = view_homography(BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6),
-                        tilt=0.15)
+    H = view_homography(
+        BOARD_9x6, size, np.random.default_rng(seed), fill=0.3 * spacing_px / _min_spacing_px(H, BOARD_9x6), tilt=0.15
+    )
     image = render(BOARD_9x6, H, size, rng, blur_sigma=blur_sigma, background=clutter(size, rng))
     det = detect(image, BOARD_9x6)
     fixed = detect(image, BOARD_9x6, subpix_half_window=5)
@@ -506,7 +549,9 @@ def test_a_corner_that_converged_off_the_lattice_is_refined_again(board_view):
     spacing = float(np.median(d.min(axis=1)))
 
     def refine_again(seeds, rows):
-        return cv2.cornerSubPix(gray, seeds.astype(np.float32).reshape(-1, 1, 2), (4, 4), (-1, -1), REFERENCE_CRITERIA).reshape(-1, 2)
+        return cv2.cornerSubPix(
+            gray, seeds.astype(np.float32).reshape(-1, 1, 2), (4, 4), (-1, -1), REFERENCE_CRITERIA
+        ).reshape(-1, 2)
 
     for k, direction in ((22, (0.8, -0.6)), (0, (-0.6, 0.8))):  # an inner corner and a corner of the board
         moved = uv.copy()
@@ -528,34 +573,33 @@ def test_saddle_lattice_marks_every_corner_and_nothing_in_clutter():
     size = (640, 480)
     H = view_homography(BOARD_9x6, size, rng, fill=0.5, tilt=0.2)
     image = render(BOARD_9x6, H, size, rng, background=clutter(size, rng))
-    uv, strength, polarity = chessboard_search._saddle_points(image, 1.0)
+    uv, strength, polarity = chessboard_search.saddle_points(image, 1.0)
     truth = _apply(H, BOARD_9x6.object_points[:, :2])
     nearest = np.linalg.norm(truth[:, None] - uv[None], axis=2).min(axis=1)
     assert np.all(nearest <= 1.5)
-    regions = chessboard_search._lattice_regions(uv, strength, polarity, 54)
+    regions = chessboard_search.lattice_regions(uv, strength, polarity, 54)
     assert len(regions) >= 1
     u0, v0, u1, v1 = regions[0].box
     assert np.all((truth >= [u0 - 2, v0 - 2]) & (truth <= [u1 + 2, v1 + 2]))
     assert 0.6 * 54 <= regions[0].count <= 1.2 * 54
     for _ in range(3):
-        uv, strength, polarity = chessboard_search._saddle_points(clutter(size, rng), 1.0)
-        assert len(uv) > 0 and chessboard_search._lattice_regions(uv, strength, polarity, 54) == []
+        uv, strength, polarity = chessboard_search.saddle_points(clutter(size, rng), 1.0)
+        assert len(uv) > 0 and chessboard_search.lattice_regions(uv, strength, polarity, 54) == []
 
 
 @pytest.mark.parametrize("seed", [19, 20])
-def test_quick_binary_decode_is_as_accurate_as_the_full_cascade(seed, monkeypatch):
+def test_quick_binary_decode_is_as_accurate_as_the_full_cascade(seed):
     """The corners of the single binary attempt are only good to 1-3 px; after
     refinement they agree with those from OpenCV's full cascade (the path taken
     on OpenCV 4.6, forced here) to 0.02 px."""
-    if not chessboard_search._HAS_PLAIN_FLAG:
+    if not DetectorPaths().chessboard_single_attempts:
         pytest.skip("this OpenCV has no CALIB_CB_PLAIN: the cascade is the only path")
     rng = np.random.default_rng(seed)
     H = view_homography(BOARD_9x6, (640, 480), rng, fill=rng.uniform(0.4, 0.7), tilt=0.2)
     image = render(BOARD_9x6, H, (640, 480), rng, background=clutter((640, 480), rng))
     quick = detect(image, BOARD_9x6)
     assert quick is not None and "(binary" in quick.method
-    monkeypatch.setattr(chessboard_search, "_HAS_PLAIN_FLAG", False)
-    cascade = detect(image, BOARD_9x6)
+    cascade = detect(image, BOARD_9x6, paths=DetectorPaths(chessboard_single_attempts=False))
     assert cascade is not None and "(cascade" in cascade.method
     np.testing.assert_array_equal(quick.ids, cascade.ids)
     assert rms(quick.image_points, cascade.image_points) <= 0.02
@@ -573,12 +617,12 @@ def test_boards_cut_by_the_frame_or_covered_give_none_cheaply(monkeypatch):
     image = render(BOARD_9x6, H, size, rng)
     cut = _apply(H, np.array([[0.125, 0.0]]))[0, 0]  # between the 5th and 6th corner columns
     covered = image.copy()
-    covered[:, int(cut):] = clutter(size, rng)[:, int(cut):]
+    covered[:, int(cut) :] = clutter(size, rng)[:, int(cut) :]
     shifted = np.roll(image, -int(cut) + 20, axis=1)
-    shifted[:, -(int(cut) - 20):] = 200  # the board runs off the left edge
+    shifted[:, -(int(cut) - 20) :] = 200  # the board runs off the left edge
     for frame in (covered, shifted):
         assert detect(frame, BOARD_9x6) is None
-    if chessboard_search._HAS_PLAIN_FLAG:
+    if DetectorPaths().chessboard_single_attempts:
         cascades = [pixels for pixels, single in calls if not single]
         assert all(pixels <= 640 * 480 / 4 for pixels in cascades), cascades
 
@@ -615,13 +659,43 @@ def test_clutter_never_reaches_the_full_chessboard_search(monkeypatch):
 CHARUCO = Charuco(7, 5, 0.04, 0.03, "DICT_4X4_50")
 
 _CHARUCO_PATHS = [
-    pytest.param(True, marks=pytest.mark.skipif(not HAS_MODERN_CHARUCO, reason="needs OpenCV >= 4.7 CharucoDetector"), id="CharucoDetector"),
-    pytest.param(False, marks=pytest.mark.skipif(not HAS_LEGACY_CHARUCO, reason="needs the OpenCV 4.6 contrib aruco API"), id="interpolateCornersCharuco"),
+    pytest.param(
+        True,
+        marks=pytest.mark.skipif(not HAS_MODERN_CHARUCO, reason="needs OpenCV >= 4.7 CharucoDetector"),
+        id="CharucoDetector",
+    ),
+    pytest.param(
+        False,
+        marks=pytest.mark.skipif(not HAS_LEGACY_CHARUCO, reason="needs the OpenCV 4.6 contrib aruco API"),
+        id="interpolateCornersCharuco",
+    ),
 ]
 
 
 def test_charuco_api_is_chosen_by_feature():
-    assert charuco_corners._HAS_CHARUCO_DETECTOR == HAS_MODERN_CHARUCO
+    assert DetectorPaths().charuco_detector == HAS_MODERN_CHARUCO
+
+
+def test_paths_this_opencv_lacks_are_refused():
+    """A DetectorPaths naming an API the installed OpenCV lacks is an error that
+    says so, never a silent fallback to the other path."""
+    gray = np.full((480, 640), 128, np.uint8)
+    asked = [
+        (BOARD_9x6, DetectorPaths(chessboard_single_attempts=True), hasattr(cv2, "CALIB_CB_PLAIN"), "CALIB_CB_PLAIN")
+    ]
+    if HAS_ARUCO:
+        asked += [
+            (CHARUCO, DetectorPaths(charuco_detector=True), HAS_MODERN_CHARUCO, "CharucoDetector"),
+            (CHARUCO, DetectorPaths(charuco_detector=False), HAS_LEGACY_CHARUCO, "interpolateCornersCharuco"),
+        ]
+    for target, paths, available, api in asked:
+        if available:
+            assert detect(gray, target, paths=paths) is None
+        else:
+            with pytest.raises(DetectionError, match=api):
+                detect(gray, target, paths=paths)
+    with pytest.raises(DetectionError, match="DetectorPaths"):
+        detect(gray, BOARD_9x6, paths="cascade")
 
 
 @pytest.mark.parametrize("modern", _CHARUCO_PATHS)
@@ -630,11 +704,11 @@ def test_charuco_full_board_matches_ground_truth(modern, seed):
     rng = np.random.default_rng(seed)
     H = view_homography(CHARUCO, (640, 480), rng, fill=0.75, tilt=0.15)
     gray = render(CHARUCO, H, (640, 480), rng)
-    det = detection_module._detect_charuco(gray, CHARUCO, 640, None, 6, modern=modern)
+    det = detect(gray, CHARUCO, paths=DetectorPaths(charuco_detector=modern))
     assert det is not None and not det.partial
     np.testing.assert_array_equal(det.ids, np.arange(24))
     assert rms(det.image_points, true_points(H, det)) <= TOL_RMS_PX
-    if modern == charuco_corners._HAS_CHARUCO_DETECTOR:  # the path detect() takes
+    if modern == DetectorPaths().charuco_detector:  # the path detect() takes by default
         public = detect(gray, CHARUCO)
         np.testing.assert_allclose(public.image_points, det.image_points)
 
@@ -647,14 +721,14 @@ def occluded_charuco():
     gray = render(CHARUCO, H, (640, 480), rng)
     cover = clutter((640, 480), rng)
     cut = _apply(H, np.array([[0.17, 0.0]]))[0, 0]  # just right of the 4th corner column (x = 0.16 m)
-    gray[:, int(cut):] = cover[:, int(cut):]
+    gray[:, int(cut) :] = cover[:, int(cut) :]
     return H, gray, cut
 
 
 @pytest.mark.parametrize("modern", _CHARUCO_PATHS)
 def test_charuco_partial_view_matches_ground_truth(modern, occluded_charuco):
     H, gray, cut = occluded_charuco
-    det = detection_module._detect_charuco(gray, CHARUCO, 640, None, 6, modern=modern)
+    det = detect(gray, CHARUCO, paths=DetectorPaths(charuco_detector=modern))
     assert det is not None and det.partial
     assert 6 <= det.num_points < 24
     assert np.all(det.image_points[:, 0] < cut)  # nothing from the covered part
@@ -690,7 +764,7 @@ def test_ellipse_centre_offsets_match_the_imaged_disc():
     jac = abs(np.linalg.det(H)) / np.abs(p[:, 2]) ** 3  # |d(u,v)/d(x,y)| of a homography
     uv = p[:, :2] / p[:, 2:]
     centroid = (uv * jac[:, None]).sum(axis=0) / jac.sum()
-    offset = circle_grids._ellipse_centre_offsets(H, centre_xy, radius)[0]
+    offset = circle_grids.ellipse_centre_offsets(H, centre_xy, radius)[0]
     np.testing.assert_allclose(_apply(H, centre_xy)[0] + offset, centroid, atol=1e-4)
     assert np.hypot(*offset) > 0.05  # the correction matters at this tilt
 
@@ -710,7 +784,11 @@ def test_downscaled_search_for_charuco_and_circles(target):
 
 @pytest.mark.parametrize(
     "target, seed",
-    [(CircleGrid(7, 6, 0.03), 32), (CircleGrid(4, 11, 0.02, asymmetric=True), 33), (CircleGrid(4, 11, 0.02, asymmetric=True), 34)],
+    [
+        (CircleGrid(7, 6, 0.03), 32),
+        (CircleGrid(4, 11, 0.02, asymmetric=True), 33),
+        (CircleGrid(4, 11, 0.02, asymmetric=True), 34),
+    ],
 )
 def test_circle_grid_centres_match_ground_truth(target, seed):
     rng = np.random.default_rng(seed)
