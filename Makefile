@@ -37,7 +37,8 @@ $(JAZZY)/.stamp: requirements/jazzy-core.txt requirements/ros-jazzy.txt scripts/
 demo: venv
 	$(VENV)/bin/camcal calibrate data/demo.mcap --output camera.yaml --report report.json
 
-test: test-main test-jazzy
+# lint first: a style or type error fails in seconds, before the 10-minute suites.
+test: lint test-main test-jazzy
 
 # ROS must be there: a missing rclpy or tf2_msgs fails the node suite instead of skipping it.
 test-main: venv
