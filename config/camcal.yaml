@@ -17,6 +17,7 @@
       square_size: 0.025                # square side / circle spacing, metres
       marker_size: 0.0                  # ChArUco marker side, metres
       dictionary: ''                    # ChArUco dictionary, e.g. DICT_5X5_100
+      search_max_side: 640              # longer side of the image the target is searched in, px; 0: full resolution
     model: plumb_bob                    # none | plumb_bob | rational_polynomial | equidistant
     fix: [skew]                         # parameters held fixed (fx fy cx cy skew, or the model's k1 k2 p1 p2 k3 ...)
     pose_sync_tolerance_s: 0.05         # both poses bracketing an image must be this close to its stamp
@@ -38,6 +39,9 @@
       min_pose_rotation_deg: 2.0        # ... and this to an accepted one is a duplicate
       min_points: 6                     # fewest detected points per view
       max_views: 200
+    check:                              # ~/check: drift check of the views since the last ~/reset
+      alpha: 0.01                       # family-wise false-alarm level (Holm), in (0, 1)
+      min_views: 4                      # fewer views: cannot tell
     output_dir: ''                      # every file is written inside this directory (~ expanded); '': ~/.ros/camcal/<camera_name>
     camera_name: camera                 # camera_name in the written YAML
     queue_size: 5                       # frames waiting for detection (oldest dropped when full)

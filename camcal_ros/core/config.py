@@ -167,6 +167,11 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "target.square_size": ("square side / circle spacing, metres", None),
     "target.marker_size": ("ChArUco marker side, metres", None),
     "target.dictionary": ("ChArUco dictionary, e.g. DICT_5X5_100", None),
+    "target.search_max_side": (
+        "longer side of the image the target is searched in, pixels (finer where a target is suspected); "
+        "0: full resolution",
+        (0, 100000),
+    ),
     "model": ("distortion model: none | plumb_bob | rational_polynomial | equidistant", None),
     "fix": ("parameters held fixed (fx fy cx cy skew, or the model's coefficients); a list or 'a, b'", None),
     "pose_sync_tolerance_s": ("both poses bracketing an image must be this close to its stamp, seconds", None),
@@ -189,6 +194,8 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "selection.min_pose_rotation_deg": ("... and this (degrees) to an accepted one is a duplicate", None),
     "selection.min_points": ("fewest detected points per view", None),
     "selection.max_views": ("most views kept", (1, 100000)),
+    "check.alpha": ("~/check: family-wise false-alarm level of the drift check (Holm), in (0, 1)", None),
+    "check.min_views": ("~/check: fewer views since the last reset: cannot tell", (1, 100000)),
     "output_dir": ("every file is written inside this directory; empty: ~/.ros/camcal/<camera_name>", None),
     "camera_name": ("camera_name of the written YAML", None),
     "queue_size": ("frames waiting for detection; the oldest is dropped when full", (1, 1000)),
@@ -289,6 +296,11 @@ class TargetConfig:
         ChArUco marker side in metres (ChArUco only).
     dictionary : str
         ChArUco ArUco dictionary, e.g. ``"DICT_5X5_100"`` (ChArUco only).
+    search_max_side : int
+        Longer side, pixels, of the image the detector searches the target in
+        (``search_max_side`` of :func:`camcal_ros.core.detection.detect`); 0
+        searches at full resolution. Not part of :meth:`to_dict`: it changes
+        how the target is found, not which target it is.
     """
 
     pattern: str = "chessboard"
@@ -297,6 +309,12 @@ class TargetConfig:
     square_size: float = 0.025
     marker_size: float = 0.0
     dictionary: str = ""
+    search_max_side: int = 640
+
+    @property
+    def detect_options(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`camcal_ros.core.detection.detect` (``search_max_side``; 0: None)."""
+        return {"search_max_side": self.search_max_side or None}
 
     def to_dict(self) -> dict[str, Any]:
         """The dict :func:`camcal_ros.core.targets.target_from_config` takes."""
@@ -333,6 +351,23 @@ class GateConfig:
     max_rel_std_f: float = 0.01
     min_coverage: float = 0.6
     min_views: int = 10
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    """The node's ``~/check``: a drift check of the views since the last reset.
+
+    Attributes
+    ----------
+    alpha : float
+        Family-wise false-alarm level in (0, 1) (``alpha`` of
+        :func:`camcal_ros.core.drift_check.check_views`).
+    min_views : int
+        Fewer views: "cannot tell".
+    """
+
+    alpha: float = 0.01  # drift_check.DEFAULT_ALPHA (a test keeps them equal)
+    min_views: int = 4  # drift_check.DEFAULT_MIN_VIEWS
 
 
 @dataclass(frozen=True)
@@ -405,6 +440,7 @@ class SessionConfig:
         stamp. The session estimates it from the data (``status()["pose_lag_s"]``).
     gates : GateConfig
     selection : SelectionConfig
+    check : CheckConfig
     output_dir : str
         Every file the session writes goes inside this directory (``~`` expanded);
         empty (the default): ``~/.ros/camcal/<camera_name>/``, so that two cameras
@@ -461,6 +497,7 @@ class SessionConfig:
     pose_time_offset_s: float = 0.0
     gates: GateConfig = field(default_factory=GateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    check: CheckConfig = field(default_factory=CheckConfig)
     output_dir: str = ""
     camera_name: str = "camera"
     queue_size: int = 5
@@ -558,7 +595,12 @@ class SessionConfig:
 
 # ----------------------------------------------------------------------------- schema
 
-_SECTIONS: dict[str, type] = {"target": TargetConfig, "gates": GateConfig, "selection": SelectionConfig}
+_SECTIONS: dict[str, type] = {
+    "target": TargetConfig,
+    "gates": GateConfig,
+    "selection": SelectionConfig,
+    "check": CheckConfig,
+}
 
 
 def _schema() -> dict[str, tuple[str, Any]]:
@@ -807,6 +849,10 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
         abs(v["pose_time_offset_s"]) <= 10.0,
         f"pose_time_offset_s: must be within +-10 s, got {v['pose_time_offset_s']} (fix the clocks instead)",
     )
+    side = v["target.search_max_side"]
+    need(side == 0 or side >= 64, f"target.search_max_side: must be 0 (full resolution) or at least 64, got {side}")
+    need(0.0 < v["check.alpha"] < 1.0, f"check.alpha: must be a probability in (0, 1), got {v['check.alpha']}")
+    need(v["check.min_views"] >= 1, f"check.min_views: must be at least 1, got {v['check.min_views']}")
     need(v["gates.max_rms_px"] > 0, f"gates.max_rms_px: must be positive, got {v['gates.max_rms_px']}")
     need(v["gates.max_rel_std_f"] > 0, f"gates.max_rel_std_f: must be positive, got {v['gates.max_rel_std_f']}")
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")

@@ -60,6 +60,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -203,7 +204,7 @@ class CalibrationSession:
         Validated here (:meth:`SessionConfig.validate`).
     detector : callable, optional
         ``detector(image, target) -> Detection | None``; default
-        :func:`camcal_ros.core.detection.detect`.
+        :func:`camcal_ros.core.detection.detect` with ``config.target.detect_options``.
     observations : ObservationSet, optional
         Views to start from (otherwise, with ``config.resume``, those saved in
         ``output_dir/observations.npz`` if present).
@@ -229,7 +230,8 @@ class CalibrationSession:
         self.target = target_from_config(config.target.to_dict())
         from .detection import detect
 
-        self._detect: Detector = detector if detector is not None else detect
+        # the default detector with the configured search resolution (target.search_max_side)
+        self._detect: Detector = detector if detector is not None else partial(detect, **config.target.detect_options)
         # Modules that code under the lock imports on first use, imported now: a first
         # import there (scipy.spatial alone takes 0.7 s) stalls every image and pose
         # callback waiting for the lock, and a live subscription drops their messages.
