@@ -20,9 +20,10 @@ Publishes
     ``~/camera_info`` (sensor_msgs/CameraInfo, latched), ``~/extrinsic``
     (geometry_msgs/TransformStamped world -> optical frame, latched),
     ``/tf_static`` (when tf2_msgs is installed), ``~/status`` (std_msgs/String,
-    JSON, about 1 Hz and on change), ``~/coverage`` (sensor_msgs/Image rgb8, latched).
+    JSON, about 1 Hz and on change), ``~/coverage`` (sensor_msgs/Image rgb8, latched),
+    ``/diagnostics`` after every calibration and check (:mod:`.diagnostics`).
 Services (std_srvs/Trigger)
-    ``~/calibrate``, ``~/reset``, ``~/save``, ``~/commit`` (``/camcal/...`` by default).
+    ``~/calibrate``, ``~/reset``, ``~/save``, ``~/commit``, ``~/check`` (:mod:`.check`).
 Calls
     ``set_camera_info_service`` (sensor_msgs/SetCameraInfo) on commit.
 
@@ -188,6 +189,7 @@ class CalibrationNode(Node):
             ("reset", self.handlers.reset, reset_save := MutuallyExclusiveCallbackGroup()),
             ("save", self.handlers.save, reset_save),
             ("commit", self.handlers.commit, MutuallyExclusiveCallbackGroup()),
+            ("check", self.handlers.checker.check, MutuallyExclusiveCallbackGroup()),
         ):
             self.create_service(Trigger, f"~/{name}", self._guarded_service(handler, name), callback_group=group)
         self.add_pre_set_parameters_callback(self._before_set_parameters)

@@ -27,12 +27,12 @@ from std_msgs.msg import String
 
 from ..core.camera_yaml import CameraCalibration
 from ..core.errors import CalibrationError
+from ..core.result import jsonable
 from ..core.session import SessionSolve
 from ..core.transforms import invert_transform
 from . import conversions as conv
 from .frame_names import FrameNames
 from .qos import LATCHED_QOS, STATUS_QOS
-from .status import json_default
 from .tf_publisher import StaticTransformPublisher, tf_message_type
 
 __all__ = ["Outputs", "PublishedCalibration"]
@@ -187,7 +187,9 @@ class Outputs:
         if not forced and now - self._last_status < STATUS_MIN_INTERVAL_S:
             return  # the periodic status follows within status_period_s
         self._last_status = now
-        self._status_pub.publish(String(data=json.dumps(self._status(), default=json_default)))
+        # the package's one JSON encoding (numpy values; NaN and inf as null, valid JSON)
+        document = json.dumps(jsonable(self._status(), strict=False), allow_nan=False)
+        self._status_pub.publish(String(data=document))
 
     def stop(self, timeout_s: float = 30.0) -> None:
         """Publish what was requested, then end the thread."""

@@ -1,9 +1,11 @@
-"""The node's Trigger services: calibrate, reset, save, commit.
+"""The node's Trigger services: calibrate, reset, save, commit (and check, :mod:`.check`).
 
 Each runs in the executor's pool. ``~/calibrate`` has a callback group of its
 own (it solves for seconds while inputs flow); reset and save share one
 (mutually exclusive: a save never sees half a reset); ``~/commit`` has its
-own, so a driver that never answers holds up nothing but the commit.
+own, so a driver that never answers holds up nothing but the commit;
+``~/check`` has its own too. Every calibration's outcome, and every check's,
+is published on ``/diagnostics`` (:mod:`.diagnostics`).
 
 A failure never replaces what is published or saved; every answer says what
 happened and what to do next.
@@ -12,7 +14,6 @@ happened and what to do next.
 from __future__ import annotations
 
 import dataclasses
-import json
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -27,12 +28,15 @@ from ..core.errors import CalibrationError, ConfigurationError
 from ..core.fileio import atomic_write, resolve_inside
 from ..core.observations import ObservationSet
 from ..core.session import CalibrationSession, SessionSolve
+from ..report.schema import build_report, dumps, summary_line
 from .calibration_url import resolve_calibration_url
+from .check import CheckService
+from .diagnostics import DiagnosticsPublisher
 from .outputs import Outputs
 from .parameters import NodeOptions
 from .pipeline import FramePipeline
 from .stats import NodeStats
-from .status import json_default, rejected_text, result_line
+from .status import rejected_text, uncertainty_summary
 
 __all__ = ["CAMERA_YAML", "OBSERVATIONS_NPZ", "PREVIOUS_OBSERVATIONS_NPZ", "REPORT_JSON", "NodeServices"]
 
@@ -85,6 +89,8 @@ class NodeServices:
         self._calibrating = threading.Lock()  # held while a calibration runs: "busy"
         self._lock = threading.Lock()
         self._last_calibration: dict | None = None
+        self.diagnostics = DiagnosticsPublisher(node, config.camera_name)
+        self.checker = CheckService(node, config, self._session, outputs, self.diagnostics)
 
     def service_name(self, which: str) -> str:
         return str(self._node.resolve_service_name(f"~/{which}"))
@@ -153,23 +159,28 @@ class NodeServices:
                 return self._done(
                     False,
                     f"calibration rejected by gate{'s' if len(failed) > 1 else ''}: {gates}. "
-                    f"{result_line(result)}{left_out}{not_used}{self._lag_hint()}{kept}",
+                    f"{summary_line(result)}{left_out}{not_used}{self._lag_hint()}{kept}",
                     solve,
                 )
             alpha = float(self._node.get_parameter("rectify_alpha").value)
             calibration = CameraCalibration.from_result(result, camera_name=self._config.camera_name, alpha=alpha)
         except CalibrationError as exc:
-            return self._done(False, f"calibration failed: {exc}{not_used}{self._lag_hint()}{kept}", solve)
+            message = f"calibration failed: {exc}{not_used}{self._lag_hint()}{kept}"
+            return self._done(False, message, solve, solved=False)
         self._outputs.publish_calibration(calibration, solve, source="calibrate")
-        return self._done(True, result_line(result) + left_out + not_used, solve)
+        return self._done(True, summary_line(result) + left_out + not_used, solve)
 
     def _lag_hint(self) -> str:
         """``; likely cause: poses lag images by ~0.30 s: ...`` when the clocks look offset."""
         advice = self._session.pose_lag_advice()
         return f"; likely cause: {advice}" if advice else ""
 
-    def _done(self, success: bool, message: str, solve: SessionSolve | None) -> tuple[bool, str]:
-        """Keep the outcome for ``~/status`` (``last_calibration``) and return it."""
+    def _done(self, success: bool, message: str, solve: SessionSolve | None, solved: bool = True) -> tuple[bool, str]:
+        """Keep the outcome for ``~/status`` (``last_calibration``), publish it on ``/diagnostics``, return it.
+
+        ``solved`` False: the calibration failed (``ERROR``) even if a solve was made;
+        else a failure is a gate's rejection (``WARN``).
+        """
         result = solve.result if solve is not None else None
         rejected = solve.rejected_views if solve is not None else []
         outcome = {
@@ -178,10 +189,12 @@ class NodeServices:
             "stamp_ns": self._node.get_clock().now().nanoseconds,
             "image_size": list(result.image_size) if result is not None else None,
             "rms_px": float(result.rms_px) if result is not None else None,
+            **uncertainty_summary(result),
             "rejected_views": [{"stamp_ns": view.stamp_ns, "reason": reason} for view, reason in rejected],
         }
         with self._lock:
             self._last_calibration = outcome
+        self.diagnostics.calibration(success, message, result if solved else None)
         return success, message
 
     def _log_outcome(self, success: bool, message: str) -> None:
@@ -241,8 +254,7 @@ class NodeServices:
                 write_camera_yaml(resolve_inside(output_dir, CAMERA_YAML), calibration)
                 written.append(CAMERA_YAML)
                 if published.solve is not None:
-                    report = json.dumps(published.solve.result.to_dict(), indent=2, default=json_default)
-                    atomic_write(resolve_inside(output_dir, REPORT_JSON), report + "\n")
+                    atomic_write(resolve_inside(output_dir, REPORT_JSON), self._report(published.solve))
                     written.append(REPORT_JSON)
         except (OSError, CalibrationError) as exc:
             response.success = False
@@ -258,6 +270,16 @@ class NodeServices:
             response.success = True
             response.message = f"wrote {', '.join(written)} to {output_dir}{kept_old}"
         return response
+
+    def _report(self, solve: SessionSolve) -> str:
+        """``report.json`` of ``solve``: the one versioned report (:mod:`camcal_ros.report.schema`)."""
+        source = {
+            "kind": "node",
+            "node": self._node.get_fully_qualified_name(),
+            "image_topic": self._config.image_topic,
+            "pose_topic": self._config.pose_topic if self._config.mode == "known_pose" else "",
+        }
+        return dumps(build_report(solve.result, views=solve.views, source=source, config=self._config.to_params()))
 
     @staticmethod
     def _keep_larger_observations(output_dir: Path, n_views: int) -> str:

@@ -11,39 +11,23 @@ from typing import Any
 from ..core.observations import View
 from ..core.result import CalibrationResult
 
-__all__ = ["MAX_NAMED_VIEWS", "calibration_summary", "json_default", "node_status", "rejected_text", "result_line"]
+__all__ = ["MAX_NAMED_VIEWS", "calibration_summary", "node_status", "rejected_text", "uncertainty_summary"]
 
 #: Views named in a calibrate response when the solver left some out.
 MAX_NAMED_VIEWS = 3
 
 
-def json_default(value: Any) -> Any:
-    """``json.dumps`` fallback for numpy values, sets and tuples."""
-    import numpy as np
-
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, (set, frozenset, tuple)):
-        return list(value)
-    return str(value)
-
-
-def _with_std(result: CalibrationResult, name: str, value: float) -> str:
-    std = result.std.get(name)
-    return f"{name} {value:.2f}" + (f" ± {std:.2f}" if std is not None else " (fixed)")
-
-
-def result_line(result: CalibrationResult) -> str:
-    """One line: RMS, fx, fy, cx, cy with 1-sigma (px), and the views used."""
-    i = result.intrinsics
-    views = len(result.views_used) if result.views_used else len(result.T_camera_target)
-    return (
-        f"RMS {result.rms_px:.3f} px, "
-        + ", ".join(_with_std(result, n, getattr(i, n)) for n in ("fx", "fy", "cx", "cy"))
-        + f" px, {views} views used"
-    )
+def uncertainty_summary(result: CalibrationResult | None) -> dict:
+    """``std`` (formal 1-sigma of every free parameter) and ``std_cross_validation``
+    (fx, fy, cx, cy where the solver computed it) of ``result``; {} without one."""
+    if result is None:
+        return {}
+    return {
+        "std": {k: float(v) for k, v in result.std.items()},
+        "std_cross_validation": {
+            k: float(v) for k, v in (result.std_cross_validation or {}).items() if k in ("fx", "fy", "cx", "cy")
+        },
+    }
 
 
 def rejected_text(rejected: list[tuple[View, str]]) -> str:
@@ -78,7 +62,7 @@ def calibration_summary(published: Any) -> dict | None:
     if published.solve is not None:
         result = published.solve.result
         summary["rms_px"] = float(result.rms_px)
-        summary["std"] = {k: float(v) for k, v in result.std.items()}
+        summary.update(uncertainty_summary(result))
     return summary
 
 
