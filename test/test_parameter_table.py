@@ -29,3 +29,11 @@ def test_every_parameter_says_what_it_does():
     undocumented = [row.name for row in parameter_table() if not row.description]
     assert undocumented == []
     assert not any("checked against the image size" in row.description for row in parameter_table())
+
+
+def test_the_check_defaults_are_the_drift_checks():
+    from camcal_ros.core.config import SessionConfig
+    from camcal_ros.core.drift_check import DEFAULT_ALPHA, DEFAULT_MIN_VIEWS
+
+    check = SessionConfig().check
+    assert (check.alpha, check.min_views) == (DEFAULT_ALPHA, DEFAULT_MIN_VIEWS)
