@@ -76,7 +76,9 @@ def node_status(node: Any) -> dict:
     ``dropped_frames`` (latest-frame queue overflow), ``queued_frames``,
     ``received`` and ``lost`` (per input, see :mod:`.message_loss`; ``lost`` is
     null where it cannot be known), ``qos``, ``calibrating``, ``calibration``
-    (what is published), ``last_calibration``, ``resumed``, ``journal``,
+    (what is published, with ``std`` and ``std_cross_validation``), ``last_calibration``
+    (``success``, ``message``, ``rms_px``, ``std``, ``std_cross_validation`` of fx, fy,
+    cx, cy, ``rejected_views``), ``resumed``, ``journal``,
     ``warnings``, ``headline`` (one line for a person) and ``driver_camera_info``
     when ``camera_info_topic`` is set. What a message that reached the node became
     is always counted: ``rejected`` ``image.*``, ``dropped_frames``, ``queued_frames``,
