@@ -71,6 +71,16 @@ def test_refocused_camera_exits_3_naming_the_focal_length(recordings, capsys):
     assert capsys.readouterr().out.startswith("recalibrate: the focal length changed +1.")
 
 
+def test_the_params_files_check_section_sets_the_defaults_the_command_line_overrides(recordings, tmp_path, capsys):
+    from camcal_ros.core.config import SessionConfig, format_params_file
+
+    params = tmp_path / "params.yaml"
+    params.write_text(format_params_file(SessionConfig.from_params({"check.min_views": 50}), "camcal"))
+    assert check(recordings, "same", "--params", str(params)) == 1  # as the node's ~/check would answer
+    assert "the check needs at least 50" in capsys.readouterr().out
+    assert check(recordings, "same", "--params", str(params), "--min-views", "4") == 0
+
+
 def test_no_target_seen_exits_1_with_the_reason(recordings, tmp_path, capsys):
     out = tmp_path / "check.json"
     assert check(recordings, "other_board", "--report", str(out)) == 1

@@ -52,9 +52,10 @@ class CheckSpec:
     node_name : str
     overrides : dict
         Session parameters from the command line (topics, ...).
-    alpha : float
-        Family-wise false-alarm level.
-    min_views : int
+    alpha : float or None
+        Family-wise false-alarm level; None: the params' ``check.alpha`` (what the node's ``~/check`` uses).
+    min_views : int or None
+        None: the params' ``check.min_views``.
     mode : str or None
         ``"planar"``: check the intrinsics only; None: the calibration's mode.
     sigma_px : float or None
@@ -66,8 +67,8 @@ class CheckSpec:
     params: str | None = None
     node_name: str = "camcal"
     overrides: dict = field(default_factory=dict)
-    alpha: float = 0.01
-    min_views: int = 4
+    alpha: float | None = None
+    min_views: int | None = None
     mode: str | None = None
     sigma_px: float | None = None
 
@@ -183,7 +184,9 @@ def check_recording(
     if summary.damage is not None and warn is not None:
         warn(damage_warning(summary))
     views = session.observations().views
-    result = check_views(deployed, views, alpha=spec.alpha, min_views=spec.min_views)  # notes say what was left out
+    alpha = spec.alpha if spec.alpha is not None else config.check.alpha
+    min_views = spec.min_views if spec.min_views is not None else config.check.min_views
+    result = check_views(deployed, views, alpha=alpha, min_views=min_views)  # notes say what was left out
     frames = {
         "images": summary.images,
         "poses": summary.poses,
@@ -254,8 +257,16 @@ def register(subparsers) -> None:
     )
     p.add_argument("--report", type=Path, help="write the check's figures as JSON (one recording)")
     p.add_argument("--mode", choices=["known_pose", "planar"], help="planar: check the intrinsics only")
-    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA, help="family-wise false-alarm level")
-    p.add_argument("--min-views", type=int, default=DEFAULT_MIN_VIEWS, help="fewer views: cannot tell")
+    p.add_argument(
+        "--alpha",
+        type=float,
+        help=f"family-wise false-alarm level (default: the params' check.alpha, {DEFAULT_ALPHA:g})",
+    )
+    p.add_argument(
+        "--min-views",
+        type=int,
+        help=f"fewer views: cannot tell (default: the params' check.min_views, {DEFAULT_MIN_VIEWS})",
+    )
     p.add_argument("--sigma-px", type=float, help="pixel noise per coordinate when there is no --extrinsic report")
     p.add_argument("--params", type=Path, default=None, help="ROS 2 params file (default: config/camcal.yaml)")
     p.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
@@ -271,9 +282,9 @@ def spec_from_args(args: argparse.Namespace) -> CheckSpec:
     """The :class:`CheckSpec` of the command line, its numbers checked (ConfigurationError)."""
     from ..core.errors import ConfigurationError
 
-    if not 0.0 < args.alpha < 1.0:
+    if args.alpha is not None and not 0.0 < args.alpha < 1.0:
         raise ConfigurationError(f"--alpha is a false-alarm probability in (0, 1), got {args.alpha}")
-    if args.min_views < 1:
+    if args.min_views is not None and args.min_views < 1:
         raise ConfigurationError(f"--min-views must be at least 1, got {args.min_views}")
     if args.sigma_px is not None and not args.sigma_px > 0:
         raise ConfigurationError(f"--sigma-px must be a positive pixel noise, got {args.sigma_px}")
