@@ -44,6 +44,7 @@
     optical_frame: ''                   # CameraInfo frame_id; empty: the image header's
     world_frame: ''                     # frame of the poses; empty: the first pose's header
     estimate_target_offset: false       # known_pose: also estimate T_tracked_target
+    camera_mount: static                # static (eye-to-hand) | tracked (eye-in-hand: camera on tracked_frame)
     trust_poses: true                   # known_pose: fuse the tracked poses (true) or average per-view poses
     pose_noise: auto                    # known_pose: tracked-pose noise auto (estimated) | fixed | exact
     pose_sigma_m: 0.0                   # pose_noise fixed: 1-sigma per axis of the tracked position, metres
@@ -58,7 +59,7 @@
     image_transport: raw                # raw: sensor_msgs/Image; compressed: <image_topic>/compressed
     image_reliability: auto             # image QoS: auto (reliable if every publisher is, else best_effort,
                                         # as rosbag2 records) | best_effort (matches every publisher) | reliable
-    pose_type: PoseStamped              # PoseStamped | TransformStamped on pose_topic
+    pose_type: PoseStamped              # PoseStamped | TransformStamped on pose_topic | tf (/tf, /tf_static)
     pose_reliability: auto              # pose QoS: auto | best_effort | reliable
     camera_info_topic: ''               # the driver's CameraInfo, reported in ~/status; empty: none
     calibration_url: ''                 # published at start if present: file:///x.yaml, package://pkg/x.yaml
@@ -67,6 +68,6 @@
     commit_timeout_s: 5.0               # how long /camcal/commit waits for the driver (settable at run time)
     status_period_s: 1.0                # ~/status period, seconds (also published on every accepted view)
     rectify_alpha: 0.0                  # P of CameraInfo: 0 only valid pixels .. 1 every source pixel
-    tracked_frame: ''                   # TF name of the tracked body; empty: the poses' child_frame_id
+    tracked_frame: ''                   # TF name of the tracked body (pose_type tf: required); empty: child_frame_id
     target_frame: calibration_target    # TF name of the target (T_tracked_target, estimate_target_offset)
     journal: true                       # append accepted views to output_dir/journal_NNNN.mcap (resume)

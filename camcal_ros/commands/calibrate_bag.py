@@ -37,6 +37,10 @@ from .calibrate_images import add_model_arguments, parse_fix
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped")
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+#: The TF topics ``pose_type: tf`` reads (as ``ros2 bag record /tf /tf_static`` writes them).
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
 
 #: Rejection key of an image message that cannot be converted to a grey image.
 IMAGE_UNREADABLE = "unreadable image message"
@@ -107,8 +111,8 @@ def load_parameters(
     if params_path is not None:
         params = flatten_params(load_params_file(params_path, node_name))
     # the node's own parameters stay in: the config checks them (and ignores their values)
-    node_params = {name: params[name] for name in NODE_PARAMETERS if name in params}
     params.update(overrides or {})
+    node_params = {name: params[name] for name in NODE_PARAMETERS if name in params}
     params["resume"] = False
     return SessionConfig.from_params(params), node_params
 
@@ -158,11 +162,15 @@ def _type_topics(topics: dict, types: tuple[str, ...]) -> list[str]:
     return sorted(t for t, info in topics.items() if info.type_name in types)
 
 
-def resolve_topics(topics: dict, config, image_transport: str = "raw") -> tuple[str, str]:
+def resolve_topics(
+    topics: dict, config, image_transport: str = "raw", pose_type: str = "PoseStamped"
+) -> tuple[str, str]:
     """The image and pose topics to read, checked against the recording's.
 
     ``image_transport: compressed`` (or a recording that has only
     ``<image_topic>/compressed``) reads the CompressedImage topic, as the node does.
+    ``pose_type: tf`` reads :data:`TF_TOPIC` (returned as the pose topic) and,
+    when recorded, :data:`TF_STATIC_TOPIC`.
 
     Raises
     ------
@@ -189,6 +197,15 @@ def resolve_topics(topics: dict, config, image_transport: str = "raw") -> tuple[
         )
     if config.mode != "known_pose":
         return image_topic, ""
+    if pose_type == "tf":
+        tf_topics = _type_topics(topics, (TF_TYPE,))
+        if TF_TOPIC not in tf_topics:
+            raise InsufficientDataError(
+                f"pose_type tf needs {TF_TOPIC} ({TF_TYPE}), but the recording has "
+                + (f"only {', '.join(tf_topics)}" if tf_topics else "no TFMessage topic")
+                + " (record /tf /tf_static, or pass --pose-type PoseStamped --pose-topic ...)"
+            )
+        return image_topic, TF_TOPIC
     pose_topic = config.pose_topic
     candidates = _type_topics(topics, POSE_TYPES)
     if pose_topic not in topics:
@@ -231,6 +248,16 @@ def image_for_detection(message: Any, type_name: str):
     return image_encoding.to_gray(image_to_array(message), get(message, "encoding"), eight_bit=False)
 
 
+def open_session(config, node_params: dict, **kwargs: Any):
+    """The :class:`~camcal_ros.core.session.CalibrationSession` for ``config``, with a TF
+    pose source (``world_frame -> tracked_frame``) when ``pose_type`` is ``tf``."""
+    from ..core.session import CalibrationSession, TfPoseSource
+
+    if node_params.get("pose_type") == "tf" and config.mode == "known_pose":
+        kwargs["tf"] = TfPoseSource(config.world_frame, str(node_params.get("tracked_frame", "")))
+    return CalibrationSession(config, **kwargs)
+
+
 def feed_recording(
     session,
     reader,
@@ -244,7 +271,9 @@ def feed_recording(
     not after the previous image's is rejected (the node's rule, so a looped
     recording behaves the same), images are converted to grey as the node
     converts them, poses go to :meth:`~CalibrationSession.add_pose` with their
-    header stamp. At the end every frame still waiting for a pose is decided
+    header stamp; with a TF pose source (:func:`open_session`) ``pose_topic`` is
+    :data:`TF_TOPIC` and it and :data:`TF_STATIC_TOPIC` go to
+    :meth:`~CalibrationSession.add_tf_message`. At the end every frame still waiting for a pose is decided
     (:meth:`~CalibrationSession.flush`).
 
     Parameters
@@ -268,6 +297,9 @@ def feed_recording(
 
     topics = reader.topics()
     wanted = [image_topic] + ([pose_topic] if pose_topic else [])
+    use_tf = session.tf_source is not None
+    if use_tf and TF_STATIC_TOPIC in topics:
+        wanted.append(TF_STATIC_TOPIC)
     counts = [topics[t].message_count for t in wanted if t in topics]
     summary = FeedSummary(image_topic, pose_topic)
     if counts and all(c is not None for c in counts):
@@ -308,6 +340,9 @@ def feed_recording(
                 reject(stamp_ns, IMAGE_UNREADABLE)
                 continue
             decided(session.add_image(gray, stamp_ns))
+        elif use_tf:
+            summary.poses += 1
+            session.add_tf_message(message, static=recorded.topic == TF_STATIC_TOPIC)
         else:
             summary.poses += 1
             try:
@@ -433,11 +468,26 @@ def summarize(
                 f"rotation {extrinsic['rotation_error_deg']:.4f} deg"
                 + ("" if maha is None else f", {maha:.2f}σ (Mahalanobis, 6 dof)")
             )
+    elif result.T_camera_tracked is not None:
+        from ..core.transforms import invert_transform
+
+        p = invert_transform(result.T_camera_tracked)[:3, 3]
+        text += f"\ncamera position on the tracked frame (eye-in-hand): ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m"
+        if extrinsic is not None:
+            maha = extrinsic["mahalanobis"]
+            text += (
+                f"\nT_camera_tracked error vs truth: translation {extrinsic['translation_error_mm']:.2f} mm "
+                f"(camera position {extrinsic['position_error_mm']:.2f} mm), "
+                f"rotation {extrinsic['rotation_error_deg']:.4f} deg"
+                + ("" if maha is None else f", {maha:.2f}σ (Mahalanobis, 6 dof)")
+            )
     offset = (comparison or {}).get("target_offset")
     if offset is not None:
+        maha = offset["mahalanobis"]
         text += (
             f"\ntarget offset error vs truth: translation {offset['translation_error_mm']:.2f} mm, "
             f"rotation {offset['rotation_error_deg']:.4f} deg"
+            + ("" if maha is None else f", {maha:.2f}σ (Mahalanobis, 6 dof)")
         )
     pose_noise = getattr(result, "pose_noise", "")
     if pose_noise in ("auto", "fixed"):
@@ -489,7 +539,8 @@ def damage_warning(summary: FeedSummary) -> str:
 
 
 def register(subparsers) -> None:
-    from ..core.config import MODES, POSE_NOISE
+    from ..core.config import CAMERA_MOUNTS, MODES, POSE_NOISE
+    from ..core.config import POSE_TYPES as POSE_TYPE_NAMES
 
     p = subparsers.add_parser(
         "calibrate",
@@ -513,6 +564,19 @@ def register(subparsers) -> None:
     p.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
     p.add_argument("--image-topic", help="sensor_msgs/Image (or CompressedImage) topic (default: from the params)")
     p.add_argument("--pose-topic", help="PoseStamped/TransformStamped topic of the tracked target")
+    p.add_argument(
+        "--pose-type",
+        choices=list(POSE_TYPE_NAMES),
+        help="message type on --pose-topic, or tf: T_world_tracked looked up in /tf and /tf_static from "
+        "--world-frame to --tracked-frame (default: from the params)",
+    )
+    p.add_argument("--world-frame", help="frame of the poses (pose_type tf: the root of the lookup, e.g. world)")
+    p.add_argument("--tracked-frame", help="pose_type tf: the frame looked up, e.g. tool0")
+    p.add_argument(
+        "--camera-mount",
+        choices=list(CAMERA_MOUNTS),
+        help="static: camera fixed, target on the tracked frame; tracked: eye-in-hand (default: from the params)",
+    )
     p.add_argument("--mode", choices=list(MODES), help="known_pose or planar (default: from the params)")
     p.add_argument(
         "--pose-noise",
@@ -547,6 +611,10 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
         "pose_noise",
         "pose_sigma_m",
         "pose_sigma_deg",
+        "pose_type",
+        "world_frame",
+        "tracked_frame",
+        "camera_mount",
     ):
         value = getattr(args, key, None)
         if value is not None:
@@ -570,14 +638,15 @@ def run_one(args: argparse.Namespace) -> int:
     from ..core.camera_yaml import CameraCalibration, write_camera_yaml
     from ..core.errors import CalibrationError, InsufficientDataError
     from ..core.fileio import atomic_write
-    from ..core.session import CalibrationSession
     from ._console import Progress
 
     params_path = args.params if args.params is not None else default_params_path()
     config, node_params = load_parameters(params_path, overrides_from_args(args), args.node_name)
     reader = BagReader(args.bag)
     topics = reader.topics()
-    image_topic, pose_topic = resolve_topics(topics, config, str(node_params.get("image_transport", "raw")))
+    image_topic, pose_topic = resolve_topics(
+        topics, config, str(node_params.get("image_transport", "raw")), str(node_params.get("pose_type", ""))
+    )
     try:
         truth = reader.ground_truth()
     except RecordingError as exc:
@@ -585,7 +654,7 @@ def run_one(args: argparse.Namespace) -> int:
         print(f"camcal calibrate: warning: ground truth unreadable, comparison skipped: {exc}", file=sys.stderr)
         truth = None
 
-    session = CalibrationSession(config)
+    session = open_session(config, node_params)
     print(
         f"camcal calibrate: {args.bag} ({config.mode} mode, {config.target.pattern} "
         f"{config.target.cols}x{config.target.rows}, {config.model}; params "
@@ -616,6 +685,8 @@ def run_one(args: argparse.Namespace) -> int:
         lag = session.pose_lag_advice()
         text = f"{exc} ({summary.images} frames read, {summary.accepted} accepted; rejected: {rejected})"
         text += f"; likely cause: {lag}" if lag else ""
+        tf_fault = session.status().get("last_tf_fault")
+        text += f"; tf: {tf_fault}" if tf_fault else ""
         try:
             error = type(exc)(text)  # keep the type (InsufficientDataError, ...) with the counts added
         except TypeError:

@@ -57,6 +57,10 @@ ROBUST_LOSSES: tuple[str, ...] = ("none", "huber", "cauchy")
 
 #: Noise models of the tracked poses (known_pose mode), see ``SessionConfig.pose_noise``.
 POSE_NOISE: tuple[str, ...] = ("auto", "fixed", "exact")
+#: ``pose_type`` values: a pose topic's message type, or ``tf`` (the TF tree on /tf and /tf_static).
+POSE_TYPES: tuple[str, ...] = ("PoseStamped", "TransformStamped", "tf")
+#: ``camera_mount`` values: eye-to-hand (static camera) or eye-in-hand (camera on the tracked frame).
+CAMERA_MOUNTS: tuple[str, ...] = ("static", "tracked")
 
 #: Where each camera's directory is when ``output_dir`` is empty (the default).
 DEFAULT_OUTPUT_ROOT = "~/.ros/camcal"
@@ -108,8 +112,9 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
     ),
     "pose_type": NodeParameter(
         "PoseStamped",
-        "message type on pose_topic: PoseStamped or TransformStamped",
-        choices=("PoseStamped", "TransformStamped"),
+        "message type on pose_topic: PoseStamped or TransformStamped; tf: T_world_tracked looked up in /tf and "
+        "/tf_static from world_frame to tracked_frame (both required), pose_topic unused",
+        choices=POSE_TYPES,
     ),
     "pose_reliability": NodeParameter(
         "auto",
@@ -143,8 +148,8 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
     ),
     "tracked_frame": NodeParameter(
         "",
-        "TF name of the tracked body carrying the target; empty: the pose messages' child_frame_id "
-        "(TransformStamped) or 'tracked'",
+        "TF name of the tracked body (carrying the target, or the camera with camera_mount: tracked); "
+        "pose_type tf: the frame looked up; empty: the pose messages' child_frame_id (TransformStamped) or 'tracked'",
     ),
     "target_frame": NodeParameter("calibration_target", "TF name of the target frame (T_tracked_target)"),
     "journal": NodeParameter(
@@ -198,6 +203,11 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     ),
     "world_frame": ("frame of the poses; empty: the accepted poses' frame (else world)", None),
     "estimate_target_offset": ("known_pose: also estimate T_tracked_target", None),
+    "camera_mount": (
+        "known_pose: static (camera fixed in the world, target on the tracked frame) | tracked (eye-in-hand: "
+        "camera on the tracked frame, target fixed in the world; T_world_target always estimated)",
+        None,
+    ),
     "trust_poses": ("known_pose: fuse the tracked poses (true) or average per-view poses (false)", None),
     "pose_noise": (
         "known_pose: tracked-pose noise auto (estimated) | fixed (pose_sigma_m, pose_sigma_deg) | exact",
@@ -420,6 +430,11 @@ class SessionConfig:
     estimate_target_offset : bool
         known_pose mode: also estimate ``T_tracked_target`` (the board is not
         exactly where the tracked body's origin is).
+    camera_mount : str
+        known_pose mode: ``"static"`` (eye-to-hand: the camera is fixed in the
+        world, the target rides on the tracked frame) or ``"tracked"``
+        (eye-in-hand: the camera rides on the tracked frame, the target is fixed
+        in the world; solves ``T_camera_tracked`` and always ``T_world_target``).
     trust_poses : bool
         known_pose mode: fuse the tracked poses into the solve (True; how much
         they are trusted is ``pose_noise``) or calibrate with per-view poses and
@@ -467,6 +482,7 @@ class SessionConfig:
     optical_frame: str = ""
     world_frame: str = ""
     estimate_target_offset: bool = False
+    camera_mount: str = "static"
     trust_poses: bool = True
     pose_noise: str = "auto"
     pose_sigma_m: float = 0.0
@@ -688,9 +704,11 @@ def build_config(params: Mapping[str, Any], *, allow_unknown: Iterable[str] = ()
     allowed_extra = set(allow_unknown)
     problems: list[str] = []
     values: dict[str, Any] = {key: default for key, (_kind_, default) in schema.items()}
+    node_values: dict[str, Any] = {}
     for key, value in flatten_params(params).items():
         if key in NODE_PARAMETERS and key not in schema:
             _check_node_parameter(key, value, problems)
+            node_values[key] = value
             continue
         if key not in schema:
             if not (_is_ros_parameter(key) or key in allowed_extra):
@@ -703,6 +721,15 @@ def build_config(params: Mapping[str, Any], *, allow_unknown: Iterable[str] = ()
         if coerced is not None:
             values[key] = coerced
     problems.extend(_semantic_problems(values))
+    if node_values.get("pose_type") == "tf":
+        # the one cross-check of a node parameter: the TF lookup needs both ends of the chain
+        if values["mode"] != "known_pose":
+            problems.append("pose_type: tf gives tracked poses, which only mode: known_pose uses")
+        if not values["world_frame"] or not str(node_values.get("tracked_frame", "")):
+            problems.append(
+                "pose_type: tf needs world_frame and tracked_frame (the TF lookup world_frame -> tracked_frame, "
+                "e.g. world and tool0)"
+            )
     if problems:
         raise ConfigurationError(
             f"{len(problems)} configuration problem{'s' if len(problems) > 1 else ''}:\n  - " + "\n  - ".join(problems)
@@ -866,6 +893,10 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
 
     need(bool(v["camera_name"]), "camera_name: must not be empty")
     need(v["queue_size"] >= 1, f"queue_size: must be at least 1, got {v['queue_size']}")
+    need(
+        v["camera_mount"] in CAMERA_MOUNTS,
+        f"camera_mount: unknown mount {_shown(v['camera_mount'])}; use one of {', '.join(CAMERA_MOUNTS)}",
+    )
     if v["mode"] == "planar" and v["estimate_target_offset"]:
         problems.append("estimate_target_offset: only meaningful in known_pose mode; set it false or mode: known_pose")
     return problems

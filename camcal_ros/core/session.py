@@ -76,6 +76,7 @@ from .observations import ObservationSet, View
 from .result import CalibrationResult
 from .selection import ViewSelector
 from .sync import PoseBuffer, PoseDecision
+from .tf_buffer import TfBuffer, TfLookup, TfStatus
 
 _log = logging.getLogger(__name__)
 
@@ -112,6 +113,8 @@ TIME_BACKWARDS = "time went backwards"
 #: IMAGE_REORDER_TOLERANCE_S): not a new view of anything.
 IMAGE_NOT_AFTER_PREVIOUS = "image stamp not after the previous image's"
 NO_POSE_IN_VIEW = "no pose for view"
+#: Prefix of the rejection reasons of a TF lookup that failed ("tf no_path", ...): one counter per TfStatus.
+TF_REASON_PREFIX = "tf "
 
 ImageSize = tuple[int, int]
 Detector = Callable[[np.ndarray, Any], Any]
@@ -185,6 +188,34 @@ class SessionSolve:
 
 
 @dataclass(frozen=True)
+class TfPoseSource:
+    """Tracked poses from a TF tree: ``T_world_tracked`` looked up at each image stamp.
+
+    Attributes
+    ----------
+    world_frame, tracked_frame : str
+        The lookup ``world_frame -> tracked_frame`` (``pose_type: tf``).
+    buffer : TfBuffer
+        The tree; the session's :meth:`CalibrationSession.add_tf_message` feeds it.
+    """
+
+    world_frame: str
+    tracked_frame: str
+    buffer: TfBuffer = dataclasses.field(default_factory=TfBuffer)
+
+    def __post_init__(self) -> None:
+        if not self.world_frame or not self.tracked_frame:
+            raise ConfigurationError(
+                "pose_type: tf needs world_frame and tracked_frame (the TF lookup world_frame -> tracked_frame)"
+            )
+
+
+def tf_reason(status: TfStatus) -> str:
+    """The rejection reason (a counter key) of a failed TF lookup."""
+    return TF_REASON_PREFIX + status.value
+
+
+@dataclass(frozen=True)
 class _Pending:
     view: View
     geometry: ViewGeometry
@@ -207,6 +238,13 @@ class CalibrationSession:
     observations : ObservationSet, optional
         Views to start from (otherwise, with ``config.resume``, those saved in
         ``output_dir/observations.npz`` if present).
+    tf : TfPoseSource, optional
+        known_pose mode: take ``T_world_tracked`` from this TF tree at each image
+        stamp (fed by :meth:`add_tf_message`) instead of :meth:`add_pose`. An
+        image waits while the lookup says WAITING (a later ``/tf`` may bracket
+        it), until TF time passes its stamp by ``pose_sync_tolerance_s`` or
+        ``pending_timeout_s`` ends; a TF fault rejects it with the buffer's
+        sentence as the detail and ``"tf <status>"`` as the reason.
 
     Raises
     ------
@@ -220,6 +258,7 @@ class CalibrationSession:
         *,
         detector: Detector | None = None,
         observations: ObservationSet | None = None,
+        tf: TfPoseSource | None = None,
     ) -> None:
         from .targets import target_from_config
 
@@ -238,6 +277,9 @@ class CalibrationSession:
         from . import coverage, selection, zhang  # noqa: F401
 
         self.known_pose = config.mode == "known_pose"
+        if tf is not None and not self.known_pose:
+            raise ConfigurationError("poses from TF (pose_type: tf) need mode: known_pose")
+        self._tf = tf
         self._goals = CoverageGoals(min_grid_fraction=config.gates.min_coverage)
         self._lock = threading.Lock()
         self._metadata = {
@@ -257,7 +299,8 @@ class CalibrationSession:
 
     def _init_state(self) -> None:
         cfg = self.config
-        self._poses = PoseBuffer(world_frame=cfg.world_frame)
+        self._poses = PoseBuffer(world_frame=cfg.world_frame or (self._tf.world_frame if self._tf else ""))
+        self._last_tf_fault = ""
         self._selector = ViewSelector(cfg.selection, use_poses=self.known_pose)
         self._observations = ObservationSet(metadata=self._metadata)
         self._geometries: list[ViewGeometry] = []
@@ -393,6 +436,78 @@ class CalibrationSession:
             self._resolve_pending()
             return decision
 
+    def add_tf_message(self, message: Any, *, static: bool) -> list[Any]:
+        """Feed one ``tf2_msgs/TFMessage`` (or dict) into the TF pose source; decide the images it unblocks.
+
+        Parameters
+        ----------
+        message
+            A TFMessage-like object (see :meth:`TfBuffer.add_tf_message`).
+        static : bool
+            True for ``/tf_static``.
+
+        Returns
+        -------
+        list of TfInsert
+            The transforms the buffer refused or flagged (normally empty); the
+            first such sentence is also kept as a warning.
+
+        Raises
+        ------
+        ConfigurationError
+            If the session has no TF pose source.
+        """
+        if self._tf is None:
+            raise ConfigurationError("add_tf_message needs a session built with tf=TfPoseSource(...)")
+        problems = self._tf.buffer.add_tf_message(message, static=static)  # its own lock: not ours
+        with self._lock:
+            self._poses_received += 1
+            for problem in problems:
+                self._poses_rejected += 1
+                self._last_pose_rejection = problem.message
+                if problem.status is TfStatus.TIME_WENT_BACKWARDS:
+                    self._warn(problem.message)
+            latest = self._tf.buffer.latest_stamp_ns
+            if latest is not None:
+                self._last_pose_ns = latest
+                self._last_pose_rejected = False
+                self._advance_time(latest)
+            self._resolve_pending_tf(latest)
+        return problems
+
+    def _tf_lookup(self, stamp: int, final: bool) -> TfLookup:
+        assert self._tf is not None
+        tf = self._tf
+        return tf.buffer.lookup(tf.world_frame, tf.tracked_frame, stamp, self.config.pose_sync_tolerance_s, final=final)
+
+    def _tf_decide(self, view: View, geometry: ViewGeometry, final: bool) -> FrameDecision | None:
+        """Accept or reject a view by its TF lookup; None while the lookup is WAITING (lock held)."""
+        found = self._tf_lookup(view.stamp_ns, final)
+        if found.ok:
+            return self._try_accept(self._with_pose(view, found.transform()), geometry)
+        if found.status is TfStatus.WAITING and not final:
+            return None
+        self._last_tf_fault = found.message
+        return self._rejected(view.stamp_ns, tf_reason(found.status), found.message, view.image_size)
+
+    def _resolve_pending_tf(self, latest_tf_ns: int | None) -> None:
+        """Decide the waiting images the newest TF answers (lock held).
+
+        Past ``stamp + pose_sync_tolerance_s`` of TF time no sample can still
+        bracket the stamp within tolerance: the lookup is made final, so an edge
+        that stopped is named instead of waiting for ``pending_timeout_s``.
+        """
+        tolerance_ns = self.config.pose_sync_tolerance_s * 1e9
+        still: deque[_Pending] = deque()
+        for entry in self._pending:
+            final = latest_tf_ns is not None and latest_tf_ns > entry.view.stamp_ns + tolerance_ns
+            decision = self._tf_decide(entry.view, entry.geometry, final)
+            if decision is None:
+                still.append(entry)
+            else:
+                self._outbox.append(decision)
+        self._pending = still
+
     def _may_change_world_frame(self) -> bool:
         """The world frame was adopted from the data and no view holds a pose in it yet (lock held)."""
         if self.config.world_frame:
@@ -486,6 +601,16 @@ class CalibrationSession:
                 return self._rejected(stamp, quality.reason, quality.detail, view.image_size)
             if not self.known_pose:
                 return self._try_accept(view, quality.geometry)
+            if self._tf is not None:
+                decided = self._tf_decide(view, quality.geometry, final=False)
+                if decided is not None:
+                    return decided
+                self._pending.append(_Pending(view, quality.geometry))
+                if len(self._pending) > MAX_PENDING_FRAMES:
+                    self._finalise_pending(self._pending.popleft(), timed_out=True)
+                return FrameDecision(
+                    stamp, PENDING, tf_reason(TfStatus.WAITING), "waiting for /tf", view, self._n_views(view.image_size)
+                )
             lookup = self._poses.lookup(stamp, self.config.pose_sync_tolerance_s)
             if lookup.T_world_tracked is not None:
                 return self._try_accept(self._with_pose(view, lookup.T_world_tracked), quality.geometry)
@@ -636,6 +761,11 @@ class CalibrationSession:
 
     def _finalise_pending(self, entry: _Pending, timed_out: bool) -> None:
         view = entry.view
+        if self._tf is not None:
+            decision = self._tf_decide(view, entry.geometry, final=True)
+            assert decision is not None  # a final lookup is never WAITING
+            self._outbox.append(decision)
+            return
         lookup = self._poses.lookup(view.stamp_ns, self.config.pose_sync_tolerance_s)
         if lookup.T_world_tracked is not None:
             decision = self._try_accept(self._with_pose(view, lookup.T_world_tracked), entry.geometry)
@@ -662,6 +792,11 @@ class CalibrationSession:
             self._outbox.append(self._rejected(entry.view.stamp_ns, TIME_BACKWARDS, detail, entry.view.image_size))
 
     # ------------------------------------------------------------------ outputs
+
+    @property
+    def tf_source(self) -> TfPoseSource | None:
+        """The TF pose source (``pose_type: tf``), or None."""
+        return self._tf
 
     @property
     def current_image_size(self) -> ImageSize | None:
@@ -733,6 +868,11 @@ class CalibrationSession:
             f"poses {which} images by ~{abs(lag.lag_s):.2f} s: check clock sync or set pose_time_offset_s: {offset:.2f}"
         )
 
+    def _pose_source_name(self) -> str:
+        if self._tf is not None:
+            return f"/tf ({self._tf.world_frame} -> {self._tf.tracked_frame})"
+        return self.config.pose_topic
+
     def _no_pose_message(self) -> str | None:
         if not self.known_pose or self._latest_ns is None:
             return None
@@ -745,10 +885,12 @@ class CalibrationSession:
         if self._last_pose_rejected:
             # poses arrive but none is usable: say why, not "no poses"
             return (
-                f"no usable poses on {self.config.pose_topic} for {silent_s:.0f} s: {self._poses_rejected} "
+                f"no usable poses on {self._pose_source_name()} for {silent_s:.0f} s: {self._poses_rejected} "
                 f"rejected, the last because {self._last_pose_rejection}"
             )
-        return f"no poses on {self.config.pose_topic} for {silent_s:.0f} s: publish the target pose or set mode: planar"
+        return (
+            f"no poses on {self._pose_source_name()} for {silent_s:.0f} s: publish the target pose or set mode: planar"
+        )
 
     def status(self) -> dict[str, Any]:
         """JSON-able progress report.
@@ -782,6 +924,8 @@ class CalibrationSession:
                 advice.insert(0, lag_advice)
             if no_pose:
                 message = no_pose
+            elif self._last_tf_fault and n_views == 0:
+                message = f"no view has a tf pose yet: {self._last_tf_fault}"
             elif size is None and self._last_image_rejection:
                 message = (
                     f"no usable images on {self.config.image_topic}: {self._rejections[BAD_IMAGE]} rejected, "
@@ -808,6 +952,7 @@ class CalibrationSession:
                 "poses_received": self._poses_received,
                 "poses_rejected": self._poses_rejected,
                 "last_pose_rejection": self._last_pose_rejection,
+                "last_tf_fault": self._last_tf_fault,
                 "world_frame": self._poses.world_frame,
                 "coverage": {k: float(v) for k, v in coverage.progress.items()},
                 "grid_fraction": coverage.grid_fraction,
@@ -893,7 +1038,8 @@ class CalibrationSession:
             views = tuple(v for v in views if v.T_world_tracked is not None)
             if not views:
                 raise InsufficientDataError(
-                    f"no views with a tracked pose at {_size_text(size)}: publish {cfg.pose_topic} or set mode: planar"
+                    f"no views with a tracked pose at {_size_text(size)}: publish {self._pose_source_name()} or set "
+                    "mode: planar" + (f" (last tf fault: {self._last_tf_fault})" if self._last_tf_fault else "")
                 )
         result = self._solve_views(views, size, options)
         left_out: list[tuple[View, str]] = []
@@ -921,7 +1067,9 @@ class CalibrationSession:
                 size,
                 model=cfg.model,
                 fix=cfg.fix,
-                estimate_target_offset=cfg.estimate_target_offset,
+                # eye-in-hand: the target's place in the world is never known a priori
+                estimate_target_offset=cfg.estimate_target_offset or cfg.camera_mount == "tracked",
+                camera_on_tracked=cfg.camera_mount == "tracked",
                 trust_poses=cfg.trust_poses,
                 **{**cfg.pose_noise_options, **options},
             )

@@ -560,6 +560,12 @@ class TfBuffer:
 
     # ------------------------------------------------------------------ queries
 
+    @property
+    def latest_stamp_ns(self) -> int | None:
+        """Newest dynamic (``/tf``) stamp on any edge, nanoseconds; None before the first."""
+        with self._lock:
+            return self._latest_ns
+
     def clear(self) -> None:
         """Forget every edge and conflict."""
         with self._lock:

@@ -73,8 +73,9 @@ def compare_with_truth(result, truth: dict) -> dict:
         ``parameters``: list of ``{name, estimate, truth, error, std,
         error_sigma}`` (``std`` None for a parameter held fixed);
         ``extrinsic`` (known-pose mode): ``T_camera_world`` error (see
-        :func:`transform_error`); ``target_offset`` when ``T_tracked_target``
-        was estimated; ``notes``: what could not be compared and why.
+        :func:`transform_error`; eye-in-hand: ``T_camera_tracked``);
+        ``target_offset`` when ``T_tracked_target`` was estimated (eye-in-hand:
+        ``T_world_target``); ``notes``: what could not be compared and why.
     """
     import numpy as np
 
@@ -116,7 +117,14 @@ def compare_with_truth(result, truth: dict) -> dict:
     if result.T_camera_world is not None and "T_world_camera" in truth:
         T_camera_world_true = invert_transform(np.asarray(truth["T_world_camera"], dtype=float))
         out["extrinsic"] = transform_error(result, "T_camera_world", result.T_camera_world, T_camera_world_true)
-    elif result.T_camera_world is None:
+    elif result.T_camera_tracked is not None and "T_camera_tracked" in truth:
+        # eye-in-hand: the extrinsic is the camera on the tracked frame, the offset the target in the world
+        T_true = np.asarray(truth["T_camera_tracked"], dtype=float)
+        out["extrinsic"] = transform_error(result, "T_camera_tracked", result.T_camera_tracked, T_true)
+        if result.T_world_target is not None and "T_world_target" in truth:
+            T_true = np.asarray(truth["T_world_target"], dtype=float)
+            out["target_offset"] = transform_error(result, "T_world_target", result.T_world_target, T_true)
+    elif result.T_camera_world is None and result.T_camera_tracked is None:
         notes.append("extrinsic not compared: planar mode does not estimate where the camera is")
     if (
         result.T_tracked_target is not None
