@@ -251,10 +251,11 @@ def image_for_detection(message: Any, type_name: str):
 def open_session(config, node_params: dict, **kwargs: Any):
     """The :class:`~camcal_ros.core.session.CalibrationSession` for ``config``, with a TF
     pose source (``world_frame -> tracked_frame``) when ``pose_type`` is ``tf``."""
-    from ..core.session import CalibrationSession, TfPoseSource
+    from ..core.session import CalibrationSession, tf_pose_source
 
-    if node_params.get("pose_type") == "tf" and config.mode == "known_pose":
-        kwargs["tf"] = TfPoseSource(config.world_frame, str(node_params.get("tracked_frame", "")))
+    if config.mode == "known_pose":
+        pose_type, tracked = str(node_params.get("pose_type", "")), str(node_params.get("tracked_frame", ""))
+        kwargs["tf"] = tf_pose_source(pose_type, config.world_frame, tracked)
     return CalibrationSession(config, **kwargs)
 
 

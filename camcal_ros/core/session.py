@@ -210,6 +210,11 @@ class TfPoseSource:
             )
 
 
+def tf_pose_source(pose_type: str, world_frame: str, tracked_frame: str) -> TfPoseSource | None:
+    """The session's TF pose source for the parameters (``pose_type: tf``), else None."""
+    return TfPoseSource(world_frame, tracked_frame) if pose_type == "tf" else None
+
+
 def tf_reason(status: TfStatus) -> str:
     """The rejection reason (a counter key) of a failed TF lookup."""
     return TF_REASON_PREFIX + status.value
@@ -868,7 +873,9 @@ class CalibrationSession:
             f"poses {which} images by ~{abs(lag.lag_s):.2f} s: check clock sync or set pose_time_offset_s: {offset:.2f}"
         )
 
-    def _pose_source_name(self) -> str:
+    @property
+    def pose_source_name(self) -> str:
+        """Where the tracked poses come from: ``pose_topic``, or ``/tf (world -> tracked)``."""
         if self._tf is not None:
             return f"/tf ({self._tf.world_frame} -> {self._tf.tracked_frame})"
         return self.config.pose_topic
@@ -885,12 +892,10 @@ class CalibrationSession:
         if self._last_pose_rejected:
             # poses arrive but none is usable: say why, not "no poses"
             return (
-                f"no usable poses on {self._pose_source_name()} for {silent_s:.0f} s: {self._poses_rejected} "
+                f"no usable poses on {self.pose_source_name} for {silent_s:.0f} s: {self._poses_rejected} "
                 f"rejected, the last because {self._last_pose_rejection}"
             )
-        return (
-            f"no poses on {self._pose_source_name()} for {silent_s:.0f} s: publish the target pose or set mode: planar"
-        )
+        return f"no poses on {self.pose_source_name} for {silent_s:.0f} s: publish the target pose or set mode: planar"
 
     def status(self) -> dict[str, Any]:
         """JSON-able progress report.
@@ -1038,7 +1043,7 @@ class CalibrationSession:
             views = tuple(v for v in views if v.T_world_tracked is not None)
             if not views:
                 raise InsufficientDataError(
-                    f"no views with a tracked pose at {_size_text(size)}: publish {self._pose_source_name()} or set "
+                    f"no views with a tracked pose at {_size_text(size)}: publish {self.pose_source_name} or set "
                     "mode: planar" + (f" (last tf fault: {self._last_tf_fault})" if self._last_tf_fault else "")
                 )
         result = self._solve_views(views, size, options)

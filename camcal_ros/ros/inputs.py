@@ -27,8 +27,9 @@ from typing import Any
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..core.errors import ConfigurationError
 from .message_loss import MessageLossCounter
 from .qos import reliability_for_offers
 
@@ -228,12 +229,21 @@ def guarded_input(callback: Callable[[Any], None], loss: MessageLossCounter, on_
 
 
 def make_inputs(
-    config: Any, options: Any, on_image: Callable, on_pose: Callable, on_error: Callable, message_info: bool
+    config: Any,
+    options: Any,
+    on_image: Callable,
+    on_pose: Callable,
+    on_error: Callable,
+    message_info: bool,
+    on_tf: Callable[[Any, bool], None] | None = None,
 ) -> list[Input]:
     """The image input, and in known_pose mode the pose input, as the parameters say.
 
     Each has an inline callback group of its own: a pose never waits for an image
     callback, nor an image for a pose, and neither is handed to a pool thread.
+    With ``pose_type: tf`` the pose inputs are ``/tf`` (``pose_reliability``,
+    :data:`TF_DEPTH` deep) and ``/tf_static`` (:data:`TF_STATIC_INPUT_QOS`), whose
+    callbacks hand each TFMessage to ``on_tf(message, static)`` as it is.
     """
     from geometry_msgs.msg import PoseStamped, TransformStamped
     from sensor_msgs.msg import CompressedImage, Image
@@ -257,7 +267,11 @@ def make_inputs(
             hint=" (set image_transport: raw or compressed to match)",
         )
     ]
-    if config.mode == "known_pose":
+    if config.mode == "known_pose" and options.pose_type == "tf":
+        if on_tf is None:
+            raise ValueError("pose_type tf needs on_tf")
+        inputs.extend(_tf_inputs(on_tf, on_error, message_info, options.pose_reliability))
+    elif config.mode == "known_pose":
         transform = options.pose_type == "TransformStamped"
         pose_loss = MessageLossCounter()
         inputs.append(
@@ -274,3 +288,45 @@ def make_inputs(
             )
         )
     return inputs
+
+
+#: ``/tf`` history depth: 2 s of a 250 Hz tree (tf2_ros's listener keeps 100).
+TF_DEPTH = 500
+#: ``/tf_static`` as tf2_ros's listener subscribes it: reliable, transient local, 100 deep
+#: (one latched message per publisher; depth 1 could lose one of two arriving together).
+TF_STATIC_INPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def _tf_inputs(on_tf: Callable[[Any, bool], None], on_error: Callable, message_info: bool, reliability: str):
+    """The ``/tf`` and ``/tf_static`` inputs of ``pose_type: tf`` (tf2_msgs loaded as the TF publisher does)."""
+    from .executor import InlineCallbackGroup
+    from .qos import pose_qos
+    from .tf_publisher import TF_STATIC_TOPIC, tf_message_type
+
+    message_type = tf_message_type()
+    if message_type is None:
+        raise ConfigurationError("pose_type: tf needs tf2_msgs (scripts/build_tf2_msgs.sh VENV_DIR)")
+
+    def on_dynamic(msg: Any) -> None:
+        on_tf(msg, False)
+
+    def on_static(msg: Any) -> None:
+        on_tf(msg, True)
+
+    out = []
+    for name, topic, requested, make_qos, callback in (
+        ("tf", "/tf", reliability, lambda r: pose_qos(r, TF_DEPTH), on_dynamic),
+        ("tf_static", TF_STATIC_TOPIC, "reliable", lambda _r: TF_STATIC_INPUT_QOS, on_static),
+    ):
+        loss = MessageLossCounter()
+        put = Input(
+            name, message_type, topic, requested, make_qos, guarded_input(callback, loss, on_error, message_info),
+            InlineCallbackGroup(), loss, hint=" (tf2_msgs/msg/TFMessage)",
+        )  # fmt: skip
+        out.append(put)
+    return out

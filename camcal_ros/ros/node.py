@@ -15,7 +15,8 @@ Subscribes
     ``image_topic`` (sensor_msgs/Image; ``image_transport: compressed`` takes
     sensor_msgs/CompressedImage on ``<image_topic>/compressed``),
     ``pose_topic`` (geometry_msgs/PoseStamped, or TransformStamped with
-    ``pose_type``) in ``known_pose`` mode, ``camera_info_topic`` if set.
+    ``pose_type``) in ``known_pose`` mode, or with ``pose_type: tf`` ``/tf`` and
+    ``/tf_static`` (tf2_msgs/TFMessage), ``camera_info_topic`` if set.
 Publishes
     ``~/camera_info`` (sensor_msgs/CameraInfo, latched), ``~/extrinsic``
     (geometry_msgs/TransformStamped world -> optical frame, latched),
@@ -130,7 +131,7 @@ class CalibrationNode(Node):
         return super().create_publisher(*args, **kwargs)
 
     def _setup(self, command_line: list[str], overrides: list) -> None:
-        from ..core.session import CalibrationSession  # the node's one heavy dependency
+        from ..core.session import CalibrationSession, tf_pose_source  # the node's one heavy dependency
         from .resume import plan_resume
 
         sources = read_parameter_sources(self.get_fully_qualified_name(), command_line, overrides)
@@ -149,7 +150,8 @@ class CalibrationNode(Node):
         plan = plan_resume(self.config)
         for damaged in plan.damaged:
             self.stats.warn(f"resume: {damaged}")  # the expected end of a killed session
-        self.session = CalibrationSession(self.config, observations=plan.observations)
+        tf = tf_pose_source(self.options.pose_type, self.config.world_frame, self.options.tracked_frame)
+        self.session = CalibrationSession(self.config, observations=plan.observations, tf=tf)
         self._report_resume(plan)
         journal = JournalKeeper(
             self.options.journal,
@@ -198,7 +200,7 @@ class CalibrationNode(Node):
         self.outputs.request(coverage=True, force=True)
         self.get_logger().info(
             f"calibrating in {self.config.mode} mode from {self.inputs.inputs[0].resolved_topic}"
-            + (f" and {self.config.pose_topic}" if self.config.mode == "known_pose" else "")
+            + (f" and {self.session.pose_source_name}" if self.config.mode == "known_pose" else "")
             + f"; files in {self.config.output_path}; call {self.resolve_service_name('~/calibrate')} "
             "when ~/status shows enough views"
         )
@@ -224,6 +226,7 @@ class CalibrationNode(Node):
         inputs = make_inputs(
             self.config, self.options, self._on_image, self._on_pose, self.stats.internal_error,
             message_info=MESSAGE_INFO_SUPPORTED,  # a module global: a test sets it False, as on Humble
+            on_tf=self.pipeline.put_tf if self.pipeline is not None else None,
         )  # fmt: skip
         aux_group = InlineCallbackGroup()
         subscriptions = InputSubscriptions(self, inputs, self.stats.warn, aux_group)

@@ -133,6 +133,13 @@ class Outputs:
                     result.T_tracked_target, self._frames.tracked, self._target_frame, stamp
                 )
             )
+        if result is not None and result.T_camera_tracked is not None:
+            # eye-in-hand: tracked -> optical (what a URDF joint holds), and where the target is in the world
+            T_tracked_camera = invert_transform(result.T_camera_tracked)
+            transforms.append(conv.matrix_to_transform_stamped(T_tracked_camera, self._frames.tracked, optical, stamp))
+            if result.T_world_target is not None:
+                T = result.T_world_target
+                transforms.append(conv.matrix_to_transform_stamped(T, world, self._target_frame, stamp))
         published = PublishedCalibration(calibration, camera_info, solve, source, tuple(transforms))
         self._camera_info_pub.publish(camera_info)
         if transforms:

@@ -34,7 +34,7 @@ from .frame_names import FrameNames
 from .journal_keeper import JournalKeeper
 from .stats import NodeStats
 
-__all__ = ["FramePipeline", "InputQueue", "PoseInput"]
+__all__ = ["FramePipeline", "InputQueue", "PoseInput", "TfInput"]
 
 #: Largest image message taken, bytes of data (a 12 MP 16-bit frame is 24 MB): a bigger one
 #: (a 256 MB PNG took the node to 0.9 GB) is refused before it is decoded.
@@ -55,6 +55,14 @@ class PoseInput:
     stamp_ns: int
     frame_id: str
     child_frame_id: str
+
+
+@dataclass(frozen=True)
+class TfInput:
+    """One ``tf2_msgs/TFMessage`` as received (``pose_type: tf``); the pipeline thread feeds the session's tree."""
+
+    message: Any
+    static: bool  # from /tf_static
 
 
 class InputQueue:
@@ -89,7 +97,7 @@ class InputQueue:
         """Queue a frame; returns how many old frames were dropped to make room (0 or 1)."""
         return self._put(self._frames, self._frame_capacity, item)
 
-    def put_pose(self, item: PoseInput) -> int:
+    def put_pose(self, item: PoseInput | TfInput) -> int:
         """Queue a pose; returns how many old poses were dropped (0 unless the consumer is stuck)."""
         return self._put(self._poses, self._pose_capacity, item)
 
@@ -170,7 +178,11 @@ class FramePipeline:
             self._stats.add_dropped(dropped)
             self.session.note_dropped(dropped)
 
-    def put_pose(self, pose: PoseInput) -> None:
+    def put_tf(self, message: Any, static: bool) -> None:
+        """A TFMessage from ``/tf`` or ``/tf_static``: queued with the poses, in order."""
+        self.put_pose(TfInput(message, static))
+
+    def put_pose(self, pose: PoseInput | TfInput) -> None:
         if self._queue.put_pose(pose):
             self._stats.reject("pose", "queue_full", "the pipeline thread fell behind; the oldest pose was dropped")
 
@@ -189,6 +201,8 @@ class FramePipeline:
             try:
                 if kind == "poll":
                     self._decide([])  # idle: frames that timed out waiting for a pose
+                elif kind == "pose" and isinstance(value, TfInput):
+                    self._on_tf(value)
                 elif kind == "pose":
                     self._on_pose(value)
                 else:
@@ -207,6 +221,13 @@ class FramePipeline:
             self._frame_names.note_tracked(pose.child_frame_id)
         else:
             self._stats.reject("pose", decision.code, decision.reason)
+
+    def _on_tf(self, tf: TfInput) -> None:
+        with self.lock:
+            problems = self.session.add_tf_message(tf.message, static=tf.static)
+            self._decide_locked([])
+        for problem in problems:  # normally none: refused transforms, an edge's time going back
+            self._stats.reject("pose", f"tf_{problem.status.value}", problem.message)
 
     def _on_frame(self, msg: Any, stamp_ns: int) -> None:
         too_large = _too_large(msg)
