@@ -261,19 +261,20 @@ def calibrate_recording(recording: str, name: str, spec: CalibrateSpec) -> dict:
         default_params_path,
         feed_recording,
         load_parameters,
+        open_session,
         resolve_topics,
     )
     from .core.camera_yaml import CameraCalibration, write_camera_yaml
     from .core.errors import InsufficientDataError
     from .core.fileio import atomic_write
-    from .core.session import CalibrationSession
     from .report.schema import dumps
 
     params_path = Path(spec.params) if spec.params else default_params_path()
     config, node_params = load_parameters(params_path, dict(spec.overrides), spec.node_name)
     reader = BagReader(recording)
-    image_topic, pose_topic = resolve_topics(reader.topics(), config, str(node_params.get("image_transport", "raw")))
-    session = CalibrationSession(config)
+    transport, pose_type = str(node_params.get("image_transport", "raw")), str(node_params.get("pose_type", ""))
+    image_topic, pose_topic = resolve_topics(reader.topics(), config, transport, pose_type)
+    session = open_session(config, node_params)
     summary = feed_recording(session, reader, image_topic, pose_topic)
     if summary.images == 0:
         raise InsufficientDataError(f"no images on {image_topic}")

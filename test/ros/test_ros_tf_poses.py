@@ -1,13 +1,13 @@
 """``pose_type: tf`` in the node: a simulated arm's ``/tf`` and ``/tf_static`` replayed over Fast DDS.
 
-An eye-in-hand recording of ``camcal synth --pose-type tf --camera-mount
-tracked`` is replayed (``camcal replay``'s player, recorded QoS: ``/tf_static``
+Recordings of ``camcal synth --pose-type tf --camera-mount tracked`` (and
+``static``) are replayed (``camcal replay``'s player, recorded QoS: ``/tf_static``
 latched) into a node with ``pose_type: tf``, ``world_frame: world``,
-``tracked_frame: tool0``, ``camera_mount: tracked``. Every TF message reaches
+``tracked_frame: tool0``, ``camera_mount`` as recorded. Every TF message reaches
 the session, the same frames become views as offline, and the published
 calibration equals ``camcal calibrate``'s on the same recording to 1e-9 (the
-same session code, fed the same messages in the same order); ``~/extrinsic``
-and ``/tf_static`` carry ``tool0 -> optical`` (T_tracked_camera) and ``world ->
+same session code, fed the same messages in the same order); eye-in-hand,
+``~/extrinsic`` and ``/tf_static`` carry ``tool0 -> optical`` (T_tracked_camera) and ``world ->
 target``.
 """
 
@@ -48,7 +48,7 @@ if TFMessage is None:
 IMAGE_TOPIC, TF_TOPIC, TF_STATIC_TOPIC = "/camera/image_raw", "/tf", "/tf_static"
 #: Replayed 5x faster: 100 Hz /tf becomes 500 messages/s, within the /tf subscription's 500-deep history.
 NODE_RATE = 5.0
-TF_ARGS = ["--pose-type", "tf", "--world-frame", "world", "--tracked-frame", "tool0", "--camera-mount", "tracked"]
+TF_ARGS = ["--pose-type", "tf", "--world-frame", "world", "--tracked-frame", "tool0"]
 
 
 def run_cli(*argv) -> tuple[int, str, str]:
@@ -58,21 +58,23 @@ def run_cli(*argv) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-@pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("tf_replay") / "arm.mcap"
+@pytest.fixture(scope="module", params=["tracked", "static"])
+def recording(request, tmp_path_factory) -> tuple[str, Path]:
+    mount = request.param
+    path = tmp_path_factory.mktemp(f"tf_replay_{mount}") / "arm.mcap"
     # frames 0.4 s apart (within selection.motion_window_s: the second frame of a key pose is
     # confirmed still), /tf at 100 Hz, 14 key poses at 640x480
     code, _, err = run_cli(
-        "synth", "--output", path, "--pose-type", "tf", "--camera-mount", "tracked", "--views", "14",
+        "synth", "--output", path, "--pose-type", "tf", "--camera-mount", mount, "--views", "14",
         "--seed", "4", "--fps", "2.5", "--tf-rate", "100", "--dwell-frames", "2", "--motion-frames", "0",
         "--supersample", "2",
     )  # fmt: skip
     assert code == 0, err
-    return path
+    return mount, path
 
 
-def test_node_with_pose_type_tf_calibrates_a_wrist_camera_as_offline(ros, recording, tmp_path):
+def test_node_with_pose_type_tf_calibrates_as_offline_in_both_mounts(ros, recording, tmp_path):
+    mount, recording = recording
     overrides = [
         Parameter("output_dir", value=str(tmp_path / "node")),
         Parameter("image_reliability", value="reliable"),
@@ -80,7 +82,7 @@ def test_node_with_pose_type_tf_calibrates_a_wrist_camera_as_offline(ros, record
         Parameter("pose_type", value="tf"),
         Parameter("world_frame", value="world"),
         Parameter("tracked_frame", value="tool0"),
-        Parameter("camera_mount", value="tracked"),
+        Parameter("camera_mount", value=mount),
     ]
     node = ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
     listener = ros.node("tf_pose_listener")
@@ -124,7 +126,15 @@ def test_node_with_pose_type_tf_calibrates_a_wrist_camera_as_offline(ros, record
     info = camera_info.wait(what="/camcal/camera_info")
 
     code, _, stderr = run_cli(
-        "calibrate", recording, *TF_ARGS, "--output", tmp_path / "camera.yaml", "--report", tmp_path / "report.json"
+        "calibrate",
+        recording,
+        *TF_ARGS,
+        "--camera-mount",
+        mount,
+        "--output",
+        tmp_path / "camera.yaml",
+        "--report",
+        tmp_path / "report.json",
     )
     assert code == 0, stderr
     report = json.loads((tmp_path / "report.json").read_text())
@@ -135,9 +145,15 @@ def test_node_with_pose_type_tf_calibrates_a_wrist_camera_as_offline(ros, record
     np.testing.assert_allclose(np.reshape(info.k, (3, 3)), offline.K, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(info.d, offline.distortion.coefficients, rtol=1e-9, atol=1e-12)
 
+    sent = extrinsic.wait(what="/camcal/extrinsic")
+    if mount == "static":  # eye-to-hand: world -> optical, as with a pose topic
+        assert (sent.header.frame_id, sent.child_frame_id) == ("world", "camera_optical_frame")
+        T_world_camera = invert_transform(np.asarray(report["T_camera_world"]))
+        np.testing.assert_allclose(conv.transform_to_matrix(sent), T_world_camera, atol=1e-9)
+        player.close()
+        return
     # eye-in-hand outputs: tool0 -> optical (T_tracked_camera) on ~/extrinsic and /tf_static, world -> target
     T_tracked_camera = invert_transform(np.asarray(report["T_camera_tracked"]))
-    sent = extrinsic.wait(what="/camcal/extrinsic")
     assert (sent.header.frame_id, sent.child_frame_id) == ("tool0", "camera_optical_frame")
     np.testing.assert_allclose(conv.transform_to_matrix(sent), T_tracked_camera, atol=1e-9)
 
