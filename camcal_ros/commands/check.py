@@ -34,7 +34,9 @@ EXIT_CANNOT_TELL = 1
 EXIT_DRIFT = 3
 
 #: DeployedCalibration modes -> the session's ``mode`` parameter.
-_SESSION_MODE = {"planar": "planar", "known_poses": "known_pose"}
+_SESSION_MODE = {"planar": "planar", "known_poses": "known_pose", "camera_on_tracked": "known_pose"}
+#: the session's camera_mount for each deployed mode (a wrist camera rides on the tracked frame)
+_CAMERA_MOUNT = {"planar": "static", "known_poses": "static", "camera_on_tracked": "tracked"}
 
 
 @dataclass(frozen=True)
@@ -170,16 +172,27 @@ def check_recording(
     """
     from ..bag.reader import BagReader
     from ..core.drift_check import check_views
-    from ..core.session import CalibrationSession
-    from .calibrate_bag import damage_warning, default_params_path, feed_recording, load_parameters, resolve_topics
+    from .calibrate_bag import (
+        damage_warning,
+        default_params_path,
+        feed_recording,
+        load_parameters,
+        open_session,
+        resolve_topics,
+    )
 
     deployed, camera = load_deployed(spec)
-    overrides = {**spec.overrides, "mode": _SESSION_MODE[deployed.mode]}
+    overrides = {
+        **spec.overrides,
+        "mode": _SESSION_MODE[deployed.mode],
+        "camera_mount": _CAMERA_MOUNT[deployed.mode],
+    }
     params_path = Path(spec.params) if spec.params else default_params_path()
     config, node_params = load_parameters(params_path, overrides, spec.node_name)
     reader = BagReader(recording)
-    image_topic, pose_topic = resolve_topics(reader.topics(), config, str(node_params.get("image_transport", "raw")))
-    session = CalibrationSession(config)
+    transport, pose_type = str(node_params.get("image_transport", "raw")), str(node_params.get("pose_type", ""))
+    image_topic, pose_topic = resolve_topics(reader.topics(), config, transport, pose_type)
+    session = open_session(config, node_params)
     summary = feed_recording(session, reader, image_topic, pose_topic, on_message=on_message)
     if summary.damage is not None and warn is not None:
         warn(damage_warning(summary))
@@ -272,6 +285,13 @@ def register(subparsers) -> None:
     p.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
     p.add_argument("--image-topic", help="image topic (default: from the params)")
     p.add_argument("--pose-topic", help="pose topic (default: from the params)")
+    p.add_argument(
+        "--pose-type",
+        choices=["PoseStamped", "TransformStamped", "tf"],
+        help="tf: poses from /tf and /tf_static, looked up from --world-frame to --tracked-frame",
+    )
+    p.add_argument("--world-frame", help="frame of the poses (pose_type tf: the root of the lookup, e.g. world)")
+    p.add_argument("--tracked-frame", help="pose_type tf: the frame looked up, e.g. tool0")
     from ..fleet import add_fleet_arguments
 
     add_fleet_arguments(p)
@@ -288,7 +308,8 @@ def spec_from_args(args: argparse.Namespace) -> CheckSpec:
         raise ConfigurationError(f"--min-views must be at least 1, got {args.min_views}")
     if args.sigma_px is not None and not args.sigma_px > 0:
         raise ConfigurationError(f"--sigma-px must be a positive pixel noise, got {args.sigma_px}")
-    overrides = {k: getattr(args, k) for k in ("image_topic", "pose_topic") if getattr(args, k, None) is not None}
+    keys = ("image_topic", "pose_topic", "pose_type", "world_frame", "tracked_frame")
+    overrides = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     return CheckSpec(
         calibration=str(args.calibration),
         extrinsic=str(args.extrinsic) if args.extrinsic else None,
