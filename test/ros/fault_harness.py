@@ -184,6 +184,15 @@ class Camera:
         self.pose_pub = self.node.create_publisher(PoseStamped, pose_topic, qos) if pose_topic else None
         self.image_topic, self.pose_topic = image_topic, pose_topic
         self.stamp_ns = 1_000 * 10**9
+        self.handled: Optional[Callable[[], int]] = None
+
+    def pace_with(self, handled: Callable[[], int]) -> "Camera":
+        """Publish each :meth:`view` only once the node has handled the one before (``handled``
+        counts the frames it saw, dropped or refused): its latest-frame queue drops a frame that
+        arrives while detection is busy (by design, and counted), so a test that counts views must
+        not depend on how loaded the machine is."""
+        self.handled = handled
+        return self
 
     def wait_for_node(self, timeout_s: float = START_TIMEOUT_S) -> None:
         """Until the node subscribes to the image (and pose) topic."""
@@ -220,12 +229,16 @@ class Camera:
              stamp_ns: Optional[int] = None, pause_s: float = 0.03) -> int:
         """One frame: the pose 10 ms before, the image, the pose 10 ms after (mocap brackets it)."""
         stamp = self.next_stamp() if stamp_ns is None else stamp_ns
+        before = self.handled() if self.handled is not None else 0
         if T_world_tracked is not None:
             self.pose(T_world_tracked, stamp - 10_000_000)
         self.image(image, stamp)
         if T_world_tracked is not None:
             self.pose(T_world_tracked, stamp + 10_000_000)
-        time.sleep(pause_s)  # a camera's pace; the node's worker keeps up
+        time.sleep(pause_s)  # a camera's pace
+        if self.handled is not None:
+            handled = self.handled
+            ros_harness.wait_for(lambda: handled() > before, START_TIMEOUT_S, "the node to handle the frame")
         return stamp
 
     def serialized_image(self, image: np.ndarray) -> bytearray:

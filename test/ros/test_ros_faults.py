@@ -75,9 +75,17 @@ def _node(ros, tmp_path: Path, **params) -> CalibrationNode:
     return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
 
 
-def _camera(ros, name: str, image_topic: str, pose_topic: str = "") -> Camera:
+def _handled(node: CalibrationNode) -> int:
+    """Frames the node is done with: seen by the session, dropped by its queue or refused."""
+    status = node.status()
+    return status["session"]["frames_seen"] + status["dropped_frames"] + status["rejected_total"]
+
+
+def _camera(ros, name: str, image_topic: str, pose_topic: str = "", node: CalibrationNode | None = None) -> Camera:
     camera = Camera(ros, image_topic, pose_topic, name=name)
     camera.wait_for_node(ros_harness.DEFAULT_TIMEOUT_S)
+    if node is not None:
+        camera.pace_with(lambda: _handled(node))
     return camera
 
 
@@ -129,7 +137,7 @@ def test_pose_topic_stopping_pauses_collection_and_says_so(ros, tmp_path, frames
         ros, tmp_path, mode="known_pose", image_topic="/pf/image_raw", pose_topic="/pf/pose", no_pose_warning_s=2.0
     )
     status_topic = StatusListener(ros, "pf_status")
-    camera = _camera(ros, "pf_camera", "/pf/image_raw", "/pf/pose")
+    camera = _camera(ros, "pf_camera", "/pf/image_raw", "/pf/pose", node=node)
     for frame in frames[:5]:
         camera.view(frame.image, frame.T_world_tracked)
     before = _settled(node, 5)["session"]
@@ -158,7 +166,7 @@ def test_pose_topic_stopping_pauses_collection_and_says_so(ros, tmp_path, frames
 
 def test_resolution_change_keeps_views_apart_and_calibrates_the_current_size(ros, tmp_path, frames):
     node = _node(ros, tmp_path, mode="planar", image_topic="/rc/image_raw")
-    camera = _camera(ros, "rc_camera", "/rc/image_raw")
+    camera = _camera(ros, "rc_camera", "/rc/image_raw", node=node)
     for frame in frames:
         camera.view(frame.image)
     small = _settled(node, len(frames))["session"]["views_accepted"]
@@ -198,7 +206,7 @@ def test_resolution_change_keeps_views_apart_and_calibrates_the_current_size(ros
 
 def test_time_jumping_back_resets_buffers_with_a_warning_and_keeps_views(ros, tmp_path, frames):
     node = _node(ros, tmp_path, mode="known_pose", image_topic="/tj/image_raw", pose_topic="/tj/pose")
-    camera = _camera(ros, "tj_camera", "/tj/image_raw", "/tj/pose")
+    camera = _camera(ros, "tj_camera", "/tj/image_raw", "/tj/pose", node=node)
     for frame in frames[:7]:
         camera.view(frame.image, frame.T_world_tracked, pause_s=0.1)
     before = _settled(node, 7)["session"]["views_accepted"]
@@ -304,7 +312,7 @@ def test_calibrate_on_unusable_data_fails_clearly_and_keeps_the_views(ros, tmp_p
     mode = "known_pose" if case == "board never moved" else "planar"
     node = _node(ros, tmp_path, mode=mode, image_topic="/cu/image_raw", pose_topic="/cu/pose", **ACCEPT_REPEATS)
     if case != "no data":
-        camera = _camera(ros, "cu_camera", "/cu/image_raw", "/cu/pose" if mode == "known_pose" else "")
+        camera = _camera(ros, "cu_camera", "/cu/image_raw", "/cu/pose" if mode == "known_pose" else "", node=node)
         frame = frames[4]
         for _ in range(12):  # the same image (and the same tracked pose) again and again
             camera.view(frame.image, frame.T_world_tracked if mode == "known_pose" else None)
@@ -335,7 +343,7 @@ def test_wrong_pose_is_left_out_and_named_and_failures_never_replace_outputs(ros
     stored_bytes = (out / "camera.yaml").read_bytes()
 
     # one mocap glitch: view 6's pose is 20 degrees and 6 cm off
-    camera = _camera(ros, "wp_camera", "/wp/image_raw", "/wp/pose")
+    camera = _camera(ros, "wp_camera", "/wp/image_raw", "/wp/pose", node=node)
     wrong = 6
     T_glitch = np.eye(4)
     T_glitch[:3, :3] = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(20.0)]))[0]
@@ -402,7 +410,7 @@ def test_wrong_pose_is_left_out_and_named_and_failures_never_replace_outputs(ros
 
 def test_a_bug_met_by_one_message_or_request_costs_only_that(ros, tmp_path, frames, monkeypatch):
     node = _node(ros, tmp_path, mode="known_pose", image_topic="/bg/image_raw", pose_topic="/bg/pose")
-    camera = _camera(ros, "bg_camera", "/bg/image_raw", "/bg/pose")
+    camera = _camera(ros, "bg_camera", "/bg/image_raw", "/bg/pose", node=node)
     real_add_pose = node.session.add_pose
     calls = []
 
