@@ -14,9 +14,8 @@ about a random axis through its centre, or its focal length scaled (fx and fy
 together). "Named" counts checks whose message names the right group (as the
 change, or as the largest suspect when only the residual test fires).
 
-Run: ``python -m bench.drift_power [--quick] [--write]`` (``--write`` puts the
-section into BENCHMARKS.md), or through ``bench.run_all`` once listed in
-``bench.BENCHMARKS``.
+Run: ``python -m bench.drift_power [--smoke | --quick]`` (stores the record, prints the
+section); ``python -m bench.run_all --only drift_power`` also re-renders BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -255,48 +254,11 @@ def run(config: BenchConfig) -> dict:
     return res.finish()
 
 
-def _section(record: dict) -> str:
-    from .report import render
-
-    text = render([record], {}, "bench/figures")
-    return text[text.index(f"## {record['title']}") :]
-
-
-def write_section(record: dict, path: Path) -> None:
-    """Replace (or append) this benchmark's section of BENCHMARKS.md."""
-    text = path.read_text(encoding="utf-8")
-    section = _section(record)
-    start = text.find(f"## {record['title']}")
-    if start >= 0:
-        end = text.find("\n## ", start + 3)
-        text = text[:start] + section + (text[end + 1 :] if end >= 0 else "")
-    else:
-        text = text.rstrip() + "\n\n" + section
-    path.write_text(text, encoding="utf-8")
-
-
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import time
+    """``python -m bench.drift_power [--smoke | --quick]`` (see :func:`bench.run_all.run_standalone`)."""
+    from .run_all import run_standalone
 
-    from .common import REPO_ROOT, save_json
-    from .sysinfo import git_commit
-
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--write", action="store_true", help="write bench/results and the BENCHMARKS.md section")
-    args = parser.parse_args(argv)
-    config = BenchConfig(level="quick" if args.quick else "full")
-    load_before = os.getloadavg()[0]
-    record = run(config)
-    record["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
-    record["measured_at"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    record["git_commit"] = git_commit()
-    if args.write:
-        save_json(REPO_ROOT / "bench" / "results" / f"{NAME}.json", record)
-        write_section(record, REPO_ROOT / "BENCHMARKS.md")
-    print(_section(record))
-    return 0
+    return run_standalone(NAME, argv)
 
 
 if __name__ == "__main__":

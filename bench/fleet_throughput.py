@@ -12,7 +12,8 @@ Memory per recording: the peak of Python/numpy allocations of one check
 (tracemalloc, in this process), and the peak RSS of a worker process after
 its share of the recordings (imports included).
 
-Run: ``python -m bench.fleet_throughput [--quick] [--write]``.
+Run: ``python -m bench.fleet_throughput [--smoke | --quick]`` (stores the record, prints the
+section); ``python -m bench.run_all --only fleet_throughput`` also re-renders BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -189,27 +190,10 @@ def run(config: BenchConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
+    """``python -m bench.fleet_throughput [--smoke | --quick]`` (see :func:`bench.run_all.run_standalone`)."""
+    from .run_all import run_standalone
 
-    from .common import REPO_ROOT, save_json
-    from .drift_power import _section, write_section
-    from .sysinfo import git_commit
-
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--write", action="store_true", help="write bench/results and the BENCHMARKS.md section")
-    args = parser.parse_args(argv)
-    config = BenchConfig(level="quick" if args.quick else "full")
-    load_before = os.getloadavg()[0]
-    record = run(config)
-    record["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
-    record["measured_at"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    record["git_commit"] = git_commit()
-    if args.write:
-        save_json(REPO_ROOT / "bench" / "results" / f"{NAME}.json", record)
-        write_section(record, REPO_ROOT / "BENCHMARKS.md")
-    print(_section(record))
-    return 0
+    return run_standalone(NAME, argv)
 
 
 if __name__ == "__main__":

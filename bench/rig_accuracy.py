@@ -485,24 +485,11 @@ def run(config: BenchConfig) -> dict:
     return res.finish()
 
 
-def main(argv=None) -> int:
-    """Run at the level given (``--smoke``, ``--quick``, default full), store the record
-    and print its BENCHMARKS.md section and goal rows. Timings need
-    ``OPENBLAS_NUM_THREADS=1`` set before Python starts (``bench.run_all`` does it)."""
-    from .common import REPO_ROOT, save_json
-    from .report import MET, _cell, render
-    from .run_all import run_one
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bench.rig_accuracy [--smoke | --quick]`` (see :func:`bench.run_all.run_standalone`)."""
+    from .run_all import run_standalone
 
-    argv = sys.argv[1:] if argv is None else argv
-    level = "smoke" if "--smoke" in argv else "quick" if "--quick" in argv else "full"
-    out = REPO_ROOT / "bench" if level == "full" else REPO_ROOT / "out" / f"bench-{level}"
-    record = run_one(NAME, BenchConfig(level=level, out_dir=out, install_peers=False))
-    save_json(out / "results" / f"{NAME}.json", record)
-    for g in record["goals"]:
-        print(f"| {NAME} | {g['goal']} | {g['target']} | {_cell(g['measured'])} | {MET[g['met']]} |")
-    text = render([record], {}, "bench/figures")
-    print(text[text.index("## " + record["title"]) :])
-    return 0
+    return run_standalone(NAME, argv)
 
 
 if __name__ == "__main__":

@@ -67,6 +67,27 @@ def run_one(name: str, config: BenchConfig, log=print) -> dict:
     return record
 
 
+def run_standalone(name: str, argv=None) -> int:
+    """``python -m bench.NAME [--smoke | --quick]``: run one benchmark at that level (default full),
+    store its record where :func:`main` would and print its goal rows and BENCHMARKS.md section.
+
+    BENCHMARKS.md itself is only ever rendered from the stored records, by :func:`main`
+    (``python -m bench.run_all --only NAME``), so no benchmark writes a section of its own.
+    """
+    from .report import MET, _cell, render
+
+    argv = sys.argv[1:] if argv is None else argv
+    level = "smoke" if "--smoke" in argv else "quick" if "--quick" in argv else "full"
+    out = default_out_dir(level)
+    record = run_one(name, BenchConfig(level=level, out_dir=out, install_peers=False))
+    save_json(out / "results" / f"{name}.json", record)
+    for g in record["goals"]:
+        print(f"| {name} | {g['goal']} | {g['target']} | {_cell(g['measured'])} | {MET[g['met']]} |")
+    text = render([record], {}, "bench/figures")
+    print(text[text.index("## " + record["title"]) :])
+    return 1 if record["status"] == "failed" else 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.run_all", description=__doc__.split("\n\n")[0])
     level = parser.add_mutually_exclusive_group()
