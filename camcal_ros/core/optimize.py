@@ -244,6 +244,56 @@ def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
 
 
+# --------------------------------------------------------------------------- full steps
+
+
+class _StepFailed(Exception):
+    """A step could not be computed; ``status`` and ``detail`` go into the result."""
+
+    def __init__(self, status: int, detail: str = ""):
+        super().__init__(detail)
+        self.status, self.detail = status, detail
+
+
+def _full_steps(problem, x, f, J, step, finish, method, ftol, xtol, gtol, max_iterations) -> OptimizeResult:
+    """The undamped iteration of Gauss-Newton (seed eq. 1.97) and Newton (eq. 1.95): ``x <- x + dx``.
+
+    ``step(x, f, J, g) -> dx`` computes the step (raising :class:`_StepFailed`
+    when it cannot); there is no line search, as the seed states both methods.
+    Stops with status 1 (``max |J^T f| <= gtol``), 2 (cost fell by at most
+    ``ftol * cost``), 3 (``|dx| <= xtol * (|x| + xtol)``) or, after
+    ``max_iterations``, 1 or 0 by the gradient test, each through
+    ``finish(x, f, J, iterations, status)``; a non-finite residual or Jacobian
+    is status -2 directly.
+    """
+    cost = 0.5 * f @ f
+    for iteration in range(1, max_iterations + 1):
+        g = J.T @ f  # seed eq. 1.90: F(x) = J^T f
+        if np.max(np.abs(g)) <= gtol:
+            return finish(x, f, J, iteration - 1, 1)
+        try:
+            dx = step(x, f, J, g)
+        except _StepFailed as failed:
+            return _result(problem, x, f, J, iteration - 1, failed.status, method, detail=failed.detail)
+        x_new = x + dx
+        f_new = problem.residuals(x_new)
+        if not _finite(f_new):
+            return _result(problem, x, f, J, iteration - 1, -2, method)
+        cost_new = 0.5 * f_new @ f_new
+        step_small = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
+        cost_flat = abs(cost - cost_new) <= ftol * cost
+        x, f, cost = x_new, f_new, cost_new
+        J = problem.jacobian(x, f)
+        if not _finite(J):
+            return _result(problem, x, f, J, iteration, -2, method)
+        if step_small:
+            return finish(x, f, J, iteration, 3)
+        if cost_flat:
+            return finish(x, f, J, iteration, 2)
+    status = 1 if np.max(np.abs(J.T @ f)) <= gtol else 0
+    return finish(x, f, J, max_iterations, status)
+
+
 # --------------------------------------------------------------------------- Newton
 
 
@@ -430,7 +480,7 @@ def newton_least_squares(
         H = J.T @ J + np.einsum("i,ijk->jk", f, Hs)  # seed eq. 1.94
         return 0.5 * (H + H.T)
 
-    def stationary(status: int, iterations: int) -> OptimizeResult:
+    def stationary(x: np.ndarray, f: np.ndarray, J: np.ndarray, iterations: int, status: int) -> OptimizeResult:
         # Newton's step zeroes the gradient whatever its curvature: say whether this is a minimum.
         if status > 0:
             H = hessian(x, f, J)
@@ -439,35 +489,16 @@ def newton_least_squares(
                 return _result(problem, x, f, J, iterations, -6, method, detail=f"smallest eigenvalue {smallest:.3g}")
         return _result(problem, x, f, J, iterations, status, method)
 
-    cost = 0.5 * f @ f
-    for iteration in range(1, max_iterations + 1):
-        g = J.T @ f  # seed eq. 1.90: F(x) = J^T f
-        if np.max(np.abs(g)) <= gtol:
-            return stationary(1, iteration - 1)
+    def newton_step(x: np.ndarray, f: np.ndarray, J: np.ndarray, g: np.ndarray) -> np.ndarray:
         H = hessian(x, f, J)
         if not _finite(H):
-            return _result(problem, x, f, J, iteration - 1, -2, method, detail="in the Hessian")
+            raise _StepFailed(-2, "in the Hessian")
         try:
-            dx = _solve_nonsingular(H, -g, "the Hessian")  # seed eq. 1.95
+            return _solve_nonsingular(H, -g, "the Hessian")  # seed eq. 1.95
         except DegenerateGeometryError as error:
-            return _result(problem, x, f, J, iteration - 1, -5, method, detail=str(error))
-        x_new = x + dx
-        f_new = problem.residuals(x_new)
-        if not _finite(f_new):
-            return _result(problem, x, f, J, iteration - 1, -2, method)
-        cost_new = 0.5 * f_new @ f_new
-        step_small = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
-        cost_flat = abs(cost - cost_new) <= ftol * cost
-        x, f, cost = x_new, f_new, cost_new
-        J = problem.jacobian(x, f)
-        if not _finite(J):
-            return _result(problem, x, f, J, iteration, -2, method)
-        if step_small:
-            return stationary(3, iteration)
-        if cost_flat:
-            return stationary(2, iteration)
-    status = 1 if np.max(np.abs(J.T @ f)) <= gtol else 0
-    return stationary(status, max_iterations)
+            raise _StepFailed(-5, str(error)) from None
+
+    return _full_steps(problem, x, f, J, newton_step, stationary, method, ftol, xtol, gtol, max_iterations)
 
 
 # --------------------------------------------------------------------------- Gauss-Newton
@@ -525,33 +556,19 @@ def gauss_newton(
     x, f, J = problem.start()
     if not _finite(f, J):
         return _result(problem, x, f, J, 0, -2, method, detail="at x0")
-    cost = 0.5 * f @ f
-    for iteration in range(1, max_iterations + 1):
-        g = J.T @ f
-        if np.max(np.abs(g)) <= gtol:
-            return _result(problem, x, f, J, iteration - 1, 1, method)
+
+    def gauss_newton_step(x: np.ndarray, f: np.ndarray, J: np.ndarray, g: np.ndarray) -> np.ndarray:
         try:
             # Seed eq. 1.97: the linear least-squares problem min |J dx + f|.
-            dx = solve_linear_least_squares(J, -f, method=linear_solver)
+            return solve_linear_least_squares(J, -f, method=linear_solver)
         except DegenerateGeometryError as error:
             _log.debug("Gauss-Newton stopped: %s", error)
-            return _result(problem, x, f, J, iteration - 1, -1, method, detail=str(error))
-        x_new = x + dx
-        f_new = problem.residuals(x_new)
-        if not _finite(f_new):
-            return _result(problem, x, f, J, iteration - 1, -2, method)
-        cost_new = 0.5 * f_new @ f_new
-        step_small = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
-        cost_flat = abs(cost - cost_new) <= ftol * cost
-        x, f, cost = x_new, f_new, cost_new
-        J = problem.jacobian(x, f)
-        if not _finite(J):
-            return _result(problem, x, f, J, iteration, -2, method)
-        if step_small:
-            return _result(problem, x, f, J, iteration, 3, method)
-        if cost_flat:
-            return _result(problem, x, f, J, iteration, 2, method)
-    return _final_result(problem, x, f, J, max_iterations, gtol, method)
+            raise _StepFailed(-1, str(error)) from None
+
+    def finish(x: np.ndarray, f: np.ndarray, J: np.ndarray, iterations: int, status: int) -> OptimizeResult:
+        return _result(problem, x, f, J, iterations, status, method)
+
+    return _full_steps(problem, x, f, J, gauss_newton_step, finish, method, ftol, xtol, gtol, max_iterations)
 
 
 # --------------------------------------------------------------------------- Levenberg-Marquardt
