@@ -196,7 +196,7 @@ def markdown(rows: list[dict]) -> str:
 
 COLUMNS = [
     "set", "model", "views found", "param", "ours", "formal σ", "cross-validated σ", "LOO scatter s", "√(V−1)·s",
-    "reference", "ref value", "ours − ref", "(ours − ref) / CV σ",
+    "CV σ / formal σ", "reference", "ref value", "ours − ref", "(ours − ref) / CV σ", "(ours − ref) / formal σ",
 ]  # fmt: skip
 
 
@@ -229,10 +229,12 @@ def run(config) -> dict:
                 f"{r['cv']:.3f}",
                 f"{r['loo']:.3f}",
                 f"{r['implied']:.3f}",
+                f"{r['cv'] / r['formal']:.2f}",
                 r["reference"],
                 f"{r['ref']:.3f}",
                 f"{r['diff']:+.3f}",
                 f"{r['diff'] / r['cv']:+.2f}",
+                f"{r['diff'] / r['formal']:+.2f}",
             ]
             for r in rows
         ],  # fmt: skip
@@ -241,6 +243,32 @@ def run(config) -> dict:
         else f"smoke level: the scatter from {max_leave_out} leave-one-out refits only",
     )
     worst = max(abs(r["diff"] / r["cv"]) for r in rows)
+    worst_formal = max(abs(r["diff"] / r["formal"]) for r in rows)
+    ratios = [r["cv"] / r["formal"] for r in rows]
+    agree = max(abs(r["cv"] - r["implied"]) / r["implied"] for r in rows)
+    costs = sorted({(r["set"], r["model"]): r["cost"] for r in rows}.items())
+    res.note(
+        "Every result carries two standard deviations: the formal one (σ²(JᵀJ)⁻¹, pixel noise only) and "
+        "`std_cross_validation`, a grouped leave-views-out jackknife (each of up to 20 groups left out in turn and the "
+        "bundle adjustment re-solved from the converged solution; here every group is one view). The leave-one-out "
+        "scatter s is measured independently: each view left out in turn and the calibration rerun from scratch; "
+        "√(V−1)·s is the jackknife σ that scatter implies. References: the data sets' READMEs (Bouguet's toolbox for "
+        "left/right with k3 = 0; cv2.fisheye.calibrate for the equidistant model; mrcal 2.2 OPENCV8 with its "
+        "board-warp term for rational + warp). Corners from our detect(), outlier rejection off as in the references."
+    )
+    res.note(
+        f"Reading: on every real set the cross-validated σ is {min(ratios):.1f}–{max(ratios):.1f}× the formal one (the "
+        "data vary between views beyond pixel noise: the fisheye's paper board is not flat, and the model check says "
+        "so). The warm-started jackknife equals the from-scratch leave-one-out figure to within "
+        f"{100 * agree:.0f} %. The references lie within {worst:.2f} cross-validated σ ({worst_formal:.2f} formal σ: "
+        "the toolboxes solve the same images with the same estimator, so they agree more closely than either's "
+        "uncertainty). The quality gate on σ(f) judges the larger of the two (`CalibrationResult.std_for_gates`)."
+    )
+    res.note(
+        "Cost of the whole result (jackknife, model check, projection grid) over a solve without them: "
+        + ", ".join(f"{s} {m} {c:.1f}×" for (s, m), c in costs)
+        + "; `cross_validate=False` skips them."
+    )
     res.goal("largest |ours − reference| / cross-validated σ", "≤ 3", f"{worst:.2f}", worst <= 3)
     return res.finish()
 

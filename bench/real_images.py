@@ -164,6 +164,8 @@ def run(config: BenchConfig) -> dict:
               note="Plain OpenCV = findChessboardCorners (default flags) + cornerSubPix 11x11, as in detection_speed.")
     res.data["summary"] = summary
     res.data["mrcal"] = mrcal_note
+    if have_ours and config.level != "smoke":
+        cli_defaults_vs_opencv(res, config.work_dir)
     if have_ours:
         r = [ratio(summary[c]["ours plumb_bob, k3 = 0"]["rms_px"], summary[c]["opencv plumb_bob, k3 = 0"]["rms_px"])
              for c in cameras]
@@ -177,3 +179,89 @@ def _param(p: dict, k: str) -> str:
     if v is None:
         return "—"
     return f"{v:.3f}" if k in ("fx", "fy", "cx", "cy") else f"{v:.4f}"
+
+
+#: ``camcal calibrate-images`` runs of the README against OpenCV on its own corners:
+#: (label, folder under <shared>, glob, cols, rows, square m, model, extra CLI arguments, OpenCV's cornerSubPix
+#: half-window as the data set's README ran it).
+CLI_CASES = (
+    ("left", "opencv_left_right/left", "left*.jpg", 9, 6, 0.030, "plumb_bob", ("--fix", "k3"), 5),
+    ("right", "opencv_left_right/right", "right*.jpg", 9, 6, 0.030, "plumb_bob", ("--fix", "k3"), 5),
+    ("fisheye", "fisheye_webcam", "*.jpg", 6, 9, 0.025, "equidistant", (), 11),
+)
+
+
+def _opencv_own_corners(files, cols: int, rows: int, square_m: float, model: str, half_window: int) -> dict:
+    """OpenCV as the data set's README ran it: classic detector + ``cornerSubPix``, then
+    ``calibrateCamera`` (k3 fixed) or ``cv2.fisheye.calibrate`` (RECOMPUTE_EXTRINSIC, FIX_SKEW)."""
+    obj_board = np.zeros((rows * cols, 1, 3), np.float64)
+    obj_board[:, 0, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square_m
+    obj, img, size = [], [], None
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+    for f in files:
+        gray = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        size = gray.shape[::-1]
+        ok, c = cv2.findChessboardCorners(gray, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if ok:
+            img.append(cv2.cornerSubPix(gray, c, (half_window, half_window), (-1, -1), crit).astype(np.float64).reshape(-1, 1, 2))
+            obj.append(obj_board.copy())
+    if model == "equidistant":
+        flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+        rms, K, _, _, _ = cv2.fisheye.calibrate(obj, img, size, None, None, flags=flags)
+    else:
+        obj32 = [o.astype(np.float32) for o in obj]
+        img32 = [u.astype(np.float32) for u in img]
+        rms, K, _, _, _ = cv2.calibrateCamera(obj32, img32, size, None, None, flags=cv2.CALIB_FIX_K3)
+    return {"found": len(img), "rms": float(rms), "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
+
+
+def cli_defaults_vs_opencv(res: Result, work_dir) -> None:
+    """``camcal calibrate-images`` with its defaults (outlier rejection, the node's gates) against
+    OpenCV on its own corners, on every shared real set: a table and a goal on ``res``."""
+    import contextlib
+    import io
+    from pathlib import Path
+
+    from camcal_ros.cli import main as camcal_main
+
+    rows, worst, found_all, reasons = [], 0.0, True, []
+    for label, folder, pattern, cols, rows_n, square, model, extra, half_window in CLI_CASES:
+        root = shared_data_dir() / folder
+        files = sorted(root.glob(pattern))
+        if not files:
+            res.skip(f"calibrate-images on {label}", f"{root} holds no {pattern}")
+            continue
+        report_path = Path(work_dir) / f"cli_{label}.json"
+        argv = ["calibrate-images", str(root), "--pattern", "chessboard", "--cols", str(cols), "--rows", str(rows_n),
+                "--square-size", str(square), "--model", model, *extra, "--output",
+                str(Path(work_dir) / f"cli_{label}.yaml"), "--report", str(report_path)]  # fmt: skip
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            code = camcal_main(argv)
+        if code != 0:
+            res.note(f"calibrate-images on {label} exited {code}")
+            found_all = False
+            continue
+        ours_r = json.loads(report_path.read_text())
+        cv = _opencv_own_corners(files, cols, rows_n, square, model, half_window)
+        used = len(ours_r["views"]["used"])
+        found_all &= used == len(files)
+        diffs = {k: ours_r[k] - cv[k] for k in ("fx", "fy", "cx", "cy")}
+        worst = max(worst, max(abs(v) for v in diffs.values()))
+        if ours_r["rms_px"] < cv["rms"]:
+            reasons.append(label)
+        rows.append([label, model, f"{used}/{len(files)}", f"{cv['found']}/{len(files)}", len(ours_r.get("outliers", [])),
+                     f"{ours_r['rms_px']:.4f}", f"{cv['rms']:.4f}"] + [f"{diffs[k]:+.3f}" for k in ("fx", "fy", "cx", "cy")])  # fmt: skip
+    if not rows:
+        return
+    res.table(
+        "camcal calibrate-images with its defaults against OpenCV on the same images",
+        ["set", "model", "boards: ours", "boards: OpenCV", "outlier corners", "RMS px (ours)", "RMS px (OpenCV)",
+         "fx − OpenCV", "fy − OpenCV", "cx − OpenCV", "cy − OpenCV"], rows,  # fmt: skip
+        note="Ours: the README command (the node's session, outlier rejection at 5σ, the node's gates). OpenCV: "
+        "classic findChessboardCorners + cornerSubPix (half-window 5 for left/right, 11 for the fisheye, as the data sets' READMEs ran it), calibrateCamera with CALIB_FIX_K3 (left/right) or "
+        "cv2.fisheye.calibrate (fisheye), its own corners. A lower RMS is the corners': on our corners "
+        "cv2.calibrateCamera reaches our RMS to 1e-4 px (test_cli_calibrate_images), so the difference is corner "
+        "placement, not the solver.",
+    )
+    res.goal("calibrate-images defaults: every board found, |fx fy cx cy − OpenCV| on real sets", "all found, ≤ 0.5 px",
+             f"{'all found' if found_all else 'boards missed'}, worst {worst:.3f} px", found_all and worst <= 0.5)  # fmt: skip
