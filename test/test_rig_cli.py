@@ -181,3 +181,82 @@ def test_calibrate_images_with_two_folders_is_the_rig_and_with_one_a_camera(tmp_
     # one folder: the single-camera path
     assert main([*single, "--output", str(tmp_path / "left.yaml")]) == 0
     assert read_camera_yaml(tmp_path / "left.yaml").camera_name == "camera"
+
+
+def _params_file(path: Path, **sections) -> Path:
+    """A ROS 2 params file for node ``camcal`` with the given sections (``target={...}``)."""
+    import yaml
+
+    path.write_text(yaml.safe_dump({"camcal": {"ros__parameters": sections}}))
+    return path
+
+
+#: Loose single-camera gates: a dozen rendered views of one board, judged on what they show.
+_LOOSE_GATES = {"min_views": 3, "min_coverage": 0.0, "max_rel_std_f": 0.5}
+
+
+def test_target_options_reach_the_rig_detector_exactly_as_they_reach_one_camera(tmp_path):
+    """``target.search_max_side`` from the params file, or ``--search-max-side``, is the
+    detector's search resolution for a rig as for one camera: at 100 px the detector misses
+    the board in some renders that it finds at the default 640 px, and the rig's left
+    camera misses exactly the images the single-camera run of that folder misses."""
+    folders = _write_rendered_rig(simrig.stereo_rig(), 14, 17, tmp_path / "images", ["left", "right"])
+    params = _params_file(tmp_path / "coarse.yaml", target={"search_max_side": 100}, gates=_LOOSE_GATES)
+
+    def rig_misses(*extra: str) -> dict[str, list[str]]:
+        report = tmp_path / "rig.json"
+        argv = ["calibrate-images", *map(str, folders), *TARGET_ARGS, "--output-dir", str(tmp_path / "out")]
+        assert main([*argv, "--report", str(report), *extra]) == 0
+        rejected = json.loads(report.read_text())["rejected"]
+        return {c: sorted(r["image"] for r in rejected if r["camera"] == c) for c in ("left", "right")}
+
+    assert rig_misses() == {"left": [], "right": []}  # the default search finds every board
+    coarse = rig_misses("--params", str(params))
+    assert coarse["left"] and coarse["right"]
+    assert rig_misses("--search-max-side", "100") == coarse  # the option and the file agree
+    assert (
+        main(
+            ["calibrate-rig", *map(str, folders), *TARGET_ARGS, "--output-dir", str(tmp_path / "o3")]
+            + ["--report", str(tmp_path / "alias.json"), "--params", str(params)]
+        )
+        == 0
+    )
+    alias = json.loads((tmp_path / "alias.json").read_text())["rejected"]
+    assert sorted(r["image"] for r in alias if r["camera"] == "left") == coarse["left"]
+
+    single = tmp_path / "left.json"
+    argv = ["calibrate-images", str(folders[0]), *TARGET_ARGS, "--params", str(params)]
+    assert main([*argv, "--output", str(tmp_path / "left.yaml"), "--report", str(single)]) == 0
+    missed = [r["image"] for r in json.loads(single.read_text())["views"]["rejected"] if "not found" in r["reason"]]
+    assert sorted(missed) == coarse["left"]
+
+
+def test_a_bad_target_option_is_refused_before_any_image_is_read(tmp_path, capsys):
+    folders = _files(tmp_path / "a", ["a1.png"]), _files(tmp_path / "b", ["b1.png"])  # unreadable: never read
+    argv = ["calibrate-images", str(tmp_path / "a"), str(tmp_path / "b"), *TARGET_ARGS]
+    assert main([*argv, "--output-dir", str(tmp_path / "out"), "--search-max-side", "32"]) == 1
+    err = capsys.readouterr().err
+    assert "target.search_max_side: must be 0 (full resolution) or at least 64, got 32" in err
+    assert "detecting" not in err and not (tmp_path / "out").exists() and folders
+
+
+def test_baseline_gate_is_one_parameter_of_the_params_file_and_the_command_line(tmp_path, capsys):
+    """``gates.max_baseline_std_mm`` in the params file gates the rig (exit 1, nothing
+    written, the parameter named); ``--max-baseline-std-mm`` overrides it, 0 turns it
+    off; a negative value is refused before any image is read."""
+    folders = _write_rendered_rig(simrig.stereo_rig(), 10, 19, tmp_path / "images", ["left", "right"])
+    strict = _params_file(tmp_path / "strict.yaml", gates={"max_baseline_std_mm": 0.001})
+    out = tmp_path / "out"
+    argv = ["calibrate-images", *map(str, folders), *TARGET_ARGS, "--output-dir", str(out)]
+    assert main([*argv, "--params", str(strict), "--report", str(tmp_path / "r.json")]) == 1
+    err = capsys.readouterr().err
+    assert "gates.max_baseline_std_mm 0.001 mm" in err and "left->right" in err
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["gates"]["max_baseline_std_mm"] == 0.001 and report["gates"]["failed"]
+    assert not list(out.glob("*.yaml"))
+    assert main([*argv, "--params", str(strict), "--max-baseline-std-mm", "0"]) == 0
+    assert sorted(p.name for p in out.glob("*.yaml")) == ["left.yaml", "right.yaml"]
+    negative = _params_file(tmp_path / "neg.yaml", gates={"max_baseline_std_mm": -1.0})
+    capsys.readouterr()
+    assert main([*argv, "--params", str(negative)]) == 1
+    assert "gates.max_baseline_std_mm: must be >= 0" in capsys.readouterr().err

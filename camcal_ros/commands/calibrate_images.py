@@ -50,6 +50,24 @@ def add_target_arguments(parser: argparse.ArgumentParser, required: bool = True)
     g.add_argument("--square-size", type=float, required=required, help="square size (circle spacing) in metres")
     g.add_argument("--marker-size", type=float, help="ChArUco marker side in metres")
     g.add_argument("--dictionary", help="ChArUco dictionary, e.g. DICT_5X5_100")
+    g.add_argument(
+        "--search-max-side",
+        type=int,
+        help="longer side (px) of the image the target is searched in; 0: full resolution "
+        "(default: target.search_max_side of the params file)",
+    )
+
+
+def add_params_arguments(parser: argparse.ArgumentParser) -> None:
+    """The params file options: every command that detects and solves reads the node's file."""
+    parser.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        help="ROS 2 params file for the target.*, gates.* and solver options "
+        "(default: the package's config/camcal.yaml)",
+    )
+    parser.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,15 +81,6 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--fix", default=None, help="comma-separated parameters held fixed, e.g. k3,skew (skew is fixed unless freed)"
     )
-
-
-def target_config_from_args(args: argparse.Namespace) -> dict:
-    config = {"pattern": args.pattern, "cols": args.cols, "rows": args.rows, "square_size": args.square_size}
-    if args.marker_size is not None:
-        config["marker_size"] = args.marker_size
-    if args.dictionary is not None:
-        config["dictionary"] = args.dictionary
-    return config
 
 
 def parse_fix(text: str | None) -> tuple[str, ...]:
@@ -104,7 +113,6 @@ def check_writable(path: Path, what: str) -> None:
 _SINGLE_CAMERA_OPTIONS = {
     "output": None,
     "camera_name": "camera",
-    "params": None,
     "robust_loss": None,
     "robust_scale_px": None,
     "board_warp": False,
@@ -123,7 +131,7 @@ _RIG_OPTIONS = {
     "camera_names": None,
     "pairing": "auto",
     "rectify_alpha": 0.0,
-    "max_baseline_std_mm": 1.0,
+    "max_baseline_std_mm": None,
 }
 #: The command-line fix for each convention mistake (``PoseFinding.fixes``) and finding code
 #: (``PoseCheckCode`` value) of :mod:`~camcal_ros.core.pose_checks`.
@@ -166,13 +174,7 @@ def register(subparsers) -> None:
     p.add_argument("--camera-name", default="camera", help="camera_name written to the YAML (one folder)")
     p.add_argument("--output", "-o", type=Path, help="camera YAML to write (one folder; required then)")
     p.add_argument("--report", type=Path, help="JSON report to write (input of camcal report)")
-    p.add_argument(
-        "--params",
-        type=Path,
-        default=None,
-        help="ROS 2 params file for the gates and solver options (default: the package's config/camcal.yaml)",
-    )
-    p.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
+    add_params_arguments(p)
     g = p.add_argument_group("solver")
     g.add_argument("--robust-loss", choices=["none", "huber", "cauchy"], help="per-point loss (default: params)")
     g.add_argument("--robust-scale-px", type=float, help="scale of the robust loss, pixels (default: params)")
@@ -229,18 +231,32 @@ def add_pose_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _config(args: argparse.Namespace):
+def config_from_args(args: argparse.Namespace):
     """The session config: the params file with this command's overrides (planar, stills).
 
-    The session runs in planar mode even with ``--poses``: it detects and checks
-    the views; the poses come from the table, not a topic, and the known-pose
-    solve (which needs the camera mount) is made by :func:`_solve_known_poses`.
+    One camera and a rig read it alike, so every ``target.*`` option (the
+    pattern, its size, ``target.search_max_side``) and every gate
+    (``--max-baseline-std-mm`` over ``gates.max_baseline_std_mm``) means the
+    same in both. The session runs in planar mode even with ``--poses``: it
+    detects and checks the views; the poses come from the table, not a topic,
+    and the known-pose solve (which needs the camera mount) is made by
+    :func:`_solve_known_poses`.
+
+    Returns
+    -------
+    (SessionConfig, Path or None)
+        The validated config and the params file read (None: built-in defaults).
+
+    Raises
+    ------
+    ConfigurationError, FileFormatError
+        Listing every problem of the file and the options.
     """
     from .calibrate_bag import default_params_path, load_parameters
 
     overrides = {
         "mode": "planar",
-        "camera_name": args.camera_name,
+        "camera_name": getattr(args, "camera_name", None) or "camera",
         "target.pattern": args.pattern,
         "target.cols": args.cols,
         "target.rows": args.rows,
@@ -250,16 +266,19 @@ def _config(args: argparse.Namespace):
         "selection.motion_window_s": 0.0,
         "selection.min_view_difference": 0.0,
     }
-    for key in ("marker_size", "dictionary"):
+    for key in ("marker_size", "dictionary", "search_max_side"):
         if getattr(args, key, None) is not None:
             overrides[f"target.{key}"] = getattr(args, key)
+    if getattr(args, "max_baseline_std_mm", None) is not None:
+        overrides["gates.max_baseline_std_mm"] = args.max_baseline_std_mm
     for key in ("model", "robust_loss", "robust_scale_px", "outlier_k_sigma"):
         if getattr(args, key, None) is not None:
             overrides[key] = getattr(args, key)
     if args.fix is not None:
         overrides["fix"] = list(parse_fix(args.fix))
-    params_path = args.params if args.params is not None else default_params_path()
-    config, _ = load_parameters(params_path, overrides, args.node_name)
+    given = getattr(args, "params", None)
+    params_path = given if given is not None else default_params_path()
+    config, _ = load_parameters(params_path, overrides, getattr(args, "node_name", "camcal"))
     return config, params_path
 
 
@@ -317,7 +336,7 @@ def run_single(args: argparse.Namespace, directory: Path) -> int:
     # every argument first: nothing is read before they are all good
     if not directory.is_dir():
         raise InvalidInputError(f"{directory} is not a directory of images")
-    config, params_path = _config(args)
+    config, params_path = config_from_args(args)
     target_from_config(config.target.to_dict())
     check_fix(config.fix, config.model)
     if args.max_iterations < 1:

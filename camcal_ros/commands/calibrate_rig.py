@@ -33,9 +33,9 @@ from pathlib import Path
 from .calibrate_images import (
     IMAGE_SUFFIXES,
     add_model_arguments,
+    add_params_arguments,
     add_target_arguments,
-    parse_fix,
-    target_config_from_args,
+    config_from_args,
 )
 
 PAIRING_RULES = ("auto", "number", "order")
@@ -128,6 +128,7 @@ def register(subparsers) -> None:
     add_target_arguments(p)
     add_model_arguments(p)
     add_rig_arguments(p)
+    add_params_arguments(p)
     p.add_argument("--report", type=Path, help="JSON report to write")
     p.set_defaults(func=run_rig)
 
@@ -162,8 +163,9 @@ def add_rig_arguments(
     g.add_argument(
         "--max-baseline-std-mm",
         type=float,
-        default=1.0,
-        help="gate: refuse the rig if a baseline's 1-sigma (formal or cross-validated, the larger) exceeds this",
+        default=None,
+        help="gate: refuse the rig if a baseline's 1-sigma (formal or cross-validated, the larger) exceeds this, "
+        "mm; 0: off (default: gates.max_baseline_std_mm of the params file)",
     )
 
 
@@ -183,8 +185,11 @@ def _camera_names(args: argparse.Namespace, directories: list[Path]) -> list[str
     return cleaned
 
 
-def detect_rig_views(pairing: Pairing, target, names: list[str]):
+def detect_rig_views(pairing: Pairing, target, names: list[str], detect_options: dict | None = None):
     """Detect the target in every paired image.
+
+    ``detect_options`` are keyword arguments of :func:`camcal_ros.core.detection.detect`
+    (``TargetConfig.detect_options``: ``search_max_side``), as the single-camera session uses.
 
     Returns
     -------
@@ -223,7 +228,7 @@ def detect_rig_views(pairing: Pairing, target, names: list[str]):
                                 }
                             )
                         else:
-                            found = detect(image, target)
+                            found = detect(image, target, **(detect_options or {}))
                             if found is None:
                                 rejected.append(
                                     {"camera": names[k], "image": path.name, "reason": "target not detected"}
@@ -263,17 +268,20 @@ def run_rig(args: argparse.Namespace) -> int:
             raise InsufficientDataError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {d}")
         files.append(found)
     names = _camera_names(args, directories)
+    # the single camera's config (params file + options): target.*, model, fix and gates mean the same
+    config, _ = config_from_args(args)
+    max_baseline_std_mm = config.gates.max_baseline_std_mm
     pairing = pair_images(files, args.pairing)
-    target = target_from_config(target_config_from_args(args))
-    obj, img, sizes, rejected = detect_rig_views(pairing, target, names)
+    target = target_from_config(config.target.to_dict())
+    obj, img, sizes, rejected = detect_rig_views(pairing, target, names, config.target.detect_options)
     result = calibrate_rig_planar(
         obj,
         img,
         sizes,
         camera_names=names,
-        model=args.model or "plumb_bob",
-        fix=parse_fix(args.fix),
-        outlier_k_sigma=getattr(args, "outlier_k_sigma", None),
+        model=config.model,
+        fix=config.fix,
+        outlier_k_sigma=getattr(args, "outlier_k_sigma", None) or None,  # 0: off, as for one camera
     )
 
     calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
@@ -303,7 +311,7 @@ def run_rig(args: argparse.Namespace) -> int:
         ]
         rows = rectified_row_errors(rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, obj, img)
         row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
-    failed = rig_gate_failures(result, args.max_baseline_std_mm)
+    failed = rig_gate_failures(result, max_baseline_std_mm)
 
     args.output_dir.mkdir(parents=True, exist_ok=True)
     if args.report:
@@ -315,7 +323,7 @@ def run_rig(args: argparse.Namespace) -> int:
         }
         report["images_directories"] = dict(zip(names, (str(d) for d in directories)))
         report["rejected"] = rejected
-        report["gates"] = {"max_baseline_std_mm": args.max_baseline_std_mm, "failed": failed}
+        report["gates"] = {"max_baseline_std_mm": max_baseline_std_mm, "failed": failed}
         report["notes"] = notes
         if rectification is not None:
             report["stereo"] = {

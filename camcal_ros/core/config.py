@@ -191,6 +191,11 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "gates.max_rel_std_f": ("gate: 1-sigma of fx, fy relative to their value", None),
     "gates.min_coverage": ("gate: fraction of the image grid cells hit by corners", (0.0, 1.0)),
     "gates.min_views": ("gate: fewest views used", (1, 100000)),
+    "gates.max_baseline_std_mm": (
+        "rig gate: 1-sigma of each camera's baseline from the first camera (the larger of formal and "
+        "cross-validated), millimetres; 0: off",
+        None,
+    ),
     "selection.min_sharpness": ("1 / edge width in px (in focus: 0.5-1); 0 disables", None),
     "selection.max_motion_px": ("a view needs mean corner motion since the previous detection below this, px", None),
     "selection.motion_window_s": ("... and that detection this recent (> frame interval), seconds; 0 disables", None),
@@ -355,12 +360,17 @@ class GateConfig:
         Smallest fraction of image grid cells that corners must have hit, 0..1.
     min_views : int
         Fewest accepted views.
+    max_baseline_std_mm : float
+        Rigs only: largest 1-sigma of each baseline (camera 0 to camera k), mm,
+        the larger of the formal and the cross-validated one
+        (:func:`camcal_ros.core.rig.rig_gate_failures`); 0 turns the gate off.
     """
 
     max_rms_px: float = 1.0
     max_rel_std_f: float = 0.01
     min_coverage: float = 0.6
     min_views: int = 10
+    max_baseline_std_mm: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -884,6 +894,10 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     need(v["gates.max_rel_std_f"] > 0, f"gates.max_rel_std_f: must be positive, got {v['gates.max_rel_std_f']}")
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")
     need(v["gates.min_views"] >= 1, f"gates.min_views: must be at least 1, got {v['gates.min_views']}")
+    need(
+        v["gates.max_baseline_std_mm"] >= 0,
+        f"gates.max_baseline_std_mm: must be >= 0 (millimetres; 0 turns the gate off), got {v['gates.max_baseline_std_mm']}",
+    )
 
     need(
         v["selection.min_sharpness"] >= 0, f"selection.min_sharpness: must be >= 0, got {v['selection.min_sharpness']}"

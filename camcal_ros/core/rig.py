@@ -1177,15 +1177,15 @@ def calibrate_rig_known_poses(
 def rig_gate_failures(result: RigCalibrationResult, max_baseline_std_mm: float | None) -> list[str]:
     """Every rig gate ``result`` fails, as sentences (empty: good enough).
 
-    ``max_baseline_std_mm`` bounds each baseline's 1-sigma, the larger of the
-    formal and the cross-validated one: the formal sigma assumes the noise model
-    holds, the jackknife does not (it sees a bad view or a non-rigid mount).
-    None disables the gate.
+    ``max_baseline_std_mm`` (mm; ``gates.max_baseline_std_mm``) bounds each
+    baseline's 1-sigma, the larger of the formal and the cross-validated one:
+    the formal sigma assumes the noise model holds, the jackknife does not (it
+    sees a bad view or a non-rigid mount). None or 0 disables the gate.
     """
     failed = []
     if not result.success:
         failed.append(f"the rig solve did not converge: {result.message}")
-    if max_baseline_std_mm is None:
+    if not max_baseline_std_mm:
         return failed
     for k in range(1, result.n_cameras):
         stds = [s.baseline_mm for s in (result.relative_std[k], result.cross_validated_std[k]) if s is not None]
@@ -1193,7 +1193,7 @@ def rig_gate_failures(result: RigCalibrationResult, max_baseline_std_mm: float |
         if not math.isfinite(worst) or worst > max_baseline_std_mm:
             failed.append(
                 f"baseline {result.camera_names[0]}->{result.camera_names[k]} uncertainty {worst:.3f} mm exceeds "
-                f"max_baseline_std_mm {max_baseline_std_mm:g} mm: add views both cameras see, tilted and spread "
+                f"gates.max_baseline_std_mm {max_baseline_std_mm:g} mm: add views both cameras see, tilted and spread "
                 "over the shared field of view, and check that the captures are simultaneous"
             )
     return failed
