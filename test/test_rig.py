@@ -16,9 +16,14 @@ import numpy as np
 import pytest
 
 from camcal_ros.core import detect
-from camcal_ros.core.errors import DegenerateGeometryError, InsufficientDataError, InvalidInputError
+from camcal_ros.core.errors import (
+    ConfigurationError,
+    DegenerateGeometryError,
+    InsufficientDataError,
+    InvalidInputError,
+)
 from camcal_ros.core.rig import calibrate_rig_known_poses, calibrate_rig_planar, rig_gate_failures
-from camcal_ros.core.transforms import matrix_to_rodrigues
+from camcal_ros.core.transforms import matrix_to_rodrigues, rodrigues_to_matrix
 from camcal_ros.sim import rig as simrig
 
 NOISE_PX = 0.2
@@ -288,3 +293,111 @@ def test_baseline_gate_names_the_pair_and_what_to_do():
     assert rig_gate_failures(result, 10.0) == []
     failed = rig_gate_failures(result, 1e-4)
     assert len(failed) == 1 and "l->r" in failed[0] and "add views" in failed[0]
+
+
+# --------------------------------------------------------------------------- tracked-pose noise
+
+#: A real arm's tracking noise, 1-sigma per axis (README: 5-8x less gain than exact poses here).
+POSE_SIGMA_M = 0.5e-3
+POSE_SIGMA_RAD = math.radians(0.05)
+
+
+def _tracked(T_world_tracked: np.ndarray, rng) -> np.ndarray:
+    """The tracker's measurement of a true pose: ``[exp([w]x) R, t + tau]``,
+    ``w ~ N(0, POSE_SIGMA_RAD^2 I)`` about world axes, ``tau ~ N(0, POSE_SIGMA_M^2 I)``."""
+    T = np.array(T_world_tracked, dtype=float)
+    T[:3, :3] = rodrigues_to_matrix(rng.normal(0.0, POSE_SIGMA_RAD, 3)) @ T[:3, :3]
+    T[:3, 3] += rng.normal(0.0, POSE_SIGMA_M, 3)
+    return T
+
+
+def _mount_z_scores(result, scene, camera_on_tracked: bool) -> np.ndarray:
+    """Error of every camera's ``T_camk_world`` (or ``T_camk_tracked``) over its formal sigma
+    (``result.std``: left perturbation about the camera's axes, rad and m)."""
+    frame = "tracked" if camera_on_tracked else "world"
+    mounts = result.T_camera_tracked if camera_on_tracked else result.T_camera_world
+    z = []
+    for name, T, cam in zip(result.camera_names, mounts, scene.cameras):
+        T_true = np.linalg.inv(cam.T_base_camera)
+        err = np.concatenate([matrix_to_rodrigues(T[:3, :3] @ T_true[:3, :3].T), T[:3, 3] - T_true[:3, 3]])
+        std = [result.std[f"T_{name}_{frame}.{c}"] for c in ("rx", "ry", "rz", "tx", "ty", "tz")]
+        z.append(err / np.array(std))
+    return np.concatenate(z)
+
+
+@pytest.mark.parametrize("camera_on_tracked", [False, True])
+def test_tracked_pose_noise_is_estimated_and_every_sigma_stays_honest(camera_on_tracked):
+    """10 seeded non-overlapping pairs, 12 views per camera, poses measured with
+    0.5 mm / 0.05 deg noise per axis, corners 0.2 px. With ``pose_noise`` auto (the
+    default, as for one camera) the truth of camera -> camera (60 components) and of
+    world -> camera (120) is within 1 sigma for 50-86 % and within 2 sigma for at
+    least 85 % (Gaussian: 68 %, 95 %; ~3 binomial sigmas at n = 60), and the noise
+    is estimated within a factor 1.6. Taking the same poses as exact reports sigmas
+    several times too small: under half the components within 2 sigma."""
+    scene = simrig.non_overlapping_pair()
+    z_rel, z_mount, z_exact, estimated = [], [], [], []
+    for seed in range(10):
+        rng = np.random.default_rng(400 + seed)
+        views = simrig.known_pose_observations(scene, 12, rng, noise_px=NOISE_PX, camera_on_tracked=camera_on_tracked)
+        poses = [[_tracked(T, rng) for T in per_camera] for per_camera in views.T_world_tracked]
+        args = (views.object_points, views.image_points, poses, (640, 480))
+        options = {"camera_on_tracked": camera_on_tracked, "cross_validation_groups": 0, "camera_names": scene.names}
+        result = calibrate_rig_known_poses(*args, **options)
+        assert result.pose_noise == "auto" and "Tracked-pose noise modelled (auto)" in result.message
+        z_rel.append(_z_scores(result, scene, 1))
+        z_mount.append(_mount_z_scores(result, scene, camera_on_tracked))
+        estimated.append((result.pose_sigma_m, result.pose_sigma_rad))
+        exact = calibrate_rig_known_poses(*args, **options, pose_sigma_m=None, pose_sigma_rad=None)
+        assert exact.pose_noise == "exact" and exact.pose_sigma_m == 0.0
+        z_exact.append(_z_scores(exact, scene, 1))
+    for z in (np.abs(np.concatenate(z_rel)), np.abs(np.concatenate(z_mount))):
+        assert 0.5 <= np.mean(z < 1.0) <= 0.86
+        assert np.mean(z < 2.0) >= 0.85
+    sigma_m, sigma_rad = np.median(estimated, axis=0)
+    assert POSE_SIGMA_M / 1.6 < sigma_m < 1.6 * POSE_SIGMA_M
+    assert POSE_SIGMA_RAD / 1.6 < sigma_rad < 1.6 * POSE_SIGMA_RAD
+    assert np.mean(np.abs(np.concatenate(z_exact)) < 2.0) < 0.5
+
+
+def test_tracked_pose_noise_on_renders_keeps_the_relative_pose_within_its_sigma():
+    """The back-to-back pair rendered (detector corners) at the true poses, the poses
+    then measured with 0.5 mm / 0.05 deg noise: over 5 seeded scenes of 10 views per
+    camera, the camera -> camera (30 components) and world -> camera (60) truth is
+    within 2 sigma for at least 85 % and within 3.5 sigma for every component (the
+    detector's errors are neither Gaussian nor independent, the pose noise dominates)."""
+    scene = simrig.non_overlapping_pair()
+    z = []
+    for seed in range(5):
+        rng = np.random.default_rng(500 + seed)
+        views = simrig.known_pose_observations(scene, 10, rng, noise_px=0.0)
+        images = simrig.render_observations(scene, views.T_camera_target, rng)
+        obj: list[list] = [[], []]
+        img: list[list] = [[], []]
+        for k in range(2):
+            for image in images[k]:
+                det = detect(image, scene.target)
+                assert det is not None  # the board is whole in every render
+                obj[k].append(det.object_points)
+                img[k].append(det.image_points)
+        poses = [[_tracked(T, rng) for T in per_camera] for per_camera in views.T_world_tracked]
+        result = calibrate_rig_known_poses(
+            obj, img, poses, (640, 480), camera_names=scene.names, cross_validation_groups=0
+        )
+        z.append(np.concatenate([_z_scores(result, scene, 1), _mount_z_scores(result, scene, False)]))
+    z_all = np.abs(np.concatenate(z))
+    assert np.mean(z_all < 2.0) >= 0.85
+    assert np.all(z_all < 3.5)
+
+
+def test_pose_noise_options_are_checked_up_front():
+    scene = simrig.non_overlapping_pair()
+    views = simrig.known_pose_observations(scene, 4, np.random.default_rng(1), noise_px=NOISE_PX)
+    args = (views.object_points, views.image_points, views.T_world_tracked, (640, 480))
+    with pytest.raises(ConfigurationError, match="pose_sigma_m must be None, a number >= 0 or 'auto'"):
+        calibrate_rig_known_poses(*args, pose_sigma_m=-1.0)
+    fixed = calibrate_rig_known_poses(
+        *args, pose_sigma_m=1e-3, pose_sigma_rad=0.0, cross_validation_groups=0, camera_names=scene.names
+    )
+    assert fixed.pose_noise == "fixed" and fixed.pose_sigma_m == pytest.approx(1e-3)
+    report = json.loads(json.dumps(fixed.to_dict()))
+    assert report["pose_noise"] == "fixed" and report["std"]["T_front_world.tx"] > 0

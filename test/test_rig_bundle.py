@@ -8,6 +8,8 @@ of the largest entry leaves room for the distortion's curvature.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -83,8 +85,12 @@ def test_planar_rig_jacobian_matches_central_differences():
     assert len(problem.shared_names) == problem.n_shared
 
 
+@pytest.mark.parametrize("pose_noise", [False, True])
 @pytest.mark.parametrize("camera_on_tracked", [False, True])
-def test_known_pose_rig_jacobian_matches_central_differences(camera_on_tracked):
+def test_known_pose_rig_jacobian_matches_central_differences(camera_on_tracked, pose_noise):
+    """With pose noise modelled each observation also has the 6 columns of its
+    tracked-pose correction, checked at a nonzero correction (the exact SO(3)
+    left jacobian matters there)."""
     rng = np.random.default_rng(4)
     scene = simrig.non_overlapping_pair()
     views = simrig.known_pose_observations(scene, 4, rng, noise_px=0.0, camera_on_tracked=camera_on_tracked)
@@ -104,19 +110,27 @@ def test_known_pose_rig_jacobian_matches_central_differences(camera_on_tracked):
         X[:, :3, 3],
         params,
         scene.names,
+        pose_weight=np.array([1e6, 1e5]) if pose_noise else None,
+        X_is_inverse=camera_on_tracked,
     )
     A = [invert_transform(c.T_base_camera) for c in scene.cameras]
+    delta = np.zeros((len(rows), 6)) if pose_noise else None
     state = RigChainState(
         tuple(np.concatenate([c.intrinsics.as_array(), c.distortion.as_array()]) for c in scene.cameras),
         np.stack([T[:3, :3] for T in A]),
         np.stack([T[:3, 3] for T in A]),
         views.T_offset[:3, :3],
         views.T_offset[:3, 3],
+        delta,
     )
     r, J = problem.evaluate(state)
-    # noise-free observations at the true state: the residuals vanish
+    # noise-free observations at the true state (no correction): the residuals vanish
     assert np.abs(r).max() < 1e-9
-    _assert_close(J, _numeric_jacobian(problem, state, problem.n_shared, 0), problem.mask)
+    if pose_noise:
+        state = dataclasses.replace(state, delta=rng.normal(0.0, [0.01] * 3 + [0.002] * 3, (len(rows), 6)))
+        r, J = problem.evaluate(state)
+        assert J.shape[-1] == problem.n_shared + 6 and np.abs(r).max() > 0.1
+    _assert_close(J, _numeric_jacobian(problem, state, problem.n_shared, problem.n_view), problem.mask)
 
 
 def test_relative_pose_jacobian_matches_central_differences():

@@ -12,7 +12,9 @@
     pose. Observations of different cameras need not be simultaneous: cameras
     that never see the board at the same time (non-overlapping) are still put
     into one frame through the tracked poses and the shared target offset
-    (:class:`~camcal_ros.core.rig_bundle.RigChainBundle`).
+    (:class:`~camcal_ros.core.rig_bundle.RigChainBundle`). Tracked-pose noise is
+    modelled as for one camera (``pose_sigma_m``/``pose_sigma_rad``, ``"auto"``:
+    estimated by variance components), so every sigma includes it.
 
 Frames: camera 0's optical frame is the rig frame. ``T_cam0_camk`` maps points
 of camera ``k``'s optical frame into camera 0's, so the position of camera
@@ -47,13 +49,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from . import bundle
-from .calibrate import calibrate_known_poses, calibrate_planar
+from .calibrate import (
+    _check_pose_sigma,
+    _pose_noise_message,
+    _pose_noise_prior,
+    _solve_options,
+    _solve_pose_noise,
+    calibrate_known_poses,
+    calibrate_planar,
+)
 from .errors import (
     CalibrationError,
     ConfigurationError,
@@ -235,6 +245,15 @@ class RigCalibrationResult:
         The shared target offset of the known-pose modes.
     iterations, status, success, message
         As :class:`CalibrationResult`.
+    pose_noise : str
+        Known-pose modes: ``"auto"`` (tracked-pose noise estimated by variance
+        components), ``"fixed"`` (as given) or ``"exact"``; planar: ``""``.
+    pose_sigma_m, pose_sigma_rad : float
+        The tracked-pose noise the final solve and every sigma used, 1-sigma per
+        axis (metres, radians); 0 when exact.
+    variance_components : dict or None
+        As :attr:`CalibrationResult.variance_components` (``at_ceiling``:
+        the poses disagree with the images far beyond tracker noise).
     problem, solution : object
         The solved problem and :class:`~camcal_ros.core.bundle.BundleSolution`
         (not serialised, not compared).
@@ -265,6 +284,10 @@ class RigCalibrationResult:
     status: str = ""
     success: bool = True
     message: str = ""
+    pose_noise: str = ""
+    pose_sigma_m: float = 0.0
+    pose_sigma_rad: float = 0.0
+    variance_components: dict | None = None
     problem: Any = field(default=None, repr=False, compare=False)
     solution: Any = field(default=None, repr=False, compare=False)
 
@@ -304,6 +327,12 @@ class RigCalibrationResult:
         """``T_a_b``: camera b's optical frame in camera a's (4, 4)."""
         return invert_transform(self.T_cam0_camk[self._index(a)]) @ self.T_cam0_camk[self._index(b)]
 
+    @property
+    def std(self) -> dict[str, float]:
+        """Formal 1-sigma of every shared free parameter by name (``parameter_names``; units
+        as :mod:`result`: ``T_<camera>_world.rx`` rad about the camera's axes, ``.tx`` m)."""
+        return {n: math.sqrt(max(float(v), 0.0)) for n, v in zip(self.parameter_names, np.diag(self.covariance))}
+
     def baseline_m(self, k: int = 1) -> float:
         """Distance of camera k's centre from camera 0's, metres."""
         return float(np.linalg.norm(self.T_cam0_camk[k][:3, 3]))
@@ -331,10 +360,15 @@ class RigCalibrationResult:
             "T_camera_tracked": dict(zip(names, self.T_camera_tracked)) if self.T_camera_tracked else None,
             "T_tracked_target": self.T_tracked_target,
             "T_world_target": self.T_world_target,
+            "std": self.std,
             "iterations": self.iterations,
             "status": self.status,
             "success": self.success,
             "message": self.message,
+            "pose_noise": self.pose_noise,
+            "pose_sigma_m": self.pose_sigma_m,
+            "pose_sigma_rad": self.pose_sigma_rad,
+            "variance_components": self.variance_components,
         }
         return _jsonable(out)
 
@@ -634,6 +668,8 @@ def _select_state(state, keep: np.ndarray):
         return RigPlanarState(
             state.cameras, state.R_cam_cam0, state.t_cam_cam0, state.R_cam0_target[keep], state.t_cam0_target[keep]
         )
+    if state.delta is not None:  # a known-pose rig with pose noise: one correction per observation
+        return replace(state, delta=state.delta[keep])
     return state
 
 
@@ -891,7 +927,9 @@ def _image_sizes(image_sizes, K: int) -> list[tuple[int, int]]:
     return [(int(w), int(h)) for w, h in sizes]
 
 
-def _rig_result(mode, names, cameras, problem, sol, unc, T_cam0_camk, pair_std: dict, pair_cv: dict, G, **extra):
+def _rig_result(
+    mode, names, cameras, problem, sol, unc, T_cam0_camk, pair_std: dict, pair_cv: dict, G, extra_message="", **extra
+):
     K = len(names)
     relative_std = (None,) + tuple(pair_std[(0, k)][0] for k in range(1, K))
     cv_std = (None,) + tuple(pair_cv.get((0, k)) for k in range(1, K))
@@ -923,6 +961,7 @@ def _rig_result(mode, names, cameras, problem, sol, unc, T_cam0_camk, pair_std: 
         message += f" {n_outliers} outlier corners rejected."
     if unc.singular:
         message += " Some parameters are not determined by the data (singular information matrix)."
+    message += extra_message
     return RigCalibrationResult(
         mode=mode,
         camera_names=tuple(names),
@@ -971,6 +1010,8 @@ def calibrate_rig_known_poses(
     outlier_k_sigma: float | None = None,
     max_iterations: int = 100,
     cross_validation_groups: int = DEFAULT_CV_GROUPS,
+    pose_sigma_m="auto",
+    pose_sigma_rad="auto",
 ) -> RigCalibrationResult:
     """Calibrate N >= 2 cameras into one frame through tracked poses.
 
@@ -1002,6 +1043,19 @@ def calibrate_rig_known_poses(
     camera_names, model, fix, known_cameras, robust_loss, robust_scale_px, outlier_k_sigma, max_iterations,
     cross_validation_groups
         As :func:`calibrate_rig_planar`.
+    pose_sigma_m, pose_sigma_rad : None, float or "auto"
+        Noise of the tracked poses, 1-sigma per axis (metres, radians), exactly
+        as :func:`~camcal_ros.core.calibrate.calibrate_known_poses` (its
+        variance-component loop is the one run here): every observation gets a
+        correction of its tracked pose with that Gaussian prior; ``"auto"``
+        (default) estimates the sigma from the data and integrates the
+        covariance over its posterior; both None (or 0): exact poses. Every
+        sigma reported (per camera, ``T_camk_world`` in ``std``, each
+        camera-to-camera transform, formal and jackknife) then includes the
+        pose noise. Each observation's pose is taken as its own measurement:
+        observations of several cameras at one instant (one tracked pose) get
+        independent corrections. Outliers (``outlier_k_sigma``) are rejected in
+        a first solve with exact poses, before the pose noise is modelled.
 
     Returns
     -------
@@ -1011,6 +1065,7 @@ def calibrate_rig_known_poses(
         ``T_world_target``).
     """
     K, _ = _check_rig_lists(object_points, image_points, "calibrate_rig_known_poses")
+    pose_sigma = (_check_pose_sigma(pose_sigma_rad, "pose_sigma_rad"), _check_pose_sigma(pose_sigma_m, "pose_sigma_m"))
     names = _names(camera_names, K)
     sizes = _image_sizes(image_sizes, K)
     models = _per_camera(model, K, "model", "plumb_bob")
@@ -1039,6 +1094,10 @@ def calibrate_rig_known_poses(
             robust_scale_px=robust_scale_px,
             outlier_k_sigma=outlier_k_sigma,
             max_iterations=max_iterations,
+            # a start only: the joint solve models the pose noise
+            pose_sigma_m=None,
+            pose_sigma_rad=None,
+            cross_validate=False,
             **{offset_name: offset},
             **initial,
         )
@@ -1108,6 +1167,7 @@ def calibrate_rig_known_poses(
         estimate_B=estimate_target_offset,
         A_name="tracked" if camera_on_tracked else "world",
         B_name=offset_name,
+        X_is_inverse=camera_on_tracked,
     )
     A0 = [A_of(s) for s in singles]
     state = RigChainState(
@@ -1121,8 +1181,18 @@ def calibrate_rig_known_poses(
     problem, sol, outliers = _solve(
         problem, state, robust_loss, robust_scale_px, max_iterations, outlier_k_sigma, obs_index
     )
+    pose_fields: dict = {"pose_noise": "exact", "pose_sigma_m": 0.0, "pose_sigma_rad": 0.0}
+    pixel_noise_px = None
+    pose_message = ""
+    if any(sigma is not None for sigma in pose_sigma):
+        options = dict(_solve_options(robust_loss, robust_scale_px, None, None, max_iterations, 1e-10))
+        solved, pose_fields, pixel_noise_px = _solve_pose_noise(
+            problem, sol.state, list(range(M)), pose_sigma, dict(options, min_points_per_view=1)
+        )
+        problem, sol = solved.problem, solved.solution
+        pose_message = _pose_noise_message(pose_fields)
     final = sol.state
-    unc = estimate_uncertainty(problem, sol)
+    unc = estimate_uncertainty(problem, sol, pixel_noise_px, _pose_noise_prior(pose_fields, pixel_noise_px))
 
     def relative(st: RigChainState) -> list[np.ndarray]:
         A = [make_transform(st.R_A[k], st.t_A[k]) for k in range(K)]
@@ -1138,10 +1208,12 @@ def calibrate_rig_known_poses(
             problem, final, _cv_groups(camera_index, n_groups), relative, robust_loss, robust_scale_px
         )
     T_B = make_transform(final.R_B, final.t_B)
+    R_Xc, t_Xc = problem.corrected_X(final.delta if problem.has_view_blocks else None)
+    X_used = make_transform(R_Xc, t_Xc)  # (M, 4, 4): the tracked poses as the solve corrected them
     cameras = []
     for k in range(K):
         own = np.flatnonzero(camera_index == k)
-        T_target = {int(r): T_A[k] @ X[r] @ T_B for r in own}
+        T_target = {int(r): T_A[k] @ X_used[r] @ T_B for r in own}
         transforms = (
             {"T_camera_tracked": T_A[k], "T_world_target": T_B}
             if camera_on_tracked
@@ -1166,8 +1238,25 @@ def calibrate_rig_known_poses(
         if camera_on_tracked
         else {"T_camera_world": tuple(T_A), "T_tracked_target": T_B}
     )
+    extra.update(
+        pose_noise=pose_fields["pose_noise"],
+        pose_sigma_m=pose_fields["pose_sigma_m"],
+        pose_sigma_rad=pose_fields["pose_sigma_rad"],
+        variance_components=_jsonable(pose_fields.get("variance_components")),
+    )
     return _rig_result(
-        mode, names, tuple(cameras), problem, sol, unc, relative(final), relative_std, cv_std, G, **extra
+        mode,
+        names,
+        tuple(cameras),
+        problem,
+        sol,
+        unc,
+        relative(final),
+        relative_std,
+        cv_std,
+        G,
+        extra_message=pose_message,
+        **extra,
     )
 
 

@@ -37,8 +37,14 @@ Every observation ``j`` is one camera ``c_j`` at one time with a tracked pose:
 (the ``A X B`` of :class:`camcal_ros.core.bundle.ChainBundle`, one ``A`` per
 camera). ``B`` is shared by every camera, and the tracked poses put all the
 cameras in one frame: cameras that never see the board at the same time are
-still calibrated relative to each other. There are no per-view unknowns, so
-``J^T J`` is the dense ``U`` alone.
+still calibrated relative to each other. With exact poses there are no
+per-view unknowns, so ``J^T J`` is the dense ``U`` alone. With tracked-pose
+noise modelled (``pose_weight``) every observation gets a 6-dof correction
+``delta_j`` of its ``T_world_tracked_j`` with a Gaussian prior, and those are
+the view blocks of the arrow matrix above (``V_j (6, 6)`` plus the prior
+``Lambda``, eliminated by the Schur complement): exactly the single camera's
+:class:`~camcal_ros.core.bundle.ChainBundle`, which evaluates each camera's
+observations here.
 
 Perturbations (as :mod:`camcal_ros.core.bundle`): ``R <- exp([w]x) R`` (``w``
 radians about the destination frame's axes), ``t <- t + dt`` (metres), so
@@ -51,7 +57,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .bundle import CameraParameterization, _assemble, _camera_columns, _cross
+from .bundle import CameraParameterization, ChainBundle, ChainState, _assemble, _camera_columns, _cross
 from .projection import project_points
 from .transforms import rodrigues_to_matrix
 
@@ -237,7 +243,10 @@ class RigChainState:
 
     cameras : tuple of (5 + K_k,) full camera vectors;
     R_A : (K, 3, 3), t_A : (K, 3) metres, one ``A_k`` per camera (module docstring);
-    R_B : (3, 3), t_B : (3,) metres, the shared target offset.
+    R_B : (3, 3), t_B : (3,) metres, the shared target offset;
+    delta : (M, 6) or None, the correction ``(w rad, tau m)`` of each
+    observation's tracked pose ``T_world_tracked_j`` when pose noise is modelled
+    (:class:`camcal_ros.core.bundle.ChainBundle`'s convention).
     """
 
     cameras: tuple[np.ndarray, ...]
@@ -245,11 +254,16 @@ class RigChainState:
     t_A: np.ndarray
     R_B: np.ndarray
     t_B: np.ndarray
+    delta: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
 class RigChainBundle:
     """Residuals and jacobians of ``p = A_{c_j} X_j B p_target`` (module docstring).
+
+    Each camera's observations are a :class:`camcal_ros.core.bundle.ChainBundle`
+    (the single camera's residuals and jacobians, so the two cannot drift
+    apart); this class places their columns in the rig's shared vector.
 
     Attributes
     ----------
@@ -261,13 +275,19 @@ class RigChainBundle:
     camera_index : (M,) int array
         Which camera made each observation.
     R_X : (M, 3, 3) array, t_X : (M, 3) array
-        The known ``X_j`` (metres).
+        The known ``X_j`` as measured (metres); eye-in-hand ``X_j = inv(T_world_tracked_j)``.
     cameras : tuple of CameraParameterization
     camera_names : tuple of str
     estimate_B : bool
         Whether the target offset ``B`` is free.
     A_name, B_name : str
         Frame names for the parameter names (``"world"``, ``"tracked_target"``...).
+    pose_weight : (2,) array or None
+        ``(lambda_rot, lambda_trans)``, pixel^2 per rad^2 and per m^2: prior
+        weight of one correction per observation of its tracked pose (the view
+        blocks, 6 columns each); None: the poses are exact, no view blocks.
+    X_is_inverse : bool
+        Eye-in-hand: the correction perturbs ``T_world_tracked_j``, not ``X_j``.
     """
 
     object_points: np.ndarray
@@ -281,9 +301,17 @@ class RigChainBundle:
     estimate_B: bool = True
     A_name: str = "world"
     B_name: str = "T_tracked_target"
-    has_view_blocks = False
-    n_view = 0
+    pose_weight: np.ndarray | None = None
+    X_is_inverse: bool = False
     warp_basis = None
+
+    @property
+    def has_view_blocks(self) -> bool:
+        return self.pose_weight is not None
+
+    @property
+    def n_view(self) -> int:
+        return 6 if self.pose_weight is not None else 0
 
     @property
     def n_cameras(self) -> int:
@@ -331,48 +359,68 @@ class RigChainBundle:
             t_X=self.t_X[views],
         )
 
+    def camera_problem(self, k: int, rows: np.ndarray) -> ChainBundle:
+        """The single-camera :class:`ChainBundle` of camera ``k``'s observations ``rows``."""
+        return ChainBundle(
+            self.object_points[rows],
+            self.observed[rows],
+            self.mask[rows],
+            self.cameras[k],
+            self.R_X[rows],
+            self.t_X[rows],
+            estimate_B=self.estimate_B,
+            pose_weight=self.pose_weight,
+            X_is_inverse=self.X_is_inverse,
+        )
+
+    def corrected_X(self, delta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``R_X, t_X`` (M, 3, 3), (M, 3) with the pose corrections ``delta`` (M, 6) applied."""
+        return self.camera_problem(0, np.arange(self.mask.shape[0])).corrected_X(delta)
+
     def evaluate(self, state: RigChainState, jacobians: bool = True, views=slice(None)):
-        """Residuals ``(M, N, 2)`` and, if asked, the jacobian ``(M, N, 2, P)``."""
-        observed = self.observed[views]
-        M, N = observed.shape[:2]
+        """Residuals ``(M, N, 2)`` and, if asked, the jacobian ``(M, N, 2, P [+ 6])``
+        (shared columns, then the observation's pose correction when modelled)."""
+        rows_all = np.arange(self.mask.shape[0])[views]
+        M, N = len(rows_all), self.observed.shape[1]
         P = self.n_shared
-        cam_of = self.camera_index[views]
-        R_X, t_X = self.R_X[views], self.t_X[views]
+        nv = self.n_view
+        cam_of = self.camera_index[rows_all]
         r = np.zeros((M, N, 2))
-        J = np.zeros((M, N, 2, P)) if jacobians else None
+        J = np.zeros((M, N, 2, P + nv)) if jacobians else None
         offsets = camera_offsets(self.cameras)
-        q_B_all = self.object_points[views] @ state.R_B.T  # R_B p, (M, N, 3)
-        p_world_all = np.matmul(q_B_all + state.t_B, R_X.transpose(0, 2, 1)) + t_X[:, None, :]
+        delta = state.delta if self.pose_weight is not None else None
+        if self.pose_weight is not None and delta is None:
+            delta = np.zeros((self.mask.shape[0], 6))
         for k, param in enumerate(self.cameras):
-            rows = np.flatnonzero(cam_of == k)
-            if not len(rows):
+            local = np.flatnonzero(cam_of == k)
+            if not len(local):
                 continue
-            n = len(rows)
-            intr, dist = param.split(state.cameras[k])
-            q_A = p_world_all[rows] @ state.R_A[k].T  # (n, N, 3)
-            p_k = (q_A + state.t_A[k]).reshape(-1, 3)
-            if not jacobians:
-                r[rows] = project_points(p_k, intr, dist).reshape(n, N, 2) - observed[rows]
+            rows = rows_all[local]
+            sub = self.camera_problem(k, rows)
+            sub_state = ChainState(
+                state.cameras[k],
+                np.zeros(2),
+                state.R_A[k],
+                state.t_A[k],
+                state.R_B,
+                state.t_B,
+                None if delta is None else delta[rows],
+            )
+            rk, Jk = sub.evaluate(sub_state, jacobians)
+            r[local] = rk
+            if J is None:
                 continue
-            uv, jac = project_points(p_k, intr, dist, return_jacobians=True)
-            r[rows] = uv.reshape(n, N, 2) - observed[rows]
-            d_points = jac.d_points  # (n N, 2, 3)
-            Jk = np.zeros((n * N, 2, P))
-            cam = _camera_block(param, jac)
-            if cam is not None:
-                Jk[:, :, offsets[k] : offsets[k] + param.n_free] = cam
+            # ChainBundle's columns: camera's free parameters, A (6), B (6 if estimated), correction (6)
+            c = param.n_free
+            J[local, :, :, offsets[k] : offsets[k] + c] = Jk[..., :c]
             e = self.A_offset(k)
-            Jk[:, :, e : e + 3] = _cross(q_A.reshape(-1, 1, 3), d_points)
-            Jk[:, :, e + 3 : e + 6] = d_points
+            J[local, :, :, e : e + 6] = Jk[..., c : c + 6]
+            col = c + 6
             if self.estimate_B:
-                # d uv / d p_tracked = d_points R_A R_X_j
-                Mx = np.matmul(state.R_A[k][None], R_X[rows])  # (n, 3, 3)
-                a = np.matmul(d_points.reshape(n, 2 * N, 3), Mx).reshape(n * N, 2, 3)
-                b = self.B_offset
-                Jk[:, :, b : b + 3] = _cross(q_B_all[rows].reshape(-1, 1, 3), a)
-                Jk[:, :, b + 3 : b + 6] = a
-            assert J is not None
-            J[rows] = Jk.reshape(n, N, 2, P)
+                J[local, :, :, self.B_offset : self.B_offset + 6] = Jk[..., col : col + 6]
+                col += 6
+            if nv:
+                J[local, :, :, P:] = Jk[..., col : col + 6]
         return _zero_unobserved(r, J, self.mask[views])
 
     def retract(self, state: RigChainState, d_shared: np.ndarray, d_views=None) -> RigChainState:
@@ -390,4 +438,7 @@ class RigChainBundle:
             b = self.B_offset
             R_B = rodrigues_to_matrix(d_shared[b : b + 3]) @ R_B
             t_B = t_B + d_shared[b + 3 : b + 6]
-        return RigChainState(cameras, R_A, t_A, R_B, t_B)
+        delta = state.delta
+        if self.pose_weight is not None and d_views is not None:
+            delta = (delta if delta is not None else 0.0) + d_views
+        return RigChainState(cameras, R_A, t_A, R_B, t_B, delta)
