@@ -199,3 +199,81 @@ def test_calibrate_rig_cli_gate_refuses_an_uncertain_baseline_and_writes_no_yaml
     assert "max_baseline_std_mm" in capsys.readouterr().err
     assert json.loads(report_path.read_text())["gates"]["failed"]
     assert not list(out.glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def opencv_corners(shared_data):
+    """``[camera][view]`` corners by OpenCV's own detector: ``findChessboardCorners`` refined
+    by ``cornerSubPix`` with a 5 px half-window (the set's README: the default 11 px pulls
+    corners off on these small boards), in OpenCV's row-major order."""
+    square = TARGET["square_size"]
+    grid = np.zeros((54, 3))
+    grid[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * square
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    obj: list[list] = [[], []]
+    img: list[list] = [[], []]
+    for i in range(1, 15):
+        for k, side in enumerate(("left", "right")):
+            gray = cv2.imread(
+                str(shared_data / "opencv_left_right" / side / f"{side}{i:02d}.jpg"), cv2.IMREAD_GRAYSCALE
+            )
+            found, corners = cv2.findChessboardCorners(gray, (9, 6))
+            if found:
+                corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), criteria)
+            obj[k].append(grid.copy() if found else None)
+            img[k].append(corners.reshape(-1, 2).astype(float) if found else None)
+    return obj, img
+
+
+def test_on_opencvs_own_corners_the_baseline_agrees_with_stereo_calibrate(opencv_corners):
+    """The same check as above on corners neither side of the comparison chose: OpenCV's
+    detector, OpenCV's and our joint solve on them agree within the issue's 0.3 mm
+    (and the rotation within 0.05 deg), and our baseline matches Bouguet's within 3 sigma."""
+    obj, img = opencv_corners
+    both = sum(o0 is not None and o1 is not None for o0, o1 in zip(*obj))
+    assert both >= 12  # OpenCV finds the board in (nearly) every pair
+    ours = calibrate_rig_planar(obj, img, (640, 480), camera_names=("left", "right"), fix="k3")
+    _, R_cv, T_cv = _opencv_stereo(obj, img)
+    T_right_left = invert_transform(ours.T_cam0_camk[1])
+    assert abs(ours.baseline_m() - np.linalg.norm(T_cv)) < 0.3e-3
+    assert np.all(np.abs(T_right_left[:3, 3] - T_cv) < 0.3e-3)
+    angle = np.degrees(np.arccos(np.clip((np.trace(T_right_left[:3, :3] @ R_cv.T) - 1) / 2, -1, 1)))
+    assert angle < 0.05
+    sigma_mm = np.maximum(ours.relative_std[1].translation_mm, ours.cross_validated_std[1].translation_mm)
+    assert np.all(np.abs(1e3 * T_right_left[:3, 3] - BOUGUET_T_MM) < 3 * sigma_mm + 0.005)
+
+
+def test_opencv_undistort_rectify_with_our_R_and_P_puts_corners_on_one_row(real_corners, real_rig, tmp_path):
+    """What stereo_image_proc does with the YAMLs: ``cv2.undistortPoints(corners, K, D, R=R_i,
+    P=P_i)`` with our K, D and stereo rectification R_i, P_i (read back from the written
+    camera_calibration_parsers files). Every corner seen by both cameras lands on the same
+    rectified row, to <= 0.3 px RMS, as our own rectify_points says."""
+    from camcal_ros.core.camera_yaml import CameraCalibration, write_camera_yaml
+
+    obj, img = real_corners
+    left, right = real_rig.cameras
+    rect = stereo_rectify(
+        left.intrinsics, left.distortion, right.intrinsics, right.distortion, (640, 480), real_rig.T_cam0_camk[1]
+    )
+    files = []
+    for name, cam, R, P in (("left", left, rect.R0, rect.P0), ("right", right, rect.R1, rect.P1)):
+        path = tmp_path / f"{name}.yaml"
+        write_camera_yaml(path, CameraCalibration((640, 480), name, cam.intrinsics.K, cam.distortion, R, P))
+        files.append(read_camera_yaml(path))
+    rows = []
+    for o0, i0, o1, i1 in zip(obj[0], img[0], obj[1], img[1]):
+        if o0 is None or o1 is None:
+            continue
+        np.testing.assert_allclose(o0, o1)  # the detector orders both views alike (checked, not assumed)
+        v = [
+            cv2.undistortPoints(
+                np.asarray(uv, np.float64).reshape(-1, 1, 2), f.K, f.distortion.as_array(), R=f.R, P=f.P
+            ).reshape(-1, 2)
+            for uv, f in zip((i0, i1), files)
+        ]
+        rows.append(v[0][:, 1] - v[1][:, 1])
+    rows = np.concatenate(rows)
+    assert len(rows) == 14 * 54
+    assert np.sqrt(np.mean(rows**2)) <= 0.3
+    ours = rectified_row_errors(rect, left.intrinsics, left.distortion, right.intrinsics, right.distortion, obj, img)
+    assert np.sqrt(np.mean(ours**2)) == pytest.approx(np.sqrt(np.mean(rows**2)), abs=0.01)
