@@ -16,6 +16,7 @@ Modules
 ``detection_recall``  recall and corner bias on hard renders, ours vs each OpenCV detector and their union
 ``node_throughput``   the ROS 2 node end to end over real DDS
 ``rig_accuracy``      camera rigs: relative pose vs the CRLB and ``cv2.stereoCalibrate``
+``rig_peers``         camera rigs: our joint solve vs mrcal's on the same corners (rendered and real pair)
 ``honest_sigma``      real images: formal and cross-validated sigma vs the leave-one-out scatter
 ``tf_buffer_cost``    the TF buffer's CPU cost for a 6-joint arm at 500 Hz ``/tf``
 ``drift_power``       the drift check: false alarms at its level, power against drift size, views needed
@@ -34,6 +35,7 @@ BENCHMARKS = (
     "detection_recall",
     "node_throughput",
     "rig_accuracy",
+    "rig_peers",
     "honest_sigma",
     "tf_buffer_cost",
     "drift_power",
