@@ -401,3 +401,28 @@ def test_pose_noise_options_are_checked_up_front():
     assert fixed.pose_noise == "fixed" and fixed.pose_sigma_m == pytest.approx(1e-3)
     report = json.loads(json.dumps(fixed.to_dict()))
     assert report["pose_noise"] == "fixed" and report["std"]["T_front_world.tx"] > 0
+
+
+def test_rendered_stereo_pair_is_within_its_reported_sigma_as_often_as_promised():
+    """The stereo pair rendered (detector corners: neither Gaussian nor independent) over 5
+    seeded scenes of 12 views: of the 30 normalised components of T_left_right at least 80 %
+    are within 2 formal sigma (Gaussian: 95 %; 3 binomial sigmas at n = 30) and none beyond
+    4; the 1.1x Cramer-Rao check of the same renders is bench/rig_accuracy.py's."""
+    scene = simrig.stereo_rig()
+    z = []
+    for seed in range(5):
+        rng = np.random.default_rng(600 + seed)
+        views = simrig.planar_observations(scene, 12, rng, noise_px=0.0)
+        images = simrig.render_views(scene, views.T_cam0_target, rng)
+        obj: list[list] = [[], []]
+        img: list[list] = [[], []]
+        for k in range(2):
+            for image in images[k]:
+                det = detect(image, scene.target)
+                obj[k].append(None if det is None else det.object_points)
+                img[k].append(None if det is None else det.image_points)
+        result = calibrate_rig_planar(obj, img, (640, 480), camera_names=scene.names, cross_validation_groups=0)
+        z.append(_z_scores(result, scene, 1))
+    z_all = np.abs(np.concatenate(z))
+    assert np.mean(z_all < 2.0) >= 0.8
+    assert np.all(z_all < 4.0)

@@ -250,12 +250,13 @@ def test_baseline_gate_is_one_parameter_of_the_params_file_and_the_command_line(
     argv = ["calibrate-images", *map(str, folders), *TARGET_ARGS, "--output-dir", str(out)]
     assert main([*argv, "--params", str(strict), "--report", str(tmp_path / "r.json")]) == 1
     err = capsys.readouterr().err
-    assert "gates.max_baseline_std_mm 0.001 mm" in err and "left->right" in err
-    report = json.loads((tmp_path / "r.json").read_text())
-    assert report["gates"]["max_baseline_std_mm"] == 0.001 and report["gates"]["failed"]
-    assert not list(out.glob("*.yaml"))
-    assert main([*argv, "--params", str(strict), "--max-baseline-std-mm", "0"]) == 0
+    assert "gates.max_baseline_std_mm 0.001 mm" in err and "left->right" in err and str(strict) in err
+    assert not (tmp_path / "r.json").exists() and not out.exists()
+    assert (
+        main([*argv, "--params", str(strict), "--max-baseline-std-mm", "0", "--report", str(tmp_path / "r.json")]) == 0
+    )
     assert sorted(p.name for p in out.glob("*.yaml")) == ["left.yaml", "right.yaml"]
+    assert json.loads((tmp_path / "r.json").read_text())["gates"] == {"max_baseline_std_mm": 0.0, "failed": []}
     negative = _params_file(tmp_path / "neg.yaml", gates={"max_baseline_std_mm": -1.0})
     capsys.readouterr()
     assert main([*argv, "--params", str(negative)]) == 1

@@ -196,9 +196,10 @@ def test_calibrate_rig_cli_gate_refuses_an_uncertain_baseline_and_writes_no_yaml
         + ["--output-dir", str(out), "--report", str(report_path), "--max-baseline-std-mm", "0.001"]
     )
     assert code == 1
-    assert "max_baseline_std_mm" in capsys.readouterr().err
-    assert json.loads(report_path.read_text())["gates"]["failed"]
-    assert not list(out.glob("*.yaml"))
+    err = capsys.readouterr().err
+    assert "gates.max_baseline_std_mm" in err and "Nothing written" in err
+    # as a single camera's gates: nothing written, neither the YAMLs nor the report
+    assert not report_path.exists() and not out.exists()
 
 
 @pytest.fixture(scope="module")

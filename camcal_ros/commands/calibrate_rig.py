@@ -247,7 +247,7 @@ def detect_rig_views(pairing: Pairing, target, names: list[str], detect_options:
 def run_rig(args: argparse.Namespace) -> int:
     from ..core import target_from_config
     from ..core.camera_yaml import CameraCalibration, write_camera_yaml
-    from ..core.errors import InsufficientDataError, InvalidInputError
+    from ..core.errors import CalibrationError, InsufficientDataError, InvalidInputError
     from ..core.fileio import atomic_write
     from ..core.rig import calibrate_rig_planar, rig_gate_failures
     from ..core.stereo import rectified_row_errors, stereo_rectify
@@ -269,7 +269,7 @@ def run_rig(args: argparse.Namespace) -> int:
         files.append(found)
     names = _camera_names(args, directories)
     # the single camera's config (params file + options): target.*, model, fix and gates mean the same
-    config, _ = config_from_args(args)
+    config, params_path = config_from_args(args)
     max_baseline_std_mm = config.gates.max_baseline_std_mm
     pairing = pair_images(files, args.pairing)
     target = target_from_config(config.target.to_dict())
@@ -312,6 +312,19 @@ def run_rig(args: argparse.Namespace) -> int:
         rows = rectified_row_errors(rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, obj, img)
         row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
     failed = rig_gate_failures(result, max_baseline_std_mm)
+    print(summarize_rig(result, pairing, rejected, row_rms))
+    for note in notes:
+        print(note)
+    if failed:
+        # as a single camera's gates: the figures are printed, nothing is written
+        kept = ", ".join(str(p) for p in (args.output_dir, args.report) if p is not None)
+        raise CalibrationError(
+            f"rig rejected by gate{'s' if len(failed) > 1 else ''}: "
+            + "; ".join(failed)
+            + f". Nothing written ({kept} left as they were); relax the gate (--max-baseline-std-mm, or "
+            f"gates.max_baseline_std_mm in {params_path if params_path is not None else 'the params file'}) "
+            "or add images"
+        )
 
     args.output_dir.mkdir(parents=True, exist_ok=True)
     if args.report:
@@ -334,13 +347,6 @@ def run_rig(args: argparse.Namespace) -> int:
                 "rectified_row_rms_px": row_rms,
             }
         atomic_write(args.report, json.dumps(report, indent=1))
-    print(summarize_rig(result, pairing, rejected, row_rms))
-    for note in notes:
-        print(note)
-    if failed:
-        raise InsufficientDataError(
-            "rig rejected: " + "; ".join(failed) + (f" (report in {args.report})" if args.report else "")
-        )
     written = [write_camera_yaml(args.output_dir / f"{c.camera_name}.yaml", c) for c in calibrations]
     print("wrote " + ", ".join(str(p) for p in written) + (f" and {args.report}" if args.report else ""))
     return 0
