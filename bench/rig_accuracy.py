@@ -305,7 +305,14 @@ def _known_pose_monte_carlo(res: Result, config: BenchConfig) -> dict:
     for _ in range(trials):
         img = _noisy(base.image_points, sigma, noise_rng)
         result = calibrate_rig_known_poses(
-            base.object_points, img, base.T_world_tracked, (640, 480), fix="k3", cross_validation_groups=0
+            base.object_points,
+            img,
+            base.T_world_tracked,
+            (640, 480),
+            fix="k3",
+            cross_validation_groups=0,
+            pose_sigma_m=None,  # exact poses, as the bound assumes (tracker noise: _pose_noise_monte_carlo)
+            pose_sigma_rad=None,
         )
         e = _error(result.T_cam0_camk[1], T_true)
         errors.append(e)
@@ -339,6 +346,106 @@ def _known_pose_monte_carlo(res: Result, config: BenchConfig) -> dict:
         0.63 <= within1 <= 0.73 if trials >= 20 else None,
     )
     return {"bound": bound, "ratios": dict(zip(COMPONENTS, ratios)), "within_1sigma": within1}
+
+
+#: Tracked-pose noise of the pose-noise Monte Carlo, 1-sigma per axis (a real arm's, README).
+POSE_SIGMA_M = 0.5e-3
+POSE_SIGMA_DEG = 0.05
+
+
+def _tracked(T: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A measurement of the true ``T_world_tracked``: ``[exp([w]x) R, t + tau]`` (the solver's model)."""
+    from camcal_ros.core.transforms import rodrigues_to_matrix
+
+    out = np.array(T, dtype=float)
+    out[:3, :3] = rodrigues_to_matrix(rng.normal(0.0, math.radians(POSE_SIGMA_DEG), 3)) @ out[:3, :3]
+    out[:3, 3] += rng.normal(0.0, POSE_SIGMA_M, 3)
+    return out
+
+
+def _mount_z(result, scene) -> list[float]:
+    """|error| / formal sigma of each camera's T_camk_world (``result.std``), 6 per camera."""
+    z = []
+    for name, T, cam in zip(result.camera_names, result.T_camera_world, scene.cameras):
+        T_true = invert_transform(cam.T_base_camera)
+        err = np.concatenate([matrix_to_rodrigues(T[:3, :3] @ T_true[:3, :3].T), T[:3, 3] - T_true[:3, 3]])
+        std = [result.std[f"T_{name}_world.{c}"] for c in ("rx", "ry", "rz", "tx", "ty", "tz")]
+        z.extend(np.abs(err) / np.array(std))
+    return z
+
+
+def _pose_noise_monte_carlo(res: Result, config: BenchConfig) -> dict:
+    """The non-overlapping pair with a real tracker's noise: is every sigma still honest?"""
+    trials = config.pick(2, 20, 100)
+    sigma = 0.3
+    scene = simrig.non_overlapping_pair()
+    T_true = scene.T_cam0_camk(1)
+    rng = np.random.default_rng(config.seed + 9)
+    out: dict = {}
+    rows = []
+    modes: dict[str, dict] = {"auto": {}, "exact": {"pose_sigma_m": None, "pose_sigma_rad": None}}
+    for mode in modes:
+        out[mode] = {"z_relative": [], "z_mount": [], "errors": [], "sigma_m": [], "sigma_deg": []}
+    for _ in range(trials):
+        views = simrig.known_pose_observations(scene, 12, rng, noise_px=sigma)
+        poses = [[_tracked(T, rng) for T in per_camera] for per_camera in views.T_world_tracked]
+        for mode, options in modes.items():
+            result = calibrate_rig_known_poses(
+                views.object_points,
+                views.image_points,
+                poses,
+                (640, 480),
+                camera_names=scene.names,
+                fix="k3",
+                cross_validation_groups=0,
+                **options,
+            )
+            e = _error(result.T_cam0_camk[1], T_true)
+            sig = _sigmas(result)
+            out[mode]["errors"].append(e)
+            out[mode]["z_relative"].extend(abs(e[c]) / sig[c] for c in COMPONENTS)
+            out[mode]["z_mount"].extend(_mount_z(result, scene))
+            out[mode]["sigma_m"].append(result.pose_sigma_m)
+            out[mode]["sigma_deg"].append(math.degrees(result.pose_sigma_rad))
+    for mode in ("auto", "exact"):
+        d = out[mode]
+        zr, zm = np.array(d["z_relative"]), np.array(d["z_mount"])
+        rms_b = math.sqrt(np.mean([sum(e[c] ** 2 for c in ("tx", "ty", "tz")) for e in d["errors"]]))
+        d["summary"] = {
+            "relative_within_1sigma": float(np.mean(zr < 1)),
+            "relative_within_2sigma": float(np.mean(zr < 2)),
+            "mount_within_1sigma": float(np.mean(zm < 1)),
+            "mount_within_2sigma": float(np.mean(zm < 2)),
+            "rms_baseline_vector_error_mm": rms_b,
+        }
+        rows.append(
+            [
+                "auto (default)" if mode == "auto" else "exact poses",
+                f"{fmt(1e3 * median(d['sigma_m']))} mm, {fmt(median(d['sigma_deg']))} deg",
+                f"{100 * np.mean(zr < 1):.1f} % / {100 * np.mean(zr < 2):.1f} %",
+                f"{100 * np.mean(zm < 1):.1f} % / {100 * np.mean(zm < 2):.1f} %",
+                fmt(rms_b),
+            ]
+        )
+    res.table(
+        f"Non-overlapping pair with tracked-pose noise ({1e3 * POSE_SIGMA_M:g} mm, {POSE_SIGMA_DEG:g} deg per axis; "
+        f"12 views per camera, corners σ {sigma} px, {trials} trials): is the reported σ honest?",
+        ["pose_noise", "estimated pose noise (median)", "camera→camera within ±1σ / ±2σ",
+         "world→camera within ±1σ / ±2σ", "RMS baseline-vector error mm"],
+        rows,
+        note="Each trial draws new board poses, corner noise and pose noise; ±1σ should hold 68 %, ±2σ 95 % "
+        "(6 components per transform, 2 world→camera transforms per trial). Exact poses (the solver ignoring the "
+        "tracker's noise) report sigmas several times too small.",
+    )
+    auto = out["auto"]["summary"]
+    ok = all(0.63 <= auto[f"{k}_within_1sigma"] <= 0.73 for k in ("relative", "mount"))
+    res.goal(
+        "known-pose pair with tracked-pose noise (pose_noise auto): truth within reported ±1σ",
+        "≈ 68 % (63–73 %), camera→camera and world→camera",
+        f"{100 * auto['relative_within_1sigma']:.1f} % / {100 * auto['mount_within_1sigma']:.1f} %",
+        ok if trials >= 50 else None,
+    )
+    return {mode: out[mode]["summary"] for mode in out}
 
 
 def _rendered_stereo(res: Result, config: BenchConfig) -> dict:
@@ -480,6 +587,7 @@ def run(config: BenchConfig) -> dict:
     )
     res.data["stereo"] = _stereo_monte_carlo(res, config)
     res.data["known_pose"] = _known_pose_monte_carlo(res, config)
+    res.data["pose_noise"] = _pose_noise_monte_carlo(res, config)
     res.data["rendered"] = _rendered_stereo(res, config)
     res.data["real"] = _real_pair(res)
     return res.finish()
