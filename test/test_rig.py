@@ -426,3 +426,31 @@ def test_rendered_stereo_pair_is_within_its_reported_sigma_as_often_as_promised(
     z_all = np.abs(np.concatenate(z))
     assert np.mean(z_all < 2.0) >= 0.8
     assert np.all(z_all < 4.0)
+
+
+def test_cameras_that_share_a_tracked_pose_get_a_conservative_sigma():
+    """A stereo pair in known-pose mode sees most boards together: both cameras' observations
+    then carry the same tracked pose, hence the same pose error, which the model treats as
+    independent (the documented limitation). That errs on the safe side: over 10 seeded rigs
+    the truth of camera -> camera is within 2 sigma for at least 95 % of the 60 components."""
+    scene = simrig.stereo_rig()
+    z = []
+    for seed in range(10):
+        rng = np.random.default_rng(700 + seed)
+        views = simrig.known_pose_observations(scene, 12, rng, noise_px=NOISE_PX)
+        measured: dict[bytes, np.ndarray] = {}  # one measurement per instant, whichever cameras saw it
+        poses = [
+            [measured.setdefault(T.tobytes(), _tracked(T, rng)) for T in per_camera]
+            for per_camera in views.T_world_tracked
+        ]
+        assert len(measured) < sum(len(p) for p in poses)  # some instants are shared
+        result = calibrate_rig_known_poses(
+            views.object_points,
+            views.image_points,
+            poses,
+            (640, 480),
+            camera_names=scene.names,
+            cross_validation_groups=0,
+        )
+        z.append(_z_scores(result, scene, 1))
+    assert np.mean(np.abs(np.concatenate(z)) < 2.0) >= 0.95

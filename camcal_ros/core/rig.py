@@ -1054,8 +1054,13 @@ def calibrate_rig_known_poses(
         camera-to-camera transform, formal and jackknife) then includes the
         pose noise. Each observation's pose is taken as its own measurement:
         observations of several cameras at one instant (one tracked pose) get
-        independent corrections. Outliers (``outlier_k_sigma``) are rejected in
-        a first solve with exact poses, before the pose noise is modelled.
+        independent corrections, although they share one error. That errs on
+        the safe side for the camera-to-camera transform (a shared error moves
+        both cameras alike): on a simulated stereo pair seeing every board
+        together its sigma came out ~1.3x too large (truth within 2 sigma for
+        all of 60 components, test_rig.py). Outliers (``outlier_k_sigma``) are
+        rejected in a first solve with exact poses, before the pose noise is
+        modelled.
 
     Returns
     -------
