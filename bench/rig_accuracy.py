@@ -18,7 +18,10 @@ axes) by the exact first-order jacobian of the inversion.
 Known-pose rig: two cameras back to back (:func:`non_overlapping_pair`) that
 never see the board together, 12 tracked views each, exact poses: the error of
 their relative pose against the bound of that problem and its reported sigma
-(no peer solves this).
+(no peer solves this). Then the same pair with a real tracker's noise (0.5 mm,
+0.05 deg per axis on every tracked pose): the coverage of the reported sigma of
+camera -> camera and world -> camera with ``pose_noise`` auto (the default) and
+with the poses taken as exact.
 
 Real pair: the shared left/right set, ours vs ``stereoCalibrate`` on the same
 corners (ours' detector), and Bouguet's stereo result from the set's README.
