@@ -11,12 +11,13 @@
     pose_topic: /target_pose            # geometry_msgs/PoseStamped of the tracked target (known_pose mode)
     mode: known_pose                    # known_pose: poses from motion capture; planar: poses estimated per view
     target:
-      pattern: chessboard               # chessboard | charuco | circles | acircles
+      pattern: chessboard               # chessboard | charuco | circles | acircles | circle_grid_marked
       cols: 9                           # inner corners per row (ChArUco: squares)
       rows: 6                           # inner corners per column (ChArUco: squares)
       square_size: 0.025                # square side / circle spacing, metres
       marker_size: 0.0                  # ChArUco marker side, metres
-      dictionary: ''                    # ChArUco dictionary, e.g. DICT_5X5_100
+      dictionary: ''                    # ChArUco dictionary by name (DICT_5X5_100) or OpenCV id ('5')
+      legacy_pattern: false             # ChArUco board of OpenCV < 4.6 or calib.io (top-left square white)
       search_max_side: 640              # longer side of the image the target is searched in, px; 0: full resolution
     model: plumb_bob                    # none | plumb_bob | rational_polynomial | equidistant
     fix: [skew]                         # parameters held fixed (fx fy cx cy skew, or the model's k1 k2 p1 p2 k3 ...)

@@ -95,6 +95,7 @@ if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the same names
     from .targets import Charuco as Charuco
     from .targets import Chessboard as Chessboard
     from .targets import CircleGrid as CircleGrid
+    from .targets import MarkedCircleGrid as MarkedCircleGrid
     from .targets import target_from_config as target_from_config
     from .tf_buffer import TfBuffer as TfBuffer
     from .tf_buffer import TfLookupError as TfLookupError
@@ -180,6 +181,7 @@ _EXPORTS: dict[str, str] = {
     "Chessboard": "targets",
     "Charuco": "targets",
     "CircleGrid": "targets",
+    "MarkedCircleGrid": "targets",
     "target_from_config": "targets",
     "detect": "detection",
     "draw_detection": "detection",

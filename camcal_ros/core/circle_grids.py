@@ -7,7 +7,8 @@ the full-resolution frame, to the darkness-weighted centroids of the imaged
 circles, and :func:`ellipse_centre_offsets` gives the ``(K, 2)`` px offsets
 from the images of the circle centres to those of the ellipses' centres under
 a plane-to-image homography (target-plane metres to pixels), which perspective
-makes differ.
+makes differ. :func:`_orient_marked_grid` orders a
+:class:`~camcal_ros.core.targets.MarkedCircleGrid` by its larger origin circle.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import cv2
 import numpy as np
 
 from .corner_refinement import _apply_homography
-from .targets import CircleGrid
+from .target_orientation import _right_handed, _turns
+from .targets import CircleGrid, MarkedCircleGrid
 
 #: grey-level step between the blob detector's thresholds (OpenCV default 10)
 _BLOB_THRESHOLD_STEP = 10.0
@@ -31,7 +33,9 @@ def _blob_detector(image_shape, grid: CircleGrid):
     # a circle cannot be larger than its share of the image
     cell = (w * h) / (grid.cols * grid.rows * (2.0 if grid.asymmetric else 1.0))
     assert grid.diameter_m is not None  # CircleGrid sets its default (0.4 x spacing)
-    circle_fraction = np.pi * (0.5 * grid.diameter_m) ** 2 / grid.spacing_m**2
+    largest = grid.marker_diameter_m if isinstance(grid, MarkedCircleGrid) else grid.diameter_m
+    assert largest is not None
+    circle_fraction = np.pi * (0.5 * largest) ** 2 / grid.spacing_m**2
     params.thresholdStep = float(_BLOB_THRESHOLD_STEP)
     params.minArea = float(_BLOB_MIN_AREA)
     params.maxArea = float(max(params.minArea * 4, 2.0 * cell * circle_fraction))
@@ -110,7 +114,65 @@ def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(count > 0, median, np.nan)
 
 
-def ellipse_centre_offsets(H: np.ndarray, centres_xy: np.ndarray, radius_m: float) -> np.ndarray:
+#: the origin circle of a marked grid must image at least this many times the area of
+#: the runner-up corner circle (printed: 1.5^2 = 2.25 x by default, at least 1.3^2 =
+#: 1.69 x; perspective across one spacing changes the ratio by a few per cent)
+_MARKER_AREA_RATIO = 1.4
+
+
+def _orient_marked_grid(gray: np.ndarray, centres: np.ndarray, grid: MarkedCircleGrid) -> np.ndarray | None:
+    """Order ``findCirclesGrid``'s ``(rows*cols, 2)`` centres so that id 0 is the large origin circle.
+
+    The ordering is made right-handed (as every target's, see
+    :mod:`~camcal_ros.core.target_orientation`), then of the turns that keep the
+    grid's shape (half turns; quarter turns too when ``rows == cols``) the one
+    whose first circle is the largest of the corner circles is taken. Size is
+    the dark area around each corner centre, over the squared distance to its
+    grid neighbours (which cancels the local scale of perspective). None when
+    no corner circle stands out (:data:`_MARKER_AREA_RATIO`): a board without
+    the marker, or one too blurred or small to tell, is not given ids at random.
+
+    Parameters
+    ----------
+    gray : (H, W) uint8
+        The image the centres were found in.
+    centres : (rows*cols, 2) float
+        Pixels ``(u, v)`` of ``gray``.
+    """
+    rows, cols = grid.rows, grid.cols
+    candidates = _turns(_right_handed(centres.reshape(rows, cols, 2)))
+    sizes = [_relative_dark_area(gray, turned) for _, turned in candidates]
+    order = np.argsort(sizes)[::-1]
+    best, runner_up = sizes[order[0]], sizes[order[1]]
+    if not (np.isfinite(best) and best >= _MARKER_AREA_RATIO * max(runner_up, 1e-12)):
+        return None
+    return candidates[order[0]][1].reshape(-1, 2)
+
+
+def _relative_dark_area(gray: np.ndarray, grid_uv: np.ndarray) -> float:
+    """Dark area around ``grid_uv[0, 0]`` (px^2) over the squared distance to its neighbours.
+
+    Dark: below the midpoint of the darkest and brightest pixel within half a
+    grid step of the centre, which holds the whole circle (diameter < 0.8 x
+    spacing) and no neighbour. NaN where that window leaves the image.
+    """
+    centre = grid_uv[0, 0]
+    step = 0.5 * (np.linalg.norm(grid_uv[0, 1] - centre) + np.linalg.norm(grid_uv[1, 0] - centre))
+    reach = 0.5 * step
+    h, w = gray.shape
+    u0, v0 = int(np.floor(centre[0] - reach)), int(np.floor(centre[1] - reach))
+    u1, v1 = int(np.ceil(centre[0] + reach)), int(np.ceil(centre[1] + reach))
+    if u0 < 0 or v0 < 0 or u1 >= w or v1 >= h or step <= 0:
+        return float("nan")
+    patch = gray[v0 : v1 + 1, u0 : u1 + 1].astype(np.float64)
+    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+    disc = (uu - centre[0]) ** 2 + (vv - centre[1]) ** 2 <= reach**2
+    values = patch[disc]
+    threshold = 0.5 * (values.min() + values.max())
+    return float(np.count_nonzero(values < threshold)) / step**2
+
+
+def ellipse_centre_offsets(H: np.ndarray, centres_xy: np.ndarray, radius_m) -> np.ndarray:
     """Image offset from each circle centre's projection to the imaged ellipse's centre.
 
     Under perspective a circle images as an ellipse whose centre is not the
@@ -127,8 +189,8 @@ def ellipse_centre_offsets(H: np.ndarray, centres_xy: np.ndarray, radius_m: floa
         ``(u, v)`` (pixel centres at integers).
     centres_xy : (K, 2) float
         Circle centres in the target plane, metres.
-    radius_m : float
-        Circle radius, metres.
+    radius_m : float or (K,) float
+        Circle radius, metres (one for all, or one per circle).
 
     Returns
     -------
@@ -141,7 +203,8 @@ def ellipse_centre_offsets(H: np.ndarray, centres_xy: np.ndarray, radius_m: floa
     C[:, 0, 0] = C[:, 1, 1] = 1.0
     C[:, 0, 2] = C[:, 2, 0] = -a
     C[:, 1, 2] = C[:, 2, 1] = -b
-    C[:, 2, 2] = a * a + b * b - radius_m * radius_m
+    radius = np.broadcast_to(np.asarray(radius_m, dtype=np.float64), a.shape)
+    C[:, 2, 2] = a * a + b * b - radius * radius
     conic = Hinv.T[None] @ C @ Hinv[None]  # (K, 3, 3)
     centre = -np.linalg.solve(conic[:, :2, :2], conic[:, :2, 2:])[:, :, 0]
     return centre - _apply_homography(H, centres_xy)

@@ -15,7 +15,7 @@ Parameter reference (units in the names' docstrings below):
 ``image_topic``             sensor_msgs/Image topic
 ``pose_topic``              geometry_msgs/PoseStamped of the tracked target (known_pose)
 ``mode``                    ``known_pose`` (poses from motion capture) or ``planar``
-``target.*``                pattern, cols, rows, square_size, marker_size, dictionary
+``target.*``                pattern, cols, rows, square_size, marker_size, dictionary, legacy_pattern
 ``model``, ``fix``          distortion model and parameters held fixed
 ``pose_sync_tolerance_s``   max time from an image to each pose bracketing it
 ``gates.*``                 acceptance gates of a calibration result
@@ -47,7 +47,7 @@ from .errors import ConfigurationError, FileFormatError
 from .intrinsics import DISTORTION_COEFFICIENTS, INTRINSIC_NAMES
 
 #: Calibration target patterns (names as ROS' camera_calibration ``--pattern`` uses them).
-PATTERNS: tuple[str, ...] = ("chessboard", "charuco", "circles", "acircles")
+PATTERNS: tuple[str, ...] = ("chessboard", "charuco", "circles", "acircles", "circle_grid_marked")
 
 #: Calibration modes.
 MODES: tuple[str, ...] = ("known_pose", "planar")
@@ -166,12 +166,21 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "image_topic": ("sensor_msgs/Image topic", None),
     "pose_topic": ("pose of the tracked target (known_pose mode)", None),
     "mode": ("known_pose: target poses from motion capture; planar: poses estimated per view", None),
-    "target.pattern": ("chessboard | charuco | circles | acircles", None),
+    "target.pattern": (
+        "chessboard | charuco | circles | acircles | circle_grid_marked (circles, the first one larger: "
+        "its order follows that circle at any roll)",
+        None,
+    ),
     "target.cols": ("inner corners (circles; ChArUco: squares) per row", (2, 1000)),
     "target.rows": ("inner corners (circles; ChArUco: squares) per column", (2, 1000)),
     "target.square_size": ("square side / circle spacing, metres", None),
     "target.marker_size": ("ChArUco marker side, metres", None),
-    "target.dictionary": ("ChArUco dictionary, e.g. DICT_5X5_100", None),
+    "target.dictionary": ("ChArUco dictionary by name (DICT_5X5_100) or OpenCV id ('5')", None),
+    "target.legacy_pattern": (
+        "ChArUco board made with OpenCV < 4.6 or by calib.io (setLegacyPattern: top-left square white; "
+        "differs for an even row count)",
+        None,
+    ),
     "target.search_max_side": (
         "longer side of the image the target is searched in, pixels (finer where a target is suspected); "
         "0: full resolution",
@@ -305,7 +314,11 @@ class TargetConfig:
     marker_size : float
         ChArUco marker side in metres (ChArUco only).
     dictionary : str
-        ChArUco ArUco dictionary, e.g. ``"DICT_5X5_100"`` (ChArUco only).
+        ChArUco ArUco dictionary by name, e.g. ``"DICT_5X5_100"``, or by OpenCV's
+        id as text (``"5"``; ChArUco only).
+    legacy_pattern : bool
+        ChArUco board in the layout of OpenCV < 4.6 and calib.io
+        (:class:`~camcal_ros.core.targets.Charuco` ``legacy_pattern``).
     search_max_side : int
         Longer side, pixels, of the image the detector searches the target in
         (``search_max_side`` of :func:`camcal_ros.core.detection.detect`); 0
@@ -319,6 +332,7 @@ class TargetConfig:
     square_size: float = 0.025
     marker_size: float = 0.0
     dictionary: str = ""
+    legacy_pattern: bool = False
     search_max_side: int = 640
 
     @property
@@ -338,6 +352,7 @@ class TargetConfig:
             out["marker_size"] = self.marker_size
             if self.dictionary:
                 out["dictionary"] = self.dictionary
+            out["legacy_pattern"] = self.legacy_pattern
         return out
 
 
@@ -723,6 +738,8 @@ def _coerce(key: str, kind: str, value: Any, problems: list[str]) -> Any:
     elif kind == "str":
         if isinstance(value, str):
             return value
+        if key == "target.dictionary" and isinstance(value, numbers.Integral) and not isinstance(value, bool):
+            return str(int(value))  # a dictionary by OpenCV's id (``dictionary: 5`` in a YAML file)
         problems.append(f"{key}: must be a string, got {_shown(value)}")
     elif kind == "str_list":
         # a list, or a comma-separated string (what a command line gives)

@@ -125,7 +125,7 @@ import numpy as np
 
 from .charuco_corners import HAS_CHARUCO_DETECTOR, _find_charuco_corners, _marker_candidates
 from .chessboard_search import HAS_SINGLE_ATTEMPTS, _board_cells, _find_chessboard, _repair_misfits
-from .circle_grids import _blob_detector, _refine_circle_centres, ellipse_centre_offsets
+from .circle_grids import _blob_detector, _orient_marked_grid, _refine_circle_centres, ellipse_centre_offsets
 from .corner_consistency import check_corners
 from .corner_refinement import (
     _PRESMOOTH_PER_SPACING,
@@ -143,7 +143,7 @@ from .corner_refinement import (
 from .errors import DetectionError
 from .search_image import SearchImage
 from .target_orientation import _orient_chessboard, _orient_circles
-from .targets import Charuco, Chessboard, CircleGrid
+from .targets import Charuco, Chessboard, CircleGrid, MarkedCircleGrid
 
 Target = Chessboard | Charuco | CircleGrid
 
@@ -611,7 +611,11 @@ def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
         )
     if not found or centres is None:
         return None
-    ordered = _orient_circles(centres.reshape(-1, 2).astype(np.float64), grid)
+    centres = centres.reshape(-1, 2).astype(np.float64)
+    if isinstance(grid, MarkedCircleGrid):
+        ordered = _orient_marked_grid(search.image, centres, grid)  # id 0 is the large circle
+    else:
+        ordered = _orient_circles(centres, grid)
     if ordered is None:
         return None
     uv = search.to_full(ordered)
@@ -622,7 +626,7 @@ def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
     dist = np.sqrt((diff**2).sum(axis=2))
     np.fill_diagonal(dist, np.inf)
     neighbour_px = dist.min(axis=1)
-    radius_px = 0.5 * grid.diameter_m / nearest_pitch * neighbour_px
+    radius_px = grid.radii_m / nearest_pitch * neighbour_px
     blob_centres = _refine_circle_centres(gray, uv, radius_px, neighbour_px)
     # The blob centroids are the imaged ellipses' centres; move them to the images
     # of the circle centres with the offsets a homography fitted to them predicts
@@ -633,7 +637,7 @@ def _detect_circles(gray, grid: CircleGrid, max_side) -> Detection | None:
         H = _fit_homography(xy, uv)
         if H is None:
             break
-        uv = blob_centres - ellipse_centre_offsets(H, xy, 0.5 * grid.diameter_m)
+        uv = blob_centres - ellipse_centre_offsets(H, xy, grid.radii_m)
     method = f"{grid.pattern_name}: findCirclesGrid{search.tag()} + centroid + perspective correction"
     half = int(np.clip(np.median(radius_px) * 1.3, 2, 20))
     return _make_detection(gray, grid, np.arange(len(uv)), uv, method, False, half, refinement="centroid")

@@ -233,20 +233,36 @@ class Charuco:
     square_size_m, marker_size_m : float
         Side of a square and of a marker (including its black border), metres;
         ``marker_size_m < square_size_m``.
-    dictionary : str
-        Name of a predefined ``cv2.aruco`` dictionary, e.g. ``"DICT_4X4_50"``; it
-        must hold at least one marker per white square.
+    dictionary : str or int
+        A predefined ``cv2.aruco`` dictionary by name, e.g. ``"DICT_4X4_50"``
+        (``"4x4_50"`` and any case accepted), or by OpenCV's id of it (``0`` for
+        ``DICT_4X4_50``, ``5`` for ``DICT_5X5_100``, also as the text ``"5"``);
+        stored as the name. It must hold at least one marker per white square.
+    legacy_pattern : bool
+        The board was made with OpenCV < 4.6 or by calib.io: the layout
+        ``cv2.aruco.CharucoBoard.setLegacyPattern(True)`` describes (below).
+        Only boards with an even ``squares_y`` differ; for an odd one the flag
+        changes nothing.
 
     Notes
     -----
-    The layout is OpenCV's (identical in 4.6 and >= 4.7; the pre-4.6 "legacy"
-    layout of boards with an even number of rows is not supported): origin at the
+    The layout is OpenCV's (identical in 4.6 and >= 4.7): origin at the
     board's outer top-left corner, square ``(a, b)`` spans
     ``[a s, (a+1) s] x [b s, (b+1) s]`` and is black when ``a + b`` is even, and
     the white squares carry markers ``0, 1, 2, ...`` in row-major order, centred.
     ``object_points`` are the ``(squares_x-1) * (squares_y-1)`` inner corners
     ``((a+1) s, (b+1) s, 0)``, id ``b * (squares_x-1) + a`` -- OpenCV's
     ``charucoIds``. The quiet zone is one square wide.
+
+    Legacy layout (``legacy_pattern=True`` with an even ``squares_y``): the
+    colours are swapped -- square ``(a, b)`` is black when ``a + b`` is *odd* --
+    so the top-left square is white and carries marker 0; markers still run
+    row-major over the white squares. Corner positions and ids are the same as
+    above (OpenCV's legacy board reports the same ``getChessboardCorners``), so
+    the board frame keeps its origin at the outer top-left corner. A legacy board
+    searched for as a current one (or the reverse) is recognised from the marker
+    arrangement and reported (:class:`~camcal_ros.core.errors.DetectionError`
+    naming ``legacy_pattern``) rather than given wrong corner ids.
     """
 
     squares_x: int
@@ -254,6 +270,7 @@ class Charuco:
     square_size_m: float
     marker_size_m: float
     dictionary: str = "DICT_4X4_50"
+    legacy_pattern: bool = False
 
     pattern: ClassVar[str] = "charuco"
 
@@ -272,13 +289,9 @@ class Charuco:
                 f"Charuco.marker_size_m ({marker} m) must be smaller than square_size_m ({square} m); "
                 f"markers sit inside the white squares (typically 0.7-0.8 of the square)"
             )
-        if not isinstance(self.dictionary, str):
-            raise ConfigurationError(
-                f"Charuco.dictionary must be a name such as 'DICT_4X4_50', got {self.dictionary!r}"
-            )
-        dictionary = self.dictionary.strip().upper()
-        if not dictionary.startswith("DICT_"):
-            dictionary = "DICT_" + dictionary
+        if not isinstance(self.legacy_pattern, (bool, np.bool_)):
+            raise ConfigurationError(f"Charuco.legacy_pattern must be True or False, got {self.legacy_pattern!r}")
+        dictionary = aruco_dictionary_name(self.dictionary)
         n_markers, _ = _aruco_dictionary_info(dictionary)
         n_white = (sx * sy) // 2
         if n_markers < n_white:
@@ -286,7 +299,15 @@ class Charuco:
                 f"Charuco {sx}x{sy} needs {n_white} distinct markers but {dictionary} has only "
                 f"{n_markers}; choose a larger dictionary (e.g. DICT_5X5_250)"
             )
-        _set_fields(self, squares_x=sx, squares_y=sy, square_size_m=square, marker_size_m=marker, dictionary=dictionary)
+        _set_fields(
+            self,
+            squares_x=sx,
+            squares_y=sy,
+            square_size_m=square,
+            marker_size_m=marker,
+            dictionary=dictionary,
+            legacy_pattern=bool(self.legacy_pattern),
+        )
 
     @cached_property
     def object_points(self) -> np.ndarray:
@@ -297,7 +318,7 @@ class Charuco:
     @property
     def num_markers(self) -> int:
         """Markers on the board (one per white square)."""
-        return (self.squares_x * self.squares_y) // 2
+        return (self.squares_x * self.squares_y) // 2  # the legacy layout differs only when this is even
 
     @cached_property
     def marker_corners(self) -> np.ndarray:
@@ -313,9 +334,28 @@ class Charuco:
         corners[:, :, 1] = y0[:, None] + np.array([0.0, 0.0, m, m])
         return frozen_copy(corners)
 
+    @property
+    def black_parity(self) -> int:
+        """``(a + b) % 2`` of the black squares: 0, or 1 for the legacy layout with an even ``squares_y``."""
+        return 1 if (self.legacy_pattern and self.squares_y % 2 == 0) else 0
+
+    @property
+    def differs_from_legacy(self) -> bool:
+        """Whether the legacy and the current layout of this board differ (an even ``squares_y``)."""
+        return self.squares_y % 2 == 0
+
+    @cached_property
+    def _marker_of_square(self) -> np.ndarray:
+        """``(squares_y, squares_x)`` int: the marker id in square ``(a, b)`` at ``[b, a]``, -1 on black ones."""
+        table = np.full((self.squares_y, self.squares_x), -1, dtype=np.int64)
+        a, b = self._white_squares()
+        table[b.astype(np.int64), a.astype(np.int64)] = np.arange(len(a))  # row-major rank among white squares
+        table.setflags(write=False)
+        return table
+
     def _white_squares(self) -> tuple[np.ndarray, np.ndarray]:
         a, b = _grid_indices(self.squares_x, self.squares_y)  # row-major: marker ids follow this order
-        white = (a + b) % 2 == 1
+        white = (a + b) % 2 != self.black_parity
         return a[white].astype(float), b[white].astype(float)
 
     @property
@@ -326,9 +366,10 @@ class Charuco:
 
     @property
     def description(self) -> str:
+        legacy = ", legacy layout" if self.legacy_pattern else ""
         return (
             f"charuco {self.squares_x}x{self.squares_y} squares of {_mm(self.square_size_m)}, "
-            f"{_mm(self.marker_size_m)} {self.dictionary} markers"
+            f"{_mm(self.marker_size_m)} {self.dictionary} markers{legacy}"
         )
 
     def to_config(self) -> dict[str, Any]:
@@ -340,6 +381,7 @@ class Charuco:
             "square_size": self.square_size_m,
             "marker_size": self.marker_size_m,
             "dictionary": self.dictionary,
+            "legacy_pattern": self.legacy_pattern,
         }
 
     @cached_property
@@ -363,13 +405,14 @@ class Charuco:
         b = np.floor(xy[:, 1] / s)
         on_squares = (a >= 0) & (a < self.squares_x) & (b >= 0) & (b < self.squares_y)
         out = np.ones(len(xy))
-        out[on_squares & (np.mod(a + b, 2.0) == 0.0)] = 0.0
+        parity = float(self.black_parity)
+        out[on_squares & (np.mod(a + b, 2.0) == parity)] = 0.0
 
-        white = on_squares & (np.mod(a + b, 2.0) == 1.0)
+        white = on_squares & (np.mod(a + b, 2.0) != parity)
         if np.any(white):
             ai = a[white].astype(np.int64)
             bi = b[white].astype(np.int64)
-            marker_id = (bi * self.squares_x + ai) // 2  # row-major rank among white squares
+            marker_id = self._marker_of_square[bi, ai]
             cells = self._marker_cells
             n_cells = cells.shape[1]
             offset = 0.5 * (s - self.marker_size_m)
@@ -453,6 +496,11 @@ class CircleGrid:
         assert self.diameter_m is not None
         return self.diameter_m
 
+    @cached_property
+    def radii_m(self) -> np.ndarray:
+        """``(cols*rows,)`` circle radii, metres (all ``diameter_m / 2``)."""
+        return frozen_copy(np.full(self.cols * self.rows, 0.5 * self._diameter))
+
     @property
     def pattern_size(self) -> tuple[int, int]:
         """``(cols, rows)`` as OpenCV's ``patternSize``."""
@@ -514,14 +562,112 @@ class CircleGrid:
         return out
 
 
+@dataclass(frozen=True)
+class MarkedCircleGrid(CircleGrid):
+    """A symmetric circle grid whose first circle, the origin, is larger ("circle_grid_marked").
+
+    Industrial calibration tools use such boards (industrial_calibration's
+    "modified circle grid": one large dot at the origin) because a plain
+    symmetric grid has no printed orientation: its ids follow the image
+    (:func:`~camcal_ros.core.detection.detect`) and swap when the board rolls by
+    more than 45 or 90 degrees. Here the large circle is id 0 in every view.
+
+    Parameters
+    ----------
+    cols, rows, spacing_m, diameter_m
+        As :class:`CircleGrid` (symmetric only; ``asymmetric`` must stay False).
+    marker_diameter_m : float or None
+        Diameter of the origin circle, metres; ``None`` means 1.5 x ``diameter_m``.
+        At least 1.3 x ``diameter_m``, so that the detector tells it apart under
+        perspective, and below 0.8 x the spacing.
+
+    Notes
+    -----
+    Geometry and ids as :class:`CircleGrid`: circle ``(row i, col j)`` has id
+    ``i * cols + j`` and centre ``(j s, i s, 0)``; id 0, the large one, is the
+    origin, ``+x`` runs along its row and ``+y`` down its column. A board whose
+    large dot is printed in another corner is described by holding it so that
+    the large dot is top-left: ``cols`` counts the circles along the top row then.
+    """
+
+    marker_diameter_m: float | None = None
+
+    pattern: ClassVar[str] = "circle_grid_marked"
+
+    def __post_init__(self) -> None:
+        if self.asymmetric:
+            raise ConfigurationError(
+                "MarkedCircleGrid is a symmetric grid (asymmetric=False); an asymmetric grid with an odd "
+                "number of rows already fixes its order (pattern 'acircles')"
+            )
+        super().__post_init__()
+        diameter = self._diameter
+        if self.marker_diameter_m is None:
+            marker = 1.5 * diameter
+        else:
+            marker = _check_length("MarkedCircleGrid", "marker_diameter_m", self.marker_diameter_m)
+        if marker < _MARKER_MIN_RATIO * diameter:
+            raise ConfigurationError(
+                f"MarkedCircleGrid.marker_diameter_m ({marker:g} m) must be at least {_MARKER_MIN_RATIO} x the "
+                f"circle diameter ({diameter:g} m) for the origin circle to stand out; use the printed size"
+            )
+        if marker >= 0.8 * self.spacing_m:
+            raise ConfigurationError(
+                f"MarkedCircleGrid.marker_diameter_m ({marker:g} m) must be below 0.8 x the spacing "
+                f"({self.spacing_m:g} m) or it merges with its neighbours; use a smaller marker or circles"
+            )
+        _set_fields(self, marker_diameter_m=marker)
+
+    @property
+    def pattern_name(self) -> str:
+        return self.pattern
+
+    @property
+    def _marker_diameter(self) -> float:
+        assert self.marker_diameter_m is not None  # set by __post_init__
+        return self.marker_diameter_m
+
+    @cached_property
+    def radii_m(self) -> np.ndarray:
+        """``(cols*rows,)`` circle radii, metres: the origin's larger, the others ``diameter_m / 2``."""
+        radii = np.full(self.cols * self.rows, 0.5 * self._diameter)
+        radii[0] = 0.5 * self._marker_diameter
+        return frozen_copy(radii)
+
+    @property
+    def description(self) -> str:
+        return (
+            f"marked circle grid {self.cols}x{self.rows}, spacing {_mm(self.spacing_m)}, circles "
+            f"{_mm(self._diameter)}, origin circle {_mm(self._marker_diameter)}"
+        )
+
+    def to_config(self) -> dict[str, Any]:
+        """The dictionary :func:`target_from_config` turns back into this target."""
+        config = super().to_config()
+        config["marker_diameter"] = self.marker_diameter_m
+        return config
+
+    def intensity_at(self, xy_target: np.ndarray, background: float = 1.0) -> np.ndarray:
+        """Printed reflectance at points of the target plane (see :meth:`Chessboard.intensity_at`)."""
+        xy = _as_xy(xy_target)
+        out = super().intensity_at(xy, background=background)
+        marker = np.sum(xy**2, axis=1) <= (0.5 * self._marker_diameter) ** 2  # the origin circle, centred at 0
+        out[marker] = 0.0
+        return out
+
+
+#: the origin circle of a MarkedCircleGrid is at least this many times the others' diameter
+_MARKER_MIN_RATIO = 1.3
+
 Target = Chessboard | Charuco | CircleGrid
 
 #: pattern name -> (required keys, optional keys)
 _CONFIG_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "chessboard": (("cols", "rows", "square_size"), ()),
-    "charuco": (("cols", "rows", "square_size", "marker_size"), ("dictionary",)),
+    "charuco": (("cols", "rows", "square_size", "marker_size"), ("dictionary", "legacy_pattern")),
     "circles": (("cols", "rows", "square_size"), ("circle_diameter",)),
     "acircles": (("cols", "rows", "square_size"), ("circle_diameter",)),
+    "circle_grid_marked": (("cols", "rows", "square_size"), ("circle_diameter", "marker_diameter")),
 }
 
 
@@ -537,14 +683,17 @@ def target_from_config(config: dict[str, Any]) -> Target:
         - chessboard: ``cols``, ``rows`` (inner corners), ``square_size`` (m);
         - charuco: ``cols``, ``rows`` (**squares**, as OpenCV's ``squaresX``,
           ``squaresY``), ``square_size``, ``marker_size`` (m), optional
-          ``dictionary`` (default ``"DICT_4X4_50"``);
+          ``dictionary`` (a name or OpenCV's id; default ``"DICT_4X4_50"``) and
+          ``legacy_pattern`` (boards of OpenCV < 4.6 and calib.io; default False);
         - circles / acircles: ``cols``, ``rows`` (circles), ``square_size`` (the
           circle spacing, m, as ROS ``camera_calibration``'s ``--square``),
-          optional ``circle_diameter`` (m).
+          optional ``circle_diameter`` (m);
+        - circle_grid_marked: as circles, and optional ``marker_diameter`` (m,
+          the larger origin circle; :class:`MarkedCircleGrid`).
 
     Returns
     -------
-    Chessboard, Charuco or CircleGrid
+    Chessboard, Charuco, CircleGrid or MarkedCircleGrid
 
     Raises
     ------
@@ -574,8 +723,16 @@ def target_from_config(config: dict[str, Any]) -> Target:
     if pattern == "chessboard":
         return Chessboard(config["cols"], config["rows"], config["square_size"])
     if pattern == "charuco":
-        extra = {"dictionary": config["dictionary"]} if "dictionary" in config else {}
+        extra = {key: config[key] for key in ("dictionary", "legacy_pattern") if key in config}
         return Charuco(config["cols"], config["rows"], config["square_size"], config["marker_size"], **extra)
+    if pattern == "circle_grid_marked":
+        return MarkedCircleGrid(
+            config["cols"],
+            config["rows"],
+            config["square_size"],
+            diameter_m=config.get("circle_diameter"),
+            marker_diameter_m=config.get("marker_diameter"),
+        )
     return CircleGrid(
         config["cols"],
         config["rows"],
@@ -585,10 +742,7 @@ def target_from_config(config: dict[str, Any]) -> Target:
     )
 
 
-def _aruco_dictionary_info(name: str, bits_for: int = 0):
-    """``(number of markers, bits (bits_for, n, n) of markers 0.. with 1 = white, or
-    None)`` of a predefined ``cv2.aruco`` dictionary; ConfigurationError for an
-    unknown name."""
+def _aruco_module():
     import cv2  # deferred: constructing a chessboard should not load cv2
 
     aruco = getattr(cv2, "aruco", None)
@@ -597,10 +751,68 @@ def _aruco_dictionary_info(name: str, bits_for: int = 0):
             "this OpenCV build has no cv2.aruco module; install opencv-python(-headless) >= 4.7 "
             "or opencv-contrib-python for ChArUco boards"
         )
-    value = getattr(aruco, name, None)
-    if not isinstance(value, int):
-        known = sorted(k for k in dir(aruco) if k.startswith("DICT_") and isinstance(getattr(aruco, k), int))
-        raise ConfigurationError(f"unknown ArUco dictionary {name!r}; choose one of {', '.join(known)}")
+    return aruco
+
+
+def aruco_dictionaries() -> dict[int, str]:
+    """``{OpenCV id: name}`` of the predefined ``cv2.aruco`` dictionaries of this OpenCV.
+
+    The id is the value of the ``cv2.aruco.DICT_*`` constant (``DICT_4X4_50`` is
+    0, ``DICT_5X5_100`` 5, ``DICT_APRILTAG_36H11`` 20). OpenCV spells some names
+    in two cases (``DICT_APRILTAG_36h11``); the upper-case one is listed.
+    """
+    aruco = _aruco_module()
+    names: dict[int, str] = {}
+    for key in sorted(dir(aruco)):  # sorted: "...36H11" before "...36h11"
+        value = getattr(aruco, key)
+        if key.startswith("DICT_") and isinstance(value, int) and not isinstance(value, bool):
+            names.setdefault(int(value), key.upper())
+    return names
+
+
+def aruco_dictionary_name(dictionary: Any) -> str:
+    """The ``DICT_*`` name of a predefined ArUco dictionary given by name or by id.
+
+    Parameters
+    ----------
+    dictionary : str or int
+        A name in any case, with or without ``DICT_`` (``"5x5_100"``), or
+        OpenCV's integer id of it (``5``, or the text ``"5"`` as a ROS string
+        parameter carries it).
+
+    Raises
+    ------
+    ConfigurationError
+        An unknown name or id; the message lists the valid ones with their ids.
+    """
+    known = aruco_dictionaries()
+    listing = ", ".join(f"{name} ({value})" for value, name in sorted(known.items()))
+    if isinstance(dictionary, str) and dictionary.strip().isdigit():
+        dictionary = int(dictionary.strip())
+    if isinstance(dictionary, (int, np.integer)) and not isinstance(dictionary, (bool, np.bool_)):
+        if int(dictionary) not in known:
+            raise ConfigurationError(
+                f"unknown ArUco dictionary id {int(dictionary)}; give a name or an id of one of {listing}"
+            )
+        return known[int(dictionary)]
+    if not isinstance(dictionary, str):
+        raise ConfigurationError(
+            f"Charuco.dictionary must be a name such as 'DICT_4X4_50' or an integer id, got {dictionary!r}"
+        )
+    name = dictionary.strip().upper()
+    if not name.startswith("DICT_"):
+        name = "DICT_" + name
+    if name not in known.values():
+        raise ConfigurationError(f"unknown ArUco dictionary {dictionary!r}; choose a name or an id of one of {listing}")
+    return name
+
+
+def _aruco_dictionary_info(name: str, bits_for: int = 0):
+    """``(number of markers, bits (bits_for, n, n) of markers 0.. with 1 = white, or
+    None)`` of the predefined ``cv2.aruco`` dictionary ``name`` (as
+    :func:`aruco_dictionary_name` returns it)."""
+    aruco = _aruco_module()
+    value = getattr(aruco, name)
     dictionary = aruco.getPredefinedDictionary(value)
     bytes_list = np.asarray(dictionary.bytesList)
     if bits_for <= 0:
