@@ -20,6 +20,7 @@ Modules
 ``tf_buffer_cost``    the TF buffer's CPU cost for a 6-joint arm at 500 Hz ``/tf``
 ``drift_power``       the drift check: false alarms at its level, power against drift size, views needed
 ``fleet_throughput``  many recordings: serial vs Dask workers, memory per recording
+``hand_eye``          hand-eye transform error vs arm noise, ours vs OpenCV's 5 hand-eye + 2 robot-world methods
 
 This package deliberately imports nothing heavy here: ``run_all`` must set the
 BLAS thread environment before numpy is first imported.
@@ -38,4 +39,5 @@ BENCHMARKS = (
     "tf_buffer_cost",
     "drift_power",
     "fleet_throughput",
+    "hand_eye",
 )
