@@ -297,3 +297,56 @@ def test_marked_grid_calibrates_from_renders_at_any_roll():
     for name, value in truth.items():
         # 4 sigma, plus the renderer's few-hundredths-of-a-pixel corner bias (test_render.py)
         assert abs(estimate[name] - value) <= 4.0 * result.std[name] + 1e-3 * abs(value), name
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+@pytest.mark.parametrize(
+    "target, arguments",
+    [
+        (
+            LEGACY,
+            ["--pattern", "charuco", "--cols", "6", "--rows", "4", "--square-size", "0.04", "--marker-size", "0.03"]
+            + ["--dictionary", str(cv2.aruco.DICT_4X4_50), "--legacy-pattern"],
+        ),
+        (MARKED[0], ["--pattern", "circle_grid_marked", "--cols", "7", "--rows", "5", "--square-size", "0.03"]),
+    ],
+    ids=["legacy-charuco-by-dictionary-id", "circle_grid_marked"],
+)
+def test_calibrate_images_takes_the_new_boards(tmp_path, target, arguments, capsys):
+    from camcal_ros.cli import main
+    from camcal_ros.core.camera_yaml import read_camera_yaml
+
+    rng = np.random.default_rng(11)
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for k in range(12):
+        T = _view(target, 360.0 * k / 12, tuple(rng.uniform(-35.0, 35.0, size=2)), rng.uniform(0.45, 0.6))
+        cv2.imwrite(str(folder / f"view_{k:02d}.png"), _render(target, T, seed=200 + k))
+    out = tmp_path / "camera.yaml"
+    params = tmp_path / "params.yaml"  # the views are centred: no coverage gate (not what is tested here)
+    params.write_text("/**:\n  ros__parameters:\n    gates:\n      min_coverage: 0.0\n")
+    code = main(
+        ["calibrate-images", str(folder), *arguments, "--fix", "k3", "--params", str(params), "--output", str(out)]
+    )
+    assert code == 0, capsys.readouterr().out[-1500:]
+    calibration = read_camera_yaml(out)
+    # every view used, and the focal length within 1 % (a wrong id in any view would wreck it)
+    assert abs(calibration.intrinsics.fx - K.fx) < 0.01 * K.fx
+
+
+def test_calibrate_images_names_the_legacy_option_when_it_is_missing(tmp_path, capsys):
+    from camcal_ros.cli import main
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for k in range(4):
+        cv2.imwrite(str(folder / f"view_{k}.png"), _render(LEGACY, _view(LEGACY, 90.0 * k), seed=k))
+    arguments = ["--pattern", "charuco", "--cols", "6", "--rows", "4", "--square-size", "0.04"]
+    out = tmp_path / "camera.yaml"
+    arguments += ["--marker-size", "0.03", "--dictionary", "DICT_4X4_50", "--output", str(out)]
+    code = main(["calibrate-images", str(folder), *arguments])
+    captured = capsys.readouterr()
+    assert code != 0 and not out.exists()
+    assert "legacy_pattern: true" in captured.out + captured.err

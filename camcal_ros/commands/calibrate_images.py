@@ -43,13 +43,22 @@ def add_target_arguments(parser: argparse.ArgumentParser, required: bool = True)
     """Target options shared by the subcommands that detect a target."""
     g = parser.add_argument_group("target")
     g.add_argument(
-        "--pattern", required=required, choices=["chessboard", "charuco", "circles", "acircles"], help="target type"
+        "--pattern",
+        required=required,
+        choices=["chessboard", "charuco", "circles", "acircles", "circle_grid_marked"],
+        help="target type (circle_grid_marked: circles, the first one larger)",
     )
     g.add_argument("--cols", type=int, required=required, help="inner corners (or circles) per row")
     g.add_argument("--rows", type=int, required=required, help="inner corners (or circles) per column")
     g.add_argument("--square-size", type=float, required=required, help="square size (circle spacing) in metres")
     g.add_argument("--marker-size", type=float, help="ChArUco marker side in metres")
-    g.add_argument("--dictionary", help="ChArUco dictionary, e.g. DICT_5X5_100")
+    g.add_argument("--dictionary", help="ChArUco dictionary by name (DICT_5X5_100) or OpenCV id (5)")
+    g.add_argument(
+        "--legacy-pattern",
+        action="store_true",
+        default=None,
+        help="ChArUco board made with OpenCV < 4.6 or by calib.io (top-left square white)",
+    )
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,6 +80,8 @@ def target_config_from_args(args: argparse.Namespace) -> dict:
         config["marker_size"] = args.marker_size
     if args.dictionary is not None:
         config["dictionary"] = args.dictionary
+    if args.legacy_pattern:
+        config["legacy_pattern"] = True
     return config
 
 
@@ -250,7 +261,7 @@ def _config(args: argparse.Namespace):
         "selection.motion_window_s": 0.0,
         "selection.min_view_difference": 0.0,
     }
-    for key in ("marker_size", "dictionary"):
+    for key in ("marker_size", "dictionary", "legacy_pattern"):
         if getattr(args, key, None) is not None:
             overrides[f"target.{key}"] = getattr(args, key)
     for key in ("model", "robust_loss", "robust_scale_px", "outlier_k_sigma"):
@@ -349,9 +360,11 @@ def run_single(args: argparse.Namespace, directory: Path) -> int:
                     rejected.append({"image": path.name, "reason": decision.detail or decision.reason})
             bar.update(status=f"{len(by_stamp)} views")
     if not by_stamp:
+        # what the images said besides "not found" (e.g. a ChArUco board in the other layout)
+        said = sorted({r["reason"] for r in rejected} - {"the target was not found in the image"})
         raise InsufficientDataError(
             f"the target was not found in any of {len(files)} images; check --pattern/--cols/--rows "
-            "(inner corners, not squares)"
+            "(inner corners, not squares)" + "".join(f"; {reason}" for reason in said[:3])
         )
     pose_check = None
     if poses is None:

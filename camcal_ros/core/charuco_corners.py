@@ -185,12 +185,12 @@ def _check_layout(board: Charuco, marker_corners, marker_ids) -> None:
         raise DetectionError(
             f"the ChArUco markers found are laid out as OpenCV >= 4.6 prints {board.squares_x}x{board.squares_y} "
             "boards (top-left square black), not in the legacy layout configured: set target.legacy_pattern: "
-            "false (Charuco(..., legacy_pattern=False))"
+            "false (camcal: no --legacy-pattern; Charuco(..., legacy_pattern=False))"
         )
     raise DetectionError(
         f"the ChArUco markers found are laid out as OpenCV < 4.6 and calib.io print {board.squares_x}x"
         f"{board.squares_y} boards (legacy layout: top-left square white, carrying marker 0): set "
-        "target.legacy_pattern: true (Charuco(..., legacy_pattern=True))"
+        "target.legacy_pattern: true (camcal: --legacy-pattern; Charuco(..., legacy_pattern=True))"
     )
 
 
