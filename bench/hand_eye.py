@@ -60,6 +60,7 @@ NOISE_LEVELS = ((0.0, 0.0), (0.5, 0.05), (1.0, 0.1), (2.0, 0.2))
 HAND_EYE_METHODS = ("TSAI", "PARK", "HORAUD", "ANDREFF", "DANIILIDIS")
 ROBOT_WORLD_METHODS = ("SHAH", "LI")
 OURS = "ours (known-pose BA)"
+ALL_OPENCV = (*HAND_EYE_METHODS, *ROBOT_WORLD_METHODS)
 MOUNTS = ("static", "tracked")
 IMAGE_NOISE = 1.5  # grey levels
 
@@ -140,13 +141,13 @@ def _transform(R, t) -> np.ndarray:
     return T
 
 
-def opencv_estimates(data: Dataset, T_world_tracked_noisy: list) -> tuple[dict, float]:
-    """``({method: judged transform (4, 4)}, fx of calibrateCamera)`` from OpenCV's tools."""
+def opencv_estimates(data: Dataset, T_world_tracked_noisy: list) -> tuple[dict, float, float]:
+    """``({method: judged transform (4, 4)}, fx, RMS px of calibrateCamera)`` from OpenCV's tools."""
     import cv2
 
     obj = [o.astype(np.float32) for o in data.object_points]
     img = [i.astype(np.float32) for i in data.image_points]
-    _rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, IMAGE_SIZE, None, None, flags=cv2.CALIB_FIX_K3)
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, IMAGE_SIZE, None, None, flags=cv2.CALIB_FIX_K3)
     T_camera_target = []
     for o, i, r0, t0 in zip(obj, img, rvecs, tvecs):
         ok, r, t = cv2.solvePnP(o, i, K, dist, r0, t0, useExtrinsicGuess=False, flags=cv2.SOLVEPNP_ITERATIVE)
@@ -169,7 +170,7 @@ def opencv_estimates(data: Dataset, T_world_tracked_noisy: list) -> tuple[dict, 
             R_ct, t_ct, R_b, t_b, method=getattr(cv2, f"CALIB_ROBOT_WORLD_HAND_EYE_{name}")
         )
         out[name] = np.linalg.inv(_transform(R, t))  # T_tracked_camera or T_world_camera
-    return out, float(K[0, 0])
+    return out, float(K[0, 0]), float(rms)
 
 
 def our_estimate(data: Dataset, T_world_tracked_noisy: list) -> tuple[np.ndarray, float]:
@@ -205,7 +206,8 @@ def evaluate(data: Dataset, level: tuple[float, float], rng: np.random.Generator
 
     noisy = perturb_poses(data.T_world_tracked, level[0] * 1e-3, level[1], rng)
     rows = {}
-    estimates, fx_opencv = opencv_estimates(data, noisy)
+    estimates, fx_opencv, rms = opencv_estimates(data, noisy)
+    rows["_planar_rms_px"] = rms
     for name, T in estimates.items():
         rows[name] = (*transform_error(T, data.T_judged), fx_opencv - data.fx)
     try:
@@ -234,6 +236,7 @@ def run(config: BenchConfig) -> dict:
     samples: dict = {}
     failures: list = []
     views_used: dict = {mount: [] for mount in MOUNTS}
+    planar_rms: list = []
     for s in range(n_seeds):
         for mount in MOUNTS:  # interleaved: each seed renders both mounts before the next seed
             seed = config.seed + 1000 * s + (0 if mount == "static" else 500)
@@ -243,6 +246,7 @@ def run(config: BenchConfig) -> dict:
                 rows = evaluate(data, level, np.random.default_rng([seed, k]))
                 if "_ours_error" in rows:
                     failures.append(f"{mount}, seed {seed}, {level[0]} mm: {rows.pop('_ours_error')}")
+                planar_rms.append(rows.pop("_planar_rms_px"))
                 for method, values in rows.items():
                     samples.setdefault((mount, k, method), []).append(values)
     summary: dict = {}
@@ -304,27 +308,36 @@ def run(config: BenchConfig) -> dict:
         note=common + "; the focal-length gain of known poses is the accuracy benchmark's subject (see notes)",
     )
     for mount in MOUNTS:
-        for k in (0, 2):
-            level = NOISE_LEVELS[k]
+        for level in NOISE_LEVELS:
             ours = summary[f"{mount}|{level[0]}mm|{OURS}"]["mm_median"]
             best_name, best = min(
                 ((m, summary[f"{mount}|{level[0]}mm|{m}"]["mm_median"]) for m in methods[1:]), key=lambda mv: mv[1]
             )
             ratio = ours / best if best > 0 else math.nan
             res.goal(
-                f"{mount}, arm noise {level[0]:g} mm / {level[1]:g}°: median camera position error, ours / best OpenCV",
+                f"{mount}, arm noise {level[0]:g} mm / {level[1]:g}°: median camera position error, ours / the best of OpenCV's 7 methods in that cell",
                 "≤ 1",
                 f"{fmt(ratio)} ({fmt(ours)} mm vs {best_name} {fmt(best)} mm)",
                 bool(ratio <= 1.0) if math.isfinite(ratio) else None,
             )
-    res.data.update({"summary": summary, "failures": failures, "views_used": views_used, "n_seeds": n_seeds})
-    _notes(res, summary, n_seeds)
+    res.data.update(
+        {
+            "summary": summary,
+            "failures": failures,
+            "views_used": views_used,
+            "n_seeds": n_seeds,
+            "planar_rms_px_median": float(np.median(planar_rms)),
+        }
+    )
+    _notes(res, summary, n_seeds, float(np.median(planar_rms)))
     if failures:
         res.note("Failed solves (counted as missing): " + "; ".join(failures))
     return res.finish()
 
 
-def _notes(res: Result, summary: dict, n_seeds: int) -> None:
+def _notes(res: Result, summary: dict, n_seeds: int, planar_rms_px: float) -> None:
+    from .common import fmt
+
     res.note(
         "Setup: a simulated UR10e (camcal_ros/sim/arm.py) in both mounts. static: fixed camera, 9x6 chessboard "
         "(25 mm) on the flange with an unknown 30 mm / 10° offset, judged transform T_world_camera; tracked: wrist "
@@ -350,9 +363,59 @@ def _notes(res: Result, summary: dict, n_seeds: int) -> None:
         "Known-pose intrinsics against planar calibration (the README's 'about 10x' and its condition) are "
         "measured by the accuracy benchmark's 'Tracker noise on the given poses' table (fx gain over planar "
         "with exact poses and at 0.2, 0.5 and 1 mm of tracker noise) and by bench/pose_noise_montecarlo.py "
-        "(RMS fx error and the gain over planar per noise level); not repeated here. The |fx err| column is "
-        "only a by-product on these arm renders."
+        "(RMS fx error and the gain over planar per noise level); not repeated here. The |fx err| table is "
+        "a by-product on these arm renders."
     )
+    ranks = []
+    for mount in MOUNTS:
+        for level in NOISE_LEVELS:
+            for key in ("mm", "deg"):
+                medians = {m: summary[f"{mount}|{level[0]}mm|{m}"][f"{key}_median"] for m in [OURS, *ALL_OPENCV]}
+                ranks.append(1 + sum(v < medians[OURS] for v in medians.values()))
+    per_mount = len(NOISE_LEVELS) * 2
+    res.note(
+        "Rank of ours among the 8 methods by median error (1 = lowest), per noise level 0 / 0.5 / 1 / 2 mm as "
+        "(position, rotation): "
+        + "; ".join(
+            f"{mount} "
+            + " ".join(
+                f"({a},{b})"
+                for a, b in zip(
+                    ranks[i * per_mount : (i + 1) * per_mount : 2], ranks[i * per_mount + 1 : (i + 1) * per_mount : 2]
+                )
+            )
+            for i, mount in enumerate(MOUNTS)
+        )
+        + "."
+    )
+    gains = []
+    for mount in MOUNTS:
+        for level in NOISE_LEVELS:
+            ours = summary[f"{mount}|{level[0]}mm|{OURS}"]["fx_abs_err_median_px"]
+            planar = summary[f"{mount}|{level[0]}mm|{HAND_EYE_METHODS[0]}"]["fx_abs_err_median_px"]
+            gains.append(f"{mount} {level[0]:g} mm: {fmt(planar / ours if ours > 0 else math.nan)}x")
+    res.note(
+        "What the gain depends on: the ratio of corner noise to pose noise. These renders have nearly exact "
+        f"corners (calibrateCamera RMS {fmt(planar_rms_px)} px, median), so arm noise dominates early: the median "
+        "|fx error| of planar calibration over that of ours is " + ", ".join(gains) + "." + _accuracy_gains()
+    )
+
+
+def _accuracy_gains() -> str:
+    """The accuracy benchmark's measured fx gains over planar per tracker-noise level, as a sentence ("" if absent)."""
+    import json
+
+    from .common import REPO_ROOT
+
+    try:
+        record = json.loads((REPO_ROOT / "bench" / "results" / "accuracy.json").read_text(encoding="utf-8"))
+        table = next(t for t in record["tables"] if t["title"].startswith("Tracker noise"))
+        columns = table["columns"]
+        rows = [r for r in table["rows"] if r[columns.index("param")] == "fx"]
+        gains = [f"{r[0].split(' ')[0]} {r[1]}: {r[columns.index('measured gain over planar')]}x" for r in rows]
+    except (OSError, ValueError, KeyError, StopIteration, IndexError):
+        return ""
+    return f" The accuracy benchmark's fx gains over planar ({table['title']}) are {', '.join(gains)}."
 
 
 def main(argv=None) -> int:
