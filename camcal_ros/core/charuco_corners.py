@@ -89,7 +89,7 @@ def _legacy_board_46(board: Charuco, dictionary) -> tuple[Any, np.ndarray]:
     wide = _legacy_aruco().CharucoBoard_create(sx + 1, sy, board.square_size_m, board.marker_size_m, dictionary)
     col, row = (index.ravel() for index in np.meshgrid(np.arange(sx + 1), np.arange(sy)))
     white = (col + row) % 2 == 1  # 4.6's white squares, row-major as its marker ids
-    legacy_ids = board._marker_of_square  # (sy, sx), -1 on black squares
+    legacy_ids = board.marker_of_square  # (sy, sx), -1 on black squares
     never_printed = 1 << 20  # above every dictionary's size (the largest holds 2320 markers)
     ids = [
         int(legacy_ids[bi, ai - 1]) if ai >= 1 else never_printed + k

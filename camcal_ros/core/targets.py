@@ -345,7 +345,7 @@ class Charuco:
         return self.squares_y % 2 == 0
 
     @cached_property
-    def _marker_of_square(self) -> np.ndarray:
+    def marker_of_square(self) -> np.ndarray:
         """``(squares_y, squares_x)`` int: the marker id in square ``(a, b)`` at ``[b, a]``, -1 on black ones."""
         table = np.full((self.squares_y, self.squares_x), -1, dtype=np.int64)
         a, b = self._white_squares()
@@ -412,7 +412,7 @@ class Charuco:
         if np.any(white):
             ai = a[white].astype(np.int64)
             bi = b[white].astype(np.int64)
-            marker_id = self._marker_of_square[bi, ai]
+            marker_id = self.marker_of_square[bi, ai]
             cells = self._marker_cells
             n_cells = cells.shape[1]
             offset = 0.5 * (s - self.marker_size_m)
