@@ -350,3 +350,29 @@ def test_calibrate_images_names_the_legacy_option_when_it_is_missing(tmp_path, c
     captured = capsys.readouterr()
     assert code != 0 and not out.exists()
     assert "legacy_pattern: true" in captured.out + captured.err
+
+
+def test_a_marked_grid_recording_calibrates_with_known_poses(tmp_path, capsys):
+    """camcal synth renders the board (sim/render through MarkedCircleGrid.intensity_at), camcal calibrate solves."""
+    import json
+
+    from camcal_ros.cli import main
+    from camcal_ros.sim.scene import default_intrinsics
+
+    recording, report = tmp_path / "marked.mcap", tmp_path / "report.json"
+    board = ["--pattern", "circle_grid_marked", "--cols", "7", "--rows", "5", "--square-size", "0.03"]
+    assert main(["synth", "--output", str(recording), "--views", "12", "--seed", "3", *board]) == 0
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        "/**:\n  ros__parameters:\n    target:\n      pattern: circle_grid_marked\n      cols: 7\n      rows: 5\n"
+        "      square_size: 0.03\n"
+    )
+    code = main(
+        ["calibrate", str(recording), "--params", str(params), "-o", str(tmp_path / "c.yaml"), "--report", str(report)]
+    )
+    assert code == 0, capsys.readouterr().out[-1500:]
+    result = json.loads(report.read_text())
+    truth = default_intrinsics((640, 480))  # what camcal synth renders through by default
+    for name in ("fx", "fy", "cx", "cy"):
+        sigma = max(result["std"][name], result["std_cross_validation"][name])
+        assert abs(result["intrinsics"][name] - getattr(truth, name)) < 4.0 * sigma, name
