@@ -25,11 +25,13 @@
     no_pose_warning_s: 5.0              # known_pose mode: say so after this long without poses
     pose_time_offset_s: 0.0             # known_pose: pose stamps run this much later than the images' (s);
                                         # subtracted from each pose stamp (~/status pose_lag_s estimates it)
+    rig_sync_tolerance_s: 0.005         # camera rigs: frames of different cameras within this (s) are one rig view
     gates:
       max_rms_px: 1.0                   # RMS reprojection error, pixels per 2-D point
       max_rel_std_f: 0.01               # 1-sigma of fx, fy relative to their value
       min_coverage: 0.6                 # fraction of the image grid cells hit by corners
       min_views: 10
+      max_baseline_std_mm: 0.0          # camera rigs: 1-sigma of each baseline, mm; 0 disables
     selection:
       min_sharpness: 0.2                # 1 / edge width in px (in focus: 0.5-1); 0 disables
       max_motion_px: 2.0                # a view needs mean corner motion since the previous detection below this

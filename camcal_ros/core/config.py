@@ -187,10 +187,18 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
         "from each pose stamp; ~/status pose_lag_s estimates it",
         (-10.0, 10.0),
     ),
+    "rig_sync_tolerance_s": (
+        "camera rigs: frames of different cameras are one rig view when their stamps agree within this, seconds",
+        None,
+    ),
     "gates.max_rms_px": ("gate: RMS reprojection error, pixels per 2-D point", None),
     "gates.max_rel_std_f": ("gate: 1-sigma of fx, fy relative to their value", None),
     "gates.min_coverage": ("gate: fraction of the image grid cells hit by corners", (0.0, 1.0)),
     "gates.min_views": ("gate: fewest views used", (1, 100000)),
+    "gates.max_baseline_std_mm": (
+        "camera rigs, gate: 1-sigma of each camera-to-camera baseline, millimetres; 0 disables",
+        None,
+    ),
     "selection.min_sharpness": ("1 / edge width in px (in focus: 0.5-1); 0 disables", None),
     "selection.max_motion_px": ("a view needs mean corner motion since the previous detection below this, px", None),
     "selection.motion_window_s": ("... and that detection this recent (> frame interval), seconds; 0 disables", None),
@@ -355,12 +363,16 @@ class GateConfig:
         Smallest fraction of image grid cells that corners must have hit, 0..1.
     min_views : int
         Fewest accepted views.
+    max_baseline_std_mm : float
+        Camera rigs: largest 1-sigma of each camera-to-camera baseline (the larger
+        of the formal and the cross-validated one), millimetres; 0 turns it off.
     """
 
     max_rms_px: float = 1.0
     max_rel_std_f: float = 0.01
     min_coverage: float = 0.6
     min_views: int = 10
+    max_baseline_std_mm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -448,6 +460,10 @@ class SessionConfig:
         known_pose mode: how much later the pose stamps run than the images' for the
         same instant (a tracker on another clock), seconds; subtracted from every pose
         stamp. The session estimates it from the data (``status()["pose_lag_s"]``).
+    rig_sync_tolerance_s : float
+        Camera rigs: frames of different cameras are one rig view (one instant)
+        when their stamps differ by at most this, seconds (hardware-triggered
+        cameras agree to microseconds; free-running 30 Hz ones by up to 16 ms).
     gates : GateConfig
     selection : SelectionConfig
     check : CheckConfig
@@ -510,6 +526,7 @@ class SessionConfig:
     pending_timeout_s: float = 1.0
     no_pose_warning_s: float = 5.0
     pose_time_offset_s: float = 0.0
+    rig_sync_tolerance_s: float = 0.005
     gates: GateConfig = field(default_factory=GateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     check: CheckConfig = field(default_factory=CheckConfig)
@@ -883,6 +900,14 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     need(v["gates.max_rms_px"] > 0, f"gates.max_rms_px: must be positive, got {v['gates.max_rms_px']}")
     need(v["gates.max_rel_std_f"] > 0, f"gates.max_rel_std_f: must be positive, got {v['gates.max_rel_std_f']}")
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")
+    need(
+        v["rig_sync_tolerance_s"] > 0,
+        f"rig_sync_tolerance_s: must be positive (seconds), got {v['rig_sync_tolerance_s']}",
+    )
+    need(
+        v["gates.max_baseline_std_mm"] >= 0,
+        f"gates.max_baseline_std_mm: must be >= 0 (0 disables), got {v['gates.max_baseline_std_mm']}",
+    )
     need(v["gates.min_views"] >= 1, f"gates.min_views: must be at least 1, got {v['gates.min_views']}")
 
     need(
