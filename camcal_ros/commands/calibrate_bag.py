@@ -564,6 +564,15 @@ def register(subparsers) -> None:
     )
     p.add_argument("--node-name", default="camcal", help="node entry to read in the params file")
     p.add_argument("--image-topic", help="sensor_msgs/Image (or CompressedImage) topic (default: from the params)")
+    p.add_argument(
+        "--image-topics",
+        help="a camera rig: one image topic per camera, comma-separated (/left/image_raw,/right/image_raw); "
+        "writes --output-dir OUT/<camera_name>.yaml (see camcal_ros.commands.calibrate_bag_rig)",
+    )
+    p.add_argument(
+        "--camera-names", help="--image-topics: the cameras' names, a,b,... (default: the topics' namespaces)"
+    )
+    p.add_argument("--output-dir", type=Path, help="--image-topics: directory of the per-camera YAMLs")
     p.add_argument("--pose-topic", help="PoseStamped/TransformStamped topic of the tracked target")
     p.add_argument(
         "--pose-type",
@@ -593,7 +602,10 @@ def register(subparsers) -> None:
     add_model_arguments(p)
     p.add_argument("--camera-name", help="camera_name written to the YAML (default: from the params)")
     p.add_argument(
-        "--output", "-o", type=Path, required=True, help="camera YAML to write (a directory with several recordings)"
+        "--output",
+        "-o",
+        type=Path,
+        help="camera YAML to write (a directory with several recordings); required but with --image-topics",
     )
     p.add_argument("--report", type=Path, help="JSON report to write (input of camcal report)")
     add_fleet_arguments(p)
@@ -626,6 +638,15 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.errors import ConfigurationError
+
+    if getattr(args, "image_topics", None):
+        if len(args.bag) != 1 or not Path(args.bag[0]).exists():
+            raise ConfigurationError(f"--image-topics calibrates one recording; got {args.bag}")
+        args.bag = Path(args.bag[0])
+        return run_one(args)
+    if args.output is None:
+        raise ConfigurationError("pass --output camera.yaml (or --image-topics ... --output-dir OUT for a rig)")
     if len(args.bag) == 1 and Path(args.bag[0]).exists() and not wants_fleet(args):
         # one recording, as before: a file or a rosbag2 folder, read by BagReader as it is
         args.bag = Path(args.bag[0])
@@ -643,6 +664,10 @@ def run_one(args: argparse.Namespace) -> int:
 
     params_path = args.params if args.params is not None else default_params_path()
     config, node_params = load_parameters(params_path, overrides_from_args(args), args.node_name)
+    if getattr(args, "image_topics", None):
+        from .calibrate_bag_rig import run_rig_bag, split_topics
+
+        return run_rig_bag(args, config, node_params, split_topics(args.image_topics))
     reader = BagReader(args.bag)
     topics = reader.topics()
     image_topic, pose_topic = resolve_topics(

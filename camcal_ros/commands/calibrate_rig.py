@@ -39,6 +39,9 @@ from .calibrate_images import (
 )
 
 PAIRING_RULES = ("auto", "number", "order")
+#: Two cameras whose optical axes differ by more than this (degrees) are not rectified as a
+#: stereo pair: they share no view (a back-to-back pair), and stereoRectify would turn them 90 degrees.
+MAX_STEREO_AXES_DEG = 90.0
 _NUMBER = re.compile(r"(\d+)")
 
 
@@ -241,11 +244,10 @@ def detect_rig_views(pairing: Pairing, target, names: list[str]):
 
 def run_rig(args: argparse.Namespace) -> int:
     from ..core import target_from_config
-    from ..core.camera_yaml import CameraCalibration, write_camera_yaml
+    from ..core.camera_yaml import write_camera_yaml
     from ..core.errors import InsufficientDataError, InvalidInputError
     from ..core.fileio import atomic_write
     from ..core.rig import calibrate_rig_planar, rig_gate_failures
-    from ..core.stereo import rectified_row_errors, stereo_rectify
 
     # calibrate-images names its positional folders "directory"
     folders = getattr(args, "directories", None) or getattr(args, "directory", None) or []
@@ -276,33 +278,7 @@ def run_rig(args: argparse.Namespace) -> int:
         outlier_k_sigma=getattr(args, "outlier_k_sigma", None),
     )
 
-    calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
-    rectification = None
-    row_rms = None
-    notes = []
-    if len(names) == 2 and sizes[0] != sizes[1]:
-        # stereo_image_proc (and cv2.stereoRectify) need one image size for the pair
-        notes.append(
-            f"not rectified as a stereo pair: the images are {sizes[0][0]}x{sizes[0][1]} and {sizes[1][0]}x{sizes[1][1]}; "
-            "the YAMLs are monocular (R = I)"
-        )
-    if len(names) == 2 and sizes[0] == sizes[1]:
-        c0, c1 = result.cameras
-        rectification = stereo_rectify(
-            c0.intrinsics,
-            c0.distortion,
-            c1.intrinsics,
-            c1.distortion,
-            sizes[0],
-            result.T_cam0_camk[1],
-            args.rectify_alpha,
-        )
-        calibrations = [
-            CameraCalibration(sizes[0], names[0], c0.intrinsics.K, c0.distortion, rectification.R0, rectification.P0),
-            CameraCalibration(sizes[1], names[1], c1.intrinsics.K, c1.distortion, rectification.R1, rectification.P1),
-        ]
-        rows = rectified_row_errors(rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, obj, img)
-        row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
+    calibrations, rectification, row_rms, notes = rig_calibrations(result, sizes, args.rectify_alpha, obj, img)
     failed = rig_gate_failures(result, args.max_baseline_std_mm)
 
     args.output_dir.mkdir(parents=True, exist_ok=True)
@@ -336,6 +312,63 @@ def run_rig(args: argparse.Namespace) -> int:
     written = [write_camera_yaml(args.output_dir / f"{c.camera_name}.yaml", c) for c in calibrations]
     print("wrote " + ", ".join(str(p) for p in written) + (f" and {args.report}" if args.report else ""))
     return 0
+
+
+def rig_calibrations(result, sizes, rectify_alpha: float, object_points, image_points):
+    """What a rig writes per camera: its :class:`CameraCalibration` (a rectified stereo pair for two
+    cameras of one image size: R_i, P_i with ``P_1[0, 3] = -f' B``), the rectification (or None),
+    the RMS of the rectified row differences of the corners both saw (px, or None) and notes.
+
+    ``object_points`` / ``image_points`` are ``calibrate_rig_planar``'s ``[camera][view]`` lists
+    (None where unseen); known-pose rigs pass each camera's own lists (rows then compare only
+    where the lists pair up, so pass None to skip the row check).
+    """
+    import numpy as np
+
+    from ..core.camera_yaml import CameraCalibration
+    from ..core.stereo import rectified_row_errors, stereo_rectify
+
+    names = list(result.camera_names)
+    calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
+    rectification = None
+    row_rms = None
+    notes = []
+    if len(names) == 2 and sizes[0] != sizes[1]:
+        # stereo_image_proc (and cv2.stereoRectify) need one image size for the pair
+        notes.append(
+            f"not rectified as a stereo pair: the images are {sizes[0][0]}x{sizes[0][1]} and {sizes[1][0]}x{sizes[1][1]}; "
+            "the YAMLs are monocular (R = I)"
+        )
+    axes_deg = 0.0
+    if len(names) == 2:
+        # angle between the two optical axes: a back-to-back pair has no common view to rectify
+        axes_deg = float(np.degrees(np.arccos(np.clip(result.T_cam0_camk[1][2, 2], -1.0, 1.0))))
+        if axes_deg > MAX_STEREO_AXES_DEG:
+            notes.append(
+                f"not rectified as a stereo pair: the optical axes are {axes_deg:.0f} degrees apart "
+                f"(more than {MAX_STEREO_AXES_DEG:g}); the YAMLs are monocular (R = I)"
+            )
+    if len(names) == 2 and sizes[0] == sizes[1] and axes_deg <= MAX_STEREO_AXES_DEG:
+        c0, c1 = result.cameras
+        rectification = stereo_rectify(
+            c0.intrinsics,
+            c0.distortion,
+            c1.intrinsics,
+            c1.distortion,
+            sizes[0],
+            result.T_cam0_camk[1],
+            rectify_alpha,
+        )
+        calibrations = [
+            CameraCalibration(sizes[0], names[0], c0.intrinsics.K, c0.distortion, rectification.R0, rectification.P0),
+            CameraCalibration(sizes[1], names[1], c1.intrinsics.K, c1.distortion, rectification.R1, rectification.P1),
+        ]
+        if object_points is not None:
+            rows = rectified_row_errors(
+                rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, object_points, image_points
+            )
+            row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
+    return calibrations, rectification, row_rms, notes
 
 
 def summarize_rig(result, pairing: Pairing, rejected: list[dict], row_rms: float | None) -> str:

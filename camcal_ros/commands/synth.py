@@ -24,6 +24,11 @@ publishes its (noisy) flange pose. The recording holds, as rosbag2 would:
   ``json``), see :meth:`camcal_ros.sim.scene.Scene.ground_truth` (eye-in-hand:
   ``T_tracked_camera``, ``T_camera_tracked`` and ``T_world_target``).
 
+``--rig stereo|three|three-nonoverlapping|pair-nonoverlapping`` renders a camera
+rig instead: one ``/<name>/image_raw`` per camera with same-instant stamps
+(``--rig-stamp-jitter-ms`` to exercise pairing), the poses, and the rig's truth
+(:mod:`camcal_ros.commands.synth_rig`).
+
 Topic names and the default target are those of ``config/camcal.yaml``
 (:class:`camcal_ros.core.config.SessionConfig`), so ``camcal calibrate`` reads
 the file with no options.
@@ -76,6 +81,7 @@ def _camera_info_topic(image_topic: str) -> str:
 
 def register(subparsers) -> None:
     from ..core.config import PATTERNS, SessionConfig
+    from .synth_rig import RIG_KINDS
 
     defaults = SessionConfig()
     p = subparsers.add_parser(
@@ -92,6 +98,20 @@ def register(subparsers) -> None:
     p.add_argument("--views", type=int, default=40, help="key poses with the whole board in view")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same file content)")
     p.add_argument("--resolution", type=_resolution, default=(640, 480), help="image size WIDTHxHEIGHT")
+
+    g = p.add_argument_group("camera rig (camcal_ros.commands.synth_rig)")
+    g.add_argument(
+        "--rig",
+        choices=list(RIG_KINDS),
+        default=None,
+        help="render a rig instead of one camera: one /<name>/image_raw per camera, same-instant stamps",
+    )
+    g.add_argument(
+        "--rig-stamp-jitter-ms",
+        type=float,
+        default=0.0,
+        help="--rig: uniform jitter of the other cameras' stamps around camera 0's, ms (0: hardware-triggered)",
+    )
 
     g = p.add_argument_group("camera (truth)")
     g.add_argument(
@@ -361,6 +381,10 @@ def run(args: argparse.Namespace) -> int:
     from ._console import Progress
 
     _check_args(args)
+    if getattr(args, "rig", None):
+        from .synth_rig import run_rig
+
+        return run_rig(args)
     scene = build_scene(args)
     if args.pose_type == "tf":
         # the tracked frame is the arm's flange frame
