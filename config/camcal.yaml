@@ -76,4 +76,7 @@
     rectify_alpha: 0.0                  # P of CameraInfo: 0 only valid pixels .. 1 every source pixel
     tracked_frame: ''                   # TF name of the tracked body (pose_type tf: required); empty: child_frame_id
     target_frame: calibration_target    # TF name of the target (T_tracked_target, estimate_target_offset)
+    image_topics: []                    # camera rig: one image topic per camera (camera 0 the rig frame); []: image_topic
+    camera_names: []                    # camera rig: names (~/<name>/camera_info); []: each topic's namespace
+    set_camera_info_services: []        # camera rig: each driver's SetCameraInfo; []: /<name>/set_camera_info
     journal: true                       # append accepted views to output_dir/journal_NNNN.mcap (resume)

@@ -645,7 +645,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigurationError(f"--image-topics calibrates one recording; got {args.bag}")
         args.bag = Path(args.bag[0])
         return run_one(args)
-    if args.output is None:
+    if args.output is None and getattr(args, "output_dir", None) is None:
         raise ConfigurationError("pass --output camera.yaml (or --image-topics ... --output-dir OUT for a rig)")
     if len(args.bag) == 1 and Path(args.bag[0]).exists() and not wants_fleet(args):
         # one recording, as before: a file or a rosbag2 folder, read by BagReader as it is
@@ -658,16 +658,19 @@ def run_one(args: argparse.Namespace) -> int:
     """``camcal calibrate`` of one recording (``args.bag`` a path)."""
     from ..bag.reader import BagReader, RecordingError
     from ..core.camera_yaml import CameraCalibration, write_camera_yaml
-    from ..core.errors import CalibrationError, InsufficientDataError
+    from ..core.errors import CalibrationError, ConfigurationError, InsufficientDataError
     from ..core.fileio import atomic_write
     from ._console import Progress
 
     params_path = args.params if args.params is not None else default_params_path()
     config, node_params = load_parameters(params_path, overrides_from_args(args), args.node_name)
-    if getattr(args, "image_topics", None):
-        from .calibrate_bag_rig import run_rig_bag, split_topics
+    from .calibrate_bag_rig import run_rig_bag, split_topics
 
-        return run_rig_bag(args, config, node_params, split_topics(args.image_topics))
+    rig_topics = split_topics(getattr(args, "image_topics", None) or node_params.get("image_topics"))
+    if rig_topics:  # --image-topics, or the params' image_topics: a rig
+        return run_rig_bag(args, config, node_params, rig_topics)
+    if args.output is None:
+        raise ConfigurationError("pass --output camera.yaml (--output-dir is for a rig's --image-topics)")
     reader = BagReader(args.bag)
     topics = reader.topics()
     image_topic, pose_topic = resolve_topics(

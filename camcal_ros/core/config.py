@@ -152,6 +152,20 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
         "pose_type tf: the frame looked up; empty: the pose messages' child_frame_id (TransformStamped) or 'tracked'",
     ),
     "target_frame": NodeParameter("calibration_target", "TF name of the target frame (T_tracked_target)"),
+    "image_topics": NodeParameter(
+        (),
+        "camera rig: one sensor_msgs/Image topic per camera, calibrated jointly (camera 0 is the rig frame); "
+        "empty: one camera on image_topic",
+    ),
+    "camera_names": NodeParameter(
+        (),
+        "camera rig: each camera's name (~/<name>/camera_info, <name>.yaml); empty: each image topic's namespace",
+    ),
+    "set_camera_info_services": NodeParameter(
+        (),
+        "camera rig: each camera driver's sensor_msgs/SetCameraInfo service, called by ~/commit; "
+        "empty: /<name>/set_camera_info",
+    ),
     "journal": NodeParameter(
         True,
         "append every accepted view to output_dir/journal_NNNN.mcap as it is accepted (on disk "

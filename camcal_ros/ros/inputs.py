@@ -33,7 +33,15 @@ from ..core.errors import ConfigurationError
 from .message_loss import MessageLossCounter
 from .qos import reliability_for_offers
 
-__all__ = ["QOS_CHECK_PERIOD_S", "Input", "InputSubscriptions", "guarded_input", "make_inputs", "type_name"]
+__all__ = [
+    "QOS_CHECK_PERIOD_S",
+    "Input",
+    "InputSubscriptions",
+    "guarded_input",
+    "make_inputs",
+    "make_rig_inputs",
+    "type_name",
+]
 
 #: ``auto`` QoS: how often the publishers of an input are looked at.
 QOS_CHECK_PERIOD_S = 0.1
@@ -245,11 +253,10 @@ def make_inputs(
     :data:`TF_DEPTH` deep) and ``/tf_static`` (:data:`TF_STATIC_INPUT_QOS`), whose
     callbacks hand each TFMessage to ``on_tf(message, static)`` as it is.
     """
-    from geometry_msgs.msg import PoseStamped, TransformStamped
     from sensor_msgs.msg import CompressedImage, Image
 
     from .executor import InlineCallbackGroup
-    from .qos import IMAGE_HISTORY_DEPTH, image_qos, pose_qos
+    from .qos import IMAGE_HISTORY_DEPTH, image_qos
 
     image_depth = max(IMAGE_HISTORY_DEPTH, config.queue_size)  # the node's queue drops (and counts), not DDS
     compressed = options.image_transport == "compressed"
@@ -272,21 +279,76 @@ def make_inputs(
             raise ValueError("pose_type tf needs on_tf")
         inputs.extend(_tf_inputs(on_tf, on_error, message_info, options.pose_reliability))
     elif config.mode == "known_pose":
-        transform = options.pose_type == "TransformStamped"
-        pose_loss = MessageLossCounter()
+        inputs.append(_pose_input(config, options, on_pose, on_error, message_info))
+    return inputs
+
+
+def _pose_input(config: Any, options: Any, on_pose: Callable, on_error: Callable, message_info: bool) -> Input:
+    """The PoseStamped (or TransformStamped, ``pose_type``) input on ``pose_topic``."""
+    from geometry_msgs.msg import PoseStamped, TransformStamped
+
+    from .executor import InlineCallbackGroup
+    from .qos import pose_qos
+
+    transform = options.pose_type == "TransformStamped"
+    pose_loss = MessageLossCounter()
+    return Input(
+        "pose",
+        TransformStamped if transform else PoseStamped,
+        config.pose_topic,
+        options.pose_reliability,
+        pose_qos,
+        guarded_input(on_pose, pose_loss, on_error, message_info),
+        InlineCallbackGroup(),
+        pose_loss,
+        hint=" (set pose_type: PoseStamped or TransformStamped to match)",
+    )
+
+
+def make_rig_inputs(
+    config: Any,
+    options: Any,
+    camera_names: tuple[str, ...],
+    image_topics: tuple[str, ...],
+    on_image: Callable[[str, Any], None],
+    on_pose: Callable,
+    on_error: Callable,
+    message_info: bool,
+) -> list[Input]:
+    """A camera rig's inputs: one image input per camera (``image:<name>``, each in its own inline
+    callback group, ``on_image(name, msg)``), and in known_pose mode the pose input (as
+    :func:`make_inputs`; ``pose_type: tf`` is not supported for rigs)."""
+    from sensor_msgs.msg import CompressedImage, Image
+
+    from .executor import InlineCallbackGroup
+    from .qos import IMAGE_HISTORY_DEPTH, image_qos
+
+    if config.mode == "known_pose" and options.pose_type == "tf":
+        raise ConfigurationError("camera rigs read poses from pose_topic: pose_type tf is not supported for rigs yet")
+    image_depth = max(IMAGE_HISTORY_DEPTH, config.queue_size)
+    compressed = options.image_transport == "compressed"
+    inputs = []
+    for name, topic in zip(camera_names, image_topics):
+        loss = MessageLossCounter()
+
+        def on_camera_image(msg: Any, camera: str = name) -> None:
+            on_image(camera, msg)
+
         inputs.append(
             Input(
-                "pose",
-                TransformStamped if transform else PoseStamped,
-                config.pose_topic,
-                options.pose_reliability,
-                pose_qos,
-                guarded_input(on_pose, pose_loss, on_error, message_info),
+                f"image:{name}",
+                CompressedImage if compressed else Image,
+                topic.rstrip("/") + "/compressed" if compressed else topic,
+                options.image_reliability,
+                lambda reliability: image_qos(reliability, image_depth),
+                guarded_input(on_camera_image, loss, on_error, message_info),
                 InlineCallbackGroup(),
-                pose_loss,
-                hint=" (set pose_type: PoseStamped or TransformStamped to match)",
+                loss,
+                hint=" (set image_transport: raw or compressed to match)",
             )
         )
+    if config.mode == "known_pose":
+        inputs.append(_pose_input(config, options, on_pose, on_error, message_info))
     return inputs
 
 

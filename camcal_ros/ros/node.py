@@ -1,13 +1,11 @@
 """The on-robot calibration node: ``camcal`` (console script ``camcal_node``).
 
 A thin adapter over :class:`camcal_ros.core.session.CalibrationSession`: it
-declares parameters, converts messages, and publishes what the session
-computes. No calibration math lives here; each job has a module:
-:mod:`.parameters` (declared, validated), :mod:`.inputs` (subscriptions,
-adaptive QoS, wrong-type publishers), :mod:`.pipeline` (the session's inputs,
-detection, journal), :mod:`.outputs` (CameraInfo, TF, ``~/coverage``,
-``~/status``), :mod:`.services` (calibrate, reset, save, commit),
-:mod:`.resume`, :mod:`.frame_names`, :mod:`.stats`.
+declares parameters, converts messages, and publishes what the session computes. No
+calibration math lives here; each job has a module: :mod:`.parameters`, :mod:`.inputs`
+(subscriptions, adaptive QoS), :mod:`.pipeline` (session inputs, detection, journal),
+:mod:`.outputs` (CameraInfo, TF, ``~/coverage``, ``~/status``), :mod:`.services`,
+:mod:`.resume`, :mod:`.frame_names`, :mod:`.stats`; a camera rig (``image_topics``): :mod:`.rig_node`.
 
 Interface
 ---------
@@ -18,15 +16,13 @@ Subscribes
     ``pose_type``) in ``known_pose`` mode, or with ``pose_type: tf`` ``/tf`` and
     ``/tf_static`` (tf2_msgs/TFMessage), ``camera_info_topic`` if set.
 Publishes
-    ``~/camera_info`` (sensor_msgs/CameraInfo, latched), ``~/extrinsic``
-    (geometry_msgs/TransformStamped world -> optical frame, latched),
-    ``/tf_static`` (when tf2_msgs is installed), ``~/status`` (std_msgs/String,
-    JSON, about 1 Hz and on change), ``~/coverage`` (sensor_msgs/Image rgb8, latched),
+    ``~/camera_info`` (sensor_msgs/CameraInfo, latched), ``~/extrinsic`` (geometry_msgs/TransformStamped
+    world -> optical frame, latched), ``/tf_static`` (when tf2_msgs is installed), ``~/status``
+    (std_msgs/String, JSON, about 1 Hz and on change), ``~/coverage`` (sensor_msgs/Image rgb8, latched),
     ``/diagnostics`` after every calibration and check (:mod:`.diagnostics`).
 Services (std_srvs/Trigger)
-    ``~/calibrate``, ``~/reset``, ``~/save``, ``~/commit``, ``~/check`` (:mod:`.check`).
-Calls
-    ``set_camera_info_service`` (sensor_msgs/SetCameraInfo) on commit.
+    ``~/calibrate``, ``~/reset``, ``~/save``, ``~/commit`` (calls ``set_camera_info_service``,
+    sensor_msgs/SetCameraInfo), ``~/check`` (:mod:`.check`).
 
 ``~/status``: see :func:`.status.node_status`.
 
@@ -39,17 +35,15 @@ view as it is accepted, from the first view on), and on ``~/save``
 
 Threads (the concurrency model)
 -------------------------------
-* The spinning thread (:class:`~camcal_ros.ros.executor.NodeExecutor`) runs the
-  input callbacks inline: they convert and enqueue into the pipeline's one
-  queue, and do nothing else (no session call, no lock of the node, no file).
-* The pipeline thread owns everything that goes into the session and the
-  journal (:mod:`.pipeline`); it hands decisions to the output thread.
+* The spinning thread (:class:`~camcal_ros.ros.executor.NodeExecutor`) runs the input callbacks
+  inline: they convert and enqueue into the pipeline's one queue, nothing else (no session, lock, file).
+* The pipeline thread owns everything that goes into the session and the journal
+  (:mod:`.pipeline`); it hands decisions to the output thread.
 * The output thread publishes ``~/coverage`` and ``~/status`` (:mod:`.outputs`).
-* Pool threads run the services and the status timer; they read the session
-  (its own lock) and reset it under the pipeline's lock.
-Lock order: pipeline lock, then the session's; the small locks of stats,
-frame names, journal info, outputs and inputs are leaves (nothing is called
-while holding them).
+* Pool threads run the services and the status timer; they read the session (its own lock)
+  and reset it under the pipeline's lock.
+Lock order: pipeline lock, then the session's; the small locks of stats, frame names,
+journal info, outputs and inputs are leaves (nothing is called while holding them).
 """
 
 from __future__ import annotations
@@ -84,6 +78,7 @@ from .parameter_sources import missing_params_files, read_parameter_sources
 from .parameters import declare_parameters
 from .pipeline import FramePipeline, PoseInput
 from .qos import CAMERA_INFO_INPUT_QOS
+from .rig_node import RigRuntime
 from .services import NodeServices
 from .stats import NodeStats
 from .status import node_status
@@ -114,6 +109,7 @@ class CalibrationNode(Node):
         super().__init__(node_name, **kwargs)
         self.pipeline: FramePipeline | None = None
         self.outputs: Outputs | None = None
+        self.rig: Any = None  # a RigRuntime (.rig_node) when image_topics is set
         try:
             self._setup(command_line or [], list(kwargs.get("parameter_overrides") or []))
         except BaseException:
@@ -147,6 +143,9 @@ class CalibrationNode(Node):
         self.frames = FrameNames(
             self.config.optical_frame, self.config.world_frame, self.options.tracked_frame, self.stats.warn
         )
+        if self.options.image_topics:  # a camera rig: its own composition
+            self.rig = RigRuntime(self, self.config, self.options, self.stats)
+            return
 
         plan = plan_resume(self.config)
         for damaged in plan.damaged:
@@ -319,11 +318,13 @@ class CalibrationNode(Node):
 
     def status(self) -> dict:
         """The JSON-able dict ``~/status`` carries (keys: :func:`.status.node_status`)."""
-        return node_status(self)
+        return self.rig.status() if self.rig is not None else node_status(self)
 
     # -- teardown -------------------------------------------------------------------------
 
     def _teardown(self) -> None:
+        if self.rig is not None:
+            self.rig.stop()
         if self.pipeline is not None:
             self.pipeline.stop()  # it finishes the frame in hand
         if self.outputs is not None:

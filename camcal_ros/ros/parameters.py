@@ -22,6 +22,7 @@ from typing import Any
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from ..core.config import NODE_PARAMETERS, SessionConfig, parameter_table
 from ..core.errors import ConfigurationError
@@ -48,6 +49,9 @@ class NodeOptions:
     rectify_alpha: float
     tracked_frame: str
     target_frame: str
+    image_topics: tuple[str, ...] = ()
+    camera_names: tuple[str, ...] = ()
+    set_camera_info_services: tuple[str, ...] = ()
     journal: bool = True
 
 
@@ -86,7 +90,10 @@ def declare_parameters(node: Node, sources: ParameterSources) -> tuple[SessionCo
             coerced = []  # "fix: []" in a params file: rcl delivers an empty list as "not set"
         else:
             try:
-                values[name] = node.declare_parameter(name, default, descriptor).value
+                # an empty list default would be typed a byte array: declare it a string array
+                typed = Parameter.Type.STRING_ARRAY if isinstance(default, (list, tuple)) and not default else default
+                value = node.declare_parameter(name, typed, descriptor).value
+                values[name] = tuple(value or ()) if isinstance(default, (list, tuple)) and not default else value
                 return
             except InvalidParameterTypeException:
                 given = _given_value(node, name)
