@@ -21,8 +21,8 @@ true lens, or the bare background when it is out of view) and
 frame times, the other cameras' the same plus a uniform jitter of
 ``--rig-stamp-jitter-ms`` (0: hardware-triggered; a free-running pair is a
 few ms). The tracked pose (``--pose-topic``, PoseStamped or TransformStamped,
-frame ``world``) is published at ``--pose-rate`` while the robot dwells, 10 ms
-before the first frame and after the last, with ``--pose-noise-mm`` /
+frame ``world``) is published at ``--pose-rate`` while the robot dwells and 10 ms
+before and after every frame (so every frame is bracketed), with ``--pose-noise-mm`` /
 ``--pose-noise-deg`` held per instant. The ground truth is the metadata record
 ``camcal.ground_truth`` (key ``json``), see :func:`rig_ground_truth`.
 """
@@ -197,14 +197,17 @@ def run_rig(args: argparse.Namespace) -> int:
             t0 = start_ns + i * (args.dwell_frames + 1) * period_ns
             T_world_tracked = T_world_target @ invert_transform(T_tracked_target)
             published = _noisy(T_world_tracked, rng, sigma_m, sigma_rad)
-            t_pose = t0 - margin_ns
-            while t_pose <= t0 + (args.dwell_frames - 1) * period_ns + margin_ns:
+            frame_times = [t0 + j * period_ns for j in range(args.dwell_frames)]
+            # the pose rate while dwelling, plus a pose just before and after every frame: each
+            # frame of every camera (jittered by at most the margin) is bracketed within 2 margins
+            pose_times = set(range(t0 - margin_ns, frame_times[-1] + margin_ns, pose_period_ns))
+            pose_times.update(t + d for t in frame_times for d in (-margin_ns, margin_ns))
+            for t_pose in sorted(pose_times):
                 if args.pose_type == "TransformStamped":
                     msg = transform_stamped_message(published, t_pose, WORLD_FRAME, "tracked")
                 else:
                     msg = pose_stamped_message(published, t_pose, WORLD_FRAME)
                 events.append((t_pose, 0, args.pose_topic, msg))
-                t_pose += pose_period_ns
             seen_by = []
             for k, camera in enumerate(scene.cameras):
                 T_camera_target = invert_transform(camera.T_base_camera) @ T_world_target
@@ -218,8 +221,8 @@ def run_rig(args: argparse.Namespace) -> int:
                 else:
                     image = np.clip(np.round(backgrounds[k] * 255), 0, 255).astype(np.uint8)
                 nominal = Intrinsics(0.8 * 640, 0.8 * 640, 319.5, 239.5)
-                for j in range(args.dwell_frames):
-                    stamp = t0 + j * period_ns
+                for t_frame in frame_times:
+                    stamp = t_frame
                     if k > 0 and jitter_ns > 0:
                         stamp += int(round(rng.uniform(-jitter_ns, jitter_ns)))
                     frame = optical_frame(camera.name)

@@ -161,3 +161,73 @@ def test_bad_rig_parameters_stop_the_node_with_the_parameter_named(ros, tmp_path
         _rig_node(ros, tmp_path, camera_names=["a", "b", "c"])
     with pytest.raises(ConfigurationError, match="at least two topics"):
         CalibrationNode(context=ros.context, parameter_overrides=[Parameter("image_topics", value=["/left/image_raw"])])
+
+
+def test_known_pose_rig_puts_both_cameras_in_the_world_through_camera_0(ros, tmp_path):
+    """A back-to-back pair (never seen together) in known-pose mode: world -> front and front -> back on
+    /tf_static, equal to the offline command's T_camera_world and T_front_back."""
+    path = tmp_path / "pair.mcap"
+    code, _, err = run_cli(
+        "synth", "--output", path, "--rig", "pair-nonoverlapping", "--views", 24, "--seed", 2, "--fps", 2.5,
+        "--pose-rate", 10, "--dwell-frames", 2, "--supersample", 2, "--background", "gray",
+        "--pose-noise-mm", 0, "--pose-noise-deg", 0,
+    )  # fmt: skip
+    assert code == 0, err
+    topics = ("/front/image_raw", "/back/image_raw")
+    overrides = [
+        Parameter("output_dir", value=str(tmp_path / "node")),
+        Parameter("mode", value="known_pose"),
+        Parameter("image_topics", value=list(topics)),
+        Parameter("image_reliability", value="reliable"),
+        Parameter("pose_reliability", value="reliable"),
+        Parameter("queue_size", value=100),
+    ]
+    node = ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
+    player = BagPlayer(ros.node("pair_player"), path)
+    for topic in (*topics, "/target_pose"):
+        ros_harness.wait_for(
+            lambda topic=topic: player.publishers[topic].get_subscription_count() > 0, what=f"{topic} to match"
+        )
+    stats = player.play(rate=NODE_RATE)
+    n_images = {t.split("/")[1]: stats.per_topic[t] for t in topics}
+
+    def done() -> bool:
+        status = node.status()
+        cams = status["cameras"]
+        return (
+            status["queued_frames"] == 0
+            and all(cams[n]["frames_seen"] >= k and cams[n]["frames_pending"] == 0 for n, k in n_images.items())
+            and cams["front"]["poses_received"] >= stats.per_topic["/target_pose"]
+        )
+
+    ros_harness.wait_for(done, timeout_s=90.0, what=f"the rig node to take {n_images} images and the poses")
+    client = ros.node("pair_calibrate_client").create_client(Trigger, "/camcal/calibrate")
+    response = ros.call(client, Trigger.Request(), timeout_s=120.0)
+    assert response.success, response.message
+
+    report_path = tmp_path / "pair.json"
+    code, stdout, err = run_cli(
+        "calibrate", path, "--image-topics", ",".join(topics), "--mode", "known_pose",
+        "--output-dir", tmp_path / "offline", "--report", report_path,
+    )  # fmt: skip
+    assert code == 0, err + stdout
+    report = json.loads(report_path.read_text())
+    tf = ros_harness.MessageCollector()
+    ros.node("pair_tf_listener").create_subscription(tf_message_type(), "/tf_static", tf, STATIC_TF_QOS)
+    edges = {(t.header.frame_id, t.child_frame_id): t for t in tf.wait(what="/tf_static").transforms}
+    assert set(edges) == {("world", "front_optical_frame"), ("front_optical_frame", "back_optical_frame")}
+    T_front_world = np.asarray(report["T_camera_world"]["front"])
+    np.testing.assert_allclose(
+        conv.transform_to_matrix(edges[("world", "front_optical_frame")]), np.linalg.inv(T_front_world), atol=1e-9
+    )
+    np.testing.assert_allclose(
+        conv.transform_to_matrix(edges[("front_optical_frame", "back_optical_frame")]),
+        np.asarray(report["transforms"][0]["T"]),
+        atol=1e-9,
+    )
+    # the chain gives the back camera's place in the world: the offline T_back_world
+    T_world_back = conv.transform_to_matrix(edges[("world", "front_optical_frame")]) @ conv.transform_to_matrix(
+        edges[("front_optical_frame", "back_optical_frame")]
+    )
+    np.testing.assert_allclose(T_world_back, np.linalg.inv(report["T_camera_world"]["back"]), atol=1e-8)
+    player.close()
