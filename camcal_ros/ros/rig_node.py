@@ -97,7 +97,8 @@ class RigRuntime:
             stats.warn("camera rig: camera_info_topic is not read in rig mode")
         self.rig = RigSession(config, self.names, self.topics)
         self.outputs = RigOutputs(node, self.names)
-        self.pipeline = RigPipeline(self.rig, stats, self._after_decisions, config.queue_size, options.status_period_s)
+        # ~/status follows on its timer (a rig's status pairs every camera's frames: not per frame)
+        self.pipeline = RigPipeline(self.rig, stats, None, config.queue_size, options.status_period_s)
         group = ReentrantCallbackGroup()
         self._clients = [node.create_client(SetCameraInfo, s, callback_group=group) for s in services]
         self._calibrate_lock = threading.Lock()
@@ -138,9 +139,6 @@ class RigRuntime:
         self.pipeline.put_pose(
             PoseInput(T_world_tracked, conv.stamp_to_ns(msg.header.stamp), msg.header.frame_id, child)
         )
-
-    def _after_decisions(self, decisions: list) -> None:
-        pass  # ~/status follows on its timer; the counts are the session's
 
     # -- services (pool threads) ----------------------------------------------------------
 

@@ -38,7 +38,7 @@ class RigPipeline:
     ----------
     rig : RigSession
     stats : NodeStats
-    on_decisions : callable
+    on_decisions : callable or None
         ``on_decisions([(camera, FrameDecision), ...])`` on this thread after every batch of final decisions.
     queue_size : int
         Frames waiting for detection per camera (the queue holds ``queue_size x cameras``).
@@ -50,7 +50,7 @@ class RigPipeline:
         self,
         rig: RigSession,
         stats: NodeStats,
-        on_decisions: Callable[[list], None],
+        on_decisions: Callable[[list], None] | None,
         queue_size: int,
         poll_period_s: float,
     ) -> None:
@@ -154,7 +154,7 @@ class RigPipeline:
 
     def _decide_locked(self, decisions: list) -> None:
         final = [(c, d) for c, d in decisions + self.rig.poll() if not d.pending]
-        if final:
+        if final and self._on_decisions is not None:
             self._on_decisions(final)
 
     # -- other threads ----------------------------------------------------------------------

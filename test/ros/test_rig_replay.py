@@ -13,6 +13,7 @@ Real rclpy + Fast DDS on loopback (isolated domain, see conftest). ``camcal synt
   that joins after the calibration gets them) and form the rectified pair;
 * ``/tf_static`` carries ``left_optical_frame -> right_optical_frame`` equal to
   the offline ``T_left_right``;
+* ``~/save`` writes each camera's YAML and ``~/commit`` sends each driver its own CameraInfo;
 * bad rig parameters stop the node at start-up with the parameter named.
 """
 
@@ -31,6 +32,7 @@ ros_harness.require_ros()
 
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import CameraInfo  # noqa: E402
+from sensor_msgs.srv import SetCameraInfo  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from camcal_ros.cli import main  # noqa: E402
@@ -153,6 +155,23 @@ def test_node_calibrates_a_replayed_rig_as_the_offline_command(ros, recording, t
     assert response.success, response.message
     saved = read_camera_yaml(tmp_path / "node" / "right.yaml")
     np.testing.assert_allclose(saved.P, read_camera_yaml(out / "right.yaml").P, rtol=1e-9, atol=1e-9)
+
+    # ~/commit sends each camera its own CameraInfo, to /<name>/set_camera_info (the default)
+    received = {}
+    drivers = ros.node("rig_drivers")
+    for name in ("left", "right"):
+
+        def handle(request, response, name=name):
+            received[name] = request.camera_info
+            response.success, response.status_message = True, f"{name} stored"
+            return response
+
+        drivers.create_service(SetCameraInfo, f"/{name}/set_camera_info", handle)
+    committer = ros.node("rig_commit_client").create_client(Trigger, "/camcal/commit")
+    response = ros.call(committer, Trigger.Request(), timeout_s=30.0)
+    assert response.success, response.message
+    for name in ("left", "right"):
+        np.testing.assert_array_equal(received[name].p, live[name].p)
     player.close()
 
 
