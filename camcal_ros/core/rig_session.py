@@ -138,6 +138,12 @@ class RigPairing:
         }
 
 
+def _sorted_unique(stamps: np.ndarray) -> np.ndarray:
+    """Sorted distinct stamps; a stable sort, fast on the nearly sorted stream of a camera."""
+    out = np.sort(stamps, kind="stable")
+    return out[np.concatenate(([True], out[1:] != out[:-1]))] if len(out) else out
+
+
 def _nearest(sorted_stamps: np.ndarray, queries: np.ndarray) -> np.ndarray:
     """Index into ``sorted_stamps`` of the stamp nearest each query (ties: the earlier)."""
     right = np.clip(np.searchsorted(sorted_stamps, queries), 0, len(sorted_stamps) - 1)
@@ -153,7 +159,7 @@ def pair_frames(
 
     Parameters
     ----------
-    frame_stamps : one sequence of int per camera
+    frame_stamps : one sequence (or int64 array) of int per camera
         Stamps (ns) of every frame each camera was offered, detected or not;
         the stamps of ``views`` are added to them.
     views : one sequence of View per camera
@@ -170,7 +176,7 @@ def pair_frames(
         raise ValueError(f"frame_stamps has {len(frame_stamps)} cameras, views {K}")
     by_stamp = [{int(v.stamp_ns): v for v in vs} for vs in views]
     S = [
-        np.unique(np.concatenate([np.asarray(list(f), dtype=np.int64), np.fromiter(a, np.int64, len(a))]))
+        _sorted_unique(np.concatenate([np.asarray(f, dtype=np.int64).reshape(-1), np.fromiter(a, np.int64, len(a))]))
         for f, a in zip(frame_stamps, by_stamp)
     ]
     parent: dict[tuple[int, int], tuple[int, int]] = {}
@@ -381,9 +387,11 @@ class RigSession:
     def pairing(self) -> RigPairing:
         """The rig views the cameras' current views form now."""
         _sizes, views = self._current_views()
+        return pair_frames(self._frame_arrays(), views, self._tolerance_ns)
+
+    def _frame_arrays(self) -> list[np.ndarray]:
         with self._lock:
-            frames = [list(f) for f in self._frames]
-        return pair_frames(frames, views, self._tolerance_ns)
+            return [np.fromiter(f, np.int64, len(f)) for f in self._frames]
 
     def _pair_advice(self, pairing: RigPairing, sizes: list[ImageSize | None]) -> tuple[dict, list[str]]:
         names, K = self.camera_names, len(self.camera_names)
@@ -493,9 +501,7 @@ class RigSession:
             if size is None or not vs:
                 raise InsufficientDataError(f"camera {name!r} has no views yet: show it the target")
         image_sizes = tuple(s for s in sizes if s is not None)
-        with self._lock:
-            frames = [list(f) for f in self._frames]
-        pairing = pair_frames(frames, views, self._tolerance_ns)
+        pairing = pair_frames(self._frame_arrays(), views, self._tolerance_ns)
         names = list(self.camera_names)
         options = dict(cfg.solver_options)
         try:

@@ -252,8 +252,7 @@ class RigRuntime:
     def status(self) -> dict:
         """What ``~/status`` carries in rig mode: the rig session's status (per camera, pairing,
         advice) plus the node's counts, the inputs' QoS and the last calibration."""
-        with self.pipeline.lock:
-            status = self.rig.status()
+        status = self.rig.status()  # the sessions lock themselves; the pipeline is never held up
         status.update(self._stats.snapshot())
         counts = self.pipeline.counts()
         status["received"] = counts["received"]
