@@ -153,7 +153,7 @@ def _nearest(sorted_stamps: np.ndarray, queries: np.ndarray) -> np.ndarray:
 
 
 def pair_frames(
-    frame_stamps: Sequence[Sequence[int]], views: Sequence[Sequence[View]], tolerance_ns: int
+    frame_stamps: Sequence[Sequence[int] | np.ndarray], views: Sequence[Sequence[View]], tolerance_ns: int
 ) -> RigPairing:
     """Group the cameras' accepted views into rig views (module notes).
 
