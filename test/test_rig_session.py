@@ -150,4 +150,6 @@ def test_a_camera_without_views_is_named():
         rig.add_detection("left", _detection(views.object_points[0][i], views.image_points[0][i], (640, 480)), i * MS)
     with pytest.raises(InsufficientDataError, match="'right' has no views"):
         rig.solve()
-    assert "waiting for images of right" in rig.status()["message"]
+    status = rig.status()
+    assert "waiting for images of right" in status["message"]
+    assert status["advice"][0].startswith("no view links right to left")

@@ -393,7 +393,8 @@ class RigSession:
         with self._lock:
             return [np.fromiter(f, np.int64, len(f)) for f in self._frames]
 
-    def _pair_advice(self, pairing: RigPairing, sizes: list[ImageSize | None]) -> tuple[dict, list[str]]:
+    def _pair_advice(self, pairing: RigPairing, sizes: list[ImageSize | None]) -> tuple[dict, list[str], list[str]]:
+        """Per pair: shared views and their coverage; advice that links cameras; coverage advice per pair."""
         names, K = self.camera_names, len(self.camera_names)
         out: dict[str, dict] = {}
         advice: list[str] = []
@@ -403,10 +404,6 @@ class RigSession:
                 key = f"{names[a]}+{names[b]}"
                 entry: dict[str, Any] = {"views": len(shared)}
                 if not shared:
-                    if not self.known_pose:
-                        advice.append(
-                            f"no view that {names[a]} and {names[b]} both saw: show the board to both at once"
-                        )
                     out[key] = entry
                     continue
                 for k, side in ((a, 0), (b, 1)):
@@ -426,7 +423,18 @@ class RigSession:
                         for text in coverage.advice[:1]:
                             advice.append(f"views {names[a]} and {names[b]} both saw, in {names[k]}'s image: {text}")
                 out[key] = entry
-        return out, advice
+        if not self.known_pose:
+            # planar: a camera is placed only through views it shares with a camera linked to camera 0
+            linked = _linked_to_first(K, [(a, b) for a in range(K) for b in range(a + 1, K) if pairing.shared(a, b)])
+            links = [
+                f"no view links {names[k]} to {names[0]}: show the board to {names[k]} and to a camera linked "
+                f"to {names[0]} at once"
+                for k in range(1, K)
+                if k not in linked
+            ]
+        else:
+            links = []
+        return out, links, advice
 
     def status(self) -> dict[str, Any]:
         """JSON-able progress: per camera its session's status, the rig's pairing, advice.
@@ -440,8 +448,8 @@ class RigSession:
         cameras = {n: s.status() for n, s in zip(self.camera_names, self.sessions)}
         sizes, _views = self._current_views()
         pairing = self.pairing()
-        pairs, pair_advice = self._pair_advice(pairing, sizes)
-        advice: list[str] = []
+        pairs, links, pair_advice = self._pair_advice(pairing, sizes)
+        advice: list[str] = list(links)
         for name, st in cameras.items():
             advice.extend(f"{name}: {text}" for text in st["advice"][:ADVICE_PER_SOURCE])
         advice.extend(pair_advice)
@@ -574,3 +582,15 @@ def _planar_inputs(
             if view is not None:
                 used[k].append(view)
     return tuple(obj), tuple(img), tuple(tuple(u) for u in used)
+
+
+def _linked_to_first(K: int, edges: list[tuple[int, int]]) -> set[int]:
+    """Cameras connected to camera 0 through ``edges`` (pairs of cameras with a shared view)."""
+    linked, grown = {0}, True
+    while grown:
+        grown = False
+        for a, b in edges:
+            if (a in linked) != (b in linked):
+                linked.update((a, b))
+                grown = True
+    return linked
