@@ -103,11 +103,15 @@ def test_frames_beyond_the_sync_tolerance_are_refused_and_counted(tmp_path):
     runs = {}
     for tolerance in (0.005, 0.010):
         params = tmp_path / f"params_{tolerance}.yaml"
-        params.write_text(f"camcal:\n  ros__parameters:\n    mode: planar\n    rig_sync_tolerance_s: {tolerance}\n")
+        # the rig's topics from the params file (the node's image_topics), as the node would read them
+        params.write_text(
+            "camcal:\n  ros__parameters:\n    mode: planar\n    image_topics: [/left/image_raw, /right/image_raw]\n"
+            f"    rig_sync_tolerance_s: {tolerance}\n"
+        )
         report_path = tmp_path / f"rig_{tolerance}.json"
         code, stdout, err = run_cli(
-            "calibrate", recording, "--params", params, "--image-topics", "/left/image_raw,/right/image_raw",
-            "--output-dir", tmp_path / f"out_{tolerance}", "--report", report_path,
+            "calibrate", recording, "--params", params, "--output-dir", tmp_path / f"out_{tolerance}",
+            "--report", report_path,
         )  # fmt: skip
         runs[tolerance] = (code, stdout, err, json.loads(report_path.read_text()) if report_path.exists() else None)
     code, stdout, err, report = runs[0.010]
