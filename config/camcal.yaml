@@ -31,7 +31,7 @@
       max_rel_std_f: 0.01               # 1-sigma of fx, fy relative to their value
       min_coverage: 0.6                 # fraction of the image grid cells hit by corners
       min_views: 10
-      max_baseline_std_mm: 0.0          # camera rigs: 1-sigma of each baseline, mm; 0 disables
+      max_baseline_std_mm: 1.0          # rigs: 1-sigma of each baseline from the first camera, mm; 0: off
     selection:
       min_sharpness: 0.2                # 1 / edge width in px (in focus: 0.5-1); 0 disables
       max_motion_px: 2.0                # a view needs mean corner motion since the previous detection below this

@@ -39,9 +39,6 @@ from .calibrate_images import (
 )
 
 PAIRING_RULES = ("auto", "number", "order")
-#: Two cameras whose optical axes differ by more than this (degrees) are not rectified as a
-#: stereo pair: they share no view (a back-to-back pair), and stereoRectify would turn them 90 degrees.
-MAX_STEREO_AXES_DEG = 90.0
 _NUMBER = re.compile(r"(\d+)")
 
 
@@ -244,10 +241,11 @@ def detect_rig_views(pairing: Pairing, target, names: list[str]):
 
 def run_rig(args: argparse.Namespace) -> int:
     from ..core import target_from_config
-    from ..core.camera_yaml import write_camera_yaml
+    from ..core.camera_yaml import CameraCalibration, write_camera_yaml
     from ..core.errors import InsufficientDataError, InvalidInputError
     from ..core.fileio import atomic_write
     from ..core.rig import calibrate_rig_planar, rig_gate_failures
+    from ..core.stereo import rectified_row_errors, stereo_rectify
 
     # calibrate-images names its positional folders "directory"
     folders = getattr(args, "directories", None) or getattr(args, "directory", None) or []
@@ -278,7 +276,33 @@ def run_rig(args: argparse.Namespace) -> int:
         outlier_k_sigma=getattr(args, "outlier_k_sigma", None),
     )
 
-    calibrations, rectification, row_rms, notes = rig_calibrations(result, sizes, args.rectify_alpha, obj, img)
+    calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
+    rectification = None
+    row_rms = None
+    notes = []
+    if len(names) == 2 and sizes[0] != sizes[1]:
+        # stereo_image_proc (and cv2.stereoRectify) need one image size for the pair
+        notes.append(
+            f"not rectified as a stereo pair: the images are {sizes[0][0]}x{sizes[0][1]} and {sizes[1][0]}x{sizes[1][1]}; "
+            "the YAMLs are monocular (R = I)"
+        )
+    if len(names) == 2 and sizes[0] == sizes[1]:
+        c0, c1 = result.cameras
+        rectification = stereo_rectify(
+            c0.intrinsics,
+            c0.distortion,
+            c1.intrinsics,
+            c1.distortion,
+            sizes[0],
+            result.T_cam0_camk[1],
+            args.rectify_alpha,
+        )
+        calibrations = [
+            CameraCalibration(sizes[0], names[0], c0.intrinsics.K, c0.distortion, rectification.R0, rectification.P0),
+            CameraCalibration(sizes[1], names[1], c1.intrinsics.K, c1.distortion, rectification.R1, rectification.P1),
+        ]
+        rows = rectified_row_errors(rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, obj, img)
+        row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
     failed = rig_gate_failures(result, args.max_baseline_std_mm)
 
     args.output_dir.mkdir(parents=True, exist_ok=True)
@@ -314,10 +338,19 @@ def run_rig(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Two cameras whose optical axes differ by more than this (degrees) are not rectified as a
+#: stereo pair: they share no view (a back-to-back pair), and stereoRectify would turn them 90 degrees.
+MAX_STEREO_AXES_DEG = 90.0
+
+
 def rig_calibrations(result, sizes, rectify_alpha: float, object_points, image_points):
     """What a rig writes per camera: its :class:`CameraCalibration` (a rectified stereo pair for two
     cameras of one image size: R_i, P_i with ``P_1[0, 3] = -f' B``), the rectification (or None),
     the RMS of the rectified row differences of the corners both saw (px, or None) and notes.
+
+    The rectification block of :func:`run_rig`, as a function for ``camcal calibrate
+    --image-topics`` and the node's rig mode; it also leaves a back-to-back pair (known-pose
+    rigs, :data:`MAX_STEREO_AXES_DEG`) monocular.
 
     ``object_points`` / ``image_points`` are ``calibrate_rig_planar``'s ``[camera][view]`` lists
     (None where unseen); known-pose rigs pass each camera's own lists (rows then compare only

@@ -210,7 +210,8 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "gates.min_coverage": ("gate: fraction of the image grid cells hit by corners", (0.0, 1.0)),
     "gates.min_views": ("gate: fewest views used", (1, 100000)),
     "gates.max_baseline_std_mm": (
-        "camera rigs, gate: 1-sigma of each camera-to-camera baseline, millimetres; 0 disables",
+        "rig gate: 1-sigma of each camera's baseline from the first camera (the larger of formal and "
+        "cross-validated), millimetres; 0: off",
         None,
     ),
     "selection.min_sharpness": ("1 / edge width in px (in focus: 0.5-1); 0 disables", None),
@@ -378,15 +379,16 @@ class GateConfig:
     min_views : int
         Fewest accepted views.
     max_baseline_std_mm : float
-        Camera rigs: largest 1-sigma of each camera-to-camera baseline (the larger
-        of the formal and the cross-validated one), millimetres; 0 turns it off.
+        Rigs only: largest 1-sigma of each baseline (camera 0 to camera k), mm,
+        the larger of the formal and the cross-validated one
+        (:func:`camcal_ros.core.rig.rig_gate_failures`); 0 turns the gate off.
     """
 
     max_rms_px: float = 1.0
     max_rel_std_f: float = 0.01
     min_coverage: float = 0.6
     min_views: int = 10
-    max_baseline_std_mm: float = 0.0
+    max_baseline_std_mm: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -901,7 +903,7 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
                 listed = " ".join(n for n in allowed if n not in _FIX_NEEDS_VALUE)
                 problems.append(f"fix: {_shown(name)} is not a parameter of model {model}{hint}; it has {listed}")
 
-    for key in ("pose_sync_tolerance_s", "pending_timeout_s", "no_pose_warning_s"):
+    for key in ("pose_sync_tolerance_s", "pending_timeout_s", "no_pose_warning_s", "rig_sync_tolerance_s"):
         need(v[key] > 0, f"{key}: must be positive (seconds), got {v[key]}")
     need(
         abs(v["pose_time_offset_s"]) <= 10.0,
@@ -914,15 +916,11 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     need(v["gates.max_rms_px"] > 0, f"gates.max_rms_px: must be positive, got {v['gates.max_rms_px']}")
     need(v["gates.max_rel_std_f"] > 0, f"gates.max_rel_std_f: must be positive, got {v['gates.max_rel_std_f']}")
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")
-    need(
-        v["rig_sync_tolerance_s"] > 0,
-        f"rig_sync_tolerance_s: must be positive (seconds), got {v['rig_sync_tolerance_s']}",
-    )
+    need(v["gates.min_views"] >= 1, f"gates.min_views: must be at least 1, got {v['gates.min_views']}")
     need(
         v["gates.max_baseline_std_mm"] >= 0,
-        f"gates.max_baseline_std_mm: must be >= 0 (0 disables), got {v['gates.max_baseline_std_mm']}",
+        f"gates.max_baseline_std_mm: must be >= 0 (millimetres; 0 turns the gate off), got {v['gates.max_baseline_std_mm']}",
     )
-    need(v["gates.min_views"] >= 1, f"gates.min_views: must be at least 1, got {v['gates.min_views']}")
 
     need(
         v["selection.min_sharpness"] >= 0, f"selection.min_sharpness: must be >= 0, got {v['selection.min_sharpness']}"
