@@ -26,6 +26,7 @@
     no_pose_warning_s: 5.0              # known_pose mode: say so after this long without poses
     pose_time_offset_s: 0.0             # known_pose: pose stamps run this much later than the images' (s);
                                         # subtracted from each pose stamp (~/status pose_lag_s estimates it)
+    rig_sync_tolerance_s: 0.005         # camera rigs: frames of different cameras within this (s) are one rig view
     gates:
       max_rms_px: 1.0                   # RMS reprojection error, pixels per 2-D point
       max_rel_std_f: 0.01               # 1-sigma of fx, fy relative to their value
@@ -76,4 +77,7 @@
     rectify_alpha: 0.0                  # P of CameraInfo: 0 only valid pixels .. 1 every source pixel
     tracked_frame: ''                   # TF name of the tracked body (pose_type tf: required); empty: child_frame_id
     target_frame: calibration_target    # TF name of the target (T_tracked_target, estimate_target_offset)
+    image_topics: []                    # camera rig: one image topic per camera (camera 0 the rig frame); []: image_topic
+    camera_names: []                    # camera rig: names (~/<name>/camera_info); []: each topic's namespace
+    set_camera_info_services: []        # camera rig: each driver's SetCameraInfo; []: /<name>/set_camera_info
     journal: true                       # append accepted views to output_dir/journal_NNNN.mcap (resume)

@@ -352,6 +352,72 @@ def run_rig(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Two cameras whose optical axes differ by more than this (degrees) are not rectified as a
+#: stereo pair: they share no view (a back-to-back pair), and stereoRectify would turn them 90 degrees.
+MAX_STEREO_AXES_DEG = 90.0
+
+
+def rig_calibrations(result, sizes, rectify_alpha: float, object_points, image_points):
+    """What a rig writes per camera: its :class:`CameraCalibration` (a rectified stereo pair for two
+    cameras of one image size: R_i, P_i with ``P_1[0, 3] = -f' B``), the rectification (or None),
+    the RMS of the rectified row differences of the corners both saw (px, or None) and notes.
+
+    The rectification block of :func:`run_rig`, as a function for ``camcal calibrate
+    --image-topics`` and the node's rig mode; it also leaves a back-to-back pair (known-pose
+    rigs, :data:`MAX_STEREO_AXES_DEG`) monocular.
+
+    ``object_points`` / ``image_points`` are ``calibrate_rig_planar``'s ``[camera][view]`` lists
+    (None where unseen); known-pose rigs pass each camera's own lists (rows then compare only
+    where the lists pair up, so pass None to skip the row check).
+    """
+    import numpy as np
+
+    from ..core.camera_yaml import CameraCalibration
+    from ..core.stereo import rectified_row_errors, stereo_rectify
+
+    names = list(result.camera_names)
+    calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
+    rectification = None
+    row_rms = None
+    notes = []
+    if len(names) == 2 and sizes[0] != sizes[1]:
+        # stereo_image_proc (and cv2.stereoRectify) need one image size for the pair
+        notes.append(
+            f"not rectified as a stereo pair: the images are {sizes[0][0]}x{sizes[0][1]} and {sizes[1][0]}x{sizes[1][1]}; "
+            "the YAMLs are monocular (R = I)"
+        )
+    axes_deg = 0.0
+    if len(names) == 2:
+        # angle between the two optical axes: a back-to-back pair has no common view to rectify
+        axes_deg = float(np.degrees(np.arccos(np.clip(result.T_cam0_camk[1][2, 2], -1.0, 1.0))))
+        if axes_deg > MAX_STEREO_AXES_DEG:
+            notes.append(
+                f"not rectified as a stereo pair: the optical axes are {axes_deg:.0f} degrees apart "
+                f"(more than {MAX_STEREO_AXES_DEG:g}); the YAMLs are monocular (R = I)"
+            )
+    if len(names) == 2 and sizes[0] == sizes[1] and axes_deg <= MAX_STEREO_AXES_DEG:
+        c0, c1 = result.cameras
+        rectification = stereo_rectify(
+            c0.intrinsics,
+            c0.distortion,
+            c1.intrinsics,
+            c1.distortion,
+            sizes[0],
+            result.T_cam0_camk[1],
+            rectify_alpha,
+        )
+        calibrations = [
+            CameraCalibration(sizes[0], names[0], c0.intrinsics.K, c0.distortion, rectification.R0, rectification.P0),
+            CameraCalibration(sizes[1], names[1], c1.intrinsics.K, c1.distortion, rectification.R1, rectification.P1),
+        ]
+        if object_points is not None:
+            rows = rectified_row_errors(
+                rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, object_points, image_points
+            )
+            row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
+    return calibrations, rectification, row_rms, notes
+
+
 def summarize_rig(result, pairing: Pairing, rejected: list[dict], row_rms: float | None) -> str:
     """Per-camera intrinsics, every camera-to-camera transform with its sigmas, RMS."""
     import numpy as np

@@ -152,6 +152,20 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
         "pose_type tf: the frame looked up; empty: the pose messages' child_frame_id (TransformStamped) or 'tracked'",
     ),
     "target_frame": NodeParameter("calibration_target", "TF name of the target frame (T_tracked_target)"),
+    "image_topics": NodeParameter(
+        (),
+        "camera rig: one sensor_msgs/Image topic per camera, calibrated jointly (camera 0 is the rig frame); "
+        "empty: one camera on image_topic",
+    ),
+    "camera_names": NodeParameter(
+        (),
+        "camera rig: each camera's name (~/<name>/camera_info, <name>.yaml); empty: each image topic's namespace",
+    ),
+    "set_camera_info_services": NodeParameter(
+        (),
+        "camera rig: each camera driver's sensor_msgs/SetCameraInfo service, called by ~/commit; "
+        "empty: /<name>/set_camera_info",
+    ),
     "journal": NodeParameter(
         True,
         "append every accepted view to output_dir/journal_NNNN.mcap as it is accepted (on disk "
@@ -195,6 +209,10 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
         "known_pose: pose stamps run this much later than the images' (another clock), seconds; subtracted "
         "from each pose stamp; ~/status pose_lag_s estimates it",
         (-10.0, 10.0),
+    ),
+    "rig_sync_tolerance_s": (
+        "camera rigs: frames of different cameras are one rig view when their stamps agree within this, seconds",
+        None,
     ),
     "gates.max_rms_px": ("gate: RMS reprojection error, pixels per 2-D point", None),
     "gates.max_rel_std_f": ("gate: 1-sigma of fx, fy relative to their value", None),
@@ -473,6 +491,10 @@ class SessionConfig:
         known_pose mode: how much later the pose stamps run than the images' for the
         same instant (a tracker on another clock), seconds; subtracted from every pose
         stamp. The session estimates it from the data (``status()["pose_lag_s"]``).
+    rig_sync_tolerance_s : float
+        Camera rigs: frames of different cameras are one rig view (one instant)
+        when their stamps differ by at most this, seconds (hardware-triggered
+        cameras agree to microseconds; free-running 30 Hz ones by up to 16 ms).
     gates : GateConfig
     selection : SelectionConfig
     check : CheckConfig
@@ -535,6 +557,7 @@ class SessionConfig:
     pending_timeout_s: float = 1.0
     no_pose_warning_s: float = 5.0
     pose_time_offset_s: float = 0.0
+    rig_sync_tolerance_s: float = 0.005
     gates: GateConfig = field(default_factory=GateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     check: CheckConfig = field(default_factory=CheckConfig)
@@ -897,7 +920,7 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
                 listed = " ".join(n for n in allowed if n not in _FIX_NEEDS_VALUE)
                 problems.append(f"fix: {_shown(name)} is not a parameter of model {model}{hint}; it has {listed}")
 
-    for key in ("pose_sync_tolerance_s", "pending_timeout_s", "no_pose_warning_s"):
+    for key in ("pose_sync_tolerance_s", "pending_timeout_s", "no_pose_warning_s", "rig_sync_tolerance_s"):
         need(v[key] > 0, f"{key}: must be positive (seconds), got {v[key]}")
     need(
         abs(v["pose_time_offset_s"]) <= 10.0,
