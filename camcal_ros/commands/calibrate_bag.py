@@ -221,6 +221,19 @@ def resolve_topics(
     return image_topic, pose_topic
 
 
+def recorded_pose(message: Any):
+    """``(T_world_tracked (4, 4), stamp ns, frame_id)`` of a decoded PoseStamped / TransformStamped,
+    or None when it is malformed: the node rejects such a pose too, so it never becomes part of a view."""
+    from ..bag.messages import field as get
+    from ..bag.messages import pose_to_matrix
+    from ..core.errors import CalibrationError
+
+    try:
+        return pose_to_matrix(message), _stamp_ns(message), str(get(get(message, "header"), "frame_id"))
+    except (CalibrationError, KeyError, AttributeError, TypeError, ValueError):
+        return None
+
+
 def _stamp_ns(message: Any) -> int:
     from ..bag.messages import field as get
     from ..bag.messages import stamp_to_ns
@@ -292,8 +305,6 @@ def feed_recording(
         ``damage`` holds the :class:`~camcal_ros.bag.reader.RecordingError` if the
         recording ended early; the messages before it were used.
     """
-    from ..bag.messages import field as get
-    from ..bag.messages import pose_to_matrix
     from ..core.errors import CalibrationError
 
     topics = reader.topics()
@@ -346,13 +357,9 @@ def feed_recording(
             session.add_tf_message(message, static=recorded.topic == TF_STATIC_TOPIC)
         else:
             summary.poses += 1
-            try:
-                T_world_tracked = pose_to_matrix(message)
-                stamp_ns = _stamp_ns(message)
-                frame_id = str(get(get(message, "header"), "frame_id"))
-            except (CalibrationError, KeyError, AttributeError, TypeError, ValueError):
-                continue  # the node rejects it too; it never becomes part of a view
-            session.add_pose(T_world_tracked, stamp_ns, frame_id)
+            pose = recorded_pose(message)
+            if pose is not None:
+                session.add_pose(*pose)
         for late in session.poll():
             decided(late)
         if on_message is not None:

@@ -94,10 +94,8 @@ def feed_rig_recording(rig, reader, image_topics: list[str], pose_topic: str = "
     header stamps, images converted to grey as the node converts them, poses to
     :meth:`RigSession.add_pose`; at the end every pending frame is decided.
     """
-    from ..bag.messages import field as get
-    from ..bag.messages import pose_to_matrix
     from ..core.errors import CalibrationError
-    from .calibrate_bag import IMAGE_UNREADABLE, _stamp_ns, image_for_detection
+    from .calibrate_bag import IMAGE_UNREADABLE, _stamp_ns, image_for_detection, recorded_pose
 
     topics = reader.topics()
     camera_of = dict(zip(image_topics, rig.camera_names))
@@ -130,13 +128,9 @@ def feed_rig_recording(rig, reader, image_topics: list[str], pose_topic: str = "
             decided(camera, rig.add_image(camera, gray, stamp_ns))
         else:
             summary.poses += 1
-            try:
-                T_world_tracked = pose_to_matrix(message)
-                stamp_ns = _stamp_ns(message)
-                frame_id = str(get(get(message, "header"), "frame_id"))
-            except (CalibrationError, KeyError, AttributeError, TypeError, ValueError):
-                continue  # the node rejects it too
-            rig.add_pose(T_world_tracked, stamp_ns, frame_id)
+            pose = recorded_pose(message)
+            if pose is not None:
+                rig.add_pose(*pose)
         for camera_name, late in rig.poll():
             decided(camera_name, late)
     for camera_name, late in rig.flush():
@@ -200,9 +194,10 @@ def run_rig_bag(args: argparse.Namespace, config, node_params: dict, image_topic
     from ..core.camera_yaml import write_camera_yaml
     from ..core.errors import CalibrationError, ConfigurationError, InsufficientDataError
     from ..core.fileio import atomic_write
+    from ..core.result import jsonable
     from ..core.rig_session import RigSession
     from .calibrate_bag import POSE_TYPES
-    from .calibrate_rig import Pairing, rig_calibrations, summarize_rig
+    from .calibrate_rig import Pairing, rig_calibrations, stereo_report, summarize_rig
 
     output_dir = getattr(args, "output_dir", None)
     if output_dir is None:
@@ -304,24 +299,10 @@ def run_rig_bag(args: argparse.Namespace, config, node_params: dict, image_topic
         report["gates"] = {"max_baseline_std_mm": config.gates.max_baseline_std_mm, "failed": failed}
         report["notes"] = notes
         if rectification is not None:
-            report["stereo"] = {
-                "rectify_alpha": rectification.alpha,
-                "baseline_m": rectification.baseline_m,
-                "R": dict(zip(names, (rectification.R0.tolist(), rectification.R1.tolist()))),
-                "P": dict(zip(names, (rectification.P0.tolist(), rectification.P1.tolist()))),
-                "rectified_row_rms_px": row_rms,
-            }
+            report["stereo"] = stereo_report(rectification, names, row_rms)
         if comparison is not None:
             report["comparison"] = comparison
         report["config"] = config.to_params()
-        atomic_write(args.report, json.dumps(report, indent=1, default=_json_default) + "\n")
+        atomic_write(args.report, json.dumps(jsonable(report, strict=False), indent=1, allow_nan=False) + "\n")
     print("wrote " + ", ".join(str(p) for p in written) + (f" and {args.report}" if args.report else ""))
     return 0
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")

@@ -246,11 +246,10 @@ def detect_rig_views(pairing: Pairing, target, names: list[str], detect_options:
 
 def run_rig(args: argparse.Namespace) -> int:
     from ..core import target_from_config
-    from ..core.camera_yaml import CameraCalibration, write_camera_yaml
+    from ..core.camera_yaml import write_camera_yaml
     from ..core.errors import CalibrationError, InsufficientDataError, InvalidInputError
     from ..core.fileio import atomic_write
     from ..core.rig import calibrate_rig_planar, rig_gate_failures
-    from ..core.stereo import rectified_row_errors, stereo_rectify
 
     # calibrate-images names its positional folders "directory"
     folders = getattr(args, "directories", None) or getattr(args, "directory", None) or []
@@ -284,33 +283,7 @@ def run_rig(args: argparse.Namespace) -> int:
         outlier_k_sigma=getattr(args, "outlier_k_sigma", None) or None,  # 0: off, as for one camera
     )
 
-    calibrations = [CameraCalibration.from_result(c, camera_name=n) for c, n in zip(result.cameras, names)]
-    rectification = None
-    row_rms = None
-    notes = []
-    if len(names) == 2 and sizes[0] != sizes[1]:
-        # stereo_image_proc (and cv2.stereoRectify) need one image size for the pair
-        notes.append(
-            f"not rectified as a stereo pair: the images are {sizes[0][0]}x{sizes[0][1]} and {sizes[1][0]}x{sizes[1][1]}; "
-            "the YAMLs are monocular (R = I)"
-        )
-    if len(names) == 2 and sizes[0] == sizes[1]:
-        c0, c1 = result.cameras
-        rectification = stereo_rectify(
-            c0.intrinsics,
-            c0.distortion,
-            c1.intrinsics,
-            c1.distortion,
-            sizes[0],
-            result.T_cam0_camk[1],
-            args.rectify_alpha,
-        )
-        calibrations = [
-            CameraCalibration(sizes[0], names[0], c0.intrinsics.K, c0.distortion, rectification.R0, rectification.P0),
-            CameraCalibration(sizes[1], names[1], c1.intrinsics.K, c1.distortion, rectification.R1, rectification.P1),
-        ]
-        rows = rectified_row_errors(rectification, c0.intrinsics, c0.distortion, c1.intrinsics, c1.distortion, obj, img)
-        row_rms = float((rows**2).mean() ** 0.5) if len(rows) else None
+    calibrations, rectification, row_rms, notes = rig_calibrations(result, sizes, args.rectify_alpha, obj, img)
     failed = rig_gate_failures(result, max_baseline_std_mm)
     print(summarize_rig(result, pairing, rejected, row_rms))
     for note in notes:
@@ -339,13 +312,7 @@ def run_rig(args: argparse.Namespace) -> int:
         report["gates"] = {"max_baseline_std_mm": max_baseline_std_mm, "failed": failed}
         report["notes"] = notes
         if rectification is not None:
-            report["stereo"] = {
-                "rectify_alpha": rectification.alpha,
-                "baseline_m": rectification.baseline_m,
-                "R": dict(zip(names, (rectification.R0.tolist(), rectification.R1.tolist()))),
-                "P": dict(zip(names, (rectification.P0.tolist(), rectification.P1.tolist()))),
-                "rectified_row_rms_px": row_rms,
-            }
+            report["stereo"] = stereo_report(rectification, names, row_rms)
         atomic_write(args.report, json.dumps(report, indent=1))
     written = [write_camera_yaml(args.output_dir / f"{c.camera_name}.yaml", c) for c in calibrations]
     print("wrote " + ", ".join(str(p) for p in written) + (f" and {args.report}" if args.report else ""))
@@ -357,14 +324,25 @@ def run_rig(args: argparse.Namespace) -> int:
 MAX_STEREO_AXES_DEG = 90.0
 
 
+def stereo_report(rectification, names, row_rms: float | None) -> dict:
+    """The report's ``stereo`` entry: alpha, baseline (m), R_i and P_i per camera name, row RMS (px)."""
+    return {
+        "rectify_alpha": rectification.alpha,
+        "baseline_m": rectification.baseline_m,
+        "R": dict(zip(names, (rectification.R0.tolist(), rectification.R1.tolist()))),
+        "P": dict(zip(names, (rectification.P0.tolist(), rectification.P1.tolist()))),
+        "rectified_row_rms_px": row_rms,
+    }
+
+
 def rig_calibrations(result, sizes, rectify_alpha: float, object_points, image_points):
     """What a rig writes per camera: its :class:`CameraCalibration` (a rectified stereo pair for two
     cameras of one image size: R_i, P_i with ``P_1[0, 3] = -f' B``), the rectification (or None),
     the RMS of the rectified row differences of the corners both saw (px, or None) and notes.
 
-    The rectification block of :func:`run_rig`, as a function for ``camcal calibrate
-    --image-topics`` and the node's rig mode; it also leaves a back-to-back pair (known-pose
-    rigs, :data:`MAX_STEREO_AXES_DEG`) monocular.
+    One rule for :func:`run_rig` (image folders), ``camcal calibrate --image-topics`` and the
+    node's rig mode; it leaves a back-to-back pair (known-pose rigs, :data:`MAX_STEREO_AXES_DEG`)
+    monocular.
 
     ``object_points`` / ``image_points`` are ``calibrate_rig_planar``'s ``[camera][view]`` lists
     (None where unseen); known-pose rigs pass each camera's own lists (rows then compare only

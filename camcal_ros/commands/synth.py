@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -374,6 +373,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from ..bag.reader import GROUND_TRUTH_METADATA
     from ..bag.writer import BagWriter, QosProfile
+    from ..core.fileio import replaced_on_success
     from ..core.image_encoding import yuv_from_gray
     from ..core.intrinsics import Distortion, Intrinsics
     from ..sim.arm import LINK_FRAMES, TOOL_FRAME
@@ -494,9 +494,7 @@ def run(args: argparse.Namespace) -> int:
     # Write beside the target and rename at the end: an interrupted run never
     # leaves a half-written file under the requested name.
     output = args.output
-    directory = output.parent if str(output.parent) else Path(".")
-    tmp_name = str(directory / f".{output.name}.{os.getpid()}.tmp")
-    try:
+    with replaced_on_success(output) as tmp_name:
         with BagWriter(tmp_name, compression=args.compression) as bag:
             # offered QoS as rosbag2 records a reliable, volatile publisher
             bag.add_topic(image_topic, "sensor_msgs/msg/Image", qos=[QosProfile()])
@@ -549,13 +547,6 @@ def run(args: argparse.Namespace) -> int:
                     progress.update()
             for k in range(next_pose, len(stamps)):
                 bag.write(pose_topic, message_at(k), log_time_ns=stamps[k])
-        os.replace(tmp_name, output)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except OSError:
-            pass
-        raise
     in_view = ground_truth["num_frames_in_view"]
     what = (
         f"{len(stamps)} /tf messages (6 joints, {args.tf_rate:g} Hz)" if motion is not None else f"{len(stamps)} poses"

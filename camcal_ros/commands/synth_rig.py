@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -164,6 +163,7 @@ def run_rig(args: argparse.Namespace) -> int:
     from ..bag.reader import GROUND_TRUTH_METADATA
     from ..bag.writer import BagWriter, QosProfile
     from ..core.errors import ConfigurationError
+    from ..core.fileio import replaced_on_success
     from ..core.intrinsics import Distortion, Intrinsics
     from ..core.transforms import invert_transform
     from ..sim.render import clutter_background, render_target
@@ -256,9 +256,7 @@ def run_rig(args: argparse.Namespace) -> int:
     )
 
     output: Path = args.output
-    directory = output.parent if str(output.parent) else Path(".")
-    tmp_name = str(directory / f".{output.name}.{os.getpid()}.tmp")
-    try:
+    with replaced_on_success(output) as tmp_name:
         with BagWriter(tmp_name, compression=args.compression) as bag:
             for name in names:
                 bag.add_topic(f"/{name}/image_raw", "sensor_msgs/msg/Image", qos=[QosProfile()])
@@ -267,13 +265,6 @@ def run_rig(args: argparse.Namespace) -> int:
             bag.add_metadata(GROUND_TRUTH_METADATA, {"json": json.dumps(truth)})
             for log_time, _order, topic, message in events:
                 bag.write(topic, message, log_time_ns=log_time)
-        os.replace(tmp_name, output)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except OSError:
-            pass
-        raise
     n_images = sum(1 for e in events if e[2].endswith("/image_raw"))
     print(
         f"camcal synth: wrote {output} ({output.stat().st_size / 1e6:.1f} MB): {args.rig} rig "

@@ -12,7 +12,9 @@ refused with a :class:`~camcal_ros.core.errors.ConfigurationError`.
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Union
 
@@ -131,6 +133,25 @@ def atomic_write(path: PathLike, data: bytes | str, *, encoding: str = "utf-8") 
         raise
     _fsync_directory(directory)
     return target
+
+
+@contextlib.contextmanager
+def replaced_on_success(path: PathLike) -> Iterator[str]:
+    """Yield a temporary name beside ``path``; rename it onto ``path`` when the block succeeds.
+
+    For writers that need a file name rather than bytes (an MCAP writer): an
+    interrupted or failed run never leaves a half-written file under the requested
+    name, and the temporary file is removed.
+    """
+    target = Path(path)
+    directory = target.parent if str(target.parent) else Path(".")
+    tmp_name = str(directory / f".{target.name}.{os.getpid()}.tmp")
+    try:
+        yield tmp_name
+        os.replace(tmp_name, target)
+    except BaseException:
+        _unlink_quietly(tmp_name)
+        raise
 
 
 def _unlink_quietly(name: str) -> None:
