@@ -155,8 +155,7 @@ def compressed_image_to_numpy(msg: CompressedImage) -> np.ndarray:
     Returns
     -------
     ndarray
-        ``(height, width)`` gray or ``(height, width, 3|4)`` in OpenCV's BGR(A)
-        order, uint8 or uint16 (16-bit PNG), as ``cv2.IMREAD_UNCHANGED`` gives.
+        As :func:`~camcal_ros.core.image_encoding.decode_compressed` returns it.
 
     Raises
     ------

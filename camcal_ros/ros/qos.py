@@ -45,13 +45,9 @@ LATCHED_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
-#: ``/tf_static`` as tf2_ros's ``StaticBroadcasterQoS``: reliable, transient local, depth 1.
-STATIC_TF_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+#: ``/tf_static`` as tf2_ros's ``StaticBroadcasterQoS``: reliable, transient local, depth 1,
+#: which is the latched profile (one name each, so that either can change alone).
+STATIC_TF_QOS = LATCHED_QOS
 
 #: Periodic, volatile outputs (``~/status``, ``~/coverage``).
 STATUS_QOS = QoSProfile(
