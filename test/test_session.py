@@ -30,7 +30,7 @@ from camcal_ros.core.detection import Detection
 from camcal_ros.core.errors import CalibrationError, ConfigurationError, FileFormatError, InsufficientDataError
 from camcal_ros.core.intrinsics import Distortion, Intrinsics
 from camcal_ros.core.projection import distort_normalized, project
-from camcal_ros.core.session import IMAGE_NOT_AFTER_PREVIOUS, CalibrationSession
+from camcal_ros.core.session import IMAGE_NOT_AFTER_PREVIOUS, NOT_DETECTED, CalibrationSession
 from camcal_ros.core.targets import Chessboard
 from camcal_ros.core.transforms import interpolate_transform, invert_transform
 
@@ -226,11 +226,20 @@ def test_real_images_through_detector_and_solver(shared_data, tmp_path):
 def test_a_view_is_taken_once_the_target_is_seen_still(tmp_path):
     """Default selection (motion_window_s 0.5 s): the first frame of each stop only shows where
     the board is, the next one (100 ms later, corners 0.1 px of noise apart) confirms it still
-    and becomes the view; a board swept through the image gives none, not even its first frame."""
+    and becomes the view; a board swept through the image gives none, not even its first frame.
+    The camera streams at 10 fps throughout (frames without the board while it is out of sight):
+    frames further apart than the window would be isolated stills (test_selection_stills)."""
     rng = np.random.default_rng(19)
     session = CalibrationSession(SessionConfig.from_params({"mode": "planar", "output_dir": str(tmp_path)}))
+    empty = np.zeros((SIZE[1], SIZE[0]), np.uint8)
+
+    def out_of_sight(start: int, end: int) -> None:
+        for t in range(start, end, 100 * MS):
+            assert session.add_image(empty, t).reason == NOT_DETECTED
+
     decisions, stamp = [], 0
     for T in diverse_poses()[:4]:
+        out_of_sight(stamp + 200 * MS, stamp + 2 * S)
         stamp += 2 * S  # the board is moved, out of sight, for 2 s, then held
         decisions += [
             session.add_detection(detection_at(T, rng), stamp),
@@ -238,12 +247,14 @@ def test_a_view_is_taken_once_the_target_is_seen_still(tmp_path):
         ]
     assert [d.reason for d in decisions[::2]] == [selection.UNCONFIRMED_MOTION] * 4
     assert all(d.accepted for d in decisions[1::2])
+    out_of_sight(stamp + 200 * MS, stamp + 2 * S)
     for k in range(5):  # 2 s later, swept through the image at 20 px per 10 fps frame
         swept = session.add_detection(
             detection_at(board_pose(200 + 20 * k, 240, 0.6, 0, 0), rng), stamp + 2 * S + k * 100 * MS
         )
         assert not swept.accepted
-    assert session.status()["rejected"] == {selection.UNCONFIRMED_MOTION: 5, selection.MOVING: 4}
+    rejected = session.status()["rejected"]
+    assert rejected == {selection.UNCONFIRMED_MOTION: 5, selection.MOVING: 4, NOT_DETECTED: rejected[NOT_DETECTED]}
     assert session.status()["views_accepted"] == 4
 
 
@@ -668,15 +679,16 @@ def test_a_view_with_a_wrong_pose_is_left_out_and_named(tmp_path):
     assert session.check_gates(result) == []
     assert len(solved.views) == len(result.per_view_rms_px)  # the views the indices refer to
     ((view, reason),) = solved.rejected_views
-    assert view.stamp_ns == (wrong + 1) * S and "outliers" in reason
+    # named by the pose check before solving (the solver's outlier rejection caught it before there was one)
+    assert view.stamp_ns == (wrong + 1) * S and "disagrees with the other views" in reason
     # without rejection the wrong pose drags the whole solve: with the poses taken as exact the
     # same data fail the RMS gate; with their noise estimated (the default) the glitch inflates
     # that estimate to its ceiling, which fails a gate too
-    dragged_solve = session.solve(outlier_k_sigma=None, pose_sigma_m=None, pose_sigma_rad=None)
+    dragged_solve = session.solve(check_poses=False, outlier_k_sigma=None, pose_sigma_m=None, pose_sigma_rad=None)
     dragged = dragged_solve.result
     assert dragged_solve.rejected_views == []
     assert any("RMS reprojection error" in gate for gate in session.check_gates(dragged))
-    dragged = session.calibrate(outlier_k_sigma=None)
+    dragged = session.solve(check_poses=False, outlier_k_sigma=None).result
     assert dragged.variance_components["at_ceiling"]
     assert any("tracked-pose noise" in gate for gate in session.check_gates(dragged))
 

@@ -29,19 +29,45 @@ or not, becomes the reference for the next one), and it passes only if
   image size, and shares points with this one -- otherwise the frame is
   rejected as ``unconfirmed motion`` (the first detection, or the first after
   the target was out of sight for longer than the window, or after a time
-  jump): it is held as the reference, so a target held still is taken from
+  jump; frames sparser than the window are *isolated stills*, below): it is held as the reference, so a target held still is taken from
   its second frame on;
 * the mean displacement of the shared corners is at most ``max_motion_px`` --
   otherwise ``moving``.
 
 ROS camera_calibration's ``is_slow_moving`` refuses a frame without a previous
 detection the same way. ``motion_window_s = 0`` switches the test off (every
-frame counts as still), for sources that deliver isolated still images, such
-as a triggered camera or a folder of photographs.
+frame counts as still).
+
+Isolated stills
+---------------
+A source that delivers frames further apart than ``motion_window_s`` (a
+triggered camera, a folder of photographs or a robot's stop-and-shoot images
+converted to a recording, a throttled topic) can never show the target's speed
+in two images, and the rule above would refuse every frame. So a frame whose
+previous *frame* (detected or not, :meth:`ViewSelector.note_frame`; none
+dropped by a busy caller in between, :meth:`ViewSelector.note_dropped`) is
+older than the window is an *isolated still*: it passes the motion test with
+:attr:`SelectionDecision.stillness` :data:`ISOLATED`, and
+
+* in known-pose mode the poses decide where they can: the session compares the
+  tracked pose :data:`STILL_POSE_SPAN_S` before the image with the one at the
+  image (:meth:`ViewSelector.check_pose_stillness`); more than
+  :data:`STILL_POSE_TRANSLATION_M` or :data:`STILL_POSE_ROTATION_DEG` apart is
+  ``moving`` -- a slow camera on a moving arm is caught whenever the pose
+  stream is denser than the span (a 50 Hz pose topic, ``/tf``);
+* with no pose that early (one pose per still), or in planar mode, nothing can
+  tell a still from a moving camera's frame: the frame is taken, the blur test
+  (``min_sharpness``) is the remaining guard, and in known-pose mode the pose
+  check before solving names a pose taken while moving.
+
+The first frame of a stream, and a frame after a time jump, have no previous
+frame and stay ``unconfirmed motion``: a video stream's first frame is no
+evidence of stills.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -63,6 +89,17 @@ DUPLICATE_VIEW = "duplicate view"
 DUPLICATE_POSE = "duplicate pose"
 BAD_GEOMETRY = "degenerate view"
 
+#: :attr:`SelectionDecision.stillness` of a frame further than ``motion_window_s`` from the previous frame.
+ISOLATED = "isolated"
+#: Isolated stills in known-pose mode: the tracked pose this long before the image is compared with the
+#: pose at the image (exposure and the pose-sync error happen within it) ...
+STILL_POSE_SPAN_S = 0.1
+#: ... and must be within this distance (1 mm in 0.1 s: 10 mm/s, a fifth of a pixel over a 30 ms exposure
+#: at 1 m with f = 600 px; mocap jitter is 0.1-0.3 mm) ...
+STILL_POSE_TRANSLATION_M = 0.001
+#: ... and this angle (0.1 deg in 0.1 s: 1 deg/s, a sixth of a pixel over 30 ms at f = 600 px).
+STILL_POSE_ROTATION_DEG = 0.1
+
 
 @dataclass(frozen=True)
 class SelectionDecision:
@@ -77,12 +114,17 @@ class SelectionDecision:
         Sentence with the numbers.
     geometry : ViewGeometry or None
         The candidate's view parameters (when computed).
+    stillness : str
+        ``""``: confirmed still by the images (or the motion test is off);
+        :data:`ISOLATED`: an isolated still, to be confirmed by the poses where
+        they can (:meth:`ViewSelector.check_pose_stillness`).
     """
 
     accepted: bool
     reason: str = ""
     detail: str = ""
     geometry: ViewGeometry | None = None
+    stillness: str = ""
 
 
 class ViewSelector:
@@ -111,6 +153,9 @@ class ViewSelector:
         self._accepted_parameters: dict[tuple[int, int], list[np.ndarray]] = {}
         self._accepted_poses: dict[tuple[int, int], list[np.ndarray]] = {}
         self._previous: tuple[int, tuple[int, int], np.ndarray, np.ndarray] | None = None
+        self._last_frame_ns: int | None = None  # the previous frame offered, detected or not
+        self._frame_gap_ns: int | None = None  # from that frame to the one being checked
+        self._dropped_since_last = False  # frames were dropped before reaching us since the last one
 
     @property
     def n_accepted(self) -> int:
@@ -125,8 +170,47 @@ class ViewSelector:
         self._previous = None
 
     def reset_motion(self) -> None:
-        """Forget the previous detection (after time went backwards)."""
+        """Forget the previous detection and frame (after time went backwards)."""
         self._previous = None
+        self._last_frame_ns = None
+        self._frame_gap_ns = None
+
+    def note_frame(self, stamp_ns: int) -> None:
+        """Every frame offered, detected or not, in stamp order: the frame interval tells stills from video."""
+        last = self._last_frame_ns
+        self._frame_gap_ns = int(stamp_ns) - last if last is not None and stamp_ns > last else None
+        if self._dropped_since_last:
+            self._frame_gap_ns = None  # frames existed in between: the gap is the caller's, not the camera's
+            self._dropped_since_last = False
+        if last is None or stamp_ns > last:
+            self._last_frame_ns = int(stamp_ns)
+
+    def note_dropped(self) -> None:
+        """The caller dropped frames before they were offered (a busy node): the next gap is no sign of stills."""
+        self._dropped_since_last = True
+
+    def check_pose_stillness(self, motion: tuple[float, float] | None) -> SelectionDecision:
+        """Known-pose mode, an isolated still: do the poses show the tracked frame moving?
+
+        Parameters
+        ----------
+        motion : (float, float) or None
+            Translation (m) and rotation (rad) between the tracked pose
+            :data:`STILL_POSE_SPAN_S` before the image and the pose at it; None
+            when the poses do not reach that far back (no evidence: accepted).
+        """
+        if motion is None:
+            return SelectionDecision(True, stillness=ISOLATED)
+        distance_m, angle_rad = motion
+        if distance_m > STILL_POSE_TRANSLATION_M or math.degrees(angle_rad) > STILL_POSE_ROTATION_DEG:
+            return self._reject(
+                MOVING,
+                f"the tracked frame moved {1e3 * distance_m:.1f} mm and {math.degrees(angle_rad):.2f}° in the "
+                f"{STILL_POSE_SPAN_S:g} s before this frame (limits {1e3 * STILL_POSE_TRANSLATION_M:g} mm, "
+                f"{STILL_POSE_ROTATION_DEG:g}°): a frame further than motion_window_s from the previous one is taken "
+                "as a still only if the poses do not show motion",
+            )
+        return SelectionDecision(True, stillness=ISOLATED)
 
     def _reject(self, reason: str, detail: str, geometry: ViewGeometry | None = None) -> SelectionDecision:
         self.counts[reason] += 1
@@ -155,14 +239,18 @@ class ViewSelector:
         if cfg.min_sharpness > 0 and math.isfinite(value) and value < cfg.min_sharpness:
             return self._reject(BLURRED, f"sharpness {value:.3g} below min_sharpness {cfg.min_sharpness:g}")
 
-        if cfg.motion_window_s > 0:  # 0: motion test off (isolated still images)
+        stillness = ""
+        if cfg.motion_window_s > 0:  # 0: motion test off (every frame a still)
             motion, why = _mean_motion_px(previous, view, cfg.motion_window_s)
-            if motion is None:
+            gap_ns = self._frame_gap_ns
+            if motion is None and gap_ns is not None and gap_ns > cfg.motion_window_s * 1e9:
+                stillness = ISOLATED  # frames sparser than the window: stills (module docstring)
+            elif motion is None:
                 return self._reject(
                     UNCONFIRMED_MOTION,
                     f"cannot confirm the target is still: {why}; this frame is the reference for the next one",
                 )
-            if motion > cfg.max_motion_px:
+            elif motion > cfg.max_motion_px:
                 return self._reject(
                     MOVING,
                     f"target moved {motion:.2f} px since the previous frame (max_motion_px {cfg.max_motion_px:g})",
@@ -176,7 +264,8 @@ class ViewSelector:
             geometry = view_geometry(view.image_points, view.object_points, view.image_size)
         except CalibrationError as exc:
             return self._reject(BAD_GEOMETRY, f"cannot measure the view: {exc}")
-        return self._check_parameters(geometry, view.image_size)
+        decision = self._check_parameters(geometry, view.image_size)
+        return dataclasses.replace(decision, stillness=stillness) if decision.accepted else decision
 
     def _check_parameters(self, geometry: ViewGeometry, image_size: tuple[int, int]) -> SelectionDecision:
         accepted = self._accepted_parameters.get(image_size)

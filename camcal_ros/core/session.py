@@ -74,9 +74,10 @@ from .coverage import Coverage, CoverageGoals, ViewGeometry, compute_coverage, r
 from .errors import CalibrationError, ConfigurationError, InsufficientDataError, InvalidInputError
 from .fileio import resolve_inside
 from .observations import ObservationSet, View
+from .pose_checks import PoseCheckCode, PoseCheckReport, check_poses_against_views
 from .result import CalibrationResult
-from .selection import ViewSelector
-from .sync import PoseBuffer, PoseDecision
+from .selection import STILL_POSE_SPAN_S, ViewSelector
+from .sync import PoseBuffer, PoseDecision, rotation_angle_rad
 from .tf_buffer import TfBuffer, TfLookup, TfStatus
 
 _log = logging.getLogger(__name__)
@@ -169,13 +170,24 @@ class SessionSolve:
         The views the solver was given, in solver order: ``result.views_used``,
         ``result.views_rejected`` and ``result.residual_view`` index into it.
     left_out : tuple of (View, str)
-        Views a first solve rejected (a wrong pose, a mismatched detection),
-        which the final solve was run without, with the reason.
+        Views left out before the final solve, with the reason: poses the pose
+        check found disagreeing with the other views, and views a first solve
+        rejected (a wrong pose, a mismatched detection).
+    pose_check : PoseCheckReport or None
+        known_pose mode: the check of the poses against the images run before
+        solving (:func:`~camcal_ros.core.pose_checks.check_poses_against_views`);
+        None in planar mode or when it could not run.
+    warnings : tuple of str
+        Sentences about the result a user must read (the board's measured
+        square size disagrees with ``target.square_size``, ...); also in
+        ``result.model_diagnostics["advice"]`` and the session's ``status()["warnings"]``.
     """
 
     result: CalibrationResult
     views: tuple[View, ...]
     left_out: tuple[tuple[View, str], ...] = ()
+    pose_check: PoseCheckReport | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def rejected_views(self) -> list[tuple[View, str]]:
@@ -221,10 +233,122 @@ def tf_reason(status: TfStatus) -> str:
     return TF_REASON_PREFIX + status.value
 
 
+class PoseCheckError(CalibrationError):
+    """The tracked poses do not fit the images (a convention mistake, a missing target offset, ...).
+
+    Attributes
+    ----------
+    report : PoseCheckReport
+    """
+
+    def __init__(self, message: str, report: PoseCheckReport) -> None:
+        super().__init__(message)
+        self.report = report
+
+
+#: Findings that stop a known-pose calibration: with them the solver converges somewhere
+#: wrong (w-first quaternions gave success at 72-80 px, a missing offset at 174 px) or not at all.
+FATAL_POSE_FINDINGS = (PoseCheckCode.CONVENTION, PoseCheckCode.INCONSISTENT, PoseCheckCode.TARGET_OFFSET_MISSING)
+
+
+def _convention_fix_text(fixes: tuple[str, ...], mount: str, source: str, from_tf: bool) -> str:
+    """What to change on a ROS pose source (or its parameters) for the convention fixes found."""
+    other = "tracked" if mount == "static" else "static"
+    parts = []
+    if "millimetres" in fixes:
+        parts.append(f"the publisher of {source} must send metres")
+    if "w_first" in fixes or "x_first" in fixes:
+        parts.append(f"the publisher of {source} must fill orientation x, y, z, w in that order")
+    if "invert" in fixes and from_tf:  # the finding says "invert them, or set camera_mount" already
+        parts.append(f"the lookup runs the wrong way: swap world_frame and tracked_frame, or set camera_mount: {other}")
+    return "; ".join(parts)
+
+
+def pose_check_outcome(
+    check: PoseCheckReport, views, camera_mount: str, source: str, square_size_m: float, from_tf: bool = False
+) -> tuple[list[tuple[int, str]], list[str]]:
+    """What a session does with a pose check: raise, the views to leave out, the warnings.
+
+    Parameters
+    ----------
+    check : PoseCheckReport
+    views : sequence of View
+        The views checked, in the check's order (their stamps name them).
+    camera_mount : str
+    source : str
+        Where the poses come from, for the messages (``/target_pose``, ``/tf (world -> tool0)``).
+    square_size_m : float
+        The configured ``target.square_size``.
+    from_tf : bool
+        The poses are TF lookups (inverted poses then mean swapped frames).
+
+    Returns
+    -------
+    bad : list of (int, str)
+        Views whose pose disagrees with the others, with the reason.
+    warnings : list of str
+
+    Raises
+    ------
+    PoseCheckError
+        A finding of :data:`FATAL_POSE_FINDINGS`.
+    """
+    fatal = [f for f in check.findings if f.code in FATAL_POSE_FINDINGS]
+    if fatal:
+        texts = []
+        for fatal_finding in fatal:
+            text = fatal_finding.message
+            fixes = fatal_finding.fixes
+            fix = _convention_fix_text(fixes, camera_mount, source, from_tf) if fixes else ""
+            texts.append(f"{text}. On {source}: {fix}" if fix else text)
+        raise PoseCheckError(
+            f"the tracked poses on {source} do not fit the images, so nothing was solved: " + "; ".join(texts), check
+        )
+    bad: list[tuple[int, str]] = []
+    warnings: list[str] = []
+    bad_poses = check.finding(PoseCheckCode.BAD_POSES)
+    if bad_poses is not None and check.held_out_rotation_deg is not None and check.held_out_translation_mm is not None:
+        rotation, translation = check.held_out_rotation_deg, check.held_out_translation_mm
+        median = f"median {np.nanmedian(rotation):.2g}°, {np.nanmedian(translation):.3g} mm"
+        for v in bad_poses.views:
+            bad.append(
+                (
+                    v,
+                    f"its pose on {source} disagrees with the other views ({rotation[v]:.2g}°, {translation[v]:.3g} mm "
+                    f"from the camera and target pose they agree on; {median}): taken while moving, or the pose "
+                    "of another image",
+                )
+            )
+        stamps = ", ".join(f"{views[v].stamp_ns * 1e-9:.6f} s" for v, _ in bad)
+        warnings.append(
+            f"left out {len(bad)} view{'s' if len(bad) > 1 else ''} whose pose disagrees with the others "
+            f"(images at {stamps}): check the robot was still when they were taken"
+        )
+    if check.finding(PoseCheckCode.SQUARE_SIZE_MISMATCH) is not None and check.square_size_m is not None:
+        warnings.append(square_size_warning(check.square_size_m, check.square_size_std_m or math.nan, square_size_m))
+    for code in (PoseCheckCode.TOO_LITTLE_ROTATION,):
+        other = check.finding(code)
+        if other is not None:
+            warnings.append(other.message)
+    return bad, warnings
+
+
+def square_size_warning(measured_m: float, sigma_m: float, configured_m: float) -> str:
+    """``the board measures 3.1 % larger than target.square_size (0.0250 m): measured 0.02578 ± 0.00003 m ...``."""
+    relative = measured_m / configured_m - 1.0
+    return (
+        f"the board measures {100 * abs(relative):.1f} % {'larger' if relative > 0 else 'smaller'} than "
+        f"target.square_size ({configured_m:.4f} m): measured {measured_m:.5f} ± {sigma_m:.5f} m from the metric "
+        "tracked poses; measure the printed board and set target.square_size (a scaled print is common), or the "
+        "intrinsics and transforms absorb the error"
+    )
+
+
 @dataclass(frozen=True)
 class _Pending:
     view: View
     geometry: ViewGeometry
+    stillness: str = ""  # SelectionDecision.stillness: an isolated still is confirmed by the poses
 
 
 def _size_text(size: ImageSize) -> str:
@@ -390,6 +514,8 @@ class CalibrationSession:
         """Count frames the caller dropped before they reached the session (busy, queue full)."""
         with self._lock:
             self._frames_dropped += int(count)
+            if count:
+                self._selector.note_dropped()
 
     def add_pose(self, T_world_tracked: np.ndarray, stamp_ns: int, frame_id: str = "") -> PoseDecision:
         """Add one tracked pose; pending images it brackets are decided (see :meth:`poll`).
@@ -487,11 +613,11 @@ class CalibrationSession:
         tf = self._tf
         return tf.buffer.lookup(tf.world_frame, tf.tracked_frame, stamp, self.config.pose_sync_tolerance_s, final=final)
 
-    def _tf_decide(self, view: View, geometry: ViewGeometry, final: bool) -> FrameDecision | None:
+    def _tf_decide(self, view: View, geometry: ViewGeometry, final: bool, stillness: str = "") -> FrameDecision | None:
         """Accept or reject a view by its TF lookup; None while the lookup is WAITING (lock held)."""
         found = self._tf_lookup(view.stamp_ns, final)
         if found.ok:
-            return self._try_accept(self._with_pose(view, found.transform()), geometry)
+            return self._try_accept(self._with_pose(view, found.transform()), geometry, stillness)
         if found.status is TfStatus.WAITING and not final:
             return None
         self._last_tf_fault = found.message
@@ -508,7 +634,7 @@ class CalibrationSession:
         still: deque[_Pending] = deque()
         for entry in self._pending:
             final = latest_tf_ns is not None and latest_tf_ns > entry.view.stamp_ns + tolerance_ns
-            decision = self._tf_decide(entry.view, entry.geometry, final)
+            decision = self._tf_decide(entry.view, entry.geometry, final, entry.stillness)
             if decision is None:
                 still.append(entry)
             else:
@@ -608,11 +734,12 @@ class CalibrationSession:
                 return self._rejected(stamp, quality.reason, quality.detail, view.image_size)
             if not self.known_pose:
                 return self._try_accept(view, quality.geometry)
+            still = quality.stillness
             if self._tf is not None:
-                decided = self._tf_decide(view, quality.geometry, final=False)
+                decided = self._tf_decide(view, quality.geometry, False, still)
                 if decided is not None:
                     return decided
-                self._pending.append(_Pending(view, quality.geometry))
+                self._pending.append(_Pending(view, quality.geometry, still))
                 if len(self._pending) > MAX_PENDING_FRAMES:
                     self._finalise_pending(self._pending.popleft(), timed_out=True)
                 return FrameDecision(
@@ -620,9 +747,9 @@ class CalibrationSession:
                 )
             lookup = self._poses.lookup(stamp, self.config.pose_sync_tolerance_s)
             if lookup.T_world_tracked is not None:
-                return self._try_accept(self._with_pose(view, lookup.T_world_tracked), quality.geometry)
+                return self._try_accept(self._with_pose(view, lookup.T_world_tracked), quality.geometry, still)
             if self._poses.may_bracket_later(stamp):
-                self._pending.append(_Pending(view, quality.geometry))
+                self._pending.append(_Pending(view, quality.geometry, still))
                 if len(self._pending) > MAX_PENDING_FRAMES:
                     self._finalise_pending(self._pending.popleft(), timed_out=True)
                 return FrameDecision(stamp, PENDING, lookup.reason, lookup.detail, view, self._n_views(view.image_size))
@@ -695,6 +822,7 @@ class CalibrationSession:
 
     def _note_frame(self, stamp: int, size: ImageSize, sets_size: bool = True) -> None:
         self._frames_seen += 1
+        self._selector.note_frame(stamp)
         if self._first_image_ns is None:
             self._first_image_ns = stamp
         last = self._last_image_ns
@@ -741,7 +869,11 @@ class CalibrationSession:
     def _with_pose(view: View, T_world_tracked: np.ndarray) -> View:
         return dataclasses.replace(view, T_world_tracked=T_world_tracked)
 
-    def _try_accept(self, view: View, geometry: ViewGeometry) -> FrameDecision:
+    def _try_accept(self, view: View, geometry: ViewGeometry, stillness: str = "") -> FrameDecision:
+        if stillness and view.T_world_tracked is not None:
+            still = self._selector.check_pose_stillness(self._pose_motion_before(view.stamp_ns, view.T_world_tracked))
+            if not still.accepted:
+                return self._rejected(view.stamp_ns, still.reason, still.detail, view.image_size)
         novelty = self._selector.check_novelty(view, geometry)
         if not novelty.accepted:
             return self._rejected(view.stamp_ns, novelty.reason, novelty.detail, view.image_size)
@@ -749,6 +881,22 @@ class CalibrationSession:
             view = dataclasses.replace(view, world_frame=self._poses.world_frame)
         self._accept(view, geometry)
         return FrameDecision(view.stamp_ns, ACCEPTED, "", "", view, self._n_views(view.image_size))
+
+    def _pose_motion_before(self, stamp_ns: int, T_at: np.ndarray) -> tuple[float, float] | None:
+        """Translation (m) and rotation (rad) of the tracked frame over the STILL_POSE_SPAN_S before
+        ``stamp_ns``; None when no pose reaches that far back within ``pose_sync_tolerance_s`` (lock held)."""
+        earlier = stamp_ns - int(STILL_POSE_SPAN_S * 1e9)
+        if earlier < 0:
+            return None
+        if self._tf is not None:
+            found = self._tf_lookup(earlier, final=True)
+            T_before = found.transform() if found.ok else None
+        else:
+            T_before = self._poses.lookup(earlier, self.config.pose_sync_tolerance_s).T_world_tracked
+        if T_before is None:
+            return None
+        distance = float(np.linalg.norm(np.asarray(T_at)[:3, 3] - T_before[:3, 3]))
+        return distance, rotation_angle_rad(np.asarray(T_at)[:3, :3], T_before[:3, :3])
 
     def _accept(self, view: View, geometry: ViewGeometry) -> None:
         self._selector.accept(view, geometry)
@@ -769,13 +917,13 @@ class CalibrationSession:
     def _finalise_pending(self, entry: _Pending, timed_out: bool) -> None:
         view = entry.view
         if self._tf is not None:
-            decision = self._tf_decide(view, entry.geometry, final=True)
+            decision = self._tf_decide(view, entry.geometry, True, entry.stillness)
             assert decision is not None  # a final lookup is never WAITING
             self._outbox.append(decision)
             return
         lookup = self._poses.lookup(view.stamp_ns, self.config.pose_sync_tolerance_s)
         if lookup.T_world_tracked is not None:
-            decision = self._try_accept(self._with_pose(view, lookup.T_world_tracked), entry.geometry)
+            decision = self._try_accept(self._with_pose(view, lookup.T_world_tracked), entry.geometry, entry.stillness)
         else:
             reason, detail = lookup.reason, lookup.detail
             if timed_out and reason == sync.WAITING_FOR_POSE:
@@ -995,13 +1143,20 @@ class CalibrationSession:
         """``solve(...).result``: the calibration alone (see :meth:`solve`)."""
         return self.solve(image_size, **solver_options).result
 
-    def solve(self, image_size: ImageSize | None = None, **solver_options: Any) -> SessionSolve:
+    def solve(
+        self, image_size: ImageSize | None = None, *, check_poses: bool = True, **solver_options: Any
+    ) -> SessionSolve:
         """Calibrate from the views of one image size; the result with the views it used.
 
         Parameters
         ----------
         image_size : tuple of int, optional
             ``(width, height)`` to calibrate; default the current image size.
+        check_poses : bool
+            known_pose mode: check the poses against the images first (see
+            :meth:`_check_poses`: a convention mistake raises
+            :class:`PoseCheckError`, single bad poses are left out). False
+            solves from the poses as they are (``--skip-pose-check``).
         **solver_options
             Passed to the solver (e.g. ``robust_loss``, ``outlier_k_sigma``), over
             the config's (:attr:`SessionConfig.solver_options`).
@@ -1031,13 +1186,13 @@ class CalibrationSession:
                 )
         # solve outside the lock on the immutable views
         try:
-            return self._solve(views, size, solver_options)
+            return self._solve(views, size, solver_options, check_poses)
         except CalibrationError:
             raise
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise CalibrationError(f"calibration failed: {type(exc).__name__}: {exc}") from exc
 
-    def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict) -> SessionSolve:
+    def _solve(self, views: tuple[View, ...], size: ImageSize, options: dict, check_poses: bool) -> SessionSolve:
         cfg = self.config
         # robust_loss, robust_scale_px, outlier_k_sigma from the config; the caller's win
         options = {**cfg.solver_options, **options}
@@ -1048,19 +1203,79 @@ class CalibrationSession:
                     f"no views with a tracked pose at {_size_text(size)}: publish {self.pose_source_name} or set "
                     "mode: planar" + (f" (last tf fault: {self._last_tf_fault})" if self._last_tf_fault else "")
                 )
-        result = self._solve_views(views, size, options)
+        check: PoseCheckReport | None = None
         left_out: list[tuple[View, str]] = []
+        warnings: list[str] = []
+        if self.known_pose and check_poses:
+            check, bad, warnings = self._check_poses(views, size)
+            if bad:
+                left_out = [(views[i], reason) for i, reason in bad]
+                dropped = {i for i, _ in bad}
+                views = tuple(v for i, v in enumerate(views) if i not in dropped)
+        result = self._solve_views(views, size, options)
         if result.views_rejected:
             # A gross outlier (a wrong pose, a mismatched detection) also poisoned the
             # initial estimate the solver started from; solve again without it, from scratch.
             rejected = {int(i): str(reason) for i, reason in result.views_rejected}
-            left_out = [(views[i], reason) for i, reason in sorted(rejected.items()) if 0 <= i < len(views)]
+            by_solver = [(views[i], reason) for i, reason in sorted(rejected.items()) if 0 <= i < len(views)]
             kept = tuple(v for i, v in enumerate(views) if i not in rejected)
             try:
                 result, views = self._solve_views(kept, size, options), kept
+                left_out += by_solver
             except CalibrationError:
-                left_out = []  # keep the first result; its views_rejected name the views
-        return SessionSolve(result, views, tuple(left_out))
+                pass  # keep the first result; its views_rejected name the views
+        if warnings:
+            diagnostics = dict(result.model_diagnostics or {})
+            diagnostics["advice"] = [*diagnostics.get("advice", []), *warnings]
+            result = dataclasses.replace(
+                result, model_diagnostics=diagnostics, message=f"{result.message} Pose check: {'; '.join(warnings)}."
+            )
+            with self._lock:
+                for warning in warnings:
+                    self._warn(warning)
+        return SessionSolve(result, views, tuple(left_out), check, tuple(warnings))
+
+    def _check_poses(self, views: tuple[View, ...], size: ImageSize):
+        """The poses against the images before a known-pose solve (:mod:`~camcal_ros.core.pose_checks`).
+
+        A convention mistake (inverted poses, quaternion order, millimetres,
+        the mount), poses that disagree with the images for another reason, or
+        a target offset left out raise :class:`PoseCheckError` with the fix
+        named: the solver would converge somewhere wrong, or give a generic
+        "not converged". Single bad poses are left out of the solve (returned
+        with the reason, each named by its image stamp): one such pose pulls
+        every estimate towards itself, and the solver's own per-point outlier
+        rejection is tuned for pixels, not a 1-2 degree pose error spread over
+        a whole view. A square size the metric poses disagree with is a warning.
+
+        Returns
+        -------
+        check : PoseCheckReport or None
+            None when too few views for the check's planar calibration.
+        bad : list of (int, str)
+            Indices into ``views`` of the poses to leave out, with the reason.
+        warnings : list of str
+        """
+        cfg = self.config
+        tracked = cfg.camera_mount == "tracked"
+        try:
+            check = check_poses_against_views(
+                np.array([v.T_world_tracked for v in views]),
+                [v.object_points for v in views],
+                [v.image_points for v in views],
+                size,
+                camera_mount=cfg.camera_mount,
+                square_size_m=cfg.target.square_size,
+                estimate_target_offset=cfg.estimate_target_offset or tracked,
+            )
+        except CalibrationError as exc:
+            # too few or degenerate views for the planar calibration the check needs: the solver says more
+            _log.info("pose check skipped: %s", exc)
+            return None, [], []
+        bad, warnings = pose_check_outcome(
+            check, views, cfg.camera_mount, self.pose_source_name, cfg.target.square_size, self._tf is not None
+        )
+        return check, bad, warnings
 
     def _solve_views(self, views: tuple[View, ...], size: ImageSize, options: dict):
         from . import calibrate as solvers
