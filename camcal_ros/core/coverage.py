@@ -27,7 +27,17 @@ plus the board tilt, all from the board-to-image homography:
 Axes: ``grid`` (fraction of image grid cells hit by a corner, relative to the
 gate ``min_coverage``), ``tilt`` (tilt ranges), ``distance`` (range of apparent
 size) and, with known poses, ``pose_spread`` (orientation spread of the tracked
-target).
+frame).
+
+Who moves
+---------
+The axes are relative (board in the camera frame), so they measure the same
+thing whether the board moves in front of a fixed camera or a wrist camera
+(``camera_mount: tracked``, :attr:`CoverageGoals.camera_moves`) moves around
+a fixed board; only the advice changes: it tells the person or robot to move,
+tilt and aim the *camera* rather than the board. With the camera on the
+tracked frame the orientation spread of ``T_world_tracked`` is that of the
+camera (a rigid offset does not change relative rotations).
 """
 
 from __future__ import annotations
@@ -171,6 +181,9 @@ class CoverageGoals:
         ... or moving away if it never spans less than this.
     pose_rotation_spread_deg : float
         Spread of tracked orientations for full ``pose_spread`` progress.
+    camera_moves : bool
+        The camera is on the tracked frame (eye-in-hand), the board fixed: the
+        advice says how to move the camera.
     """
 
     grid: tuple[int, int] = (6, 4)
@@ -180,6 +193,7 @@ class CoverageGoals:
     near_size: float = 0.4
     far_size: float = 0.3
     pose_rotation_spread_deg: float = 30.0
+    camera_moves: bool = False
 
 
 @dataclass(frozen=True, eq=False)  # holds arrays
@@ -255,8 +269,9 @@ def grid_hits(image_points: Sequence[np.ndarray], image_size: ImageSize, grid: t
     return hits
 
 
-def _region_advice(covered: np.ndarray) -> list[tuple[float, str]]:
+def _region_advice(covered: np.ndarray, camera_moves: bool = False) -> list[tuple[float, str]]:
     """(fraction covered, advice) for each third of the image that is mostly empty."""
+    verb = "aim the camera so the board covers" if camera_moves else "cover"
     rows, cols = covered.shape
     col_centres = (np.arange(cols) + 0.5) / cols
     row_centres = (np.arange(rows) + 0.5) / rows
@@ -267,14 +282,14 @@ def _region_advice(covered: np.ndarray) -> list[tuple[float, str]]:
         ("middle third (left to right)", (col_centres >= 1 / 3) & (col_centres <= 2 / 3)),
     ):
         if mask.any():
-            regions.append((float(covered[:, mask].mean()), f"cover the {name} of the image"))
+            regions.append((float(covered[:, mask].mean()), f"{verb} the {name} of the image"))
     for name, mask in (
         ("top third", row_centres < 1 / 3),
         ("bottom third", row_centres > 2 / 3),
         ("middle third (top to bottom)", (row_centres >= 1 / 3) & (row_centres <= 2 / 3)),
     ):
         if mask.any():
-            regions.append((float(covered[mask, :].mean()), f"cover the {name} of the image"))
+            regions.append((float(covered[mask, :].mean()), f"{verb} the {name} of the image"))
     return sorted(r for r in regions if r[0] < 0.5)
 
 
@@ -287,6 +302,28 @@ def _pose_spread(poses: Sequence[np.ndarray]) -> tuple[float, float]:
     positions = np.stack([np.asarray(T)[:3, 3] for T in poses])
     diagonal = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0)))
     return math.degrees(2.0 * radius), diagonal
+
+
+#: Advice when the board moves (a static camera) ...
+_BOARD_MOVES = {
+    "borders": "move the board so its corners reach the image borders and corners",
+    "tilt_x": "tilt the board more: turn it left and right (about its vertical axis)",
+    "tilt_y": "tilt the board more: tip it towards and away from the camera (about its horizontal axis)",
+    "closer": "move the board closer",
+    "farther": "move the board farther away",
+    "distances": "show the board at more distances, near and far",
+    "rotate": "rotate the tracked target more",
+}
+#: ... and when the camera moves around a fixed board (camera_mount: tracked).
+_CAMERA_MOVES = {
+    "borders": "aim the camera so the board's corners reach the image borders and corners",
+    "tilt_x": "tilt the camera more: look at the board from its left and from its right",
+    "tilt_y": "tilt the camera more: look at the board from above and from below",
+    "closer": "move the camera closer to the board",
+    "farther": "move the camera farther from the board",
+    "distances": "view the board from more distances, near and far",
+    "rotate": "rotate the camera (the tracked frame) more",
+}
 
 
 def compute_coverage(
@@ -331,13 +368,16 @@ def compute_coverage(
             None,
             None,
             {"grid": 0.0, "tilt": 0.0, "distance": 0.0, **({"pose_spread": 0.0} if poses is not None else {})},
-            ("show the whole target to the camera",),
+            ("point the camera at the whole target",)
+            if goals.camera_moves
+            else ("show the whole target to the camera",),
         )
         return empty
+    words = _CAMERA_MOVES if goals.camera_moves else _BOARD_MOVES
     if progress["grid"] < 1.0:
-        advice.extend(text for _fraction, text in _region_advice(covered)[:2])
+        advice.extend(text for _fraction, text in _region_advice(covered, goals.camera_moves)[:2])
         if not advice:
-            advice.append("move the board so its corners reach the image borders and corners")
+            advice.append(words["borders"])
 
     tilt_x = np.array([g.tilt_x_deg for g in geometries])
     tilt_y = np.array([g.tilt_y_deg for g in geometries])
@@ -345,9 +385,9 @@ def compute_coverage(
     range_y = float(tilt_y.max() - tilt_y.min())
     progress["tilt"] = 0.5 * (min(1.0, range_x / goals.tilt_range_deg) + min(1.0, range_y / goals.tilt_range_deg))
     if range_x < goals.tilt_range_deg:
-        advice.append("tilt the board more: turn it left and right (about its vertical axis)")
+        advice.append(words["tilt_x"])
     if range_y < goals.tilt_range_deg:
-        advice.append("tilt the board more: tip it towards and away from the camera (about its horizontal axis)")
+        advice.append(words["tilt_y"])
 
     sizes = np.array([g.size for g in geometries])
     size_min, size_max = float(sizes.min()), float(sizes.max())
@@ -355,16 +395,16 @@ def compute_coverage(
     if progress["distance"] < 1.0:
         if size_max < goals.near_size:
             advice.append(
-                f"move the board closer (it spans at most {100 * size_max:.0f} % of the image; "
+                f"{words['closer']} (it spans at most {100 * size_max:.0f} % of the image; "
                 f"aim for {100 * goals.near_size:.0f} %)"
             )
         elif size_min > goals.far_size:
             advice.append(
-                f"move the board farther away (it spans at least {100 * size_min:.0f} % of the image; "
+                f"{words['farther']} (it spans at least {100 * size_min:.0f} % of the image; "
                 f"aim for {100 * goals.far_size:.0f} %)"
             )
         else:
-            advice.append("show the board at more distances, near and far")
+            advice.append(words["distances"])
 
     rotation_spread = translation_spread = None
     if poses is not None:
@@ -373,7 +413,7 @@ def compute_coverage(
         progress["pose_spread"] = min(1.0, (rotation_spread or 0.0) / goals.pose_rotation_spread_deg)
         if progress["pose_spread"] < 1.0:
             advice.append(
-                f"rotate the tracked target more (its orientations span {rotation_spread or 0.0:.0f} degrees; "
+                f"{words['rotate']} (its orientations span {rotation_spread or 0.0:.0f} degrees; "
                 f"aim for {goals.pose_rotation_spread_deg:.0f})"
             )
     return Coverage(

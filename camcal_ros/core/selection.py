@@ -16,7 +16,12 @@ counting and a *detail* sentence with the numbers):
    view (of the same image size) below ``min_view_difference``;
 6. ``duplicate pose``  -- known-pose mode: tracked pose within
    ``min_pose_translation_m`` *and* ``min_pose_rotation_deg`` of an accepted
-   view's (same image size).
+   view's (same image size). With ``camera_mount: tracked`` the tracked frame
+   carries the camera, so this compares the camera's poses (up to the fixed
+   mount: the same rotation angles, translations differing by at most the
+   mount's lever arm times the rotation), which is the diversity an
+   eye-in-hand calibration needs; tests 5 and 6 never look at the board's
+   place in the world.
 
 Confirmed still
 ---------------

@@ -411,7 +411,10 @@ class CalibrationSession:
         if tf is not None and not self.known_pose:
             raise ConfigurationError("poses from TF (pose_type: tf) need mode: known_pose")
         self._tf = tf
-        self._goals = CoverageGoals(min_grid_fraction=config.gates.min_coverage)
+        self._goals = CoverageGoals(
+            min_grid_fraction=config.gates.min_coverage,
+            camera_moves=self.known_pose and config.camera_mount == "tracked",  # a wrist camera: advice for it
+        )
         self._lock = threading.Lock()
         self._metadata = {
             "target": config.target.to_dict(),
