@@ -53,6 +53,8 @@
     pose_noise: auto                    # known_pose: tracked-pose noise auto (estimated) | fixed | exact
     pose_sigma_m: 0.0                   # pose_noise fixed: 1-sigma per axis of the tracked position, metres
     pose_sigma_deg: 0.0                 # pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees
+    pose_noise_expected_m: 0.001        # pose_noise auto: the tracker's spec (1-sigma per axis); an estimate over
+    pose_noise_expected_deg: 0.1        # twice it is a warning (model error hiding as pose noise); 0: no check
     robust_loss: none                   # solver loss per point: none | huber | cauchy
     robust_scale_px: 1.0                # scale of the robust loss, pixels
     outlier_k_sigma: 5.0                # reject points beyond k x the robust noise; a view losing half

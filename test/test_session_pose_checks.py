@@ -27,6 +27,7 @@ from camcal_ros.bag.messages import field as get
 from camcal_ros.bag.messages import pose_stamped_message, pose_to_matrix, stamp_to_ns
 from camcal_ros.bag.reader import BagReader
 from camcal_ros.bag.writer import BagWriter
+from camcal_ros.commands.calibrate_bag import default_params_path
 from camcal_ros.core.transforms import invert_transform, matrix_to_quaternion, quaternion_to_matrix
 
 SQUARE = 0.025
@@ -124,6 +125,7 @@ def test_the_unchanged_recording_passes_the_check(recording, tmp_path):
     report = json.loads((tmp_path / "r.json").read_text())
     assert "Pose check" not in report.get("message", ""), report.get("message")
     assert not any("square_size" in a for a in report["model_diagnostics"].get("advice", []))
+    assert "far above the tracker's spec" not in stdout + err
 
 
 def test_two_corrupted_poses_are_named_and_left_out(recording, tmp_path):
@@ -173,3 +175,21 @@ def test_a_board_three_percent_larger_is_measured_and_reported(tmp_path_factory,
     if code == 0:  # the gates may also refuse it; the warning is in the report when written
         report = json.loads((tmp_path / "r.json").read_text())
         assert any("target.square_size" in a for a in report["model_diagnostics"]["advice"])
+    # pose_noise auto absorbs the 3 % as millimetres of "tracker noise": far above the 1 mm spec
+    assert "far above the tracker's spec" in text, text
+    # with a tracker spec of 10 mm that much noise is no surprise: no warning
+    params = tmp_path / "params.yaml"
+    shipped = Path(default_params_path()).read_text()
+    params.write_text(shipped.replace("pose_noise_expected_m: 0.001", "pose_noise_expected_m: 0.01"))
+    code, stdout, err = _calibrate(path, tmp_path, "--params", params)
+    assert "far above the tracker's spec" not in stdout + err
+    assert "the board measures 3.0 % larger" in stdout + err
+
+
+def test_pose_noise_expected_refuses_millimetres_typed_as_metres():
+    from camcal_ros.core.config import SessionConfig
+    from camcal_ros.core.errors import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match="pose_noise_expected_m: must be in"):
+        SessionConfig.from_params({"pose_noise_expected_m": 1.0})
+    assert SessionConfig.from_params({"pose_noise_expected_deg": 0.0}).pose_noise_expected_deg == 0.0

@@ -222,6 +222,15 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     ),
     "pose_sigma_m": ("pose_noise fixed: 1-sigma per axis of the tracked position, metres", None),
     "pose_sigma_deg": ("pose_noise fixed: 1-sigma per axis of the tracked orientation, degrees", None),
+    "pose_noise_expected_m": (
+        "pose_noise auto: the tracker's 1-sigma position accuracy per axis (its spec), metres; an estimate "
+        "over twice this is a warning (a model error hiding as pose noise); 0: no check",
+        None,
+    ),
+    "pose_noise_expected_deg": (
+        "pose_noise auto: the tracker's 1-sigma orientation accuracy per axis, degrees; as pose_noise_expected_m",
+        None,
+    ),
     "robust_loss": ("solver loss per point: none | huber | cauchy", None),
     "robust_scale_px": ("scale of the robust loss, pixels", None),
     "outlier_k_sigma": (
@@ -484,6 +493,12 @@ class SessionConfig:
     pose_sigma_m, pose_sigma_deg : float
         ``pose_noise: fixed``: 1-sigma per axis of the tracked frame's position
         (metres, world frame) and orientation (degrees, about its origin).
+    pose_noise_expected_m, pose_noise_expected_deg : float
+        ``pose_noise: auto``: what the tracker's spec says its 1-sigma per axis
+        is. An estimate over twice either is reported: the images disagree with
+        the poses beyond tracker noise, which is how a model error (a wrong
+        square size, a too simple lens model, an unestimated offset) looks
+        while the RMS stays low. 0 switches that check off.
     robust_loss : str
         Per-point loss of the solver: ``"none"`` (least squares), ``"huber"``
         or ``"cauchy"`` (scale ``robust_scale_px``).
@@ -524,6 +539,9 @@ class SessionConfig:
     pose_noise: str = "auto"
     pose_sigma_m: float = 0.0
     pose_sigma_deg: float = 0.0
+    # 1 mm / 0.1 deg: a robot arm's absolute accuracy or a mocap system's, with margin
+    pose_noise_expected_m: float = 0.001
+    pose_noise_expected_deg: float = 0.1
     robust_loss: str = "none"
     robust_scale_px: float = 1.0
     # 5 sigma: a Gaussian 2-D residual exceeds it with probability exp(-12.5) ~ 4e-6,
@@ -934,6 +952,15 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
         f"pose_sigma_m: must be in [0, 0.05] metres, got {v['pose_sigma_m']} (millimetres typed as metres?)",
     )
     need(0.0 <= v["pose_sigma_deg"] <= 3.0, f"pose_sigma_deg: must be in [0, 3] degrees, got {v['pose_sigma_deg']}")
+    need(
+        0.0 <= v["pose_noise_expected_m"] <= 0.05,
+        f"pose_noise_expected_m: must be in [0, 0.05] metres, got {v['pose_noise_expected_m']} (millimetres typed "
+        "as metres?)",
+    )
+    need(
+        0.0 <= v["pose_noise_expected_deg"] <= 3.0,
+        f"pose_noise_expected_deg: must be in [0, 3] degrees, got {v['pose_noise_expected_deg']}",
+    )
     if v["pose_noise"] == "fixed" and v["pose_sigma_m"] == 0 and v["pose_sigma_deg"] == 0:
         problems.append("pose_noise: fixed needs pose_sigma_m or pose_sigma_deg > 0 (or use exact / auto)")
 

@@ -344,6 +344,40 @@ def square_size_warning(measured_m: float, sigma_m: float, configured_m: float) 
     )
 
 
+#: An estimated pose noise over this many times the tracker's spec (pose_noise_expected_*) is reported:
+#: the estimate from 15-40 views is good to 10-20 %, and specs are rounded up.
+POSE_NOISE_SPEC_FACTOR = 2.0
+
+
+def pose_noise_warnings(result: CalibrationResult, expected_m: float, expected_deg: float) -> list[str]:
+    """The warning when ``pose_noise: auto`` estimated far more noise than the tracker's spec ([] if not).
+
+    Parameters
+    ----------
+    result : CalibrationResult
+        A known-pose result (``pose_sigma_m`` metres, ``pose_sigma_rad`` radians, per axis).
+    expected_m, expected_deg : float
+        ``pose_noise_expected_m`` / ``_deg``; 0 skips that component.
+    """
+    if getattr(result, "pose_noise", "") != "auto":
+        return []
+    parts = []
+    sigma_m, sigma_rad = result.pose_sigma_m, result.pose_sigma_rad
+    if expected_m > 0 and sigma_m is not None and sigma_m > POSE_NOISE_SPEC_FACTOR * expected_m:
+        parts.append(f"{1e3 * sigma_m:.3g} mm ({sigma_m / expected_m:.1f} x pose_noise_expected_m {expected_m:g} m)")
+    if expected_deg > 0 and sigma_rad is not None and math.degrees(sigma_rad) > POSE_NOISE_SPEC_FACTOR * expected_deg:
+        deg = math.degrees(sigma_rad)
+        parts.append(f"{deg:.3g}° ({deg / expected_deg:.1f} x pose_noise_expected_deg {expected_deg:g}°)")
+    if not parts:
+        return []
+    return [
+        f"the estimated tracked-pose noise, {' and '.join(parts)}, is far above the tracker's spec: the images "
+        "disagree with the poses beyond tracker noise, which is how a model error looks while the RMS stays low "
+        "(a wrong target.square_size, a lens model too simple, a board that is not flat, an unestimated target "
+        "offset, unsynchronised clocks); find it, or set pose_noise_expected_m/_deg to the tracker's real accuracy"
+    ]
+
+
 @dataclass(frozen=True)
 class _Pending:
     view: View
@@ -1227,6 +1261,8 @@ class CalibrationSession:
                 left_out += by_solver
             except CalibrationError:
                 pass  # keep the first result; its views_rejected name the views
+        if self.known_pose:
+            warnings += pose_noise_warnings(result, cfg.pose_noise_expected_m, cfg.pose_noise_expected_deg)
         if warnings:
             diagnostics = dict(result.model_diagnostics or {})
             diagnostics["advice"] = [*diagnostics.get("advice", []), *warnings]
