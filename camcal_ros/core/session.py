@@ -1271,7 +1271,8 @@ class CalibrationSession:
             )
             with self._lock:
                 for warning in warnings:
-                    self._warn(warning)
+                    if warning not in self._warnings:  # once, however often the user calibrates
+                        self._warn(warning)
         return SessionSolve(result, views, tuple(left_out), check, tuple(warnings))
 
     def _check_poses(self, views: tuple[View, ...], size: ImageSize):
