@@ -488,6 +488,7 @@ def _solve_known_poses(args: argparse.Namespace, session, by_stamp: dict[int, st
     from ..core.calibrate import calibrate_known_poses
     from ..core.errors import CalibrationError
     from ..core.pose_checks import check_poses_against_views
+    from ..core.session import pose_noise_warnings
 
     mount = args.camera_mount or "static"
     tracked = mount == "tracked"
@@ -544,6 +545,12 @@ def _solve_known_poses(args: argparse.Namespace, session, by_stamp: dict[int, st
         raise
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise CalibrationError(f"calibration failed: {type(exc).__name__}: {exc}") from exc
+    # the session's rule: pose noise far above the tracker's spec is a model error hiding (printed as "model check")
+    spec = pose_noise_warnings(result, cfg.pose_noise_expected_m, cfg.pose_noise_expected_deg)
+    if spec:
+        diagnostics = dict(result.model_diagnostics or {})
+        diagnostics["advice"] = [*diagnostics.get("advice", []), *spec]
+        result = dataclasses.replace(result, model_diagnostics=diagnostics)
     return result, views, check
 
 
