@@ -193,7 +193,11 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "gates.min_views": ("gate: fewest views used", (1, 100000)),
     "selection.min_sharpness": ("1 / edge width in px (in focus: 0.5-1); 0 disables", None),
     "selection.max_motion_px": ("a view needs mean corner motion since the previous detection below this, px", None),
-    "selection.motion_window_s": ("... and that detection this recent (> frame interval), seconds; 0 disables", None),
+    "selection.motion_window_s": (
+        "... and that detection this recent (> frame interval), seconds; frames further apart than this are "
+        "isolated stills (known_pose: the poses must show them still); 0 disables",
+        None,
+    ),
     "selection.min_view_difference": ("L1 distance in (x, y, size, skew) to every accepted view", None),
     "selection.min_pose_translation_m": ("known_pose: a pose closer than this (metres) ...", None),
     "selection.min_pose_rotation_deg": ("... and this (degrees) to an accepted one is a duplicate", None),
@@ -406,8 +410,10 @@ class SelectionConfig:
         A frame is taken only if confirmed still: the previous detection is at
         most this much older and within ``max_motion_px``; the first detection
         after a longer gap is only the reference (``unconfirmed motion``). Keep
-        it above the frame interval; 0 switches the motion test off (isolated
-        still images).
+        it above the frame interval. Frames further apart than this (no frame
+        in between) are isolated stills, taken without it (in known-pose mode
+        only if the poses show the tracked frame still; :mod:`.selection`);
+        0 switches the motion test off.
     min_view_difference : float
         Smallest L1 distance, in ROS camera_calibration's normalised
         ``(x, y, size, skew)`` view parameters, to every accepted view.

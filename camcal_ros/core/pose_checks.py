@@ -308,10 +308,7 @@ def _convention_message(fixes: tuple[str, ...], mount: str, given: dict, best: d
     if "millimetres" in fixes:
         parts.append("the translations look like millimetres: give them in metres (divide by 1000)")
     if "w_first" in fixes:
-        parts.append(
-            "the quaternions look like w x y z read as x y z w: reorder them to x y z w "
-            "(geometry_msgs order), or state the order (quaternion_order: wxyz)"
-        )
+        parts.append("the quaternions look like w x y z read as x y z w: reorder them to x y z w (geometry_msgs order)")
     if "x_first" in fixes:
         parts.append("the quaternions look like x y z w read as w x y z: state the order as xyzw")
     if "invert" in fixes:
