@@ -193,3 +193,18 @@ def test_pose_noise_expected_refuses_millimetres_typed_as_metres():
     with pytest.raises(ConfigurationError, match="pose_noise_expected_m: must be in"):
         SessionConfig.from_params({"pose_noise_expected_m": 1.0})
     assert SessionConfig.from_params({"pose_noise_expected_deg": 0.0}).pose_noise_expected_deg == 0.0
+
+
+def test_a_tf_lookup_the_wrong_way_round_names_the_frames_to_swap(tmp_path):
+    """pose_type tf with world_frame and tracked_frame swapped: the poses come out inverted."""
+    recording = tmp_path / "arm.mcap"
+    code, _, err = run_cli(
+        "synth", "--output", recording, "--pose-type", "tf", "--views", "16", "--seed", "1", "--resolution", "320x240"
+    )
+    assert code == 0, err
+    code, _, err = run_cli(
+        "calibrate", recording, "--pose-type", "tf", "--world-frame", "tool0", "--tracked-frame", "world",
+        "-o", tmp_path / "c.yaml",
+    )  # fmt: skip
+    assert code != 0 and "do not fit the images, so nothing was solved" in err, err
+    assert "On /tf (tool0 -> world): the lookup runs the wrong way: swap world_frame and tracked_frame" in err
