@@ -45,6 +45,7 @@
     check:                              # ~/check: drift check of the views since the last ~/reset
       alpha: 0.01                       # family-wise false-alarm level (Holm), in (0, 1)
       min_views: 4                      # fewer views: cannot tell
+      noise_tolerance: 1.25             # corner noise up to 1.25x the calibration's is not drift
     output_dir: ''                      # every file is written inside this directory (~ expanded); '': ~/.ros/camcal/<camera_name>
     camera_name: camera                 # camera_name in the written YAML
     queue_size: 5                       # frames waiting for detection (oldest dropped when full)

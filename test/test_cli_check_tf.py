@@ -15,12 +15,13 @@ Issue 13 saw the drift check alarm (residuals at 8 sigma, static mount,
   noise depends on the views (apparent square size, tilt): the two seeds' view
   sets differ and so does their noise (0.0248 vs 0.0277 px self-calibrated,
   without joint noise; the checks swap verdicts when the recordings swap roles),
-  and with joint noise the tracked-pose noise realisation adds to it. That is
-  a limitation of the residual test in core/drift_check.py (not changed here;
-  reported), not of the TF path.
+  and with joint noise the tracked-pose noise realisation adds to it. The
+  residual test now tolerates corner noise up to ``check.noise_tolerance``
+  (1.25) times the calibration's (core/drift_check.py), which a moved or
+  refocused camera exceeds by far.
 
 So this file asserts what the check must get right with pose_type tf: the
-unchanged camera's parameters are all consistent, and a camera moved by 3 mm
+unchanged camera is consistent (every parameter group and the residuals), and a camera moved by 3 mm
 (the world -> base_link edge on /tf_static shifted, i.e. the camera moved
 relative to the robot) is reported as drift of its position.
 """
@@ -108,12 +109,12 @@ def test_two_seeds_of_the_arm_scene_are_the_same_camera(deployed):
     assert differ >= {"seed"}
 
 
-def test_unchanged_camera_parameters_are_consistent_with_pose_type_tf(deployed):
+def test_unchanged_camera_is_consistent_with_pose_type_tf(deployed):
     directory, paths = deployed
-    _, check = _check(directory, paths[2])
+    code, check = _check(directory, paths[2])
     groups = {t["group"]: t for t in check["tests"]}
     assert PARAMETER_GROUPS <= set(groups), set(groups)
-    assert not set(check["drifted"]) & PARAMETER_GROUPS, check["message"]
+    assert code == 0 and check["verdict"] == "consistent", check["message"]
 
 
 def test_a_camera_moved_by_3_mm_alarms_on_its_position_with_pose_type_tf(deployed):

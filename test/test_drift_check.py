@@ -30,7 +30,7 @@ T_CAMERA_TRACKED = make_transform(rodrigues_to_matrix([0.0, 0.1, 0.0]), [0.02, -
 T_WORLD_TARGET = make_transform(np.eye(3), [0.3, 0.2, 0.0])
 
 
-def eye_to_hand(rng, n_views, K=K_TRUE, T_camera_world=T_CAMERA_WORLD):
+def eye_to_hand(rng, n_views, K=K_TRUE, T_camera_world=T_CAMERA_WORLD, noise_px=0.3):
     """Views of the board on a tracked frame seen by a camera at ``T_camera_world``.
 
     The tracked poses are exact in the world; the images come from the camera
@@ -39,7 +39,7 @@ def eye_to_hand(rng, n_views, K=K_TRUE, T_camera_world=T_CAMERA_WORLD):
     """
     poses = random_poses(rng, n_views, OBJ, K=K)  # T_camera_target
     T_world_tracked = [invert_transform(T_camera_world) @ T for T in poses]
-    o, i = observe(rng, OBJ, poses, K=K)
+    o, i = observe(rng, OBJ, poses, K=K, noise_px=noise_px)
     return o, i, T_world_tracked
 
 

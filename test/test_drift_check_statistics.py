@@ -21,7 +21,7 @@ from calibration_scenes import IMAGE_SIZE, K_TRUE
 from test_drift_check import T_CAMERA_WORLD, eye_to_hand, moved
 
 from camcal_ros.core import calibrate_known_poses, calibrate_planar
-from camcal_ros.core.drift_check import DeployedCalibration, Verdict, check_drift
+from camcal_ros.core.drift_check import DEFAULT_NOISE_TOLERANCE, DeployedCalibration, Verdict, check_drift
 from camcal_ros.core.transforms import make_transform, rodrigues_to_matrix
 
 ALPHA = 0.05
@@ -40,7 +40,16 @@ def noisy_poses(rng, poses, sigma_m, sigma_rad):
 
 
 def trial(
-    seed, mode, n_calibration=20, n_check=8, K=K_TRUE, T_camera_world=T_CAMERA_WORLD, pose_sigma=None, auto=False
+    seed,
+    mode,
+    n_calibration=20,
+    n_check=8,
+    K=K_TRUE,
+    T_camera_world=T_CAMERA_WORLD,
+    pose_sigma=None,
+    auto=False,
+    check_noise_px=0.3,
+    noise_tolerance=DEFAULT_NOISE_TOLERANCE,
 ):
     rng = np.random.default_rng(seed)
     o, i, T = eye_to_hand(rng, n_calibration)
@@ -54,10 +63,10 @@ def trial(
         deployed = DeployedCalibration.from_result(calibrate_planar(o, i, IMAGE_SIZE))
     else:
         deployed = DeployedCalibration.from_result(calibrate_known_poses(o, i, T, IMAGE_SIZE, **noise))
-    o, i, T = eye_to_hand(rng, n_check, K=K, T_camera_world=T_camera_world)
+    o, i, T = eye_to_hand(rng, n_check, K=K, T_camera_world=T_camera_world, noise_px=check_noise_px)
     if pose_sigma is not None:
         T = noisy_poses(rng, T, *pose_sigma)
-    return check_drift(deployed, o, i, None if mode == "planar" else T, alpha=ALPHA)
+    return check_drift(deployed, o, i, None if mode == "planar" else T, alpha=ALPHA, noise_tolerance=noise_tolerance)
 
 
 @pytest.mark.parametrize(
@@ -76,13 +85,25 @@ def trial(
     ids=["known_poses", "planar", "pose_noise", "pose_noise_auto", "weak_calibration"],
 )
 def test_unchanged_camera_false_alarms_at_the_stated_level(mode, kwargs):
-    results = [trial(1000 + s, mode, **kwargs) for s in range(TRIALS)]
+    # the strict test (noise_tolerance 1): the same corner noise in calibration and check
+    results = [trial(1000 + s, mode, noise_tolerance=1.0, **kwargs) for s in range(TRIALS)]
     assert all(r.verdict is not Verdict.CANNOT_TELL for r in results)
     false_alarms = sum(r.verdict is Verdict.DRIFT for r in results)
     assert false_alarms <= MAX_FALSE_ALARMS, [r.message for r in results if r.verdict is Verdict.DRIFT]
     # the residual test is calibrated, not merely conservative: its p-values average ~0.5
     p = np.array([r.test("residuals").p_value for r in results])
     assert 0.35 < p.mean() < 0.65  # mean of 60 U(0,1): std 0.037, so +-4 std
+
+
+def test_new_views_with_somewhat_noisier_corners_are_not_drift_by_default():
+    """Corner noise varies with the views (distance, tilt, light): 15 % more of it on the new
+    views alarms the strict test nearly always, and the default tolerance (1.25) not more
+    often than alpha allows; the camera itself did not change."""
+    strict = [trial(4000 + s, "known_poses", check_noise_px=0.345, noise_tolerance=1.0) for s in range(20)]
+    assert sum(r.verdict is Verdict.DRIFT for r in strict) >= 15, [r.message for r in strict]
+    default = [trial(4000 + s, "known_poses", check_noise_px=0.345) for s in range(TRIALS)]
+    false_alarms = sum(r.verdict is Verdict.DRIFT for r in default)
+    assert false_alarms <= MAX_FALSE_ALARMS, [r.message for r in default if r.verdict is Verdict.DRIFT]
 
 
 def test_camera_moved_2mm_is_caught():

@@ -33,7 +33,7 @@ def test_every_parameter_says_what_it_does():
 
 def test_the_check_defaults_are_the_drift_checks():
     from camcal_ros.core.config import SessionConfig
-    from camcal_ros.core.drift_check import DEFAULT_ALPHA, DEFAULT_MIN_VIEWS
+    from camcal_ros.core.drift_check import DEFAULT_ALPHA, DEFAULT_MIN_VIEWS, DEFAULT_NOISE_TOLERANCE
 
     check = SessionConfig().check
-    assert (check.alpha, check.min_views) == (DEFAULT_ALPHA, DEFAULT_MIN_VIEWS)
+    assert (check.alpha, check.min_views, check.noise_tolerance) == (DEFAULT_ALPHA, DEFAULT_MIN_VIEWS, DEFAULT_NOISE_TOLERANCE)

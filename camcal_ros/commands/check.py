@@ -199,7 +199,9 @@ def check_recording(
     views = session.observations().views
     alpha = spec.alpha if spec.alpha is not None else config.check.alpha
     min_views = spec.min_views if spec.min_views is not None else config.check.min_views
-    result = check_views(deployed, views, alpha=alpha, min_views=min_views)  # notes say what was left out
+    result = check_views(
+        deployed, views, alpha=alpha, min_views=min_views, noise_tolerance=config.check.noise_tolerance
+    )  # notes say what was left out
     frames = {
         "images": summary.images,
         "poses": summary.poses,

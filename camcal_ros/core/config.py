@@ -237,6 +237,11 @@ _SESSION_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "selection.max_views": ("most views kept", (1, 100000)),
     "check.alpha": ("~/check: family-wise false-alarm level of the drift check (Holm), in (0, 1)", None),
     "check.min_views": ("~/check: fewer views since the last reset: cannot tell", (1, 100000)),
+    "check.noise_tolerance": (
+        "~/check: corner noise up to this factor times the calibration's is not drift (it varies with distance, "
+        "tilt, light), >= 1",
+        None,
+    ),
     "output_dir": ("every file is written inside this directory; empty: ~/.ros/camcal/<camera_name>", None),
     "camera_name": ("camera_name of the written YAML", None),
     "queue_size": ("frames waiting for detection; the oldest is dropped when full", (1, 1000)),
@@ -430,10 +435,13 @@ class CheckConfig:
         :func:`camcal_ros.core.drift_check.check_views`).
     min_views : int
         Fewer views: "cannot tell".
+    noise_tolerance : float
+        ``noise_tolerance`` of :func:`camcal_ros.core.drift_check.check_views`.
     """
 
     alpha: float = 0.01  # drift_check.DEFAULT_ALPHA (a test keeps them equal)
     min_views: int = 4  # drift_check.DEFAULT_MIN_VIEWS
+    noise_tolerance: float = 1.25  # drift_check.DEFAULT_NOISE_TOLERANCE
 
 
 @dataclass(frozen=True)
@@ -954,6 +962,10 @@ def _semantic_problems(v: dict[str, Any]) -> list[str]:
     need(side == 0 or side >= 64, f"target.search_max_side: must be 0 (full resolution) or at least 64, got {side}")
     need(0.0 < v["check.alpha"] < 1.0, f"check.alpha: must be a probability in (0, 1), got {v['check.alpha']}")
     need(v["check.min_views"] >= 1, f"check.min_views: must be at least 1, got {v['check.min_views']}")
+    need(
+        math.isfinite(v["check.noise_tolerance"]) and v["check.noise_tolerance"] >= 1.0,
+        f"check.noise_tolerance: a factor >= 1 on the calibration's corner noise, got {v['check.noise_tolerance']}",
+    )
     need(v["gates.max_rms_px"] > 0, f"gates.max_rms_px: must be positive, got {v['gates.max_rms_px']}")
     need(v["gates.max_rel_std_f"] > 0, f"gates.max_rel_std_f: must be positive, got {v['gates.max_rel_std_f']}")
     need(0.0 <= v["gates.min_coverage"] <= 1.0, f"gates.min_coverage: must be in [0, 1], got {v['gates.min_coverage']}")

@@ -24,7 +24,10 @@ differences one standard deviation along each principal axis of ``Sigma``).
 Its degrees of freedom are ``2N`` (known poses) or ``2N - 6V`` (planar). Because
 ``sigma_px`` was itself estimated with ``nu`` degrees of freedom,
 ``(X^2 / dof)`` is compared with ``F(dof, nu)``, not ``chi2(dof) / dof``: with a
-few thousand residuals on each side the difference matters.
+few thousand residuals on each side the difference matters. The null hypothesis
+is "the new views' noise is at most ``noise_tolerance`` times ``sigma_px``": the
+statistic is ``X^2 / (dof tau^2)``, and the parameter groups below use the new
+views' own noise level, clipped to ``[1, tau] sigma_px``.
 
 **Parameter groups** (``"focal"``, ``"principal_point"``, ``"distortion"``, and
 in the known-pose modes ``"position"`` and ``"orientation"``). The same solver
@@ -78,6 +81,7 @@ from .transforms import invert_transform, make_transform, matrix_to_rodrigues, r
 __all__ = [
     "DEFAULT_ALPHA",
     "DEFAULT_MIN_VIEWS",
+    "DEFAULT_NOISE_TOLERANCE",
     "CannotTell",
     "DeployedCalibration",
     "DriftCheckResult",
@@ -96,6 +100,13 @@ DEFAULT_ALPHA = 0.01
 #: is far from its linearisation); from 4 views on both modes hold alpha, and
 #: known-pose checks already catch a 2 mm move or a 0.3 % focal change.
 DEFAULT_MIN_VIEWS = 4
+
+#: Corner noise of the new views up to this factor times the calibration's
+#: ``sigma_px`` is not drift. Corner noise depends on the views (distance, tilt,
+#: light, blur): with a few thousand residuals a 10 % difference is already 3-5
+#: sigma of a test that assumes equal noise, and an unchanged camera would alarm.
+#: A camera that moved or refocused shows systematic residuals far above it.
+DEFAULT_NOISE_TOLERANCE = 1.25
 
 #: Step (radians, metres) of the numerical pose Jacobian of planar views: small
 #: against any board pose, far above double rounding at metre scale.
@@ -584,11 +595,19 @@ def _change_test(group: str, names, delta: np.ndarray, C: np.ndarray, magnitude:
     )
 
 
-def _group_tests(deployed: DeployedCalibration, model: _Model, estimate) -> list[GroupTest]:
-    """Change of every parameter group between the deployed and the new estimate."""
+def _group_tests(deployed: DeployedCalibration, model: _Model, estimate, tau: float) -> list[GroupTest]:
+    """Change of every parameter group between the deployed and the new estimate.
+
+    The new estimate's covariance is taken at the new views' own noise level,
+    clipped to ``[1, tau]`` times the deployed ``sigma_px`` (module docstring).
+    """
     names_old = deployed.parameter_names
     names_new = tuple(estimate.parameter_names)
-    cov_new = estimate.covariance_for_noise(deployed.sigma_px) if estimate.sigma_px > 0 else estimate.covariance
+    if estimate.sigma_px > 0:
+        ratio = min(max(estimate.sigma_px / deployed.sigma_px, 1.0), tau) if deployed.sigma_px > 0 else 1.0
+        cov_new = estimate.covariance_for_noise(deployed.sigma_px * ratio)
+    else:
+        cov_new = estimate.covariance
     common = [n for n in names_old if n in names_new]
     tests: list[GroupTest] = []
 
@@ -712,6 +731,7 @@ def check_drift(
     alpha: float = DEFAULT_ALPHA,
     min_views: int = DEFAULT_MIN_VIEWS,
     mode: str | None = None,
+    noise_tolerance: float = DEFAULT_NOISE_TOLERANCE,
 ) -> DriftCheckResult:
     """Score new views against a deployed calibration (module docstring).
 
@@ -735,6 +755,10 @@ def check_drift(
     mode : str, optional
         ``"planar"`` checks only the intrinsics of a known-pose calibration
         (the extrinsic marginalised); default the calibration's mode.
+    noise_tolerance : float
+        ``tau >= 1``: new views whose corner noise is up to ``tau`` times the
+        calibration's ``sigma_px`` are consistent (:data:`DEFAULT_NOISE_TOLERANCE`;
+        1 is the strict test).
 
     Returns
     -------
@@ -744,10 +768,15 @@ def check_drift(
     ------
     InvalidInputError
         Mismatched or non-finite views, poses missing in a known-pose mode, a
-        bad ``alpha``, a known-pose mode asked of a planar calibration.
+        bad ``alpha`` or ``noise_tolerance``, a known-pose mode asked of a planar calibration.
     """
     if not (0.0 < float(alpha) < 1.0):
         raise InvalidInputError(f"alpha must be a false-alarm probability in (0, 1), got {alpha!r}")
+    if not (math.isfinite(float(noise_tolerance)) and float(noise_tolerance) >= 1.0):
+        raise InvalidInputError(
+            f"noise_tolerance must be a factor >= 1 on the calibration's corner noise, got {noise_tolerance!r}"
+        )
+    tau = float(noise_tolerance)
     alpha = float(alpha)
     if mode is not None and mode != deployed.mode:
         if mode != "planar":
@@ -825,13 +854,14 @@ def check_drift(
     n_used = int(sum(len(o) for o in obj))
     expected = deployed.sigma_px * math.sqrt(max(dof, 0) / max(n_used, 1))
     residual = _scored(
-        GroupTest("residuals", (), (), (), rms, "px", chi2 / max(dof, 1), dof, math.nan), deployed.degrees_of_freedom
+        GroupTest("residuals", (), (), (), rms, "px", chi2 / max(dof, 1) / tau**2, dof, math.nan),
+        deployed.degrees_of_freedom,
     )
     tests = [residual]
     estimate: dict = {}
     try:
         new = _reestimate(deployed, views, obj, img, tracked_or_pose if not planar else None)
-        tests += _group_tests(deployed, model, new)
+        tests += _group_tests(deployed, model, new, tau)
         estimate = {k: v for k, v in new.to_dict().items() if k not in ("residuals", "residual_view", "residual_point")}
     except (CalibrationError, np.linalg.LinAlgError, ValueError) as exc:
         notes.append(f"parameters not re-estimated on the new views: {exc}")
@@ -888,6 +918,7 @@ def check_views(
     alpha: float = DEFAULT_ALPHA,
     min_views: int = DEFAULT_MIN_VIEWS,
     mode: str | None = None,
+    noise_tolerance: float = DEFAULT_NOISE_TOLERANCE,
 ) -> DriftCheckResult:
     """:func:`check_drift` of a session's views (what the node's ``~/check`` scores).
 
@@ -901,7 +932,7 @@ def check_views(
         known-pose modes, ``T_world_tracked``). Views at another image size than
         the calibration's, and in a known-pose mode views without a pose, are
         left out; the result's ``notes`` say how many.
-    alpha, min_views, mode
+    alpha, min_views, mode, noise_tolerance
         As :func:`check_drift`.
     """
     size = tuple(deployed.image_size)
@@ -915,6 +946,7 @@ def check_views(
         alpha=alpha,
         min_views=min_views,
         mode=mode,
+        noise_tolerance=noise_tolerance,
     )
     if len(kept) < len(views):
         note = (

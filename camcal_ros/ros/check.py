@@ -82,7 +82,11 @@ class CheckService:
         try:
             deployed = DeployedCalibration.from_result(published.solve.result)
             result = check_views(
-                deployed, views, alpha=self._config.check.alpha, min_views=self._config.check.min_views
+                deployed,
+                views,
+                alpha=self._config.check.alpha,
+                min_views=self._config.check.min_views,
+                noise_tolerance=self._config.check.noise_tolerance,
             )
         except CalibrationError as exc:
             return False, f"check failed: {exc}; the views are kept"

@@ -165,7 +165,7 @@ def test_save_writes_the_versioned_report_that_camcal_report_reads(ros, tmp_path
     assert report["source"] == {
         "kind": "node", "node": "/camcal", "image_topic": "/rep/image_raw", "pose_topic": "/rep/pose",
     }  # fmt: skip
-    assert report["config"]["check"] == {"alpha": 0.01, "min_views": 4}
+    assert report["config"]["check"] == {"alpha": 0.01, "min_views": 4, "noise_tolerance": 1.25}
     assert len(report["image_points"]) == len(report["residuals"])
     assert len(report["views"]["observations"]) >= 12
     html = tmp_path / "report.html"
