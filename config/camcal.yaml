@@ -74,4 +74,7 @@
     rectify_alpha: 0.0                  # P of CameraInfo: 0 only valid pixels .. 1 every source pixel
     tracked_frame: ''                   # TF name of the tracked body (pose_type tf: required); empty: child_frame_id
     target_frame: calibration_target    # TF name of the target (T_tracked_target, estimate_target_offset)
+    publish_tf: true                    # calibrated transforms on /tf_static (false: ~/extrinsic only)
+    tf_child_frame: ""                  # e.g. camera_link: publish world (or tracked) -> camera_link, composed
+                                        #   with the URDF's camera_link -> optical from /tf_static; "": optical
     journal: true                       # append accepted views to output_dir/journal_NNNN.mcap (resume)

@@ -136,7 +136,10 @@ _EVENT_JSON_SCHEMA = {
         "event": {"enum": ["start", "reset"]},
         "format_version": {"type": "integer"},
         "resumed": {"type": "boolean", "description": "start: this session continued the earlier journals"},
-        "metadata": {"type": "object", "description": "start: the session's target, mode, camera_name"},
+        "metadata": {
+            "type": "object",
+            "description": "start: the session's target, mode, camera_name, camera_mount (static or tracked)",
+        },
         "library": {"type": "string"},
     },
     "required": ["event"],
@@ -795,6 +798,17 @@ def load_journals(output_dir: PathLike) -> JournalSet:
         raise FileFormatError(
             f"the journals in {output_dir} were taken with different targets ({listing}); "
             "move the old journal files away or start with resume: false"
+        )
+    mounts = {f.metadata["camera_mount"] for f in used if f.views and "camera_mount" in f.metadata}
+    if len(mounts) > 1:
+        listing = "; ".join(
+            f"{Path(f.path).name}: camera_mount {f.metadata.get('camera_mount', 'not recorded')}"
+            for f in used
+            if f.views
+        )
+        raise FileFormatError(
+            f"the journals in {output_dir} were taken with different camera mounts ({listing}); "
+            "move the journal files of the other mount away or start with resume: false"
         )
     views = tuple(v for f in files[start:] for v in f.views)
     metadata = next((dict(f.metadata) for f in reversed(used) if f.metadata), {})

@@ -381,6 +381,7 @@ def build_report(
     comparison: dict | None,
     status: dict,
     left_out=(),
+    edges=None,
 ) -> dict:
     """The JSON report (:func:`camcal_ros.report.schema.build_report`, versioned) of a recording.
 
@@ -430,6 +431,7 @@ def build_report(
         },
         truth=truth,
         comparison=comparison,
+        edges=edges,
     )
     report["recording"] = report["source"]
     return report
@@ -574,6 +576,10 @@ def register(subparsers) -> None:
     p.add_argument("--world-frame", help="frame of the poses (pose_type tf: the root of the lookup, e.g. world)")
     p.add_argument("--tracked-frame", help="pose_type tf: the frame looked up, e.g. tool0")
     p.add_argument(
+        "--tf-child-frame",
+        help="the camera's joint ends in this frame (e.g. camera_link; its -> optical from the bag's /tf_static)",
+    )
+    p.add_argument(
         "--camera-mount",
         choices=list(CAMERA_MOUNTS),
         help="static: camera fixed, target on the tracked frame; tracked: eye-in-hand (default: from the params)",
@@ -616,6 +622,7 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
         "world_frame",
         "tracked_frame",
         "camera_mount",
+        "tf_child_frame",
     ):
         value = getattr(args, key, None)
         if value is not None:
@@ -640,6 +647,7 @@ def run_one(args: argparse.Namespace) -> int:
     from ..core.errors import CalibrationError, InsufficientDataError
     from ..core.fileio import atomic_write
     from ._console import Progress
+    from .joint_output import recording_edges, write_joint
 
     params_path = args.params if args.params is not None else default_params_path()
     config, node_params = load_parameters(params_path, overrides_from_args(args), args.node_name)
@@ -721,12 +729,11 @@ def run_one(args: argparse.Namespace) -> int:
 
     alpha = float(node_params.get("rectify_alpha", 0.0))
     calibration = CameraCalibration.from_result(result, camera_name=config.camera_name, alpha=alpha)
-    report = None
-    if args.report:
-        views = solved.views
-        report = build_report(result, views, summary, reader, config, truth, comparison, status, left_out)
+    edges = recording_edges(result, reader, config, node_params, image_topic)  # as the node would publish them
+    report = build_report(result, solved.views, summary, reader, config, truth, comparison, status, left_out, edges)
     write_camera_yaml(args.output, calibration)
-    if report is not None:
+    if args.report:
         atomic_write(args.report, json.dumps(report, indent=1) + "\n")
-    print(f"wrote {args.output}" + (f" and {args.report}" if args.report else ""))
+    joint = write_joint(Path(args.output).parent, report["calibrated_joint"])
+    print(f"wrote {args.output}" + (f" and {args.report}" if args.report else "") + (f" and {joint}" if joint else ""))
     return 0

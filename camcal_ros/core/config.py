@@ -152,6 +152,15 @@ NODE_PARAMETERS: dict[str, NodeParameter] = {
         "pose_type tf: the frame looked up; empty: the pose messages' child_frame_id (TransformStamped) or 'tracked'",
     ),
     "target_frame": NodeParameter("calibration_target", "TF name of the target frame (T_tracked_target)"),
+    "publish_tf": NodeParameter(
+        True, "publish the calibrated transforms on /tf_static (false: ~/extrinsic only, the TF tree untouched)"
+    ),
+    "tf_child_frame": NodeParameter(
+        "",
+        "frame the camera's calibrated transform is published to, e.g. camera_link: world (camera_mount "
+        "tracked: tracked_frame) -> tf_child_frame, composed with the URDF's tf_child_frame -> optical_frame "
+        "from /tf_static, so that edge keeps its one parent; empty: the optical frame",
+    ),
     "journal": NodeParameter(
         True,
         "append every accepted view to output_dir/journal_NNNN.mcap as it is accepted (on disk "

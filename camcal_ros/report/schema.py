@@ -30,6 +30,24 @@ Everything :meth:`CalibrationResult.to_dict` holds (intrinsics, distortion,
     The options the calibration ran with (optional).
 ``ground_truth``, ``truth_comparison``
     Synthetic data only (:func:`camcal_ros.report.truth.compare_with_truth`).
+``published_transforms``
+    Known poses: every edge the calibration publishes on ``/tf_static``, named
+    as published (``parent``, ``child``, ``source``, ``T_parent_child`` 4x4)
+    with ``uncertainty`` ``formal`` and ``cross_validated`` (1-sigma per axis
+    ``rotation_deg_xyz``, ``translation_mm_xyz`` in the parent frame and their
+    root-sum-squares ``rotation_deg``, ``translation_mm``; null when not
+    computed), :mod:`camcal_ros.core.published_transforms`. [] in planar mode.
+``calibrated_joint``
+    The camera's edge as a fixed URDF joint: ``name``, ``parent``, ``child``,
+    ``xyz`` (m), ``rpy`` (rad, URDF's fixed-axis roll-pitch-yaw) and
+    ``xacro`` (a snippet to paste); null in planar mode.
+``pose_noise_estimate``
+    The tracker/kinematics noise modelled (``pose_noise``, ``sigma_mm``,
+    ``sigma_deg`` per axis, 95 % intervals when estimated); null in planar mode.
+
+Additive fields (``published_transforms``, ``calibrated_joint``,
+``pose_noise_estimate``) keep ``report_version`` 1: a reader of version 1
+ignores keys it does not know, and a report without them reads as before.
 
 Non-finite floats are written as ``null`` (JSON has no NaN/inf); a ``null``
 std of a parameter listed in ``std_undetermined`` means infinite.
@@ -82,6 +100,7 @@ def build_report(
     extra_views: dict | None = None,
     truth: dict | None = None,
     comparison: dict | None = None,
+    edges: Sequence[Any] | None = None,
 ) -> dict:
     """The report document (JSON-able dict) of a calibration; the module docstring lists the keys.
 
@@ -103,6 +122,10 @@ def build_report(
         Merged into ``views`` (e.g. ``rejected`` images, frame counts).
     truth, comparison : dict, optional
         Ground truth of a synthetic recording and :func:`compare_with_truth` of it.
+    edges : sequence of FrameTransform, optional
+        The published edges, named as published (the node's frames,
+        ``tf_child_frame`` applied); default: :func:`calibrated_transforms`
+        of ``result`` with the default frame names.
 
     Node: ``build_report(result, views=solve.views,
     source={"kind": "node", "node": name, "image_topic": ...}, config=...)``.
@@ -145,7 +168,28 @@ def build_report(
     if truth is not None:
         report["ground_truth"] = truth
         report["truth_comparison"] = comparison
+    report.update(transform_fields(result, edges))
     return jsonable(report, strict=False)
+
+
+def transform_fields(result, edges: Sequence[Any] | None = None) -> dict:
+    """``published_transforms``, ``calibrated_joint`` and ``pose_noise_estimate`` of ``result`` (module docstring)."""
+    from ..core.published_transforms import calibrated_transforms, pose_noise_summary, transform_uncertainty, urdf_joint
+
+    if edges is None:
+        edges = calibrated_transforms(
+            result,
+            world_frame="world",
+            tracked_frame="tracked",
+            optical_frame="camera_optical_frame",
+            target_frame="calibration_target",
+            include_target_offset=True,
+        )
+    return {
+        "published_transforms": [transform_uncertainty(e) for e in edges],
+        "calibrated_joint": urdf_joint(edges[0]) if edges else None,
+        "pose_noise_estimate": pose_noise_summary(result),
+    }
 
 
 def dumps(document: Any, indent: int | None = 1) -> str:

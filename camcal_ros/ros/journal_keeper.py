@@ -38,7 +38,7 @@ class JournalKeeper:
         Parameter ``journal``.
     output_dir : Path
     metadata : dict
-        Session metadata (target, mode, camera_name) written into each file.
+        Session metadata (target, mode, camera_name, and camera_mount, which a resume checks) written into each file.
     continues_chain : bool
         True when the session resumed from the journals of ``output_dir``: the
         first file opened continues them; else it is a barrier (a resume starts

@@ -157,7 +157,7 @@ class CalibrationNode(Node):
         journal = JournalKeeper(
             self.options.journal,
             self.config.output_path,
-            self.session.observations().metadata,
+            {**self.session.observations().metadata, "camera_mount": self.config.camera_mount},
             continues_chain=plan.continues_journal,
             seed_views=[] if plan.continues_journal else list(self.session.observations()),
             current_views=lambda: list(self.session.observations()),
@@ -166,7 +166,7 @@ class CalibrationNode(Node):
         )
         self.outputs = Outputs(
             self, self.frames, self.status, self.session.coverage_image,
-            self.config.estimate_target_offset, self.options.target_frame,
+            self.config.estimate_target_offset, self.options, tf.buffer if tf is not None else None,
         )  # fmt: skip
         self.pipeline = FramePipeline(
             self.session, journal, self.stats, self._after_decisions,

@@ -49,6 +49,8 @@ class NodeOptions:
     tracked_frame: str
     target_frame: str
     journal: bool = True
+    publish_tf: bool = True
+    tf_child_frame: str = ""
 
 
 def _given_value(node: Node, name: str) -> Any:

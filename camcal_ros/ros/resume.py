@@ -5,7 +5,10 @@ file is newer than all of them: they hold every view accepted up to a crash,
 and a ``/camcal/reset`` after the last save, whereas a newer ``.npz`` was put
 there after the journaling session (by hand, or by a run with ``journal:
 false``). Views of another target or another camera are refused (the session
-checks both), never merged. Without ``resume``, views journaled in
+checks both), never merged, and so are journaled views of the other
+``camera_mount`` (checked here: a view of a wrist camera holds the tracked
+pose of the camera, one of a static camera that of the target, and a solve
+of one with the other is wrong without looking wrong). Without ``resume``, views journaled in
 ``output_dir`` are named at start: a restart that forgot ``resume:=true``
 would otherwise leave them unused without a word.
 """
@@ -17,6 +20,7 @@ from pathlib import Path
 
 from ..bag.journal import journal_paths, load_journals
 from ..core.config import SessionConfig
+from ..core.errors import ConfigurationError
 from ..core.observations import ObservationSet
 from ..core.session import OBSERVATIONS_FILE
 
@@ -68,7 +72,9 @@ def plan_resume(config: SessionConfig) -> ResumePlan:
     Raises
     ------
     FileFormatError
-        A journal of mixed targets, or not a journal.
+        A journal of mixed targets or mounts, or not a journal.
+    ConfigurationError
+        Journals written with the other ``camera_mount`` (the message names both).
     """
     output_dir = config.output_path
     journals = journal_paths(output_dir)
@@ -78,6 +84,7 @@ def plan_resume(config: SessionConfig) -> ResumePlan:
     npz_is_newer = npz.is_file() and all(npz.stat().st_mtime_ns > j.stat().st_mtime_ns for j in journals)
     if journals and not npz_is_newer:
         found = load_journals(output_dir)
+        _check_mount(found.metadata.get("camera_mount"), config, output_dir, len(found.views))
         return ResumePlan(
             observations=ObservationSet(found.views, metadata=found.metadata),
             source="journal",
@@ -87,6 +94,18 @@ def plan_resume(config: SessionConfig) -> ResumePlan:
     if npz.is_file():
         return ResumePlan(source=OBSERVATIONS_FILE, files=[OBSERVATIONS_FILE])
     return ResumePlan()
+
+
+def _check_mount(journaled: object, config: SessionConfig, output_dir: Path, n_views: int) -> None:
+    """Refuse views journaled with the other mount (journals before camera_mount was recorded: no check)."""
+    if journaled is None or config.mode != "known_pose" or not n_views or journaled == config.camera_mount:
+        return
+    raise ConfigurationError(
+        f"resume: the {n_views} views journaled in {output_dir} were taken with camera_mount {journaled}, but "
+        f"this node has camera_mount {config.camera_mount}; views of one mount cannot be calibrated as the "
+        f"other: set camera_mount: {journaled} to continue them, or move the journal files away "
+        "(or resume: false) to start anew"
+    )
 
 
 def _not_resumed(output_dir: Path, journals: list[Path], npz: Path) -> str:

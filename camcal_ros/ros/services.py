@@ -167,7 +167,9 @@ class NodeServices:
         except CalibrationError as exc:
             message = f"calibration failed: {exc}{not_used}{self._lag_hint()}{kept}"
             return self._done(False, message, solve, solved=False)
-        self._outputs.publish_calibration(calibration, solve, source="calibrate")
+        published = self._outputs.publish_calibration(calibration, solve, source="calibrate")
+        if published.tf_problem:  # published but for the camera's edge on /tf_static: say so, keep it all
+            return self._done(False, f"{summary_line(result)}{left_out}{not_used}; {published.tf_problem}", solve)
         return self._done(True, summary_line(result) + left_out + not_used, solve)
 
     def _lag_hint(self) -> str:
@@ -189,7 +191,7 @@ class NodeServices:
             "stamp_ns": self._node.get_clock().now().nanoseconds,
             "image_size": list(result.image_size) if result is not None else None,
             "rms_px": float(result.rms_px) if result is not None else None,
-            **uncertainty_summary(result),
+            **uncertainty_summary(result, self._outputs.reported_edges(result)),
             "rejected_views": [{"stamp_ns": view.stamp_ns, "reason": reason} for view, reason in rejected],
         }
         with self._lock:
@@ -279,7 +281,10 @@ class NodeServices:
             "image_topic": self._config.image_topic,
             "pose_topic": self._config.pose_topic if self._config.mode == "known_pose" else "",
         }
-        return dumps(build_report(solve.result, views=solve.views, source=source, config=self._config.to_params()))
+        edges = self._outputs.reported_edges(solve.result)
+        return dumps(
+            build_report(solve.result, views=solve.views, source=source, config=self._config.to_params(), edges=edges)
+        )
 
     @staticmethod
     def _keep_larger_observations(output_dir: Path, n_views: int) -> str:

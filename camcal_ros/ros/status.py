@@ -6,9 +6,11 @@ rendered in one place from codes and numbers, never parsed back.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from ..core.observations import View
+from ..core.published_transforms import FrameTransform, pose_noise_summary, transform_uncertainty
 from ..core.result import CalibrationResult
 
 __all__ = ["MAX_NAMED_VIEWS", "calibration_summary", "node_status", "rejected_text", "uncertainty_summary"]
@@ -17,9 +19,13 @@ __all__ = ["MAX_NAMED_VIEWS", "calibration_summary", "node_status", "rejected_te
 MAX_NAMED_VIEWS = 3
 
 
-def uncertainty_summary(result: CalibrationResult | None) -> dict:
-    """``std`` (formal 1-sigma of every free parameter) and ``std_cross_validation``
-    (fx, fy, cx, cy where the solver computed it) of ``result``; {} without one."""
+def uncertainty_summary(result: CalibrationResult | None, edges: Sequence[FrameTransform] = ()) -> dict:
+    """``std`` (formal 1-sigma of every free parameter), ``std_cross_validation``
+    (fx, fy, cx, cy where the solver computed it), ``transform_uncertainty`` (each edge of
+    ``edges``: frames, ``T_parent_child`` and its formal and cross-validated
+    1-sigma in degrees and mm, :func:`~camcal_ros.core.published_transforms.transform_uncertainty`)
+    and ``pose_noise`` (the tracker/kinematics noise modelled, mm and degrees
+    per axis; null in planar mode) of ``result``; {} without one."""
     if result is None:
         return {}
     return {
@@ -27,6 +33,8 @@ def uncertainty_summary(result: CalibrationResult | None) -> dict:
         "std_cross_validation": {
             k: float(v) for k, v in (result.std_cross_validation or {}).items() if k in ("fx", "fy", "cx", "cy")
         },
+        "transform_uncertainty": [transform_uncertainty(edge) for edge in edges],
+        "pose_noise": pose_noise_summary(result),
     }
 
 
@@ -58,11 +66,12 @@ def calibration_summary(published: Any) -> dict | None:
         "cx": intrinsics.cx,
         "cy": intrinsics.cy,
         "transforms": [f"{t.header.frame_id} -> {t.child_frame_id}" for t in published.transforms],
+        "tf_problem": published.tf_problem,
     }
     if published.solve is not None:
         result = published.solve.result
         summary["rms_px"] = float(result.rms_px)
-        summary.update(uncertainty_summary(result))
+        summary.update(uncertainty_summary(result, published.edges))
     return summary
 
 
@@ -76,9 +85,11 @@ def node_status(node: Any) -> dict:
     ``dropped_frames`` (latest-frame queue overflow), ``queued_frames``,
     ``received`` and ``lost`` (per input, see :mod:`.message_loss`; ``lost`` is
     null where it cannot be known), ``qos``, ``calibrating``, ``calibration``
-    (what is published, with ``std`` and ``std_cross_validation``), ``last_calibration``
+    (what is published, with ``std``, ``std_cross_validation``, ``transform_uncertainty``,
+    ``pose_noise`` and ``tf_problem``), ``last_calibration``
     (``success``, ``message``, ``rms_px``, ``std``, ``std_cross_validation`` of fx, fy,
-    cx, cy, ``rejected_views``), ``resumed``, ``journal``,
+    cx, cy, ``transform_uncertainty`` of every edge in mm and degrees, ``pose_noise``,
+    ``rejected_views``), ``resumed``, ``journal``,
     ``warnings``, ``headline`` (one line for a person) and ``driver_camera_info``
     when ``camera_info_topic`` is set. What a message that reached the node became
     is always counted: ``rejected`` ``image.*``, ``dropped_frames``, ``queued_frames``,

@@ -10,6 +10,11 @@ sees the last message a publisher sent.
 ``scripts/build_tf2_msgs.sh`` in a pip-only environment and always present on a
 real ROS install): :func:`tf_message_type` returns ``None`` when it is missing
 and the node then publishes ``~/extrinsic`` only.
+
+:class:`StaticTreeListener` is the other direction, for ``tf_child_frame``:
+the node reads the robot's ``/tf_static`` (the URDF's ``camera_link ->
+camera_optical_frame``) into a core :class:`~camcal_ros.core.tf_buffer.TfBuffer`
+to hang the calibrated transform on ``camera_link``.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import Any
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 
+from ..core.tf_buffer import TfBuffer
 from .qos import STATIC_TF_QOS
 
 TF_STATIC_TOPIC = "/tf_static"
@@ -69,3 +75,37 @@ class StaticTransformPublisher:
     def transforms(self) -> list[TransformStamped]:
         """The transforms published last, one per child frame."""
         return list(self._by_child.values())
+
+
+class StaticTreeListener:
+    """``/tf_static`` subscribed as tf2_ros's listener does, each message into a :class:`TfBuffer`.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    buffer : TfBuffer
+        Filled with every static edge received (latched: a late joiner gets them).
+    callback_group : optional
+        Of the subscription (the node gives an inline group: an insertion is microseconds).
+    """
+
+    def __init__(self, node: Node, buffer: TfBuffer, callback_group: Any = None) -> None:
+        from .inputs import TF_STATIC_INPUT_QOS
+
+        message_type = tf_message_type()
+        if message_type is None:
+            raise ImportError("tf2_msgs is not installed; run scripts/build_tf2_msgs.sh VENV_DIR")
+        self.buffer = buffer
+        self._logger = node.get_logger()
+        self.subscription = node.create_subscription(
+            message_type, TF_STATIC_TOPIC, self._on_message, TF_STATIC_INPUT_QOS, callback_group=callback_group
+        )
+
+    def _on_message(self, message: Any) -> None:
+        try:
+            problems = [p for p in self.buffer.add_tf_message(message, static=True) if not p.accepted]
+        except Exception as exc:  # a malformed message costs that message, never the node
+            self._logger.warning(f"/tf_static: message ignored: {exc}", throttle_duration_sec=5.0)
+            return
+        for problem in problems:
+            self._logger.warning(f"/tf_static: {problem.message}", throttle_duration_sec=5.0)
