@@ -76,7 +76,7 @@ def _node(ros, tmp_path, **params) -> CalibrationNode:
     return ros.add(CalibrationNode(context=ros.context, parameter_overrides=overrides))
 
 
-def _play(ros, node: CalibrationNode, frames) -> None:
+def _play(ros, node: CalibrationNode, frames, min_views: int = 12) -> None:
     """Publish every frame with a pose 10 ms either side, 1 s apart in stamp; wait until the node took them."""
     player = ros.node("tfc_player")
     images = player.create_publisher(Image, "/tfc/image_raw", RELIABLE)
@@ -112,7 +112,7 @@ def _play(ros, node: CalibrationNode, frames) -> None:
         )
 
     ros_harness.wait_for(done, timeout_s=60.0, what=f"the node to take {len(frames)} frames")
-    assert node.status()["session"]["views_accepted"] >= 12, node.status()["session"]
+    assert node.status()["session"]["views_accepted"] >= min_views, node.status()["session"]
 
 
 def _calibrate(ros, name: str):
