@@ -18,6 +18,7 @@ Modules
 ``rig_accuracy``      camera rigs: relative pose vs the CRLB and ``cv2.stereoCalibrate``
 ``honest_sigma``      real images: formal and cross-validated sigma vs the leave-one-out scatter
 ``tf_buffer_cost``    the TF buffer's CPU cost for a 6-joint arm at 500 Hz ``/tf``
+``node_tf_load``      the running node's CPU with that ``/tf`` over DDS beside a 30 Hz camera
 ``drift_power``       the drift check: false alarms at its level, power against drift size, views needed
 ``fleet_throughput``  many recordings: serial vs Dask workers, memory per recording
 
@@ -36,6 +37,7 @@ BENCHMARKS = (
     "rig_accuracy",
     "honest_sigma",
     "tf_buffer_cost",
+    "node_tf_load",
     "drift_power",
     "fleet_throughput",
 )
