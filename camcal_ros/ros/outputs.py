@@ -80,7 +80,9 @@ class Outputs:
         ``target_frame`` (TF name of the target), ``publish_tf``, ``tf_child_frame``.
     tf_tree : TfBuffer, optional
         The session's TF tree (``pose_type: tf``); without it and with
-        ``tf_child_frame`` set, ``/tf_static`` is subscribed here.
+        ``tf_child_frame`` set, ``/tf_static`` is subscribed here (with
+        ``publish_tf: false`` too: ``report.json``'s joint then names
+        ``tf_child_frame``, ready to paste into the URDF).
     """
 
     def __init__(
@@ -102,7 +104,8 @@ class Outputs:
         self._publish_tf = bool(options.publish_tf)
         self._tf_child_frame = str(options.tf_child_frame)
         self._tf_tree = tf_tree
-        if self._publish_tf and self._tf_child_frame and tf_tree is None and tf_message_type() is not None:
+        if self._tf_child_frame and tf_tree is None and tf_message_type() is not None:
+            # also with publish_tf false: the report's URDF joint is then the one to paste
             from .executor import InlineCallbackGroup
 
             self._tf_tree = StaticTreeListener(node, TfBuffer(), InlineCallbackGroup()).buffer
@@ -190,7 +193,7 @@ class Outputs:
     def _as_tf_tree_wants(self, edges: tuple[FrameTransform, ...]) -> tuple[tuple[FrameTransform, ...], str]:
         """``edges`` with the camera's re-hung on ``tf_child_frame``; without its URDF edge, the camera's
         left out and the problem named."""
-        if not edges or not self._tf_child_frame or not self._publish_tf:
+        if not edges or not self._tf_child_frame:
             return edges, ""
         camera, optical, link = edges[0], edges[0].child, self._tf_child_frame
         why = "tf2_msgs is not installed"

@@ -8,7 +8,8 @@ with the URDF's edge it is the calibrated ``world -> optical`` (what
 its one parent. Without the URDF edge the calibrate answer and ``~/status``
 say what to do, the calibration stays published on ``~/camera_info`` and
 ``~/extrinsic``, and once the edge is there a second calibrate succeeds with
-the same views. ``publish_tf: false`` puts nothing on ``/tf_static``.
+the same views. ``publish_tf: false`` puts nothing on ``/tf_static`` (the joint on
+``camera_link`` is still reported, to paste into the URDF).
 
 The scene is test/ros/scene.py (rendered views, a static camera, a tracked
 board, PoseStamped poses 10 ms either side of each image).
@@ -232,7 +233,8 @@ def _urdf_seen(collector: ros_harness.MessageCollector) -> bool:
 
 
 def test_publish_tf_false_publishes_nothing_on_tf_static(ros, tmp_path, frames):
-    node = _node(ros, tmp_path, publish_tf=False)
+    _urdf(ros)  # with tf_child_frame the joint to paste into the URDF is still reported on camera_link
+    node = _node(ros, tmp_path, publish_tf=False, tf_child_frame=LINK)
     _, extrinsic, _ = _listen(ros, "off")
     _play(ros, node, frames)
 
@@ -243,4 +245,5 @@ def test_publish_tf_false_publishes_nothing_on_tf_static(ros, tmp_path, frames):
     publishers = node.get_publishers_info_by_topic("/tf_static")
     assert all(info.node_name != node.get_name() for info in publishers), [p.node_name for p in publishers]
     assert node.status()["calibration"]["transforms"] == []
-    assert node.status()["last_calibration"]["transform_uncertainty"][0]["child"] == OPTICAL
+    assert node.status()["last_calibration"]["transform_uncertainty"][0]["child"] == LINK
+    assert node.status()["tf_static"] is False
