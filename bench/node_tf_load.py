@@ -183,8 +183,9 @@ def publish_main(seconds: float, tf_hz: float) -> int:
     return 0
 
 
-def listen_main() -> int:
-    """``--listen``: a do-nothing rclpy subscriber of ``/tf`` (the floor any Python consumer pays), until stdin closes."""
+def listen_main(raw: bool) -> int:
+    """``--listen [raw]``: a do-nothing rclpy subscriber of ``/tf`` (the floor any Python consumer pays), until
+    stdin closes; ``raw``: it takes the serialized bytes (``raw=True``), so no message object is built."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -192,14 +193,14 @@ def listen_main() -> int:
     from camcal_ros.ros.tf_publisher import tf_message_type
 
     rclpy.init()
-    node = rclpy.create_node("bench_bare_tf_listener")
+    node = rclpy.create_node("bench_bare_tf_listener" + ("_raw" if raw else ""))
     count = [0]
 
     def on_tf(_msg) -> None:
         count[0] += 1
 
     node.create_subscription(
-        tf_message_type(), "/tf", on_tf, QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
+        tf_message_type(), "/tf", on_tf, QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE), raw=raw
     )
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -270,7 +271,7 @@ class _StatusListener:
         rclpy.try_shutdown(context=self.context)
 
 
-def _one_run(node, listener: _StatusListener, bare, seconds: float, tf_hz: float, env: dict) -> dict:
+def _one_run(node, listener: _StatusListener, bares: list, seconds: float, tf_hz: float, env: dict) -> dict:
     """Stream once; the node's (and the bare /tf listener's) CPU over the window, and what the node received."""
     before = listener.received()
     proc = subprocess.Popen(
@@ -286,9 +287,9 @@ def _one_run(node, listener: _StatusListener, bare, seconds: float, tf_hz: float
         line = proc.stdout.readline().strip()
         if line != "start":
             raise RuntimeError(f"the publisher did not start: {line!r}")
-        cpu0, bare0, t0 = node.cpu_s(), _process_cpu_s(bare.pid), time.monotonic()
+        cpu0, bare0, t0 = node.cpu_s(), [_process_cpu_s(b.pid) for b in bares], time.monotonic()
         line = proc.stdout.readline().strip()
-        cpu1, bare1, t1 = node.cpu_s(), _process_cpu_s(bare.pid), time.monotonic()
+        cpu1, bare1, t1 = node.cpu_s(), [_process_cpu_s(b.pid) for b in bares], time.monotonic()
         if line != "end":
             raise RuntimeError(f"the publisher ended early: {line!r}")
         sent = json.loads(proc.stdout.readline())
@@ -303,7 +304,8 @@ def _one_run(node, listener: _StatusListener, bare, seconds: float, tf_hz: float
     return {
         "tf_hz": tf_hz,
         "cores": (cpu1 - cpu0) / (t1 - t0),
-        "bare_listener_cores": (bare1 - bare0) / (t1 - t0),
+        "bare_listener_cores": (bare1[0] - bare0[0]) / (t1 - t0),
+        "raw_listener_cores": (bare1[1] - bare0[1]) / (t1 - t0),
         "wall_s": t1 - t0,
         "sent": sent,
         "received_images": int(after.get("image", 0) or 0) - int(before.get("image", 0) or 0),
@@ -345,21 +347,25 @@ def run(config: BenchConfig) -> dict:
         "journal": False,
     }
     node = NodeProcess(params, env, work / "node.log")
-    bare = subprocess.Popen(
-        [sys.executable, "-m", "bench.node_tf_load", "--listen"],
-        env=env,
-        cwd=str(REPO_ROOT),
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-        bufsize=1,
-    )
+    bares = [
+        subprocess.Popen(
+            [sys.executable, "-m", "bench.node_tf_load", "--listen", *extra],
+            env=env,
+            cwd=str(REPO_ROOT),
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
+        for extra in ([], ["raw"])
+    ]
     listener = None
     runs: list[dict] = []
     try:
-        assert bare.stdout is not None and bare.stdin is not None
-        if bare.stdout.readline().strip() != "ready":
-            raise RuntimeError("the bare /tf listener did not start")
+        for bare in bares:
+            assert bare.stdout is not None
+            if bare.stdout.readline().strip() != "ready":
+                raise RuntimeError("a bare /tf listener did not start")
         listener = _StatusListener()
         deadline = time.monotonic() + 60.0
         while not listener.last and time.monotonic() < deadline:
@@ -369,20 +375,21 @@ def run(config: BenchConfig) -> dict:
         for rep in range(reps):
             order = (0.0, TF_HZ) if rep % 2 == 0 else (TF_HZ, 0.0)
             for tf_hz in order:
-                runs.append({"rep": rep, **_one_run(node, listener, bare, seconds, tf_hz, env)})
+                runs.append({"rep": rep, **_one_run(node, listener, bares, seconds, tf_hz, env)})
     finally:
         if listener is not None:
             listener.close()
         node.stop()
-        if bare.stdin is not None:
-            bare.stdin.close()
-        try:
-            bare.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            bare.kill()
-            bare.wait(timeout=10)
-        if bare.stdout is not None:
-            bare.stdout.close()
+        for bare in bares:
+            if bare.stdin is not None:
+                bare.stdin.close()
+            try:
+                bare.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                bare.kill()
+                bare.wait(timeout=10)
+            if bare.stdout is not None:
+                bare.stdout.close()
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
@@ -395,11 +402,14 @@ def run(config: BenchConfig) -> dict:
     cost = statistics.median(costs)
     floors = [a["bare_listener_cores"] - c["bare_listener_cores"] for a, c in zip(arm, camera)]
     floor = statistics.median(floors)
+    raw_floors = [a["raw_listener_cores"] - c["raw_listener_cores"] for a, c in zip(arm, camera)]
+    raw_floor = statistics.median(raw_floors)
     res.data.update(
         {
             "runs": runs,
             "tf_cost_cores": costs,
             "bare_listener_tf_cost_cores": floors,
+            "raw_listener_tf_cost_cores": raw_floors,
             "seconds_per_run": seconds,
             "repetitions": reps,
         }
@@ -416,6 +426,7 @@ def run(config: BenchConfig) -> dict:
             "camera + arm /tf" if r["tf_hz"] else "camera only",
             fmt(r["cores"], 3),
             fmt(r["bare_listener_cores"], 3),
+            fmt(r["raw_listener_cores"], 3),
             r["sent"]["images"],
             r["received_images"],
             r["sent"]["tf"],
@@ -430,6 +441,7 @@ def run(config: BenchConfig) -> dict:
             "stream",
             "node CPU, cores",
             "bare /tf listener CPU, cores",
+            "raw /tf listener CPU, cores",
             "images sent",
             "images received",
             "/tf sent",
@@ -454,7 +466,13 @@ def run(config: BenchConfig) -> dict:
         f"Reference in the same runs: a do-nothing rclpy subscriber of the same /tf (SingleThreadedExecutor, a "
         f"callback that counts) pays {floor:.3f} core for it (median of the same differences): what deserialising "
         "and dispatching 500 TFMessages a second costs any Python node, before the node stores or looks up anything. "
-        f"The node's cost above that floor is {cost - floor:.3f} core."
+        f"The node's cost above that floor is {cost - floor:.3f} core. A second reference subscribes the same /tf "
+        f"raw (serialized bytes, raw=True: no message object built) and still pays {raw_floor:.3f} core: that much "
+        "is rclpy's executor and DDS delivering 500 messages a second, which no Python subscription avoids; "
+        f"building the message objects adds {floor - raw_floor:.3f}. Taking /tf raw and decoding only what the "
+        "buffer needs could save at most that; the 0.1-core goal needs /tf out of the Python executor (a C++ "
+        "listener component, or a throttled /tf relay). Three subscribers (node, two references) share the "
+        "publisher: on this loaded machine it sends somewhat fewer than 500 /tf a second (table)."
     )
     res.note(
         "Without the arm the node's images wait for /tf (pending_timeout_s) and are rejected; with it each is looked "
@@ -468,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "--publish":
         return publish_main(float(argv[1]), float(argv[2]))
     if argv and argv[0] == "--listen":
-        return listen_main()
+        return listen_main(argv[1:] == ["raw"])
     from .common import save_json
 
     record = run(BenchConfig(level="quick" if "--quick" in argv else "full"))
