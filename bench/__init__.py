@@ -19,6 +19,7 @@ Modules
 ``rig_peers``         camera rigs: our joint solve vs mrcal's on the same corners (rendered and real pair)
 ``honest_sigma``      real images: formal and cross-validated sigma vs the leave-one-out scatter
 ``tf_buffer_cost``    the TF buffer's CPU cost for a 6-joint arm at 500 Hz ``/tf``
+``node_tf_load``      the running node's CPU with that ``/tf`` over DDS beside a 30 Hz camera
 ``drift_power``       the drift check: false alarms at its level, power against drift size, views needed
 ``fleet_throughput``  many recordings: serial vs Dask workers, memory per recording
 ``hand_eye``          hand-eye transform error vs arm noise, ours vs OpenCV's 5 hand-eye + 2 robot-world methods
@@ -39,6 +40,7 @@ BENCHMARKS = (
     "rig_peers",
     "honest_sigma",
     "tf_buffer_cost",
+    "node_tf_load",
     "drift_power",
     "fleet_throughput",
     "hand_eye",

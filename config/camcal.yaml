@@ -83,4 +83,7 @@
     image_topics: []                    # camera rig: one image topic per camera (camera 0 the rig frame); []: image_topic
     camera_names: []                    # camera rig: names (~/<name>/camera_info); []: each topic's namespace
     set_camera_info_services: []        # camera rig: each driver's SetCameraInfo; []: /<name>/set_camera_info
+    publish_tf: true                    # calibrated transforms on /tf_static (false: ~/extrinsic only)
+    tf_child_frame: ""                  # e.g. camera_link: publish world (or tracked) -> camera_link, composed
+                                        #   with the URDF's camera_link -> optical from /tf_static; "": optical
     journal: true                       # append accepted views to output_dir/journal_NNNN.mcap (resume)

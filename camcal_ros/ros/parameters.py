@@ -53,6 +53,8 @@ class NodeOptions:
     camera_names: tuple[str, ...] = ()
     set_camera_info_services: tuple[str, ...] = ()
     journal: bool = True
+    publish_tf: bool = True
+    tf_child_frame: str = ""
 
 
 def _given_value(node: Node, name: str) -> Any:
