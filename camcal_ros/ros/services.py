@@ -170,7 +170,9 @@ class NodeServices:
         published = self._outputs.publish_calibration(calibration, solve, source="calibrate")
         if published.tf_problem:  # published but for the camera's edge on /tf_static: say so, keep it all
             return self._done(False, f"{summary_line(result)}{left_out}{not_used}; {published.tf_problem}", solve)
-        return self._done(True, summary_line(result) + left_out + not_used, solve)
+        # a warning (board scale, pose noise far above the tracker's spec) belongs in the answer itself
+        warned = "".join(f"; warning: {w}" for w in solve.warnings)
+        return self._done(True, summary_line(result) + left_out + not_used + warned, solve)
 
     def _lag_hint(self) -> str:
         """``; likely cause: poses lag images by ~0.30 s: ...`` when the clocks look offset."""

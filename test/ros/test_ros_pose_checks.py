@@ -118,6 +118,9 @@ def test_a_larger_board_warns_and_two_bad_poses_are_named_by_the_node(ros, tmp_p
     warnings = status["session"]["warnings"]
     assert any("the board measures 3.0 % larger than target.square_size (0.0250 m)" in w for w in warnings), warnings
     assert any("far above the tracker's spec" in w for w in warnings), warnings
+    # the ~/calibrate answer itself carries them: a user reads the answer, not only ~/status
+    assert response.success, response.message
+    assert "warning: the board measures 3.0 % larger" in response.message, response.message
     rejected = status["last_calibration"]["rejected_views"]
     named = [r["stamp_ns"] for r in rejected if "disagrees with the other views" in r["reason"]]
     assert named, (response.message, rejected)
