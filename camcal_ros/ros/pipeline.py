@@ -22,7 +22,7 @@ import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import CompressedImage
@@ -126,7 +126,70 @@ class InputQueue:
             return len(self._frames)
 
 
-class FramePipeline:
+class QueueThread:
+    """One thread that owns everything taken off an :class:`InputQueue`.
+
+    The spinning thread only puts into the queue; this thread takes items off in
+    order and hands each to :meth:`_handle` (``kind`` ``"pose"`` or ``"frame"``;
+    ``"poll"`` when idle for ``poll_period_s``, so frames waiting for a pose are
+    decided on time). A bug met by one item costs that item, counted in
+    ``stats`` as ``<label>_<kind>``, never the thread.
+    """
+
+    def __init__(self, queue_size: int, poll_period_s: float, stats: NodeStats, label: str) -> None:
+        self._queue = InputQueue(queue_size)
+        self._poll_period_s = float(poll_period_s)
+        self._stats = stats
+        self._label = label
+        self._thread = threading.Thread(target=self._run, name=f"camcal-{label.replace('_', '-')}", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def frames_waiting(self) -> int:
+        return self._queue.frames_waiting()
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        """Stop the thread (it finishes the item in hand); items still queued are discarded."""
+        self._queue.close()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get(timeout_s=self._poll_period_s)
+            kind, value = item if item is not None else ("poll", None)
+            if kind == "closed":
+                return
+            try:
+                self._handle(kind, value)
+            except Exception as exc:  # a bug met by one message costs that message
+                self._stats.internal_error(f"{self._label}_{kind}", exc)
+
+    def _handle(self, kind: str, value: Any) -> None:
+        raise NotImplementedError
+
+    def _detect(self, msg: Any, find: Callable[[Any], Any]) -> Any | None:
+        """``find(gray)`` on the image of ``msg`` (no lock held); None, counted, when the message is
+        too large, cannot be converted, or the detector refuses it."""
+        too_large = _too_large(msg)
+        if too_large:
+            self._stats.reject("image", "too_large", too_large)
+            return None
+        try:
+            if isinstance(msg, CompressedImage):
+                gray = conv.compressed_image_to_gray(msg, eight_bit=False)
+            else:
+                gray = conv.image_to_gray(msg, eight_bit=False)
+            return find(gray)
+        except conv.RejectedMessage as exc:
+            self._stats.reject("image", exc.reason, str(exc))
+        except CalibrationError as exc:
+            self._stats.reject("image", "invalid", str(exc))
+        return None
+
+
+class FramePipeline(QueueThread):
     """The pipeline thread: session inputs, detection, journal; decisions to ``on_decisions``.
 
     Parameters
@@ -156,19 +219,13 @@ class FramePipeline:
         poll_period_s: float,
         frame_names: FrameNames,
     ) -> None:
+        super().__init__(queue_size, poll_period_s, stats, "pipeline")
         self.session = session
         self.journal = journal
         self.lock = threading.Lock()
-        self._stats = stats
         self._on_decisions = on_decisions
         self._frame_names = frame_names
-        self._queue = InputQueue(queue_size)
-        self._poll_period_s = float(poll_period_s)
         self._frame_ids: dict[int, str] = {}  # stamp -> frame_id of images the session may still decide
-        self._thread = threading.Thread(target=self._run, name="camcal-pipeline", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
 
     # -- called on the spinning thread: enqueue only -----------------------------------
 
@@ -186,30 +243,18 @@ class FramePipeline:
         if self._queue.put_pose(pose):
             self._stats.reject("pose", "queue_full", "the pipeline thread fell behind; the oldest pose was dropped")
 
-    def frames_waiting(self) -> int:
-        return self._queue.frames_waiting()
-
     # -- the thread ---------------------------------------------------------------------
 
-    def _run(self) -> None:
-        while True:
-            item = self._queue.get(timeout_s=self._poll_period_s)
-            kind, value = item if item is not None else ("poll", None)
-            value = cast(Any, value)
-            if kind == "closed":
-                return
-            try:
-                if kind == "poll":
-                    self._decide([])  # idle: frames that timed out waiting for a pose
-                elif kind == "pose" and isinstance(value, TfInput):
-                    self._on_tf(value)
-                elif kind == "pose":
-                    self._on_pose(value)
-                else:
-                    msg, stamp_ns = value
-                    self._on_frame(msg, stamp_ns)
-            except Exception as exc:  # a bug met by one message costs that message
-                self._stats.internal_error(f"pipeline_{kind}", exc)
+    def _handle(self, kind: str, value: Any) -> None:
+        if kind == "poll":
+            self._decide([])  # idle: frames that timed out waiting for a pose
+        elif kind == "pose" and isinstance(value, TfInput):
+            self._on_tf(value)
+        elif kind == "pose":
+            self._on_pose(value)
+        else:
+            msg, stamp_ns = value
+            self._on_frame(msg, stamp_ns)
 
     def _on_pose(self, pose: PoseInput) -> None:
         with self.lock:
@@ -230,21 +275,8 @@ class FramePipeline:
             self._stats.reject("pose", f"tf_{problem.status.value}", problem.message)
 
     def _on_frame(self, msg: Any, stamp_ns: int) -> None:
-        too_large = _too_large(msg)
-        if too_large:
-            self._stats.reject("image", "too_large", too_large)
-            return
-        try:
-            if isinstance(msg, CompressedImage):
-                gray = conv.compressed_image_to_gray(msg, eight_bit=False)
-            else:
-                gray = conv.image_to_gray(msg, eight_bit=False)
-            found = self.session.find_target(gray, stamp_ns)  # detection: no lock held
-        except conv.RejectedMessage as exc:
-            self._stats.reject("image", exc.reason, str(exc))
-            return
-        except CalibrationError as exc:
-            self._stats.reject("image", "invalid", str(exc))
+        found = self._detect(msg, lambda gray: self.session.find_target(gray, stamp_ns))
+        if found is None:
             return
         frame_id = str(msg.header.frame_id)
         with self.lock:
@@ -287,12 +319,6 @@ class FramePipeline:
             self._frame_ids.clear()
             self._frame_names.reset()
             return self.journal.append_reset()
-
-    def stop(self, timeout_s: float = 30.0) -> None:
-        """Stop the thread (it finishes the frame in hand); frames still queued are discarded."""
-        self._queue.close()
-        if self._thread.is_alive() and self._thread is not threading.current_thread():
-            self._thread.join(timeout=timeout_s)
 
 
 def _too_large(msg: Any) -> str:

@@ -17,21 +17,17 @@ from __future__ import annotations
 import threading
 from collections import Counter
 from collections.abc import Callable
-from typing import Any, cast
+from typing import Any
 
-from sensor_msgs.msg import CompressedImage
-
-from ..core.errors import CalibrationError
 from ..core.rig_session import RigSession
 from ..core.session import FrameDecision
-from . import conversions as conv
-from .pipeline import InputQueue, PoseInput, _too_large
+from .pipeline import PoseInput, QueueThread
 from .stats import NodeStats
 
 __all__ = ["RigPipeline"]
 
 
-class RigPipeline:
+class RigPipeline(QueueThread):
     """The rig's pipeline thread: conversion, detection, the rig session's inputs.
 
     Parameters
@@ -54,20 +50,14 @@ class RigPipeline:
         queue_size: int,
         poll_period_s: float,
     ) -> None:
+        super().__init__(int(queue_size) * len(rig.camera_names), poll_period_s, stats, "rig_pipeline")
         self.rig = rig
         self.lock = threading.Lock()
-        self._stats = stats
         self._on_decisions = on_decisions
-        self._queue = InputQueue(int(queue_size) * len(rig.camera_names))
-        self._poll_period_s = float(poll_period_s)
         self._counts_lock = threading.Lock()
         self._received: Counter = Counter()
         self._dropped: Counter = Counter()
         self._frame_ids: dict[str, str] = {}  # camera -> header frame of its latest image
-        self._thread = threading.Thread(target=self._run, name="camcal-rig-pipeline", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
 
     # -- the spinning thread: enqueue only -------------------------------------------------
 
@@ -86,9 +76,6 @@ class RigPipeline:
 
     # -- read from any thread ----------------------------------------------------------------
 
-    def frames_waiting(self) -> int:
-        return self._queue.frames_waiting()
-
     def counts(self) -> dict[str, Any]:
         """``received`` (camera -> images enqueued) and ``dropped`` (frames the queue dropped)."""
         with self._counts_lock:
@@ -101,22 +88,13 @@ class RigPipeline:
 
     # -- the thread -------------------------------------------------------------------------
 
-    def _run(self) -> None:
-        while True:
-            item = self._queue.get(timeout_s=self._poll_period_s)
-            kind, value = item if item is not None else ("poll", None)
-            value = cast(Any, value)
-            if kind == "closed":
-                return
-            try:
-                if kind == "poll":
-                    self._decide([])
-                elif kind == "pose":
-                    self._on_pose(value)
-                else:
-                    self._on_frame(*value)
-            except Exception as exc:  # a bug met by one message costs that message
-                self._stats.internal_error(f"rig_pipeline_{kind}", exc)
+    def _handle(self, kind: str, value: Any) -> None:
+        if kind == "poll":
+            self._decide([])
+        elif kind == "pose":
+            self._on_pose(value)
+        else:
+            self._on_frame(*value)
 
     def _on_pose(self, pose: PoseInput) -> None:
         with self.lock:
@@ -126,23 +104,10 @@ class RigPipeline:
             self._stats.reject("pose", decision.code, decision.reason)
 
     def _on_frame(self, camera: str, msg: Any, stamp_ns: int) -> None:
-        too_large = _too_large(msg)
-        if too_large:
-            self._stats.reject("image", "too_large", too_large)
-            return
         with self._counts_lock:
             self._frame_ids[camera] = str(msg.header.frame_id)
-        try:
-            if isinstance(msg, CompressedImage):
-                gray = conv.compressed_image_to_gray(msg, eight_bit=False)
-            else:
-                gray = conv.image_to_gray(msg, eight_bit=False)
-            found = self.rig.find_target(camera, gray, stamp_ns)  # detection: no lock held
-        except conv.RejectedMessage as exc:
-            self._stats.reject("image", exc.reason, str(exc))
-            return
-        except CalibrationError as exc:
-            self._stats.reject("image", "invalid", str(exc))
+        found = self._detect(msg, lambda gray: self.rig.find_target(camera, gray, stamp_ns))
+        if found is None:
             return
         with self.lock:
             first = found if isinstance(found, FrameDecision) else self.rig.add_detection(camera, found, stamp_ns)
@@ -166,9 +131,3 @@ class RigPipeline:
         with self._counts_lock:
             self._received.clear()
             self._dropped.clear()
-
-    def stop(self, timeout_s: float = 30.0) -> None:
-        """Stop the thread (it finishes the frame in hand); frames still queued are discarded."""
-        self._queue.close()
-        if self._thread.is_alive() and self._thread is not threading.current_thread():
-            self._thread.join(timeout=timeout_s)
