@@ -53,7 +53,6 @@ import sys
 from typing import Any
 
 import rclpy
-from geometry_msgs.msg import TransformStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
@@ -245,15 +244,12 @@ class CalibrationNode(Node):
 
     def _on_pose(self, msg: Any) -> None:
         assert self.pipeline is not None
-        transform = isinstance(msg, TransformStamped)
         try:
-            T_world_tracked = conv.transform_to_matrix(msg) if transform else conv.pose_to_matrix(msg)
+            pose = PoseInput.from_message(msg)
         except conv.RejectedMessage as exc:
             self.stats.reject("pose", exc.reason, str(exc))
             return
-        child = msg.child_frame_id if transform else ""
-        stamp_ns = conv.stamp_to_ns(msg.header.stamp)
-        self.pipeline.put_pose(PoseInput(T_world_tracked, stamp_ns, msg.header.frame_id, child))
+        self.pipeline.put_pose(pose)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         self.driver_camera_info = msg  # one reference, replaced whole

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import CompressedImage
 
 from ..core.errors import CalibrationError
@@ -55,6 +56,15 @@ class PoseInput:
     stamp_ns: int
     frame_id: str
     child_frame_id: str
+
+    @classmethod
+    def from_message(cls, msg: Any) -> PoseInput:
+        """A ``geometry_msgs`` PoseStamped or TransformStamped (its ``child_frame_id`` kept);
+        raises :class:`~.conversions.RejectedMessage` for a malformed pose."""
+        transform = isinstance(msg, TransformStamped)
+        T_world_tracked = conv.transform_to_matrix(msg) if transform else conv.pose_to_matrix(msg)
+        child = msg.child_frame_id if transform else ""
+        return cls(T_world_tracked, conv.stamp_to_ns(msg.header.stamp), msg.header.frame_id, child)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,6 @@ import json
 import threading
 from typing import Any
 
-from geometry_msgs.msg import TransformStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.srv import SetCameraInfo
@@ -129,16 +128,12 @@ class RigRuntime:
         self.pipeline.put_frame(camera, msg, conv.stamp_to_ns(msg.header.stamp))
 
     def _on_pose(self, msg: Any) -> None:
-        transform = isinstance(msg, TransformStamped)
         try:
-            T_world_tracked = conv.transform_to_matrix(msg) if transform else conv.pose_to_matrix(msg)
+            pose = PoseInput.from_message(msg)
         except conv.RejectedMessage as exc:
             self._stats.reject("pose", exc.reason, str(exc))
             return
-        child = msg.child_frame_id if transform else ""
-        self.pipeline.put_pose(
-            PoseInput(T_world_tracked, conv.stamp_to_ns(msg.header.stamp), msg.header.frame_id, child)
-        )
+        self.pipeline.put_pose(pose)
 
     # -- services (pool threads) ----------------------------------------------------------
 
