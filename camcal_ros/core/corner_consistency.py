@@ -137,30 +137,68 @@ def predict_from_neighbours(
     """
     uv = np.asarray(uv, dtype=np.float64)
     m = len(uv)
-    usable = np.ones(m, dtype=bool) if usable is None else np.asarray(usable, dtype=bool)
     index, present = _neighbour_table(cells)
-    present = present & usable[index]
+    if usable is None or np.all(usable):
+        columns, weights = _cached_full_operator(np.ascontiguousarray(cells, dtype=np.int64).tobytes(), m)
+    else:
+        columns, weights = _prediction_operator(index, present & np.asarray(usable, dtype=bool)[index])
+    predicted = np.einsum("mk,mkd->md", weights, uv[columns])  # NaN rows where no prediction
+    d = predicted - uv
+    return predicted, np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+
+
+def _prediction_operator(index: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The neighbours' prediction as a linear map: ``(columns (M, K+1), weights (M, K+1))``
+    with ``predicted[i] = sum_k weights[i, k] uv[columns[i, k]]``.
+
+    The least-squares quadratic's value at the corner's own cell (its constant
+    term) is a fixed combination of the neighbours' offsets ``uv[j] - uv[i]``:
+    row 0 of ``N^-1 B^T W`` (``N = B^T W B`` the normal matrix, ``B`` the
+    quadratic basis at the cell offsets, ``W`` the 0/1 weights of the usable
+    neighbours). The weights depend on which neighbours are usable, never on
+    where they are imaged, so one map serves every view of a board. The last
+    column is the corner itself (weight ``1 - sum`` of the others); rows
+    without a well-posed quadratic are NaN.
+    """
+    m = len(index)
     w = present.astype(np.float64)  # (M, K) weights: 1 for a usable neighbour
-    # weighted normal equations of the quadratic in the cell offsets, per corner
     N = (w @ _BASIS_OUTER).reshape(m, 6, 6)
-    rhs = np.matmul((w[:, :, None] * _BASIS[None]).transpose(0, 2, 1), uv[index] - uv[:, None, :])  # (M, 6, 2) px
-    n_used = present.sum(axis=1)
     # a well-posed quadratic needs its neighbours on 3 or more columns and rows
-    ok = n_used >= _MIN_NEIGHBOURS
+    ok = present.sum(axis=1) >= _MIN_NEIGHBOURS
     ok &= ((w @ _COLUMN_OF) > 0).sum(axis=1) >= 3
     ok &= ((w @ _ROW_OF) > 0).sum(axis=1) >= 3
     N[~ok] = np.eye(6)
-    coef = np.linalg.solve(N, rhs)  # (M, 6, 2)
-    offset = coef[:, 0, :]  # the quadratic at the corner's own cell (0, 0)
-    predicted = np.where(ok[:, None], uv + offset, np.nan)
-    residual = np.where(ok, np.sqrt((offset**2).sum(axis=1)), np.nan)
-    return predicted, residual
+    first_row = np.linalg.solve(N, np.broadcast_to(_UNIT_CONSTANT, (m, 6, 1)))[:, :, 0]  # (M, 6), N symmetric
+    c = w * (first_row @ _BASIS.T)  # (M, K) weights of the neighbours' offsets
+    weights = np.empty((m, c.shape[1] + 1))
+    weights[:, :-1] = c
+    weights[:, -1] = 1.0 - c.sum(axis=1)
+    weights[~ok] = np.nan
+    columns = np.empty(weights.shape, dtype=np.int64)
+    columns[:, :-1] = index
+    columns[:, -1] = np.arange(m)
+    return columns, weights
+
+
+_UNIT_CONSTANT = np.eye(6)[:, :1]  # (6, 1): selects the constant term of the quadratic
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_full_operator(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_prediction_operator` with every corner usable (cached, read-only):
+    the map every clean view of a board uses."""
+    index, present = _cached_neighbour_table(cells_bytes, m)
+    columns, weights = _prediction_operator(index, present)
+    columns.setflags(write=False)
+    weights.setflags(write=False)
+    return columns, weights
 
 
 def check_corners(
     uv: np.ndarray,
     cells: np.ndarray,
     refine_again: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    spacing_px: np.ndarray | None = None,
 ) -> ConsistencyResult:
     """Flag corners that disagree with their lattice neighbours; re-refine or drop them.
 
@@ -174,11 +212,16 @@ def check_corners(
         ``refine_again(seeds (K, 2) px, rows (K,) int) -> (K, 2) px``: the corners
         ``rows`` refined again from ``seeds`` (their predicted positions), with
         a smaller window than the first time.
+    spacing_px : (M,) float64, optional
+        Each corner's distance to its nearest lattice neighbour, px
+        (:func:`~camcal_ros.core.corner_refinement._lattice_neighbour_distance`
+        of ``uv``; computed here if None).
     """
     uv = np.asarray(uv, dtype=np.float64)
     m = len(uv)
     flagged = np.zeros(m, dtype=bool)
-    spacing = _lattice_neighbour_distance(uv, cells)
+    spacing = _lattice_neighbour_distance(uv, cells) if spacing_px is None else np.asarray(spacing_px)
+    median_spacing = _median(spacing)
     index, present = _neighbour_table(cells)
     threshold = float("nan")
     for _ in range(_MAX_ROUNDS):
@@ -188,19 +231,19 @@ def check_corners(
             break
         # robust sigma of the residuals, but no larger than a usable board's: when
         # most corners are off, the median says nothing about the good ones
-        scale = 1.4826 * float(np.median(r[good]))
-        scale = min(scale, _MAX_SCALE_PER_SPACING * _median(spacing))
+        scale = 1.4826 * _median(r[good])
+        scale = min(scale, _MAX_SCALE_PER_SPACING * median_spacing)
         limit = np.maximum(max(_K_SIGMA * scale, _FLOOR_PX), _FLOOR_FRACTION * spacing)
-        threshold = float(np.median(limit))
+        threshold = _median(limit)
         ratio = np.where(good, r / limit, 0.0)
+        over = ratio > 1.0
+        if not np.any(over):
+            break  # the clean view's way out: one prediction, no corner beyond its limit
         # flag, per round, the corners that are worst among their neighbours: a
         # gross corner inflates its neighbours' residuals, which are judged again
         # without it in the next round
         neighbour_worst = np.where(present & ~flagged[index], ratio[index], 0.0).max(axis=1)
-        new = (ratio > 1.0) & (ratio >= neighbour_worst)
-        if not np.any(new):
-            break
-        flagged |= new
+        flagged |= over & (ratio >= neighbour_worst)
     if not np.any(flagged):
         empty = np.zeros(0, dtype=np.int64)
         return ConsistencyResult(uv, np.ones(m, dtype=bool), empty, empty, threshold)
