@@ -25,6 +25,7 @@ of the image named: the search image or the full-resolution frame (see
 from __future__ import annotations
 
 import functools
+import math
 
 import cv2
 import numpy as np
@@ -279,7 +280,16 @@ _SADDLE_MIN_KERNEL_SIGMA = 0.8
 #: Newton steps (of at most 1 px each) from corners good to a few tenths of a
 #: pixel: two or three reach 1e-3 px on every render tried
 _SADDLE_ITERATIONS = 5
-_SADDLE_TOLERANCE_PX = 1e-3
+#: the steps stop once every corner's last step was below this (px). Newton
+#: converges quadratically near the saddle: on the 5800 corners of the
+#: renders of bench/detection_recall.py the error left after a step of s px
+#: was at most 0.1 s^2, so the corners are then within 1e-3 px of the saddle
+#: (measured: 4e-4 px at most); a stricter rule costs one more step
+_SADDLE_STOP_STEP_PX = 0.1
+#: the patch of each corner is cut once, this many pixels wider than the
+#: kernel all round, so that the corner moves inside it without the kernel's
+#: support jumping with the rounded position (re-cut for corners that move further)
+_SADDLE_MARGIN_PX = 2
 
 
 def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_width_px: float) -> np.ndarray:
@@ -293,7 +303,8 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
     Each corner is moved by Newton steps ``-H^-1 g`` on the gradient ``g`` and
     Hessian ``H`` of ``G_sigma * image`` evaluated at the corner itself with
     sampled Gaussian-derivative kernels (no image-sized filtering), until the
-    step is below 1e-3 px.
+    steps are below :data:`_SADDLE_STOP_STEP_PX` (quadratic convergence: the
+    corners are then within 1e-3 px of the saddle).
 
     The smoothing brings the total blur to ``max(0.1 x spacing, 2 x board blur)``
     sigma, at most 0.25 x spacing: enough for the quadratic shape near the
@@ -308,66 +319,88 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
     quadratic surface over the board, which tracks the illumination since every
     corner sits at mid-grey) and subtracted from ``g``.
 
+    All corners are stepped together: each iteration is a few dozen batched
+    numpy operations on ``(M, n, n)`` patches cut once per corner, whatever
+    the number of corners (two iterations on most boards).
+
     ``spacing_px``: median distance to the nearest lattice neighbour;
     ``edge_width_px``: the board's 10-90 % edge rise (:func:`_quality`).
     Corners where the smoothed image is not a saddle (determinant of ``H`` >= 0)
     keep their position.
     """
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    blur_sigma = edge_width_px / 2.56 if np.isfinite(edge_width_px) else 0.0
+    blur_sigma = edge_width_px / 2.56 if math.isfinite(edge_width_px) else 0.0
     total = max(_SADDLE_SIGMA_PER_SPACING * spacing_px, _SADDLE_SIGMA_PER_BLUR * blur_sigma)
-    total = float(np.clip(total, 1.0, max(1.0, _SADDLE_MAX_SIGMA_PER_SPACING * spacing_px)))
-    sigma = max(np.sqrt(max(total**2 - blur_sigma**2, 0.0)), _SADDLE_MIN_KERNEL_SIGMA)
-    r = int(np.ceil(3.0 * sigma)) + 1
-    n = 2 * r + 1
+    total = min(max(total, 1.0), max(1.0, _SADDLE_MAX_SIGMA_PER_SPACING * spacing_px))
+    sigma = max(math.sqrt(max(total**2 - blur_sigma**2, 0.0)), _SADDLE_MIN_KERNEL_SIGMA)
+    # the kernel reaches 3 sigma + 1 px from the corner; the patch a margin more
+    reach = math.ceil(3.0 * sigma) + 1 + _SADDLE_MARGIN_PX
+    n = 2 * reach + 1
     h, w = gray.shape
     if h < n or w < n:
         return uv.copy()
-    windows = np.lib.stride_tricks.sliding_window_view(gray, (n, n))  # (h-n+1, w-n+1, n, n), no copy
-    steps = np.arange(n)
+    flat = np.ascontiguousarray(gray).ravel()
+    window = (np.arange(n)[:, None] * w + np.arange(n)).ravel()  # (n*n,) flat offsets of a patch
+    top_left = np.array([w - n, h - n])
     inv_s2 = 1.0 / sigma**2
     p = uv.copy()
+    # per corner: the pixel the patch is centred on, and the patch's pixel
+    # coordinates (moved inside the frame at its border: the kernel weights use
+    # the true offsets, so an off-centre patch only truncates)
+    anchor = np.rint(p).astype(np.int64)  # (M, 2)
+    origin = np.minimum(np.maximum(anchor - reach, 0), top_left)
+    patches = flat[(origin[:, 1] * w + origin[:, 0])[:, None] + window].reshape(-1, n, n).astype(np.float64)
+    pixels = origin[:, :, None] + np.arange(n)  # (M, 2, n): u of the columns, v of the rows
+    # the illumination's slope, from the grey level at every corner (moves by
+    # < 1 px from here: fitted once; none for boards too small to fit it)
     slope = None
-    rows = np.arange(len(p))  # the corners still moving
     for _ in range(_SADDLE_ITERATIONS):
-        q = p[rows]
-        # patch origins: centred on the corner, moved inside the frame at its border
-        # (the kernel weights use the true offsets, so an off-centre patch only truncates)
-        u0 = np.clip(np.rint(q[:, 0]).astype(np.int64) - r, 0, w - n)
-        v0 = np.clip(np.rint(q[:, 1]).astype(np.int64) - r, 0, h - n)
-        patches = windows[v0, u0].astype(np.float32)  # (K, n, n), rows v
-        # separable kernels of sum_q I(q) G(p - q) and its p-derivatives, e = p - q
-        ku = _gaussian_kernels(q[:, 0:1] - (u0[:, None] + steps), inv_s2)
-        kv = _gaussian_kernels(q[:, 1:2] - (v0[:, None] + steps), inv_s2)
-        S = np.matmul(kv.transpose(0, 2, 1), np.matmul(patches, ku))  # (K, 3, 3): [v-order, u-order]
-        ix, iy = S[:, 0, 1].astype(np.float64), S[:, 1, 0].astype(np.float64)
-        ixx, iyy, ixy = S[:, 0, 2], S[:, 2, 0], S[:, 1, 1]
+        # separable kernels of sum_q I(q) G(p - q) and its p-derivatives, e = p - q;
+        # every corner is stepped each time (the arrays are small: the number of
+        # numpy calls, not their size, sets the cost)
+        k = _gaussian_kernels(p[:, :, None] - pixels, inv_s2)  # (M, 2, 3, n): u, v
+        S = np.matmul(k[:, 1], np.matmul(patches, k[:, 0].transpose(0, 2, 1)))  # (M, 3, 3): [v-order, u-order]
         if slope is None and len(p) >= 10:
-            # the illumination's slope, from the grey level at every corner (moves
-            # by < 1 px from here: fitted once)
-            slope = _illumination_slope(p, S[:, 0, 0].astype(np.float64))
+            slope = _illumination_slope(p, S[:, 0, 0])
+        g = S[:, _GRADIENT_AT, _GRADIENT_AT[::-1]]  # (M, 2): d/du, d/dv
         if slope is not None:
-            ix, iy = ix - slope[rows, 0], iy - slope[rows, 1]
-        det = ixx * iyy - ixy * ixy
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.column_stack([-(iyy * ix - ixy * iy) / det, -(ixx * iy - ixy * ix) / det])
-        step = np.where((det < 0.0)[:, None] & np.isfinite(step), np.clip(step, -1.0, 1.0), 0.0)
-        p[rows] += step
-        rows = rows[np.abs(step).max(axis=1) >= _SADDLE_TOLERANCE_PX]
-        if len(rows) == 0:
+            g -= slope
+        diagonal = S[:, _CURVATURE_AT, _CURVATURE_AT[::-1]]  # (M, 2): d2/dv2, d2/du2
+        ixy = S[:, 1, 1]
+        det = diagonal[:, 0] * diagonal[:, 1] - ixy * ixy
+        # the Newton step -H^-1 g with H = [[Iuu, Iuv], [Iuv, Ivv]] in closed form
+        step = (ixy[:, None] * g[:, ::-1] - diagonal * g) / np.where(det < 0.0, det, -1.0)[:, None]
+        step = np.where((det < 0.0)[:, None], np.clip(step, -1.0, 1.0), 0.0)
+        p += step
+        if np.abs(step).max() < _SADDLE_STOP_STEP_PX:
             break
+        # a corner that left its patch's margin gets a patch centred on it again
+        moved = np.flatnonzero(np.abs(p - anchor).max(axis=1) > _SADDLE_MARGIN_PX)
+        if len(moved):
+            anchor[moved] = np.rint(p[moved]).astype(np.int64)
+            origin = np.minimum(np.maximum(anchor[moved] - reach, 0), top_left)
+            patches[moved] = flat[(origin[:, 1] * w + origin[:, 0])[:, None] + window].reshape(-1, n, n)
+            pixels[moved] = origin[:, :, None] + np.arange(n)
     return p
 
 
+#: where the gradient (d/du at [0, 1], d/dv at [1, 0]) and the curvatures
+#: (d2/dv2 at [2, 0], d2/du2 at [0, 2]) sit in the (3, 3) moments
+#: ``[v-order, u-order]`` of :func:`_saddle_refine`
+_GRADIENT_AT = np.array([0, 1])
+_CURVATURE_AT = np.array([2, 0])
+
+
 def _gaussian_kernels(e: np.ndarray, inv_s2: float) -> np.ndarray:
-    """``(M, n, 3)`` float32 columns ``[G, dG/dp, d2G/dp2]`` of a normalised 1-D
-    Gaussian at offsets ``e = p - q`` (M, n), px."""
-    g = np.exp(-0.5 * e * e * inv_s2)
-    g /= g.sum(axis=1, keepdims=True)
-    out = np.empty(e.shape + (3,), dtype=np.float32)
-    out[..., 0] = g
-    out[..., 1] = -e * inv_s2 * g
-    out[..., 2] = (e * e * inv_s2 - 1.0) * inv_s2 * g
+    """``(..., 3, n)`` rows ``[G, dG/dp, d2G/dp2]`` of a normalised 1-D
+    Gaussian at offsets ``e = p - q`` (..., n), px."""
+    g = np.exp((-0.5 * inv_s2) * (e * e))
+    g /= g.sum(axis=-1, keepdims=True)
+    out = np.empty(e.shape[:-1] + (3, e.shape[-1]))
+    out[..., 0, :] = g
+    ge = g * e
+    out[..., 1, :] = -inv_s2 * ge
+    out[..., 2, :] = inv_s2 * (inv_s2 * ge * e - g)
     return out
 
 
