@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -173,7 +174,7 @@ def _refine_corners(
     cap_fraction: float | None = None,
     coarse: bool = False,
     saddle_min_edge_per_spacing: float | None = None,
-) -> tuple[np.ndarray, np.ndarray, tuple[float, float] | None, bool]:
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float] | None, bool, QualityPatches | None]:
     """Refine corners found in the search image at full resolution.
 
     ``cells`` (M, 2) lattice coordinates ``(col, row)`` of the corners.
@@ -186,10 +187,11 @@ def _refine_corners(
     :func:`_saddle_refine` after the first passes (the final cornerSubPix would
     be wasted on it).
     Returns ``(uv (M, 2) full-resolution pixels, half_windows (M,), quality,
-    final)``; ``quality`` is :func:`_quality`'s ``(edge_width_px, contrast)``
-    around the corners, or None where it was not measured; ``final`` is False
-    where the corners were left for the saddle refinement (good to a few tenths
-    of a pixel only).
+    final, measured_at)``; ``quality`` is :func:`_quality`'s ``(edge_width_px,
+    contrast)`` around the corners, or None where it was not measured, and
+    ``measured_at`` its patches (so that a caller measuring again can tell
+    whether it would measure the same); ``final`` is False where the corners
+    were left for the saddle refinement (good to a few tenths of a pixel only).
     """
     uv_small = np.asarray(uv_small, dtype=np.float64).reshape(-1, 2)
     neighbour_small = _lattice_neighbour_distance(uv_small, cells)
@@ -211,7 +213,7 @@ def _refine_corners(
 
     if coarse:
         uv_small = first_pass(uv_small)
-    quality = None
+    quality = measured_at = None
     edge_width = float("nan")
     if fixed_half_window is None:
         # How blurred the corners are: a blurred corner spreads its gradients over
@@ -219,34 +221,33 @@ def _refine_corners(
         # The figures are those the Detection reports (the corners move by a
         # fraction of a pixel from here on, the patches not at all).
         window_px = _SUBPIX_WINDOW_FRACTION * _median(neighbour_small) * search.scale_x
-        quality = _quality(search.full, search.to_full(uv_small), int(window_px))
+        measured_at = _quality_patches(search.full.shape, search.to_full(uv_small), int(window_px))
+        quality = _quality_on(search.full, measured_at)
         edge_width = quality[0]
-        if not coarse and np.isfinite(edge_width) and _BLUR_WINDOW_PER_EDGE_WIDTH * edge_width > window_px:
+        if not coarse and math.isfinite(edge_width) and _BLUR_WINDOW_PER_EDGE_WIDTH * edge_width > window_px:
             uv_small = first_pass(uv_small)
-            quality = None  # measured around corners that have moved since
+            quality = measured_at = None  # measured around corners that have moved since
     uv = search.to_full(uv_small)
     neighbour = _lattice_neighbour_distance(uv, cells)
+    spacing = _median(neighbour)
     if fixed_half_window is not None:
         # a fixed window reproduces plain OpenCV refinement: no pre-smoothing either
         half_windows = np.full(len(uv), int(fixed_half_window))
         sigma = 0.0
     else:
         half_windows = _corner_half_windows(neighbour, cap_fraction)
-        if np.isfinite(edge_width):
+        if math.isfinite(edge_width):
             # the window also spans _BLUR_WINDOW_PER_EDGE_WIDTH edge widths, as far
             # as half-way to the neighbouring corners (and clear of ChArUco markers)
-            reach = np.floor(_BLUR_REACH_FRACTION * neighbour)
-            if cap_fraction is not None:
-                reach = np.minimum(reach, np.floor(cap_fraction * neighbour))
-            blur_min = np.minimum(np.ceil(_BLUR_WINDOW_PER_EDGE_WIDTH * edge_width), reach)
+            reach_fraction = _BLUR_REACH_FRACTION if cap_fraction is None else min(_BLUR_REACH_FRACTION, cap_fraction)
+            blur_min = np.minimum(
+                math.ceil(_BLUR_WINDOW_PER_EDGE_WIDTH * edge_width), np.floor(reach_fraction * neighbour)
+            )
             half_windows = np.clip(
                 np.maximum(half_windows, blur_min), _SUBPIX_MIN_HALF_WINDOW, _SUBPIX_MAX_HALF_WINDOW
             ).astype(np.int64)
         # small squares get less blur so that neighbouring edges stay apart
-        spacing = _median(neighbour)
-        sigma = (
-            float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
-        )
+        sigma = _presmooth_sigma(spacing)
     scale = max(search.scale_x, search.scale_y)
     if search.downscaled and half_windows.min() < 2.0 * scale:
         # The detector's corners are good to about half a search pixel, so
@@ -258,11 +259,19 @@ def _refine_corners(
     if (
         fixed_half_window is None
         and saddle_min_edge_per_spacing is not None
-        and np.isfinite(edge_width)
-        and edge_width >= saddle_min_edge_per_spacing * _median(neighbour)
+        and math.isfinite(edge_width)
+        and edge_width >= saddle_min_edge_per_spacing * spacing
     ):
-        return uv, half_windows, quality, False
-    return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality, True
+        return uv, half_windows, quality, False, measured_at
+    return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality, True, measured_at
+
+
+def _presmooth_sigma(spacing_px: float) -> float:
+    """The cornerSubPix pre-smoothing sigma (px) for a median corner spacing ``spacing_px``:
+    :data:`_PRESMOOTH_PER_SPACING` of it, at most :data:`_PRESMOOTH_SIGMA_PX` (0 if unknown)."""
+    if not math.isfinite(spacing_px):
+        return 0.0
+    return min(max(_PRESMOOTH_PER_SPACING * spacing_px, 0.0), _PRESMOOTH_SIGMA_PX)
 
 
 # --------------------------------------------------------------------------- saddle-point refinement
@@ -283,9 +292,11 @@ _SADDLE_ITERATIONS = 5
 #: the steps stop once every corner's last step was below this (px). Newton
 #: converges quadratically near the saddle: on the 5800 corners of the
 #: renders of bench/detection_recall.py the error left after a step of s px
-#: was at most 0.1 s^2, so the corners are then within 1e-3 px of the saddle
-#: (measured: 4e-4 px at most); a stricter rule costs one more step
-_SADDLE_STOP_STEP_PX = 0.1
+#: was at most 0.1 s^2, i.e. at most 0.004 px here (measured: 0.002 px; the
+#: median and maximum errors of every condition unchanged at 1e-4 px), a
+#: tenth of the corners' noise. Most boards then take a single step; a stop
+#: at 0.1 px costs a second step on most boards for 1e-3 px.
+_SADDLE_STOP_STEP_PX = 0.2
 #: the patch of each corner is cut once, this many pixels wider than the
 #: kernel all round, so that the corner moves inside it without the kernel's
 #: support jumping with the rounded position (re-cut for corners that move further)
@@ -304,7 +315,7 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
     Hessian ``H`` of ``G_sigma * image`` evaluated at the corner itself with
     sampled Gaussian-derivative kernels (no image-sized filtering), until the
     steps are below :data:`_SADDLE_STOP_STEP_PX` (quadratic convergence: the
-    corners are then within 1e-3 px of the saddle).
+    corners are then within 0.004 px of the saddle, measured 0.002 px).
 
     The smoothing brings the total blur to ``max(0.1 x spacing, 2 x board blur)``
     sigma, at most 0.25 x spacing: enough for the quadratic shape near the
@@ -321,7 +332,7 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
 
     All corners are stepped together: each iteration is a few dozen batched
     numpy operations on ``(M, n, n)`` patches cut once per corner, whatever
-    the number of corners (two iterations on most boards).
+    the number of corners (one or two iterations on most boards).
 
     ``spacing_px``: median distance to the nearest lattice neighbour;
     ``edge_width_px``: the board's 10-90 % edge rise (:func:`_quality`).
@@ -407,14 +418,17 @@ def _gaussian_kernels(e: np.ndarray, inv_s2: float) -> np.ndarray:
 def _illumination_slope(uv: np.ndarray, level: np.ndarray) -> np.ndarray:
     """``(M, 2)`` gradient (grey levels / px) at ``uv`` of a quadratic surface fitted
     to the smoothed grey ``level`` (M,) at the corners: the illumination's slope."""
-    centre = uv.mean(axis=0)
-    scale = max(float(uv.std()), 1.0)
-    x, y = ((uv - centre) / scale).T
-    basis = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
-    coef = np.linalg.lstsq(basis, level, rcond=None)[0]
-    gx = (coef[1] + 2 * coef[3] * x + coef[4] * y) / scale
-    gy = (coef[2] + coef[4] * x + 2 * coef[5] * y) / scale
-    return np.column_stack([gx, gy])
+    d = uv - uv.mean(axis=0)
+    scale = max(math.sqrt(float(np.vdot(d, d)) / d.size), 1.0)  # conditions the fit only
+    d /= scale
+    basis = np.empty((len(d), 6))  # [1, x, y, x^2, x y, y^2]
+    basis[:, 0] = 1.0
+    basis[:, 1:3] = d
+    basis[:, 3:5] = d * d[:, :1]
+    basis[:, 5] = d[:, 1] * d[:, 1]
+    c = np.linalg.lstsq(basis, level, rcond=None)[0]
+    # the surface's gradient [c1 + 2 c3 x + c4 y, c2 + c4 x + 2 c5 y], back in px
+    return (c[1:3] + d @ np.array([[2.0 * c[3], c[4]], [c[4], 2.0 * c[5]]])) / scale
 
 
 # --------------------------------------------------------------------------- quality
@@ -435,31 +449,66 @@ def _spread_picks(n: int, k: int) -> np.ndarray:
     return pick
 
 
+class QualityPatches(NamedTuple):
+    """Where :func:`_quality` looks: ``radius`` (px) and the ``(K, 2)`` integer
+    ``(u, v)`` centres of its square patches (at most 24, inside the frame)."""
+
+    radius: int
+    centres: np.ndarray
+
+    def same_as(self, other: QualityPatches | None) -> bool:
+        """True if ``other`` is the same set of patches (the figures would be the same)."""
+        return (
+            other is not None
+            and other.radius == self.radius
+            and other.centres.shape == self.centres.shape
+            and bool(np.array_equal(other.centres, self.centres))
+        )
+
+
+def _quality_patches(shape: tuple[int, ...], uv: np.ndarray, half_size: int) -> QualityPatches:
+    """The patches :func:`_quality` measures around ``uv`` (M, 2) px in an image of ``shape`` (h, w)."""
+    h, w = shape[:2]
+    r = int(min(max(half_size, 3), 8))  # enough to hold black, white and an edge
+    if len(uv) > 24:
+        uv = uv[_spread_picks(len(uv), 24)]
+    centre = np.rint(uv).astype(np.int64)
+    keep = np.all((centre >= r + 1) & (centre < (w - r - 1, h - r - 1)), axis=1)
+    return QualityPatches(r, centre[keep])
+
+
 def _quality(gray: np.ndarray, uv: np.ndarray, half_size: int) -> tuple[float, float]:
     """``(edge_width_px, contrast)``: medians over square patches around ``uv``.
 
     At most 24 features (spread over the ids) are looked at: the medians do not
     need more, and the cost stays flat for large boards.
     """
-    h, w = gray.shape
-    r = int(min(max(half_size, 3), 8))  # enough to hold black, white and an edge
-    if len(uv) > 24:
-        uv = uv[_spread_picks(len(uv), 24)]
-    centre = np.rint(uv).astype(np.int64)
-    keep = (centre[:, 0] >= r + 1) & (centre[:, 0] < w - r - 1) & (centre[:, 1] >= r + 1) & (centre[:, 1] < h - r - 1)
-    if not np.any(keep):
-        return float("nan"), float("nan")
-    centre = centre[keep]
-    k = len(centre)
-    side = 2 * r + 3
+    return _quality_on(gray, _quality_patches(gray.shape, uv, half_size))
+
+
+@functools.lru_cache(maxsize=32)
+def _patch_offsets(r: int, w: int) -> np.ndarray:
+    """Flat offsets ``(side * side,)`` of a ``side = 2r + 3`` square patch in an image ``w`` px wide."""
     offsets = np.arange(-r - 1, r + 2)
     window = (offsets[:, None] * w + offsets[None, :]).ravel()
-    patches = np.ascontiguousarray(gray).ravel()[(centre[:, 1] * w + centre[:, 0])[:, None] + window]
-    patches = patches.reshape(k, side, side).astype(np.float32)  # (K, 2r+3, 2r+3)
-    gy = patches[:, 2:, 1:-1] - patches[:, :-2, 1:-1]
-    gx = patches[:, 1:-1, 2:] - patches[:, 1:-1, :-2]
+    window.setflags(write=False)
+    return window
+
+
+def _quality_on(gray: np.ndarray, patches: QualityPatches) -> tuple[float, float]:
+    """:func:`_quality` on the patches of :func:`_quality_patches`."""
+    r, centre = patches
+    k = len(centre)
+    if k == 0:
+        return float("nan"), float("nan")
+    w = gray.shape[1]
+    side = 2 * r + 3
+    pixels = np.ascontiguousarray(gray).ravel()[(centre[:, 1] * w + centre[:, 0])[:, None] + _patch_offsets(r, w)]
+    pixels = pixels.reshape(k, side, side).astype(np.float32)  # (K, 2r+3, 2r+3)
+    gy = pixels[:, 2:, 1:-1] - pixels[:, :-2, 1:-1]
+    gx = pixels[:, 1:-1, 2:] - pixels[:, 1:-1, :-2]
     steepest = 0.5 * np.sqrt((gx * gx + gy * gy).reshape(k, -1).max(axis=1))
-    ranked = np.sort(patches[:, 1:-1, 1:-1].reshape(k, -1), axis=1)
+    ranked = np.sort(pixels[:, 1:-1, 1:-1].reshape(k, -1), axis=1)
     n = ranked.shape[1]
     contrast = ranked[:, int(0.95 * (n - 1))] - ranked[:, int(0.05 * (n - 1))]  # 95th - 5th percentile
     valid = steepest > 0

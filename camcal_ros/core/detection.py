@@ -128,15 +128,16 @@ from .chessboard_search import HAS_SINGLE_ATTEMPTS, _board_cells, _find_chessboa
 from .circle_grids import _blob_detector, _refine_circle_centres, ellipse_centre_offsets
 from .corner_consistency import check_corners
 from .corner_refinement import (
-    _PRESMOOTH_PER_SPACING,
-    _PRESMOOTH_SIGMA_PX,
     _SUBPIX_MIN_HALF_WINDOW,
     _corner_subpix,
     _fit_homography,
     _homography_rms,
     _lattice_neighbour_distance,
     _median,
+    _presmooth_sigma,
     _quality,
+    _quality_on,
+    _quality_patches,
     _refine_corners,
     _saddle_refine,
 )
@@ -463,24 +464,29 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw, single_attem
         return None
     view, corners, how = found
     corners = _orient_chessboard(view.image, corners, board)
-    uv, half_windows, quality, final = _refine_corners(
+    cells = _board_cells(board)
+    uv, half_windows, quality, final, measured_at = _refine_corners(
         view,
         corners,
-        _board_cells(board),
+        cells,
         fixed_hw,
         coarse=how.startswith(("binary", "sb")),
         saddle_min_edge_per_spacing=_SADDLE_MIN_EDGE_PER_SPACING,
     )
-    cells = _board_cells(board)
     if fixed_hw is None and board.rows >= 3 and board.cols >= 3:
         uv = _repair_misfits(gray, uv, half_windows, board)
     ids = np.arange(len(uv))
-    sigma = _presmooth_sigma(uv, cells, fixed_hw)
-    spacing = _median(_lattice_neighbour_distance(uv, cells))
+    neighbour = _lattice_neighbour_distance(uv, cells)
+    spacing = _median(neighbour)
+    sigma = 0.0 if fixed_hw is not None else _presmooth_sigma(spacing)
+    hw = int(_median(half_windows))
     if fixed_hw is None:
         # measured around the refined corners: around the coarse ones of a binary
         # image or SB, the patches miss the corners and the edges look sharper
-        quality = _quality(gray, uv, int(_median(half_windows)))
+        # (the same patches as in _refine_corners give the same figures)
+        patches = _quality_patches(gray.shape, uv, hw)
+        if quality is None or not patches.same_as(measured_at):
+            quality = _quality_on(gray, patches)
     edge = quality[0] if quality is not None else float("nan")
     if not final or (fixed_hw is None and edge >= _SADDLE_MIN_EDGE_PER_SPACING * spacing):
         # Blurred edges across small squares: cornerSubPix's window is squeezed
@@ -498,10 +504,11 @@ def _detect_chessboard(gray, board: Chessboard, max_side, fixed_hw, single_attem
         def refine_again(seeds, rows):
             return _subpix_again(gray, seeds, half_windows[rows], sigma)
 
-    checked = check_corners(uv, cells, refine_again)
+    # the spacing of the corners before the saddle moved them by tenths of a pixel:
+    # the check's limits are hundredths of it
+    checked = check_corners(uv, cells, refine_again, spacing_px=neighbour)
     if np.count_nonzero(checked.keep) < _MIN_CONSISTENT_FRACTION * len(uv):
         return None  # most corners disagree with each other: the view, not a few corners, is wrong
-    hw = int(_median(half_windows))
     detector = "findChessboardCornersSB" if how.startswith("sb") else "findChessboardCorners"
     method = f"chessboard: {detector}{view.tag()} ({how}) + {refinement}"
     return _make_detection(
@@ -532,14 +539,6 @@ def _subpix_again(gray, seeds, half_windows, sigma) -> np.ndarray:
     return out
 
 
-def _presmooth_sigma(uv, cells, fixed_hw) -> float:
-    """The cornerSubPix pre-smoothing :func:`_refine_corners` used (px)."""
-    if fixed_hw is not None:
-        return 0.0
-    spacing = _median(_lattice_neighbour_distance(uv, cells))
-    return float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
-
-
 # --------------------------------------------------------------------------- charuco
 
 
@@ -567,13 +566,14 @@ def _detect_charuco(gray, board: Charuco, max_side, fixed_hw, min_corners, moder
     # cornerSubPix windows must stay off the markers, which start
     # (square - marker) / 2 from the corner along both axes.
     cap_fraction = 0.5 * (board.square_size_m - board.marker_size_m) / board.square_size_m
-    uv, half_windows, quality, _ = _refine_corners(search, corners, cells, fixed_hw, cap_fraction=cap_fraction)
-    sigma = _presmooth_sigma(uv, cells, fixed_hw)
+    uv, half_windows, quality, _, _ = _refine_corners(search, corners, cells, fixed_hw, cap_fraction=cap_fraction)
+    neighbour = _lattice_neighbour_distance(uv, cells)
+    sigma = 0.0 if fixed_hw is not None else _presmooth_sigma(_median(neighbour))
 
     def refine_again(seeds, rows):
         return _subpix_again(gray, seeds, half_windows[rows], sigma)
 
-    checked = check_corners(uv, cells, refine_again)
+    checked = check_corners(uv, cells, refine_again, spacing_px=neighbour)
     kept = np.count_nonzero(checked.keep)
     if kept < min_corners or kept < _MIN_CONSISTENT_FRACTION * len(uv):
         return None
