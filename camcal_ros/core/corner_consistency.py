@@ -104,15 +104,10 @@ _COLUMN_OF = (_OFFSETS[:, 0:1] == np.arange(-_REACH, _REACH + 1)).astype(np.floa
 _ROW_OF = (_OFFSETS[:, 1:2] == np.arange(-_REACH, _REACH + 1)).astype(np.float64)
 
 
-def _neighbour_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(index (M, K), present (M, K))`` of each corner's neighbours at :data:`_OFFSETS`
-    (cached, read-only: a board's cells are the same in every view)."""
-    cells = np.ascontiguousarray(cells, dtype=np.int64)
-    return _cached_neighbour_table(cells.tobytes(), len(cells))
-
-
 @functools.lru_cache(maxsize=64)
 def _cached_neighbour_table(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(index (M, K), present (M, K))`` of each corner's neighbours at :data:`_OFFSETS`
+    (cached, read-only: a board's cells are the same in every view)."""
     cells = np.frombuffer(cells_bytes, dtype=np.int64).reshape(m, 2)
     origin = cells.min(axis=0) - _REACH
     c, r = (cells - origin).T
@@ -136,12 +131,27 @@ def predict_from_neighbours(
     are found or they fix no quadratic (collinear).
     """
     uv = np.asarray(uv, dtype=np.float64)
+    if usable is not None:
+        usable = np.asarray(usable, dtype=bool)
+        if np.all(usable):
+            usable = None
+    return _predict(uv, _cells_key(cells), usable)
+
+
+def _cells_key(cells: np.ndarray) -> bytes:
+    """The cache key of a board's lattice cells."""
+    return np.ascontiguousarray(cells, dtype=np.int64).tobytes()
+
+
+def _predict(uv: np.ndarray, key: bytes, usable: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`predict_from_neighbours` for ``uv`` (M, 2) float64, cells given by their
+    ``key``, ``usable`` (M,) bool or None for all."""
     m = len(uv)
-    index, present = _neighbour_table(cells)
-    if usable is None or np.all(usable):
-        columns, weights = _cached_full_operator(np.ascontiguousarray(cells, dtype=np.int64).tobytes(), m)
+    if usable is None:
+        columns, weights = _cached_full_operator(key, m)
     else:
-        columns, weights = _prediction_operator(index, present & np.asarray(usable, dtype=bool)[index])
+        index, present = _cached_neighbour_table(key, m)
+        columns, weights = _prediction_operator(index, present & usable[index])
     predicted = np.einsum("mk,mkd->md", weights, uv[columns])  # NaN rows where no prediction
     d = predicted - uv
     return predicted, np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
@@ -219,14 +229,17 @@ def check_corners(
     """
     uv = np.asarray(uv, dtype=np.float64)
     m = len(uv)
+    key = _cells_key(cells)
     flagged = np.zeros(m, dtype=bool)
     spacing = _lattice_neighbour_distance(uv, cells) if spacing_px is None else np.asarray(spacing_px)
     median_spacing = _median(spacing)
-    index, present = _neighbour_table(cells)
+    index, present = _cached_neighbour_table(key, m)
     threshold = float("nan")
-    for _ in range(_MAX_ROUNDS):
-        _, r = predict_from_neighbours(uv, cells, ~flagged)
-        good = np.isfinite(r) & ~flagged
+    for round_ in range(_MAX_ROUNDS):
+        _, r = _predict(uv, key, ~flagged if round_ else None)  # nothing flagged before round 1
+        good = np.isfinite(r)
+        if round_:
+            good &= ~flagged
         if not np.any(good):
             break
         # robust sigma of the residuals, but no larger than a usable board's: when
@@ -248,12 +261,12 @@ def check_corners(
         empty = np.zeros(0, dtype=np.int64)
         return ConsistencyResult(uv, np.ones(m, dtype=bool), empty, empty, threshold)
     rows = np.flatnonzero(flagged)
-    seeds, _ = predict_from_neighbours(uv, cells, ~flagged)
+    seeds, _ = _predict(uv, key, ~flagged)
     seeds = np.where(np.isfinite(seeds[rows]), seeds[rows], uv[rows])
     retried = np.asarray(refine_again(seeds, rows), dtype=np.float64).reshape(-1, 2)
     candidate = uv.copy()
     candidate[rows] = retried
-    _, r = predict_from_neighbours(candidate, cells, ~flagged)
+    _, r = _predict(candidate, key, ~flagged)
     limit = np.maximum(threshold, _FLOOR_FRACTION * spacing[rows])
     fixed = np.isfinite(r[rows]) & (r[rows] <= limit)
     out = uv.copy()
