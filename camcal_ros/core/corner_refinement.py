@@ -81,10 +81,9 @@ def _lattice_neighbour_distance(uv: np.ndarray, cells: np.ndarray) -> np.ndarray
     ``uv`` (M, 2) image points, ``cells`` (M, 2) integer lattice coordinates
     ``(col, row)``. Corners without a found neighbour get the median of the others.
     """
-    neighbours, present = _lattice_neighbours(np.asarray(cells, dtype=np.int64).tobytes(), len(cells))
-    diff = uv[neighbours] - uv[None]  # (8, M, 2); absent neighbours point at the corner itself
-    d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
-    nearest = np.where(present, d, np.inf).min(axis=0)
+    neighbours, absent = _lattice_neighbours(np.asarray(cells, dtype=np.int64).tobytes(), len(cells))
+    diff = uv[neighbours] - uv  # (8, M, 2); absent neighbours point at the corner itself
+    nearest = np.sqrt((np.einsum("kmd,kmd->km", diff, diff) + absent).min(axis=0))
     known = np.isfinite(nearest)
     if not np.all(known) and np.any(known):
         nearest[~known] = np.median(nearest[known])
@@ -93,8 +92,9 @@ def _lattice_neighbour_distance(uv: np.ndarray, cells: np.ndarray) -> np.ndarray
 
 @functools.lru_cache(maxsize=64)
 def _lattice_neighbours(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(index (8, M), present (8, M))``: each corner's 8 lattice neighbours among
-    the found corners (``index`` is the corner itself where one is absent)."""
+    """``(index (8, M), absent (8, M))``: each corner's 8 lattice neighbours among
+    the found corners (``index`` is the corner itself where one is absent, and
+    ``absent`` is 0 where one is found, inf where not: added to squared distances)."""
     cells = np.frombuffer(cells_bytes, dtype=np.int64).reshape(m, 2)
     origin = cells.min(axis=0)
     c, r = (cells - origin).T
@@ -104,9 +104,10 @@ def _lattice_neighbours(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndar
     index = grid[r[None] + 1 + dr[:, None], c[None] + 1 + dc[:, None]]
     present = index >= 0
     index = np.where(present, index, np.arange(m)[None])
+    absent = np.where(present, 0.0, np.inf)
     index.setflags(write=False)
-    present.setflags(write=False)
-    return index, present
+    absent.setflags(write=False)
+    return index, absent
 
 
 def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: np.ndarray | None = None) -> np.ndarray:
@@ -360,7 +361,7 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
     # the true offsets, so an off-centre patch only truncates)
     anchor = np.rint(p).astype(np.int64)  # (M, 2)
     origin = np.minimum(np.maximum(anchor - reach, 0), top_left)
-    patches = flat[(origin[:, 1] * w + origin[:, 0])[:, None] + window].reshape(-1, n, n).astype(np.float64)
+    patches = flat[(origin[:, 1] * w + origin[:, 0])[:, None] + window].reshape(-1, n, n).astype(np.float32)
     pixels = origin[:, :, None] + np.arange(n)  # (M, 2, n): u of the columns, v of the rows
     # the illumination's slope, from the grey level at every corner (moves by
     # < 1 px from here: fitted once; none for boards too small to fit it)
@@ -403,11 +404,12 @@ _CURVATURE_AT = np.array([2, 0])
 
 
 def _gaussian_kernels(e: np.ndarray, inv_s2: float) -> np.ndarray:
-    """``(..., 3, n)`` rows ``[G, dG/dp, d2G/dp2]`` of a normalised 1-D
-    Gaussian at offsets ``e = p - q`` (..., n), px."""
+    """``(..., 3, n)`` float32 rows ``[G, dG/dp, d2G/dp2]`` of a normalised 1-D
+    Gaussian at offsets ``e = p - q`` (..., n), px (float32 keeps 1e-6 px in
+    the Newton step, and the products with the patches cheaper)."""
     g = np.exp((-0.5 * inv_s2) * (e * e))
     g /= g.sum(axis=-1, keepdims=True)
-    out = np.empty(e.shape[:-1] + (3, e.shape[-1]))
+    out = np.empty(e.shape[:-1] + (3, e.shape[-1]), dtype=np.float32)
     out[..., 0, :] = g
     ge = g * e
     out[..., 1, :] = -inv_s2 * ge
