@@ -122,11 +122,12 @@ def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: np.ndarray 
 def _corner_subpix(
     gray: np.ndarray,
     uv: np.ndarray,
-    half_windows: np.ndarray,
+    half_windows: np.ndarray | int,
     presmooth_sigma: float = 0.0,
     criteria=_SUBPIX_CRITERIA,
 ) -> np.ndarray:
-    """cornerSubPix with a half-window per corner (one call per distinct size).
+    """cornerSubPix with a half-window per corner (one call per distinct size), or
+    one ``half_windows`` for all.
 
     ``presmooth_sigma`` > 0 first blurs the region around the corners with a
     Gaussian of that sigma (px). The blurred image of a corner is still
@@ -135,9 +136,10 @@ def _corner_subpix(
     on rendered boards sigma = 1 px cuts the error of sharp images about in half.
     """
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    origin = np.zeros(2)
+    half_windows = np.asarray(half_windows)
+    sizes = [int(half_windows)] if half_windows.ndim == 0 else sorted(set(half_windows.tolist()))
     image = gray
-    sizes = sorted(set(np.asarray(half_windows).tolist()))
+    origin = None
     if presmooth_sigma > 0:
         h, w = gray.shape
         pad = int(sizes[-1]) + int(np.ceil(4 * presmooth_sigma)) + 3
@@ -148,18 +150,21 @@ def _corner_subpix(
         crop[...] = gray[v0:v1, u0:u1]
         image = cv2.GaussianBlur(crop, (0, 0), presmooth_sigma, dst=_scratch("subpix blur", crop.shape, np.float32))
         origin = np.array([u0, v0], dtype=np.float64)
-    out: np.ndarray = (uv - origin).astype(np.float32).reshape(-1, 1, 2)
+    out: np.ndarray = (uv if origin is None else uv - origin).astype(np.float32).reshape(-1, 1, 2)
     if len(sizes) == 1:
-        out = cv2.cornerSubPix(image, out, (int(sizes[0]),) * 2, (-1, -1), criteria)
+        out = cv2.cornerSubPix(image, out, (sizes[0],) * 2, (-1, -1), criteria)
     else:
         # one call per window size, on contiguous runs of the corners sorted by size
         order = np.argsort(half_windows, kind="stable")
-        runs = np.searchsorted(np.asarray(half_windows)[order], sizes + [sizes[-1] + 1])
+        runs = np.searchsorted(half_windows[order], sizes + [sizes[-1] + 1])
         ordered = out[order]
         for hw, start, stop in zip(sizes, runs[:-1], runs[1:]):
             ordered[start:stop] = cv2.cornerSubPix(image, ordered[start:stop], (int(hw), int(hw)), (-1, -1), criteria)
         out[order] = ordered
-    return out.reshape(-1, 2).astype(np.float64) + origin
+    refined = out.reshape(-1, 2).astype(np.float64)
+    if origin is not None:
+        refined += origin
+    return refined
 
 
 def _corner_half_windows(neighbour_px: np.ndarray, cap_fraction: float | None) -> np.ndarray:
@@ -210,7 +215,7 @@ def _refine_corners(
             np.floor(_COARSE_WINDOW_FRACTION * neighbour_small), _COARSE_MIN_HALF_WINDOW, _COARSE_MAX_HALF_WINDOW
         ).astype(np.int64)
         uv_small = _corner_subpix(search.image, uv_small, pre, criteria=_COARSE_CRITERIA)
-        return _corner_subpix(search.image, uv_small, np.full(len(uv_small), 2), criteria=_OPENCV_FINAL_CRITERIA)
+        return _corner_subpix(search.image, uv_small, 2, criteria=_OPENCV_FINAL_CRITERIA)
 
     if coarse:
         uv_small = first_pass(uv_small)
