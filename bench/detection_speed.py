@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 
 import cv2
 import numpy as np
@@ -113,6 +114,16 @@ def _display(path) -> str:
         return str(path)
 
 
+def _cheaper_note(summary) -> str:
+    """A sentence naming the resolutions where ours costs less than plain OpenCV with a board in view."""
+    cheaper = [g for g, v in summary.items() if ratio(v["ours"]["board_ms"], v["plain"]["board_ms"]) < 1.0]
+    if not cheaper:
+        return ""
+    return (f" At {', '.join(g.replace('x', '×') for g in cheaper)} ours is the cheaper of the two with a board in "
+            "view (plain OpenCV's adaptive thresholds and quad search run over the whole frame; ours binarises the "
+            "search image once).")
+
+
 def opencv_plain(gray, fast_check=False):
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     if fast_check:
@@ -133,17 +144,114 @@ def _corner_error(found, truth):
     return float(min(e1, e2))
 
 
-def _time(fn, reps):
-    """Median wall time of up to ``reps`` calls (one only if a call takes > 0.5 s) and the result."""
-    times = []
-    out = None
+def _time_interleaved(calls, reps):
+    """Median wall time per method over ``reps`` rounds, the methods taking turns
+    within a round (so that a load spike hits all of them alike), and each result.
+
+    A method whose call takes > 0.5 s runs once only (plain OpenCV on frames
+    without a board). Returns ``{name: (seconds, result)}``.
+    """
+    times = {m: [] for m in calls}
+    out = {}
     for _ in range(reps):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-        if times[-1] > 0.5:
-            break
-    return median(times), out
+        for m, fn in calls.items():
+            if times[m] and times[m][-1] > 0.5:
+                continue
+            t0 = time.perf_counter()
+            out[m] = fn()
+            times[m].append(time.perf_counter() - t0)
+    return {m: (median(times[m]), out[m]) for m in calls}
+
+
+#: the stages of detect() on a found chessboard: (label, function name in
+#: camcal_ros.core.detection's namespace, looked up there at call time)
+STAGES = (
+    ("find: quick attempt or lattice + decode", "_find_chessboard"),
+    ("orient the corners", "_orient_chessboard"),
+    ("refine: cornerSubPix passes, quality figures, windows (incl. final cornerSubPix)", "_refine_corners"),
+    ("repair corners off the lattice", "_repair_misfits"),
+    ("quality figures around the refined corners", "_quality_on"),
+    ("saddle refinement", "_saddle_refine"),
+    ("consistency check (incl. re-refinement)", "check_corners"),
+    ("Detection record, homography RMS", "_make_detection"),
+)
+
+
+@contextmanager
+def _stage_clock(det_mod, spent):
+    """Wrap the :data:`STAGES` functions of ``det_mod`` so that each call adds its
+    exclusive wall time (nested stages subtracted) to ``spent[label]``; restored on exit."""
+    saved = {name: getattr(det_mod, name) for _, name in STAGES}
+    stack = []
+
+    def wrap(label, fn):
+        def timed(*args, **kwargs):
+            stack.append(0.0)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                elapsed = time.perf_counter() - t0
+                inner = stack.pop()
+                spent[label] = spent.get(label, 0.0) + elapsed - inner
+                if stack:
+                    stack[-1] += elapsed
+        return timed
+
+    try:
+        for label, name in STAGES:
+            setattr(det_mod, name, wrap(label, saved[name]))
+        yield
+    finally:
+        for name, fn in saved.items():
+            setattr(det_mod, name, fn)
+
+
+def stage_breakdown(det_mod, board, frames, reps):
+    """Where ``detect()`` spends its time on ``frames`` (list of (gray, truth)),
+    beside plain OpenCV's two calls on the same frames, taking turns per round.
+
+    Returns ``{"stages": {label: mean over frames of the per-frame median, s},
+    "total": same for the whole call, "plain_find": findChessboardCorners,
+    "plain_subpix": its cornerSubPix (half-window 5), "by_refinement":
+    {estimator: {"frames", "total", "stages"}}}``.
+    """
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    per_frame = []
+    for gray, _ in frames:
+        rounds = {"stages": [], "total": [], "find": [], "subpix": []}
+        refinement = None
+        for _ in range(reps):
+            spent = {}
+            with _stage_clock(det_mod, spent):
+                t0 = time.perf_counter()
+                det = det_mod.detect(gray, board)
+                rounds["total"].append(time.perf_counter() - t0)
+            rounds["stages"].append(spent)
+            refinement = det.refinement if det is not None else "not found"
+            t0 = time.perf_counter()
+            found, corners = cv2.findChessboardCorners(gray, PATTERN, flags=flags)
+            rounds["find"].append(time.perf_counter() - t0)
+            if found:
+                t0 = time.perf_counter()
+                cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), SUBPIX_CRITERIA)
+                rounds["subpix"].append(time.perf_counter() - t0)
+        stages = {label: median([r.get(label, 0.0) for r in rounds["stages"]]) for label, _ in STAGES}
+        per_frame.append({"refinement": refinement, "stages": stages, "total": median(rounds["total"]),
+                          "find": median(rounds["find"]),
+                          "subpix": median(rounds["subpix"]) if rounds["subpix"] else float("nan")})
+
+    def mean_of(rows):
+        return {"frames": len(rows),
+                "total": float(np.mean([r["total"] for r in rows])),
+                "stages": {label: float(np.mean([r["stages"][label] for r in rows])) for label, _ in STAGES},
+                "plain_find": float(np.mean([r["find"] for r in rows])),
+                "plain_subpix": float(np.nanmean([r["subpix"] for r in rows]))}
+
+    out = mean_of(per_frame)
+    out["by_refinement"] = {k: mean_of([r for r in per_frame if r["refinement"] == k])
+                            for k in sorted({r["refinement"] for r in per_frame})}
+    return out
 
 
 def run(config: BenchConfig) -> dict:
@@ -165,13 +273,16 @@ def run(config: BenchConfig) -> dict:
     # has used this much time, its remaining frames are not measured (the count is reported)
     cell_budget_s = config.pick(smoke=2.0, quick=2.0, full=45.0)
     methods = {"ours": "ours detect()", "plain": "plain OpenCV", "fast": "OpenCV + FAST_CHECK"}
-    res.note(f"{n_each} frames with and {n_each} without a board per resolution; each frame timed {reps}× "
-             "(median; once if a call takes > 0.5 s), then the median over frames. Times are wall-clock per call, single process, "
-             f"OpenCV with {cv2.getNumThreads()} threads.")
+    res.note(f"{n_each} frames with and {n_each} without a board per resolution; each frame timed {reps}× per method, "
+             "the methods taking turns within each round so that load on a shared machine hits them alike "
+             "(median; once if a call takes > 0.5 s), then the median over frames. Times are wall-clock per call, "
+             f"single process, OpenCV with {cv2.getNumThreads()} threads.")
 
     summary = {}
     rows = []
     paths = {}  # how ours found the boards (quick attempt, lattice crop, ...)
+    refinements = {}  # which sub-pixel estimator ours chose per board
+    breakdown = None
     for (w, h) in resolutions:
         t0 = time.perf_counter()
         frames = make_frames(w, h, n_each, n_each, seed=config.seed + w)
@@ -184,13 +295,12 @@ def run(config: BenchConfig) -> dict:
                 calls["fast"] = lambda: opencv_plain(gray, fast_check=True)
             if det_mod is not None:
                 calls["ours"] = lambda: det_mod.detect(gray, board)
-            for m, call in calls.items():
-                if sum(per[m][key]) > cell_budget_s:
-                    continue
-                t, out = _time(call, reps)
+            calls = {m: c for m, c in calls.items() if sum(per[m][key]) <= cell_budget_s}
+            for m, (t, out) in _time_interleaved(calls, reps).items():
                 if m == "ours" and out is not None:
                     path = out.method.split("(")[-1].split(")")[0] if "(" in out.method else out.method
                     paths[path] = paths.get(path, 0) + 1
+                    refinements[out.refinement] = refinements.get(out.refinement, 0) + 1
                     uv = np.full((board.object_points.shape[0], 2), np.nan)
                     uv[np.asarray(out.ids)] = out.image_points
                     out = uv
@@ -206,6 +316,9 @@ def run(config: BenchConfig) -> dict:
                     miss_dir = config.work_dir / "detection_misses"
                     miss_dir.mkdir(parents=True, exist_ok=True)
                     cv2.imwrite(str(miss_dir / f"{w}x{h}_{len(per[m]['board'])}.png"), gray)
+        if det_mod is not None and w == 640:
+            breakdown = stage_breakdown(det_mod, board, [f for f in frames if f[1] is not None],
+                                        config.pick(smoke=1, quick=3, full=9))
         s = {m: {"board_ms": 1e3 * median(v["board"]), "empty_ms": 1e3 * median(v["empty"]),
                  "n_board": len(v["board"]), "n_empty": len(v["empty"]),
                  "found": v["found"], "false_positives": v["false"],
@@ -229,7 +342,46 @@ def run(config: BenchConfig) -> dict:
     res.data["summary"] = summary
     if paths:
         res.note("How ours found the boards (all resolutions): " +
-                 ", ".join(f"{n} × {p}" for p, n in sorted(paths.items(), key=lambda kv: -kv[1])) + ".")
+                 ", ".join(f"{n} × {p}" for p, n in sorted(paths.items(), key=lambda kv: -kv[1])) +
+                 "; refined by " + ", ".join(f"{k} ({n})" for k, n in sorted(refinements.items())) + ".")
+    res.note("What ours does per board: one findChessboardCorners attempt on the Otsu-binarised search image "
+             "(a board in plain view is found here), else saddle points linked into a lattice and decoded in "
+             "the lattice's crop, and OpenCV's stronger detectors only where a whole-board lattice failed to "
+             "decode; frames without such a lattice are rejected after the saddle search. The corners are then "
+             "refined by cornerSubPix (adaptive windows, light pre-smoothing) on boards whose edge width is "
+             "below 0.12 × the corner spacing (sharp boards), and on blurred boards or small squares, where "
+             "cornerSubPix's window is squeezed between the neighbouring squares and drifts, as saddle points of "
+             "the smoothed image (one or two batched Newton steps for all corners); `Detection.refinement` says "
+             "which. Every view then passes the consistency check (each corner against the quadratic its 5×5 "
+             "lattice neighbourhood predicts, a cached linear map per board).")
+    if breakdown is not None:
+        res.data["stage_breakdown_640x480"] = breakdown
+        groups = [("all", breakdown)] + [(k, v) for k, v in breakdown["by_refinement"].items()]
+        brows = []
+        for label, _ in STAGES:
+            brows.append([label] + [fmt(1e3 * g["stages"][label]) for _, g in groups])
+        for label, key in (("other (input checks, search image, glue)", None), ("total, ours", "total")):
+            brows.append([label] + [fmt(1e3 * (g["total"] - sum(g["stages"].values()) if key is None else g["total"]))
+                                    for _, g in groups])
+        brows.append(["plain: findChessboardCorners"] + [fmt(1e3 * g["plain_find"]) for _, g in groups])
+        brows.append(["plain: cornerSubPix (half-window 5)"] + [fmt(1e3 * g["plain_subpix"]) for _, g in groups])
+        brows.append(["ours / plain"] + [fmt(ratio(g["total"], g["plain_find"] + g["plain_subpix"])) for _, g in groups])
+        res.table("Where ours spends its time, 640×480 with a board (ms per frame)",
+                  ["stage"] + [f"{k} ({g['frames']} frames)" for k, g in groups], brows,
+                  note="Mean over the board frames of each frame's median over rounds; ours and plain OpenCV's two "
+                       "calls take turns within each round. Stage times are exclusive wall time (a stage called inside "
+                       "another counts for itself only), measured with a wrapper per stage call (about a microsecond "
+                       "each). Columns by the sub-pixel estimator ours chose.")
+        st = breakdown["stages"]
+        find = st["find: quick attempt or lattice + decode"]
+        rest = breakdown["total"] - find
+        res.note(f"Cost at 640×480 with a board (stage table): ours {fmt(1e3 * breakdown['total'])} ms against plain "
+                 f"OpenCV's {fmt(1e3 * (breakdown['plain_find'] + breakdown['plain_subpix']))} ms. Finding the board "
+                 f"costs {fmt(1e3 * find)} ms (plain findChessboardCorners {fmt(1e3 * breakdown['plain_find'])} ms, "
+                 f"which binarises adaptively); everything after it (orientation, refinement, quality figures, "
+                 f"consistency check, the record) {fmt(1e3 * rest)} ms, against {fmt(1e3 * breakdown['plain_subpix'])} ms "
+                 "for plain's one cornerSubPix: that is what the lower corner RMS, the checked corners and the quality "
+                 "figures cost." + _cheaper_note(summary))
 
     if det_mod is not None:
         n_hard = config.pick(smoke=2, quick=6, full=20)
