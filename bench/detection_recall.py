@@ -120,6 +120,7 @@ def run(config: BenchConfig) -> dict:
         errors = {k: [] for k in ("ours", "sb_full", "classic5_full", "classic11_full")}
         truths = {k: [] for k in errors}
         ratios, dropped, rerefined = [], 0, 0
+        estimators = {}  # refinement ours chose in this condition
         for seed in range(n_views):
             view = hard.hard_view(name, seed)
             pattern = view.board.pattern_size
@@ -141,6 +142,7 @@ def run(config: BenchConfig) -> dict:
                 dropped += len(det.dropped_ids)
                 rerefined += len(det.rerefined_ids)
                 refinements[det.refinement] = refinements.get(det.refinement, 0) + 1
+                estimators[det.refinement] = estimators.get(det.refinement, 0) + 1
                 path = det.method.split("(")[-1].split(")")[0]
                 paths[path] = paths.get(path, 0) + 1
                 if ref["classic5_full"][0] is not None:
@@ -165,12 +167,14 @@ def run(config: BenchConfig) -> dict:
             "cost_ratio_ours_over_classic5": median(ratios) if ratios else None,
             "corners_dropped": dropped,
             "corners_rerefined": rerefined,
+            "refinement": estimators,
         }
         recall_rows.append(
             [name]
             + [f"{found[k]}/{n_views}" for k in ["ours"] + refs + ["union"]]
             + [missed_union, f"{false_pos['ours']}/{false_pos['sb_full']}/{false_pos['classic5_full']}"]
             + [fmt(median(ratios)) if ratios else "–", f"{dropped}/{rerefined}"]
+            + [", ".join(f"{k} {n}" for k, n in sorted(estimators.items())) or "–"]
         )
         for k, label in (
             ("ours", "ours"),
@@ -207,6 +211,7 @@ def run(config: BenchConfig) -> dict:
             "false positives ours/SB/classic",
             "cost ours / classic+cornerSubPix",
             "corners dropped/re-refined",
+            "refined by",
         ],
         recall_rows,
         note="Cost: median over frames both find of ours' time over classic findChessboardCorners + cornerSubPix "
@@ -224,6 +229,15 @@ def run(config: BenchConfig) -> dict:
             "outward scale %",
         ],
         bias_rows,
+    )
+    res.note(
+        "Per condition, ours refines by cornerSubPix (adaptive windows) where the board's edge width is below "
+        "0.12 × the corner spacing, and as saddle points of the smoothed image where it is not (blur, small squares: "
+        "cornerSubPix's window is squeezed between the neighbouring squares there and drifts); the 'refined by' "
+        "column counts the views. The cost column times ours and classic + cornerSubPix once each per frame, "
+        "between OpenCV's SB runs (cold caches), unlike the repeated interleaved timing of "
+        "bench/detection_speed.py; views the quick binary attempt misses (blur, small squares, steep tilt) are "
+        "found in the saddle lattice's crop, where OpenCV's own cascade runs, and cost more."
     )
     res.note(
         "Refinement ours used: "
