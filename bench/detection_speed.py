@@ -268,12 +268,14 @@ def run(config: BenchConfig) -> dict:
     board = Chessboard(cols=PATTERN[0], rows=PATTERN[1], square_size_m=0.025)
     resolutions = config.pick(smoke=RESOLUTIONS[:1], quick=RESOLUTIONS, full=RESOLUTIONS)
     n_each = config.pick(smoke=1, quick=2, full=10)
-    reps = config.pick(smoke=1, quick=2, full=3)
+    # frames with a board cost milliseconds: more rounds steady their medians on a
+    # shared machine; board-less frames cost plain OpenCV seconds, so fewer there
+    reps = {"board": config.pick(smoke=1, quick=3, full=9), "empty": config.pick(smoke=1, quick=2, full=3)}
     # plain OpenCV spends seconds on a frame without a board (18 s at 1080p here): once a cell
     # has used this much time, its remaining frames are not measured (the count is reported)
     cell_budget_s = config.pick(smoke=2.0, quick=2.0, full=45.0)
     methods = {"ours": "ours detect()", "plain": "plain OpenCV", "fast": "OpenCV + FAST_CHECK"}
-    res.note(f"{n_each} frames with and {n_each} without a board per resolution; each frame timed {reps}× per method, "
+    res.note(f"{n_each} frames with and {n_each} without a board per resolution; each frame timed {reps['board']}× (board) or {reps['empty']}× (no board) per method, "
              "the methods taking turns within each round so that load on a shared machine hits them alike "
              "(median; once if a call takes > 0.5 s), then the median over frames. Times are wall-clock per call, "
              f"single process, OpenCV with {cv2.getNumThreads()} threads.")
@@ -296,7 +298,7 @@ def run(config: BenchConfig) -> dict:
             if det_mod is not None:
                 calls["ours"] = lambda: det_mod.detect(gray, board)
             calls = {m: c for m, c in calls.items() if sum(per[m][key]) <= cell_budget_s}
-            for m, (t, out) in _time_interleaved(calls, reps).items():
+            for m, (t, out) in _time_interleaved(calls, reps[key]).items():
                 if m == "ours" and out is not None:
                     path = out.method.split("(")[-1].split(")")[0] if "(" in out.method else out.method
                     paths[path] = paths.get(path, 0) + 1
@@ -365,7 +367,8 @@ def run(config: BenchConfig) -> dict:
                                     for _, g in groups])
         brows.append(["plain: findChessboardCorners"] + [fmt(1e3 * g["plain_find"]) for _, g in groups])
         brows.append(["plain: cornerSubPix (half-window 5)"] + [fmt(1e3 * g["plain_subpix"]) for _, g in groups])
-        brows.append(["ours / plain"] + [fmt(ratio(g["total"], g["plain_find"] + g["plain_subpix"])) for _, g in groups])
+        brows.append(["ours / plain (ratio of the means)"] +
+                     [fmt(ratio(g["total"], g["plain_find"] + g["plain_subpix"])) for _, g in groups])
         res.table("Where ours spends its time, 640×480 with a board (ms per frame)",
                   ["stage"] + [f"{k} ({g['frames']} frames)" for k, g in groups], brows,
                   note="Mean over the board frames of each frame's median over rounds; ours and plain OpenCV's two "
@@ -382,6 +385,12 @@ def run(config: BenchConfig) -> dict:
                  f"consistency check, the record) {fmt(1e3 * rest)} ms, against {fmt(1e3 * breakdown['plain_subpix'])} ms "
                  "for plain's one cornerSubPix: that is what the lower corner RMS, the checked corners and the quality "
                  "figures cost." + _cheaper_note(summary))
+        r640 = ratio(summary["640x480"]["ours"]["board_ms"], summary["640x480"]["plain"]["board_ms"])
+        top = sorted(((v, k) for k, v in st.items() if not k.startswith("find")), reverse=True)[:3]
+        res.note(f"Goal ours / plain ≤ 1.2 at 640×480 with a board: {fmt(r640)} in the main table "
+                 f"({'met' if r640 <= 1.2 else 'not met'}), {fmt(ratio(breakdown['total'], breakdown['plain_find'] + breakdown['plain_subpix']))} "
+                 "in the stage table (means over the frames, a separate run over the same frames). The largest "
+                 "costs after the find: " + ", ".join(f"{k} {fmt(1e3 * v)} ms" for v, k in top) + ".")
 
     if det_mod is not None:
         n_hard = config.pick(smoke=2, quick=6, full=20)
