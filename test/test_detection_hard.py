@@ -181,6 +181,62 @@ def test_the_quadratic_prediction_follows_lens_curvature():
         assert len(det.dropped_ids) == 0 and len(det.rerefined_ids) == 0
 
 
+def test_the_cached_prediction_map_is_the_least_squares_quadratic_of_the_neighbours():
+    """predict_from_neighbours applies a linear map cached per board; it must equal
+    the definition: per corner, the least-squares quadratic in the cell offsets
+    through its usable 5x5 neighbours, evaluated at the corner's own cell
+    (1e-9 px: the two differ by rounding only). Checked with some corners unusable."""
+    rng = np.random.default_rng(12)
+    board = Chessboard(9, 6, 0.025)
+    cells = _cells(board, np.arange(54))
+    c, r = cells.T.astype(float)
+    # a bent, noisy lattice: perspective-like quadratic terms plus 0.3 px noise
+    uv = np.column_stack([100 + 30 * c + 0.8 * c * r - 0.3 * c**2, 80 + 28 * r + 0.5 * r**2 - 0.4 * c * r])
+    uv += rng.normal(0.0, 0.3, uv.shape)
+    usable = np.ones(54, dtype=bool)
+    usable[[3, 20, 21, 40]] = False
+    for mask in (None, usable):
+        predicted, residual = predict_from_neighbours(uv, cells, mask)
+        ok = np.ones(54, dtype=bool) if mask is None else mask
+        for i in range(54):
+            d = cells - cells[i]
+            near = (np.abs(d).max(axis=1) <= 2) & (np.arange(54) != i) & ok
+            basis = np.column_stack(
+                [np.ones(near.sum()), d[near, 0], d[near, 1], d[near, 0] ** 2, d[near, 0] * d[near, 1], d[near, 1] ** 2]
+            )
+            if near.sum() < 8 or len(set(d[near, 0])) < 3 or len(set(d[near, 1])) < 3:
+                assert np.isnan(residual[i])
+                continue
+            coef = np.linalg.lstsq(basis, uv[near], rcond=None)[0]
+            assert np.allclose(predicted[i], coef[0], atol=1e-9), i
+            assert residual[i] == pytest.approx(np.linalg.norm(coef[0] - uv[i]), abs=1e-9)
+
+
+def test_the_saddle_refinement_is_a_stable_fixed_point():
+    """The saddle estimator stops once its Newton steps are below 0.2 px, leaving
+    at most 0.004 px of Newton's error (corner_refinement). Refined again from
+    its own result, on blurred boards with corners started 0.3 px off, no corner
+    may move by more than 0.006 px: that error plus the dependence of the
+    truncated kernel on the pixel a patch is centred on (up to 0.005 px at
+    blur sigma 3 px); a third pass, started that close, by less than 1e-4 px."""
+    from camcal_ros.core.corner_refinement import _lattice_neighbour_distance, _saddle_refine
+
+    rng = np.random.default_rng(7)
+    for condition in ("blur_3", "old_camera_13x12", "small_12px"):
+        view = hard_views.hard_view(condition, 0)
+        det = detect(view.image, view.board)
+        assert det.refinement == "saddle"
+        cells = _cells(view.board, det.ids)
+        spacing = float(np.median(_lattice_neighbour_distance(det.image_points, cells)))
+        start = view.truth_uv[det.ids] + rng.normal(0.0, 0.3, (len(det.ids), 2))
+        once = _saddle_refine(view.image, start, spacing, det.edge_width_px)
+        again = _saddle_refine(view.image, once, spacing, det.edge_width_px)
+        third = _saddle_refine(view.image, again, spacing, det.edge_width_px)
+        assert np.abs(again - once).max() <= 0.006, condition
+        assert np.abs(third - again).max() < 1e-4, condition
+        assert np.abs(once - view.truth_uv[det.ids]).max() < 0.5, condition
+
+
 def test_detection_fields_for_checked_corners_are_read_only_ids():
     det = detect(hard_views.hard_view("sharp", 2).image, hard_views.hard_view("sharp", 2).board)
     for ids in (det.dropped_ids, det.rerefined_ids):
