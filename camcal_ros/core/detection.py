@@ -81,17 +81,22 @@ its binary pre-check. So detection runs as a cascade:
    against the position a quadratic through its 5x5 lattice neighbourhood
    predicts; one that disagrees is refined again from there with half the
    window, or dropped (``Detection.rerefined_ids``, ``dropped_ids``); a view
-   with fewer than half its corners consistent is not returned.
+   with fewer than half its corners consistent is not returned. The
+   prediction is a fixed linear map of the corners per board (cached), so a
+   clean view costs one small matrix product.
 
 Frame-sized work images are kept per thread and reused (a few MB per thread
 at 1920x1080): allocating them afresh costs page faults worth a tenth of a
 millisecond per image at 640x480.
 
 On the rendered frames of ``bench/detection_speed.py`` a 9x6 board costs about
-as much as plain findChessboardCorners + cornerSubPix at 640x480 (1.5-2 ms) and
-less at 1280x720 and 1920x1080 (where plain OpenCV searches the whole frame),
-and a frame without a board 2-5 ms (plain OpenCV: 0.2-7 s). Recall, accuracy
-and cost under hard conditions: ``bench/detection_recall.py``.
+1.3-1.4 times plain findChessboardCorners + cornerSubPix at 640x480 (2-2.5 ms:
+finding it costs about half of plain OpenCV's search, and the refinement,
+orientation, quality figures and check after it about 1.4 ms against plain's
+one cornerSubPix of 0.1 ms; that benchmark's stage table says where), about
+as much at 1280x720 and less at 1920x1080 (where plain OpenCV searches the
+whole frame), and a frame without a board 2-5 ms (plain OpenCV: 0.2-14 s).
+Recall, accuracy and cost under hard conditions: ``bench/detection_recall.py``.
 
 OpenCV without ``CALIB_CB_PLAIN`` (4.6) has no single attempts: step 2 is the
 former pipeline there (``cv2.checkChessboard`` on the search image as a gate,
