@@ -146,15 +146,20 @@ def _corner_error(found, truth):
 
 def _time_interleaved(calls, reps):
     """Median wall time per method over ``reps`` rounds, the methods taking turns
-    within a round (so that a load spike hits all of them alike), and each result.
+    within a round (so that a load spike hits all of them alike) in an order that
+    rotates from round to round, and each result.
 
     A method whose call takes > 0.5 s runs once only (plain OpenCV on frames
     without a board). Returns ``{name: (seconds, result)}``.
     """
     times = {m: [] for m in calls}
     out = {}
-    for _ in range(reps):
-        for m, fn in calls.items():
+    names = list(calls)
+    for k in range(reps):
+        # the order rotates: a call after a heavy one finds its caches cold, and
+        # each method should follow each other one as often
+        for m in names[k % len(names):] + names[: k % len(names)]:
+            fn = calls[m]
             if times[m] and times[m][-1] > 0.5:
                 continue
             t0 = time.perf_counter()
@@ -221,21 +226,31 @@ def stage_breakdown(det_mod, board, frames, reps):
     for gray, _ in frames:
         rounds = {"stages": [], "total": [], "find": [], "subpix": []}
         refinement = None
-        for _ in range(reps):
-            spent = {}
-            with _stage_clock(det_mod, spent):
+        for k in range(reps):
+            def ours():
+                spent = {}
+                with _stage_clock(det_mod, spent):
+                    t0 = time.perf_counter()
+                    det = det_mod.detect(gray, board)
+                    rounds["total"].append(time.perf_counter() - t0)
+                rounds["stages"].append(spent)
+                return det.refinement if det is not None else "not found"
+
+            def plain():
                 t0 = time.perf_counter()
-                det = det_mod.detect(gray, board)
-                rounds["total"].append(time.perf_counter() - t0)
-            rounds["stages"].append(spent)
-            refinement = det.refinement if det is not None else "not found"
-            t0 = time.perf_counter()
-            found, corners = cv2.findChessboardCorners(gray, PATTERN, flags=flags)
-            rounds["find"].append(time.perf_counter() - t0)
-            if found:
-                t0 = time.perf_counter()
-                cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), SUBPIX_CRITERIA)
-                rounds["subpix"].append(time.perf_counter() - t0)
+                found, corners = cv2.findChessboardCorners(gray, PATTERN, flags=flags)
+                rounds["find"].append(time.perf_counter() - t0)
+                if found:
+                    t0 = time.perf_counter()
+                    cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), SUBPIX_CRITERIA)
+                    rounds["subpix"].append(time.perf_counter() - t0)
+
+            if k % 2:  # the order alternates, as in _time_interleaved
+                plain()
+                refinement = ours()
+            else:
+                refinement = ours()
+                plain()
         stages = {label: median([r.get(label, 0.0) for r in rounds["stages"]]) for label, _ in STAGES}
         per_frame.append({"refinement": refinement, "stages": stages, "total": median(rounds["total"]),
                           "find": median(rounds["find"]),
@@ -276,7 +291,8 @@ def run(config: BenchConfig) -> dict:
     cell_budget_s = config.pick(smoke=2.0, quick=2.0, full=45.0)
     methods = {"ours": "ours detect()", "plain": "plain OpenCV", "fast": "OpenCV + FAST_CHECK"}
     res.note(f"{n_each} frames with and {n_each} without a board per resolution; each frame timed {reps['board']}× (board) or {reps['empty']}× (no board) per method, "
-             "the methods taking turns within each round so that load on a shared machine hits them alike "
+             "the methods taking turns within each round so that load on a shared machine hits them alike, "
+             "in an order rotating from round to round (a call after a heavy one finds its caches cold) "
              "(median; once if a call takes > 0.5 s), then the median over frames. Times are wall-clock per call, "
              f"single process, OpenCV with {cv2.getNumThreads()} threads.")
 
@@ -372,7 +388,7 @@ def run(config: BenchConfig) -> dict:
         res.table("Where ours spends its time, 640×480 with a board (ms per frame)",
                   ["stage"] + [f"{k} ({g['frames']} frames)" for k, g in groups], brows,
                   note="Mean over the board frames of each frame's median over rounds; ours and plain OpenCV's two "
-                       "calls take turns within each round. Stage times are exclusive wall time (a stage called inside "
+                       "calls take turns within each round, in alternating order. Stage times are exclusive wall time (a stage called inside "
                        "another counts for itself only), measured with a wrapper per stage call (about a microsecond "
                        "each). Columns by the sub-pixel estimator ours chose.")
         st = breakdown["stages"]
