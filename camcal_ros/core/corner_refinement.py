@@ -25,6 +25,8 @@ of the image named: the search image or the full-resolution frame (see
 from __future__ import annotations
 
 import functools
+import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -79,10 +81,9 @@ def _lattice_neighbour_distance(uv: np.ndarray, cells: np.ndarray) -> np.ndarray
     ``uv`` (M, 2) image points, ``cells`` (M, 2) integer lattice coordinates
     ``(col, row)``. Corners without a found neighbour get the median of the others.
     """
-    neighbours, present = _lattice_neighbours(np.asarray(cells, dtype=np.int64).tobytes(), len(cells))
-    diff = uv[neighbours] - uv[None]  # (8, M, 2); absent neighbours point at the corner itself
-    d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
-    nearest = np.where(present, d, np.inf).min(axis=0)
+    neighbours, absent = _lattice_neighbours(np.asarray(cells, dtype=np.int64).tobytes(), len(cells))
+    diff = uv[neighbours] - uv  # (8, M, 2); absent neighbours point at the corner itself
+    nearest = np.sqrt((np.einsum("kmd,kmd->km", diff, diff) + absent).min(axis=0))
     known = np.isfinite(nearest)
     if not np.all(known) and np.any(known):
         nearest[~known] = np.median(nearest[known])
@@ -91,8 +92,9 @@ def _lattice_neighbour_distance(uv: np.ndarray, cells: np.ndarray) -> np.ndarray
 
 @functools.lru_cache(maxsize=64)
 def _lattice_neighbours(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(index (8, M), present (8, M))``: each corner's 8 lattice neighbours among
-    the found corners (``index`` is the corner itself where one is absent)."""
+    """``(index (8, M), absent (8, M))``: each corner's 8 lattice neighbours among
+    the found corners (``index`` is the corner itself where one is absent, and
+    ``absent`` is 0 where one is found, inf where not: added to squared distances)."""
     cells = np.frombuffer(cells_bytes, dtype=np.int64).reshape(m, 2)
     origin = cells.min(axis=0)
     c, r = (cells - origin).T
@@ -102,9 +104,10 @@ def _lattice_neighbours(cells_bytes: bytes, m: int) -> tuple[np.ndarray, np.ndar
     index = grid[r[None] + 1 + dr[:, None], c[None] + 1 + dc[:, None]]
     present = index >= 0
     index = np.where(present, index, np.arange(m)[None])
+    absent = np.where(present, 0.0, np.inf)
     index.setflags(write=False)
-    present.setflags(write=False)
-    return index, present
+    absent.setflags(write=False)
+    return index, absent
 
 
 def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: np.ndarray | None = None) -> np.ndarray:
@@ -119,11 +122,12 @@ def _half_windows(neighbour_px: np.ndarray, fraction: float, cap_px: np.ndarray 
 def _corner_subpix(
     gray: np.ndarray,
     uv: np.ndarray,
-    half_windows: np.ndarray,
+    half_windows: np.ndarray | int,
     presmooth_sigma: float = 0.0,
     criteria=_SUBPIX_CRITERIA,
 ) -> np.ndarray:
-    """cornerSubPix with a half-window per corner (one call per distinct size).
+    """cornerSubPix with a half-window per corner (one call per distinct size), or
+    one ``half_windows`` for all.
 
     ``presmooth_sigma`` > 0 first blurs the region around the corners with a
     Gaussian of that sigma (px). The blurred image of a corner is still
@@ -132,9 +136,10 @@ def _corner_subpix(
     on rendered boards sigma = 1 px cuts the error of sharp images about in half.
     """
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    origin = np.zeros(2)
+    half_windows = np.asarray(half_windows)
+    sizes = [int(half_windows)] if half_windows.ndim == 0 else sorted(set(half_windows.tolist()))
     image = gray
-    sizes = sorted(set(np.asarray(half_windows).tolist()))
+    origin = None
     if presmooth_sigma > 0:
         h, w = gray.shape
         pad = int(sizes[-1]) + int(np.ceil(4 * presmooth_sigma)) + 3
@@ -145,18 +150,21 @@ def _corner_subpix(
         crop[...] = gray[v0:v1, u0:u1]
         image = cv2.GaussianBlur(crop, (0, 0), presmooth_sigma, dst=_scratch("subpix blur", crop.shape, np.float32))
         origin = np.array([u0, v0], dtype=np.float64)
-    out: np.ndarray = (uv - origin).astype(np.float32).reshape(-1, 1, 2)
+    out: np.ndarray = (uv if origin is None else uv - origin).astype(np.float32).reshape(-1, 1, 2)
     if len(sizes) == 1:
-        out = cv2.cornerSubPix(image, out, (int(sizes[0]),) * 2, (-1, -1), criteria)
+        out = cv2.cornerSubPix(image, out, (sizes[0],) * 2, (-1, -1), criteria)
     else:
         # one call per window size, on contiguous runs of the corners sorted by size
         order = np.argsort(half_windows, kind="stable")
-        runs = np.searchsorted(np.asarray(half_windows)[order], sizes + [sizes[-1] + 1])
+        runs = np.searchsorted(half_windows[order], sizes + [sizes[-1] + 1])
         ordered = out[order]
         for hw, start, stop in zip(sizes, runs[:-1], runs[1:]):
             ordered[start:stop] = cv2.cornerSubPix(image, ordered[start:stop], (int(hw), int(hw)), (-1, -1), criteria)
         out[order] = ordered
-    return out.reshape(-1, 2).astype(np.float64) + origin
+    refined = out.reshape(-1, 2).astype(np.float64)
+    if origin is not None:
+        refined += origin
+    return refined
 
 
 def _corner_half_windows(neighbour_px: np.ndarray, cap_fraction: float | None) -> np.ndarray:
@@ -172,7 +180,7 @@ def _refine_corners(
     cap_fraction: float | None = None,
     coarse: bool = False,
     saddle_min_edge_per_spacing: float | None = None,
-) -> tuple[np.ndarray, np.ndarray, tuple[float, float] | None, bool]:
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float] | None, bool, QualityPatches | None]:
     """Refine corners found in the search image at full resolution.
 
     ``cells`` (M, 2) lattice coordinates ``(col, row)`` of the corners.
@@ -185,10 +193,11 @@ def _refine_corners(
     :func:`_saddle_refine` after the first passes (the final cornerSubPix would
     be wasted on it).
     Returns ``(uv (M, 2) full-resolution pixels, half_windows (M,), quality,
-    final)``; ``quality`` is :func:`_quality`'s ``(edge_width_px, contrast)``
-    around the corners, or None where it was not measured; ``final`` is False
-    where the corners were left for the saddle refinement (good to a few tenths
-    of a pixel only).
+    final, measured_at)``; ``quality`` is :func:`_quality`'s ``(edge_width_px,
+    contrast)`` around the corners, or None where it was not measured, and
+    ``measured_at`` its patches (so that a caller measuring again can tell
+    whether it would measure the same); ``final`` is False where the corners
+    were left for the saddle refinement (good to a few tenths of a pixel only).
     """
     uv_small = np.asarray(uv_small, dtype=np.float64).reshape(-1, 2)
     neighbour_small = _lattice_neighbour_distance(uv_small, cells)
@@ -206,11 +215,11 @@ def _refine_corners(
             np.floor(_COARSE_WINDOW_FRACTION * neighbour_small), _COARSE_MIN_HALF_WINDOW, _COARSE_MAX_HALF_WINDOW
         ).astype(np.int64)
         uv_small = _corner_subpix(search.image, uv_small, pre, criteria=_COARSE_CRITERIA)
-        return _corner_subpix(search.image, uv_small, np.full(len(uv_small), 2), criteria=_OPENCV_FINAL_CRITERIA)
+        return _corner_subpix(search.image, uv_small, 2, criteria=_OPENCV_FINAL_CRITERIA)
 
     if coarse:
         uv_small = first_pass(uv_small)
-    quality = None
+    quality = measured_at = None
     edge_width = float("nan")
     if fixed_half_window is None:
         # How blurred the corners are: a blurred corner spreads its gradients over
@@ -218,34 +227,33 @@ def _refine_corners(
         # The figures are those the Detection reports (the corners move by a
         # fraction of a pixel from here on, the patches not at all).
         window_px = _SUBPIX_WINDOW_FRACTION * _median(neighbour_small) * search.scale_x
-        quality = _quality(search.full, search.to_full(uv_small), int(window_px))
+        measured_at = _quality_patches(search.full.shape, search.to_full(uv_small), int(window_px))
+        quality = _quality_on(search.full, measured_at)
         edge_width = quality[0]
-        if not coarse and np.isfinite(edge_width) and _BLUR_WINDOW_PER_EDGE_WIDTH * edge_width > window_px:
+        if not coarse and math.isfinite(edge_width) and _BLUR_WINDOW_PER_EDGE_WIDTH * edge_width > window_px:
             uv_small = first_pass(uv_small)
-            quality = None  # measured around corners that have moved since
+            quality = measured_at = None  # measured around corners that have moved since
     uv = search.to_full(uv_small)
     neighbour = _lattice_neighbour_distance(uv, cells)
+    spacing = _median(neighbour)
     if fixed_half_window is not None:
         # a fixed window reproduces plain OpenCV refinement: no pre-smoothing either
         half_windows = np.full(len(uv), int(fixed_half_window))
         sigma = 0.0
     else:
         half_windows = _corner_half_windows(neighbour, cap_fraction)
-        if np.isfinite(edge_width):
+        if math.isfinite(edge_width):
             # the window also spans _BLUR_WINDOW_PER_EDGE_WIDTH edge widths, as far
             # as half-way to the neighbouring corners (and clear of ChArUco markers)
-            reach = np.floor(_BLUR_REACH_FRACTION * neighbour)
-            if cap_fraction is not None:
-                reach = np.minimum(reach, np.floor(cap_fraction * neighbour))
-            blur_min = np.minimum(np.ceil(_BLUR_WINDOW_PER_EDGE_WIDTH * edge_width), reach)
+            reach_fraction = _BLUR_REACH_FRACTION if cap_fraction is None else min(_BLUR_REACH_FRACTION, cap_fraction)
+            blur_min = np.minimum(
+                math.ceil(_BLUR_WINDOW_PER_EDGE_WIDTH * edge_width), np.floor(reach_fraction * neighbour)
+            )
             half_windows = np.clip(
                 np.maximum(half_windows, blur_min), _SUBPIX_MIN_HALF_WINDOW, _SUBPIX_MAX_HALF_WINDOW
             ).astype(np.int64)
         # small squares get less blur so that neighbouring edges stay apart
-        spacing = _median(neighbour)
-        sigma = (
-            float(np.clip(_PRESMOOTH_PER_SPACING * spacing, 0.0, _PRESMOOTH_SIGMA_PX)) if np.isfinite(spacing) else 0.0
-        )
+        sigma = _presmooth_sigma(spacing)
     scale = max(search.scale_x, search.scale_y)
     if search.downscaled and half_windows.min() < 2.0 * scale:
         # The detector's corners are good to about half a search pixel, so
@@ -257,11 +265,19 @@ def _refine_corners(
     if (
         fixed_half_window is None
         and saddle_min_edge_per_spacing is not None
-        and np.isfinite(edge_width)
-        and edge_width >= saddle_min_edge_per_spacing * _median(neighbour)
+        and math.isfinite(edge_width)
+        and edge_width >= saddle_min_edge_per_spacing * spacing
     ):
-        return uv, half_windows, quality, False
-    return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality, True
+        return uv, half_windows, quality, False, measured_at
+    return _corner_subpix(search.full, uv, half_windows, sigma), half_windows, quality, True, measured_at
+
+
+def _presmooth_sigma(spacing_px: float) -> float:
+    """The cornerSubPix pre-smoothing sigma (px) for a median corner spacing ``spacing_px``:
+    :data:`_PRESMOOTH_PER_SPACING` of it, at most :data:`_PRESMOOTH_SIGMA_PX` (0 if unknown)."""
+    if not math.isfinite(spacing_px):
+        return 0.0
+    return min(max(_PRESMOOTH_PER_SPACING * spacing_px, 0.0), _PRESMOOTH_SIGMA_PX)
 
 
 # --------------------------------------------------------------------------- saddle-point refinement
@@ -279,7 +295,18 @@ _SADDLE_MIN_KERNEL_SIGMA = 0.8
 #: Newton steps (of at most 1 px each) from corners good to a few tenths of a
 #: pixel: two or three reach 1e-3 px on every render tried
 _SADDLE_ITERATIONS = 5
-_SADDLE_TOLERANCE_PX = 1e-3
+#: the steps stop once every corner's last step was below this (px). Newton
+#: converges quadratically near the saddle: on the 5800 corners of the
+#: renders of bench/detection_recall.py the error left after a step of s px
+#: was at most 0.1 s^2, i.e. at most 0.004 px here (measured: 0.002 px; the
+#: median and maximum errors of every condition unchanged at 1e-4 px), a
+#: tenth of the corners' noise. Most boards then take a single step; a stop
+#: at 0.1 px costs a second step on most boards for 1e-3 px.
+_SADDLE_STOP_STEP_PX = 0.2
+#: the patch of each corner is cut once, this many pixels wider than the
+#: kernel all round, so that the corner moves inside it without the kernel's
+#: support jumping with the rounded position (re-cut for corners that move further)
+_SADDLE_MARGIN_PX = 2
 
 
 def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_width_px: float) -> np.ndarray:
@@ -293,7 +320,8 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
     Each corner is moved by Newton steps ``-H^-1 g`` on the gradient ``g`` and
     Hessian ``H`` of ``G_sigma * image`` evaluated at the corner itself with
     sampled Gaussian-derivative kernels (no image-sized filtering), until the
-    step is below 1e-3 px.
+    steps are below :data:`_SADDLE_STOP_STEP_PX` (quadratic convergence: the
+    corners are then within 0.004 px of the saddle, measured 0.002 px).
 
     The smoothing brings the total blur to ``max(0.1 x spacing, 2 x board blur)``
     sigma, at most 0.25 x spacing: enough for the quadratic shape near the
@@ -308,80 +336,106 @@ def _saddle_refine(gray: np.ndarray, uv: np.ndarray, spacing_px: float, edge_wid
     quadratic surface over the board, which tracks the illumination since every
     corner sits at mid-grey) and subtracted from ``g``.
 
+    All corners are stepped together: each iteration is a few dozen batched
+    numpy operations on ``(M, n, n)`` patches cut once per corner, whatever
+    the number of corners (one or two iterations on most boards).
+
     ``spacing_px``: median distance to the nearest lattice neighbour;
     ``edge_width_px``: the board's 10-90 % edge rise (:func:`_quality`).
     Corners where the smoothed image is not a saddle (determinant of ``H`` >= 0)
     keep their position.
     """
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    blur_sigma = edge_width_px / 2.56 if np.isfinite(edge_width_px) else 0.0
+    blur_sigma = edge_width_px / 2.56 if math.isfinite(edge_width_px) else 0.0
     total = max(_SADDLE_SIGMA_PER_SPACING * spacing_px, _SADDLE_SIGMA_PER_BLUR * blur_sigma)
-    total = float(np.clip(total, 1.0, max(1.0, _SADDLE_MAX_SIGMA_PER_SPACING * spacing_px)))
-    sigma = max(np.sqrt(max(total**2 - blur_sigma**2, 0.0)), _SADDLE_MIN_KERNEL_SIGMA)
-    r = int(np.ceil(3.0 * sigma)) + 1
-    n = 2 * r + 1
+    total = min(max(total, 1.0), max(1.0, _SADDLE_MAX_SIGMA_PER_SPACING * spacing_px))
+    sigma = max(math.sqrt(max(total**2 - blur_sigma**2, 0.0)), _SADDLE_MIN_KERNEL_SIGMA)
+    # the kernel reaches 3 sigma + 1 px from the corner; the patch a margin more
+    reach = math.ceil(3.0 * sigma) + 1 + _SADDLE_MARGIN_PX
+    n = 2 * reach + 1
     h, w = gray.shape
     if h < n or w < n:
         return uv.copy()
-    windows = np.lib.stride_tricks.sliding_window_view(gray, (n, n))  # (h-n+1, w-n+1, n, n), no copy
-    steps = np.arange(n)
+    flat = np.ascontiguousarray(gray).ravel()
+    window = (np.arange(n)[:, None] * w + np.arange(n)).ravel()  # (n*n,) flat offsets of a patch
+    top_left = np.array([w - n, h - n])
     inv_s2 = 1.0 / sigma**2
     p = uv.copy()
+    # per corner: the pixel the patch is centred on, and the patch's pixel
+    # coordinates (moved inside the frame at its border: the kernel weights use
+    # the true offsets, so an off-centre patch only truncates)
+    anchor = np.rint(p).astype(np.int64)  # (M, 2)
+    origin = np.minimum(np.maximum(anchor - reach, 0), top_left)
+    patches = flat[(origin[:, 1] * w + origin[:, 0])[:, None] + window].reshape(-1, n, n).astype(np.float32)
+    pixels = origin[:, :, None] + np.arange(n)  # (M, 2, n): u of the columns, v of the rows
+    # the illumination's slope, from the grey level at every corner (moves by
+    # < 1 px from here: fitted once; none for boards too small to fit it)
     slope = None
-    rows = np.arange(len(p))  # the corners still moving
     for _ in range(_SADDLE_ITERATIONS):
-        q = p[rows]
-        # patch origins: centred on the corner, moved inside the frame at its border
-        # (the kernel weights use the true offsets, so an off-centre patch only truncates)
-        u0 = np.clip(np.rint(q[:, 0]).astype(np.int64) - r, 0, w - n)
-        v0 = np.clip(np.rint(q[:, 1]).astype(np.int64) - r, 0, h - n)
-        patches = windows[v0, u0].astype(np.float32)  # (K, n, n), rows v
-        # separable kernels of sum_q I(q) G(p - q) and its p-derivatives, e = p - q
-        ku = _gaussian_kernels(q[:, 0:1] - (u0[:, None] + steps), inv_s2)
-        kv = _gaussian_kernels(q[:, 1:2] - (v0[:, None] + steps), inv_s2)
-        S = np.matmul(kv.transpose(0, 2, 1), np.matmul(patches, ku))  # (K, 3, 3): [v-order, u-order]
-        ix, iy = S[:, 0, 1].astype(np.float64), S[:, 1, 0].astype(np.float64)
-        ixx, iyy, ixy = S[:, 0, 2], S[:, 2, 0], S[:, 1, 1]
+        # separable kernels of sum_q I(q) G(p - q) and its p-derivatives, e = p - q;
+        # every corner is stepped each time (the arrays are small: the number of
+        # numpy calls, not their size, sets the cost)
+        k = _gaussian_kernels(p[:, :, None] - pixels, inv_s2)  # (M, 2, 3, n): u, v
+        S = np.matmul(k[:, 1], np.matmul(patches, k[:, 0].transpose(0, 2, 1)))  # (M, 3, 3): [v-order, u-order]
         if slope is None and len(p) >= 10:
-            # the illumination's slope, from the grey level at every corner (moves
-            # by < 1 px from here: fitted once)
-            slope = _illumination_slope(p, S[:, 0, 0].astype(np.float64))
+            slope = _illumination_slope(p, S[:, 0, 0])
+        g = S[:, _GRADIENT_AT, _GRADIENT_AT[::-1]]  # (M, 2): d/du, d/dv
         if slope is not None:
-            ix, iy = ix - slope[rows, 0], iy - slope[rows, 1]
-        det = ixx * iyy - ixy * ixy
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.column_stack([-(iyy * ix - ixy * iy) / det, -(ixx * iy - ixy * ix) / det])
-        step = np.where((det < 0.0)[:, None] & np.isfinite(step), np.clip(step, -1.0, 1.0), 0.0)
-        p[rows] += step
-        rows = rows[np.abs(step).max(axis=1) >= _SADDLE_TOLERANCE_PX]
-        if len(rows) == 0:
+            g -= slope
+        diagonal = S[:, _CURVATURE_AT, _CURVATURE_AT[::-1]]  # (M, 2): d2/dv2, d2/du2
+        ixy = S[:, 1, 1]
+        det = diagonal[:, 0] * diagonal[:, 1] - ixy * ixy
+        # the Newton step -H^-1 g with H = [[Iuu, Iuv], [Iuv, Ivv]] in closed form
+        step = (ixy[:, None] * g[:, ::-1] - diagonal * g) / np.where(det < 0.0, det, -1.0)[:, None]
+        step = np.where((det < 0.0)[:, None], np.clip(step, -1.0, 1.0), 0.0)
+        p += step
+        if np.abs(step).max() < _SADDLE_STOP_STEP_PX:
             break
+        # a corner that left its patch's margin gets a patch centred on it again
+        moved = np.flatnonzero(np.abs(p - anchor).max(axis=1) > _SADDLE_MARGIN_PX)
+        if len(moved):
+            anchor[moved] = np.rint(p[moved]).astype(np.int64)
+            origin = np.minimum(np.maximum(anchor[moved] - reach, 0), top_left)
+            patches[moved] = flat[(origin[:, 1] * w + origin[:, 0])[:, None] + window].reshape(-1, n, n)
+            pixels[moved] = origin[:, :, None] + np.arange(n)
     return p
 
 
+#: where the gradient (d/du at [0, 1], d/dv at [1, 0]) and the curvatures
+#: (d2/dv2 at [2, 0], d2/du2 at [0, 2]) sit in the (3, 3) moments
+#: ``[v-order, u-order]`` of :func:`_saddle_refine`
+_GRADIENT_AT = np.array([0, 1])
+_CURVATURE_AT = np.array([2, 0])
+
+
 def _gaussian_kernels(e: np.ndarray, inv_s2: float) -> np.ndarray:
-    """``(M, n, 3)`` float32 columns ``[G, dG/dp, d2G/dp2]`` of a normalised 1-D
-    Gaussian at offsets ``e = p - q`` (M, n), px."""
-    g = np.exp(-0.5 * e * e * inv_s2)
-    g /= g.sum(axis=1, keepdims=True)
-    out = np.empty(e.shape + (3,), dtype=np.float32)
-    out[..., 0] = g
-    out[..., 1] = -e * inv_s2 * g
-    out[..., 2] = (e * e * inv_s2 - 1.0) * inv_s2 * g
+    """``(..., 3, n)`` float32 rows ``[G, dG/dp, d2G/dp2]`` of a normalised 1-D
+    Gaussian at offsets ``e = p - q`` (..., n), px (float32 keeps 1e-6 px in
+    the Newton step, and the products with the patches cheaper)."""
+    g = np.exp((-0.5 * inv_s2) * (e * e))
+    g /= g.sum(axis=-1, keepdims=True)
+    out = np.empty(e.shape[:-1] + (3, e.shape[-1]), dtype=np.float32)
+    out[..., 0, :] = g
+    ge = g * e
+    out[..., 1, :] = -inv_s2 * ge
+    out[..., 2, :] = inv_s2 * (inv_s2 * ge * e - g)
     return out
 
 
 def _illumination_slope(uv: np.ndarray, level: np.ndarray) -> np.ndarray:
     """``(M, 2)`` gradient (grey levels / px) at ``uv`` of a quadratic surface fitted
     to the smoothed grey ``level`` (M,) at the corners: the illumination's slope."""
-    centre = uv.mean(axis=0)
-    scale = max(float(uv.std()), 1.0)
-    x, y = ((uv - centre) / scale).T
-    basis = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
-    coef = np.linalg.lstsq(basis, level, rcond=None)[0]
-    gx = (coef[1] + 2 * coef[3] * x + coef[4] * y) / scale
-    gy = (coef[2] + coef[4] * x + 2 * coef[5] * y) / scale
-    return np.column_stack([gx, gy])
+    d = uv - uv.mean(axis=0)
+    scale = max(math.sqrt(float(np.vdot(d, d)) / d.size), 1.0)  # conditions the fit only
+    d /= scale
+    basis = np.empty((len(d), 6))  # [1, x, y, x^2, x y, y^2]
+    basis[:, 0] = 1.0
+    basis[:, 1:3] = d
+    basis[:, 3:5] = d * d[:, :1]
+    basis[:, 5] = d[:, 1] * d[:, 1]
+    c = np.linalg.lstsq(basis, level, rcond=None)[0]
+    # the surface's gradient [c1 + 2 c3 x + c4 y, c2 + c4 x + 2 c5 y], back in px
+    return (c[1:3] + d @ np.array([[2.0 * c[3], c[4]], [c[4], 2.0 * c[5]]])) / scale
 
 
 # --------------------------------------------------------------------------- quality
@@ -402,31 +456,66 @@ def _spread_picks(n: int, k: int) -> np.ndarray:
     return pick
 
 
+class QualityPatches(NamedTuple):
+    """Where :func:`_quality` looks: ``radius`` (px) and the ``(K, 2)`` integer
+    ``(u, v)`` centres of its square patches (at most 24, inside the frame)."""
+
+    radius: int
+    centres: np.ndarray
+
+    def same_as(self, other: QualityPatches | None) -> bool:
+        """True if ``other`` is the same set of patches (the figures would be the same)."""
+        return (
+            other is not None
+            and other.radius == self.radius
+            and other.centres.shape == self.centres.shape
+            and bool(np.array_equal(other.centres, self.centres))
+        )
+
+
+def _quality_patches(shape: tuple[int, ...], uv: np.ndarray, half_size: int) -> QualityPatches:
+    """The patches :func:`_quality` measures around ``uv`` (M, 2) px in an image of ``shape`` (h, w)."""
+    h, w = shape[:2]
+    r = int(min(max(half_size, 3), 8))  # enough to hold black, white and an edge
+    if len(uv) > 24:
+        uv = uv[_spread_picks(len(uv), 24)]
+    centre = np.rint(uv).astype(np.int64)
+    keep = np.all((centre >= r + 1) & (centre < (w - r - 1, h - r - 1)), axis=1)
+    return QualityPatches(r, centre[keep])
+
+
 def _quality(gray: np.ndarray, uv: np.ndarray, half_size: int) -> tuple[float, float]:
     """``(edge_width_px, contrast)``: medians over square patches around ``uv``.
 
     At most 24 features (spread over the ids) are looked at: the medians do not
     need more, and the cost stays flat for large boards.
     """
-    h, w = gray.shape
-    r = int(min(max(half_size, 3), 8))  # enough to hold black, white and an edge
-    if len(uv) > 24:
-        uv = uv[_spread_picks(len(uv), 24)]
-    centre = np.rint(uv).astype(np.int64)
-    keep = (centre[:, 0] >= r + 1) & (centre[:, 0] < w - r - 1) & (centre[:, 1] >= r + 1) & (centre[:, 1] < h - r - 1)
-    if not np.any(keep):
-        return float("nan"), float("nan")
-    centre = centre[keep]
-    k = len(centre)
-    side = 2 * r + 3
+    return _quality_on(gray, _quality_patches(gray.shape, uv, half_size))
+
+
+@functools.lru_cache(maxsize=32)
+def _patch_offsets(r: int, w: int) -> np.ndarray:
+    """Flat offsets ``(side * side,)`` of a ``side = 2r + 3`` square patch in an image ``w`` px wide."""
     offsets = np.arange(-r - 1, r + 2)
     window = (offsets[:, None] * w + offsets[None, :]).ravel()
-    patches = np.ascontiguousarray(gray).ravel()[(centre[:, 1] * w + centre[:, 0])[:, None] + window]
-    patches = patches.reshape(k, side, side).astype(np.float32)  # (K, 2r+3, 2r+3)
-    gy = patches[:, 2:, 1:-1] - patches[:, :-2, 1:-1]
-    gx = patches[:, 1:-1, 2:] - patches[:, 1:-1, :-2]
+    window.setflags(write=False)
+    return window
+
+
+def _quality_on(gray: np.ndarray, patches: QualityPatches) -> tuple[float, float]:
+    """:func:`_quality` on the patches of :func:`_quality_patches`."""
+    r, centre = patches
+    k = len(centre)
+    if k == 0:
+        return float("nan"), float("nan")
+    w = gray.shape[1]
+    side = 2 * r + 3
+    pixels = np.ascontiguousarray(gray).ravel()[(centre[:, 1] * w + centre[:, 0])[:, None] + _patch_offsets(r, w)]
+    pixels = pixels.reshape(k, side, side).astype(np.float32)  # (K, 2r+3, 2r+3)
+    gy = pixels[:, 2:, 1:-1] - pixels[:, :-2, 1:-1]
+    gx = pixels[:, 1:-1, 2:] - pixels[:, 1:-1, :-2]
     steepest = 0.5 * np.sqrt((gx * gx + gy * gy).reshape(k, -1).max(axis=1))
-    ranked = np.sort(patches[:, 1:-1, 1:-1].reshape(k, -1), axis=1)
+    ranked = np.sort(pixels[:, 1:-1, 1:-1].reshape(k, -1), axis=1)
     n = ranked.shape[1]
     contrast = ranked[:, int(0.95 * (n - 1))] - ranked[:, int(0.05 * (n - 1))]  # 95th - 5th percentile
     valid = steepest > 0
