@@ -240,6 +240,14 @@ def run(config: BenchConfig) -> dict:
         "found in the saddle lattice's crop, where OpenCV's own cascade runs, and cost more."
     )
     res.note(
+        "The synthetic recordings' low fx (−1.2σ mean over 5 `camcal synth` recordings, issue 12) came from the "
+        "renderer's anti-aliasing at low supersampling, not from a bias of the detector: at supersample 3 (blur "
+        "0.6–0.9 px) the corners show outward scales of +0.000 to +0.004 % and mean shifts under 0.003 px, but at "
+        "`--supersample 2` their few-hundredths-of-a-pixel quantisation errors repeat from view to view (one 25-view "
+        "recording calibrated fx −1.7σ); at supersample 3 the errors stay within 1.5σ, at 6 within 0.6σ. The tests "
+        "render at supersample 3."
+    )
+    res.note(
         "Refinement ours used: "
         + ", ".join(f"{n} × {k}" for k, n in sorted(refinements.items()))
         + "; paths: "
