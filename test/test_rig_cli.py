@@ -183,6 +183,38 @@ def test_calibrate_images_with_two_folders_is_the_rig_and_with_one_a_camera(tmp_
     assert read_camera_yaml(tmp_path / "left.yaml").camera_name == "camera"
 
 
+def test_a_known_camera_keeps_its_intrinsics_and_only_its_pose_is_solved(tmp_path, capsys):
+    """``--known-camera left=left.yaml``: a camera calibrated before enters the rig with its
+    intrinsics and distortion held (issue 14: "intrinsics of some cameras may be fixed")."""
+    from camcal_ros.core.camera_yaml import CameraCalibration, write_camera_yaml
+
+    scene = simrig.stereo_rig()
+    folders = _write_rendered_rig(scene, 14, 17, tmp_path / "images", ["left", "right"])
+    left = scene.cameras[0]
+    known = write_camera_yaml(
+        tmp_path / "left_known.yaml",
+        CameraCalibration((640, 480), "left", left.intrinsics.K, left.distortion, np.eye(3), np.hstack([left.intrinsics.K, np.zeros((3, 1))])),
+    )
+    argv = ["calibrate-images", *map(str, folders), *TARGET_ARGS, "--output-dir", str(tmp_path / "out")]
+    report_path = tmp_path / "rig.json"
+    assert main([*argv, "--known-camera", f"left={known}", "--report", str(report_path)]) == 0
+    report = json.loads(report_path.read_text())
+    cam0 = report["cameras"]["left"]
+    for name in ("fx", "fy", "cx", "cy"):
+        assert cam0["intrinsics"][name] == pytest.approx(getattr(left.intrinsics, name), abs=1e-9)
+        assert name not in cam0["std"]  # held, not estimated
+    assert "fx" in report["cameras"]["right"]["std"]  # the other camera is calibrated
+    capsys.readouterr()
+    # a name that is not a camera of the rig, and an unreadable file: refused before any image is read
+    assert main([*argv, "--known-camera", f"middle={known}"]) == 1
+    assert "no camera 'middle' in this rig" in capsys.readouterr().err
+    assert main([*argv, "--known-camera", f"left={tmp_path / 'missing.yaml'}"]) == 1
+    assert "--known-camera" in capsys.readouterr().err
+    # one folder: a rig-only option refused by name
+    assert main(["calibrate-images", str(folders[0]), *TARGET_ARGS, "--known-camera", f"left={known}"]) == 1
+    assert "--known-camera" in capsys.readouterr().err
+
+
 def _params_file(path: Path, **sections) -> Path:
     """A ROS 2 params file for node ``camcal`` with the given sections (``target={...}``)."""
     import yaml

@@ -141,6 +141,7 @@ _RIG_OPTIONS = {
     "pairing": "auto",
     "rectify_alpha": 0.0,
     "max_baseline_std_mm": None,
+    "known_camera": [],
 }
 #: The command-line fix for each convention mistake (``PoseFinding.fixes``) and finding code
 #: (``PoseCheckCode`` value) of :mod:`~camcal_ros.core.pose_checks`.

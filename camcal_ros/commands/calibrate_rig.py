@@ -161,6 +161,14 @@ def add_rig_arguments(
             "default off",
         )
     g.add_argument(
+        "--known-camera",
+        action="append",
+        default=[],
+        metavar="NAME=YAML",
+        help="a camera already calibrated: its intrinsics and distortion from this camera YAML are held fixed and "
+        "only its pose in the rig is solved (repeatable)",
+    )
+    g.add_argument(
         "--max-baseline-std-mm",
         type=float,
         default=None,
@@ -183,6 +191,27 @@ def _camera_names(args: argparse.Namespace, directories: list[Path]) -> list[str
     if len(set(cleaned)) != len(cleaned):
         raise ConfigurationError(f"camera names must be distinct, got {cleaned}; pass --camera-names")
     return cleaned
+
+
+def known_cameras_from_args(specs: list[str], names: list[str]) -> dict:
+    """``--known-camera NAME=YAML`` -> ``{camera index: (Intrinsics, Distortion)}`` for the rig solvers,
+    checked (name among the cameras, file readable) before any image is read."""
+    from ..core.camera_yaml import read_camera_yaml
+    from ..core.errors import CalibrationError, ConfigurationError
+
+    known: dict = {}
+    for spec in specs or ():
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            raise ConfigurationError(f"--known-camera {spec!r}: expected NAME=camera.yaml")
+        if name not in names:
+            raise ConfigurationError(f"--known-camera {spec!r}: no camera {name!r} in this rig (cameras: {names})")
+        try:
+            calibration = read_camera_yaml(path)
+        except (OSError, CalibrationError) as exc:
+            raise ConfigurationError(f"--known-camera {spec!r}: {exc}") from None
+        known[names.index(name)] = (calibration.intrinsics, calibration.distortion)
+    return known
 
 
 def detect_rig_views(pairing: Pairing, target, names: list[str], detect_options: dict | None = None):
@@ -267,6 +296,7 @@ def run_rig(args: argparse.Namespace) -> int:
             raise InsufficientDataError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {d}")
         files.append(found)
     names = _camera_names(args, directories)
+    known_cameras = known_cameras_from_args(getattr(args, "known_camera", []), names)
     # the single camera's config (params file + options): target.*, model, fix and gates mean the same
     config, params_path = config_from_args(args)
     max_baseline_std_mm = config.gates.max_baseline_std_mm
@@ -280,6 +310,7 @@ def run_rig(args: argparse.Namespace) -> int:
         camera_names=names,
         model=config.model,
         fix=config.fix,
+        known_cameras=known_cameras or None,
         outlier_k_sigma=getattr(args, "outlier_k_sigma", None) or None,  # 0: off, as for one camera
     )
 
