@@ -366,10 +366,11 @@ def _write_session(out_dir: Path, mode: str, n_views: int, seed: int) -> int:
             T_world_tracked = T_world_camera @ T
             session.add_pose(T_world_tracked, stamp - 20_000_000, WORLD_FRAME)
             session.add_pose(T_world_tracked, stamp + 1_000_000, WORLD_FRAME)
-        # a view is taken only once the board is seen still: the same detection 10 ms earlier first
-        session.add_detection(_Detection(uv, obj.copy(), ids, SIZE), stamp - 10_000_000)
+        # the board held still: the same detection 10 ms apart. The first is an isolated still (1 s after
+        # the previous frame: core.selection) and taken; else the second, confirmed still by the first.
+        first = session.add_detection(_Detection(uv, obj.copy(), ids, SIZE), stamp - 10_000_000)
         decision = session.add_detection(_Detection(uv, obj.copy(), ids, SIZE), stamp)
-        accepted += bool(decision.accepted)
+        accepted += bool(first.accepted or decision.accepted)
     session.save_observations()
     return accepted
 

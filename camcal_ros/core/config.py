@@ -344,8 +344,8 @@ def parameter_table_markdown() -> str:
 
 
 def node_parameter_defaults() -> dict[str, Any]:
-    """``{name: default}`` of :data:`NODE_PARAMETERS` (what ``config/camcal.yaml`` lists)."""
-    return {name: p.default for name, p in NODE_PARAMETERS.items()}
+    """``{name: default}`` of :data:`NODE_PARAMETERS` as ``config/camcal.yaml`` lists them (lists as lists)."""
+    return {name: list(p.default) if isinstance(p.default, tuple) else p.default for name, p in NODE_PARAMETERS.items()}
 
 
 @dataclass(frozen=True)
