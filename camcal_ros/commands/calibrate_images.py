@@ -135,7 +135,7 @@ _SINGLE_CAMERA_OPTIONS = {
     "skip_pose_check": False,
 }
 #: Options only the rig path reads (``calibrate_rig.add_rig_arguments``), with their defaults.
-_RIG_OPTIONS = {
+_RIG_OPTIONS: dict[str, Any] = {
     "output_dir": None,
     "camera_names": None,
     "pairing": "auto",
