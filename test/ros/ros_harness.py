@@ -108,6 +108,24 @@ def wait_for(
         time.sleep(interval_s)
 
 
+def wait_until_taken(node: Any, n_images: int, n_poses: int, timeout_s: float, poses: str = "poses") -> dict:
+    """Wait until ``node``'s session has seen ``n_images`` frames and ``n_poses`` pose messages
+    with nothing queued or pending (every message replayed reached the session); its status."""
+
+    def done() -> bool:
+        status = node.status()
+        session = status["session"]
+        return (
+            session["frames_seen"] >= n_images
+            and session["poses_received"] >= n_poses
+            and status["queued_frames"] == 0
+            and session["frames_pending"] == 0
+        )
+
+    wait_for(done, timeout_s=timeout_s, what=f"the node to take {n_images} images and {n_poses} {poses}")
+    return node.status()
+
+
 class RosHarness:
     """A fresh ``rclpy.Context`` with nodes spun by one multi-threaded executor in a thread.
 

@@ -248,18 +248,8 @@ def test_node_fed_by_replay_equals_offline_calibration_and_the_truth(ros, record
     stats = player.play(rate=NODE_RATE)
     n_images, n_poses = stats.per_topic[IMAGE_TOPIC], stats.per_topic[POSE_TOPIC]
 
-    def done() -> bool:
-        status = node.status()
-        session = status["session"]
-        return (
-            session["frames_seen"] >= n_images
-            and session["poses_received"] >= n_poses
-            and status["queued_frames"] == 0
-            and session["frames_pending"] == 0
-        )
-
     # every image and pose reached the session: none lost on the wire or in a queue
-    ros_harness.wait_for(done, timeout_s=60.0, what=f"the node to take {n_images} images and {n_poses} poses")
+    ros_harness.wait_until_taken(node, n_images, n_poses, timeout_s=60.0)
     status = node.status()
     assert status["session"]["frames_seen"] == n_images
     assert status["dropped_frames"] == 0 and status["rejected_total"] == 0, status

@@ -68,17 +68,7 @@ def _replay_and_calibrate(ros, tmp_path: Path, recording: Path):
     stats = player.play(rate=RATE)
     n_images, n_poses = stats.per_topic[IMAGE_TOPIC], stats.per_topic[POSE_TOPIC]
 
-    def done() -> bool:
-        status = node.status()
-        session = status["session"]
-        return (
-            session["frames_seen"] >= n_images
-            and session["poses_received"] >= n_poses
-            and status["queued_frames"] == 0
-            and session["frames_pending"] == 0
-        )
-
-    ros_harness.wait_for(done, timeout_s=90.0, what=f"the node to take {n_images} images and {n_poses} poses")
+    ros_harness.wait_until_taken(node, n_images, n_poses, timeout_s=90.0)
     client = ros.node("pose_check_client").create_client(Trigger, "/camcal/calibrate")
     response = ros.call(client, Trigger.Request(), timeout_s=90.0)
     player.close()

@@ -105,17 +105,7 @@ def test_node_with_pose_type_tf_calibrates_as_offline_in_both_mounts(ros, record
     n_images = stats.per_topic[IMAGE_TOPIC]
     n_tf = stats.per_topic[TF_TOPIC] + stats.per_topic.get(TF_STATIC_TOPIC, 0)
 
-    def done() -> bool:
-        status = node.status()
-        session = status["session"]
-        return (
-            session["frames_seen"] >= n_images
-            and session["poses_received"] >= n_tf
-            and status["queued_frames"] == 0
-            and session["frames_pending"] == 0
-        )
-
-    ros_harness.wait_for(done, timeout_s=90.0, what=f"the node to take {n_images} images and {n_tf} TF messages")
+    ros_harness.wait_until_taken(node, n_images, n_tf, timeout_s=90.0, poses="TF messages")
     status = node.status()
     assert status["session"]["frames_seen"] == n_images
     assert status["dropped_frames"] == 0 and status["rejected_total"] == 0, status
